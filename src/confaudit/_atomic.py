@@ -1,0 +1,64 @@
+"""Atomic file output: write beside the target under a temporary name, then rename.
+
+A crash at any point leaves either the old file or the complete new one under the
+requested name, never a truncated one.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import tempfile
+from collections.abc import Iterator
+from pathlib import Path
+
+from confaudit.errors import OutputError
+
+
+def check_writable(target: Path, *, force: bool = True) -> None:
+    """Raise :class:`OutputError` if ``target`` cannot be created (or exists, unless ``force``)."""
+    parent = target.parent if str(target.parent) else Path(".")
+    if not parent.is_dir():
+        raise OutputError(f"{target}: directory {parent} does not exist")
+    if not os.access(parent, os.W_OK | os.X_OK):
+        raise OutputError(f"{target}: directory {parent} is not writable")
+    if target.is_dir():
+        raise OutputError(f"{target}: is a directory")
+    if not force and target.exists():
+        raise OutputError(f"{target}: exists already (use --force to overwrite)")
+
+
+@contextlib.contextmanager
+def atomic_path(target: str | os.PathLike[str], *, force: bool = True) -> Iterator[Path]:
+    """Yield a temporary path beside ``target``; rename it to ``target`` on success.
+
+    On an exception the temporary file is removed and ``target`` is untouched.
+    """
+    final = Path(target)
+    check_writable(final, force=force)
+    fd, tmp_name = tempfile.mkstemp(
+        prefix=f".{final.name}.", suffix=".part", dir=final.parent if str(final.parent) else "."
+    )
+    os.close(fd)
+    tmp = Path(tmp_name)
+    try:
+        yield tmp
+        os.chmod(tmp, 0o644)
+        os.replace(tmp, final)
+    except BaseException:
+        with contextlib.suppress(FileNotFoundError):
+            tmp.unlink()
+        raise
+
+
+def write_bytes(target: str | os.PathLike[str], data: bytes, *, force: bool = True) -> None:
+    """Write ``data`` to ``target`` atomically (fsynced before the rename)."""
+    with atomic_path(target, force=force) as tmp, open(tmp, "wb") as fh:
+        fh.write(data)
+        fh.flush()
+        os.fsync(fh.fileno())
+
+
+def write_text(target: str | os.PathLike[str], text: str, *, force: bool = True) -> None:
+    """Write UTF-8 ``text`` to ``target`` atomically."""
+    write_bytes(target, text.encode("utf-8"), force=force)

@@ -1,0 +1,83 @@
+"""``confaudit check MODEL [--json]``: the verdict from the model alone."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from typing import Any
+
+from confaudit.modelfile import load_model, resolve_model_path
+from confaudit.summary import text_summary
+from confaudit.theory import TheoryOptions, analyse
+
+
+def add_theory_options(p: argparse.ArgumentParser) -> None:
+    """Options of the verdict shared by ``check`` and ``audit``."""
+    d = TheoryOptions()
+    p.add_argument(
+        "--epsilon",
+        type=float,
+        default=d.epsilon,
+        help="leak time: first k with tr Sc(k) <= epsilon * prior (default %(default)g)",
+    )
+    p.add_argument(
+        "--min-residual",
+        type=float,
+        default=d.min_residual,
+        help="'partial' below this residual ratio (default %(default)g)",
+    )
+    p.add_argument(
+        "--unit-circle-tol",
+        type=float,
+        default=d.unit_circle_tol,
+        help="|rho(Ac) - 1| within this counts as on the unit circle (default %(default)g)",
+    )
+    p.add_argument(
+        "--horizon",
+        type=int,
+        default=d.horizon,
+        help="steps of the Riccati recursion (default %(default)d)",
+    )
+
+
+def theory_options(args: argparse.Namespace) -> TheoryOptions:
+    from confaudit.errors import ModelError
+
+    if not 0.0 < args.epsilon < 1.0:
+        raise ModelError(f"--epsilon: must be in (0, 1), got {args.epsilon}")
+    if not 0.0 < args.min_residual < 1.0:
+        raise ModelError(f"--min-residual: must be in (0, 1), got {args.min_residual}")
+    if not 0.0 <= args.unit_circle_tol < 0.5:
+        raise ModelError(f"--unit-circle-tol: must be in [0, 0.5), got {args.unit_circle_tol}")
+    if args.horizon < 1:
+        raise ModelError(f"--horizon: must be >= 1, got {args.horizon}")
+    return TheoryOptions(
+        epsilon=args.epsilon,
+        min_residual=args.min_residual,
+        unit_circle_tol=args.unit_circle_tol,
+        horizon=args.horizon,
+    )
+
+
+def register(sub: Any) -> None:
+    p = sub.add_parser("check", help="the verdict from a model file alone (no log)")
+    p.add_argument("model", help="model file (TOML), or a bundled name such as three-tank-KS.toml")
+    p.add_argument("--json", action="store_true", help="print the verdict keys as JSON")
+    add_theory_options(p)
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    path = resolve_model_path(args.model)
+    model = load_model(path)
+    result = analyse(model, theory_options(args))
+    if args.json:
+        doc = {"model": model.name, "model_file": str(path), **result.to_json()}
+        print(json.dumps(doc, indent=2))
+    else:
+        print(
+            text_summary(
+                result, title=f"{model.name or path.name} ({path})", sample_time=model.sample_time
+            )
+        )
+    return 0

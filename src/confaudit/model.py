@@ -1,0 +1,184 @@
+"""Plant, controller and model records (paper Section 2.1).
+
+Plant (eq. 1)::
+
+    x(k+1) = A x(k) + B u(k) + w(k),   y(k) = C x(k) + v(k)
+
+Controller (eq. 2, with the defence noise of Section 4.1)::
+
+    xc(k+1) = Ac xc(k) + Bc (y(k) - y_offset) + nu(k),   u(k) = Cc xc(k) + Dc (y(k) - y_offset)
+
+All records are frozen and validated on construction; arrays are read-only.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import numpy.typing as npt
+import scipy.signal
+
+from confaudit._validate import (
+    FloatArray,
+    as_covariance,
+    as_matrix,
+    as_positive_float,
+    as_vector,
+)
+from confaudit.errors import ModelError
+
+
+@dataclass(frozen=True, eq=False)
+class Plant:
+    """Discrete-time plant of eq. (1) with its noise covariances."""
+
+    A: FloatArray
+    B: FloatArray
+    C: FloatArray
+    Sigma_w: FloatArray
+    Sigma_v: FloatArray
+
+    def __post_init__(self) -> None:
+        A = as_matrix(self.A, "plant.A")
+        n = A.shape[0]
+        if A.shape[1] != n:
+            raise ModelError(f"plant.A: must be square, got {A.shape[0]}x{A.shape[1]}")
+        B = as_matrix(self.B, "plant.B", n, None)
+        C = as_matrix(self.C, "plant.C", None, n)
+        object.__setattr__(self, "A", A)
+        object.__setattr__(self, "B", B)
+        object.__setattr__(self, "C", C)
+        object.__setattr__(self, "Sigma_w", as_covariance(self.Sigma_w, "plant.Sigma_w", n))
+        object.__setattr__(
+            self, "Sigma_v", as_covariance(self.Sigma_v, "plant.Sigma_v", C.shape[0], definite=True)
+        )
+
+    @property
+    def n_x(self) -> int:
+        return int(self.A.shape[0])
+
+    @property
+    def n_u(self) -> int:
+        return int(self.B.shape[1])
+
+    @property
+    def n_y(self) -> int:
+        return int(self.C.shape[0])
+
+
+@dataclass(frozen=True, eq=False)
+class Controller:
+    """Output-feedback controller of eq. (2).
+
+    ``C`` and ``D`` are ``None`` when the actuator map is unknown: the controller
+    state can still be audited, the actuator signal cannot.
+    """
+
+    A: FloatArray
+    B: FloatArray
+    C: FloatArray | None = None
+    D: FloatArray | None = None
+    Sigma_nu: FloatArray | None = None
+    y_offset: FloatArray | None = None
+
+    def __post_init__(self) -> None:
+        A = as_matrix(self.A, "controller.A")
+        n = A.shape[0]
+        if A.shape[1] != n:
+            raise ModelError(f"controller.A: must be square, got {A.shape[0]}x{A.shape[1]}")
+        B = as_matrix(self.B, "controller.B", n, None)
+        object.__setattr__(self, "A", A)
+        object.__setattr__(self, "B", B)
+        if (self.C is None) != (self.D is None):
+            missing = "controller.D" if self.D is None else "controller.C"
+            raise ModelError(f"{missing}: give both controller.C and controller.D, or neither")
+        if self.C is not None and self.D is not None:
+            C = as_matrix(self.C, "controller.C", None, n)
+            object.__setattr__(self, "C", C)
+            object.__setattr__(self, "D", as_matrix(self.D, "controller.D", C.shape[0], B.shape[1]))
+        if self.Sigma_nu is not None:
+            object.__setattr__(
+                self, "Sigma_nu", as_covariance(self.Sigma_nu, "controller.Sigma_nu", n)
+            )
+        if self.y_offset is not None:
+            object.__setattr__(
+                self, "y_offset", as_vector(self.y_offset, "controller.y_offset", B.shape[1])
+            )
+
+    @property
+    def n_c(self) -> int:
+        return int(self.A.shape[0])
+
+    @property
+    def n_y(self) -> int:
+        return int(self.B.shape[1])
+
+    @property
+    def n_u(self) -> int | None:
+        return None if self.C is None else int(self.C.shape[0])
+
+    @property
+    def has_actuator_map(self) -> bool:
+        return self.C is not None
+
+    @property
+    def defended(self) -> bool:
+        """True when the controller injects noise with a nonzero covariance (Section 4.1)."""
+        return self.Sigma_nu is not None and bool(np.any(self.Sigma_nu != 0.0))
+
+
+@dataclass(frozen=True, eq=False)
+class Model:
+    """A closed loop as a model file describes it: controller, optional plant, ``Ts``."""
+
+    sample_time: float
+    controller: Controller
+    plant: Plant | None = None
+    name: str | None = field(default=None)
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "sample_time", as_positive_float(self.sample_time, "sample_time"))
+        p, c = self.plant, self.controller
+        if p is None:
+            return
+        if c.n_y != p.n_y:
+            raise ModelError(f"controller.B: has {c.n_y} columns but the plant has {p.n_y} outputs")
+        if c.C is not None and c.D is not None and c.C.shape[0] != p.n_u:
+            raise ModelError(
+                f"controller.C: has {c.C.shape[0]} rows but the plant has {p.n_u} inputs"
+            )
+
+    @property
+    def has_plant(self) -> bool:
+        return self.plant is not None
+
+    def with_controller(self, controller: Controller, name: str | None = None) -> Model:
+        """The same loop with another controller (e.g. with a defence ``Sigma_nu``)."""
+        return Model(self.sample_time, controller, self.plant, self.name if name is None else name)
+
+
+def observer_based_controller(
+    plant: Plant, K: npt.ArrayLike, L: npt.ArrayLike, *, key: str = "controller"
+) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
+    """Matrices of the observer-based controller of Section 2.1.
+
+    ``Ac = A - B K - L C``, ``Bc = L``, ``Cc = -K``, ``Dc = 0``.
+    """
+    K_ = as_matrix(K, f"{key}.K", plant.n_u, plant.n_x)
+    L_ = as_matrix(L, f"{key}.L", plant.n_x, plant.n_y)
+    Ac = plant.A - plant.B @ K_ - L_ @ plant.C
+    return Ac, np.array(L_), -K_, np.zeros((plant.n_u, plant.n_y))
+
+
+def zoh(A: npt.ArrayLike, B: npt.ArrayLike, sample_time: float) -> tuple[FloatArray, FloatArray]:
+    """Zero-order-hold discretisation of ``dx/dt = A x + B u`` (scipy's ``cont2discrete``)."""
+    A_ = as_matrix(A, "plant.A")
+    n = A_.shape[0]
+    if A_.shape[1] != n:
+        raise ModelError(f"plant.A: must be square, got {A_.shape[0]}x{A_.shape[1]}")
+    B_ = as_matrix(B, "plant.B", n, None)
+    Ad, Bd, *_ = scipy.signal.cont2discrete(
+        (A_, B_, np.eye(n), np.zeros((n, B_.shape[1]))), sample_time, method="zoh"
+    )
+    return np.asarray(Ad, dtype=float), np.asarray(Bd, dtype=float)

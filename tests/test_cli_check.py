@@ -63,3 +63,17 @@ def test_subprocess_no_traceback(tmp_path) -> None:
     assert proc.returncode == 2
     assert "Traceback" not in proc.stderr
     assert proc.stderr.strip().endswith("model file not found")
+
+
+def test_cli_defaults_equal_library_defaults() -> None:
+    from confaudit.cli import build_parser
+    from confaudit.theory import TheoryOptions
+
+    args = build_parser().parse_args(["check", "x.toml"])
+    d = TheoryOptions()
+    assert (args.epsilon, args.min_residual, args.unit_circle_tol, args.horizon) == (
+        d.epsilon,
+        d.min_residual,
+        d.unit_circle_tol,
+        d.horizon,
+    )

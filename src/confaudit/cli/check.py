@@ -4,44 +4,46 @@ from __future__ import annotations
 
 import argparse
 import json
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-from confaudit.modelfile import load_model, resolve_model_path
-from confaudit.summary import text_summary
-from confaudit.theory import TheoryOptions, analyse
+if TYPE_CHECKING:
+    from confaudit.theory import TheoryOptions
+
+# Heavy modules (numba, scipy) are imported inside run(): building the parser for
+# `confaudit --help` or another command must stay fast.
 
 
 def add_theory_options(p: argparse.ArgumentParser) -> None:
-    """Options of the verdict shared by ``check`` and ``audit``."""
-    d = TheoryOptions()
+    """Options of the verdict shared by ``check`` and ``audit`` (defaults: ``TheoryOptions``)."""
     p.add_argument(
         "--epsilon",
         type=float,
-        default=d.epsilon,
+        default=1e-3,
         help="leak time: first k with tr Sc(k) <= epsilon * prior (default %(default)g)",
     )
     p.add_argument(
         "--min-residual",
         type=float,
-        default=d.min_residual,
+        default=0.01,
         help="'partial' below this residual ratio (default %(default)g)",
     )
     p.add_argument(
         "--unit-circle-tol",
         type=float,
-        default=d.unit_circle_tol,
+        default=1e-9,
         help="|rho(Ac) - 1| within this counts as on the unit circle (default %(default)g)",
     )
     p.add_argument(
         "--horizon",
         type=int,
-        default=d.horizon,
+        default=10**6,
         help="steps of the Riccati recursion (default %(default)d)",
     )
 
 
 def theory_options(args: argparse.Namespace) -> TheoryOptions:
     from confaudit.errors import ModelError
+    from confaudit.theory import TheoryOptions
 
     if not 0.0 < args.epsilon < 1.0:
         raise ModelError(f"--epsilon: must be in (0, 1), got {args.epsilon}")
@@ -68,6 +70,10 @@ def register(sub: Any) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from confaudit.modelfile import load_model, resolve_model_path
+    from confaudit.summary import text_summary
+    from confaudit.theory import analyse
+
     path = resolve_model_path(args.model)
     model = load_model(path)
     result = analyse(model, theory_options(args))

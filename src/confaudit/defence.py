@@ -422,19 +422,7 @@ def _verify(base: Model, cl: ClosedLoop, sdp: SdpSolution, options: DefenceOptio
 
 
 def sweep(model: Model, gammas: Sequence[float], options: DefenceOptions) -> list[DefenceResult]:
-    """One verified design per budget in ``gammas`` (same objective, floor, solver)."""
+    """One verified design per budget in ``gammas`` (the other options as in ``options``)."""
     if not gammas:
         raise DefenceError("sweep: give at least one gamma_p")
-    out = []
-    for g in gammas:
-        opt = DefenceOptions(
-            gamma_p=g,
-            objective=options.objective,
-            floor=options.floor,
-            solver=options.solver,
-            existing=options.existing,
-            rtol=options.rtol,
-            theory=options.theory,
-        )
-        out.append(design(model, opt))
-    return out
+    return [design(model, replace(options, gamma_p=g)) for g in gammas]

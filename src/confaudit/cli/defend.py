@@ -1,0 +1,170 @@
+"""``confaudit defend MODEL --gamma G -o DEFENDED.toml``: the defence of Section 4.1."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+from pathlib import Path
+from typing import Any
+
+from confaudit import _atomic
+from confaudit.cli.check import add_theory_options, theory_options
+from confaudit.defence import DefenceOptions, DefenceResult, ExistingNoise, design, sweep
+from confaudit.defence_sdp import CVXPY_NAME, Objective
+from confaudit.defence_summary import sweep_rows, sweep_table, text_report
+from confaudit.errors import DefenceError, OutputError
+from confaudit.modelfile import (
+    dumps_model,
+    load_model,
+    loads_model,
+    resolve_model_path,
+    same_model,
+    save_model,
+)
+
+_EPILOG = """\
+A model that already has a nonzero Sigma_nu is refused unless you say what to do with it:
+--replace discards it and designs a new Sigma_nu for the undefended loop; --add keeps it
+(as part of Q and of Sigma0), designs an additional Sigma_nu whose own degradation is
+within --gamma, and writes the sum.
+"""
+
+
+def register(sub: Any) -> None:
+    p = sub.add_parser(
+        "defend",
+        help="design the noise-injection defence Sigma_nu by the SDP of Proposition 5",
+        description="Design Sigma_nu (Section 4.1, Proposition 5) under the budget "
+        "tr dSigma0 <= gamma_p, verify it by the Riccati recursion and the Lyapunov "
+        "equation, and write the defended model.",
+        epilog=_EPILOG,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    p.add_argument("model", help="model file (TOML), or a bundled name such as three-tank-KS.toml")
+    p.add_argument("--gamma", type=float, metavar="G", help="budget gamma_p > 0 on tr dSigma0")
+    p.add_argument("-o", "--output", metavar="DEFENDED.toml", help="defended model to write")
+    p.add_argument("--json", action="store_true", help="print the report as JSON")
+    p.add_argument(
+        "--objective",
+        choices=[o.value for o in Objective],
+        default=Objective.WHOLE.value,
+        help="maximise the attacker's error over the whole state (the paper's, default) "
+        "or over the controller state only",
+    )
+    p.add_argument(
+        "--floor",
+        type=float,
+        default=0.0,
+        metavar="GAMMA_C",
+        help="require Sigma_nu >= GAMMA_C I (Remark 4; default 0)",
+    )
+    p.add_argument(
+        "--solver",
+        choices=["auto", *CVXPY_NAME],
+        default="auto",
+        help="SDP solver; auto = Clarabel, SCS if Clarabel fails or is missing (default)",
+    )
+    existing = p.add_mutually_exclusive_group()
+    existing.add_argument(
+        "--replace", action="store_true", help="discard the model's Sigma_nu and design anew"
+    )
+    existing.add_argument(
+        "--add", action="store_true", help="keep the model's Sigma_nu and design one on top"
+    )
+    p.add_argument(
+        "--sweep",
+        metavar="G1,G2,...",
+        help="print the trade-off table (attacker's residual vs gamma_p) for these budgets",
+    )
+    p.add_argument("--plot", metavar="OUT.png", help="with --sweep: draw the trade-off curve")
+    p.add_argument("--force", action="store_true", help="overwrite existing output files")
+    add_theory_options(p)
+    p.set_defaults(func=run)
+
+
+def _gammas(text: str) -> list[float]:
+    out = []
+    for item in text.split(","):
+        try:
+            g = float(item)
+        except ValueError:
+            raise DefenceError(f"--sweep: {item.strip()!r} is not a number") from None
+        if not math.isfinite(g) or g <= 0:
+            raise DefenceError(f"--sweep: every gamma_p must be a finite number > 0, got {item!r}")
+        out.append(g)
+    return out
+
+
+def _header(result: DefenceResult, source: Path) -> str:
+    o, s = result.options, result.sdp
+    return "\n".join(
+        [
+            "Defended by `confaudit defend` (noise injection, Proposition 5, Umsonst & Sandberg).",
+            f"gamma_p = {o.gamma_p!r} (tr dSigma0 = {result.degradation!r}), objective = "
+            f"{o.objective}, floor gamma_c = {o.floor!r}",
+            f"solver = {CVXPY_NAME[s.solver]} ({s.status}, {s.tolerance} tolerances), "
+            f"existing Sigma_nu: {o.existing}",
+            f"verdict {result.verdict_before.verdict} -> {result.verdict_after.verdict}; "
+            f"source: {source}",
+        ]
+    )
+
+
+def run(args: argparse.Namespace) -> int:
+    if args.sweep is None and (args.gamma is None or args.output is None):
+        raise DefenceError("defend: give --gamma G and -o DEFENDED.toml (or --sweep G1,G2,...)")
+    if (args.gamma is None) != (args.output is None):
+        missing = "-o DEFENDED.toml" if args.output is None else "--gamma G"
+        raise DefenceError(f"defend: {missing} is missing (--gamma and -o go together)")
+    if args.plot is not None and args.sweep is None:
+        raise DefenceError("--plot: needs --sweep G1,G2,...")
+    gammas = _gammas(args.sweep) if args.sweep is not None else None
+    existing = (
+        ExistingNoise.REPLACE
+        if args.replace
+        else ExistingNoise.ADD
+        if args.add
+        else ExistingNoise.REFUSE
+    )
+    options = DefenceOptions(
+        gamma_p=args.gamma if args.gamma is not None else (gammas or [1.0])[0],
+        objective=Objective(args.objective),
+        floor=args.floor,
+        solver=args.solver,
+        existing=existing,
+        theory=theory_options(args),
+    )
+    path = resolve_model_path(args.model)
+    if args.output is not None:
+        _atomic.check_writable(Path(args.output), force=args.force)
+    if args.plot is not None:
+        _atomic.check_writable(Path(args.plot), force=args.force)
+    model = load_model(path)
+
+    doc: dict[str, Any] = {"model": model.name, "model_file": str(path)}
+    text: list[str] = []
+    if args.output is not None:
+        result = design(model, options)
+        header = _header(result, path)
+        if not same_model(loads_model(dumps_model(result.model, header)), result.model):
+            raise OutputError(f"{args.output}: the defended model does not survive a round trip")
+        save_model(result.model, args.output, header, force=args.force)
+        doc.update(result.to_json())
+        doc["output"] = str(args.output)
+        text += [
+            text_report(result, f"{model.name or path.name} ({path})"),
+            f"written: {args.output}",
+        ]
+    if gammas is not None:
+        results = sweep(model, gammas, options)
+        doc["sweep"] = sweep_rows(results)
+        text += ["trade-off (attacker's residual on xc vs budget):", sweep_table(results)]
+        if args.plot is not None:
+            from confaudit.defence_plot import plot_sweep
+
+            plot_sweep(results, args.plot, force=args.force)
+            doc["plot"] = str(args.plot)
+            text.append(f"plot: {args.plot}")
+    print(json.dumps(doc, indent=2) if args.json else "\n".join(text))
+    return 0

@@ -112,14 +112,14 @@ def _header(result: DefenceResult, source: Path) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
+    gammas = _gammas(args.sweep) if args.sweep is not None else None
     if args.sweep is None and (args.gamma is None or args.output is None):
-        raise DefenceError("defend: give --gamma G and -o DEFENDED.toml (or --sweep G1,G2,...)")
+        raise DefenceError("give --gamma G and -o DEFENDED.toml (or --sweep G1,G2,...)")
     if (args.gamma is None) != (args.output is None):
         missing = "-o DEFENDED.toml" if args.output is None else "--gamma G"
-        raise DefenceError(f"defend: {missing} is missing (--gamma and -o go together)")
+        raise DefenceError(f"{missing} is missing (--gamma and -o go together)")
     if args.plot is not None and args.sweep is None:
         raise DefenceError("--plot: needs --sweep G1,G2,...")
-    gammas = _gammas(args.sweep) if args.sweep is not None else None
     existing = (
         ExistingNoise.REPLACE
         if args.replace

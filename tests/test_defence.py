@@ -31,7 +31,7 @@ from confaudit.defence import (
     sweep,
 )
 from confaudit.defence_expect import expected_log_statistics, log_expectations, mean_square_sd
-from confaudit.defence_sdp import Objective, budget_weight, solve_sdp
+from confaudit.defence_sdp import Objective, budget_weight, minimal_degradation, solve_sdp
 from confaudit.errors import DefenceError
 from confaudit.model import Controller, Model, Plant
 from confaudit.modelfile import dumps_model, load_model, resolve_model_path, same_model, save_model
@@ -164,6 +164,9 @@ def test_controller_objective_protects_xc_at_least_as_well(
 def test_floor_feasible_and_infeasible(ks: Model) -> None:
     cl = closed_loop(ks)
     tr_wc = float(np.trace(budget_weight(cl)))
+    assert minimal_degradation(cl, 0.1) == pytest.approx(0.1 * tr_wc, rel=1e-12)
+    # Sigma_nu = gamma_c I costs exactly gamma_c tr Wc (the least any floored Sigma_nu costs)
+    assert np.trace(_delta_sigma0(ks, 0.1 * np.eye(cl.n_c))) == pytest.approx(0.1 * tr_wc)
     g = 1.0
     free = design(ks, DefenceOptions(g, theory=THEORY))
     floor = 0.5 * g / tr_wc
@@ -195,6 +198,12 @@ def test_scs_agrees_with_clarabel(
     sdp = solve_sdp(closed_loop(ks), 10.0, solver="scs")
     assert sdp.solver == "scs"
     assert sdp.status == "optimal"
+
+
+def test_untrusted_optimum_is_rejected(ks: Model) -> None:
+    """An agreement no solver can reach: the default and the tightened solve both fail it."""
+    with pytest.raises(DefenceError, match="even with tightened CLARABEL tolerances"):
+        design(ks, DefenceOptions(10.0, rtol=1e-15, theory=THEORY))
 
 
 def test_budget_weight_is_the_adjoint_of_eq10(ks: Model) -> None:

@@ -349,10 +349,15 @@ def design(model: Model, options: DefenceOptions) -> DefenceResult:
         attacker_before=before.final,
         Sigma0_before=cl.Sigma0,
         Sigma0_after=check.Sigma0,
-        verdict_before=analyse(base, options.theory),
-        verdict_after=analyse(check.model, options.theory),
+        verdict_before=_verdict(base, options.theory),
+        verdict_after=_verdict(check.model, options.theory),
         notes=tuple(notes),
     )
+
+
+def _verdict(model: Model, options: TheoryOptions) -> TheoryResult:
+    # Without the per-step traces (one float per step of the horizon): a sweep keeps many.
+    return replace(analyse(model, options), sequence=None)
 
 
 @dataclass(frozen=True, eq=False)

@@ -27,6 +27,7 @@ solver (:mod:`confaudit.defence`).
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass
 from enum import StrEnum
 from typing import Any, Literal
@@ -140,7 +141,7 @@ def solve_sdp(
         raise DefenceError(unstable_message(cl))
     Wc = budget_weight(cl)
     if floor > 0:
-        need = float(floor * np.trace(Wc))
+        need = minimal_degradation(cl, floor)
         if need > gamma_p:
             raise DefenceError(
                 f"floor gamma_c={floor:g} needs tr dS0 >= {need:.6g} > gamma_p={gamma_p:g} "
@@ -202,7 +203,10 @@ def _solve_once(
     opts = _TIGHT[name] if tolerance == "tight" else {}
     label = CVXPY_NAME[name]
     try:
-        problem.solve(solver=label, **opts)
+        with warnings.catch_warnings():
+            # cvxpy warns about inaccurate solutions; the status is checked below instead.
+            warnings.filterwarnings("ignore", "Solution may be inaccurate", UserWarning)
+            problem.solve(solver=label, **opts)
     except cp.SolverError as exc:
         raise _SolveFailed(f"{label} failed ({' '.join(str(exc).split())})", False) from None
     status = str(problem.status)

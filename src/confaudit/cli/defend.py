@@ -35,8 +35,8 @@ def register(sub: Any) -> None:
     p = sub.add_parser(
         "defend",
         help="design the noise-injection defence Sigma_nu by the SDP of Proposition 5",
-        description="Design Sigma_nu (Section 4.1, Proposition 5) under the budget "
-        "tr dSigma0 <= gamma_p, verify it by the Riccati recursion and the Lyapunov "
+        description="Design Sigma_nu (Section 4.1, Proposition 5) under the budget\n"
+        "tr dSigma0 <= gamma_p, verify it by the Riccati recursion and the Lyapunov\n"
         "equation, and write the defended model.",
         epilog=_EPILOG,
         formatter_class=argparse.RawDescriptionHelpFormatter,

@@ -275,6 +275,10 @@ def test_simulated_defended_loop_matches_theory(
         zh = zh @ cl.Az.T + y @ cl.SRinv.T + (y - zh @ cl.Cz.T) @ Lz.T
         x = x @ p.A.T + u @ p.B.T + rng.standard_normal((chains, nx)) @ Fw.T
         xc = xc @ c.A.T + y @ c.B.T + rng.standard_normal((chains, c.n_c)) @ Fn.T
+    rms = math.sqrt(sums["err"].mean() / T)
+    assert abs(rms - expect.final_error_rms) <= 4.5 * expect.final_error_rms_sd(T) / math.sqrt(
+        chains
+    )
     blk = slice(nx, cl.n_z)
     theory = {
         "err": (expect.attacker_error_trace, expect.attacker_error_sd(T), r.Sigma_inf[blk, blk]),

@@ -14,6 +14,13 @@ process ``e(k+1) = F e(k) + white noise`` with covariance ``S`` has variance
 ``(1/N) [c(0) + 2 sum_{d>=1} (1 - d/N) c(d)]`` with ``c(d) = 2 ||P F^d S P^T||_F^2``
 (Isserlis: ``Cov(|a|^2, |b|^2) = 2 ||E[a b^T]||_F^2``); :func:`mean_square_sd` gives its
 square root, so a comparison with a log can use a stated number of standard deviations.
+
+How to hold an audited log against these numbers: ``audit``'s
+``estimators.kalman.final_error_rms`` (last 10 % of ``N`` samples) should lie within a few
+``final_error_rms_sd(N // 10)`` of ``final_error_rms``; the logged ``/plant/x`` and
+``/controller/xc`` mean squares (after a burn-in, if the recorder starts away from the
+stationary distribution) within a few ``state_sd`` of ``state_trace``; and the verdict
+should equal ``verdict`` (never ``leaks``).
 """
 
 from __future__ import annotations
@@ -111,6 +118,11 @@ class LogExpectations:
             self.error_dynamics, self.error_covariance, self._blk("controller"), samples
         )
 
+    def final_error_rms_sd(self, samples: int) -> float:
+        """SD of ``sqrt(mean ||xc - xc^||^2)`` over ``samples`` samples (delta method): the
+        error bar of the audit's ``final_error_rms`` (computed over the last 10 % of a log)."""
+        return self.attacker_error_sd(samples) / (2.0 * max(self.final_error_rms, 1e-300))
+
     def state_sd(self, part: Part, samples: int) -> float:
         """SD of the mean of ``||x||^2`` or ``||xc||^2`` over ``samples`` consecutive samples
         of the defended loop."""
@@ -140,6 +152,7 @@ class LogExpectations:
             doc["samples"] = samples
             doc["sd"] = {
                 "attacker_error_trace": self.attacker_error_sd(samples),
+                "final_error_rms": self.final_error_rms_sd(samples),
                 "plant_state_trace": self.state_sd("plant", samples),
                 "controller_state_trace": self.state_sd("controller", samples),
             }

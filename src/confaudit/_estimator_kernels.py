@@ -64,6 +64,7 @@ def predictor(
     c1: int,
     rtol: float,
     patience: int,
+    singular_pivot: float,
     out_z: FloatArray,
     out_r: FloatArray,
     out_Sy: FloatArray,
@@ -98,9 +99,9 @@ def predictor(
     F = np.empty((n, n))
     FS = np.empty((n, n))
     new = np.empty((n, n))
-    Qeff = np.empty((n, n))
+    KR = np.empty((n, m))
     if not optimal:
-        # a fixed gain fixes F = Az - K Cz and the Joseph noise term Q + K R K^T
+        # a fixed gain fixes F = Az - K Cz and K R of the Joseph term
         for i in range(n):
             for a in range(m):
                 K[i, a] = fixed_gain[i, a]
@@ -111,12 +112,11 @@ def predictor(
                     acc -= K[i, a] * Cz[a, j]
                 F[i, j] = acc
         for i in range(n):
-            for j in range(n):
-                acc = Q[i, j]
-                for a in range(m):
-                    for b in range(m):
-                        acc += K[i, a] * R[a, b] * K[j, b]
-                Qeff[i, j] = acc
+            for a in range(m):
+                acc = 0.0
+                for b in range(m):
+                    acc += K[i, b] * R[b, a]
+                KR[i, a] = acc
     sy_valid = False  # CS, Sy and Lc belong to the current S
     gain_valid = not optimal  # K (and AS) belong to the current S
     frozen = False
@@ -181,7 +181,7 @@ def predictor(
                 acc -= Cz[i, l] * zh[l]
             r[i] = acc
             out_r[k, i] = acc
-        # NIS r^T Sy^-1 r = |Lc^-1 r|^2 (NaN once r or Sy has overflowed)
+        # NIS r^T Sy^-1 r = |Lc^-1 r|^2 (NaN once r or Sy has overflowed or Sy is singular)
         nis = 0.0
         for i in range(m):
             acc = r[i]
@@ -191,6 +191,8 @@ def predictor(
             nis += t[i] * t[i]
         usable = np.isfinite(nis)
         for i in range(m):
+            # a pivot lost to cancellation: Sy numerically singular (a diverging observer)
+            usable = usable and Lc[i, i] * Lc[i, i] > singular_pivot * Sy[i, i]
             for j in range(m):
                 usable = usable and np.isfinite(Sy[i, j])
         out_nis[k] = nis if usable else np.nan
@@ -236,22 +238,24 @@ def predictor(
                         acc2 -= K[i, a] * CS[a, j]
                     F[i, j] = acc
                     FS[i, j] = acc2
-            for i in range(n):
-                for j in range(i + 1):
-                    acc = Q[i, j]
-                    for a in range(m):
-                        for b in range(m):
-                            acc += K[i, a] * R[a, b] * K[j, b]
-                    Qeff[i, j] = acc
+                for a in range(m):
+                    acc = 0.0
+                    for b in range(m):
+                        acc += K[i, b] * R[b, a]
+                    KR[i, a] = acc
         else:
             _matmul(F, S, FS)
+        # the summation order of confaudit.riccati's kernel: the same Sigma(k) to the bit,
+        # hence the same step at which the one-ulp cycle counts as converged
         change = 0.0
         scale = 0.0
         for i in range(n):
             for j in range(i + 1):
-                acc = Qeff[i, j]
+                acc = Q[i, j]
                 for l in range(n):
                     acc += FS[i, l] * F[j, l]
+                for a in range(m):
+                    acc += KR[i, a] * K[j, a]
                 new[i, j] = acc
         for i in range(n):
             for j in range(i + 1):

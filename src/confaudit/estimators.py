@@ -53,6 +53,7 @@ from typing import Any, ClassVar, Literal, TypeVar, get_args
 
 import numpy as np
 import numpy.typing as npt
+import scipy.linalg
 
 from confaudit import _estimator_kernels as kernels
 from confaudit import riccati
@@ -66,6 +67,10 @@ EstimatorName = Literal["kalman", "observer", "replica"]
 #: Every estimator, in report order.
 ESTIMATORS: tuple[EstimatorName, ...] = get_args(EstimatorName)
 Backend = riccati.Backend
+#: NIS is NaN when a Cholesky pivot of ``Cz Sz Cz^T + R`` falls to this fraction of its
+#: diagonal entry (condition number ~1e12: the NIS would be rounding noise). Only an
+#: estimator whose error diverges gets there; for the kalman ``Cz Sz Cz^T + R >= R``.
+SINGULAR_PIVOT = 1e-12
 BoolArray = npt.NDArray[np.bool_]
 _A = TypeVar("_A", FloatArray, BoolArray)
 
@@ -223,6 +228,8 @@ def run_estimators(
     if needs_plant and cl is None and model.plant is not None and model.controller.has_actuator_map:
         cl = closed_loop(model)
     possible = applicable_estimators(model, cl) if needs_plant else ("replica",)
+    if which is None:
+        names = possible
     for name in names:
         if name not in possible:
             raise ModelError(_why_not(model, cl, name))
@@ -385,6 +392,7 @@ def _predictor(
         int(blk.stop),
         float(opt.rtol),
         int(opt.patience),
+        SINGULAR_PIVOT,
         out_z,
         out_r,
         out_Sy,
@@ -441,13 +449,17 @@ def _replica_numpy(
             xh = Ac @ xh + Bc @ u
 
 
-def _nis(r: FloatArray, Sy: FloatArray) -> float:
+def _nis(r: FloatArray, Sy: FloatArray, singular_pivot: float) -> float:
     if not (np.isfinite(r).all() and np.isfinite(Sy).all()):
         return float("nan")
     try:
-        value = float(r @ np.linalg.solve(Sy, r))
+        Lc = np.linalg.cholesky(0.5 * (Sy + Sy.T))
     except np.linalg.LinAlgError:
         return float("nan")
+    if np.any(np.diag(Lc) ** 2 <= singular_pivot * np.diag(Sy)):
+        return float("nan")
+    t = scipy.linalg.solve_triangular(Lc, r, lower=True)
+    value = float(t @ t)
     return value if np.isfinite(value) else float("nan")
 
 
@@ -469,6 +481,7 @@ def _predictor_numpy(
     c1: int,
     rtol: float,
     patience: int,
+    singular_pivot: float,
     out_z: FloatArray,
     out_r: FloatArray,
     out_Sy: FloatArray,
@@ -504,7 +517,7 @@ def _predictor_numpy(
             yk = y[k] - y_offset
             r = yk - Cz @ zh
             out_r[k] = r
-            out_nis[k] = _nis(r, Sy)
+            out_nis[k] = _nis(r, Sy, singular_pivot)
             if optimal and finite:
                 L = np.asarray(np.linalg.solve(Sy.T, (Az @ S @ Cz.T).T).T, dtype=np.float64)
             zh = Az @ zh + SRinv @ yk + L @ r

@@ -502,6 +502,13 @@ def test_bad_measurements(sims: dict[str, Sim]) -> None:
         run_estimators(s.model, np.zeros((10, 2)), ["kalman", "smoother"])  # type: ignore[list-item]
 
 
+def test_bad_options() -> None:
+    with pytest.raises(ValueError, match="patience"):
+        EstimatorOptions(patience=0)
+    with pytest.raises(ValueError, match="rtol"):
+        EstimatorOptions(rtol=float("nan"))
+
+
 def test_empty_and_read_only_input(sims: dict[str, Sim]) -> None:
     s = sims["KS"]
     out = run_estimators(s.model, np.empty((0, 2)), closed=s.cl)

@@ -92,6 +92,12 @@ class EstimatorOptions:
     patience: int = riccati.DEFAULT_PATIENCE
     store_covariance: bool = False
 
+    def __post_init__(self) -> None:
+        if not (np.isfinite(self.rtol) and self.rtol >= 0.0):
+            raise ValueError(f"rtol must be a finite number >= 0, got {self.rtol!r}")
+        if self.patience < 1:
+            raise ValueError(f"patience must be >= 1, got {self.patience!r}")
+
 
 @dataclass(frozen=True, eq=False)
 class ReplicaTrace:
@@ -127,8 +133,11 @@ class PredictorTrace:
         ``N x n_y x n_y``: its covariance ``Cz Sz(k) Cz^T + R`` under the model.
     nis
         ``N``: ``r^T (Cz Sz Cz^T + R)^-1 r``, chi-squared with ``n_y`` degrees of freedom
-        per sample when the model describes the log (NaN where missing). The kalman's
-        innovations are also white; the observer's are not.
+        per sample when the model describes the log. NaN where ``y(k)`` is missing and
+        where the covariance has overflowed or is numerically singular (see
+        :data:`SINGULAR_PIVOT`). The kalman's innovations are also white (independent
+        across samples); the observer's are not, so sum only the kalman's into a chi-squared
+        statistic.
     sigma_c_diag
         ``N x n_c``: ``diag Sc(k)``, the theoretical error variances of ``xc^(k)``.
     gain_constant

@@ -39,7 +39,10 @@ takes the same step with its own covariance. The replica has no model of ``y``: 
 uses the unconditional mean of ``y``, i.e. ``y_offset`` (zero deviation, the
 minimum-mean-square guess without a plant model), so ``xc^(k+1) = Ac xc^(k)`` there;
 this injects the error ``-Bc (y(k) - y_offset)`` per missing sample, which then decays
-like ``Ac^j`` (not at all if ``rho(Ac) >= 1``). Every trace flags its missing samples.
+like ``Ac^j`` (not at all if ``rho(Ac) >= 1``). Holding the last sample instead would do
+better for one missing step only if the lag-1 autocorrelation of ``y`` exceeded 1/2 (it is
+0.37-0.59 on the three-tank models) and does worse over long gaps. Every trace flags its
+missing samples.
 
 Two engines compute the same numbers: the numba kernels of
 :mod:`confaudit._estimator_kernels` and the plain numpy loops below (the reference).

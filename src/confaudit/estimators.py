@@ -129,7 +129,8 @@ class PredictorTrace:
     Attributes
     ----------
     xc_hat, x_hat
-        ``N x n_c`` and ``N x n_x``: the prior estimate ``z^(k)`` split into its blocks.
+        ``N x n_c`` and ``N x n_x``: the prior estimate ``z^(k)`` split into its blocks
+        (read-only strided views of one ``N x n_z`` array).
     innovation
         ``N x n_y``: ``r(k) = y(k) - y_offset - Cz z^(k)`` (NaN where ``y(k)`` is missing).
     innovation_cov
@@ -419,8 +420,8 @@ def _predictor(
         final, last_gain, conv = _predictor_numpy(*args)
     cls = KalmanTrace if optimal else ObserverTrace
     return cls(
-        xc_hat=_ro(out_z[:, blk]),
-        x_hat=_ro(out_z[:, : cl.n_x]),
+        xc_hat=_ro_view(out_z[:, blk]),
+        x_hat=_ro_view(out_z[:, : cl.n_x]),
         innovation=_ro(out_r),
         innovation_cov=_ro(out_Sy),
         nis=_ro(out_nis),
@@ -438,6 +439,13 @@ def _predictor(
 def _ro(a: _A) -> _A:
     """``a`` made read-only in place (contiguous; the arrays are this module's own)."""
     out = np.ascontiguousarray(a)
+    out.setflags(write=False)
+    return out
+
+
+def _ro_view(a: FloatArray) -> FloatArray:
+    """A read-only view (no copy: a block of the ``N x n_z`` estimate is ~50 MB at 10^6)."""
+    out = a.view()
     out.setflags(write=False)
     return out
 

@@ -15,6 +15,7 @@ plant's filter ARE (Proposition 1) and ``Lbar = A P C^T (C P C^T + Sv)^-1``.
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass
 
 import numpy as np
@@ -101,8 +102,11 @@ def plant_filter_are(
     A: FloatArray, C: FloatArray, Sw: FloatArray, Sv: FloatArray
 ) -> FloatArray | None:
     """``P`` of Proposition 1 by scipy's DARE, residual-checked; ``None`` if it has no solution."""
+    # scipy warns (and may return garbage) on ill-posed problems; the residual check decides
     try:
-        P = np.asarray(scipy.linalg.solve_discrete_are(A.T, C.T, Sw, Sv), dtype=float)
+        with warnings.catch_warnings(), np.errstate(all="ignore"):
+            warnings.simplefilter("ignore", RuntimeWarning)
+            P = np.asarray(scipy.linalg.solve_discrete_are(A.T, C.T, Sw, Sv), dtype=float)
     except (np.linalg.LinAlgError, ValueError):
         return None
     P = symmetrised(P)

@@ -35,3 +35,7 @@ class ImportDataError(ConfauditError, ValueError):
 
 class IdentificationError(ConfauditError, ValueError):
     """The data do not determine the controller matrices."""
+
+
+class RecordError(ConfauditError, ValueError):
+    """A recording cannot be made as asked (steps, seed or start time out of range)."""

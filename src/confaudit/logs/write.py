@@ -1,0 +1,251 @@
+"""Write simulated closed-loop samples as an MCAP log (the pinned layout of LOG_LAYOUT.md).
+
+Topics ``/plant/y``, ``/plant/u``, ``/plant/x``, ``/controller/xc``, one message per sample
+per topic, the four topics of sample ``k`` before those of ``k + 1``;
+``log_time = publish_time = t0_ns + round(k * Ts * 1e9)`` and ``sequence = k``. Chunks are
+zstd-compressed and at most 256 KiB uncompressed, so damage loses little; data, chunk and
+summary CRCs are on. The exact model is attached as ``model.toml`` and a ``confaudit``
+metadata record says how the log was made, how many samples it holds and whether the
+recording was interrupted.
+
+Payloads are built in bulk (:mod:`confaudit.logs.schemas`) and handed to
+``mcap.writer.Writer.add_message`` ready-made, so writing runs close to the speed of
+``add_message`` itself. The library installs no signal handlers: a caller that wants to
+stop early passes ``should_stop``, which is polled between blocks.
+"""
+
+from __future__ import annotations
+
+import collections
+import hashlib
+import os
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import IO
+
+import numpy as np
+import numpy.typing as npt
+from mcap.writer import LIBRARY_IDENTIFIER, CompressionType, Writer
+
+from confaudit import __version__
+from confaudit._atomic import atomic_path
+from confaudit.errors import ModelError, RecordError
+from confaudit.logs.schemas import Encoding, channel_encoding
+from confaudit.model import Model
+from confaudit.modelfile import dumps_model
+from confaudit.simulate import (
+    DEFAULT_BLOCK_SIZE,
+    Backend,
+    Block,
+    check_seed,
+    check_steps,
+    loop_matrices,
+    simulate_blocks,
+)
+
+#: Topic of each logged signal, in the order the messages of one sample are written.
+TOPICS: tuple[tuple[str, str], ...] = (
+    ("/plant/y", "y"),
+    ("/plant/u", "u"),
+    ("/plant/x", "x"),
+    ("/controller/xc", "xc"),
+)
+#: Largest uncompressed chunk: a damaged chunk loses at most this much of the log.
+CHUNK_LIMIT = 256 * 1024
+METADATA_NAME = "confaudit"
+ATTACHMENT_NAME = "model.toml"
+ATTACHMENT_MEDIA_TYPE = "application/toml"
+CREATED_BY = "confaudit record"
+#: Log times are uint64 nanoseconds.
+_MAX_TIME = (1 << 64) - 1
+
+
+@dataclass(frozen=True)
+class WriteResult:
+    """What a recording wrote: ``samples`` of the ``steps`` asked for."""
+
+    samples: int
+    steps: int
+    interrupted: bool
+    encoding: Encoding
+
+    @property
+    def messages(self) -> int:
+        return self.samples * len(TOPICS)
+
+
+def sample_times(start: int, count: int, sample_time: float, t0_ns: int) -> npt.NDArray[np.uint64]:
+    """``t0_ns + round(k * Ts * 1e9)`` for ``k = start .. start + count - 1`` (ties to even)."""
+    k = np.arange(start, start + count, dtype=np.float64)
+    offsets = np.rint(k * sample_time * 1e9).astype(np.uint64)
+    return offsets + np.uint64(t0_ns)
+
+
+def check_t0(t0_ns: int, steps: int, sample_time: float) -> None:
+    """Raise :class:`RecordError` unless every log time fits a uint64."""
+    if isinstance(t0_ns, bool) or not isinstance(t0_ns, int | np.integer) or t0_ns < 0:
+        raise RecordError(f"t0_ns: must be an integer >= 0, got {t0_ns!r}")
+    last = int(t0_ns) + round((steps - 1) * sample_time * 1e9)
+    if last > _MAX_TIME:
+        raise RecordError(
+            f"t0_ns: the last sample's log time ({last} ns) does not fit an unsigned 64-bit time"
+        )
+
+
+def write_log(
+    stream: IO[bytes],
+    model: Model,
+    blocks: Iterable[Block],
+    *,
+    steps: int,
+    seed: int,
+    encoding: Encoding = Encoding.PROTOBUF,
+    t0_ns: int = 0,
+    should_stop: Callable[[], bool] | None = None,
+    on_block: Callable[[int], None] | None = None,
+) -> WriteResult:
+    """Write the samples of ``blocks`` (from :func:`confaudit.simulate.simulate_blocks`).
+
+    Parameters
+    ----------
+    stream
+        Binary output; left open (the caller closes and syncs it).
+    model
+        The simulated model: attached as ``model.toml``, and its sample time sets the clock.
+    blocks
+        Consecutive blocks of samples, starting at ``k = 0``, ``steps`` samples in all.
+    steps, seed
+        Recorded in the metadata (``steps`` is what was asked for).
+    encoding
+        Channel encoding.
+    t0_ns
+        Log time of sample 0.
+    should_stop
+        Polled before each block; when it returns true the log is closed properly
+        (summary, footer) with the samples written so far and ``interrupted=true``.
+    on_block
+        Called with the number of samples written after each block (progress).
+    """
+    check_steps(steps)
+    check_t0(t0_ns, steps, model.sample_time)
+    enc = channel_encoding(Encoding(encoding))
+    model_toml = dumps_model(model).encode("utf-8")
+
+    widths = _widths(model)
+    payload_bound = 9 + 22 + enc.max_payload(max(widths))
+    schema_bound = 9 + 64 + len(enc.schema_name) + len(enc.schema_data)
+    writer = Writer(
+        stream,
+        # add_message closes a chunk once it exceeds chunk_size, so leave room for one record.
+        chunk_size=CHUNK_LIMIT - max(payload_bound, schema_bound),
+        compression=CompressionType.ZSTD,
+        enable_crcs=True,
+        enable_data_crcs=True,
+    )
+    writer.start(profile=enc.profile, library=f"confaudit/{__version__}; {LIBRARY_IDENTIFIER}")
+    schema_id = writer.register_schema(enc.schema_name, enc.schema_encoding, enc.schema_data)
+    channels = [
+        writer.register_channel(topic, enc.message_encoding, schema_id) for topic, _ in TOPICS
+    ]
+    writer.add_attachment(t0_ns, t0_ns, ATTACHMENT_NAME, ATTACHMENT_MEDIA_TYPE, model_toml)
+
+    samples = 0
+    interrupted = False
+    add = writer.add_message
+    n_topics = len(TOPICS)
+    blocks_it = iter(blocks)
+    while samples < steps:
+        if should_stop is not None and should_stop():
+            interrupted = True
+            break
+        block = next(blocks_it, None)
+        if block is None:
+            raise RecordError(f"the simulation ended after {samples} of {steps} samples")
+        if block.start != samples:
+            raise RecordError(f"block starts at sample {block.start}, expected {samples}")
+        n = block.samples
+        times = np.repeat(sample_times(samples, n, model.sample_time, t0_ns), n_topics).tolist()
+        seqs = np.repeat(np.arange(samples, samples + n, dtype=np.int64), n_topics).tolist()
+        payloads = enc.encode_interleaved([getattr(block, attr) for _, attr in TOPICS])
+        # map() drives add_message from C: the per-message cost is add_message's own.
+        collections.deque(map(add, channels * n, times, payloads, times, seqs), maxlen=0)
+        samples += n
+        if on_block is not None:
+            on_block(samples)
+
+    writer.add_metadata(
+        METADATA_NAME,
+        {
+            "tool_version": __version__,
+            "seed": str(int(seed)),
+            "steps": str(int(steps)),
+            "samples": str(samples),
+            "encoding": enc.encoding.value,
+            "sample_time": repr(float(model.sample_time)),
+            "t0_ns": str(int(t0_ns)),
+            "interrupted": "true" if interrupted else "false",
+            "model_sha256": hashlib.sha256(model_toml).hexdigest(),
+            "created_by": CREATED_BY,
+        },
+    )
+    writer.finish()  # type: ignore[no-untyped-call]
+    return WriteResult(samples, int(steps), interrupted, enc.encoding)
+
+
+def record(
+    model: Model,
+    target: str | os.PathLike[str],
+    *,
+    steps: int,
+    seed: int = 0,
+    encoding: Encoding = Encoding.PROTOBUF,
+    t0_ns: int = 0,
+    force: bool = False,
+    should_stop: Callable[[], bool] | None = None,
+    on_block: Callable[[int], None] | None = None,
+    block_size: int = DEFAULT_BLOCK_SIZE,
+    backend: Backend = "numba",
+) -> WriteResult:
+    """Simulate ``model`` for ``steps`` samples and write the log to ``target`` atomically.
+
+    The log is written under a temporary name beside ``target``, synced, and renamed when
+    complete (also after a stop request, with the samples so far), so ``target`` never
+    holds a partial file. Refuses an existing ``target`` unless ``force``.
+
+    Raises
+    ------
+    ModelError
+        The model cannot be simulated (no plant, no actuator map, unstable closed loop).
+    RecordError
+        ``steps``, ``seed`` or ``t0_ns`` out of range.
+    OutputError
+        ``target`` exists (without ``force``) or its directory is missing or not writable.
+    """
+    check_steps(steps)
+    check_seed(seed)
+    check_t0(t0_ns, steps, model.sample_time)
+    matrices = loop_matrices(model)
+    with atomic_path(Path(target), force=force) as tmp, open(tmp, "wb") as fh:
+        result = write_log(
+            fh,
+            model,
+            simulate_blocks(matrices, steps, seed, block_size=block_size, backend=backend),
+            steps=steps,
+            seed=seed,
+            encoding=encoding,
+            t0_ns=t0_ns,
+            should_stop=should_stop,
+            on_block=on_block,
+        )
+        fh.flush()
+        os.fsync(fh.fileno())
+    return result
+
+
+def _widths(model: Model) -> tuple[int, int, int, int]:
+    """Vector sizes of the four topics, in :data:`TOPICS` order."""
+    plant, ctrl = model.plant, model.controller
+    if plant is None or ctrl.n_u is None:
+        raise ModelError("plant: a log needs the plant and the actuator map of the model")
+    return plant.n_y, ctrl.n_u, plant.n_x, ctrl.n_c

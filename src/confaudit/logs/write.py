@@ -30,7 +30,7 @@ from mcap.writer import LIBRARY_IDENTIFIER, CompressionType, Writer
 
 from confaudit import __version__
 from confaudit._atomic import atomic_path
-from confaudit.errors import ModelError, RecordError
+from confaudit.errors import ConfauditError, ModelError, OutputError, RecordError
 from confaudit.logs.schemas import Encoding, channel_encoding
 from confaudit.model import Model
 from confaudit.modelfile import dumps_model
@@ -220,26 +220,34 @@ def record(
     RecordError
         ``steps``, ``seed`` or ``t0_ns`` out of range.
     OutputError
-        ``target`` exists (without ``force``) or its directory is missing or not writable.
+        ``target`` exists (without ``force``), its directory is missing or not writable,
+        or writing failed (e.g. the disk is full).
     """
     check_steps(steps)
     check_seed(seed)
     check_t0(t0_ns, steps, model.sample_time)
     matrices = loop_matrices(model)
-    with atomic_path(Path(target), force=force) as tmp, open(tmp, "wb") as fh:
-        result = write_log(
-            fh,
-            model,
-            simulate_blocks(matrices, steps, seed, block_size=block_size, backend=backend),
-            steps=steps,
-            seed=seed,
-            encoding=encoding,
-            t0_ns=t0_ns,
-            should_stop=should_stop,
-            on_block=on_block,
-        )
-        fh.flush()
-        os.fsync(fh.fileno())
+    try:
+        with atomic_path(Path(target), force=force) as tmp, open(tmp, "wb") as fh:
+            result = write_log(
+                fh,
+                model,
+                simulate_blocks(matrices, steps, seed, block_size=block_size, backend=backend),
+                steps=steps,
+                seed=seed,
+                encoding=encoding,
+                t0_ns=t0_ns,
+                should_stop=should_stop,
+                on_block=on_block,
+            )
+            fh.flush()
+            os.fsync(fh.fileno())
+    except ConfauditError:
+        raise
+    except OSError as exc:
+        # The directory refused the temporary file, or the disk filled up: the
+        # temporary file is gone and the target untouched.
+        raise OutputError(f"{target}: cannot write the log ({exc.strerror or exc})") from None
     return result
 
 

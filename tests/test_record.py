@@ -211,7 +211,11 @@ def test_schemas_and_channels_are_as_pinned(logs: dict[Encoding, Path]) -> None:
             if enc is Encoding.PROTOBUF:
                 fds = descriptor_pb2.FileDescriptorSet.FromString(schema.data)
                 (f,) = fds.file
-                assert (f.name, f.package, f.syntax) == ("confaudit/vector.proto", "confaudit", "proto3")
+                assert (f.name, f.package, f.syntax) == (
+                    "confaudit/vector.proto",
+                    "confaudit",
+                    "proto3",
+                )
                 (field,) = f.message_type[0].field
                 assert (f.message_type[0].name, field.name, field.number) == ("Vector", "data", 1)
                 assert field.type == descriptor_pb2.FieldDescriptorProto.TYPE_DOUBLE
@@ -313,7 +317,9 @@ def test_measurement_offset_and_actuator_map_in_the_log(tmp_path: Path) -> None:
     v = read_log(path, Encoding.PROTOBUF, seeking=True)["values"]
     y, u, x, xc = (v[t] for t, _ in TOPICS)
     assert c.C is not None
-    np.testing.assert_allclose(u, xc @ c.C.T + (y - off) @ D.T, rtol=0, atol=1e-12 * np.abs(u).max())
+    np.testing.assert_allclose(
+        u, xc @ c.C.T + (y - off) @ D.T, rtol=0, atol=1e-12 * np.abs(u).max()
+    )
     # y - y_offset - C x is the white sensor noise v: mean 0 to within 5 standard errors.
     assert base.plant is not None
     noise = y - off - x @ base.plant.C.T
@@ -367,7 +373,11 @@ def test_refuses_to_overwrite_without_force(tmp_path: Path) -> None:
 
 def _readme_commands() -> list[list[str]]:
     lines = (SAMPLE_LOGS / "README.md").read_text().splitlines()
-    return [shlex.split(line.strip())[1:] for line in lines if line.strip().startswith("confaudit record ")]
+    return [
+        shlex.split(line.strip())[1:]
+        for line in lines
+        if line.strip().startswith("confaudit record ")
+    ]
 
 
 def test_sample_logs_are_reproduced_byte_for_byte(

@@ -132,7 +132,7 @@ def test_trajectory_satisfies_eqs_1_and_2(model: Model) -> None:
 def _assert_white_with_covariance(name: str, r: np.ndarray, S: np.ndarray, tol: float) -> None:
     scale = float(np.max(np.diag(S)))
     cov = r.T @ r / r.shape[0]
-    # Entry (i, j) has standard deviation sqrt(S_ii S_jj + S_ij^2) / sqrt(n) <= sqrt(2) scale / sqrt(n).
+    # Entry (i, j) has sd sqrt(S_ii S_jj + S_ij^2) / sqrt(n) <= sqrt(2) scale / sqrt(n).
     assert np.max(np.abs(cov - S)) < tol * scale, name
     lag1 = r[1:].T @ r[:-1] / (r.shape[0] - 1)
     assert np.max(np.abs(lag1)) < tol * scale, f"{name} is not white"

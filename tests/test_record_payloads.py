@@ -7,6 +7,7 @@ write, and decode to the same bits with the decoder factories.
 
 from __future__ import annotations
 
+import io
 import json
 from typing import Any
 
@@ -16,10 +17,13 @@ from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
+from mcap.reader import make_reader
 from mcap.records import Schema
 from mcap_protobuf.decoder import DecoderFactory as ProtobufDecoderFactory
+from mcap_protobuf.writer import Writer as ProtobufWriter
 from mcap_ros2._dynamic import serialize_dynamic
 from mcap_ros2.decoder import DecoderFactory as Ros2DecoderFactory
+from mcap_ros2.writer import Writer as Ros2Writer
 
 from confaudit.logs.schemas import (
     PROTO_MESSAGE,
@@ -147,3 +151,27 @@ def test_non_native_and_non_contiguous_input() -> None:
     big = view.astype(">f8")  # big-endian
     for arr in (view, big):
         assert encode_protobuf(arr) == [VECTOR(data=r.tolist()).SerializeToString() for r in view]
+
+
+def test_payloads_equal_what_the_libraries_own_writers_write() -> None:
+    """mcap_protobuf's and mcap_ros2's public writers encode the same vectors identically."""
+    arr = np.random.default_rng(9).standard_normal((5, 3))
+    buf = io.BytesIO()
+    pw = ProtobufWriter(buf)
+    for k, row in enumerate(arr):
+        pw.write_message("/v", VECTOR(data=row.tolist()), k, k, k)
+    pw.finish()
+    buf.seek(0)
+    got = [m.data for _, _, m in make_reader(buf).iter_messages()]
+    assert got == encode_protobuf(arr)
+
+    buf = io.BytesIO()
+    rw = Ros2Writer(buf)
+    sch = rw.register_msgdef(ROS2_DATATYPE, ROS2_SCHEMA_TEXT)
+    for k, row in enumerate(arr):
+        msg = {"layout": {"dim": [], "data_offset": 0}, "data": row.tolist()}
+        rw.write_message("/v", sch, msg, k, k, k)
+    rw.finish()
+    buf.seek(0)
+    got = [m.data for _, _, m in make_reader(buf).iter_messages()]
+    assert got == encode_cdr(arr)

@@ -3,7 +3,9 @@
 SIGINT and SIGTERM are caught only while recording (the previous handlers are restored
 afterwards): the recorder stops after the block in progress, closes the log properly
 with every sample so far (metadata ``interrupted=true``), renames it to the target,
-says so on one line and exits with 130 (SIGINT) or 143 (SIGTERM).
+says so on one line and exits with 130 (SIGINT) or 143 (SIGTERM). The wait is at most
+one block (a fraction of a second); further signals change nothing. SIGKILL cannot be
+caught: then only the temporary ``.LOG.mcap.*.part`` file beside the target remains.
 """
 
 from __future__ import annotations
@@ -49,8 +51,8 @@ def register(sub: Any) -> None:
         type=int,
         default=0,
         metavar="NS",
-        help="log time of sample 0 in nanoseconds (default %(default)s, so a seed "
-        "always gives the same file)",
+        help="log time of sample 0 in nanoseconds, e.g. $(date +%%s%%N) for wall-clock "
+        "time (default %(default)s, so a seed always gives the same file)",
     )
     p.add_argument("--force", action="store_true", help="overwrite LOG.mcap if it exists")
     p.set_defaults(func=run)

@@ -395,3 +395,29 @@ def test_sample_logs_are_reproduced_byte_for_byte(
         assert main(args) == 0
         assert out.read_bytes() == (SAMPLE_LOGS / out.name).read_bytes(), out.name
     assert capsys.readouterr().err == ""
+
+
+def test_truncated_log_loses_at_most_one_chunk(logs: dict[Encoding, Path]) -> None:
+    """Small chunks: a non-seeking reader recovers every sample before the damage."""
+    data = logs[Encoding.PROTOBUF].read_bytes()
+    cut = int(len(data) * 0.6)
+    with open(logs[Encoding.PROTOBUF], "rb") as fh:
+        summary = make_reader(fh).get_summary()
+    assert summary is not None
+    complete = [c for c in summary.chunk_indexes if c.chunk_start_offset + c.chunk_length <= cut]
+    # The last sample in a chunk that ends before the cut, from the (intact) index; all
+    # samples before it are complete (the last one may continue in the next chunk).
+    last = (max(c.message_end_time for c in complete) - T0) // 500_000_000
+    stream = io.BufferedReader(_NonSeekable(io.BytesIO(data[:cut])))  # type: ignore[arg-type]
+    reader = make_reader(stream)
+    seqs: list[int] = []
+    damaged = False
+    try:
+        for _, _, m in reader.iter_messages(log_time_order=False):
+            seqs.append(m.sequence)
+    except Exception:  # the mcap reader raises several types on damage
+        damaged = True
+    assert damaged
+    assert seqs == [k for k in range(STEPS) for _ in TOPICS][: len(seqs)]
+    assert len(seqs) > 4 * last
+    assert len(seqs) // 4 >= 0.6 * STEPS - STEPS * CHUNK_LIMIT / len(data) - 1

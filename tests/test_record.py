@@ -60,7 +60,7 @@ def ks() -> Model:
 class _NonSeekable(io.RawIOBase):
     """A pipe-like view of a file: ``make_reader`` must pick the non-seeking reader."""
 
-    def __init__(self, fh: io.BufferedReader) -> None:
+    def __init__(self, fh: Any) -> None:
         self._fh = fh
 
     def readable(self) -> bool:
@@ -408,7 +408,7 @@ def test_truncated_log_loses_at_most_one_chunk(logs: dict[Encoding, Path]) -> No
     # The last sample in a chunk that ends before the cut, from the (intact) index; all
     # samples before it are complete (the last one may continue in the next chunk).
     last = (max(c.message_end_time for c in complete) - T0) // 500_000_000
-    stream = io.BufferedReader(_NonSeekable(io.BytesIO(data[:cut])))  # type: ignore[arg-type]
+    stream = io.BufferedReader(_NonSeekable(io.BytesIO(data[:cut])))
     reader = make_reader(stream)
     seqs: list[int] = []
     damaged = False

@@ -190,22 +190,23 @@ def cdr_prefix(n: int) -> bytes:
 def _packed(prefixes: list[bytes], arrays: list[FloatArray]) -> list[bytes]:
     """Payloads ``prefix_j + row_i(array_j)`` for each row ``i``, then each array ``j``.
 
-    The rows of all arrays are laid side by side in one byte buffer (one numpy copy per
-    array) and cut into payloads, so the Python work is one slice per payload.
+    Each array's payloads are laid out as the rows of one byte matrix (one numpy copy)
+    and turned into ``bytes`` objects by viewing each row as one fixed-size void item
+    (void items keep trailing zero bytes, unlike ``S`` strings); the lists are then
+    interleaved by extended-slice assignment. No Python-level loop per payload.
     """
     count = arrays[0].shape[0]
-    widths = [len(p) + 8 * a.shape[1] for p, a in zip(prefixes, arrays, strict=True)]
-    total = sum(widths)
-    buf = np.empty((count, total), dtype=np.uint8)
-    offsets = np.cumsum([0, *widths])
+    k = len(arrays)
+    out: list[bytes] = [b""] * (count * k)
     for j, (p, a) in enumerate(zip(prefixes, arrays, strict=True)):
-        lo = int(offsets[j])
-        buf[:, lo : lo + len(p)] = np.frombuffer(p, dtype=np.uint8)
-        buf[:, lo + len(p) : int(offsets[j + 1])] = a.view(np.uint8).reshape(count, -1)
-    flat = buf.tobytes()
-    starts = (np.arange(count)[:, None] * total + offsets[None, :-1]).ravel().tolist()
-    ends = (np.arange(count)[:, None] * total + offsets[None, 1:]).ravel().tolist()
-    return [flat[a:b] for a, b in zip(starts, ends, strict=True)]
+        width = len(p) + 8 * a.shape[1]
+        if width == 0:
+            continue  # an empty protobuf vector: empty payloads, already in place
+        buf = np.empty((count, width), dtype=np.uint8)
+        buf[:, : len(p)] = np.frombuffer(p, dtype=np.uint8)
+        buf[:, len(p) :] = a.view(np.uint8).reshape(count, 8 * a.shape[1])
+        out[j::k] = buf.view(f"V{width}").ravel().tolist()
+    return out
 
 
 def encode_protobuf(rows: FloatArray) -> list[bytes]:

@@ -27,12 +27,13 @@ from mcap_protobuf.decoder import DecoderFactory as ProtobufDecoderFactory
 from mcap_ros2.decoder import DecoderFactory as Ros2DecoderFactory
 
 from confaudit.cli import main
-from confaudit.errors import OutputError
+from confaudit.errors import OutputError, RecordError
+from confaudit.logs import write as write_module
 from confaudit.logs.schemas import JSON_SCHEMA, ROS2_SCHEMA_TEXT, Encoding
-from confaudit.logs.write import CHUNK_LIMIT, TOPICS, record
+from confaudit.logs.write import CHUNK_LIMIT, TOPICS, record, write_log
 from confaudit.model import Controller, Model
 from confaudit.modelfile import bundled_model_path, load_model, loads_model, same_model
-from confaudit.simulate import Block, simulate
+from confaudit.simulate import Block, simulate, simulate_blocks
 
 STEPS = 5000
 SEED = 7
@@ -421,3 +422,30 @@ def test_truncated_log_loses_at_most_one_chunk(logs: dict[Encoding, Path]) -> No
     assert seqs == [k for k in range(STEPS) for _ in TOPICS][: len(seqs)]
     assert len(seqs) > 4 * last
     assert len(seqs) // 4 >= 0.6 * STEPS - STEPS * CHUNK_LIMIT / len(data) - 1
+
+
+def test_write_log_to_a_stream_with_extra_metadata() -> None:
+    buf = io.BytesIO()
+    blocks = simulate_blocks(ks(), 300, 2, block_size=128)
+    extra = {"source_file": "plant.csv", "source_sha256": "0" * 64}
+    result = write_log(buf, ks(), blocks, steps=300, seed=2, extra_metadata=extra)
+    assert (result.samples, result.interrupted, result.messages) == (300, False, 1200)
+    buf.seek(0)
+    (meta,) = list(make_reader(buf).iter_metadata())
+    assert set(meta.metadata) == METADATA_KEYS | set(extra)
+    assert meta.metadata["source_file"] == "plant.csv"
+    assert set(METADATA_KEYS) == set(write_module.METADATA_KEYS)
+
+
+def test_write_log_refuses_inconsistent_input() -> None:
+    with pytest.raises(RecordError, match="may not override"):
+        write_log(io.BytesIO(), ks(), [], steps=10, seed=0, extra_metadata={"samples": "999999"})
+    other = load_model(bundled_model_path("three-tank-KU"))
+    blocks = list(simulate_blocks(other, 10, 0))  # vector sizes agree: fine
+    write_log(io.BytesIO(), ks(), blocks, steps=10, seed=0)
+    b = blocks[0]
+    narrow = Block(0, b.y[:, :1], b.u, b.x, b.xc)
+    with pytest.raises(RecordError, match="sizes"):
+        write_log(io.BytesIO(), ks(), [narrow], steps=10, seed=0)
+    with pytest.raises(RecordError, match="ended after 10 of 20"):
+        write_log(io.BytesIO(), ks(), blocks, steps=20, seed=0)

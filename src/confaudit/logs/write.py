@@ -19,7 +19,7 @@ from __future__ import annotations
 import collections
 import hashlib
 import os
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import IO
@@ -57,6 +57,19 @@ METADATA_NAME = "confaudit"
 ATTACHMENT_NAME = "model.toml"
 ATTACHMENT_MEDIA_TYPE = "application/toml"
 CREATED_BY = "confaudit record"
+#: Keys of the ``confaudit`` metadata record, as LOG_LAYOUT.md pins them.
+METADATA_KEYS = (
+    "tool_version",
+    "seed",
+    "steps",
+    "samples",
+    "encoding",
+    "sample_time",
+    "t0_ns",
+    "interrupted",
+    "model_sha256",
+    "created_by",
+)
 #: Log times are uint64 nanoseconds.
 _MAX_TIME = (1 << 64) - 1
 
@@ -104,6 +117,7 @@ def write_log(
     t0_ns: int = 0,
     should_stop: Callable[[], bool] | None = None,
     on_block: Callable[[int], None] | None = None,
+    extra_metadata: Mapping[str, str] | None = None,
 ) -> WriteResult:
     """Write the samples of ``blocks`` (from :func:`confaudit.simulate.simulate_blocks`).
 
@@ -126,6 +140,9 @@ def write_log(
         (summary, footer) with the samples written so far and ``interrupted=true``.
     on_block
         Called with the number of samples written after each block (progress).
+    extra_metadata
+        Further ``confaudit`` metadata keys (e.g. an importer's ``source_file``); the
+        keys the recorder itself writes cannot be overridden.
     """
     check_steps(steps)
     check_t0(t0_ns, steps, model.sample_time)
@@ -133,6 +150,10 @@ def write_log(
     model_toml = dumps_model(model).encode("utf-8")
 
     widths = _widths(model)
+    metadata_extra = dict(extra_metadata or {})
+    clash = sorted(set(metadata_extra) & set(METADATA_KEYS))
+    if clash:
+        raise RecordError(f"extra metadata may not override {', '.join(clash)}")
     payload_bound = 9 + 22 + enc.max_payload(max(widths))
     schema_bound = 9 + 64 + len(enc.schema_name) + len(enc.schema_data)
     writer = Writer(
@@ -164,6 +185,8 @@ def write_log(
             raise RecordError(f"the simulation ended after {samples} of {steps} samples")
         if block.start != samples:
             raise RecordError(f"block starts at sample {block.start}, expected {samples}")
+        if tuple(getattr(block, attr).shape[1] for _, attr in TOPICS) != widths:
+            raise RecordError("block vector sizes do not match the model")
         n = block.samples
         times = np.repeat(sample_times(samples, n, model.sample_time, t0_ns), n_topics).tolist()
         seqs = np.repeat(np.arange(samples, samples + n, dtype=np.int64), n_topics).tolist()
@@ -174,21 +197,19 @@ def write_log(
         if on_block is not None:
             on_block(samples)
 
-    writer.add_metadata(
-        METADATA_NAME,
-        {
-            "tool_version": __version__,
-            "seed": str(int(seed)),
-            "steps": str(int(steps)),
-            "samples": str(samples),
-            "encoding": enc.encoding.value,
-            "sample_time": repr(float(model.sample_time)),
-            "t0_ns": str(int(t0_ns)),
-            "interrupted": "true" if interrupted else "false",
-            "model_sha256": hashlib.sha256(model_toml).hexdigest(),
-            "created_by": CREATED_BY,
-        },
-    )
+    metadata = {
+        "tool_version": __version__,
+        "seed": str(int(seed)),
+        "steps": str(int(steps)),
+        "samples": str(samples),
+        "encoding": enc.encoding.value,
+        "sample_time": repr(float(model.sample_time)),
+        "t0_ns": str(int(t0_ns)),
+        "interrupted": "true" if interrupted else "false",
+        "model_sha256": hashlib.sha256(model_toml).hexdigest(),
+        "created_by": CREATED_BY,
+    }
+    writer.add_metadata(METADATA_NAME, {**metadata, **metadata_extra})
     writer.finish()  # type: ignore[no-untyped-call]
     return WriteResult(samples, int(steps), interrupted, enc.encoding)
 

@@ -449,3 +449,18 @@ def test_write_log_refuses_inconsistent_input() -> None:
         write_log(io.BytesIO(), ks(), [narrow], steps=10, seed=0)
     with pytest.raises(RecordError, match="ended after 10 of 20"):
         write_log(io.BytesIO(), ks(), blocks, steps=20, seed=0)
+
+
+def test_stop_before_the_first_block_gives_an_empty_but_valid_log(tmp_path: Path) -> None:
+    path = tmp_path / "empty.mcap"
+    result = record(ks(), path, steps=1000, seed=1, should_stop=lambda: True)
+    assert (result.samples, result.interrupted) == (0, True)
+    for seeking in (True, False):
+        with open(path, "rb") as fh:
+            assert list(open_reader(fh, seeking=seeking).iter_messages()) == []
+    with open(path, "rb") as fh:
+        reader = make_reader(fh)
+        (meta,) = list(reader.iter_metadata())
+        (att,) = list(reader.iter_attachments())
+    assert (meta.metadata["samples"], meta.metadata["interrupted"]) == ("0", "true")
+    assert same_model(loads_model(att.data.decode()), ks())

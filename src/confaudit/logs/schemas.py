@@ -1,7 +1,7 @@
 """The three channel encodings of the pinned log layout: schemas and payload encoders.
 
-Every channel of a confaudit log carries one float64 vector per message
-(``/brief/LOG_LAYOUT.md``). This module holds, for each encoding, the schema record
+Every channel of a confaudit log carries one float64 vector per message (the pinned
+log layout, LOG_LAYOUT.md). This module holds, for each encoding, the schema record
 (name, schema encoding, schema bytes), the message encoding, and an encoder that turns
 a block of rows (a ``(samples, n)`` float64 array) into one payload per row.
 

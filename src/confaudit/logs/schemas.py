@@ -5,10 +5,11 @@ log layout, LOG_LAYOUT.md). This module holds, for each encoding, the schema rec
 (name, schema encoding, schema bytes), the message encoding, and an encoder that turns
 a block of rows (a ``(samples, n)`` float64 array) into one payload per row.
 
-The encoders build payloads in bulk (a fixed prefix and the rows' little-endian bytes,
-laid side by side in one numpy buffer), and produce exactly the bytes that
-``protobuf``'s ``SerializeToString()``, ``mcap_ros2``'s CDR encoder and ``json.dumps``
-produce for the same vector; the tests check this. No mathematics here.
+The encoders build payloads in bulk (a fixed prefix and a row's little-endian bytes
+form one row of a numpy byte matrix, which numpy cuts into ``bytes`` objects), and
+produce exactly the bytes that ``protobuf``'s ``SerializeToString()``, ``mcap_ros2``'s
+CDR encoder and ``json.dumps`` produce for the same vector; the tests check this. No
+mathematics here.
 """
 
 from __future__ import annotations

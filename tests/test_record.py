@@ -381,10 +381,24 @@ def _readme_commands() -> list[list[str]]:
     ]
 
 
-def test_sample_logs_are_reproduced_byte_for_byte(
+def _content(path: Path) -> tuple[list[Any], list[Any], list[Any]]:
+    """Messages, attachments and metadata of a log: what the file says, independent of the
+    zstd build that compressed its chunks (so a library upgrade does not break the pin)."""
+    with open(path, "rb") as fh:
+        reader = make_reader(fh)
+        msgs = [
+            (ch.topic, m.sequence, m.log_time, m.publish_time, m.data)
+            for _, ch, m in reader.iter_messages(log_time_order=False)
+        ]
+        atts = [(a.name, a.media_type, a.data) for a in reader.iter_attachments()]
+        meta = [(m.name, m.metadata) for m in reader.iter_metadata()]
+    return msgs, atts, meta
+
+
+def test_sample_logs_are_reproduced_exactly(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
 ) -> None:
-    """Each committed sample log is what its README command writes (pins determinism)."""
+    """Each committed sample log holds what its README command writes (pins determinism)."""
     commands = _readme_commands()
     names = sorted(p.name for p in SAMPLE_LOGS.glob("*.mcap"))
     assert sorted(Path(c[c.index("-o") + 1]).name for c in commands) == names
@@ -394,7 +408,7 @@ def test_sample_logs_are_reproduced_byte_for_byte(
         out = tmp_path / Path(args[args.index("-o") + 1]).name
         args[args.index("-o") + 1] = str(out)
         assert main(args) == 0
-        assert out.read_bytes() == (SAMPLE_LOGS / out.name).read_bytes(), out.name
+        assert _content(out) == _content(SAMPLE_LOGS / out.name), out.name
     assert capsys.readouterr().err == ""
 
 

@@ -36,15 +36,23 @@ def atomic_path(target: str | os.PathLike[str], *, force: bool = True) -> Iterat
     """
     final = Path(target)
     check_writable(final, force=force)
-    fd, tmp_name = tempfile.mkstemp(
-        prefix=f".{final.name}.", suffix=".part", dir=final.parent if str(final.parent) else "."
-    )
+    try:
+        fd, tmp_name = tempfile.mkstemp(
+            prefix=f".{final.name}.", suffix=".part", dir=final.parent if str(final.parent) else "."
+        )
+    except OSError as exc:
+        raise OutputError(f"{target}: cannot create a file beside it ({exc.strerror})") from None
     os.close(fd)
     tmp = Path(tmp_name)
     try:
         yield tmp
         os.chmod(tmp, 0o644)
-        os.replace(tmp, final)
+        try:
+            os.replace(tmp, final)
+        except OSError as exc:
+            raise OutputError(
+                f"{target}: cannot rename the finished file ({exc.strerror})"
+            ) from None
     except BaseException:
         with contextlib.suppress(FileNotFoundError):
             tmp.unlink()
@@ -53,10 +61,14 @@ def atomic_path(target: str | os.PathLike[str], *, force: bool = True) -> Iterat
 
 def write_bytes(target: str | os.PathLike[str], data: bytes, *, force: bool = True) -> None:
     """Write ``data`` to ``target`` atomically (fsynced before the rename)."""
-    with atomic_path(target, force=force) as tmp, open(tmp, "wb") as fh:
-        fh.write(data)
-        fh.flush()
-        os.fsync(fh.fileno())
+    with atomic_path(target, force=force) as tmp:
+        try:
+            with open(tmp, "wb") as fh:
+                fh.write(data)
+                fh.flush()
+                os.fsync(fh.fileno())
+        except OSError as exc:
+            raise OutputError(f"{target}: cannot write ({exc.strerror or exc})") from None
 
 
 def write_text(target: str | os.PathLike[str], text: str, *, force: bool = True) -> None:

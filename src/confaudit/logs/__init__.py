@@ -1,0 +1,1 @@
+"""MCAP logs: the recorder writes them, the reader recovers and decodes them."""

@@ -1,0 +1,256 @@
+"""Decode one topic's messages into ``(log_time, vector)`` arrays, fast path first.
+
+For every channel of the topic the field is resolved against the schema
+(:mod:`confaudit.logs.fields`). If the field has a fixed layout, every recovered chunk's
+payloads go through the numba parsers of :mod:`confaudit.logs.fastpath`; if a single
+payload deviates from the layout, the whole channel is decoded again with the ``mcap``
+library decoders (``mcap_protobuf``, ``mcap_ros2``, :mod:`json`), so both paths always give
+the same arrays. Messages that the library cannot decode, or whose field is not numeric,
+are counted and left out (they become missing samples).
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from mcap.records import Schema
+from mcap_protobuf.decoder import DecoderFactory as ProtobufDecoders
+from mcap_ros2.decoder import DecoderFactory as Ros2Decoders
+
+from confaudit.errors import LogError
+from confaudit.logs import fastpath, fields
+from confaudit.logs.fastpath import F64Array, I64Array
+from confaudit.logs.records import ChannelRecord
+from confaudit.logs.salvage import Scan
+
+Decoder = Callable[[bytes], Any]
+
+
+@dataclass(frozen=True, eq=False)
+class Series:
+    """The decoded messages of one topic, in file order.
+
+    Attributes
+    ----------
+    times
+        ``log_time`` (ns) of each decoded message.
+    values
+        ``(messages, n)`` float64.
+    undecodable
+        Messages left out because they could not be decoded or held no numbers there.
+    fast
+        True when every channel of the topic went through the fast path.
+    """
+
+    topic: str
+    field: str
+    times: I64Array
+    values: F64Array
+    undecodable: int
+    fast: bool
+    schema: str
+
+
+@dataclass(frozen=True, eq=False)
+class _Piece:
+    block: int
+    index: I64Array
+
+
+def topic_channels(scan: Scan, topic: str) -> list[ChannelRecord]:
+    """The channels on ``topic`` (a topic may have several), by id."""
+    return sorted((c for c in scan.channels.values() if c.topic == topic), key=lambda c: c.id)
+
+
+def decode_topic(scan: Scan, topic: str, field: str | None, *, allow_fast: bool = True) -> Series:
+    """Decode every recovered message of ``topic`` at ``field`` (None: the default field).
+
+    Raises
+    ------
+    LogError
+        Unknown encoding, unusable schema, a field that is missing, ambiguous or not
+        numeric, or messages whose vectors differ in length.
+    """
+    channels = topic_channels(scan, topic)
+    if not channels:
+        raise LogError(f"topic {topic} is not in the log")
+    keys: list[I64Array] = []
+    times: list[I64Array] = []
+    values: list[F64Array] = []
+    undecodable = 0
+    fast = True
+    names: list[str] = []
+    plan_name = field or ""
+    for channel in channels:
+        pieces = _pieces(scan, channel.id)
+        kind, decoder, plan, schema = _codec(scan, channel, field, pieces)
+        names.append(schema)
+        plan_name = plan.name
+        got: F64Array | None = None
+        if allow_fast and plan.fast is not None:
+            got = _fast(scan, pieces, plan)
+        bad = np.zeros(0, bool)
+        if got is None:
+            got, bad = _library(scan, pieces, plan, kind, decoder, topic)
+            fast = False
+        key = np.concatenate(
+            [p.block * (1 << 32) + p.index for p in pieces] or [np.zeros(0, np.int64)]
+        )
+        t = np.concatenate(
+            [scan.blocks[p.block].table.log_time[p.index] for p in pieces]
+            or [np.zeros(0, np.int64)]
+        )
+        if bad.any():
+            undecodable += int(bad.sum())
+            key, t = key[~bad], t[~bad]
+        keys.append(key)
+        times.append(t)
+        values.append(got)
+    widths = sorted({v.shape[1] for v in values if v.shape[0]})
+    if len(widths) > 1:
+        raise LogError(
+            f"topic {topic} field {plan_name}: messages hold vectors of different lengths "
+            f"({', '.join(map(str, widths))})"
+        )
+    width = widths[0] if widths else 0
+    key = np.concatenate(keys)
+    order = np.argsort(key, kind="stable")
+    all_values = np.concatenate([v.reshape(-1, width) for v in values])[order]
+    return Series(
+        topic=topic,
+        field=plan_name,
+        times=np.concatenate(times)[order],
+        values=np.ascontiguousarray(all_values, dtype=np.float64),
+        undecodable=undecodable,
+        fast=fast,
+        schema=", ".join(sorted(set(names))),
+    )
+
+
+def _pieces(scan: Scan, channel_id: int) -> list[_Piece]:
+    out = []
+    for i, block in enumerate(scan.blocks):
+        idx = np.flatnonzero(block.table.channel == channel_id)
+        if idx.size:
+            out.append(_Piece(i, idx.astype(np.int64)))
+    return out
+
+
+def _payload(scan: Scan, piece: _Piece, j: int) -> bytes:
+    table = scan.blocks[piece.block].table
+    start = int(table.offset[piece.index[j]])
+    return scan.blocks[piece.block].buf[start : start + int(table.length[piece.index[j]])].tobytes()
+
+
+def _codec(
+    scan: Scan, channel: ChannelRecord, field: str | None, pieces: list[_Piece]
+) -> tuple[fields.Kind, Decoder, fields.FieldPlan, str]:
+    """Decoder and field plan of one channel."""
+    topic = channel.topic
+    schema = scan.schemas.get(channel.schema_id) if channel.schema_id else None
+    if channel.schema_id and schema is None:
+        raise LogError(f"topic {topic}: its schema (id {channel.schema_id}) was not recovered")
+    enc = channel.message_encoding
+    record = (
+        Schema(id=schema.id, name=schema.name, encoding=schema.encoding, data=schema.data)
+        if schema
+        else None
+    )
+    name = schema.name if schema else "no schema"
+    try:
+        if enc == "protobuf" and schema is not None and schema.encoding == "protobuf":
+            pb = ProtobufDecoders().decoder_for(enc, record)
+            if pb is None:
+                raise LogError(f"topic {topic}: no protobuf decoder for schema {name}")
+            plan = fields.protobuf_plan(topic, name, pb(b"").DESCRIPTOR, field)
+            return "protobuf", pb, plan, name
+        if enc == "cdr" and schema is not None and schema.encoding == "ros2msg":
+            ros = Ros2Decoders().decoder_for(enc, record)
+            if ros is None:
+                raise LogError(f"topic {topic}: no ROS 2 decoder for schema {name}")
+            plan = fields.ros2_plan(topic, name, schema.data.decode("utf-8"), field)
+            return "ros2", ros, plan, name
+        if enc == "json" and (schema is None or schema.encoding in ("jsonschema", "")):
+            first = _first_json(scan, pieces) if field is None else None
+            data = schema.data if schema is not None and schema.encoding == "jsonschema" else None
+            plan = fields.json_plan(topic, data, first, field)
+            return "json", json.loads, plan, name if schema else "json"
+    except LogError:
+        raise
+    except fields.DECODE_ERRORS as exc:
+        raise LogError(
+            f"topic {topic}: schema {name} unusable ({type(exc).__name__}: {exc})"
+        ) from None
+    schema_enc = schema.encoding if schema else "none"
+    raise LogError(
+        f"topic {topic}: message encoding {enc!r} with schema encoding {schema_enc!r} is not "
+        "supported (ROS 2 cdr, protobuf or json)"
+    )
+
+
+def _first_json(scan: Scan, pieces: list[_Piece]) -> Any:
+    for piece in pieces:
+        for j in range(piece.index.shape[0]):
+            try:
+                return json.loads(_payload(scan, piece, j))
+            except (ValueError, RecursionError):
+                continue
+    return None
+
+
+def _fast(scan: Scan, pieces: list[_Piece], plan: fields.FieldPlan) -> F64Array | None:
+    out: list[F64Array] = []
+    for piece in pieces:
+        block = scan.blocks[piece.block]
+        off = block.table.offset[piece.index]
+        ln = block.table.length[piece.index]
+        got: F64Array | None
+        if plan.fast == "protobuf-packed":
+            got = fastpath.decode_protobuf_packed(block.buf, off, ln, plan.field_number)
+        elif plan.fast == "cdr-float64-multiarray":
+            got = fastpath.decode_cdr_float64_multiarray(block.buf, off, ln)
+        else:
+            got = fastpath.decode_json_array(block.buf, off, ln, plan.path[0])
+        if got is None or (out and got.shape[1] != out[0].shape[1]):
+            return None
+        out.append(got)
+    if not out:
+        return np.zeros((0, 0))
+    return np.concatenate(out)
+
+
+def _library(
+    scan: Scan,
+    pieces: list[_Piece],
+    plan: fields.FieldPlan,
+    kind: fields.Kind,
+    decoder: Decoder,
+    topic: str,
+) -> tuple[F64Array, np.ndarray]:
+    rows: list[list[float]] = []
+    bad: list[bool] = []
+    width: int | None = None
+    for piece in pieces:
+        for j in range(piece.index.shape[0]):
+            try:
+                got = fields.extract(decoder(_payload(scan, piece, j)), plan, kind)
+            except fields.DECODE_ERRORS:
+                got = None
+            if got is None:
+                bad.append(True)
+                continue
+            if width is None:
+                width = len(got)
+            elif len(got) != width:
+                raise LogError(
+                    f"topic {topic} field {plan.name}: messages hold vectors of different "
+                    f"lengths ({width} and {len(got)})"
+                )
+            bad.append(False)
+            rows.append(got)
+    values = np.array(rows, dtype=np.float64).reshape(len(rows), width or 0)
+    return values, np.array(bad, dtype=bool)

@@ -1,0 +1,448 @@
+"""Fixed-layout parsing of decompressed MCAP chunk bytes with numba, no per-message objects.
+
+A decompressed chunk is a run of records ``opcode u8, length u64, body``; a Message
+record (opcode ``0x05``) has the body ``channel_id u16, sequence u32, log_time u64,
+publish_time u64, data`` (MCAP specification, "Message"). :func:`scan_records` lists
+every message of a chunk as index arrays into the chunk buffer; the ``decode_*``
+functions turn the payloads of one channel into a ``(messages, n)`` float64 array when
+every payload has exactly the fixed layout of LOG_LAYOUT.md:
+
+* protobuf ``repeated double FIELD = N`` alone in its message: ``tag, varint(8n), n doubles``
+  (one packed run, the encoding of ``SerializeToString()``), or an empty payload;
+* CDR little-endian ``std_msgs/msg/Float64MultiArray`` with an empty ``layout.dim``:
+  ``00 01 xx xx``, ``dim`` length 0, ``data_offset``, ``n``, padding, ``n`` doubles;
+* JSON ``{"FIELD": [numbers]}`` (any JSON whitespace), numbers in JSON's grammar or the
+  ``NaN``/``Infinity``/``-Infinity`` that Python's :mod:`json` reads.
+
+A decoder returns ``None`` as soon as one payload deviates from its layout (or payloads
+differ in length); the caller then decodes the channel with the ``mcap`` library's decoders,
+which accept everything these layouts accept and give the same numbers, so the fast path
+never changes a result, it only skips Python objects.
+"""
+
+from __future__ import annotations
+
+import warnings
+from dataclasses import dataclass
+from typing import Any
+
+import numba
+import numpy as np
+import numpy.typing as npt
+
+U8Array = npt.NDArray[np.uint8]
+I64Array = npt.NDArray[np.int64]
+F64Array = npt.NDArray[np.float64]
+
+#: :func:`scan_records` status: every record framed correctly.
+SCAN_OK = 0
+#: A record header (9 bytes) is cut by the end of the buffer.
+SCAN_CUT_HEADER = 1
+#: A record's length runs past the end of the buffer.
+SCAN_BAD_LENGTH = 2
+#: A Message record is shorter than its 22-byte fixed part.
+SCAN_SHORT_MESSAGE = 3
+
+_OP_MESSAGE = 5
+_OP_SCHEMA = 3
+_OP_CHANNEL = 4
+_MESSAGE_FIXED = 22
+
+
+@numba.njit(cache=True, nogil=True)
+def _u32(b: U8Array, i: int) -> Any:
+    return (
+        np.int64(b[i])
+        | (np.int64(b[i + 1]) << 8)
+        | (np.int64(b[i + 2]) << 16)
+        | (np.int64(b[i + 3]) << 24)
+    )
+
+
+@numba.njit(cache=True, nogil=True)
+def _u64(b: U8Array, i: int) -> np.uint64:
+    v = np.uint64(0)
+    for j in range(8):
+        v |= np.uint64(b[i + j]) << np.uint64(8 * j)
+    return v
+
+
+@numba.njit(cache=True, nogil=True)
+def _frame(buf: U8Array) -> tuple[int, int, int]:
+    """Count messages and schema/channel records; return ``(status, n_msg, n_other)``."""
+    n = buf.shape[0]
+    pos = 0
+    n_msg = 0
+    n_other = 0
+    while pos < n:
+        if n - pos < 9:
+            return SCAN_CUT_HEADER, n_msg, n_other
+        length = _u64(buf, pos + 1)
+        if length > np.uint64(n - pos - 9):
+            return SCAN_BAD_LENGTH, n_msg, n_other
+        op = buf[pos]
+        if op == _OP_MESSAGE:
+            if length < np.uint64(_MESSAGE_FIXED):
+                return SCAN_SHORT_MESSAGE, n_msg, n_other
+            n_msg += 1
+        elif op == _OP_SCHEMA or op == _OP_CHANNEL:  # noqa: SIM109 (numba)
+            n_other += 1
+        pos += 9 + int(length)
+    return SCAN_OK, n_msg, n_other
+
+
+@numba.njit(cache=True, nogil=True)
+def _fill(
+    buf: U8Array,
+    chan: I64Array,
+    logt: I64Array,
+    poff: I64Array,
+    plen: I64Array,
+    other: I64Array,
+) -> None:
+    n = buf.shape[0]
+    pos = 0
+    i = 0
+    j = 0
+    while pos < n:
+        length = int(_u64(buf, pos + 1))
+        op = buf[pos]
+        body = pos + 9
+        if op == _OP_MESSAGE:
+            chan[i] = np.int64(buf[body]) | (np.int64(buf[body + 1]) << 8)
+            # log_time is u64 on disk; ns since the epoch fit int64 until 2262.
+            logt[i] = np.int64(_u64(buf, body + 6))
+            poff[i] = body + _MESSAGE_FIXED
+            plen[i] = length - _MESSAGE_FIXED
+            i += 1
+        elif op == _OP_SCHEMA or op == _OP_CHANNEL:  # noqa: SIM109 (numba)
+            other[j, 0] = op
+            other[j, 1] = body
+            other[j, 2] = length
+            j += 1
+        pos = body + length
+
+
+@dataclass(frozen=True, eq=False)
+class RecordTable:
+    """The records of one decompressed chunk (or of a run of unchunked records).
+
+    Attributes
+    ----------
+    status
+        ``SCAN_OK`` or the first framing error met (then the tables hold nothing).
+    channel, log_time, offset, length
+        One entry per Message record in record order: channel id, log time (ns),
+        payload offset into the buffer and payload length.
+    other
+        ``(k, 3)`` rows ``opcode, body offset, body length`` of the Schema and Channel
+        records, which Python parses.
+    """
+
+    status: int
+    channel: I64Array
+    log_time: I64Array
+    offset: I64Array
+    length: I64Array
+    other: I64Array
+
+
+def scan_records(buf: U8Array) -> RecordTable:
+    """Frame the records of ``buf`` (a decompressed chunk) and index its messages."""
+    status, n_msg, n_other = _frame(buf)
+    if status != SCAN_OK:
+        n_msg = n_other = 0
+    chan = np.empty(n_msg, np.int64)
+    logt = np.empty(n_msg, np.int64)
+    poff = np.empty(n_msg, np.int64)
+    plen = np.empty(n_msg, np.int64)
+    other = np.empty((n_other, 3), np.int64)
+    if status == SCAN_OK:
+        _fill(buf, chan, logt, poff, plen, other)
+    return RecordTable(status, chan, logt, poff, plen, other)
+
+
+@numba.njit(cache=True, nogil=True)
+def _copy_rows(buf: U8Array, start: I64Array, nbytes: int, out: U8Array) -> None:
+    for i in range(start.shape[0]):
+        s = start[i]
+        for j in range(nbytes):
+            out[i, j] = buf[s + j]
+
+
+def _rows(buf: U8Array, start: I64Array, n: int) -> F64Array:
+    raw = np.empty((start.shape[0], 8 * n), np.uint8)
+    _copy_rows(buf, start, 8 * n, raw)
+    return raw.view("<f8").astype(np.float64, copy=False).reshape(start.shape[0], n)
+
+
+@numba.njit(cache=True, nogil=True)
+def _protobuf_starts(
+    buf: U8Array, poff: I64Array, plen: I64Array, tag: int, start: I64Array
+) -> int:
+    """Data offsets of ``tag varint(8n) doubles`` payloads; return n, or -1 on any deviation."""
+    n_common = -1
+    for i in range(poff.shape[0]):
+        p = poff[i]
+        m = plen[i]
+        if m == 0:
+            n = 0
+            start[i] = p
+        else:
+            if buf[p] != tag:
+                return -1
+            size = np.int64(0)
+            shift = 0
+            q = p + 1
+            end = p + m
+            done = False
+            while q < end and shift < 35:
+                b = np.int64(buf[q])
+                size |= (b & 0x7F) << shift
+                q += 1
+                shift += 7
+                if b < 0x80:
+                    done = True
+                    break
+            if not done or size % 8 != 0 or q + size != end:
+                return -1
+            n = int(size // 8)
+            start[i] = q
+        if n_common == -1:
+            n_common = n
+        elif n != n_common:
+            return -1
+    return n_common
+
+
+def decode_protobuf_packed(
+    buf: U8Array, offset: I64Array, length: I64Array, field_number: int
+) -> F64Array | None:
+    """Values of ``repeated double`` field ``field_number`` (the message's only field).
+
+    Returns ``None`` when a payload is not exactly one packed run (or lengths differ).
+    """
+    if not 1 <= field_number <= 15:
+        return None  # the tag would not fit one byte
+    start = np.empty(offset.shape[0], np.int64)
+    n = _protobuf_starts(buf, offset, length, (field_number << 3) | 2, start)
+    if n < 0:
+        return None if offset.shape[0] else np.empty((0, 0))
+    return _rows(buf, start, n)
+
+
+@numba.njit(cache=True, nogil=True)
+def _cdr_starts(buf: U8Array, poff: I64Array, plen: I64Array, start: I64Array) -> int:
+    n_common = -1
+    for i in range(poff.shape[0]):
+        p = poff[i]
+        m = plen[i]
+        # Encapsulation CDR_LE (kind 1); the option bytes are ignored, as by mcap_ros2.
+        if m < 16 or buf[p] != 0 or buf[p + 1] != 1:
+            return -1
+        if _u32(buf, p + 4) != 0:  # layout.dim must be empty
+            return -1
+        n = _u32(buf, p + 12)
+        if n == 0:
+            start[i] = p + 16
+        else:
+            # The float64s start 8-aligned from the end of the 4-byte header: offset 20.
+            if m < 20 + 8 * n:
+                return -1
+            start[i] = p + 20
+        if n_common == -1:
+            n_common = n
+        elif n != n_common:
+            return -1
+    return n_common
+
+
+def decode_cdr_float64_multiarray(
+    buf: U8Array, offset: I64Array, length: I64Array
+) -> F64Array | None:
+    """``data`` of little-endian CDR ``Float64MultiArray`` payloads with no layout dims."""
+    start = np.empty(offset.shape[0], np.int64)
+    n = _cdr_starts(buf, offset, length, start)
+    if n < 0:
+        return None if offset.shape[0] else np.empty((0, 0))
+    return _rows(buf, start, n)
+
+
+@numba.njit(cache=True, nogil=True)
+def _is_ws(c: int) -> bool:
+    return c == 32 or c == 9 or c == 10 or c == 13
+
+
+@numba.njit(cache=True, nogil=True)
+def _skip_ws(buf: U8Array, q: int, end: int) -> int:
+    while q < end and _is_ws(buf[q]):
+        q += 1
+    return q
+
+
+@numba.njit(cache=True, nogil=True)
+def _digits(buf: U8Array, q: int, end: int) -> int:
+    while q < end and 48 <= buf[q] <= 57:
+        q += 1
+    return q
+
+
+@numba.njit(cache=True, nogil=True)
+def _literal(buf: U8Array, q: int, end: int, word: U8Array) -> bool:
+    if q + word.shape[0] > end:
+        return False
+    for j in range(word.shape[0]):  # noqa: SIM110 (numba)
+        if buf[q + j] != word[j]:
+            return False
+    return True
+
+
+@numba.njit(cache=True, nogil=True)
+def _number_end(buf: U8Array, q: int, end: int, nan: U8Array, inf: U8Array) -> Any:
+    """End of the number token at ``q`` in Python-json's grammar, or -1.
+
+    Rejected although Python's json reads them, so that the library path decides:
+    ``-0`` (an int, hence +0.0 there) and integers of more than 308 digits (which
+    overflow float conversion there instead of becoming inf).
+    """
+    if _literal(buf, q, end, nan):
+        return q + nan.shape[0]
+    neg = q < end and buf[q] == 45
+    if neg:
+        q += 1
+    if _literal(buf, q, end, inf):
+        return q + inf.shape[0]
+    if q >= end:
+        return -1
+    first = q
+    if buf[q] == 48:
+        q += 1
+    elif 49 <= buf[q] <= 57:
+        q = _digits(buf, q, end)
+    else:
+        return -1
+    int_digits = q - first
+    is_int = True
+    if q < end and buf[q] == 46:
+        r = _digits(buf, q + 1, end)
+        if r == q + 1:
+            return -1
+        q = r
+        is_int = False
+    if q < end and (buf[q] == 101 or buf[q] == 69):
+        q += 1
+        if q < end and (buf[q] == 43 or buf[q] == 45):
+            q += 1
+        r = _digits(buf, q, end)
+        if r == q:
+            return -1
+        q = r
+        is_int = False
+    if is_int and (int_digits > 308 or (neg and int_digits == 1 and buf[first] == 48)):
+        return -1
+    return q
+
+
+@numba.njit(cache=True, nogil=True)
+def _json_tokens(
+    buf: U8Array,
+    poff: I64Array,
+    plen: I64Array,
+    key: U8Array,
+    nan: U8Array,
+    inf: U8Array,
+    out: U8Array,
+) -> tuple[int, int]:
+    """Copy the numbers of ``{"key": [..]}`` payloads, comma-separated, into ``out``.
+
+    Returns ``(n, bytes written)``; ``n`` is -1 when a payload deviates or lengths differ.
+    """
+    w = 0
+    n_common = -1
+    for i in range(poff.shape[0]):
+        q = poff[i]
+        end = q + plen[i]
+        q = _skip_ws(buf, q, end)
+        if q >= end or buf[q] != 123:  # {
+            return -1, 0
+        q = _skip_ws(buf, q + 1, end)
+        if q >= end or buf[q] != 34:  # "
+            return -1, 0
+        q += 1
+        if not _literal(buf, q, end, key):
+            return -1, 0
+        q += key.shape[0]
+        if q >= end or buf[q] != 34:
+            return -1, 0
+        q = _skip_ws(buf, q + 1, end)
+        if q >= end or buf[q] != 58:  # :
+            return -1, 0
+        q = _skip_ws(buf, q + 1, end)
+        if q >= end or buf[q] != 91:  # [
+            return -1, 0
+        q = _skip_ws(buf, q + 1, end)
+        n = 0
+        if q < end and buf[q] == 93:  # ]
+            q += 1
+        else:
+            while True:
+                r = _number_end(buf, q, end, nan, inf)
+                if r < 0:
+                    return -1, 0
+                if w > 0:
+                    out[w] = 44
+                    w += 1
+                for j in range(q, r):
+                    out[w] = buf[j]
+                    w += 1
+                n += 1
+                q = _skip_ws(buf, r, end)
+                if q < end and buf[q] == 44:  # ,
+                    q = _skip_ws(buf, q + 1, end)
+                    continue
+                if q < end and buf[q] == 93:
+                    q += 1
+                    break
+                return -1, 0
+        q = _skip_ws(buf, q, end)
+        if q >= end or buf[q] != 125:  # }
+            return -1, 0
+        q = _skip_ws(buf, q + 1, end)
+        if q != end:
+            return -1, 0
+        if n_common == -1:
+            n_common = n
+        elif n != n_common:
+            return -1, 0
+    return n_common, w
+
+
+_NAN = np.frombuffer(b"NaN", np.uint8)
+_INF = np.frombuffer(b"Infinity", np.uint8)
+
+
+def decode_json_array(
+    buf: U8Array, offset: I64Array, length: I64Array, key: str
+) -> F64Array | None:
+    """Numbers of ``{"key": [...]}`` JSON payloads (``key`` a plain ASCII name)."""
+    if not key or not key.isascii() or '"' in key or "\\" in key:
+        return None
+    m = offset.shape[0]
+    if m == 0:
+        return np.empty((0, 0))
+    out = np.empty(int(length.sum()) + m, np.uint8)
+    n, w = _json_tokens(buf, offset, length, np.frombuffer(key.encode(), np.uint8), _NAN, _INF, out)
+    if n < 0:
+        return None
+    if n == 0:
+        return np.empty((m, 0))
+    # The tokens are validated JSON numbers; the C parser rounds correctly, as float() does.
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        try:
+            values = np.fromstring(out[:w].tobytes(), dtype=np.float64, sep=",")
+        except (ValueError, DeprecationWarning):
+            return None
+    if values.shape[0] != m * n:
+        return None
+    return values.reshape(m, n)

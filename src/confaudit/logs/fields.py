@@ -1,0 +1,382 @@
+"""Which numbers of a decoded message to read: dotted field paths and their fast layouts.
+
+A field is a dotted path into the decoded message. Without one, the default is the only
+repeated floating-point field (searched through singular sub-messages), which is ``data``
+for ``Float64MultiArray`` and for confaudit's ``Vector``. A named field may also be a
+scalar number (read as a vector of one). Types come from the schema (protobuf descriptor,
+``ros2msg`` text, JSON Schema); a JSON channel without a usable schema is resolved on its
+first decodable message.
+
+Schemas are parsed, never executed: protobuf descriptors go through the descriptor pool
+(no generated code is imported), ROS 2 text through the small parser below.
+"""
+
+from __future__ import annotations
+
+import json
+import re
+import struct
+from dataclasses import dataclass
+from typing import Any, Literal
+
+from google.protobuf.descriptor import FieldDescriptor
+from google.protobuf.message import DecodeError
+from mcap.exceptions import McapError
+
+from confaudit.errors import LogError
+
+#: Exceptions the library decoders raise on bad schemas or payloads (none is a bug of ours).
+DECODE_ERRORS: tuple[type[BaseException], ...] = (
+    McapError,
+    DecodeError,
+    ValueError,
+    TypeError,
+    KeyError,
+    IndexError,
+    AttributeError,
+    struct.error,
+    ArithmeticError,
+    RuntimeError,
+)
+
+Kind = Literal["protobuf", "ros2", "json"]
+FastLayout = Literal["protobuf-packed", "cdr-float64-multiarray", "json-array"]
+
+_MAX_DEPTH = 8
+_ROS2_NUMERIC = frozenset(
+    {
+        "byte",
+        "char",
+        "float32",
+        "float64",
+        "int8",
+        "uint8",
+        "int16",
+        "uint16",
+        "int32",
+        "uint32",
+        "int64",
+        "uint64",
+    }
+)
+_ROS2_PRIMITIVE = _ROS2_NUMERIC | {"bool", "string", "wstring"}
+_ROS2_FLOAT = frozenset({"float32", "float64"})
+_PB_FLOAT = frozenset({FieldDescriptor.TYPE_DOUBLE, FieldDescriptor.TYPE_FLOAT})
+_PB_NOT_NUMERIC = frozenset(
+    {
+        FieldDescriptor.TYPE_MESSAGE,
+        FieldDescriptor.TYPE_GROUP,
+        FieldDescriptor.TYPE_STRING,
+        FieldDescriptor.TYPE_BYTES,
+        FieldDescriptor.TYPE_BOOL,
+        FieldDescriptor.TYPE_ENUM,
+    }
+)
+_FLOAT64_MULTIARRAY = ("std_msgs/Float64MultiArray", "std_msgs/msg/Float64MultiArray")
+
+
+@dataclass(frozen=True)
+class FieldPlan:
+    """A resolved field: its path, whether it is repeated, and a fast layout if one fits."""
+
+    path: tuple[str, ...]
+    repeated: bool
+    fast: FastLayout | None = None
+    field_number: int = 0
+
+    @property
+    def name(self) -> str:
+        return ".".join(self.path)
+
+
+def _split(field: str) -> tuple[str, ...]:
+    parts = tuple(field.split("."))
+    if not all(parts):
+        raise LogError(f"field {field!r} is not a dotted path")
+    return parts
+
+
+def _choose(topic: str, schema: str, candidates: list[tuple[str, ...]]) -> tuple[str, ...]:
+    if len(candidates) == 1:
+        return candidates[0]
+    if not candidates:
+        raise LogError(
+            f"topic {topic} ({schema}): no repeated floating-point field; name one as {topic}:FIELD"
+        )
+    names = ", ".join(".".join(c) for c in candidates)
+    raise LogError(
+        f"topic {topic} ({schema}): several repeated floating-point fields ({names}); "
+        f"name one as {topic}:FIELD"
+    )
+
+
+# -- protobuf -----------------------------------------------------------------------------
+
+
+def protobuf_plan(topic: str, schema: str, descriptor: Any, field: str | None) -> FieldPlan:
+    """Resolve ``field`` against a protobuf message descriptor."""
+    if field is None:
+        found: list[tuple[str, ...]] = []
+        _pb_search(descriptor, (), found, 0)
+        path = _choose(topic, schema, found)
+    else:
+        path = _split(field)
+    desc = descriptor
+    f = None
+    for depth, part in enumerate(path):
+        f = desc.fields_by_name.get(part)
+        if f is None:
+            names = ", ".join(x.name for x in desc.fields) or "none"
+            raise LogError(
+                f"topic {topic} ({schema}): no field {'.'.join(path[: depth + 1])!r} "
+                f"(fields there: {names})"
+            )
+        if depth < len(path) - 1:
+            if f.type != FieldDescriptor.TYPE_MESSAGE or f.is_repeated:
+                raise LogError(
+                    f"topic {topic} ({schema}): field {'.'.join(path[: depth + 1])!r} is not "
+                    "a single sub-message"
+                )
+            desc = f.message_type
+    assert f is not None
+    if f.type in _PB_NOT_NUMERIC:
+        raise LogError(f"topic {topic} ({schema}): field {'.'.join(path)!r} is not numeric")
+    fast: FastLayout | None = None
+    if (
+        len(path) == 1
+        and len(descriptor.fields) == 1
+        and f.type == FieldDescriptor.TYPE_DOUBLE
+        and f.is_repeated
+        and f.is_packed
+    ):
+        fast = "protobuf-packed"
+    return FieldPlan(path, bool(f.is_repeated), fast, int(f.number))
+
+
+def _pb_search(
+    desc: Any, prefix: tuple[str, ...], found: list[tuple[str, ...]], depth: int
+) -> None:
+    for f in desc.fields:
+        if f.type in _PB_FLOAT and f.is_repeated:
+            found.append((*prefix, f.name))
+        elif f.type == FieldDescriptor.TYPE_MESSAGE and not f.is_repeated and depth < _MAX_DEPTH:
+            _pb_search(f.message_type, (*prefix, f.name), found, depth + 1)
+
+
+# -- ROS 2 ----------------------------------------------------------------------------------
+
+_TYPE_RE = re.compile(r"^([A-Za-z_][\w/]*)(?:<=\d+)?(\[(?:<=)?\d*\])?$")
+
+
+@dataclass(frozen=True)
+class _Ros2Field:
+    type: str  # primitive name or "pkg/Name"
+    array: bool
+    name: str
+
+
+def ros2_definitions(schema_name: str, text: str) -> tuple[str, dict[str, list[_Ros2Field]]]:
+    """Parse concatenated ``ros2msg`` text; return the main type's key and all definitions."""
+    main = _ros2_key(schema_name, "")
+    defs: dict[str, list[_Ros2Field]] = {}
+    current = main
+    for i, section in enumerate(re.split(r"^={3,}\s*$", text, flags=re.MULTILINE)):
+        lines = section.splitlines()
+        key = main if i == 0 else None
+        fields: list[_Ros2Field] = []
+        for raw in lines:
+            line = raw.split("#", 1)[0].strip()
+            if not line:
+                continue
+            if line.startswith("MSG:"):
+                key = _ros2_key(line[4:].strip(), "")
+                continue
+            parts = line.split()
+            if len(parts) < 2 or "=" in line:
+                continue  # constants (NAME=VALUE) carry no data
+            m = _TYPE_RE.match(parts[0])
+            if m is None:
+                raise LogError(f"ROS 2 schema {schema_name}: cannot parse field line {raw!r}")
+            base = m.group(1)
+            pkg = (key or current).split("/")[0]
+            typ = base if base in _ROS2_PRIMITIVE else _ros2_key(base, pkg)
+            fields.append(_Ros2Field(typ, m.group(2) is not None, parts[1]))
+        if key is not None:
+            defs.setdefault(key, fields)
+            current = key
+    return main, defs
+
+
+def _ros2_key(name: str, pkg: str) -> str:
+    if name == "Header":
+        return "std_msgs/Header"
+    parts = name.split("/")
+    if len(parts) == 1:
+        return f"{pkg}/{name}"
+    return f"{parts[0]}/{parts[-1]}"
+
+
+def ros2_plan(topic: str, schema_name: str, text: str, field: str | None) -> FieldPlan:
+    """Resolve ``field`` against a ROS 2 message definition."""
+    main, defs = ros2_definitions(schema_name, text)
+    if main not in defs:
+        raise LogError(f"topic {topic}: schema {schema_name} defines no fields")
+    if field is None:
+        found: list[tuple[str, ...]] = []
+        _ros2_search(defs, main, (), found, 0)
+        path = _choose(topic, schema_name, found)
+    else:
+        path = _split(field)
+    fields = defs[main]
+    f = None
+    for depth, part in enumerate(path):
+        f = next((x for x in fields if x.name == part), None)
+        if f is None:
+            names = ", ".join(x.name for x in fields) or "none"
+            raise LogError(
+                f"topic {topic} ({schema_name}): no field {'.'.join(path[: depth + 1])!r} "
+                f"(fields there: {names})"
+            )
+        if depth < len(path) - 1:
+            if f.type in _ROS2_PRIMITIVE or f.array or f.type not in defs:
+                raise LogError(
+                    f"topic {topic} ({schema_name}): field {'.'.join(path[: depth + 1])!r} is "
+                    "not a single sub-message"
+                )
+            fields = defs[f.type]
+    assert f is not None
+    if f.type not in _ROS2_NUMERIC:
+        raise LogError(f"topic {topic} ({schema_name}): field {'.'.join(path)!r} is not numeric")
+    fast: FastLayout | None = None
+    if (
+        schema_name in _FLOAT64_MULTIARRAY
+        and path == ("data",)
+        and _is_standard_multiarray(defs, main)
+    ):
+        fast = "cdr-float64-multiarray"
+    return FieldPlan(path, f.array, fast)
+
+
+def _is_standard_multiarray(defs: dict[str, list[_Ros2Field]], main: str) -> bool:
+    top = defs[main]
+    layout = defs.get("std_msgs/MultiArrayLayout", [])
+    return top == [
+        _Ros2Field("std_msgs/MultiArrayLayout", False, "layout"),
+        _Ros2Field("float64", True, "data"),
+    ] and layout == [
+        _Ros2Field("std_msgs/MultiArrayDimension", True, "dim"),
+        _Ros2Field("uint32", False, "data_offset"),
+    ]
+
+
+def _ros2_search(
+    defs: dict[str, list[_Ros2Field]],
+    key: str,
+    prefix: tuple[str, ...],
+    found: list[tuple[str, ...]],
+    depth: int,
+) -> None:
+    for f in defs.get(key, []):
+        if f.type in _ROS2_FLOAT and f.array:
+            found.append((*prefix, f.name))
+        elif f.type not in _ROS2_PRIMITIVE and not f.array and depth < _MAX_DEPTH:
+            _ros2_search(defs, f.type, (*prefix, f.name), found, depth + 1)
+
+
+# -- JSON -------------------------------------------------------------------------------------
+
+
+def json_plan(topic: str, schema: bytes | None, first: Any, field: str | None) -> FieldPlan:
+    """Resolve ``field`` against a JSON Schema, else against the first decoded message."""
+    props: dict[str, Any] | None = None
+    if schema:
+        try:
+            doc = json.loads(schema)
+        except (ValueError, RecursionError) as exc:
+            raise LogError(f"topic {topic}: JSON Schema unreadable ({exc})") from None
+        if isinstance(doc, dict) and isinstance(doc.get("properties"), dict):
+            props = doc
+    if field is None:
+        found: list[tuple[str, ...]] = []
+        if props is not None:
+            _schema_search(props, (), found, 0)
+        elif isinstance(first, dict):
+            _value_search(first, (), found, 0)
+        elif first is None:
+            raise LogError(
+                f"topic {topic}: no message to infer a field from; name one as {topic}:FIELD"
+            )
+        path = _choose(topic, "json", found)
+    else:
+        path = _split(field)
+    repeated = True
+    if props is not None:
+        node: Any = props
+        for depth, part in enumerate(path):
+            sub = node.get("properties", {}) if isinstance(node, dict) else {}
+            if part not in sub:
+                raise LogError(
+                    f"topic {topic} (JSON Schema): no field {'.'.join(path[: depth + 1])!r} "
+                    f"(fields there: {', '.join(sub) or 'none'})"
+                )
+            node = sub[part]
+        kind = node.get("type") if isinstance(node, dict) else None
+        if kind in ("number", "integer"):
+            repeated = False
+        elif kind not in ("array", None):
+            raise LogError(f"topic {topic} (JSON Schema): field {'.'.join(path)!r} is not numeric")
+    fast: FastLayout | None = "json-array" if len(path) == 1 and repeated else None
+    return FieldPlan(path, repeated, fast)
+
+
+def _schema_search(
+    node: dict[str, Any], prefix: tuple[str, ...], found: list[tuple[str, ...]], depth: int
+) -> None:
+    props = node.get("properties")
+    if not isinstance(props, dict):
+        return
+    for name, sub in props.items():
+        if not isinstance(sub, dict):
+            continue
+        items = sub.get("items")
+        if sub.get("type") == "array" and isinstance(items, dict) and items.get("type") == "number":
+            found.append((*prefix, name))
+        elif sub.get("type") == "object" and depth < _MAX_DEPTH:
+            _schema_search(sub, (*prefix, name), found, depth + 1)
+
+
+def _value_search(
+    node: dict[str, Any], prefix: tuple[str, ...], found: list[tuple[str, ...]], depth: int
+) -> None:
+    for name, value in node.items():
+        if isinstance(value, list) and value and all(_is_number(v) for v in value):
+            found.append((*prefix, name))
+        elif isinstance(value, dict) and depth < _MAX_DEPTH:
+            _value_search(value, (*prefix, name), found, depth + 1)
+
+
+def extract(message: Any, plan: FieldPlan, kind: Kind) -> list[float] | None:
+    """The numbers at ``plan.path`` of one decoded message, or None if they are not numbers."""
+    value = message
+    for part in plan.path:
+        if kind == "json":
+            if not isinstance(value, dict) or part not in value:
+                return None
+            value = value[part]
+        else:
+            value = getattr(value, part)
+    items = value if (plan.repeated or kind == "json") and not _is_number(value) else [value]
+    if isinstance(items, (bytes, bytearray)) and kind == "ros2":
+        items = list(items)  # mcap_ros2 returns uint8[] as bytes
+    if isinstance(items, (bytes, bytearray, str, dict)):
+        return None
+    out: list[float] = []
+    for v in items:
+        if not _is_number(v):
+            return None
+        out.append(float(v))
+    return out
+
+
+def _is_number(v: Any) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool)

@@ -1,0 +1,77 @@
+"""Place decoded messages on the sample grid ``k = round((t - t0) / Ts)``.
+
+Only indexing lives here: which message lands on which grid point (the first one in file
+order when several do), and which grid points are left without a usable value.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import numpy.typing as npt
+
+from confaudit.logs.fastpath import F64Array, I64Array
+
+BoolArray = npt.NDArray[np.bool_]
+
+
+@dataclass(frozen=True, eq=False)
+class Placement:
+    """Where the messages of one series go.
+
+    Attributes
+    ----------
+    k, rows
+        Grid index and row of the series' values, one pair per grid point filled.
+    duplicates
+        Messages dropped because an earlier message (in file order) had the same ``k``.
+    outside
+        Messages before ``t0`` or past the end of the grid.
+    off_grid
+        Messages more than a quarter sample away from their grid point.
+    """
+
+    k: I64Array
+    rows: I64Array
+    duplicates: int
+    outside: int
+    off_grid: int
+
+
+def grid_index(times: I64Array, t0: int, ts_ns: float) -> I64Array:
+    """``round((t - t0) / Ts)`` for nanosecond times (half-way cases to even)."""
+    return np.rint((times - t0) / ts_ns).astype(np.int64)
+
+
+def place(times: I64Array, t0: int, ts_ns: float, samples: int | None) -> Placement:
+    """Grid points of ``times``; keep the first message per point, in file order."""
+    k = grid_index(times, t0, ts_ns)
+    residual = (times - t0) - k * ts_ns
+    off_grid = int(np.count_nonzero(np.abs(residual) > ts_ns / 4))
+    keep = k >= 0
+    if samples is not None:
+        keep &= k < samples
+    idx = np.flatnonzero(keep)
+    uniq, first = np.unique(k[idx], return_index=True)
+    return Placement(
+        k=uniq.astype(np.int64),
+        rows=idx[first].astype(np.int64),
+        duplicates=int(idx.size - uniq.size),
+        outside=int(k.size - idx.size),
+        off_grid=off_grid,
+    )
+
+
+def fill(samples: int, values: F64Array, placement: Placement) -> F64Array:
+    """A ``(samples, n)`` array, NaN where the series has no message."""
+    out = np.full((samples, values.shape[1]), np.nan)
+    out[placement.k] = values[placement.rows]
+    return out
+
+
+def missing_ranges(usable: BoolArray) -> list[tuple[int, int]]:
+    """Maximal runs ``[k0, k1)`` of grid points that are not usable."""
+    bad = np.concatenate(([False], ~usable, [False])).astype(np.int8)
+    edges = np.flatnonzero(np.diff(bad))
+    return [(int(a), int(b)) for a, b in zip(edges[::2], edges[1::2], strict=True)]

@@ -1,0 +1,488 @@
+"""Read an MCAP file in file order and recover every intact chunk, damaged or not.
+
+The data section is walked record by record from the magic. A chunk is used only if
+its header is consistent, it decompresses to exactly its declared size, its CRC (when
+the writer stored one) matches and its records frame exactly; any other chunk is
+counted lost and skipped. When a record cannot be framed (a length or opcode was hit),
+the walk re-synchronises on the next chunk that validates completely: the summary's
+chunk index gives the candidates when the summary's CRC holds, otherwise the bytes are
+searched for chunk headers. The summary, when intact, also gives the total number of
+chunks, the schemas and channels of lost chunks, and the attachments and metadata that
+the walk may have skipped. Nothing is ever executed or unpickled.
+"""
+
+from __future__ import annotations
+
+import zlib
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+
+import lz4.frame
+import numpy as np
+import zstandard
+
+from confaudit.errors import LogError
+from confaudit.logs import records as rec
+from confaudit.logs.fastpath import SCAN_OK, RecordTable, U8Array, scan_records
+
+#: Largest decompressed chunk accepted (a corrupt size field must not allocate more).
+MAX_CHUNK_BYTES = 1 << 30
+_SEARCH_WINDOW = 1 << 22
+#: Opcodes that may appear at the top level of the data section.
+_DATA_OPS = frozenset(
+    {
+        rec.OP_HEADER,
+        rec.OP_SCHEMA,
+        rec.OP_CHANNEL,
+        rec.OP_MESSAGE,
+        rec.OP_CHUNK,
+        rec.OP_MESSAGE_INDEX,
+        rec.OP_ATTACHMENT,
+        rec.OP_METADATA,
+        rec.OP_DATA_END,
+    }
+)
+
+
+@dataclass(frozen=True, eq=False)
+class Block:
+    """Decompressed records of one recovered chunk (``offset`` -1: unchunked messages)."""
+
+    offset: int
+    buf: U8Array
+    table: RecordTable
+
+
+@dataclass(frozen=True)
+class LostSpan:
+    """What a trusted chunk index says about a lost chunk."""
+
+    start_time: int
+    end_time: int
+    channels: frozenset[int]
+
+
+@dataclass
+class Scan:
+    """Everything recovered from one file, and the damage met on the way."""
+
+    profile: str = ""
+    schemas: dict[int, rec.SchemaRecord] = field(default_factory=dict)
+    channels: dict[int, rec.ChannelRecord] = field(default_factory=dict)
+    blocks: list[Block] = field(default_factory=list)
+    attachments: list[rec.AttachmentRecord] = field(default_factory=list)
+    metadata: list[tuple[str, dict[str, str]]] = field(default_factory=list)
+    summary_intact: bool = False
+    chunks_total: int | None = None
+    chunks_lost: int = 0
+    chunks_without_crc: int = 0
+    lost_spans: list[LostSpan] = field(default_factory=list)
+    crc_failures: int = 0
+    truncated: bool = False
+    damaged: bool = False
+    notes: list[str] = field(default_factory=list)
+
+
+def scan_file(data: bytes) -> Scan:
+    """Recover the records of the MCAP file ``data``.
+
+    Raises
+    ------
+    LogError
+        Only when ``data`` is empty or does not start with the MCAP magic; damage is
+        reported in the returned :class:`Scan`.
+    """
+    if not data:
+        raise LogError("empty file: not an MCAP log")
+    if not data.startswith(rec.MAGIC):
+        if rec.MAGIC.startswith(data):
+            raise LogError(f"MCAP file cut after {len(data)} bytes: no records")
+        raise LogError("not an MCAP file (the MCAP magic bytes are missing)")
+    return _Walker(data).run()
+
+
+class _Walker:
+    def __init__(self, data: bytes) -> None:
+        self.data = data
+        self.arr: U8Array = np.frombuffer(data, np.uint8)
+        self.out = Scan()
+        self.index: list[rec.ChunkIndexRecord] | None = None
+        self.attachment_offsets: list[int] = []
+        self.metadata_offsets: list[int] = []
+        self.visited: set[int] = set()
+        self.recovered: set[int] = set()
+        self.seen_chunks = 0
+        self.resynced = False
+        self.pending: list[bytes] = []
+
+    # -- summary -------------------------------------------------------------------------
+
+    def _summary(self) -> int:
+        """Load a trusted summary if there is one; return where the data section ends."""
+        data, out = self.data, self.out
+        footer = rec.read_footer(data)
+        if footer is None:
+            out.truncated = out.damaged = True
+            out.notes.append(
+                f"file ends at byte {len(data)} without a footer (truncated): "
+                "summary lost, total number of chunks unknown"
+            )
+            return len(data)
+        start = footer.summary_start
+        if start == 0:
+            return footer.offset
+        if not len(rec.MAGIC) <= start <= footer.offset:
+            out.damaged = True
+            out.notes.append("footer points outside the file: summary ignored")
+            return footer.offset
+        if footer.summary_crc != 0:
+            crc = zlib.crc32(memoryview(data)[start : footer.offset + 25])
+            if crc != footer.summary_crc:
+                out.crc_failures += 1
+                out.damaged = True
+                out.notes.append("summary CRC mismatch: summary ignored")
+                return footer.offset
+        try:
+            self._read_summary(start, footer.offset)
+        except rec.BadRecord:
+            self.index = None
+            out.damaged = True
+            out.notes.append("summary section malformed: summary ignored")
+            return footer.offset
+        out.summary_intact = True
+        return start
+
+    def _read_summary(self, pos: int, end: int) -> None:
+        data = self.data
+        index: list[rec.ChunkIndexRecord] = []
+        schemas: dict[int, rec.SchemaRecord] = {}
+        channels: dict[int, rec.ChannelRecord] = {}
+        while pos < end:
+            if end - pos < 9:
+                raise rec.BadRecord
+            op, length = rec.record_header(data, pos)
+            body, stop = pos + 9, pos + 9 + length
+            if stop > end:
+                raise rec.BadRecord
+            if op == rec.OP_SCHEMA:
+                s = rec.read_schema(data, body, stop)
+                schemas[s.id] = s
+            elif op == rec.OP_CHANNEL:
+                c = rec.read_channel(data, body, stop)
+                channels[c.id] = c
+            elif op == rec.OP_CHUNK_INDEX:
+                index.append(rec.read_chunk_index(data, body, stop))
+            elif op == rec.OP_ATTACHMENT_INDEX:
+                self.attachment_offsets.append(rec.read_record_offset(data, body, stop))
+            elif op == rec.OP_METADATA_INDEX:
+                self.metadata_offsets.append(rec.read_record_offset(data, body, stop))
+            pos = stop
+        self.index = sorted(index, key=lambda c: c.offset)
+        for s in schemas.values():
+            self._add_schema(s)
+        for c in channels.values():
+            self._add_channel(c)
+
+    # -- records ---------------------------------------------------------------------------
+
+    def _add_schema(self, s: rec.SchemaRecord) -> None:
+        old = self.out.schemas.setdefault(s.id, s)
+        if old != s:
+            self.out.notes.append(f"schema id {s.id} defined twice differently: first kept")
+
+    def _add_channel(self, c: rec.ChannelRecord) -> None:
+        old = self.out.channels.setdefault(c.id, c)
+        if old != c:
+            self.out.notes.append(f"channel id {c.id} defined twice differently: first kept")
+
+    def _flush_pending(self) -> None:
+        if self.pending:
+            buf = np.frombuffer(b"".join(self.pending), np.uint8)
+            self.pending = []
+            self._add_block(-1, buf)
+
+    def _add_block(self, offset: int, buf: U8Array) -> bool:
+        table = scan_records(buf)
+        if table.status != SCAN_OK:
+            return False
+        raw = buf.tobytes() if table.other.shape[0] else b""
+        try:
+            for op, body, length in table.other.tolist():
+                if op == rec.OP_SCHEMA:
+                    self._add_schema(rec.read_schema(raw, body, body + length))
+                else:
+                    self._add_channel(rec.read_channel(raw, body, body + length))
+        except rec.BadRecord:
+            return False
+        self.out.blocks.append(Block(offset, buf, table))
+        return True
+
+    def _decompress(self, h: rec.ChunkHeader) -> U8Array | str:
+        """The chunk's records, or why they cannot be had."""
+        compressed = memoryview(self.data)[h.records_start : h.records_end]
+        size = h.uncompressed_size
+        if size > MAX_CHUNK_BYTES:
+            return f"declares {size} bytes uncompressed"
+        try:
+            if h.compression == "":
+                if len(compressed) != size:
+                    return "uncompressed chunk size disagrees with its header"
+                raw = bytes(compressed)
+            elif h.compression == "zstd":
+                declared = zstandard.frame_content_size(compressed)
+                if declared not in (-1, size):
+                    return "zstd frame size disagrees with the chunk header"
+                raw = zstandard.ZstdDecompressor().decompress(compressed, max_output_size=size)
+            elif h.compression == "lz4":
+                dec = lz4.frame.LZ4FrameDecompressor()
+                raw = dec.decompress(compressed, max_length=size)
+                if not dec.eof:
+                    return "lz4 frame longer than declared"
+            else:
+                return f"unknown compression {h.compression!r}"
+        except (zstandard.ZstdError, RuntimeError, ValueError, OverflowError) as exc:
+            return f"decompression failed ({type(exc).__name__})"
+        if len(raw) != size:
+            return "decompressed size disagrees with the chunk header"
+        if h.uncompressed_crc == 0:
+            self.out.chunks_without_crc += 1
+        elif zlib.crc32(raw) != h.uncompressed_crc:
+            self.out.crc_failures += 1
+            return "CRC mismatch"
+        return np.frombuffer(raw, np.uint8)
+
+    def _open_chunk(self, pos: int, end: int, *, quiet: bool) -> tuple[bool, int]:
+        """Try the chunk record at ``pos`` framed within ``end``; return ``(recovered, end
+        of its content)``.
+
+        Raises :class:`BadRecord` when the header itself does not frame, and, when
+        ``quiet`` (a search candidate, most likely no chunk at all), when it fails at all.
+        """
+        h = rec.read_chunk_header(self.data, pos, end)
+        crc_before = self.out.crc_failures
+        result = self._decompress(h)
+        if not isinstance(result, str) and self._add_block(pos, result):
+            self.visited.add(pos)
+            self.recovered.add(pos)
+            return True, h.records_end
+        if quiet:
+            self.out.crc_failures = crc_before
+            raise rec.BadRecord
+        self.visited.add(pos)
+        reason = result if isinstance(result, str) else "bad record lengths"
+        self.out.damaged = True
+        self.out.notes.append(f"chunk at byte {pos} lost: {reason}")
+        return False, h.records_end
+
+    # -- walk --------------------------------------------------------------------------------
+
+    def run(self) -> Scan:
+        limit = self._summary()
+        self._walk(len(rec.MAGIC), limit)
+        self._flush_pending()
+        self._sweep_index(limit)
+        self._count()
+        return self.out
+
+    def _walk(self, pos: int, limit: int) -> None:
+        data = self.data
+        while pos < limit:
+            if limit - pos < 9:
+                self._stray(pos, limit)
+                return
+            op, length = rec.record_header(data, pos)
+            body = pos + 9
+            stop = body + length
+            nxt: int | None
+            if stop > limit or (op not in _DATA_OPS and op < 0x80):
+                # A chunk's own length field may be the damaged part: reconsider it.
+                nxt = self._resync(pos if op == rec.OP_CHUNK else pos + 1, limit)
+            else:
+                try:
+                    nxt = self._record(op, pos, body, stop, limit)
+                except rec.BadRecord:
+                    nxt = self._resync(pos if op == rec.OP_CHUNK else pos + 1, limit)
+            if nxt is None:
+                return
+            pos = nxt
+
+    def _stray(self, pos: int, limit: int) -> None:
+        if not self.out.truncated:
+            self.out.damaged = True
+            self.out.notes.append(f"{limit - pos} stray bytes at the end of the data section")
+
+    def _record(self, op: int, pos: int, body: int, stop: int, limit: int) -> int | None:
+        """Handle one framed record; return where the next one starts (None: stop)."""
+        data, out = self.data, self.out
+        if op != rec.OP_MESSAGE:
+            self._flush_pending()
+        if op == rec.OP_MESSAGE:
+            if stop - body < 22:
+                raise rec.BadRecord
+            self.pending.append(data[pos:stop])
+        elif op == rec.OP_CHUNK:
+            self.seen_chunks += 1
+            ok, content_end = self._open_chunk(pos, stop, quiet=False)
+            if not ok:
+                out.chunks_lost += 1
+            if stop > content_end and not self._plausible(stop, limit):
+                # The length field may be the damaged part: look again from the content end.
+                return self._resync(content_end, limit)
+        elif op == rec.OP_SCHEMA:
+            self._add_schema(rec.read_schema(data, body, stop))
+        elif op == rec.OP_CHANNEL:
+            self._add_channel(rec.read_channel(data, body, stop))
+        elif op == rec.OP_ATTACHMENT:
+            self.visited.add(pos)
+            self._attachment(body, stop)
+        elif op == rec.OP_METADATA:
+            self.visited.add(pos)
+            out.metadata.append(rec.read_metadata(data, body, stop))
+        elif op == rec.OP_HEADER:
+            c = rec.Cursor(data, body, stop)
+            out.profile = c.string()
+        elif op == rec.OP_DATA_END:
+            crc = rec.read_u32(data, body, stop)
+            if crc != 0 and zlib.crc32(memoryview(data)[:pos]) != crc:
+                out.crc_failures += 1
+                out.damaged = True
+                out.notes.append("data section CRC mismatch")
+            return None
+        return stop
+
+    def _plausible(self, pos: int, limit: int) -> bool:
+        if pos == limit:
+            return True
+        if limit - pos < 9:
+            return False
+        op, length = rec.record_header(self.data, pos)
+        return (op in _DATA_OPS or op >= 0x80) and length <= limit - pos - 9
+
+    def _attachment(self, body: int, stop: int) -> None:
+        att, ok = rec.read_attachment(self.data, body, stop)
+        if ok:
+            self.out.attachments.append(att)
+        else:
+            self.out.crc_failures += 1
+            self.out.damaged = True
+            self.out.notes.append(f"attachment {att.name!r} CRC mismatch: ignored")
+
+    # -- recovery ----------------------------------------------------------------------------
+
+    def _resync(self, start: int, limit: int) -> int | None:
+        """Continue at the first chunk from ``start`` on that validates; None if none does."""
+        self._flush_pending()
+        self.out.damaged = True
+        self.resynced = True
+        if self.index is not None:
+            for entry in self.index:
+                if entry.offset < start or entry.offset in self.visited:
+                    continue
+                self.seen_chunks += 1
+                try:
+                    ok, end = self._open_chunk(
+                        entry.offset, min(limit, entry.offset + entry.length), quiet=False
+                    )
+                except rec.BadRecord:
+                    self.visited.add(entry.offset)
+                    continue
+                if ok:
+                    self._resumed(start, entry.offset, "summary index")
+                    return end
+            return None
+        for cand in self._candidates(start, limit):
+            try:
+                # Framed by its inner sizes only: its length field may be what was hit.
+                ok, end = self._open_chunk(cand, limit, quiet=True)
+            except rec.BadRecord:
+                continue
+            self.seen_chunks += 1
+            if cand > start:
+                self.out.chunks_lost += 1  # the unreadable bytes held at least one chunk
+            self._resumed(start, cand, "found by search")
+            return end
+        self.out.chunks_lost += 1
+        what = "cut by the end of the file" if self.out.truncated else "unreadable"
+        self.out.notes.append(f"records from byte {start} on {what}: lost")
+        return None
+
+    def _resumed(self, start: int, offset: int, how: str) -> None:
+        if offset > start:
+            self.out.notes.append(
+                f"records unreadable from byte {start}: resumed at the chunk at byte "
+                f"{offset} ({how})"
+            )
+
+    def _candidates(self, start: int, limit: int) -> Iterator[int]:
+        """Offsets that could open a Chunk record, in file order."""
+        arr = self.arr
+        lo = start
+        while lo < limit:
+            hi = min(limit, lo + _SEARCH_WINDOW)
+            pos = np.flatnonzero(arr[lo:hi] == rec.OP_CHUNK) + lo
+            pos = pos[pos + 9 + 40 <= limit]
+            if pos.size:
+                size = _gather(arr, pos + 33, 4)
+                yield from pos[(size == 0) | (size == 3) | (size == 4)].tolist()
+            lo = hi
+
+    def _sweep_index(self, limit: int) -> None:
+        """Chunks, attachments and metadata of a trusted summary that the walk skipped."""
+        if self.index is None:
+            return
+        for entry in self.index:
+            if entry.offset in self.visited:
+                continue
+            try:
+                self._open_chunk(entry.offset, min(limit, entry.offset + entry.length), quiet=False)
+            except rec.BadRecord:
+                self.visited.add(entry.offset)
+        for offset in self.attachment_offsets:
+            if offset not in self.visited:
+                self._indexed(offset, rec.OP_ATTACHMENT, limit)
+        for offset in self.metadata_offsets:
+            if offset not in self.visited:
+                self._indexed(offset, rec.OP_METADATA, limit)
+
+    def _indexed(self, offset: int, op: int, limit: int) -> None:
+        if not 8 <= offset <= limit - 9:
+            return
+        got, length = rec.record_header(self.data, offset)
+        if got != op or length > limit - offset - 9:
+            return
+        try:
+            if op == rec.OP_ATTACHMENT:
+                self._attachment(offset + 9, offset + 9 + length)
+            else:
+                self.out.metadata.append(
+                    rec.read_metadata(self.data, offset + 9, offset + 9 + length)
+                )
+        except rec.BadRecord:
+            self.out.notes.append(f"indexed record at byte {offset} unreadable")
+
+    def _count(self) -> None:
+        out = self.out
+        if self.index is not None:
+            offsets = {c.offset for c in self.index}
+            out.chunks_total = len(offsets)
+            out.chunks_lost = len(offsets - self.recovered)
+            out.lost_spans = [
+                LostSpan(c.start_time, c.end_time, c.channels)
+                for c in self.index
+                if c.offset not in self.recovered
+            ]
+        elif not out.truncated and not self.resynced:
+            out.chunks_total = self.seen_chunks
+        if out.chunks_lost:
+            out.damaged = True
+        if out.chunks_without_crc:
+            out.notes.append(
+                f"{out.chunks_without_crc} chunks carry no CRC: corruption inside them "
+                "cannot be detected"
+            )
+
+
+def _gather(arr: U8Array, pos: np.ndarray, width: int) -> np.ndarray:
+    """Little-endian unsigned integers of ``width`` bytes at each of ``pos``."""
+    raw = arr[pos[:, None] + np.arange(width)]
+    return raw.view(f"<u{width}").ravel().astype(np.uint64)

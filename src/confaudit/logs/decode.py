@@ -11,6 +11,8 @@ are counted and left out (they become missing samples).
 
 from __future__ import annotations
 
+import contextlib
+import io
 import json
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -119,7 +121,7 @@ def decode_topic(scan: Scan, topic: str, field: str | None, *, allow_fast: bool 
     width = widths[0] if widths else 0
     key = np.concatenate(keys)
     order = np.argsort(key, kind="stable")
-    all_values = np.concatenate([v.reshape(-1, width) for v in values])[order]
+    all_values = np.concatenate([v.reshape(v.shape[0], width) for v in values])[order]
     return Series(
         topic=topic,
         field=plan_name,
@@ -169,7 +171,9 @@ def _codec(
             plan = fields.protobuf_plan(topic, name, pb(b"").DESCRIPTOR, field)
             return "protobuf", pb, plan, name
         if enc == "cdr" and schema is not None and schema.encoding == "ros2msg":
-            ros = Ros2Decoders().decoder_for(enc, record)
+            # The ROS 2 definition parser prints its complaints: they go into the error.
+            with contextlib.redirect_stderr(io.StringIO()):
+                ros = Ros2Decoders().decoder_for(enc, record)
             if ros is None:
                 raise LogError(f"topic {topic}: no ROS 2 decoder for schema {name}")
             plan = fields.ros2_plan(topic, name, schema.data.decode("utf-8"), field)

@@ -19,16 +19,21 @@ import struct
 from dataclasses import dataclass
 from typing import Any, Literal
 
+from google.protobuf import descriptor as pb_descriptor
+from google.protobuf import message as pb_message
 from google.protobuf.descriptor import FieldDescriptor
-from google.protobuf.message import DecodeError
 from mcap.exceptions import McapError
+from mcap_ros2._vendor.rosidl_adapter.parser import InvalidSpecification, InvalidValue
 
 from confaudit.errors import LogError
 
 #: Exceptions the library decoders raise on bad schemas or payloads (none is a bug of ours).
 DECODE_ERRORS: tuple[type[BaseException], ...] = (
     McapError,
-    DecodeError,
+    pb_message.Error,  # DecodeError and kin
+    pb_descriptor.Error,
+    AssertionError,  # protobuf's descriptor pool on conflicting definitions
+    NameError,  # mcap_ros2's definition parser on a bad field name
     ValueError,
     TypeError,
     KeyError,
@@ -37,6 +42,8 @@ DECODE_ERRORS: tuple[type[BaseException], ...] = (
     struct.error,
     ArithmeticError,
     RuntimeError,
+    InvalidSpecification,  # mcap_ros2's message-definition parser
+    InvalidValue,
 )
 
 Kind = Literal["protobuf", "ros2", "json"]

@@ -71,8 +71,11 @@ class DamageReport:
     """What was wrong with the file and what it cost.
 
     ``missing_ranges`` are half-open runs ``[k0, k1)`` of grid points without a usable
-    measurement (gaps, lost chunks, NaN/inf); ``chunks_total`` is None when the summary
-    was lost and the file could not be walked to its end.
+    measurement (gaps, lost chunks, NaN/inf). With an intact summary ``chunks_total`` and
+    ``chunks_lost`` are exact; without it ``chunks_total`` is None unless the whole data
+    section could be walked, and ``chunks_lost`` counts the lost chunks that could still
+    be recognised as chunks (a lower bound; the notes name unreadable byte ranges). A lost
+    head or tail of the log is in ``missing_ranges`` only when the summary says it existed.
     """
 
     damaged: bool
@@ -260,8 +263,12 @@ class _Assembler:
 
     def _missing_topic(self, role: str, topic: str) -> LogError:
         if not self.topics:
-            lost = f"; {self.scan.chunks_lost} chunks lost" if self.scan.chunks_lost else ""
-            return LogError(f"no usable {role} channel: the log has no channels{lost}")
+            why = (
+                "their definitions were in lost chunks and the summary is lost"
+                if self.scan.damaged
+                else "the log defines no channels"
+            )
+            return LogError(f"no usable {role} channel: no channel recovered ({why})")
         return LogError(
             f"{role} topic {topic} is not in the log (topics: {', '.join(self.topics)})"
         )

@@ -41,6 +41,8 @@ SUMMARY_OPS = frozenset(
         OP_SUMMARY_OFFSET,
     }
 )
+#: Records that may follow Data End (the summary section, or the footer).
+AFTER_DATA_END = SUMMARY_OPS | {OP_SCHEMA, OP_CHANNEL}
 #: Footer record: opcode, length 20, summary_start u64, summary_offset_start u64, crc u32.
 FOOTER_SIZE = 1 + 8 + 20
 
@@ -165,22 +167,43 @@ class FooterRecord:
     summary_crc: int
 
 
-def read_schema(buf: bytes, pos: int, end: int) -> SchemaRecord:
+def _exact(c: Cursor, exact: bool) -> None:
+    # Outside CRC-checked chunks a record that does not fill its length exactly is
+    # taken for damage (version-0 writers never pad these records).
+    if exact and c.pos != c.end:
+        raise BadRecord
+
+
+def read_schema(buf: bytes, pos: int, end: int, *, exact: bool = False) -> SchemaRecord:
     c = Cursor(buf, pos, end)
     sid = c.u16()
     name = c.string()
     encoding = c.string()
     data = c.raw(c.u32())
+    _exact(c, exact)
     return SchemaRecord(sid, name, encoding, data)
 
 
-def read_channel(buf: bytes, pos: int, end: int) -> ChannelRecord:
+def read_channel(buf: bytes, pos: int, end: int, *, exact: bool = False) -> ChannelRecord:
     c = Cursor(buf, pos, end)
     cid = c.u16()
     schema_id = c.u16()
     topic = c.string()
     encoding = c.string()
-    return ChannelRecord(cid, schema_id, topic, encoding, c.string_map())
+    meta = c.string_map()
+    _exact(c, exact)
+    return ChannelRecord(cid, schema_id, topic, encoding, meta)
+
+
+def check_message_index(buf: bytes, pos: int, end: int) -> None:
+    """Raise BadRecord unless the body is ``channel u16, n u32, n/16 (time, offset) pairs``."""
+    c = Cursor(buf, pos, end)
+    c.u16()
+    n = c.u32()
+    c.raw(n)
+    if n % 16:
+        raise BadRecord
+    _exact(c, True)
 
 
 def read_chunk_header(buf: bytes, record: int, end: int) -> ChunkHeader:
@@ -234,7 +257,9 @@ def read_attachment(buf: bytes, pos: int, end: int) -> tuple[AttachmentRecord, b
 def read_metadata(buf: bytes, pos: int, end: int) -> tuple[str, dict[str, str]]:
     c = Cursor(buf, pos, end)
     name = c.string()
-    return name, c.string_map()
+    meta = c.string_map()
+    _exact(c, True)
+    return name, meta
 
 
 def read_u32(buf: bytes, pos: int, end: int) -> int:

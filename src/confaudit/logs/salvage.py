@@ -113,6 +113,7 @@ class _Walker:
         self.recovered: set[int] = set()
         self.seen_chunks = 0
         self.resynced = False
+        self.chunk_seen = False
         self.pending: list[bytes] = []
 
     # -- summary -------------------------------------------------------------------------
@@ -295,13 +296,12 @@ class _Walker:
             stop = body + length
             nxt: int | None
             if stop > limit or (op not in _DATA_OPS and op < 0x80):
-                # A chunk's own length field may be the damaged part: reconsider it.
-                nxt = self._resync(pos if op == rec.OP_CHUNK else pos + 1, limit)
+                nxt = self._resync(pos, limit)
             else:
                 try:
                     nxt = self._record(op, pos, body, stop, limit)
                 except rec.BadRecord:
-                    nxt = self._resync(pos if op == rec.OP_CHUNK else pos + 1, limit)
+                    nxt = self._resync(pos, limit)
             if nxt is None:
                 return
             pos = nxt
@@ -317,10 +317,15 @@ class _Walker:
         if op != rec.OP_MESSAGE:
             self._flush_pending()
         if op == rec.OP_MESSAGE:
-            if stop - body < 22:
+            # Unchunked messages come after their channel and never after a chunk:
+            # anything else is a damaged record (e.g. a chunk whose opcode was hit).
+            if stop - body < 22 or self.chunk_seen:
+                raise rec.BadRecord
+            if rec.Cursor(data, body, stop).u16() not in out.channels:
                 raise rec.BadRecord
             self.pending.append(data[pos:stop])
         elif op == rec.OP_CHUNK:
+            self.chunk_seen = True
             self.seen_chunks += 1
             ok, content_end = self._open_chunk(pos, stop, quiet=False)
             if not ok:
@@ -328,20 +333,42 @@ class _Walker:
             if stop > content_end and not self._plausible(stop, limit):
                 # The length field may be the damaged part: look again from the content end.
                 return self._resync(content_end, limit)
+        elif op == rec.OP_MESSAGE_INDEX:
+            rec.check_message_index(data, body, stop)
         elif op == rec.OP_SCHEMA:
-            self._add_schema(rec.read_schema(data, body, stop))
+            self._add_schema(rec.read_schema(data, body, stop, exact=True))
         elif op == rec.OP_CHANNEL:
-            self._add_channel(rec.read_channel(data, body, stop))
+            self._add_channel(rec.read_channel(data, body, stop, exact=True))
         elif op == rec.OP_ATTACHMENT:
-            self.visited.add(pos)
             self._attachment(body, stop)
-        elif op == rec.OP_METADATA:
             self.visited.add(pos)
+        elif op == rec.OP_METADATA:
             out.metadata.append(rec.read_metadata(data, body, stop))
+            self.visited.add(pos)
         elif op == rec.OP_HEADER:
-            c = rec.Cursor(data, body, stop)
-            out.profile = c.string()
+            if pos != len(rec.MAGIC):
+                raise rec.BadRecord
+            out.profile = rec.Cursor(data, body, stop).string()
+        elif op >= 0x80:
+            # A private record, or a chunk whose opcode was hit: recover it if it is one.
+            try:
+                _, end = self._open_chunk(pos, limit, quiet=True)
+            except rec.BadRecord:
+                if self._looks_like_chunk(pos, stop):
+                    out.damaged = True
+                    out.chunks_lost += 1
+                    self.seen_chunks += 1
+                    out.notes.append(
+                        f"chunk at byte {pos} lost: its opcode and records are damaged"
+                    )
+                else:
+                    out.notes.append(f"record of unknown opcode 0x{op:02x} at byte {pos} skipped")
+            else:
+                self._damaged_chunk_header(pos)
+                return self._after(pos, end, limit)
         elif op == rec.OP_DATA_END:
+            if stop - body != 4 or (stop < limit and data[stop] not in rec.AFTER_DATA_END):
+                raise rec.BadRecord
             crc = rec.read_u32(data, body, stop)
             if crc != 0 and zlib.crc32(memoryview(data)[:pos]) != crc:
                 out.crc_failures += 1
@@ -351,12 +378,31 @@ class _Walker:
         return stop
 
     def _plausible(self, pos: int, limit: int) -> bool:
+        """Whether a record can start at ``pos`` (a chunk's header must frame)."""
         if pos == limit:
             return True
         if limit - pos < 9:
             return False
         op, length = rec.record_header(self.data, pos)
-        return (op in _DATA_OPS or op >= 0x80) and length <= limit - pos - 9
+        if not (op in _DATA_OPS or op >= 0x80) or length > limit - pos - 9:
+            return False
+        if op == rec.OP_CHUNK:
+            try:
+                rec.read_chunk_header(self.data, pos, pos + 9 + length)
+            except rec.BadRecord:
+                return False
+        return True
+
+    def _after(self, pos: int, content_end: int, limit: int) -> int:
+        """Where the walk goes on after a chunk recovered by its inner sizes.
+
+        Its length field and its records-length field disagree when one was hit: take
+        the nearer end at which a record can start (else the nearer one, where the walk
+        will search again).
+        """
+        _, length = rec.record_header(self.data, pos)
+        ends = sorted({e for e in (pos + 9 + length, content_end) if pos < e <= limit})
+        return next((e for e in ends if self._plausible(e, limit)), ends[0])
 
     def _attachment(self, body: int, stop: int) -> None:
         att, ok = rec.read_attachment(self.data, body, stop)
@@ -369,8 +415,20 @@ class _Walker:
 
     # -- recovery ----------------------------------------------------------------------------
 
+    def _damaged_chunk_header(self, pos: int) -> None:
+        self.chunk_seen = True
+        self.seen_chunks += 1
+        self.out.damaged = True
+        self.out.notes.append(
+            f"chunk at byte {pos} recovered although its record header is damaged"
+        )
+
     def _resync(self, start: int, limit: int) -> int | None:
-        """Continue at the first chunk from ``start`` on that validates; None if none does."""
+        """Continue at the first chunk from ``start`` on that validates; None if none does.
+
+        The record at ``start`` itself is tried first as a chunk framed by its inner sizes
+        (its opcode or length field may be the damaged part).
+        """
         self._flush_pending()
         self.out.damaged = True
         self.resynced = True
@@ -390,21 +448,39 @@ class _Walker:
                     self._resumed(start, entry.offset, "summary index")
                     return end
             return None
-        for cand in self._candidates(start, limit):
+        if start not in self.visited and start + 9 + 40 <= limit:
             try:
-                # Framed by its inner sizes only: its length field may be what was hit.
-                ok, end = self._open_chunk(cand, limit, quiet=True)
+                _, end = self._open_chunk(start, limit, quiet=True)
+            except rec.BadRecord:
+                pass
+            else:
+                self._damaged_chunk_header(start)
+                return self._after(start, end, limit)
+        if self._looks_like_chunk(start, limit):
+            self.out.chunks_lost += 1
+            self.seen_chunks += 1
+        for cand in self._candidates(start + 1, limit):
+            try:
+                _, end = self._open_chunk(cand, limit, quiet=True)
             except rec.BadRecord:
                 continue
+            self.chunk_seen = True
             self.seen_chunks += 1
-            if cand > start:
-                self.out.chunks_lost += 1  # the unreadable bytes held at least one chunk
             self._resumed(start, cand, "found by search")
-            return end
-        self.out.chunks_lost += 1
+            return self._after(cand, end, limit)
         what = "cut by the end of the file" if self.out.truncated else "unreadable"
         self.out.notes.append(f"records from byte {start} on {what}: lost")
         return None
+
+    def _looks_like_chunk(self, pos: int, limit: int) -> bool:
+        """Whether the unreadable record at ``pos`` was a chunk (counted lost)."""
+        if self.data[pos] == rec.OP_CHUNK:
+            return True
+        try:
+            rec.read_chunk_header(self.data, pos, limit)
+        except rec.BadRecord:
+            return False
+        return True
 
     def _resumed(self, start: int, offset: int, how: str) -> None:
         if offset > start:
@@ -422,7 +498,7 @@ class _Walker:
             pos = np.flatnonzero(arr[lo:hi] == rec.OP_CHUNK) + lo
             pos = pos[pos + 9 + 40 <= limit]
             if pos.size:
-                size = _gather(arr, pos + 33, 4)
+                size = _gather(arr, pos + 37, 4)  # compression name length
                 yield from pos[(size == 0) | (size == 3) | (size == 4)].tolist()
             lo = hi
 

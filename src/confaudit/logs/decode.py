@@ -119,13 +119,15 @@ def decode_topic(scan: Scan, topic: str, field: str | None, *, allow_fast: bool 
             f"({', '.join(map(str, widths))})"
         )
     width = widths[0] if widths else 0
-    key = np.concatenate(keys)
-    order = np.argsort(key, kind="stable")
-    all_values = np.concatenate([v.reshape(v.shape[0], width) for v in values])[order]
+    all_values = np.concatenate([v.reshape(v.shape[0], width) for v in values])
+    all_times = np.concatenate(times)
+    if len(channels) > 1:  # one channel is in file order already
+        order = np.argsort(np.concatenate(keys), kind="stable")
+        all_values, all_times = all_values[order], all_times[order]
     return Series(
         topic=topic,
         field=plan_name,
-        times=np.concatenate(times)[order],
+        times=all_times,
         values=np.ascontiguousarray(all_values, dtype=np.float64),
         undecodable=undecodable,
         fast=fast,
@@ -138,7 +140,7 @@ def _pieces(scan: Scan, channel_id: int) -> list[_Piece]:
     for i, block in enumerate(scan.blocks):
         idx = np.flatnonzero(block.table.channel == channel_id)
         if idx.size:
-            out.append(_Piece(i, idx.astype(np.int64)))
+            out.append(_Piece(i, idx.astype(np.int64, copy=False)))
     return out
 
 

@@ -53,7 +53,11 @@ def place(times: I64Array, t0: int, ts_ns: float, samples: int | None) -> Placem
     if samples is not None:
         keep &= k < samples
     idx = np.flatnonzero(keep)
-    uniq, first = np.unique(k[idx], return_index=True)
+    kept = k[idx]
+    if kept.size and bool(np.all(kept[1:] > kept[:-1])):
+        uniq, first = kept, np.arange(kept.size)  # the usual case: in order, no duplicates
+    else:
+        uniq, first = np.unique(kept, return_index=True)
     return Placement(
         k=uniq.astype(np.int64),
         rows=idx[first].astype(np.int64),
@@ -65,8 +69,11 @@ def place(times: I64Array, t0: int, ts_ns: float, samples: int | None) -> Placem
 
 def fill(samples: int, values: F64Array, placement: Placement) -> F64Array:
     """A ``(samples, n)`` array, NaN where the series has no message."""
+    k, rows = placement.k, placement.rows
+    if k.size == samples and rows.size == values.shape[0] and bool(np.all(rows[1:] > rows[:-1])):
+        return values.copy()  # every grid point filled, in order: k = 0..samples-1
     out = np.full((samples, values.shape[1]), np.nan)
-    out[placement.k] = values[placement.rows]
+    out[k] = values[rows]
     return out
 
 

@@ -463,8 +463,9 @@ class _Assembler:
             if not (math.isfinite(given) and given > 0):
                 raise LogError(f"sample time must be a positive number of seconds, not {given}")
             return float(given), "argument"
-        times = np.unique(first.times)
-        spacing = float(np.median(np.diff(times))) / 1e9 if times.size >= 2 else None
+        steps = np.diff(np.sort(first.times))
+        steps = steps[steps > 0]
+        spacing = float(np.median(steps)) / 1e9 if steps.size else None
         stated: list[tuple[SampleTimeSource, Any]] = [
             ("metadata", metadata.get(METADATA_NAME, {}).get("sample_time")),
             ("model.toml", _toml_sample_time(model_toml)),
@@ -548,11 +549,9 @@ class _Assembler:
         return lo, hi
 
     def _channels(self) -> tuple[ChannelInfo, ...]:
-        counts: dict[int, int] = {}
+        counts = np.zeros(1 << 16, np.int64)
         for block in self.scan.blocks:
-            ids, n = np.unique(block.table.channel, return_counts=True)
-            for i, c in zip(ids.tolist(), n.tolist(), strict=True):
-                counts[i] = counts.get(i, 0) + c
+            counts += np.bincount(block.table.channel, minlength=1 << 16)
         out = []
         for c in sorted(self.scan.channels.values(), key=lambda c: c.id):
             schema = self.scan.schemas.get(c.schema_id)
@@ -563,7 +562,7 @@ class _Assembler:
                     message_encoding=c.message_encoding,
                     schema_name=schema.name if schema else "",
                     schema_encoding=schema.encoding if schema else "",
-                    messages=counts.get(c.id, 0),
+                    messages=int(counts[c.id]),
                 )
             )
         return tuple(out)

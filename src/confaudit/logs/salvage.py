@@ -13,8 +13,10 @@ the walk may have skipped. Nothing is ever executed or unpickled.
 
 from __future__ import annotations
 
+import os
 import zlib
 from collections.abc import Iterator
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
 
 import lz4.frame
@@ -98,12 +100,32 @@ def scan_file(data: bytes) -> Scan:
         if rec.MAGIC.startswith(data):
             raise LogError(f"MCAP file cut after {len(data)} bytes: no records")
         raise LogError("not an MCAP file (the MCAP magic bytes are missing)")
-    return _Walker(data).run()
+    with ThreadPoolExecutor(max_workers=_workers()) as pool:
+        return _Walker(data, pool).run()
+
+
+def _workers() -> int:
+    try:
+        return max(1, min(2, len(os.sched_getaffinity(0))))
+    except AttributeError:  # no sched_getaffinity on this platform
+        return max(1, min(2, os.cpu_count() or 1))
+
+
+@dataclass(frozen=True, eq=False)
+class _Prepared:
+    """A chunk after decompression, CRC check and framing (or why it failed)."""
+
+    buf: U8Array | None = None
+    table: RecordTable | None = None
+    reason: str = ""
+    crc_mismatch: bool = False
+    no_crc: bool = False
 
 
 class _Walker:
-    def __init__(self, data: bytes) -> None:
+    def __init__(self, data: bytes, pool: ThreadPoolExecutor) -> None:
         self.data = data
+        self.pool = pool
         self.arr: U8Array = np.frombuffer(data, np.uint8)
         self.out = Scan()
         self.index: list[rec.ChunkIndexRecord] | None = None
@@ -115,6 +137,10 @@ class _Walker:
         self.resynced = False
         self.chunk_seen = False
         self.pending: list[bytes] = []
+        self.pending_at = 0
+        # Chunks met by the walk decompress in the background (zstd, zlib and the
+        # numba framing release the GIL); they are collected in file order.
+        self.jobs: list[tuple[int, Future[_Prepared]]] = []
 
     # -- summary -------------------------------------------------------------------------
 
@@ -200,10 +226,9 @@ class _Walker:
         if self.pending:
             buf = np.frombuffer(b"".join(self.pending), np.uint8)
             self.pending = []
-            self._add_block(-1, buf)
+            self._add_block(self.pending_at, buf, scan_records(buf))
 
-    def _add_block(self, offset: int, buf: U8Array) -> bool:
-        table = scan_records(buf)
+    def _add_block(self, offset: int, buf: U8Array, table: RecordTable) -> bool:
         if table.status != SCAN_OK:
             return False
         raw = buf.tobytes() if table.other.shape[0] else b""
@@ -218,62 +243,78 @@ class _Walker:
         self.out.blocks.append(Block(offset, buf, table))
         return True
 
-    def _decompress(self, h: rec.ChunkHeader) -> U8Array | str:
-        """The chunk's records, or why they cannot be had."""
+    def _prepare(self, h: rec.ChunkHeader) -> _Prepared:
+        """Decompress, check and frame one chunk (thread-safe: touches no shared state)."""
         compressed = memoryview(self.data)[h.records_start : h.records_end]
         size = h.uncompressed_size
         if size > MAX_CHUNK_BYTES:
-            return f"declares {size} bytes uncompressed"
+            return _Prepared(reason=f"declares {size} bytes uncompressed")
         try:
             if h.compression == "":
                 if len(compressed) != size:
-                    return "uncompressed chunk size disagrees with its header"
+                    return _Prepared(reason="uncompressed chunk size disagrees with its header")
                 raw = bytes(compressed)
             elif h.compression == "zstd":
                 declared = zstandard.frame_content_size(compressed)
                 if declared not in (-1, size):
-                    return "zstd frame size disagrees with the chunk header"
+                    return _Prepared(reason="zstd frame size disagrees with the chunk header")
                 raw = zstandard.ZstdDecompressor().decompress(compressed, max_output_size=size)
             elif h.compression == "lz4":
                 dec = lz4.frame.LZ4FrameDecompressor()
                 raw = dec.decompress(compressed, max_length=size)
                 if not dec.eof:
-                    return "lz4 frame longer than declared"
+                    return _Prepared(reason="lz4 frame longer than declared")
             else:
-                return f"unknown compression {h.compression!r}"
+                return _Prepared(reason=f"unknown compression {h.compression!r}")
         except (zstandard.ZstdError, RuntimeError, ValueError, OverflowError) as exc:
-            return f"decompression failed ({type(exc).__name__})"
+            return _Prepared(reason=f"decompression failed ({type(exc).__name__})")
         if len(raw) != size:
-            return "decompressed size disagrees with the chunk header"
-        if h.uncompressed_crc == 0:
-            self.out.chunks_without_crc += 1
-        elif zlib.crc32(raw) != h.uncompressed_crc:
-            self.out.crc_failures += 1
-            return "CRC mismatch"
-        return np.frombuffer(raw, np.uint8)
+            return _Prepared(reason="decompressed size disagrees with the chunk header")
+        if h.uncompressed_crc != 0 and zlib.crc32(raw) != h.uncompressed_crc:
+            return _Prepared(reason="CRC mismatch", crc_mismatch=True)
+        buf = np.frombuffer(raw, np.uint8)
+        table = scan_records(buf)
+        if table.status != SCAN_OK:
+            return _Prepared(reason="bad record lengths")
+        return _Prepared(buf=buf, table=table, no_crc=h.uncompressed_crc == 0)
+
+    def _apply(self, pos: int, prep: _Prepared, *, quiet: bool) -> bool:
+        """Keep a prepared chunk if it is whole; else (unless ``quiet``) record its loss."""
+        if prep.buf is not None and prep.table is not None:
+            if self._add_block(pos, prep.buf, prep.table):
+                self.visited.add(pos)
+                self.recovered.add(pos)
+                self.out.chunks_without_crc += prep.no_crc
+                return True
+            prep = _Prepared(reason="bad schema or channel record")
+        if quiet:
+            return False
+        self.visited.add(pos)
+        self.out.crc_failures += prep.crc_mismatch
+        self.out.damaged = True
+        self.out.notes.append(f"chunk at byte {pos} lost: {prep.reason}")
+        return False
 
     def _open_chunk(self, pos: int, end: int, *, quiet: bool) -> tuple[bool, int]:
-        """Try the chunk record at ``pos`` framed within ``end``; return ``(recovered, end
-        of its content)``.
+        """Try the chunk record at ``pos`` framed within ``end``, now; return ``(recovered,
+        end of its content)``.
 
         Raises :class:`BadRecord` when the header itself does not frame, and, when
         ``quiet`` (a search candidate, most likely no chunk at all), when it fails at all.
         """
         h = rec.read_chunk_header(self.data, pos, end)
-        crc_before = self.out.crc_failures
-        result = self._decompress(h)
-        if not isinstance(result, str) and self._add_block(pos, result):
-            self.visited.add(pos)
-            self.recovered.add(pos)
-            return True, h.records_end
-        if quiet:
-            self.out.crc_failures = crc_before
+        self._finish_jobs()  # keep schema and channel definitions in file order
+        ok = self._apply(pos, self._prepare(h), quiet=quiet)
+        if quiet and not ok:
             raise rec.BadRecord
-        self.visited.add(pos)
-        reason = result if isinstance(result, str) else "bad record lengths"
-        self.out.damaged = True
-        self.out.notes.append(f"chunk at byte {pos} lost: {reason}")
-        return False, h.records_end
+        return ok, h.records_end
+
+    def _finish_jobs(self) -> None:
+        """Collect the chunks decompressed in the background, in file order."""
+        for pos, job in self.jobs:
+            if not self._apply(pos, job.result(), quiet=False):
+                self.out.chunks_lost += 1
+        self.jobs = []
 
     # -- walk --------------------------------------------------------------------------------
 
@@ -281,7 +322,9 @@ class _Walker:
         limit = self._summary()
         self._walk(len(rec.MAGIC), limit)
         self._flush_pending()
+        self._finish_jobs()
         self._sweep_index(limit)
+        self.out.blocks.sort(key=lambda b: b.offset)
         self._count()
         return self.out
 
@@ -323,13 +366,16 @@ class _Walker:
                 raise rec.BadRecord
             if rec.Cursor(data, body, stop).u16() not in out.channels:
                 raise rec.BadRecord
+            if not self.pending:
+                self.pending_at = pos
             self.pending.append(data[pos:stop])
         elif op == rec.OP_CHUNK:
+            h = rec.read_chunk_header(data, pos, stop)
             self.chunk_seen = True
             self.seen_chunks += 1
-            ok, content_end = self._open_chunk(pos, stop, quiet=False)
-            if not ok:
-                out.chunks_lost += 1
+            self.visited.add(pos)
+            self.jobs.append((pos, self.pool.submit(self._prepare, h)))
+            content_end = h.records_end
             if stop > content_end and not self._plausible(stop, limit):
                 # The length field may be the damaged part: look again from the content end.
                 return self._resync(content_end, limit)

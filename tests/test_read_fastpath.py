@@ -1,0 +1,196 @@
+"""The numba parsers against the library decoders, payload by payload.
+
+For any payload the fast path either declines (None) or gives exactly the library's
+numbers; on the layouts the recorder writes it never declines.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from mcap_ros2._dynamic import generate_dynamic, serialize_dynamic
+
+from confaudit.logs import fastpath
+from confaudit.logs.fields import DECODE_ERRORS
+from readlog_fixtures import FLOAT64_MULTIARRAY, proto_class
+
+VECTOR = proto_class()
+NAME = "std_msgs/msg/Float64MultiArray"
+CDR_ENCODE = serialize_dynamic(NAME, FLOAT64_MULTIARRAY)[NAME]
+CDR_DECODE = generate_dynamic(NAME, FLOAT64_MULTIARRAY)[NAME]
+
+floats = st.floats(allow_nan=True, allow_infinity=True, width=64)
+vectors = st.integers(0, 5).flatmap(
+    lambda n: st.lists(st.lists(floats, min_size=n, max_size=n), min_size=1, max_size=6)
+)
+
+
+def _pack(payloads: list[bytes]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Payloads laid end to end behind a 3-byte prefix, as in a chunk buffer."""
+    buf = b"xyz" + b"".join(payloads)
+    lengths = np.array([len(p) for p in payloads], np.int64)
+    offsets = 3 + np.concatenate(([0], np.cumsum(lengths)[:-1])).astype(np.int64)
+    return np.frombuffer(buf, np.uint8), offsets, lengths
+
+
+def _same(fast: np.ndarray | None, rows: list[list[float]] | None) -> None:
+    if rows is None:
+        assert fast is None
+        return
+    if fast is None:
+        return  # declining is always allowed
+    ref = np.array(rows, dtype=np.float64).reshape(len(rows), -1 if rows and rows[0] else 0)
+    assert fast.shape == ref.shape
+    assert np.array_equal(fast.view(np.uint64), ref.view(np.uint64))  # bit for bit
+
+
+def _library(decode: object, payloads: list[bytes], get: object) -> list[list[float]] | None:
+    rows = []
+    for p in payloads:
+        try:
+            items = list(get(decode(p)))  # type: ignore[operator]
+            if not all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in items):
+                return None
+            rows.append([float(x) for x in items])
+        except DECODE_ERRORS:
+            return None
+    if len({len(r) for r in rows}) > 1:
+        return None
+    return rows
+
+
+@settings(max_examples=200, deadline=None)
+@given(vectors)
+def test_protobuf_layout_exact(rows: list[list[float]]) -> None:
+    payloads = [VECTOR(data=r).SerializeToString() for r in rows]
+    got = fastpath.decode_protobuf_packed(*_pack(payloads), 1)
+    assert got is not None
+    _same(got, rows)
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.lists(st.binary(max_size=40), min_size=1, max_size=4))
+def test_protobuf_arbitrary_bytes(payloads: list[bytes]) -> None:
+    ref = _library(VECTOR.FromString, payloads, lambda m: list(m.data))
+    _same(fastpath.decode_protobuf_packed(*_pack(payloads), 1), ref)
+
+
+@settings(max_examples=200, deadline=None)
+@given(vectors)
+def test_cdr_layout_exact(rows: list[list[float]]) -> None:
+    payloads = [CDR_ENCODE({"layout": {"dim": [], "data_offset": 0}, "data": r}) for r in rows]
+    got = fastpath.decode_cdr_float64_multiarray(*_pack(payloads))
+    assert got is not None
+    _same(got, rows)
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.lists(st.binary(min_size=0, max_size=48), min_size=1, max_size=4), st.booleans())
+def test_cdr_arbitrary_bytes(payloads: list[bytes], with_header: bool) -> None:
+    if with_header:  # mostly well-formed prefixes, to reach the interesting branches
+        payloads = [b"\x00\x01\x00\x00\x00\x00\x00\x00" + p for p in payloads]
+    ref = _library(CDR_DECODE, payloads, lambda m: m.data)
+    _same(fastpath.decode_cdr_float64_multiarray(*_pack(payloads)), ref)
+
+
+@settings(max_examples=200, deadline=None)
+@given(vectors)
+def test_json_layout_exact(rows: list[list[float]]) -> None:
+    payloads = [json.dumps({"data": r}).encode() for r in rows]
+    got = fastpath.decode_json_array(*_pack(payloads), "data")
+    assert got is not None
+    _same(got, [json.loads(p)["data"] for p in payloads])  # JSON keeps no NaN sign
+    assert np.array_equal(got, np.array(rows).reshape(got.shape), equal_nan=True)
+
+
+json_alphabet = st.sampled_from(
+    [
+        '{"data": [',
+        "]}",
+        ",",
+        " ",
+        "-",
+        "0",
+        "1",
+        "9",
+        ".",
+        "e",
+        "E",
+        "+",
+        "NaN",
+        "Infinity",
+        "-Infinity",
+        "\n",
+        "[",
+        "]",
+        "{",
+        "}",
+        '"',
+        "data",
+        ":",
+        "true",
+        "00",
+        "1e400",
+        "-0",
+    ]
+)
+json_text = st.lists(json_alphabet, max_size=14).map("".join)
+
+
+@settings(max_examples=400, deadline=None)
+@given(
+    st.lists(
+        st.one_of(json_text, json_text.map(lambda t: '{"data": [' + t + "]}")),
+        min_size=1,
+        max_size=3,
+    )
+)
+def test_json_arbitrary_text(texts: list[str]) -> None:
+    payloads = [t.encode() for t in texts]
+
+    def get(doc: object) -> list[object]:
+        if not isinstance(doc, dict) or "data" not in doc:
+            raise ValueError
+        value = doc["data"]
+        return value if isinstance(value, list) else [value]
+
+    ref = _library(json.loads, payloads, get)
+    got = fastpath.decode_json_array(*_pack(payloads), "data")
+    _same(got, ref)
+
+
+def test_json_declines_what_the_library_reads_differently() -> None:
+    """``-0`` is int 0 (+0.0) for Python's json; huge ints overflow float() there."""
+    for text in ('{"data": [-0]}', '{"data": [' + "9" * 400 + "]}"):
+        assert fastpath.decode_json_array(*_pack([text.encode()]), "data") is None
+    got = fastpath.decode_json_array(*_pack([b'{"data": [-0.0, 1e400, NaN]}']), "data")
+    assert got is not None
+    assert math.copysign(1.0, got[0, 0]) == -1.0
+    assert got[0, 1] == math.inf
+    assert math.isnan(got[0, 2])
+
+
+def test_scan_records_frames_and_rejects() -> None:
+    def record(op: int, body: bytes) -> bytes:
+        return bytes([op]) + len(body).to_bytes(8, "little") + body
+
+    msg = (7).to_bytes(2, "little") + (3).to_bytes(4, "little") + (10**18).to_bytes(8, "little")
+    msg += (5).to_bytes(8, "little") + b"payload"
+    buf = record(4, b"chan") + record(5, msg) + record(0x80, b"??") + record(5, msg)
+    table = fastpath.scan_records(np.frombuffer(buf, np.uint8))
+    assert table.status == fastpath.SCAN_OK
+    assert table.channel.tolist() == [7, 7]
+    assert table.log_time.tolist() == [10**18] * 2
+    assert table.length.tolist() == [7, 7]
+    assert bytes(buf[table.offset[0] : table.offset[0] + 7]) == b"payload"
+    assert table.other.tolist() == [[4, 9, 4]]
+    for bad, status in (
+        (buf[:-1], fastpath.SCAN_BAD_LENGTH),
+        (buf + b"\x05\x00", fastpath.SCAN_CUT_HEADER),
+        (record(5, b"short"), fastpath.SCAN_SHORT_MESSAGE),
+    ):
+        assert fastpath.scan_records(np.frombuffer(bad, np.uint8)).status == status

@@ -16,8 +16,8 @@ import math
 import os
 import tomllib
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
-from typing import Any, Literal
+from types import MappingProxyType
+from typing import Any
 
 import numpy as np
 
@@ -25,7 +25,28 @@ from confaudit.errors import LogError
 from confaudit.logs import grid
 from confaudit.logs.decode import Series, decode_topic, topic_channels
 from confaudit.logs.fastpath import F64Array
+from confaudit.logs.logdata import (
+    ChannelInfo,
+    DamageReport,
+    LogData,
+    Role,
+    SampleTimeSource,
+    SourceInfo,
+    TopicField,
+    parse_topic_field,
+)
 from confaudit.logs.salvage import Scan, scan_file
+
+__all__ = [
+    "ChannelInfo",
+    "DamageReport",
+    "LogData",
+    "SourceInfo",
+    "TopicField",
+    "parse_topic_field",
+    "read_log",
+    "read_log_bytes",
+]
 
 DEFAULT_MEASUREMENT = "/plant/y"
 DEFAULT_CONTROLLER_STATE = "/controller/xc"
@@ -34,135 +55,6 @@ MODEL_ATTACHMENT = "model.toml"
 METADATA_NAME = "confaudit"
 #: Relative disagreement beyond which a stated sample time loses to the message spacing.
 SAMPLE_TIME_RTOL = 1e-3
-
-Role = Literal["measurement", "controller_state", "actuator"]
-SampleTimeSource = Literal["argument", "metadata", "model.toml", "message spacing"]
-
-
-@dataclass(frozen=True)
-class TopicField:
-    """A topic and an optional dotted field path into its decoded messages."""
-
-    topic: str
-    field: str | None = None
-
-    def __str__(self) -> str:
-        return self.topic if self.field is None else f"{self.topic}:{self.field}"
-
-
-def parse_topic_field(text: str) -> TopicField:
-    """Parse ``TOPIC[:FIELD]`` (the field is after the last colon).
-
-    Raises
-    ------
-    LogError
-        For an empty topic or field.
-    """
-    topic, sep, field = text.rpartition(":")
-    if not sep:
-        topic, field = text, ""
-    if not topic or (sep and not field):
-        raise LogError(f"{text!r} is not TOPIC[:FIELD]")
-    return TopicField(topic, field or None)
-
-
-@dataclass(frozen=True)
-class DamageReport:
-    """What was wrong with the file and what it cost.
-
-    ``missing_ranges`` are half-open runs ``[k0, k1)`` of grid points without a usable
-    measurement (gaps, lost chunks, NaN/inf). With an intact summary ``chunks_total`` and
-    ``chunks_lost`` are exact; without it ``chunks_total`` is None unless the whole data
-    section could be walked, and ``chunks_lost`` counts the lost chunks that could still
-    be recognised as chunks (a lower bound; the notes name unreadable byte ranges). A lost
-    head or tail of the log is in ``missing_ranges`` only when the summary says it existed.
-    """
-
-    damaged: bool
-    chunks_total: int | None
-    chunks_lost: int
-    crc_failures: int
-    truncated: bool
-    summary_intact: bool
-    missing_ranges: tuple[tuple[int, int], ...]
-    nonfinite_samples: int
-    notes: tuple[str, ...]
-
-    def to_json(self) -> dict[str, Any]:
-        """Plain JSON types, for the audit report beside ``damaged``."""
-        return {
-            "damaged": self.damaged,
-            "chunks_total": self.chunks_total,
-            "chunks_lost": self.chunks_lost,
-            "crc_failures": self.crc_failures,
-            "truncated": self.truncated,
-            "summary_intact": self.summary_intact,
-            "missing_ranges": [list(r) for r in self.missing_ranges],
-            "nonfinite_samples": self.nonfinite_samples,
-            "notes": list(self.notes),
-        }
-
-
-@dataclass(frozen=True)
-class ChannelInfo:
-    """A channel found in the log and how many of its messages were recovered."""
-
-    id: int
-    topic: str
-    message_encoding: str
-    schema_name: str
-    schema_encoding: str
-    messages: int
-
-
-@dataclass(frozen=True)
-class SourceInfo:
-    """A topic that was read: its role, resolved field, width and how it was decoded."""
-
-    role: Role
-    topic: str
-    field: str
-    width: int
-    messages: int
-    fast: bool
-    undecodable: int
-    duplicates: int
-
-
-@dataclass(frozen=True, eq=False)
-class LogData:
-    """A log on its sample grid (arrays are read-only).
-
-    Attributes
-    ----------
-    t0_ns
-        Log time of grid point 0 (after the ``start`` window is applied).
-    y
-        ``(samples, n_y)``; a row is all NaN where the sample is not usable.
-    xc, u
-        ``(samples, n)`` with NaN rows where absent, or None when not in the log.
-    """
-
-    t0_ns: int
-    sample_time: float
-    sample_time_source: SampleTimeSource
-    samples: int
-    y: F64Array
-    xc: F64Array | None
-    u: F64Array | None
-    model_toml: str | None
-    metadata: Mapping[str, Mapping[str, str]]
-    channels: tuple[ChannelInfo, ...]
-    sources: tuple[SourceInfo, ...]
-    damage: DamageReport
-    missing_samples: int
-    used_fast_path: bool
-    profile: str
-
-    @property
-    def usable(self) -> grid.BoolArray:
-        """Grid points with a finite measurement from every measurement topic."""
-        return np.asarray(np.isfinite(self.y).all(axis=1))
 
 
 def read_log(
@@ -443,14 +335,14 @@ class _Assembler:
                     return None
         return None
 
-    def _metadata(self) -> dict[str, Mapping[str, str]]:
+    def _metadata(self) -> Mapping[str, Mapping[str, str]]:
         out: dict[str, Mapping[str, str]] = {}
         for name, record in self.scan.metadata:
             if name in out:
                 self.notes.append(f"metadata record {name!r} appears twice: first kept")
                 continue
-            out[name] = dict(record)
-        return out
+            out[name] = MappingProxyType(dict(record))
+        return MappingProxyType(out)
 
     def _sample_time(
         self,

@@ -15,21 +15,16 @@ from __future__ import annotations
 
 import os
 import zlib
-from collections.abc import Iterator
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
 
-import lz4.frame
 import numpy as np
-import zstandard
 
 from confaudit.errors import LogError
 from confaudit.logs import records as rec
+from confaudit.logs.chunks import Prepared, chunk_candidates, prepare_chunk
 from confaudit.logs.fastpath import SCAN_OK, RecordTable, U8Array, scan_records
 
-#: Largest decompressed chunk accepted (a corrupt size field must not allocate more).
-MAX_CHUNK_BYTES = 1 << 30
-_SEARCH_WINDOW = 1 << 22
 #: Opcodes that may appear at the top level of the data section.
 _DATA_OPS = frozenset(
     {
@@ -111,17 +106,6 @@ def _workers() -> int:
         return max(1, min(2, os.cpu_count() or 1))
 
 
-@dataclass(frozen=True, eq=False)
-class _Prepared:
-    """A chunk after decompression, CRC check and framing (or why it failed)."""
-
-    buf: U8Array | None = None
-    table: RecordTable | None = None
-    reason: str = ""
-    crc_mismatch: bool = False
-    no_crc: bool = False
-
-
 class _Walker:
     def __init__(self, data: bytes, pool: ThreadPoolExecutor) -> None:
         self.data = data
@@ -140,7 +124,7 @@ class _Walker:
         self.pending_at = 0
         # Chunks met by the walk decompress in the background (zstd, zlib and the
         # numba framing release the GIL); they are collected in file order.
-        self.jobs: list[tuple[int, Future[_Prepared]]] = []
+        self.jobs: list[tuple[int, Future[Prepared]]] = []
 
     # -- summary -------------------------------------------------------------------------
 
@@ -243,42 +227,7 @@ class _Walker:
         self.out.blocks.append(Block(offset, buf, table))
         return True
 
-    def _prepare(self, h: rec.ChunkHeader) -> _Prepared:
-        """Decompress, check and frame one chunk (thread-safe: touches no shared state)."""
-        compressed = memoryview(self.data)[h.records_start : h.records_end]
-        size = h.uncompressed_size
-        if size > MAX_CHUNK_BYTES:
-            return _Prepared(reason=f"declares {size} bytes uncompressed")
-        try:
-            if h.compression == "":
-                if len(compressed) != size:
-                    return _Prepared(reason="uncompressed chunk size disagrees with its header")
-                raw = bytes(compressed)
-            elif h.compression == "zstd":
-                declared = zstandard.frame_content_size(compressed)
-                if declared not in (-1, size):
-                    return _Prepared(reason="zstd frame size disagrees with the chunk header")
-                raw = zstandard.ZstdDecompressor().decompress(compressed, max_output_size=size)
-            elif h.compression == "lz4":
-                dec = lz4.frame.LZ4FrameDecompressor()
-                raw = dec.decompress(compressed, max_length=size)
-                if not dec.eof:
-                    return _Prepared(reason="lz4 frame longer than declared")
-            else:
-                return _Prepared(reason=f"unknown compression {h.compression!r}")
-        except (zstandard.ZstdError, RuntimeError, ValueError, OverflowError) as exc:
-            return _Prepared(reason=f"decompression failed ({type(exc).__name__})")
-        if len(raw) != size:
-            return _Prepared(reason="decompressed size disagrees with the chunk header")
-        if h.uncompressed_crc != 0 and zlib.crc32(raw) != h.uncompressed_crc:
-            return _Prepared(reason="CRC mismatch", crc_mismatch=True)
-        buf = np.frombuffer(raw, np.uint8)
-        table = scan_records(buf)
-        if table.status != SCAN_OK:
-            return _Prepared(reason="bad record lengths")
-        return _Prepared(buf=buf, table=table, no_crc=h.uncompressed_crc == 0)
-
-    def _apply(self, pos: int, prep: _Prepared, *, quiet: bool) -> bool:
+    def _apply(self, pos: int, prep: Prepared, *, quiet: bool) -> bool:
         """Keep a prepared chunk if it is whole; else (unless ``quiet``) record its loss."""
         if prep.buf is not None and prep.table is not None:
             if self._add_block(pos, prep.buf, prep.table):
@@ -286,7 +235,7 @@ class _Walker:
                 self.recovered.add(pos)
                 self.out.chunks_without_crc += prep.no_crc
                 return True
-            prep = _Prepared(reason="bad schema or channel record")
+            prep = Prepared(reason="bad schema or channel record")
         if quiet:
             return False
         self.visited.add(pos)
@@ -304,7 +253,7 @@ class _Walker:
         """
         h = rec.read_chunk_header(self.data, pos, end)
         self._finish_jobs()  # keep schema and channel definitions in file order
-        ok = self._apply(pos, self._prepare(h), quiet=quiet)
+        ok = self._apply(pos, prepare_chunk(self.data, h), quiet=quiet)
         if quiet and not ok:
             raise rec.BadRecord
         return ok, h.records_end
@@ -374,7 +323,7 @@ class _Walker:
             self.chunk_seen = True
             self.seen_chunks += 1
             self.visited.add(pos)
-            self.jobs.append((pos, self.pool.submit(self._prepare, h)))
+            self.jobs.append((pos, self.pool.submit(prepare_chunk, self.data, h)))
             content_end = h.records_end
             if stop > content_end and not self._plausible(stop, limit):
                 # The length field may be the damaged part: look again from the content end.
@@ -505,7 +454,7 @@ class _Walker:
         if self._looks_like_chunk(start, limit):
             self.out.chunks_lost += 1
             self.seen_chunks += 1
-        for cand in self._candidates(start + 1, limit):
+        for cand in chunk_candidates(self.arr, start + 1, limit):
             try:
                 _, end = self._open_chunk(cand, limit, quiet=True)
             except rec.BadRecord:
@@ -534,19 +483,6 @@ class _Walker:
                 f"records unreadable from byte {start}: resumed at the chunk at byte "
                 f"{offset} ({how})"
             )
-
-    def _candidates(self, start: int, limit: int) -> Iterator[int]:
-        """Offsets that could open a Chunk record, in file order."""
-        arr = self.arr
-        lo = start
-        while lo < limit:
-            hi = min(limit, lo + _SEARCH_WINDOW)
-            pos = np.flatnonzero(arr[lo:hi] == rec.OP_CHUNK) + lo
-            pos = pos[pos + 9 + 40 <= limit]
-            if pos.size:
-                size = _gather(arr, pos + 37, 4)  # compression name length
-                yield from pos[(size == 0) | (size == 3) | (size == 4)].tolist()
-            lo = hi
 
     def _sweep_index(self, limit: int) -> None:
         """Chunks, attachments and metadata of a trusted summary that the walk skipped."""
@@ -602,9 +538,3 @@ class _Walker:
                 f"{out.chunks_without_crc} chunks carry no CRC: corruption inside them "
                 "cannot be detected"
             )
-
-
-def _gather(arr: U8Array, pos: np.ndarray, width: int) -> np.ndarray:
-    """Little-endian unsigned integers of ``width`` bytes at each of ``pos``."""
-    raw = arr[pos[:, None] + np.arange(width)]
-    return raw.view(f"<u{width}").ravel().astype(np.uint64)

@@ -196,3 +196,10 @@ def test_random_schemas_and_payloads_only_log_error(
         assert "\n" not in str(exc)  # noqa: PT017 (any input; only the error type is fixed)
         return
     assert d.y.shape[0] == d.samples
+
+
+def test_error_naming_a_hostile_topic_is_one_line() -> None:
+    raw = log_bytes(signals(5, seed=1, topics={"/evil\ntopic\x1b[2J": 2}))
+    with pytest.raises(LogError, match=r"/evil\\ntopic\\x1b\[2J") as exc:
+        read_log_bytes(raw)
+    _one_line(exc)

@@ -130,20 +130,28 @@ def read_log_bytes(
     allow_fast: bool = True,
 ) -> LogData:
     """:func:`read_log` on the bytes of a file."""
-    scan = scan_file(bytes(data))
-    return _Assembler(scan, allow_fast).run(
-        list(measurement) if measurement else [TopicField(DEFAULT_MEASUREMENT)],
-        controller_state,
-        actuator,
-        sample_time,
-        start,
-        end,
-        {
-            "measurement": expected_dims,
-            "controller_state": expected_xc_dims,
-            "actuator": expected_u_dims,
-        },
-    )
+    try:
+        scan = scan_file(bytes(data))
+        return _Assembler(scan, allow_fast).run(
+            list(measurement) if measurement else [TopicField(DEFAULT_MEASUREMENT)],
+            controller_state,
+            actuator,
+            sample_time,
+            start,
+            end,
+            {
+                "measurement": expected_dims,
+                "controller_state": expected_xc_dims,
+                "actuator": expected_u_dims,
+            },
+        )
+    except LogError as exc:
+        # Names in the message come from the file: keep it one printable line.
+        raise LogError(_one_line(str(exc))) from None
+
+
+def _one_line(text: str) -> str:
+    return "".join(c if c.isprintable() else repr(c)[1:-1] for c in text)
 
 
 class _Assembler:
@@ -278,7 +286,7 @@ class _Assembler:
             summary_intact=self.scan.summary_intact,
             missing_ranges=tuple(ranges),
             nonfinite_samples=int(present_bad[lo:hi].sum()),
-            notes=tuple(self.notes),
+            notes=tuple(_one_line(n) for n in self.notes),
         )
         return LogData(
             t0_ns=t0 + round(lo * ts_ns),

@@ -261,3 +261,23 @@ def test_mcap_library_agrees_the_fixture_is_valid() -> None:
     raw, _ = _base()
     reader = make_reader(io.BytesIO(raw))
     assert sum(1 for _ in reader.iter_messages()) == 4 * N
+
+
+def test_cut_unchunked_file_keeps_every_complete_message() -> None:
+    """Unchunked messages: what precedes the cut is a prefix of the log, growing with it."""
+    sig = signals(60, seed=5)
+    raw = log_bytes(sig, chunked=False)
+    full = read_log_bytes(raw)
+    assert np.array_equal(full.y, sig["/plant/y"])
+    last = -1
+    for cut in range(200, len(raw) + 1, 97):
+        d = _read(raw[:cut])
+        if d is None:
+            continue
+        got = sorted(_true_subset(d, sig))
+        assert got == list(range(len(got)))  # a prefix
+        assert got[-1] >= last
+        last = got[-1]
+        if cut < len(raw):
+            assert d.damage.truncated
+    assert last >= 55

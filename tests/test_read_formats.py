@@ -309,3 +309,24 @@ def test_parse_topic_field() -> None:
     for bad in ("", ":x", "/a:"):
         with pytest.raises(LogError):
             parse_topic_field(bad)
+
+
+def test_one_topic_on_two_channels_is_merged_in_file_order() -> None:
+    """A recorder restart can re-register a topic: both channels are read, first kept."""
+    rng = np.random.default_rng(12)
+    v = rng.standard_normal((30, 2))
+    buf = io.BytesIO()
+    w = Writer(buf, chunk_size=400)
+    w.start()
+    a = w.register_channel("/plant/y", "json", 0)
+    b = w.register_channel("/plant/y", "json", 0, metadata={"restart": "1"})
+    for k in range(30):
+        t = T0_NS + k * 500_000_000
+        w.add_message(a if k % 3 else b, t, json.dumps({"data": v[k].tolist()}).encode(), t)
+        if k == 10:  # a late duplicate on the other channel: the first one (file order) wins
+            w.add_message(b, t, json.dumps({"data": [0.0, 0.0]}).encode(), t)
+    w.finish()
+    d = read_log_bytes(buf.getvalue(), sample_time=TS)
+    assert np.array_equal(d.y, v)
+    assert [c.id for c in d.channels] == [a, b]
+    assert any("1 messages on /plant/y share a grid point" in n for n in d.damage.notes)

@@ -125,6 +125,7 @@ class _Walker:
         # Chunks met by the walk decompress in the background (zstd, zlib and the
         # numba framing release the GIL); they are collected in file order.
         self.jobs: list[tuple[int, Future[Prepared]]] = []
+        self.data_crc: tuple[int, Future[int]] | None = None
 
     # -- summary -------------------------------------------------------------------------
 
@@ -269,6 +270,11 @@ class _Walker:
 
     def run(self) -> Scan:
         limit = self._summary()
+        end = limit - 13  # where a trusted summary puts the Data End record
+        if self.out.summary_intact and end > 8 and self.data[end] == rec.OP_DATA_END:
+            # Start the data-section CRC now, beside the walk, rather than at its end.
+            view = memoryview(self.data)[:end]
+            self.data_crc = (end, self.pool.submit(zlib.crc32, view))
         self._walk(len(rec.MAGIC), limit)
         self._flush_pending()
         self._finish_jobs()
@@ -365,7 +371,9 @@ class _Walker:
             if stop - body != 4 or (stop < limit and data[stop] not in rec.AFTER_DATA_END):
                 raise rec.BadRecord
             crc = rec.read_u32(data, body, stop)
-            if crc != 0 and zlib.crc32(memoryview(data)[:pos]) != crc:
+            job = self.data_crc if self.data_crc is not None and self.data_crc[0] == pos else None
+            actual = job[1].result() if job else zlib.crc32(memoryview(data)[:pos])
+            if crc != 0 and actual != crc:
                 out.crc_failures += 1
                 out.damaged = True
                 out.notes.append("data section CRC mismatch")

@@ -12,7 +12,9 @@ import math
 import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
-from mcap_ros2._dynamic import generate_dynamic, serialize_dynamic
+from mcap.records import Schema
+from mcap_ros2._dynamic import serialize_dynamic
+from mcap_ros2.decoder import DecoderFactory
 
 from confaudit.logs import fastpath
 from confaudit.logs.fields import DECODE_ERRORS
@@ -21,7 +23,9 @@ from readlog_fixtures import FLOAT64_MULTIARRAY, proto_class
 VECTOR = proto_class()
 NAME = "std_msgs/msg/Float64MultiArray"
 CDR_ENCODE = serialize_dynamic(NAME, FLOAT64_MULTIARRAY)[NAME]
-CDR_DECODE = generate_dynamic(NAME, FLOAT64_MULTIARRAY)[NAME]
+CDR_DECODE = DecoderFactory().decoder_for(
+    "cdr", Schema(id=1, name=NAME, encoding="ros2msg", data=FLOAT64_MULTIARRAY.encode())
+)
 
 floats = st.floats(allow_nan=True, allow_infinity=True, width=64)
 vectors = st.integers(0, 5).flatmap(

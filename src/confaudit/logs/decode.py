@@ -165,37 +165,41 @@ def _codec(
         else None
     )
     name = schema.name if schema else "no schema"
-    try:
-        if enc == "protobuf" and schema is not None and schema.encoding == "protobuf":
-            pb = ProtobufDecoders().decoder_for(enc, record)
-            if pb is None:
-                raise LogError(f"topic {topic}: no protobuf decoder for schema {name}")
-            plan = fields.protobuf_plan(topic, name, pb(b"").DESCRIPTOR, field)
-            return "protobuf", pb, plan, name
-        if enc == "cdr" and schema is not None and schema.encoding == "ros2msg":
-            # The ROS 2 definition parser prints its complaints: they go into the error.
-            with contextlib.redirect_stderr(io.StringIO()):
-                ros = Ros2Decoders().decoder_for(enc, record)
-            if ros is None:
-                raise LogError(f"topic {topic}: no ROS 2 decoder for schema {name}")
-            plan = fields.ros2_plan(topic, name, schema.data.decode("utf-8"), field)
-            return "ros2", ros, plan, name
-        if enc == "json" and (schema is None or schema.encoding in ("jsonschema", "")):
-            first = _first_json(scan, pieces) if field is None else None
-            data = schema.data if schema is not None and schema.encoding == "jsonschema" else None
-            plan = fields.json_plan(topic, data, first, field)
-            return "json", json.loads, plan, name if schema else "json"
-    except LogError:
-        raise
-    except fields.DECODE_ERRORS as exc:
-        raise LogError(
-            f"topic {topic}: schema {name} unusable ({type(exc).__name__}: {exc})"
-        ) from None
+    if enc == "protobuf" and schema is not None and schema.encoding == "protobuf":
+        pb = _library_call(topic, name, lambda: ProtobufDecoders().decoder_for(enc, record))
+        descriptor = _library_call(topic, name, lambda: pb(b"").DESCRIPTOR)
+        return "protobuf", pb, fields.protobuf_plan(topic, name, descriptor, field), name
+    if enc == "cdr" and schema is not None and schema.encoding == "ros2msg":
+        ros = _library_call(topic, name, lambda: Ros2Decoders().decoder_for(enc, record))
+        try:
+            text = schema.data.decode("utf-8")
+        except UnicodeDecodeError:
+            raise LogError(f"topic {topic}: schema {name} is not UTF-8 text") from None
+        return "ros2", ros, fields.ros2_plan(topic, name, text, field), name
+    if enc == "json" and (schema is None or schema.encoding in ("jsonschema", "")):
+        first = _first_json(scan, pieces) if field is None else None
+        data = schema.data if schema is not None and schema.encoding == "jsonschema" else None
+        return "json", json.loads, fields.json_plan(topic, data, first, field), name
     schema_enc = schema.encoding if schema else "none"
     raise LogError(
         f"topic {topic}: message encoding {enc!r} with schema encoding {schema_enc!r} is not "
         "supported (ROS 2 cdr, protobuf or json)"
     )
+
+
+def _library_call(topic: str, name: str, call: Callable[[], Any]) -> Any:
+    """A schema step done by the ``mcap`` decoders; their failures become one LogError."""
+    try:
+        # The ROS 2 definition parser prints its complaints: they go into the error.
+        with contextlib.redirect_stderr(io.StringIO()):
+            result = call()
+    except fields.DECODE_ERRORS as exc:
+        raise LogError(
+            f"topic {topic}: schema {name} unusable ({type(exc).__name__}: {exc})"
+        ) from None
+    if result is None:
+        raise LogError(f"topic {topic}: no decoder for schema {name}")
+    return result
 
 
 def _first_json(scan: Scan, pieces: list[_Piece]) -> Any:

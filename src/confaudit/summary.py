@@ -7,7 +7,12 @@ a marginal one (the leak is slow but real, Proposition 3).
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 from confaudit.theory import TheoryResult, Verdict
+
+if TYPE_CHECKING:
+    from confaudit.audit import AuditResult
 
 _SENTENCE = {
     Verdict.LEAKS: "LEAKS: a listener on the sensor channel reconstructs the controller state "
@@ -71,4 +76,95 @@ def text_summary(
             "  A controller mode on the unit circle only slows the listener down: the error",
             "  still tends to zero (Proposition 3). This is not a defence.",
         ]
+    return "\n".join(lines)
+
+
+def leak_sentence(result: TheoryResult, sample_time: float) -> str:
+    """The verdict as a sentence an operator understands."""
+    r = result
+    pct = f"{100 * r.options.epsilon:g} %"
+    when = ""
+    if r.leak_time is not None:
+        when = f" after {r.leak_time} samples ({r.leak_time * sample_time:g} s)"
+    if r.verdict is Verdict.LEAKS:
+        return (
+            "A listener on the sensor channel reconstructs the controller state to within "
+            f"{pct} of its variance{when}, and exactly in the limit."
+        )
+    if r.verdict is Verdict.LEAKS_SLOWLY:
+        return (
+            "A listener on the sensor channel reconstructs the controller state, but slowly: "
+            f"to within {pct}{when}, and the rest only polynomially fast "
+            "(a controller mode on the unit circle)."
+        )
+    ratio = "n/a" if r.residual_ratio is None else f"{100 * r.residual_ratio:.3g} %"
+    if r.verdict is Verdict.PARTIAL:
+        return (
+            "A listener on the sensor channel gets close to the controller state but never "
+            f"exactly: its error settles at {ratio} of what it knows without data."
+        )
+    if r.verdict is Verdict.CONFIDENTIAL:
+        return (
+            "The controller state stays confidential: a listener's error settles at "
+            f"{ratio} of what it knows without data."
+        )
+    return "No verdict is possible with this model: " + ("; ".join(r.notes) or "see the notes")
+
+
+def audit_summary(result: AuditResult) -> str:
+    """A short human summary of an audit (what ``confaudit audit`` prints)."""
+    a, log, th = result, result.log, result.theory
+    lines = [
+        f"{a.log_path}: {log.samples} samples at Ts = {log.sample_time:g} s "
+        f"(model: {a.model.name or 'unnamed'}, from {a.model_source})",
+        f"verdict: {th.verdict}. {leak_sentence(th, log.sample_time)}",
+        f"  rho(Ac) = {th.controller_spectral_radius:.6g}, "
+        f"rho(Az') = {_num(th.closed_loop_spectral_radius, '.6g')}, "
+        f"residual ratio = {_num(th.residual_ratio)}",
+    ]
+    c = a.consistency
+    if c.passed is None:
+        lines.append(
+            "  model vs log: not tested ("
+            + ("no data" if c.method != "none" else "no test applies")
+            + ")"
+        )
+    elif c.method == "nis-chi2":
+        lines.append(
+            f"  model vs log: {'consistent' if c.passed else 'INCONSISTENT'} "
+            f"(mean NIS {c.mean_nis:.4g} for {result.model.controller.n_y} expected, p = {c.p_value:.3g})"
+        )
+    else:
+        lines.append(
+            f"  model vs log: controller equation {'holds' if c.passed else 'does NOT hold'} "
+            f"(relative residual {c.statistic:.3g})"
+        )
+    d = log.damage
+    if d.damaged or log.missing_samples:
+        lost = f"{d.chunks_lost} chunk(s) lost" if d.damaged else "no damage"
+        lines.append(
+            f"  damage: {lost}{', truncated' if d.truncated else ''}; "
+            f"{log.missing_samples} samples missing in {len(d.missing_ranges)} range(s)"
+        )
+    for name, f in a.estimators.items():
+        s = f.summary
+        if s.final_error_rms is not None:
+            lines.append(
+                f"  {name:<9} final error rms {s.final_error_rms:.4g} "
+                f"(relative {_num(s.relative_final_error)})"
+                + (
+                    f", below threshold from k = {f.observed_leak_time}"
+                    if f.observed_leak_time is not None
+                    else ""
+                )
+            )
+        elif f.actuator_summary is not None and f.actuator_summary.final_error_rms is not None:
+            lines.append(
+                f"  {name:<9} final actuator-channel error rms {f.actuator_summary.final_error_rms:.4g} "
+                f"(relative {_num(f.actuator_summary.relative_final_error)})"
+            )
+        else:
+            lines.append(
+                f"  {name:<9} ran (the log has no controller state or actuator to compare)"
+            )
     return "\n".join(lines)

@@ -1,0 +1,108 @@
+"""``confaudit audit LOG.mcap``: replay a log's measurements through the attacker's estimators."""
+
+from __future__ import annotations
+
+import argparse
+import importlib.util
+import json
+from typing import Any
+
+from confaudit.cli.check import add_theory_options, theory_options
+
+EXIT_LEAK = 3
+ESTIMATORS = ("kalman", "observer", "replica")
+
+
+def register(sub: Any) -> None:
+    p = sub.add_parser("audit", help="audit a log: does a listener on the sensor channel learn xc?")
+    p.add_argument("log", help="MCAP log (ours, or a foreign ROS 2 / protobuf / JSON one)")
+    p.add_argument("--model", help="model file (default: the log's model.toml attachment)")
+    p.add_argument(
+        "--measurement",
+        action="append",
+        metavar="TOPIC[:FIELD]",
+        help="sensor channel (repeatable; concatenated in order; default /plant/y)",
+    )
+    p.add_argument(
+        "--controller-state",
+        metavar="TOPIC[:FIELD]",
+        help="logged controller state (default /controller/xc when present)",
+    )
+    p.add_argument(
+        "--actuator",
+        metavar="TOPIC[:FIELD]",
+        help="logged actuator signal (default /plant/u when present)",
+    )
+    p.add_argument("--start", type=float, help="audit from this time (s after the log's start)")
+    p.add_argument("--end", type=float, help="audit up to this time (s after the log's start)")
+    p.add_argument("--sample-time", type=float, help="override the sample period (s)")
+    p.add_argument("--estimators", help=f"comma-separated subset of {','.join(ESTIMATORS)}")
+    p.add_argument("--json", metavar="OUT.json", help="write the audit JSON here")
+    if importlib.util.find_spec("confaudit.report") is not None:
+        p.add_argument(
+            "--report", metavar="OUT.md|OUT.html", help="write a report (Markdown or HTML)"
+        )
+    if importlib.util.find_spec("confaudit.rrd") is not None:
+        p.add_argument("--rrd", metavar="OUT.rrd", help="write a Rerun recording of the traces")
+    p.add_argument(
+        "--fail-on-leak",
+        action="store_true",
+        help="exit 3 when the verdict is leaks or leaks-slowly",
+    )
+    add_theory_options(p)
+    p.set_defaults(func=run)
+
+
+def _estimators(text: str | None) -> tuple[Any, ...] | None:
+    from confaudit.errors import ModelError
+
+    if text is None:
+        return None
+    names = tuple(n.strip() for n in text.split(",") if n.strip())
+    for n in names:
+        if n not in ESTIMATORS:
+            raise ModelError(
+                f"--estimators: unknown estimator {n!r} (have {', '.join(ESTIMATORS)})"
+            )
+    return names
+
+
+def run(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from confaudit import _atomic
+    from confaudit.audit import AuditOptions
+    from confaudit.logs.read import parse_topic_field
+    from confaudit.pipeline import Selection, audit_file, load_audit_model
+    from confaudit.summary import audit_summary
+
+    selection = Selection(
+        measurement=tuple(parse_topic_field(t) for t in args.measurement or ()) or None,
+        controller_state=parse_topic_field(args.controller_state)
+        if args.controller_state
+        else None,
+        actuator=parse_topic_field(args.actuator) if args.actuator else None,
+        start=args.start,
+        end=args.end,
+        sample_time=args.sample_time,
+    )
+    options = AuditOptions(theory=theory_options(args), estimators=_estimators(args.estimators))
+    outputs = (args.json, getattr(args, "report", None), getattr(args, "rrd", None))
+    for out in outputs:  # fail before the work, not after it
+        if out is not None:
+            _atomic.check_writable(Path(out))
+    result = audit_file(
+        args.log, model=load_audit_model(args.model), selection=selection, options=options
+    )
+    if args.json:
+        _atomic.write_text(args.json, json.dumps(result.to_json(), indent=2) + "\n")
+    if getattr(args, "report", None):
+        from confaudit.report import write_report
+
+        write_report(result, args.report)
+    if getattr(args, "rrd", None):
+        from confaudit.rrd import write_rrd
+
+        write_rrd(result, args.rrd)
+    print(audit_summary(result))
+    return EXIT_LEAK if args.fail_on_leak and result.leaks else 0

@@ -1,6 +1,7 @@
-"""MCAP logs: the channel encodings (:mod:`.schemas`) and the writer (:mod:`.write`).
+"""MCAP logs: the channel encodings (:mod:`.schemas`), the writer (:mod:`.write`) and the
+reader (:mod:`.read`: fast path, library fallback, salvage of damaged files).
 
-The layout is pinned in LOG_LAYOUT.md (DESIGN.md, "Log layout written by record"). The
-submodules are imported explicitly (``from confaudit.logs.write import record``) so that
-reading a log never pulls in the simulation.
+The layout is pinned in docs/log-layout.md (DESIGN.md, "Log layout written by record").
+The submodules are imported explicitly (``from confaudit.logs.write import record``) so
+that reading a log never pulls in the simulation.
 """

@@ -73,11 +73,16 @@ class EstimatorFinding:
     actuator_summary: ErrorSummary | None
     observed_leak_time: int | None
 
+    @property
+    def diverged(self) -> bool:
+        """The estimate overflowed (an unstable ``Ac`` amplifies its error without bound)."""
+        return self.trace.diverged_at is not None
+
     def to_json(self) -> dict[str, Any]:
         t = self.trace
         doc: dict[str, Any] = {
-            "final_error_rms": self.summary.final_error_rms,
-            "relative_final_error": self.summary.relative_final_error,
+            "final_error_rms": _finite_or_none(self.summary.final_error_rms),
+            "relative_final_error": _finite_or_none(self.summary.relative_final_error),
             "tail_samples": self.summary.tail_samples,
             "observed_leak_time": self.observed_leak_time,
             "diverged_at": t.diverged_at,
@@ -86,8 +91,9 @@ class EstimatorFinding:
             doc["converged_at"] = t.converged_at
             doc["mean_nis"] = _finite_mean(t.nis)
         if self.actuator_summary is not None:
-            doc["final_actuator_error_rms"] = self.actuator_summary.final_error_rms
-            doc["relative_final_actuator_error"] = self.actuator_summary.relative_final_error
+            a = self.actuator_summary
+            doc["final_actuator_error_rms"] = _finite_or_none(a.final_error_rms)
+            doc["relative_final_actuator_error"] = _finite_or_none(a.relative_final_error)
         return doc
 
 
@@ -191,6 +197,10 @@ def _finding(
     opt: AuditOptions,
 ) -> EstimatorFinding:
     xc_hat = trace.xc_hat
+    if trace.diverged_at is not None:
+        # past the overflow the estimate is meaningless: its error is infinite, not unknown
+        xc_hat = np.array(xc_hat)
+        xc_hat[trace.diverged_at :] = np.inf
     error = None if log.xc is None else np.asarray(log.xc - xc_hat)
     summary = (
         error_summary(error, log.xc, opt.tail_fraction)
@@ -214,8 +224,9 @@ def _finding(
 
 
 def _observed_leak_time(error: FloatArray, threshold: float) -> int | None:
-    sq = np.sum(error**2, axis=1)
-    known = np.isfinite(sq)
+    with np.errstate(over="ignore", invalid="ignore"):
+        sq = np.sum(error**2, axis=1)
+    known = ~np.isnan(sq)
     above = known & (sq > threshold)
     if not np.any(known):
         return None
@@ -235,6 +246,11 @@ def _consistency(
     if log.xc is not None:
         return controller_equation_consistency(model.controller, log.y, log.xc)
     return Consistency("none", None, None, None, None, None, 0)
+
+
+def _finite_or_none(x: float | None) -> float | None:
+    """JSON has no infinity: a diverged error is reported as null beside ``diverged_at``."""
+    return x if x is not None and np.isfinite(x) else None
 
 
 def _finite_mean(a: FloatArray) -> float | None:

@@ -77,10 +77,12 @@ def error_summary(
     """Summarise ``error = xc - xc^`` (rows NaN where unknown) against ``reference = xc``."""
     tail = tail_slice(error.shape[0], fraction)
     e, x = error[tail], reference[tail]
-    ok = np.all(np.isfinite(e), axis=1) & np.all(np.isfinite(x), axis=1)
+    # NaN means unknown (a gap); an infinite error (a diverged estimate) counts, as infinity
+    ok = ~np.any(np.isnan(e), axis=1) & np.all(np.isfinite(x), axis=1)
     if not np.any(ok):
         return ErrorSummary(None, None, 0)
-    rms = float(np.sqrt(np.mean(np.sum(e[ok] ** 2, axis=1))))
+    with np.errstate(over="ignore", invalid="ignore"):
+        rms = float(np.sqrt(np.mean(np.sum(e[ok] ** 2, axis=1))))
     ref = float(np.sqrt(np.mean(np.sum(x[ok] ** 2, axis=1))))
     return ErrorSummary(rms, rms / ref if ref > 0 else None, int(np.count_nonzero(ok)))
 
@@ -127,4 +129,5 @@ def actuator_error(
     if controller.C is None or controller.D is None:
         raise ValueError("the actuator error needs the controller's C and D")
     y0 = controller.y_offset if controller.y_offset is not None else np.zeros(y.shape[1])
-    return np.asarray(u - (xc_hat @ controller.C.T + (y - y0) @ controller.D.T), dtype=float)
+    with np.errstate(over="ignore", invalid="ignore"):  # a diverged estimate overflows here
+        return np.asarray(u - (xc_hat @ controller.C.T + (y - y0) @ controller.D.T), dtype=float)

@@ -148,7 +148,12 @@ def audit_summary(result: AuditResult) -> str:
         )
     for name, f in a.estimators.items():
         s = f.summary
-        if s.final_error_rms is not None:
+        if f.diverged:
+            lines.append(
+                f"  {name:<9} diverged at k = {f.trace.diverged_at}: its error grows without bound "
+                "(rho(Ac) > 1; Theorem 2)"
+            )
+        elif s.final_error_rms is not None:
             lines.append(
                 f"  {name:<9} final error rms {s.final_error_rms:.4g} "
                 f"(relative {_num(s.relative_final_error)})"

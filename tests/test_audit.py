@@ -1,0 +1,244 @@
+"""``confaudit audit`` end to end: sample logs, foreign logs, damage, consistency, exit codes."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from mcap_ros2.writer import Writer as Ros2Writer
+
+from confaudit.audit import AuditOptions
+from confaudit.cli import main
+from confaudit.closedloop import closed_loop
+from confaudit.logs.write import record
+from confaudit.modelfile import bundled_model_path, load_model
+from confaudit.pipeline import Selection, audit_file, load_audit_model
+from confaudit.simulate import simulate
+from confaudit.theory import TheoryOptions
+
+REPO = Path(__file__).resolve().parents[1]
+SAMPLES = REPO / "sample_logs"
+FAST = AuditOptions(theory=TheoryOptions(horizon=20_000))
+
+
+def _audit_json(args: list[str], tmp_path: Path) -> dict:
+    out = tmp_path / "audit.json"
+    assert main(["audit", *args, "--json", str(out), "--horizon", "20000"]) == 0
+    return json.loads(out.read_text())
+
+
+@pytest.mark.parametrize("suffix", ["", "-ros2", "-json"])
+def test_ks_logs_leak_to_rounding_in_every_encoding(suffix, tmp_path) -> None:
+    doc = _audit_json([str(SAMPLES / f"three-tank-KS{suffix}.mcap")], tmp_path)
+    assert doc["verdict"] == "leaks"
+    assert doc["samples"] == 4000
+    assert doc["missing_samples"] == 0
+    assert doc["damaged"] is False
+    assert doc["model_matches_log"] is True
+    for name in ("kalman", "observer", "replica"):
+        assert doc["estimators"][name]["relative_final_error"] < 1e-12
+
+
+def test_ku_log_matches_the_riccati_limit(tmp_path) -> None:
+    doc = _audit_json([str(SAMPLES / "three-tank-KU.mcap")], tmp_path)
+    assert doc["verdict"] == "confidential"
+    k = doc["estimators"]["kalman"]
+    # the mean squared error over the last 400 samples estimates tr Sc_inf = 1.699; its
+    # samples are correlated (error dynamics with rho ~ 0.77), so allow +-35 %
+    assert (
+        0.65 * doc["attacker_error_trace"]
+        < k["final_error_rms"] ** 2
+        < 1.35 * doc["attacker_error_trace"]
+    )
+    assert doc["estimators"]["replica"]["diverged_at"] is not None  # Theorem 2: no fixed gain
+
+
+def test_ki_log_leaks_slowly(tmp_path) -> None:
+    doc = _audit_json([str(SAMPLES / "three-tank-KI.mcap")], tmp_path)
+    assert doc["verdict"] == "leaks-slowly"
+    assert doc["convergence"] == "sub-exponential"
+    rel = doc["estimators"]["kalman"]["relative_final_error"]
+    assert 1e-5 < rel < 0.05  # converging, but far from rounding level after 4000 samples
+
+
+def test_wrong_model_is_flagged_by_the_consistency_test(tmp_path) -> None:
+    doc = _audit_json(
+        [str(SAMPLES / "three-tank-KS.mcap"), "--model", "three-tank-KU.toml"], tmp_path
+    )
+    assert doc["model_matches_log"] is False
+    assert doc["consistency"]["p_value"] < 1e-3
+
+
+def test_fail_on_leak_exit_status(tmp_path) -> None:
+    args = ["audit", str(SAMPLES / "three-tank-KS.mcap"), "--horizon", "2000"]
+    assert main([*args, "--fail-on-leak"]) == 3
+    assert main(args) == 0
+    assert (
+        main(["audit", str(SAMPLES / "three-tank-KU.mcap"), "--fail-on-leak", "--horizon", "2000"])
+        == 0
+    )
+
+
+def _ros2_foreign_log(path: Path, *, two_sensors: bool) -> None:
+    """A log as another lab's ROS 2 logger would write it: other topics, other fields."""
+    model = load_model(bundled_model_path("three-tank-KS.toml"))
+    sim = simulate(model, 3000, seed=5)
+    with open(path, "wb") as fh:
+        w = Ros2Writer(fh)
+        levels = w.register_msgdef("tank_msgs/msg/Levels", "float64[] levels\nstring frame_id\n")
+        scalar = w.register_msgdef("std_msgs/msg/Float64", "float64 data\n")
+        state = w.register_msgdef("ctrl_msgs/msg/State", "float64[] internal\n")
+        t0 = 1_650_000_000_000_000_000
+        for k in range(sim.y.shape[0]):
+            t = t0 + k * 500_000_000
+            if two_sensors:
+                w.write_message("/tank2/level", scalar, {"data": float(sim.y[k, 0])}, t, t, k)
+                w.write_message("/tank3/level", scalar, {"data": float(sim.y[k, 1])}, t, t, k)
+            else:
+                w.write_message(
+                    "/tanks/levels",
+                    levels,
+                    {"levels": sim.y[k].tolist(), "frame_id": "lab"},
+                    t,
+                    t,
+                    k,
+                )
+            w.write_message("/ctrl/state", state, {"internal": sim.xc[k].tolist()}, t, t, k)
+        w.finish()
+
+
+@pytest.mark.parametrize("two_sensors", [False, True])
+def test_foreign_ros2_log(two_sensors, tmp_path) -> None:
+    log = tmp_path / "foreign.mcap"
+    _ros2_foreign_log(log, two_sensors=two_sensors)
+    meas = (
+        ["--measurement", "/tank2/level:data", "--measurement", "/tank3/level:data"]
+        if two_sensors
+        else ["--measurement", "/tanks/levels:levels"]
+    )
+    doc = _audit_json(
+        [
+            str(log),
+            "--model",
+            "three-tank-KS.toml",
+            *meas,
+            "--controller-state",
+            "/ctrl/state:internal",
+        ],
+        tmp_path,
+    )
+    assert doc["samples"] == 3000
+    assert doc["verdict"] == "leaks"
+    assert doc["model_matches_log"] is True
+    assert doc["estimators"]["kalman"]["relative_final_error"] < 1e-12
+
+
+def test_foreign_log_without_model_is_one_line_exit_2(tmp_path, capsys) -> None:
+    log = tmp_path / "foreign.mcap"
+    _ros2_foreign_log(log, two_sensors=False)
+    assert main(["audit", str(log), "--measurement", "/tanks/levels:levels"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1
+    assert "--model" in err
+
+
+@pytest.fixture(scope="module")
+def long_ks(tmp_path_factory) -> Path:
+    path = tmp_path_factory.mktemp("logs") / "ks.mcap"
+    record(load_model(bundled_model_path("three-tank-KS.toml")), path, steps=20_000, seed=3)
+    return path
+
+
+@pytest.mark.parametrize("fraction", [0.13, 0.37, 0.61, 0.88, 0.97])
+def test_truncated_log_is_audited_on_what_survives(long_ks, tmp_path, fraction) -> None:
+    data = long_ks.read_bytes()
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(data[: int(len(data) * fraction)])
+    model = load_audit_model("three-tank-KS.toml")
+    res = audit_file(cut, model=model, options=FAST)
+    doc = res.to_json()
+    assert doc["damaged"] is True
+    assert doc["damage"]["truncated"] is True
+    n_ok = res.log.samples - res.log.missing_samples
+    # every chunk before the cut survives: at most one chunk's worth (~1600 samples) is lost
+    assert n_ok >= fraction * 20_000 - 2000
+    assert doc["estimators"]["kalman"]["relative_final_error"] is None or (
+        doc["estimators"]["kalman"]["relative_final_error"] < 1e-9
+    )
+    json.dumps(doc)  # serialisable: no NaN or infinity sneaks in
+
+
+def test_flipped_bytes_in_a_chunk_are_reported(long_ks, tmp_path) -> None:
+    data = bytearray(long_ks.read_bytes())
+    rng = np.random.default_rng(0)
+    for pos in rng.integers(len(data) // 4, len(data) // 2, size=3):
+        data[pos] ^= 0xFF
+    bad = tmp_path / "flipped.mcap"
+    bad.write_bytes(bytes(data))
+    res = audit_file(bad, model=load_audit_model("three-tank-KS.toml"), options=FAST)
+    assert res.log.damage.damaged
+    assert res.log.damage.chunks_lost >= 1
+    assert res.log.missing_samples > 0
+    assert res.log.damage.missing_ranges
+    # the gaps are prediction-only steps: after each one the kalman re-converges
+    assert res.estimators["kalman"].summary.relative_final_error < 1e-9
+
+
+def test_gaps_are_counted_and_not_joined(long_ks, tmp_path) -> None:
+    res = audit_file(
+        long_ks,
+        model=load_audit_model("three-tank-KS.toml"),
+        selection=Selection(start=100.0, end=2100.0),
+        options=FAST,
+    )
+    assert res.log.samples == 4001 or res.log.samples == 4000
+    k = res.estimators["kalman"]
+    assert k.summary.relative_final_error < 1e-9
+    # a listener who starts mid-run faces the prior again: the first estimate is 0
+    np.testing.assert_array_equal(k.trace.xc_hat[0], 0.0)
+
+
+@pytest.mark.parametrize(
+    ("content", "needle"),
+    [(b"", "empty"), (b"not an mcap file at all" * 10, "MCAP"), (b"\x89MCAP0\r\n", "")],
+)
+def test_bad_files_exit_2_without_traceback(content, needle, tmp_path) -> None:
+    bad = tmp_path / "bad.mcap"
+    bad.write_bytes(content)
+    proc = subprocess.run(
+        [sys.executable, "-m", "confaudit", "audit", str(bad), "--model", "three-tank-KS.toml"],
+        capture_output=True,
+        text=True,
+        check=False,
+    )
+    assert proc.returncode == 2, proc.stderr
+    assert "Traceback" not in proc.stderr
+    assert proc.stderr.count("\n") == 1
+    assert needle.lower() in proc.stderr.lower()
+
+
+def test_dimension_mismatch_is_one_line(tmp_path, capsys) -> None:
+    only = tmp_path / "scalar.toml"
+    only.write_text("sample_time = 0.5\n[controller]\nA = 0.5\nB = 1.0\n")
+    assert main(["audit", str(SAMPLES / "three-tank-KS.mcap"), "--model", str(only)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1
+
+
+def test_controller_only_model_runs_the_replica(tmp_path) -> None:
+    c = load_model(bundled_model_path("three-tank-KS.toml")).controller
+    only = tmp_path / "ctrl.toml"
+    from confaudit.model import Controller, Model
+    from confaudit.modelfile import save_model
+
+    save_model(Model(0.5, Controller(c.A, c.B)), only)
+    doc = _audit_json([str(SAMPLES / "three-tank-KS.mcap"), "--model", str(only)], tmp_path)
+    assert set(doc["estimators"]) == {"replica"}
+    assert doc["verdict"] == "leaks"
+    assert doc["consistency"]["method"] == "controller-equation"
+    assert doc["model_matches_log"] is True
+    assert closed_loop is not None

@@ -66,6 +66,12 @@ class Consistency:
         }
 
 
+def rows_times(X: FloatArray, M: FloatArray) -> FloatArray:
+    """``X @ M.T`` for a tall ``X``: einsum, since numpy's matmul is ~8x slower on
+    million-row arrays with a handful of columns."""
+    return np.asarray(np.einsum("kj,ij->ki", X, M), dtype=float)
+
+
 def tail_slice(n: int, fraction: float = TAIL_FRACTION) -> slice:
     """The last ``ceil(fraction * n)`` samples (at least one)."""
     return slice(n - max(1, int(np.ceil(fraction * n))), n)
@@ -106,7 +112,7 @@ def controller_equation_consistency(
 ) -> Consistency:
     """Relative residual of ``xc(k+1) = Ac xc(k) + Bc (y(k) - y0)`` on the logged samples."""
     y0 = controller.y_offset if controller.y_offset is not None else np.zeros(y.shape[1])
-    pred = xc[:-1] @ controller.A.T + (y[:-1] - y0) @ controller.B.T
+    pred = rows_times(xc[:-1], controller.A) + rows_times(y[:-1] - y0, controller.B)
     actual = xc[1:]
     ok = np.all(np.isfinite(pred), axis=1) & np.all(np.isfinite(actual), axis=1)
     n = int(np.count_nonzero(ok))
@@ -130,4 +136,4 @@ def actuator_error(
         raise ValueError("the actuator error needs the controller's C and D")
     y0 = controller.y_offset if controller.y_offset is not None else np.zeros(y.shape[1])
     with np.errstate(over="ignore", invalid="ignore"):  # a diverged estimate overflows here
-        return np.asarray(u - (xc_hat @ controller.C.T + (y - y0) @ controller.D.T), dtype=float)
+        return u - (rows_times(xc_hat, controller.C) + rows_times(y - y0, controller.D))

@@ -43,7 +43,7 @@ def baseline(path: Path, samples: int) -> float:
     n = 0
     with open(path, "rb") as fh:
         reader = make_reader(fh, decoder_factories=[DecoderFactory()])
-        for _, channel, _, msg in reader.iter_decoded_messages(topics=["/plant/y"]):
+        for _, _, _, msg in reader.iter_decoded_messages(topics=["/plant/y"]):
             y = np.array(msg.data).reshape(2, 1)
             estimates.append(kf.x[3:, 0].copy())
             kf.update(y)

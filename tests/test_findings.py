@@ -70,3 +70,13 @@ def test_controller_equation_check() -> None:
     np.testing.assert_allclose(actuator_error(c, y, u, xc), 0.0, atol=1e-12)
     e = actuator_error(c, y, u, np.zeros_like(xc))
     np.testing.assert_allclose(e, xc @ c.C.T, atol=1e-12)
+
+
+def test_chi2_tail_equals_scipy_stats() -> None:
+    import scipy.stats
+
+    nis = np.random.default_rng(2).chisquare(2, size=5000)
+    res = nis_consistency(nis, 2)
+    total = float(np.sum(nis))
+    p = 2 * min(scipy.stats.chi2.cdf(total, 10000), scipy.stats.chi2.sf(total, 10000))
+    assert np.isclose(res.p_value, min(1.0, p), rtol=1e-10)

@@ -262,3 +262,17 @@ def test_round_trip_property(data) -> None:
 def test_arbitrary_text_never_crashes(text: str) -> None:
     with contextlib.suppress(ModelError):
         loads_model(text)
+
+
+def test_zoh_equals_scipy_cont2discrete() -> None:
+    import scipy.signal
+
+    from confaudit.model import zoh
+    from confaudit.threetank import A_CONT, B_CONT
+
+    Ad, Bd = zoh(A_CONT, B_CONT, 0.5)
+    ref = scipy.signal.cont2discrete(
+        (A_CONT, B_CONT, np.eye(3), np.zeros((3, 2))), 0.5, method="zoh"
+    )
+    np.testing.assert_allclose(Ad, ref[0], rtol=1e-14, atol=1e-15)
+    np.testing.assert_allclose(Bd, ref[1], rtol=1e-14, atol=1e-15)

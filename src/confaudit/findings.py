@@ -19,7 +19,7 @@ from dataclasses import dataclass
 from typing import Literal
 
 import numpy as np
-import scipy.stats
+import scipy.special
 
 from confaudit._validate import FloatArray
 from confaudit.model import Controller
@@ -101,8 +101,9 @@ def nis_consistency(nis: FloatArray, dof_per_sample: int, alpha: float = ALPHA) 
         return Consistency("nis-chi2", None, None, None, None, None, 0)
     total = float(np.sum(nis[ok]))
     dof = n * dof_per_sample
-    cdf = float(scipy.stats.chi2.cdf(total, dof))
-    sf = float(scipy.stats.chi2.sf(total, dof))
+    # chi2(dof) cdf and survival function as regularised incomplete gamma functions
+    cdf = float(scipy.special.gammainc(dof / 2.0, total / 2.0))
+    sf = float(scipy.special.gammaincc(dof / 2.0, total / 2.0))
     p = min(1.0, 2.0 * min(cdf, sf))
     return Consistency("nis-chi2", p >= alpha, total, dof, p, total / n, n)
 

@@ -17,7 +17,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 import numpy.typing as npt
-import scipy.signal
+import scipy.linalg
 
 from confaudit._validate import (
     FloatArray,
@@ -172,13 +172,20 @@ def observer_based_controller(
 
 
 def zoh(A: npt.ArrayLike, B: npt.ArrayLike, sample_time: float) -> tuple[FloatArray, FloatArray]:
-    """Zero-order-hold discretisation of ``dx/dt = A x + B u`` (scipy's ``cont2discrete``)."""
+    """Zero-order-hold discretisation of ``dx/dt = A x + B u``.
+
+    ``expm([[A, B], [0, 0]] Ts) = [[Ad, Bd], [0, I]]``: the formula of scipy's
+    ``signal.cont2discrete(method="zoh")``, with scipy's ``linalg.expm``, without importing
+    ``scipy.signal`` (0.6 s at every start of the command line).
+    """
     A_ = as_matrix(A, "plant.A")
     n = A_.shape[0]
     if A_.shape[1] != n:
         raise ModelError(f"plant.A: must be square, got {A_.shape[0]}x{A_.shape[1]}")
     B_ = as_matrix(B, "plant.B", n, None)
-    Ad, Bd, *_ = scipy.signal.cont2discrete(
-        (A_, B_, np.eye(n), np.zeros((n, B_.shape[1]))), sample_time, method="zoh"
-    )
-    return np.asarray(Ad, dtype=float), np.asarray(Bd, dtype=float)
+    m = B_.shape[1]
+    M = np.zeros((n + m, n + m))
+    M[:n, :n] = A_
+    M[:n, n:] = B_
+    E = scipy.linalg.expm(M * sample_time)
+    return np.array(E[:n, :n]), np.array(E[:n, n:])

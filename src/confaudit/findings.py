@@ -19,7 +19,7 @@ from dataclasses import dataclass
 from typing import Literal
 
 import numpy as np
-import scipy.stats
+import scipy.special
 
 from confaudit._validate import FloatArray
 from confaudit.model import Controller
@@ -66,6 +66,12 @@ class Consistency:
         }
 
 
+def rows_times(X: FloatArray, M: FloatArray) -> FloatArray:
+    """``X @ M.T`` for a tall ``X``: einsum, since numpy's matmul is ~8x slower on
+    million-row arrays with a handful of columns."""
+    return np.asarray(np.einsum("kj,ij->ki", X, M), dtype=float)
+
+
 def tail_slice(n: int, fraction: float = TAIL_FRACTION) -> slice:
     """The last ``ceil(fraction * n)`` samples (at least one)."""
     return slice(n - max(1, int(np.ceil(fraction * n))), n)
@@ -77,10 +83,12 @@ def error_summary(
     """Summarise ``error = xc - xc^`` (rows NaN where unknown) against ``reference = xc``."""
     tail = tail_slice(error.shape[0], fraction)
     e, x = error[tail], reference[tail]
-    ok = np.all(np.isfinite(e), axis=1) & np.all(np.isfinite(x), axis=1)
+    # NaN means unknown (a gap); an infinite error (a diverged estimate) counts, as infinity
+    ok = ~np.any(np.isnan(e), axis=1) & np.all(np.isfinite(x), axis=1)
     if not np.any(ok):
         return ErrorSummary(None, None, 0)
-    rms = float(np.sqrt(np.mean(np.sum(e[ok] ** 2, axis=1))))
+    with np.errstate(over="ignore", invalid="ignore"):
+        rms = float(np.sqrt(np.mean(np.sum(e[ok] ** 2, axis=1))))
     ref = float(np.sqrt(np.mean(np.sum(x[ok] ** 2, axis=1))))
     return ErrorSummary(rms, rms / ref if ref > 0 else None, int(np.count_nonzero(ok)))
 
@@ -93,8 +101,9 @@ def nis_consistency(nis: FloatArray, dof_per_sample: int, alpha: float = ALPHA) 
         return Consistency("nis-chi2", None, None, None, None, None, 0)
     total = float(np.sum(nis[ok]))
     dof = n * dof_per_sample
-    cdf = float(scipy.stats.chi2.cdf(total, dof))
-    sf = float(scipy.stats.chi2.sf(total, dof))
+    # chi2(dof) cdf and survival function as regularised incomplete gamma functions
+    cdf = float(scipy.special.gammainc(dof / 2.0, total / 2.0))
+    sf = float(scipy.special.gammaincc(dof / 2.0, total / 2.0))
     p = min(1.0, 2.0 * min(cdf, sf))
     return Consistency("nis-chi2", p >= alpha, total, dof, p, total / n, n)
 
@@ -104,7 +113,7 @@ def controller_equation_consistency(
 ) -> Consistency:
     """Relative residual of ``xc(k+1) = Ac xc(k) + Bc (y(k) - y0)`` on the logged samples."""
     y0 = controller.y_offset if controller.y_offset is not None else np.zeros(y.shape[1])
-    pred = xc[:-1] @ controller.A.T + (y[:-1] - y0) @ controller.B.T
+    pred = rows_times(xc[:-1], controller.A) + rows_times(y[:-1] - y0, controller.B)
     actual = xc[1:]
     ok = np.all(np.isfinite(pred), axis=1) & np.all(np.isfinite(actual), axis=1)
     n = int(np.count_nonzero(ok))
@@ -127,4 +136,5 @@ def actuator_error(
     if controller.C is None or controller.D is None:
         raise ValueError("the actuator error needs the controller's C and D")
     y0 = controller.y_offset if controller.y_offset is not None else np.zeros(y.shape[1])
-    return np.asarray(u - (xc_hat @ controller.C.T + (y - y0) @ controller.D.T), dtype=float)
+    with np.errstate(over="ignore", invalid="ignore"):  # a diverged estimate overflows here
+        return u - (rows_times(xc_hat, controller.C) + rows_times(y - y0, controller.D))

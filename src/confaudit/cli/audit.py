@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import importlib.util
 import json
 from typing import Any
 
@@ -87,7 +86,7 @@ def run(args: argparse.Namespace) -> int:
         sample_time=args.sample_time,
     )
     options = AuditOptions(theory=theory_options(args), estimators=_estimators(args.estimators))
-    outputs = (args.json, getattr(args, "report", None), getattr(args, "rrd", None))
+    outputs = (args.json,)
     for out in outputs:  # fail before the work, not after it
         if out is not None:
             _atomic.check_writable(Path(out))
@@ -96,13 +95,5 @@ def run(args: argparse.Namespace) -> int:
     )
     if args.json:
         _atomic.write_text(args.json, json.dumps(result.to_json(), indent=2) + "\n")
-    if getattr(args, "report", None):
-        from confaudit.report import write_report
-
-        write_report(result, args.report)
-    if getattr(args, "rrd", None):
-        from confaudit.rrd import write_rrd
-
-        write_rrd(result, args.rrd)
     print(audit_summary(result))
     return EXIT_LEAK if args.fail_on_leak and result.leaks else 0

@@ -37,12 +37,6 @@ def register(sub: Any) -> None:
     p.add_argument("--sample-time", type=float, help="override the sample period (s)")
     p.add_argument("--estimators", help=f"comma-separated subset of {','.join(ESTIMATORS)}")
     p.add_argument("--json", metavar="OUT.json", help="write the audit JSON here")
-    if importlib.util.find_spec("confaudit.report") is not None:
-        p.add_argument(
-            "--report", metavar="OUT.md|OUT.html", help="write a report (Markdown or HTML)"
-        )
-    if importlib.util.find_spec("confaudit.rrd") is not None:
-        p.add_argument("--rrd", metavar="OUT.rrd", help="write a Rerun recording of the traces")
     p.add_argument(
         "--fail-on-leak",
         action="store_true",

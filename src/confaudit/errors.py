@@ -39,3 +39,7 @@ class IdentificationError(ConfauditError, ValueError):
 
 class RecordError(ConfauditError, ValueError):
     """A recording cannot be made as asked (steps, seed or start time out of range)."""
+
+
+class ClusterError(ConfauditError, ConnectionError):
+    """A compute cluster cannot be used (not installed, unreachable, malformed address)."""

@@ -1,0 +1,160 @@
+"""``confaudit batch LOGS... --out DIR``: audit many logs, locally or on a Dask cluster."""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import os
+import sys
+from collections.abc import Callable, Iterator
+from typing import TYPE_CHECKING, Any
+
+from confaudit.cli.check import add_theory_options, theory_options
+
+if TYPE_CHECKING:
+    from confaudit.batch import BatchResult, LogOutcome
+
+_EPILOG = """\
+Each log gives DIR/<name>.json (the audit JSON, or an "error" for a log that could not
+be audited); then DIR/summary.{json,csv,md,html} list every log, worst first. A bad log
+is a row with its error, never the end of the batch: the exit status is 0 unless the
+command itself is wrong (2). Re-running with the same --out skips logs whose content,
+model and options are unchanged (--force redoes them).
+
+On a Dask cluster (--scheduler tcp://HOST:PORT) the workers read the logs and write the
+reports and .rrd files by the absolute paths given here: put the logs and DIR on a
+filesystem every worker mounts at the same path, and install confaudit on the workers.
+"""
+
+
+def _default_jobs() -> int:
+    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
+
+
+def register(sub: Any) -> None:
+    p = sub.add_parser(
+        "batch",
+        help="audit many logs (files, directories, globs) and summarise them, worst first",
+        description="Audit every log given (directories: every *.mcap below them) on a "
+        "local process pool or a Dask cluster, and write one JSON per log and a summary.",
+        epilog=_EPILOG,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    p.add_argument("logs", nargs="+", metavar="LOGS", help="MCAP files, directories or globs")
+    p.add_argument("--out", required=True, metavar="DIR", help="output directory")
+    p.add_argument(
+        "--jobs",
+        type=int,
+        metavar="N",
+        help=f"local worker processes (default: the CPUs available, here {_default_jobs()})",
+    )
+    p.add_argument(
+        "--scheduler", metavar="tcp://HOST:PORT", help="run on this Dask distributed scheduler"
+    )
+    p.add_argument(
+        "--connect-timeout",
+        type=float,
+        default=10.0,
+        metavar="S",
+        help="seconds to wait for the scheduler (default %(default)g)",
+    )
+    p.add_argument("--model", help="model file for every log (default: each log's model.toml)")
+    p.add_argument("--report", choices=["md", "html"], help="also write a report per log")
+    p.add_argument("--rrd", action="store_true", help="also write a Rerun .rrd per log")
+    p.add_argument("--force", action="store_true", help="redo logs already audited in DIR")
+    add_theory_options(p)
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from confaudit.audit import AuditOptions
+    from confaudit.batch import BatchOptions, dask_engine, discover, local_engine, run_batch
+    from confaudit.errors import ConfauditError
+    from confaudit.pipeline import load_audit_model
+
+    if args.scheduler is not None and args.jobs is not None:
+        raise ConfauditError("--jobs and --scheduler exclude each other (the cluster decides)")
+    options = BatchOptions(
+        audit=AuditOptions(theory=theory_options(args)),
+        model=load_audit_model(args.model),
+        report=args.report,
+        rrd=args.rrd,
+        force=args.force,
+    )
+    inputs = discover(args.logs)
+    engine = (
+        dask_engine(args.scheduler, timeout=args.connect_timeout)
+        if args.scheduler is not None
+        else local_engine(args.jobs if args.jobs is not None else _default_jobs())
+    )
+    with engine, _progress() as (on_plan, on_outcome):
+        result = run_batch(
+            inputs, args.out, options, engine, on_plan=on_plan, on_outcome=on_outcome
+        )
+    print(_report(result, engine.description))
+    return 0
+
+
+def _report(result: BatchResult, where: str) -> str:
+    from confaudit.batch_summary import text_table
+
+    s = result.summary
+    lines = [
+        f"batch: {len(result.outcomes)} logs on {where}: {result.count('audited')} audited, "
+        f"{result.count('skipped')} skipped (unchanged since the last run), "
+        f"{result.count('failed')} failed",
+        s.headline(),
+    ]
+    for r in s.failed:
+        lines.append(f"  FAILED {r.log}: {r.error}")
+    table = text_table(s)
+    if table:
+        lines += ["worst first:", table]
+    names = ", ".join(p.name for p in result.summary_files)
+    lines.append(f"summary: {result.out_dir / 'summary.md'} ({names})")
+    return "\n".join(lines)
+
+
+Hooks = tuple[Callable[[int, int], None] | None, Callable[["LogOutcome"], None] | None]
+
+
+@contextlib.contextmanager
+def _progress() -> Iterator[Hooks]:
+    """A rich progress bar on stderr when it is a terminal; no hooks otherwise."""
+    if not sys.stderr.isatty():
+        yield None, None
+        return
+    from rich.console import Console
+    from rich.progress import (
+        BarColumn,
+        MofNCompleteColumn,
+        Progress,
+        TextColumn,
+        TimeElapsedColumn,
+        TimeRemainingColumn,
+    )
+
+    with Progress(
+        TextColumn("auditing"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TextColumn("{task.fields[failed]} failed"),
+        TimeElapsedColumn(),
+        TimeRemainingColumn(),
+        console=Console(stderr=True),
+        transient=True,
+    ) as bar:
+        task = bar.add_task("batch", total=None, failed=0)
+        failed = 0
+
+        def on_plan(todo: int, skipped: int) -> None:
+            bar.update(task, total=todo)
+
+        def on_outcome(outcome: LogOutcome) -> None:
+            nonlocal failed
+            if outcome.status == "skipped":
+                return
+            failed += outcome.status == "failed"
+            bar.update(task, advance=1, failed=failed)
+
+        yield on_plan, on_outcome

@@ -99,12 +99,17 @@ def _report(result: BatchResult, where: str) -> str:
     from confaudit.batch_summary import text_table
 
     s = result.summary
+    skipped = result.count("skipped")
     lines = [
         f"batch: {len(result.outcomes)} logs on {where}: {result.count('audited')} audited, "
-        f"{result.count('skipped')} skipped (unchanged since the last run), "
-        f"{result.count('failed')} failed",
-        s.headline(),
+        f"{skipped} skipped, {result.count('failed')} failed",
     ]
+    if skipped:
+        lines.append(
+            f"  skipped: audited before into {result.out_dir} from the same log content, "
+            "model and options (--force redoes them)"
+        )
+    lines.append(s.headline())
     for r in s.failed:
         lines.append(f"  FAILED {r.log}: {r.error}")
     table = text_table(s)

@@ -1,0 +1,98 @@
+"""``confaudit demo [--out DIR] [--quick]``: reproduce the paper's Section 5."""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import sys
+from collections.abc import Iterator
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from confaudit.demo import DemoResult, Progress
+
+
+def register(sub: Any) -> None:
+    p = sub.add_parser(
+        "demo",
+        help="reproduce the paper's Section 5 (three-tank K_S, K_U, K_I, defence) end to end",
+        description="Record, audit and plot the paper's three-tank experiments: K_S leaks, "
+        "K_U does not, K_I leaks slowly (10^6 steps), and noise injection stops the leak. "
+        "Writes logs, audits, reports, Rerun recordings, Figures 2-4 and a table of the "
+        "paper's numbers beside ours.",
+    )
+    p.add_argument(
+        "--out", default="demo-out", metavar="DIR", help="output directory (default %(default)s)"
+    )
+    p.add_argument(
+        "--quick",
+        action="store_true",
+        help="short logs (K_I 20,000 samples instead of 10^6): seconds, not a minute",
+    )
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from confaudit.demo import DemoConfig, run_demo
+    from confaudit.demo_table import markdown_table
+
+    config = DemoConfig.quick() if args.quick else DemoConfig()
+    with _progress() as on_progress:
+        result = run_demo(args.out, config, progress=on_progress)
+    print("Umsonst & Sandberg, Section 5: the paper beside confaudit")
+    print(markdown_table(result.rows))
+    print()
+    print(_where(result))
+    return 0
+
+
+def _where(r: DemoResult) -> str:
+    lines = [
+        f"{'every number agrees with the paper' if r.agrees else 'SOME NUMBERS DISAGREE (marked NO)'}; "
+        f"done in {r.elapsed_s:.0f} s. Results in {r.out_dir}/:",
+        f"  {r.index}  (and {r.index_html.name}): the table and Figures 2-4",
+        *(f"  {p}" for p in r.figures),
+        f"  {r.summary}: the verdict of every log",
+    ]
+    html = [p for p in r.reports if p.suffix == ".html"]
+    if html:
+        lines.append(f"  reports: {', '.join(str(p) for p in html)}")
+        lines.append(f"  open one in a browser, e.g. xdg-open {html[0]}")
+    if r.recordings:
+        ki = next((p for p in r.recordings if p.stem == "ki"), r.recordings[0])
+        lines.append(
+            f"  Rerun recordings: {', '.join(p.name for p in r.recordings)} in {ki.parent}"
+        )
+        lines.append(f"  open one in the Rerun viewer: rerun {ki}")
+    lines += [f"  note: {n}" for n in r.notes]
+    return "\n".join(lines)
+
+
+@contextlib.contextmanager
+def _progress() -> Iterator[Progress | None]:
+    """A rich progress bar on stderr when it is a terminal; nothing otherwise."""
+    if not sys.stderr.isatty():
+        yield None
+        return
+    from rich.console import Console
+    from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+
+    with Progress(
+        TextColumn("{task.description:<60}"),
+        BarColumn(),
+        TextColumn("{task.percentage:>3.0f}%"),
+        TimeElapsedColumn(),
+        console=Console(stderr=True),
+        transient=False,
+    ) as bar:
+        tasks: dict[str, tuple[Any, int]] = {}
+
+        def update(what: str, done: int, total: int) -> None:
+            total = max(total, 1)
+            if what not in tasks:
+                for task_id, task_total in tasks.values():  # earlier stages are over
+                    bar.update(task_id, completed=task_total)
+                tasks[what] = (bar.add_task(what, total=total), total)
+            bar.update(tasks[what][0], completed=done, total=total)
+
+        yield update

@@ -1,0 +1,407 @@
+"""``confaudit demo``: the paper's Section 5 reproduced end to end (issue 8).
+
+From the bundled three-tank models: design the noise-injection defence of K_S at
+``gamma_p = 0.1`` and ``10`` (:func:`confaudit.defence.design`); record a log for K_S,
+K_U, K_I (long: the paper ran 10^6 steps) and the two defended K_S (same seed, so the
+loops see comparable noise); audit each log (:func:`confaudit.pipeline.audit_file`) and
+write its JSON, HTML report (:func:`confaudit.report.write_report`) and Rerun recording
+(:func:`confaudit.rrd.write_rrd`); draw the equivalents of Figures 2-4
+(:mod:`confaudit.demo_plots`); and put the paper's numbers beside ours
+(:mod:`confaudit.demo_table`). Everything lands under one directory::
+
+    OUT/demo.md, OUT/demo.html          the reproduction: table and figures
+    OUT/paper-comparison.md             the table alone
+    OUT/figures/figure{2,3,4}.png
+    OUT/models/*.toml                   the defended models
+    OUT/logs/*.mcap                     the recorded logs
+    OUT/audits/<log>.{json,html,rrd}    per-log audit JSON, report, recording
+    OUT/audits/summary.{json,csv,md,html}
+"""
+
+from __future__ import annotations
+
+import functools
+import html
+import json
+import os
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from confaudit import _atomic
+from confaudit.audit import AuditResult
+from confaudit.batch_summary import build_summary, write_summary
+from confaudit.defence import DefenceOptions, DefenceResult, design
+from confaudit.defence_expect import PAPER_GAMMAS
+from confaudit.demo_plots import DefendedTrace, ErrorTrace, figure2, figure3, figure4
+from confaudit.demo_table import (
+    FOOTNOTE,
+    Row,
+    defence_rows,
+    markdown_table,
+    spectrum_rows,
+    verdict_rows,
+)
+from confaudit.errors import OutputError
+from confaudit.logs.logdata import TopicField
+from confaudit.logs.read import read_log
+from confaudit.logs.write import record
+from confaudit.model import Model
+from confaudit.modelfile import bundled_model_path, load_model, save_model
+from confaudit.pipeline import audit_file
+
+#: ``progress(description, done, total)``: what the demo is doing, for a progress bar.
+Progress = Callable[[str, int, int], None]
+AUDIT_STAGE = "auditing the logs, writing reports and recordings"
+
+
+@dataclass(frozen=True)
+class DemoConfig:
+    """Lengths of the logs and of the plotted windows.
+
+    ``steps`` for K_S, K_U and the defended K_S; ``ki_steps`` for K_I, whose error falls
+    only like ``k^-1/2`` (the paper: 10^6 steps). ``fig2_window``/``fig4_window``: the
+    samples shown in Figures 2 and 4.
+    """
+
+    steps: int = 20_000
+    ki_steps: int = 1_000_000
+    seed: int = 1
+    gammas: tuple[float, ...] = PAPER_GAMMAS
+    fig2_window: int = 100
+    fig4_window: int = 300
+    report: bool = True
+    rrd: bool = True
+
+    @classmethod
+    def quick(cls) -> DemoConfig:
+        """Short logs (K_I 20,000 samples): the same outputs in a few seconds."""
+        return cls(steps=2_000, ki_steps=20_000)
+
+
+@dataclass(frozen=True)
+class DemoResult:
+    """Where everything went, and the table."""
+
+    out_dir: Path
+    rows: tuple[Row, ...]
+    audits: dict[str, dict[str, Any]]
+    figures: tuple[Path, ...]
+    reports: tuple[Path, ...]
+    recordings: tuple[Path, ...]
+    index: Path
+    index_html: Path
+    table: Path
+    summary: Path
+    elapsed_s: float
+    notes: tuple[str, ...] = field(default=())
+
+    @property
+    def agrees(self) -> bool:
+        """Every row that can be held against the paper agrees with it."""
+        return all(r.agrees is not False for r in self.rows)
+
+
+@dataclass(frozen=True)
+class _Log:
+    key: str
+    name: str
+    model: Model
+    steps: int
+    plant_degradation: float | None = None
+
+
+def _bundled(which: str) -> Model:
+    return load_model(bundled_model_path(f"three-tank-{which}.toml"))
+
+
+def run_demo(
+    out_dir: str | os.PathLike[str],
+    config: DemoConfig | None = None,
+    *,
+    progress: Progress | None = None,
+) -> DemoResult:
+    """Reproduce Section 5 into ``out_dir`` (created; the demo's own files are replaced)."""
+    cfg = config or DemoConfig()
+    start = time.perf_counter()
+    say = progress or (lambda what, done, total: None)
+    out = Path(out_dir)
+    dirs: dict[str, Path] = {name: out / name for name in ("models", "logs", "audits", "figures")}
+    for folder in (out, *dirs.values()):
+        try:
+            folder.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise OutputError(f"{folder}: cannot create the directory ({exc.strerror})") from None
+    models = {w: _bundled(w) for w in ("KS", "KU", "KI")}
+
+    say("designing the defence (SDP of Proposition 5)", 0, len(cfg.gammas))
+    designs: list[DefenceResult] = []
+    for i, g in enumerate(cfg.gammas):
+        d = design(models["KS"], DefenceOptions(gamma_p=g))
+        header = (
+            f"K_S defended by `confaudit demo` (gamma_p = {g:g}, tr dSigma0 = {d.degradation:.6g})"
+        )
+        save_model(d.model, dirs["models"] / f"three-tank-KS-defended-{g:g}.toml", header)
+        designs.append(d)
+        say("designing the defence (SDP of Proposition 5)", i + 1, len(cfg.gammas))
+
+    logs = [
+        _Log("KS", "ks", models["KS"], cfg.steps),
+        _Log("KU", "ku", models["KU"], cfg.steps),
+        _Log("KI", "ki", models["KI"], cfg.ki_steps),
+        *(
+            _Log(
+                f"KS-{d.options.gamma_p:g}",
+                f"ks-defended-{d.options.gamma_p:g}",
+                d.model,
+                cfg.steps,
+                d.plant_degradation,
+            )
+            for d in designs
+        ),
+    ]
+    for log in logs:
+        what = f"recording {log.name}.mcap ({log.steps:,} samples)"
+        say(what, 0, log.steps)
+        record(
+            log.model,
+            dirs["logs"] / f"{log.name}.mcap",
+            steps=log.steps,
+            seed=cfg.seed,
+            force=True,
+            on_block=functools.partial(_relay, say, what, log.steps),
+        )
+
+    audits: dict[str, dict[str, Any]] = {}
+    traces: dict[str, ErrorTrace] = {}
+    defended: list[DefendedTrace] = []
+    reports: list[Path] = []
+    recordings: list[Path] = []
+    notes: list[str] = []
+    for i, log in enumerate(logs):
+        path = dirs["logs"] / f"{log.name}.mcap"
+        say(AUDIT_STAGE, i, len(logs))
+        result = audit_file(path)
+        doc = result.to_json()
+        audits[log.key] = doc
+        _atomic.write_text(dirs["audits"] / f"{log.name}.json", json.dumps(doc, indent=2) + "\n")
+        rep, rec, note = _outputs(result, dirs["audits"] / log.name, cfg)
+        reports += rep
+        recordings += rec
+        notes += [n for n in note if n not in notes]
+        _keep_for_figures(log, result, cfg, traces, defended, path)
+        del result
+        say(AUDIT_STAGE, i + 1, len(logs))
+
+    say("drawing Figures 2-4", 0, 3)
+    ts = models["KS"].sample_time
+    figs = (
+        figure2(traces["KS"], traces["KU"], dirs["figures"] / "figure2.png", sample_time=ts),
+        figure3(traces["KI"], dirs["figures"] / "figure3.png", ks_band=traces["KS"].band),
+        figure4(defended, dirs["figures"] / "figure4.png", sample_time=ts),
+    )
+    say("drawing Figures 2-4", 3, 3)
+
+    rows = (
+        *spectrum_rows(models),
+        *verdict_rows(audits),
+        *defence_rows(
+            designs, {d.options.gamma_p: audits[f"KS-{d.options.gamma_p:g}"] for d in designs}
+        ),
+    )
+    table = markdown_table(rows)
+    table_path = out / "paper-comparison.md"
+    _atomic.write_text(
+        table_path,
+        "# Umsonst & Sandberg, Section 5: the paper beside confaudit\n\n"
+        + table
+        + f"\n\n{FOOTNOTE}\n",
+    )
+    summary = build_summary([(f"logs/{g.name}.mcap", g.name, audits[g.key]) for g in logs])
+    summary_files = write_summary(summary, dirs["audits"])
+    elapsed = time.perf_counter() - start
+    result_ = DemoResult(
+        out_dir=out,
+        rows=tuple(rows),
+        audits=audits,
+        figures=figs,
+        reports=tuple(reports),
+        recordings=tuple(recordings),
+        index=out / "demo.md",
+        index_html=out / "demo.html",
+        table=table_path,
+        summary=summary_files[2],
+        elapsed_s=elapsed,
+        notes=tuple(notes),
+    )
+    _atomic.write_text(result_.index, index_markdown(result_, cfg))
+    _atomic.write_text(result_.index_html, index_html(result_, cfg))
+    return result_
+
+
+def _relay(say: Progress, what: str, total: int, done: int) -> None:
+    say(what, done, total)
+
+
+def _outputs(
+    result: AuditResult, stem: Path, cfg: DemoConfig
+) -> tuple[list[Path], list[Path], list[str]]:
+    """The report and ``.rrd`` of one audit, by the writers of the report/rrd modules."""
+    reports: list[Path] = []
+    recordings: list[Path] = []
+    notes: list[str] = []
+    if cfg.report:
+        try:
+            from confaudit.report import write_report  # type: ignore[import-not-found,unused-ignore]
+        except ImportError:
+            notes.append("no per-log reports: confaudit.report is not part of this installation")
+        else:
+            reports += [Path(p) for p in write_report(result, stem.with_suffix(".html"))]
+    if cfg.rrd:
+        try:
+            from confaudit.rrd import write_rrd  # type: ignore[import-not-found,unused-ignore]
+        except ImportError:
+            notes.append("no .rrd recordings: confaudit.rrd is not part of this installation")
+        else:
+            write_rrd(result, stem.with_suffix(".rrd"))
+            recordings.append(stem.with_suffix(".rrd"))
+    return reports, recordings, notes
+
+
+def _keep_for_figures(
+    log: _Log,
+    result: AuditResult,
+    cfg: DemoConfig,
+    traces: dict[str, ErrorTrace],
+    defended: list[DefendedTrace],
+    path: Path,
+) -> None:
+    """Copy out the few arrays the figures need, so the audit itself can be dropped."""
+    kal = result.estimators["kalman"]
+    assert kal.error is not None and kal.band is not None, "the demo's logs hold xc"
+    if log.key in ("KS", "KU"):
+        w = min(cfg.fig2_window, kal.error.shape[0])
+        conv = getattr(kal.trace, "converged_at", None)
+        traces[log.key] = ErrorTrace(np.array(kal.error[:w]), np.array(kal.band[:w]), conv)
+    elif log.key == "KI":
+        traces[log.key] = ErrorTrace(np.array(kal.error), np.array(kal.band))
+    else:
+        w = min(cfg.fig4_window, kal.error.shape[0])
+        assert result.log.xc is not None
+        # the plant state is logged on /plant/x: read it as if it were the measurement
+        x = read_log(
+            path, measurement=[TopicField("/plant/x")], end=(w - 1) * result.log.sample_time
+        ).y
+        gamma = float(log.key.split("-", 1)[1])
+        defended.append(
+            DefendedTrace(
+                gamma,
+                np.array(kal.error[:w, 0]),
+                np.array(x[:w, 0]),
+                np.array(result.log.xc[:w, 0]),
+                plant_degradation=log.plant_degradation,
+            )
+        )
+
+
+def _rel(p: Path, root: Path) -> str:
+    try:
+        return str(p.resolve().relative_to(root.resolve()))
+    except ValueError:
+        return str(p)
+
+
+def _captions(cfg: DemoConfig) -> list[tuple[str, str]]:
+    return [
+        (
+            "figures/figure2.png",
+            f"Figure 2: the attacker's error on xc over the first {cfg.fig2_window} samples. "
+            "With the stable K_S it falls to rounding within a few dozen steps (the leak); "
+            "with the unstable K_U it stays a noisy plateau.",
+        ),
+        (
+            "figures/figure3.png",
+            f"Figure 3: the marginal K_I over {cfg.ki_steps:,} steps on log-log axes: the "
+            "error falls like k^-1/2, not exponentially, and is still not zero at the end.",
+        ),
+        (
+            "figures/figure4.png",
+            f"Figure 4: K_S with the designed noise at γp = {', '.join(f'{g:g}' for g in cfg.gammas)} "
+            f"(first {cfg.fig4_window} samples): the attacker's error stays noisy, the plant "
+            "state barely changes, the controller state gets noisier.",
+        ),
+    ]
+
+
+def index_markdown(r: DemoResult, cfg: DemoConfig) -> str:
+    """``demo.md``: what was run, the table, the figures, and where the rest is."""
+    root = r.out_dir
+    lines = [
+        "# confaudit demo: Umsonst & Sandberg, Section 5, reproduced",
+        "",
+        f"Logs of {cfg.steps:,} samples (K_S, K_U, defended K_S) and {cfg.ki_steps:,} (K_I), "
+        f"seed {cfg.seed}; {r.elapsed_s:.0f} s in all.",
+        "",
+        "## The paper's numbers beside ours",
+        "",
+        markdown_table(r.rows),
+        "",
+        FOOTNOTE,
+        "",
+    ]
+    for png, caption in _captions(cfg):
+        lines += [f"![{caption.split(':')[0]}]({png})", "", caption, ""]
+    lines += [
+        "## Per-log results",
+        "",
+        f"* summary: [{_rel(r.summary, root)}]({_rel(r.summary, root)})",
+    ]
+    lines += [
+        f"* report: [{_rel(p, root)}]({_rel(p, root)})" for p in r.reports if p.suffix == ".html"
+    ]
+    lines += [f"* recording: `rerun {p}`" for p in r.recordings]
+    lines += [f"* note: {n}" for n in r.notes]
+    return "\n".join(lines) + "\n"
+
+
+def index_html(r: DemoResult, cfg: DemoConfig) -> str:
+    """``demo.html``: the same as ``demo.md``, for a browser."""
+    e = html.escape
+    root = r.out_dir
+    mark = {True: "yes", False: "NO", None: ""}
+    rows = "\n".join(
+        f"<tr><td>{e(x.quantity)}</td><td>{e(x.paper)}</td><td>{e(x.ours)}</td>"
+        f'<td class="{"ok" if x.agrees else "bad" if x.agrees is False else ""}">{mark[x.agrees]}</td></tr>'
+        for x in r.rows
+    )
+    figs = "\n".join(
+        f'<figure><img src="{e(png)}" alt="{e(c.split(":")[0])}"><figcaption>{e(c)}</figcaption></figure>'
+        for png, c in _captions(cfg)
+    )
+    links = [
+        f'<li>summary: <a href="{e(_rel(r.summary, root))}">{e(_rel(r.summary, root))}</a></li>'
+    ]
+    links += [
+        f'<li>report: <a href="{e(_rel(p, root))}">{e(_rel(p, root))}</a></li>'
+        for p in r.reports
+        if p.suffix == ".html"
+    ]
+    links += [f"<li>recording: <code>rerun {e(str(p))}</code></li>" for p in r.recordings]
+    links += [f"<li>note: {e(n)}</li>" for n in r.notes]
+    return (
+        '<!DOCTYPE html>\n<html lang="en"><head><meta charset="utf-8">'
+        "<title>confaudit demo</title><style>body{font-family:system-ui,sans-serif;margin:2em;"
+        "max-width:62em}table{border-collapse:collapse}td,th{border:1px solid #ccc;padding:.3em .6em}"
+        "th{background:#f3f3f3}.ok{background:#d5efd5}.bad{background:#f8d0d0}img{max-width:100%}"
+        "figure{margin:2em 0}</style></head><body>\n"
+        "<h1>confaudit demo: Umsonst &amp; Sandberg, Section 5, reproduced</h1>\n"
+        f"<p>Logs of {cfg.steps:,} samples (K_S, K_U, defended K_S) and {cfg.ki_steps:,} (K_I), "
+        f"seed {cfg.seed}; {r.elapsed_s:.0f} s in all.</p>\n"
+        "<h2>The paper's numbers beside ours</h2>\n<table><tr><th>quantity</th><th>paper</th>"
+        f"<th>ours</th><th>agrees</th></tr>\n{rows}\n</table>\n<p>{e(FOOTNOTE)}</p>\n{figs}\n"
+        f"<h2>Per-log results</h2>\n<ul>{''.join(links)}</ul>\n</body></html>\n"
+    )

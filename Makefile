@@ -15,9 +15,7 @@ $(STAMP): pyproject.toml
 	touch $(STAMP)
 
 demo: $(STAMP)
-	$(BIN)/confaudit check src/confaudit/models/three-tank-KS.toml
-	$(BIN)/confaudit check src/confaudit/models/three-tank-KU.toml
-	$(BIN)/confaudit check src/confaudit/models/three-tank-KI.toml
+	$(BIN)/confaudit demo --out demo-out
 
 test: $(STAMP)
 	$(BIN)/python -m pytest

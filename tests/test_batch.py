@@ -342,12 +342,13 @@ def test_theory_is_computed_once_per_distinct_model(tmp_path: Path) -> None:
 
 
 def test_process_pool_gives_the_same_results(tmp_path: Path) -> None:
-    inputs = discover(SAMPLES)
+    inputs = discover([_copies(tmp_path, 20), tmp_path / "missing.mcap"])
     with local_engine(1) as engine:
         inline = run_batch(inputs, tmp_path / "one", BatchOptions(), engine)
     with local_engine(2) as engine:
+        assert engine.chunk_size(20) == 3  # runs of logs of one model share a theory
         pooled = run_batch(inputs, tmp_path / "two", BatchOptions(), engine)
-    assert pooled.theories_computed == 3
+    assert pooled.theories_computed == 3 and pooled.count("failed") == 1
     for a, b in zip(inline.outcomes, pooled.outcomes, strict=True):
         assert strip_timing(dict(a.doc)) == strip_timing(dict(b.doc))
     assert (tmp_path / "one" / "summary.json").read_bytes() == (

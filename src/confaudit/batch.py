@@ -64,6 +64,10 @@ RESERVED_NAMES = frozenset({"summary"})
 #: Model key recorded when the log's own ``model.toml`` attachment is the model.
 ATTACHMENT_KEY = "attachment"
 _GLOB_MAGIC = frozenset("*?[")
+#: Most logs one task of a process pool audits.
+MAX_CHUNK = 16
+#: Below this total log size the default is to audit in-process (see :func:`default_jobs`).
+SMALL_BATCH_BYTES = 200 * 1024 * 1024
 
 
 @dataclass(frozen=True)
@@ -234,7 +238,8 @@ class Engine:
     """An executor, how many tasks to keep in flight, and how to share large objects.
 
     ``share(obj)`` returns what to pass as a task argument so that the task receives
-    ``obj``: the object itself for local executors, a scattered dask future on a cluster.
+    ``obj``: the object itself for local executors, a scattered dask future on a cluster
+    (sent to each worker once, so a cluster needs no chunking).
     """
 
     executor: cf.Executor
@@ -242,6 +247,16 @@ class Engine:
     description: str
     share: Callable[[Any], Any] = lambda obj: obj
     on_close: Callable[[], None] | None = None
+    workers: int = 1
+    chunking: bool = False
+
+    def chunk_size(self, logs: int) -> int:
+        """Logs per task. A process pool pickles a task's arguments, the theory included
+        (~8 MB for the default horizon of 10^6), so it gets runs of logs, about four
+        tasks per worker, at most :data:`MAX_CHUNK` logs each (the work a kill can lose)."""
+        if not self.chunking:
+            return 1
+        return max(1, min(MAX_CHUNK, -(-logs // (4 * self.workers))))
 
     def close(self) -> None:
         if isinstance(self.executor, cf.ProcessPoolExecutor):
@@ -259,6 +274,18 @@ class Engine:
         self.close()
 
 
+def default_jobs(inputs: Sequence[LogInput]) -> int:
+    """The CPUs available, or 1 (in-process) for a batch whose logs total less than
+    :data:`SMALL_BATCH_BYTES`: starting workers (spawn, imports, numba's cache) costs about
+    1.5 s, which a pool only earns back on a few seconds of work."""
+    cpus = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    total = 0
+    for i in inputs:
+        with contextlib.suppress(OSError):
+            total += i.path.stat().st_size
+    return 1 if total < SMALL_BATCH_BYTES else max(1, cpus or 1)
+
+
 def local_engine(jobs: int, *, pool: bool | None = None) -> Engine:
     """In-process for ``jobs == 1`` (unless ``pool``), else a process pool of ``jobs``.
 
@@ -271,7 +298,7 @@ def local_engine(jobs: int, *, pool: bool | None = None) -> Engine:
         return Engine(InlineExecutor(), 1, "in-process")
     ctx = multiprocessing.get_context("spawn")
     ex = cf.ProcessPoolExecutor(max_workers=jobs, mp_context=ctx)
-    return Engine(ex, 2 * jobs, f"process pool of {jobs}")
+    return Engine(ex, 2 * jobs, f"process pool of {jobs}", workers=jobs, chunking=True)
 
 
 def dask_engine(address: str, *, timeout: float = 10.0) -> Engine:
@@ -376,6 +403,11 @@ def audit_task(task: AuditTask, theory: TheoryResult | None) -> dict[str, Any]:
         "elapsed_s": round(time.perf_counter() - start, 6),
     }
     return doc
+
+
+def audit_chunk(tasks: Sequence[AuditTask], theory: TheoryResult | None) -> list[dict[str, Any]]:
+    """:func:`audit_task` for logs of one model, which share one copy of its theory."""
+    return [audit_task(t, theory) for t in tasks]
 
 
 def _relative(p: Path | str, root: Path) -> str:
@@ -533,6 +565,21 @@ def _theories(
     return futures, len(futures)
 
 
+def _chunks(
+    todo: Sequence[_Planned], models: Mapping[str, Model], size: int
+) -> list[list[_Planned]]:
+    """Logs of one model in runs of at most ``size`` (a task ships its theory once)."""
+    groups: dict[str | None, list[_Planned]] = {}
+    for p in todo:
+        m = models.get(p.input.name)
+        groups.setdefault(None if m is None else model_sha256(m), []).append(p)
+    out = []
+    for key, group in groups.items():
+        step = 1 if key is None else size
+        out += [group[i : i + step] for i in range(0, len(group), step)]
+    return out
+
+
 def _audits(
     todo: Sequence[_Planned],
     models: Mapping[str, Model],
@@ -542,51 +589,57 @@ def _audits(
     options_key: str,
     engine: Engine,
 ) -> Iterator[LogOutcome]:
-    """Submit the audits with at most ``engine.slots`` in flight; yield them as they end."""
+    """Submit the audits with at most ``engine.slots`` tasks in flight; yield each log's
+    outcome as its task ends."""
     shared: dict[str, Any] = {}
+    source = options.model[1] if options.model is not None else "attachment model.toml"
 
-    def theory_for(p: _Planned) -> tuple[tuple[Model, str] | None, Any]:
-        m = models.get(p.input.name)
-        if m is None:  # unreadable attachment: the task reads the log and finds out
-            return None, None
-        h = model_sha256(m)
-        if h not in shared:
-            shared[h] = engine.share(theories[h].result())
-        source = options.model[1] if options.model is not None else "attachment model.toml"
-        return (m, source), shared[h]
+    def submit(chunk: list[_Planned]) -> cf.Future[list[dict[str, Any]]]:
+        m = models.get(chunk[0].input.name)
+        theory = None
+        if m is not None:
+            h = model_sha256(m)
+            if h not in shared:
+                shared[h] = engine.share(theories[h].result())
+            theory = shared[h]
+        tasks = tuple(
+            AuditTask(
+                source=str(p.input.path),
+                display=p.input.display,
+                name=p.input.name,
+                out_dir=str(out.resolve()),
+                model=None if m is None else (m, source),  # None: the task reads the attachment
+                options=options.audit,
+                report=options.report,
+                rrd=options.rrd,
+            )
+            for p in chunk
+        )
+        return engine.executor.submit(audit_chunk, tasks, theory)
 
-    pending: dict[cf.Future[dict[str, Any]], _Planned] = {}
-    queue = iter(todo)
+    pending: dict[cf.Future[list[dict[str, Any]]], list[_Planned]] = {}
+    queue = iter(_chunks(todo, models, engine.chunk_size(len(todo))))
     while True:
         while len(pending) < engine.slots:
-            p = next(queue, None)
-            if p is None:
+            chunk = next(queue, None)
+            if chunk is None:
                 break
             try:
-                model, theory = theory_for(p)
-                task = AuditTask(
-                    source=str(p.input.path),
-                    display=p.input.display,
-                    name=p.input.name,
-                    out_dir=str(out.resolve()),
-                    model=model,
-                    options=options.audit,
-                    report=options.report,
-                    rrd=options.rrd,
-                )
-                pending[engine.executor.submit(audit_task, task, theory)] = p
-            except Exception as exc:  # theory failed, or the executor broke
-                yield _outcome(p, _failure(p.input, exc), options_key)
+                pending[submit(chunk)] = chunk
+            except Exception as exc:  # its theory failed, or the executor broke
+                for p in chunk:
+                    yield _outcome(p, _failure(p.input, exc), options_key)
         if not pending:
             return
         done, _ = cf.wait(pending, return_when=cf.FIRST_COMPLETED)
         for fut in done:
-            p = pending.pop(fut)
+            chunk = pending.pop(fut)
             try:
-                doc = fut.result()
+                docs = fut.result()
             except Exception as exc:  # the worker died or the cluster lost the task
-                doc = _failure(p.input, exc)
-            yield _outcome(p, doc, options_key)
+                docs = [_failure(p.input, exc) for p in chunk]
+            for p, doc in zip(chunk, docs, strict=True):
+                yield _outcome(p, doc, options_key)
 
 
 def _failure(inp: LogInput, exc: BaseException) -> dict[str, Any]:

@@ -46,7 +46,8 @@ def register(sub: Any) -> None:
         "--jobs",
         type=int,
         metavar="N",
-        help=f"local worker processes (default: the CPUs available, here {_default_jobs()})",
+        help="local worker processes (default: the CPUs available, here "
+        f"{_default_jobs()}; 1, in-process, when the logs total less than 200 MB)",
     )
     p.add_argument(
         "--scheduler", metavar="tcp://HOST:PORT", help="run on this Dask distributed scheduler"
@@ -68,7 +69,14 @@ def register(sub: Any) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from confaudit.audit import AuditOptions
-    from confaudit.batch import BatchOptions, dask_engine, discover, local_engine, run_batch
+    from confaudit.batch import (
+        BatchOptions,
+        dask_engine,
+        default_jobs,
+        discover,
+        local_engine,
+        run_batch,
+    )
     from confaudit.errors import ConfauditError
     from confaudit.pipeline import load_audit_model
 
@@ -85,7 +93,7 @@ def run(args: argparse.Namespace) -> int:
     engine = (
         dask_engine(args.scheduler, timeout=args.connect_timeout)
         if args.scheduler is not None
-        else local_engine(args.jobs if args.jobs is not None else _default_jobs())
+        else local_engine(args.jobs if args.jobs is not None else default_jobs(inputs))
     )
     with engine, _progress() as (on_plan, on_outcome):
         result = run_batch(

@@ -1,14 +1,19 @@
 """Glue from files to an :class:`~confaudit.audit.AuditResult` (used by ``audit`` and ``batch``).
 
 Reads the log, chooses the model (``--model`` if given, else the log's ``model.toml``
-attachment), checks that the two agree in their dimensions, and audits. No mathematics.
+attachment), checks that the two agree in their dimensions, and audits. An operating
+point stored in the log's metadata (``y_offset``, written by ``confaudit import``) is
+given to a model that has none; a model whose own ``y_offset`` differs is refused. No
+mathematics.
 """
 
 from __future__ import annotations
 
 import os
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
+
+import numpy as np
 
 from confaudit.audit import AuditOptions, AuditResult, audit
 from confaudit.errors import LogError, ModelError
@@ -91,7 +96,25 @@ def audit_file(
     else:
         chosen, source = model
         log = read_for_model(path, chosen, sel)
+    chosen = with_log_offset(chosen, log, p)
     return audit(log, chosen, options, log_path=p, model_source=source, theory=theory)
+
+
+def with_log_offset(model: Model, log: LogData, log_path: str) -> Model:
+    """``model`` with the operating point of the log's metadata when it has none of its own."""
+    stated = log.y_offset
+    own = model.controller.y_offset
+    if stated is None:
+        return model
+    if own is None:
+        return model.with_controller(replace(model.controller, y_offset=stated))
+    # a rounding-sized difference (40 against 313.15 - 273.15) is no disagreement
+    if own.shape != stated.shape or not np.allclose(own, stated, rtol=1e-9, atol=1e-12):
+        raise ModelError(
+            f"{log_path}: the log's metadata y_offset {stated.tolist()} differs from the "
+            f"model's controller.y_offset {own.tolist()}"
+        )
+    return model
 
 
 def _recheck(path: str | os.PathLike[str], log: LogData, model: Model, sel: Selection) -> LogData:

@@ -15,6 +15,7 @@ import numpy as np
 from confaudit.errors import LogError
 from confaudit.logs.fastpath import F64Array
 from confaudit.logs.grid import BoolArray
+from confaudit.logs.importmeta import parse_y_offset_text
 
 Role = Literal["measurement", "controller_state", "actuator"]
 SampleTimeSource = Literal["argument", "metadata", "model.toml", "message spacing"]
@@ -144,3 +145,19 @@ class LogData:
     def usable(self) -> BoolArray:
         """Grid points with a finite measurement from every measurement topic."""
         return np.asarray(np.isfinite(self.y).all(axis=1))
+
+    @property
+    def y_offset(self) -> F64Array | None:
+        """The operating point stored in the ``confaudit`` metadata (``y_offset``), or None.
+
+        An importer writes it (docs/log-layout.md) as a JSON list of ``n_y`` floats.
+
+        Raises
+        ------
+        LogError
+            When the metadata value is not such a list.
+        """
+        text = self.metadata.get("confaudit", {}).get("y_offset")
+        if text is None:
+            return None
+        return parse_y_offset_text(text, int(self.y.shape[1]), LogError)

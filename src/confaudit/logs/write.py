@@ -8,6 +8,10 @@ summary CRCs are on. The exact model is attached as ``model.toml`` and a ``confa
 metadata record says how the log was made, how many samples it holds and whether the
 recording was interrupted.
 
+:func:`write_arrays` writes the same layout from arrays that were not simulated (an
+importer's): only the topics it is given, the model attachment only when a model is
+known, and no ``seed``.
+
 Payloads are built in bulk (:mod:`confaudit.logs.schemas`) and handed to
 ``mcap.writer.Writer.add_message`` ready-made, so writing runs close to the speed of
 ``add_message`` itself. The library installs no signal handlers: a caller that wants to
@@ -18,6 +22,7 @@ from __future__ import annotations
 
 import collections
 import hashlib
+import math
 import os
 from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass
@@ -30,8 +35,10 @@ from mcap.writer import LIBRARY_IDENTIFIER, CompressionType, Writer
 
 from confaudit import __version__
 from confaudit._atomic import atomic_path
+from confaudit._validate import FloatArray
 from confaudit.errors import ConfauditError, ModelError, OutputError, RecordError
-from confaudit.logs.schemas import Encoding, channel_encoding
+from confaudit.logs.importmeta import check_import_metadata
+from confaudit.logs.schemas import ChannelEncoding, Encoding, channel_encoding
 from confaudit.model import Model
 from confaudit.modelfile import dumps_model
 from confaudit.simulate import (
@@ -57,6 +64,7 @@ METADATA_NAME = "confaudit"
 ATTACHMENT_NAME = "model.toml"
 ATTACHMENT_MEDIA_TYPE = "application/toml"
 CREATED_BY = "confaudit record"
+CREATED_BY_IMPORT = "confaudit import"
 #: Keys of the ``confaudit`` metadata record, as LOG_LAYOUT.md pins them.
 METADATA_KEYS = (
     "tool_version",
@@ -70,6 +78,8 @@ METADATA_KEYS = (
     "model_sha256",
     "created_by",
 )
+#: Rows per block when writing arrays (bounds the payload lists held at once).
+ARRAY_BLOCK = 4096
 #: Log times are uint64 nanoseconds.
 _MAX_TIME = (1 << 64) - 1
 
@@ -82,10 +92,11 @@ class WriteResult:
     steps: int
     interrupted: bool
     encoding: Encoding
+    topics: int = len(TOPICS)
 
     @property
     def messages(self) -> int:
-        return self.samples * len(TOPICS)
+        return self.samples * self.topics
 
 
 def sample_times(start: int, count: int, sample_time: float, t0_ns: int) -> npt.NDArray[np.uint64]:
@@ -150,25 +161,8 @@ def write_log(
     model_toml = dumps_model(model).encode("utf-8")
 
     widths = _widths(model)
-    metadata_extra = dict(extra_metadata or {})
-    clash = sorted(set(metadata_extra) & set(METADATA_KEYS))
-    if clash:
-        raise RecordError(f"extra metadata may not override {', '.join(clash)}")
-    payload_bound = 9 + 22 + enc.max_payload(max(widths))
-    schema_bound = 9 + 64 + len(enc.schema_name) + len(enc.schema_data)
-    writer = Writer(
-        stream,
-        # add_message closes a chunk once it exceeds chunk_size, so leave room for one record.
-        chunk_size=CHUNK_LIMIT - max(payload_bound, schema_bound),
-        compression=CompressionType.ZSTD,
-        enable_crcs=True,
-        enable_data_crcs=True,
-    )
-    writer.start(profile=enc.profile, library=f"confaudit/{__version__}; {LIBRARY_IDENTIFIER}")
-    schema_id = writer.register_schema(enc.schema_name, enc.schema_encoding, enc.schema_data)
-    channels = [
-        writer.register_channel(topic, enc.message_encoding, schema_id) for topic, _ in TOPICS
-    ]
+    metadata_extra = _checked_extra(extra_metadata, widths[0])
+    writer, channels = _start(stream, enc, [topic for topic, _ in TOPICS], widths)
     writer.add_attachment(t0_ns, t0_ns, ATTACHMENT_NAME, ATTACHMENT_MEDIA_TYPE, model_toml)
 
     samples = 0
@@ -212,6 +206,106 @@ def write_log(
     writer.add_metadata(METADATA_NAME, {**metadata, **metadata_extra})
     writer.finish()  # type: ignore[no-untyped-call]
     return WriteResult(samples, int(steps), interrupted, enc.encoding)
+
+
+def write_arrays(
+    stream: IO[bytes],
+    signals: Mapping[str, FloatArray],
+    *,
+    sample_time: float,
+    t0_ns: int = 0,
+    encoding: Encoding = Encoding.PROTOBUF,
+    model: Model | None = None,
+    created_by: str = CREATED_BY_IMPORT,
+    extra_metadata: Mapping[str, str] | None = None,
+) -> WriteResult:
+    """Write given samples (not simulated ones) in the pinned layout.
+
+    Parameters
+    ----------
+    signals
+        ``(N, n)`` float64 arrays keyed by ``y``, ``u``, ``x``, ``xc`` (the attribute
+        names of :data:`TOPICS`); ``y`` is required, the others are written when present.
+        NaN entries are written as they are (a gap the reader reports); the ``json``
+        encoding cannot carry them and is refused for such data.
+    sample_time, t0_ns
+        The clock: sample ``k`` is logged at ``t0_ns + round(k * Ts * 1e9)``.
+    model
+        Attached as ``model.toml`` when given (its sizes and sample time must agree with
+        the data); without it the log has no attachment and no ``model_sha256``.
+    created_by
+        The ``created_by`` metadata value.
+    extra_metadata
+        Further ``confaudit`` keys, e.g. :data:`IMPORT_METADATA_KEYS`; the keys this
+        function writes cannot be overridden.
+
+    Raises
+    ------
+    RecordError
+        No ``y``, an unknown signal, arrays of different lengths or not 2-D, a sample time
+        that is not a positive number, log times beyond uint64, NaN with ``json``, a model
+        that disagrees with the data, or malformed import metadata.
+    """
+    known = [attr for _, attr in TOPICS]
+    unknown = sorted(set(signals) - set(known))
+    if unknown:
+        raise RecordError(f"unknown signal {', '.join(unknown)} (have {', '.join(known)})")
+    if "y" not in signals:
+        raise RecordError("a log needs the measurement y")
+    present = [(topic, attr) for topic, attr in TOPICS if attr in signals]
+    arrays = [np.ascontiguousarray(signals[attr], dtype=np.float64) for _, attr in present]
+    if any(a.ndim != 2 for a in arrays):
+        raise RecordError("every signal must be a (samples, n) array")
+    samples = int(arrays[0].shape[0])
+    if any(a.shape[0] != samples for a in arrays):
+        raise RecordError("the signals have different numbers of samples")
+    check_steps(samples)
+    if isinstance(sample_time, bool) or not (
+        isinstance(sample_time, int | float) and math.isfinite(sample_time) and sample_time > 0
+    ):
+        raise RecordError(f"sample_time: must be a positive number of seconds, got {sample_time!r}")
+    ts = float(sample_time)
+    check_t0(t0_ns, samples, ts)
+    enc = channel_encoding(Encoding(encoding))
+    if enc.encoding is Encoding.JSON and not all(np.isfinite(a).all() for a in arrays):
+        raise RecordError(
+            "the json encoding cannot carry NaN or infinity (the data have gaps): "
+            "use protobuf or ros2"
+        )
+    widths = tuple(int(a.shape[1]) for a in arrays)
+    model_toml = None
+    if model is not None:
+        _check_model_fits(model, dict(zip([a for _, a in present], widths, strict=True)), ts)
+        model_toml = dumps_model(model).encode("utf-8")
+    metadata_extra = _checked_extra(extra_metadata, widths[0])
+
+    writer, channels = _start(stream, enc, [topic for topic, _ in present], widths)
+    if model_toml is not None:
+        writer.add_attachment(t0_ns, t0_ns, ATTACHMENT_NAME, ATTACHMENT_MEDIA_TYPE, model_toml)
+    add = writer.add_message
+    n_topics = len(present)
+    for start in range(0, samples, ARRAY_BLOCK):
+        n = min(ARRAY_BLOCK, samples - start)
+        times = np.repeat(sample_times(start, n, ts, t0_ns), n_topics).tolist()
+        seqs = np.repeat(np.arange(start, start + n, dtype=np.int64), n_topics).tolist()
+        payloads = enc.encode_interleaved([a[start : start + n] for a in arrays])
+        collections.deque(map(add, channels * n, times, payloads, times, seqs), maxlen=0)
+
+    metadata = {
+        "tool_version": __version__,
+        "steps": str(samples),
+        "samples": str(samples),
+        "encoding": enc.encoding.value,
+        "sample_time": repr(ts),
+        "t0_ns": str(int(t0_ns)),
+        "interrupted": "false",
+        "created_by": created_by,
+    }
+    if model_toml is not None:
+        metadata["model_sha256"] = hashlib.sha256(model_toml).hexdigest()
+    writer.add_metadata(METADATA_NAME, {**metadata, **metadata_extra})
+    writer.finish()  # type: ignore[no-untyped-call]
+    return WriteResult(samples, samples, False, enc.encoding, n_topics)
 
 
 def record(
@@ -270,6 +364,56 @@ def record(
         # temporary file is gone and the target untouched.
         raise OutputError(f"{target}: cannot write the log ({exc.strerror or exc})") from None
     return result
+
+
+def _start(
+    stream: IO[bytes], enc: ChannelEncoding, topics: list[str], widths: tuple[int, ...]
+) -> tuple[Writer, list[int]]:
+    """Open the writer (chunking, compression, CRCs as pinned) and register the channels."""
+    payload_bound = 9 + 22 + enc.max_payload(max(widths))
+    schema_bound = 9 + 64 + len(enc.schema_name) + len(enc.schema_data)
+    writer = Writer(
+        stream,
+        # add_message closes a chunk once it exceeds chunk_size, so leave room for one record.
+        chunk_size=CHUNK_LIMIT - max(payload_bound, schema_bound),
+        compression=CompressionType.ZSTD,
+        enable_crcs=True,
+        enable_data_crcs=True,
+    )
+    writer.start(profile=enc.profile, library=f"confaudit/{__version__}; {LIBRARY_IDENTIFIER}")
+    schema_id = writer.register_schema(enc.schema_name, enc.schema_encoding, enc.schema_data)
+    channels = [writer.register_channel(t, enc.message_encoding, schema_id) for t in topics]
+    return writer, channels
+
+
+def _checked_extra(extra: Mapping[str, str] | None, n_y: int) -> dict[str, str]:
+    """The extra metadata, refusing pinned keys and malformed importer keys.
+
+    ``source_sha256`` must be 64 lower-case hex digits and ``y_offset`` a JSON list of
+    ``n_y`` finite numbers, so that a reader can trust what it finds under these names.
+    """
+    out = dict(extra or {})
+    clash = sorted(set(out) & set(METADATA_KEYS))
+    if clash:
+        raise RecordError(f"extra metadata may not override {', '.join(clash)}")
+    for key, value in out.items():
+        if not isinstance(key, str) or not isinstance(value, str):
+            raise RecordError(f"extra metadata {key!r}: keys and values must be strings")
+    check_import_metadata(out, n_y, RecordError)
+    return out
+
+
+def _check_model_fits(model: Model, widths: Mapping[str, int], sample_time: float) -> None:
+    c, p = model.controller, model.plant
+    need = {"y": c.n_y, "xc": c.n_c, "u": c.n_u, "x": None if p is None else p.n_x}
+    for attr, width in widths.items():
+        want = need[attr]
+        if want is not None and want != width:
+            raise RecordError(f"{attr} has {width} channels but the model expects {want}")
+    if abs(model.sample_time - sample_time) > 1e-9 * model.sample_time:
+        raise RecordError(
+            f"sample_time {sample_time!r} differs from the model's {model.sample_time!r}"
+        )
 
 
 def _widths(model: Model) -> tuple[int, int, int, int]:

@@ -1,0 +1,95 @@
+"""``confaudit identify LOG -o MODEL.toml``: least-squares identification of the controller."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from typing import Any
+
+
+def register(sub: Any) -> None:
+    p = sub.add_parser(
+        "identify",
+        help="identify the controller (Ac, Bc and, with u, Cc, Dc) from a log's y and xc",
+        description="Fit xc(k+1) = Ac xc(k) + Bc (y(k) - y_offset) (and u = Cc xc + Dc (y - "
+        "y_offset) when the log has u) by least squares, report the fit residual, the "
+        "condition number of the regression and rho(Ac), and write a model file: "
+        "controller-only, or merged with the plant of --plant. Refuses when the data do not "
+        "determine the matrices.",
+    )
+    p.add_argument("log", help="MCAP log with the measurement and the controller state")
+    p.add_argument("-o", "--output", required=True, metavar="MODEL.toml", help="model to write")
+    offset = p.add_mutually_exclusive_group()
+    offset.add_argument(
+        "--y-offset",
+        metavar="V[,V...]",
+        help="operating point (default: the log's metadata y_offset, else its model.toml's, "
+        "else zero)",
+    )
+    offset.add_argument(
+        "--estimate-offset",
+        action="store_true",
+        help="estimate the operating point with the matrices (an intercept)",
+    )
+    p.add_argument(
+        "--plant",
+        metavar="PLANT_MODEL.toml",
+        help="merge with the plant of this model file (needs u in the log)",
+    )
+    p.add_argument(
+        "--measurement",
+        action="append",
+        metavar="TOPIC[:FIELD]",
+        help="sensor channel (repeatable; default /plant/y)",
+    )
+    p.add_argument("--controller-state", metavar="TOPIC[:FIELD]", help="default /controller/xc")
+    p.add_argument("--actuator", metavar="TOPIC[:FIELD]", help="default /plant/u when present")
+    p.add_argument("--sample-time", type=float, help="override the sample period (s)")
+    p.add_argument("--json", action="store_true", help="print the findings as JSON")
+    p.add_argument("--force", action="store_true", help="overwrite MODEL.toml if it exists")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from confaudit import _atomic
+    from confaudit.identify_log import identify_log
+    from confaudit.importer import parse_values
+    from confaudit.logs.read import parse_topic_field
+    from confaudit.pipeline import Selection
+
+    _atomic.check_writable(Path(args.output), force=args.force)  # fail before the work
+    selection = Selection(
+        measurement=tuple(parse_topic_field(t) for t in args.measurement or ()) or None,
+        controller_state=parse_topic_field(args.controller_state)
+        if args.controller_state
+        else None,
+        actuator=parse_topic_field(args.actuator) if args.actuator else None,
+        sample_time=args.sample_time,
+    )
+    found = identify_log(
+        args.log,
+        selection=selection,
+        y_offset=parse_values(args.y_offset, "--y-offset") if args.y_offset else None,
+        estimate_offset=args.estimate_offset,
+        plant_model=args.plant,
+    )
+    _atomic.write_text(args.output, found.text(), force=args.force)
+    if args.json:
+        print(json.dumps({**found.to_json(), "output": args.output}, indent=2))
+        return 0
+    r = found.result
+    print(f"identified the controller from {args.log}: {r.rows_used} sample pairs")
+    print(f"  y_offset {r.y_offset.tolist()} ({found.offset_source})")
+    print(f"  state equation relative residual   {r.residual_state:.3g}")
+    if r.residual_output is not None:
+        print(f"  output equation relative residual  {r.residual_output:.3g}")
+    else:
+        print("  output equation: not identified (the log has no u)")
+    print(f"  scaled condition number            {r.condition_number:.4g}")
+    rho = r.controller_spectral_radius
+    print(f"  rho(Ac)                            {rho:.6g}" + (" (stable)" if rho < 1 else ""))
+    kind = "controller only" if found.plant_source is None else f"plant of {found.plant_source}"
+    print(f"wrote {args.output} ({kind})")
+    return 0

@@ -6,6 +6,9 @@ import argparse
 import json
 from typing import Any
 
+#: Relative residual above which the fit is said not to be exact.
+INEXACT = 1e-6
+
 
 def register(sub: Any) -> None:
     p = sub.add_parser(
@@ -90,6 +93,11 @@ def run(args: argparse.Namespace) -> int:
     print(f"  scaled condition number            {r.condition_number:.4g}")
     rho = r.controller_spectral_radius
     print(f"  rho(Ac)                            {rho:.6g}" + (" (stable)" if rho < 1 else ""))
+    if r.residual_state > INEXACT or (r.residual_output or 0.0) > INEXACT:
+        print(
+            "  note: the fit is not exact: the logged xc (or u) does not follow a linear "
+            "controller with this y_offset exactly (noise, a nonlinearity, or a wrong offset)"
+        )
     kind = "controller only" if found.plant_source is None else f"plant of {found.plant_source}"
     print(f"wrote {args.output} ({kind})")
     return 0

@@ -17,17 +17,17 @@ from typing import NoReturn
 from confaudit import __version__
 from confaudit.errors import ConfauditError
 
-#: Command name -> module; a command is offered when its module exists.
+#: Command name -> (module, one-line help); a command is offered when its module exists.
 COMMANDS = {
-    "check": "check",
-    "record": "record",
-    "audit": "audit",
-    "defend": "defend",
-    "batch": "batch",
-    "demo": "demo",
-    "import": "import_",
-    "identify": "identify",
-    "view": "view",
+    "check": ("check", "the verdict from a model file alone (no log)"),
+    "record": ("record", "simulate plant and controller and write an MCAP log"),
+    "audit": ("audit", "audit a log: does a listener on the sensor channel learn xc?"),
+    "defend": ("defend", "design the noise-injection defence (SDP of Proposition 5)"),
+    "batch": ("batch", "audit many logs, locally or on a Dask cluster"),
+    "demo": ("demo", "reproduce the paper's Section 5 end to end"),
+    "import": ("import_", "turn an array file (.mat, .npz, .csv) into a log"),
+    "identify": ("identify", "identify the controller matrices from a log"),
+    "view": ("view", "open a Rerun recording (.rrd) in the viewer"),
 }
 
 EXIT_OK = 0
@@ -41,23 +41,38 @@ class _Parser(argparse.ArgumentParser):
         self.exit(EXIT_BAD_INPUT, f"{self.prog}: error: {message}\n")
 
 
-def build_parser() -> argparse.ArgumentParser:
+def build_parser(command: str | None = None) -> argparse.ArgumentParser:
+    """The parser; only ``command``'s module is imported (all of them when ``None``).
+
+    Command modules may import heavy libraries (numba, cvxpy, mcap); importing just the
+    one that runs keeps every start, and ``confaudit --help``, fast.
+    """
     parser = _Parser(
         prog="confaudit",
         description="Can a listener on the sensor channel reconstruct the controller state?",
     )
     parser.add_argument("--version", action="version", version=f"confaudit {__version__}")
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
-    for module in COMMANDS.values():
-        name = f"confaudit.cli.{module}"
-        if importlib.util.find_spec(name) is not None:
-            importlib.import_module(name).register(sub)
+    for name, (module, summary) in COMMANDS.items():
+        path = f"confaudit.cli.{module}"
+        if importlib.util.find_spec(path) is None:
+            continue
+        if command is None or command == name:
+            importlib.import_module(path).register(sub)
+        else:
+            sub.add_parser(name, help=summary)
     return parser
+
+
+def _command(argv: Sequence[str]) -> str:
+    """The command word: the first argument that is not a top-level option."""
+    return next((a for a in argv if not a.startswith("-")), "")
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``confaudit`` script; returns the exit status."""
-    parser = build_parser()
+    argv = list(sys.argv[1:] if argv is None else argv)
+    parser = build_parser(_command(argv))
     args = parser.parse_args(argv)
     try:
         status: int = args.func(args)

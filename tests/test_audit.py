@@ -242,3 +242,22 @@ def test_controller_only_model_runs_the_replica(tmp_path) -> None:
     assert doc["consistency"]["method"] == "controller-equation"
     assert doc["model_matches_log"] is True
     assert closed_loop is not None
+
+
+@pytest.mark.parametrize("encoding", ["ros2", "json"])
+@pytest.mark.parametrize(("which", "verdict"), [("KU", "confidential"), ("KI", "leaks-slowly")])
+def test_other_controllers_in_other_encodings(encoding, which, verdict, tmp_path) -> None:
+    """The sample logs hold K_S in three encodings; K_U and K_I are recorded here."""
+    from confaudit.logs.schemas import Encoding
+
+    log = tmp_path / f"{which}-{encoding}.mcap"
+    model = load_model(bundled_model_path(f"three-tank-{which}.toml"))
+    record(model, log, steps=4000, seed=1, encoding=Encoding(encoding))
+    doc = _audit_json([str(log)], tmp_path)
+    assert doc["verdict"] == verdict
+    assert doc["model_matches_log"] is True
+    ref = audit_file(SAMPLES / f"three-tank-{which}.mcap", options=FAST).to_json()
+    # same seed, same samples: every encoding audits to the same numbers
+    assert doc["estimators"]["kalman"]["final_error_rms"] == pytest.approx(
+        ref["estimators"]["kalman"]["final_error_rms"], rel=1e-12
+    )

@@ -261,3 +261,26 @@ def test_other_controllers_in_other_encodings(encoding, which, verdict, tmp_path
     assert doc["estimators"]["kalman"]["final_error_rms"] == pytest.approx(
         ref["estimators"]["kalman"]["final_error_rms"], rel=1e-12
     )
+
+
+def test_actuator_channel_shows_the_error_when_xc_is_not_logged(tmp_path) -> None:
+    """Without /controller/xc the estimate is judged through u - (Cc xc^ + Dc y)."""
+    model = load_model(bundled_model_path("three-tank-KS.toml"))
+    sim = simulate(model, 2000, seed=9)
+    log = tmp_path / "no-xc.mcap"
+    with open(log, "wb") as fh:
+        w = Ros2Writer(fh)
+        vec = w.register_msgdef("lab_msgs/msg/Vec", "float64[] v\n")
+        for k in range(sim.y.shape[0]):
+            t = k * 500_000_000
+            w.write_message("/y", vec, {"v": sim.y[k].tolist()}, t, t, k)
+            w.write_message("/u", vec, {"v": sim.u[k].tolist()}, t, t, k)
+        w.finish()
+    doc = _audit_json(
+        [str(log), "--model", "three-tank-KS.toml", "--measurement", "/y:v", "--actuator", "/u:v"],
+        tmp_path,
+    )
+    assert doc["has_controller_state"] is False
+    k = doc["estimators"]["kalman"]
+    assert k["final_error_rms"] is None
+    assert k["relative_final_actuator_error"] < 1e-12  # K_S leaks: Cc (xc - xc^) -> 0

@@ -56,7 +56,8 @@ class EstimatorFinding:
     error
         ``xc - xc^`` per sample (NaN where the log has no ``xc``), or ``None`` without ``xc``.
     actuator_error
-        ``u - (Cc xc^ + Dc (y - y0))`` per sample, when the log has ``u`` and the model ``Cc, Dc``.
+        ``u - (Cc xc^ + Dc (y - y0))`` per sample, when the log has ``u`` but no ``xc`` and
+        the model has ``Cc, Dc`` (``Cc`` times the state error: what the log can show).
     band
         ``sqrt(diag Sc(k))``, the theoretical standard deviation of each error component
         (kalman and observer; ``None`` for the replica, whose error has no model-free law).
@@ -209,7 +210,8 @@ def _finding(
     )
     act = act_summary = None
     c = model.controller
-    if log.u is not None and c.C is not None:
+    if log.xc is None and log.u is not None and c.C is not None:
+        # without the logged state, the actuator channel is what shows the estimate's error
         act = actuator_error(c, log.y, log.u, xc_hat)
         act_summary = error_summary(act, log.u, opt.tail_fraction)
     band = (

@@ -50,7 +50,9 @@ Two engines compute the same numbers: the numba kernels of
 
 from __future__ import annotations
 
+import os
 from collections.abc import Collection
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from typing import Any, ClassVar, Literal, TypeVar, get_args
 
@@ -248,15 +250,23 @@ def run_estimators(
             raise ModelError(_why_not(model, cl, name))
     ys = measurements(y, model.controller.n_y)
     miss = missing_samples(ys)
-    out: dict[EstimatorName, EstimatorTrace] = {}
-    for name in ESTIMATORS:
-        if name not in names:
-            continue
+    order = [name for name in ESTIMATORS if name in names]
+
+    def one(name: EstimatorName) -> EstimatorTrace:
         if name == "replica":
-            out[name] = _replica(model.controller, ys, miss, backend)
-        else:
-            assert cl is not None
-            out[name] = _predictor(name, cl, model.controller, ys, miss, backend, options)
+            return _replica(model.controller, ys, miss, backend)
+        assert cl is not None
+        return _predictor(name, cl, model.controller, ys, miss, backend, options)
+
+    # The numba kernels release the GIL (nogil=True): on a multi-core machine the
+    # estimators run side by side; the numpy reference stays sequential.
+    workers = min(len(order), os.cpu_count() or 1) if backend == "numba" else 1
+    if workers > 1:
+        with ThreadPoolExecutor(max_workers=workers) as pool:
+            traces = list(pool.map(one, order))
+    else:
+        traces = [one(name) for name in order]
+    out: dict[EstimatorName, EstimatorTrace] = dict(zip(order, traces, strict=True))
     miss.setflags(write=False)  # shared by every trace; read-only only now, numba types differ
     return out
 

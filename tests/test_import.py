@@ -699,3 +699,10 @@ def test_zip_that_is_not_npz_members() -> None:
         select_signals(f, {"y": ["y"]})
     with pytest.raises(ImportDataError, match=r"z.npz: member 'y' is not a .npy array"):
         f.array("y")
+
+
+def test_encodings_of_the_cli_are_the_layouts() -> None:
+    from confaudit.cli.import_ import ENCODINGS
+    from confaudit.logs.schemas import Encoding
+
+    assert tuple(e.value for e in Encoding) == ENCODINGS

@@ -5,7 +5,8 @@ from __future__ import annotations
 import argparse
 from typing import Any
 
-from confaudit.logs.schemas import Encoding
+#: The values of confaudit.logs.schemas.Encoding, spelt out so that parsing imports nothing.
+ENCODINGS = ("protobuf", "ros2", "json")
 
 
 def register(sub: Any) -> None:
@@ -52,8 +53,8 @@ def register(sub: Any) -> None:
     )
     p.add_argument(
         "--encoding",
-        choices=[e.value for e in Encoding],
-        default=Encoding.PROTOBUF.value,
+        choices=ENCODINGS,
+        default="protobuf",
         help="channel encoding (default %(default)s)",
     )
     p.add_argument("--model", help="model file to attach as model.toml (default: none)")
@@ -67,6 +68,7 @@ def _names(text: str | None) -> tuple[str, ...]:
 
 def run(args: argparse.Namespace) -> int:
     from confaudit.importer import import_file, parse_start_time, parse_values
+    from confaudit.logs.schemas import Encoding
     from confaudit.modelfile import load_model, resolve_model_path
 
     model = load_model(resolve_model_path(args.model)) if args.model else None

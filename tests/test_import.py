@@ -706,3 +706,76 @@ def test_encodings_of_the_cli_are_the_layouts() -> None:
     from confaudit.logs.schemas import Encoding
 
     assert tuple(e.value for e in Encoding) == ENCODINGS
+
+
+# -- the writer and the reader of the import metadata -------------------------------------------
+
+
+def test_write_arrays_checks_what_it_is_given(model_ks: Model) -> None:
+    from confaudit.errors import RecordError
+    from confaudit.logs.write import write_arrays
+
+    y, xc = np.zeros((10, 2)), np.zeros((10, 3))
+    good = {"source_file": "a.csv", "source_sha256": "ab" * 32, "y_offset": "[1.0, 2.0]"}
+    buf = io.BytesIO()
+    result = write_arrays(buf, {"y": y, "xc": xc}, sample_time=0.5, extra_metadata=good)
+    assert (result.samples, result.messages, result.topics) == (10, 20, 2)
+    cases = [
+        ({"xc": xc}, {}, "needs the measurement y"),
+        ({"y": y, "w": y}, {}, "unknown signal w"),
+        ({"y": y, "xc": xc[:9]}, {}, "different numbers of samples"),
+        ({"y": y[:, 0]}, {}, r"\(samples, n\) array"),
+        ({"y": y}, {"samples": "3"}, "may not override samples"),
+        ({"y": y}, {"seed": "3"}, "may not override seed"),
+        ({"y": y}, {"source_sha256": "XYZ"}, "64 lower-case hex digits"),
+        ({"y": y}, {"y_offset": "[1.0]"}, "has 1 values but y has 2 channels"),
+        ({"y": y}, {"y_offset": "[1.0, NaN]"}, "JSON list of finite numbers"),
+        ({"y": y}, {"y_offset": "40"}, "JSON list of finite numbers"),
+        ({"y": y}, {"source_file": "a\nb"}, "printable file name"),
+    ]
+    for signals, extra, message in cases:
+        with pytest.raises(RecordError, match=message):
+            write_arrays(io.BytesIO(), signals, sample_time=0.5, extra_metadata=extra)
+    with pytest.raises(RecordError, match="sample_time"):
+        write_arrays(io.BytesIO(), {"y": y}, sample_time=0.0)
+    with pytest.raises(RecordError, match="xc has 2 channels but the model expects 3"):
+        write_arrays(io.BytesIO(), {"y": y, "xc": y}, sample_time=0.5, model=model_ks)
+    with pytest.raises(RecordError, match="differs from the model's 0.5"):
+        write_arrays(io.BytesIO(), {"y": y}, sample_time=1.0, model=model_ks)
+
+
+def test_audit_refuses_a_model_whose_offset_disagrees_with_the_log(
+    recorded: dict[str, Path], capsys: pytest.CaptureFixture[str], tmp_path: Path
+) -> None:
+    log = tmp_path / "npz.mcap"
+    _import_npz(recorded, capsys, log)
+    other = load_model(recorded["dir"] / "ks-offset.toml")
+    moved = replace(other, controller=replace(other.controller, y_offset=np.array([1.5, -2.5])))
+    save_model(moved, tmp_path / "moved.toml")
+    status, _, err = run(["audit", str(log), "--model", str(tmp_path / "moved.toml")], capsys)
+    assert status == 2
+    assert (
+        "the log's metadata y_offset [1.5, -2.0] differs from the model's controller.y_offset [1.5, -2.5]"
+        in err
+    )
+
+
+def test_malformed_y_offset_metadata_is_a_log_error(tmp_path: Path) -> None:
+    from mcap.writer import Writer
+
+    from confaudit.errors import LogError
+    from confaudit.logs.schemas import Encoding, channel_encoding
+
+    enc = channel_encoding(Encoding.PROTOBUF)
+    with open(tmp_path / "foreign.mcap", "wb") as fh:
+        w = Writer(fh)
+        w.start()
+        sid = w.register_schema(enc.schema_name, enc.schema_encoding, enc.schema_data)
+        cid = w.register_channel("/plant/y", enc.message_encoding, sid)
+        for k, p in enumerate(enc.encode(np.ones((5, 2)))):
+            w.add_message(cid, k * 10**9, p, k * 10**9, sequence=k)
+        w.add_metadata("confaudit", {"y_offset": "[1, 2, 3]"})
+        w.finish()
+    log = read_log(tmp_path / "foreign.mcap")
+    with pytest.raises(LogError, match="metadata y_offset: has 3 values but y has 2 channels"):
+        _ = log.y_offset

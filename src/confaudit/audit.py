@@ -62,7 +62,9 @@ class EstimatorFinding:
         ``sqrt(diag Sc(k))``, the theoretical standard deviation of each error component
         (kalman and observer; ``None`` for the replica, whose error has no model-free law).
     observed_leak_time
-        First ``k`` from which ``||xc - xc^||^2 <= epsilon * prior_trace`` holds to the end.
+        First ``k`` from which ``||xc - xc^||^2 <= epsilon * prior`` holds to the end, with
+        ``prior`` the theory's ``prior_trace``, or, for a model without a plant (no theory
+        prior), the log's own ``mean ||xc||^2`` (what a listener knows with no data).
     """
 
     name: EstimatorName
@@ -220,9 +222,18 @@ def _finding(
         else None
     )
     observed = None
-    if error is not None and th.prior_trace is not None:
-        observed = _observed_leak_time(error, th.options.epsilon * th.prior_trace)
+    prior = th.prior_trace if th.prior_trace is not None else _empirical_prior(log.xc)
+    if error is not None and prior is not None:
+        observed = _observed_leak_time(error, th.options.epsilon * prior)
     return EstimatorFinding(name, trace, error, act, band, summary, act_summary, observed)
+
+
+def _empirical_prior(xc: FloatArray | None) -> float | None:
+    """``mean ||xc||^2`` over the logged samples: the stationary ``tr Sc0`` if the log is."""
+    if xc is None:
+        return None
+    ok = np.all(np.isfinite(xc), axis=1)
+    return float(np.mean(np.sum(xc[ok] ** 2, axis=1))) if np.any(ok) else None
 
 
 def _observed_leak_time(error: FloatArray, threshold: float) -> int | None:

@@ -58,10 +58,12 @@ from typing import Any, ClassVar, Literal, TypeVar, get_args
 
 import numpy as np
 import numpy.typing as npt
-import scipy.linalg
 
 from confaudit import _estimator_kernels as kernels
 from confaudit import riccati
+from confaudit._estimator_kernels import BoolArray
+from confaudit._estimator_reference import predictor_numpy as _predictor_numpy
+from confaudit._estimator_reference import replica_numpy as _replica_numpy
 from confaudit._validate import FloatArray, frozen
 from confaudit.closedloop import ClosedLoop, closed_loop
 from confaudit.errors import LogError, ModelError
@@ -76,7 +78,7 @@ Backend = riccati.Backend
 #: diagonal entry (condition number ~1e12: the NIS would be rounding noise). Only an
 #: estimator whose error diverges gets there; for the kalman ``Cz Sz Cz^T + R >= R``.
 SINGULAR_PIVOT = 1e-12
-BoolArray = npt.NDArray[np.bool_]
+
 _A = TypeVar("_A", FloatArray, BoolArray)
 
 
@@ -458,116 +460,3 @@ def _ro_view(a: FloatArray) -> FloatArray:
     out = a.view()
     out.setflags(write=False)
     return out
-
-
-# --- plain numpy reference (one sample per iteration, numpy linear algebra) -----------------
-
-
-def _replica_numpy(
-    Ac: FloatArray,
-    Bc: FloatArray,
-    y: FloatArray,
-    y_offset: FloatArray,
-    missing: BoolArray,
-    out: FloatArray,
-) -> None:
-    xh = np.zeros(Ac.shape[0])
-    with np.errstate(over="ignore", invalid="ignore"):
-        for k in range(y.shape[0]):
-            out[k] = xh
-            u = np.zeros_like(y_offset) if missing[k] else y[k] - y_offset
-            xh = Ac @ xh + Bc @ u
-
-
-def _nis(r: FloatArray, Sy: FloatArray, singular_pivot: float) -> float:
-    if not (np.isfinite(r).all() and np.isfinite(Sy).all()):
-        return float("nan")
-    try:
-        Lc = np.linalg.cholesky(0.5 * (Sy + Sy.T))
-    except np.linalg.LinAlgError:
-        return float("nan")
-    if np.any(np.diag(Lc) ** 2 <= singular_pivot * np.diag(Sy)):
-        return float("nan")
-    t = scipy.linalg.solve_triangular(Lc, r, lower=True)
-    value = float(t @ t)
-    return value if np.isfinite(value) else float("nan")
-
-
-def _predictor_numpy(
-    Az: FloatArray,
-    SRinv: FloatArray,
-    Cz: FloatArray,
-    Q: FloatArray,
-    R: FloatArray,
-    Az_prime: FloatArray,
-    Q_prime: FloatArray,
-    fixed_gain: FloatArray,
-    optimal: bool,
-    Sigma: FloatArray,
-    y: FloatArray,
-    y_offset: FloatArray,
-    missing: BoolArray,
-    c0: int,
-    c1: int,
-    rtol: float,
-    patience: int,
-    singular_pivot: float,
-    out_z: FloatArray,
-    out_r: FloatArray,
-    out_Sy: FloatArray,
-    out_nis: FloatArray,
-    out_diag: FloatArray,
-    out_const: BoolArray,
-    out_cov: FloatArray,
-) -> tuple[FloatArray, FloatArray, int]:
-    """Reference twin of :func:`confaudit._estimator_kernels.predictor` (same contract)."""
-    S = np.array(Sigma)
-    zh = np.zeros(Az.shape[0])
-    L = np.array(fixed_gain)
-    frozen_, finite = False, True
-    streak, first = 0, -1
-    with np.errstate(over="ignore", invalid="ignore"):
-        for k in range(y.shape[0]):
-            out_z[k] = zh
-            out_diag[k] = np.diag(S)[c0:c1]
-            out_const[k] = frozen_
-            if out_cov.shape[0]:
-                out_cov[k] = S
-            Sy = Cz @ S @ Cz.T + R
-            out_Sy[k] = Sy
-            if missing[k]:
-                out_r[k] = np.nan
-                out_nis[k] = np.nan
-                zh = Az_prime @ zh
-                if finite:
-                    S = Az_prime @ S @ Az_prime.T + Q_prime
-                    S = 0.5 * (S + S.T)
-                frozen_, streak = False, 0
-                continue
-            yk = y[k] - y_offset
-            r = yk - Cz @ zh
-            out_r[k] = r
-            out_nis[k] = _nis(r, Sy, singular_pivot)
-            if optimal and finite:
-                L = np.asarray(np.linalg.solve(Sy.T, (Az @ S @ Cz.T).T).T, dtype=np.float64)
-            zh = Az @ zh + SRinv @ yk + L @ r
-            if frozen_ or not finite:
-                continue
-            F = Az - L @ Cz
-            new = F @ S @ F.T + Q + L @ R @ L.T
-            new = 0.5 * (new + new.T)
-            change = float(np.max(np.abs(new - S)))
-            scale = float(np.max(np.abs(new)))
-            S = new
-            if not (np.isfinite(change) and np.isfinite(scale)):
-                finite = False
-                S = np.full_like(S, np.nan)
-                if optimal:
-                    L = np.full_like(L, np.nan)
-                continue
-            streak = streak + 1 if change <= rtol * scale else 0
-            if streak >= patience:
-                frozen_ = True
-                if first < 0:
-                    first = k + 1
-    return S, L, first

@@ -313,13 +313,16 @@ def _count_calls(calls: list[str]):  # type: ignore[no-untyped-def]
 
 def test_theory_is_computed_once_per_distinct_model(tmp_path: Path) -> None:
     logs = _copies(tmp_path, 10)  # two copies of each sample log: 3 distinct models
+    data = (SAMPLE_LOGS / "three-tank-KU.mcap").read_bytes()
+    for i in range(2):  # cut short: no summary, the attachment is found from the start
+        (logs / f"cut-{i}.mcap").write_bytes(data[: len(data) // (2 + i)])
     inputs = discover([logs])
     calls: list[str] = []
     with local_engine(1) as engine:
         result = run_batch(
             inputs, tmp_path / "out", BatchOptions(), engine, analyse_fn=_count_calls(calls)
         )
-    assert result.count("audited") == 10
+    assert result.count("audited") == 12
     ks, ku, ki = (
         load_model(bundled_model_path(f"three-tank-{w}.toml")) for w in ("KS", "KU", "KI")
     )
@@ -394,3 +397,29 @@ def test_progress_bar_on_a_terminal(tmp_path: Path) -> None:
     os.close(primary)
     proc.stdout.close()  # type: ignore[union-attr]
     assert b"auditing" in seen
+
+
+def test_reports_and_recordings_per_log(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    pytest.importorskip("confaudit.report")
+    pytest.importorskip("confaudit.rrd")
+    logs = _copies(tmp_path, 2)
+    out = tmp_path / "out"
+    args = ["batch", str(logs), "--out", str(out), "--jobs", "1", "--rrd", "--report", "html"]
+    status, stdout, _ = run(args, capsys)
+    assert status == 0 and "2 audited" in stdout
+    for name in ("log-00", "log-01"):
+        doc = json.loads((out / f"{name}.json").read_text())
+        assert doc["error"] is None
+        assert doc["batch"]["outputs"]["rrd"] == f"{name}.rrd"
+        assert (out / f"{name}.rrd").stat().st_size > 0
+        report = doc["batch"]["outputs"]["report"]
+        assert report[0] == f"{name}.html" and all((out / p).is_file() for p in report)
+    md = (out / "summary.md").read_text()
+    assert "[report](log-00.html)" in md and "[rrd](log-00.rrd)" in md
+    assert "0 audited, 2 skipped" in run(args, capsys)[1]
+    # another report format, or a missing recording, is work to do again
+    (out / "log-01.rrd").unlink()
+    assert "1 audited, 1 skipped" in run(args, capsys)[1]
+    status, stdout, _ = run([*args[:-1], "md"], capsys)
+    assert "2 audited, 0 skipped" in stdout
+    assert (out / "log-00.md").is_file()

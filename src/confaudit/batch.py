@@ -64,6 +64,8 @@ RESERVED_NAMES = frozenset({"summary"})
 #: Model key recorded when the log's own ``model.toml`` attachment is the model.
 ATTACHMENT_KEY = "attachment"
 _GLOB_MAGIC = frozenset("*?[")
+#: How far into a log without a summary :func:`attached_model` looks for ``model.toml``.
+ATTACHMENT_SCAN_BYTES = 8 * 1024 * 1024
 #: Most logs one task of a process pool audits.
 MAX_CHUNK = 16
 #: Below this total log size the default is to audit in-process (see :func:`default_jobs`).
@@ -204,18 +206,40 @@ def options_sha256(options: AuditOptions) -> str:
 
 
 def attached_model(path: Path) -> Model | None:
-    """The log's ``model.toml`` attachment through the summary index, or ``None`` when
-    the file is not an intact MCAP with a usable one (the audit then finds out why)."""
-    from mcap.reader import make_reader
+    """The log's ``model.toml`` attachment, or ``None`` when it cannot be found cheaply.
 
-    try:
-        with open(path, "rb") as fh:
-            for att in make_reader(fh).iter_attachments():
-                if att.name == "model.toml":
-                    return loads_model(att.data.decode("utf-8"))
-    except Exception:  # damage shows in many exception types; the audit reports it
+    Through the summary's attachment index; for a log without a usable summary (cut
+    short), by walking records from the start without decompressing chunks, for at most
+    :data:`ATTACHMENT_SCAN_BYTES` (the recorder writes the attachment first). ``None``
+    leaves the model to the audit, which salvages the file and reports why.
+    """
+    from mcap.reader import make_reader
+    from mcap.records import Attachment
+    from mcap.stream_reader import StreamReader
+
+    data: bytes | None = None
+    # damage shows in many exception types: any of them means "look further"
+    with contextlib.suppress(Exception), open(path, "rb") as fh:
+        for att in make_reader(fh).iter_attachments():
+            if att.name == "model.toml":
+                data = att.data
+                break
+        else:
+            return None  # an intact summary without the attachment
+    if data is None:
+        with contextlib.suppress(Exception), open(path, "rb") as fh:
+            for record in StreamReader(fh, emit_chunks=True, record_size_limit=1 << 26).records:
+                if isinstance(record, Attachment) and record.name == "model.toml":
+                    data = record.data
+                    break
+                if fh.tell() > ATTACHMENT_SCAN_BYTES:
+                    break
+    if data is None:
         return None
-    return None
+    try:
+        return loads_model(data.decode("utf-8"))
+    except (UnicodeDecodeError, ConfauditError):
+        return None
 
 
 # --- engines ---------------------------------------------------------------------------

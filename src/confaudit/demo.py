@@ -260,15 +260,16 @@ def _outputs(
         except ImportError:
             notes.append("no per-log reports: confaudit.report is not part of this installation")
         else:
-            reports += [Path(p) for p in write_report(result, stem.with_suffix(".html"))]
+            reports += [Path(p) for p in write_report(result, stem.parent / f"{stem.name}.html")]
     if cfg.rrd:
         try:
             from confaudit.rrd import write_rrd  # type: ignore[import-not-found,unused-ignore]
         except ImportError:
             notes.append("no .rrd recordings: confaudit.rrd is not part of this installation")
         else:
-            write_rrd(result, stem.with_suffix(".rrd"))
-            recordings.append(stem.with_suffix(".rrd"))
+            target = stem.parent / f"{stem.name}.rrd"  # not with_suffix: names hold dots
+            write_rrd(result, target)
+            recordings.append(target)
     return reports, recordings, notes
 
 

@@ -6,6 +6,7 @@ import argparse
 import contextlib
 import sys
 from collections.abc import Iterator
+from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:
@@ -60,12 +61,23 @@ def _where(r: DemoResult) -> str:
         lines.append(f"  open one in a browser, e.g. xdg-open {html[0]}")
     if r.recordings:
         ki = next((p for p in r.recordings if p.stem == "ki"), r.recordings[0])
-        lines.append(
-            f"  Rerun recordings: {', '.join(p.name for p in r.recordings)} in {ki.parent}"
-        )
+        sizes = ", ".join(f"{p.name} ({_size(p)})" for p in r.recordings)
+        lines.append(f"  Rerun recordings in {ki.parent}: {sizes}")
         lines.append(f"  open one in the Rerun viewer: rerun {ki}")
     lines += [f"  note: {n}" for n in r.notes]
     return "\n".join(lines)
+
+
+def _size(path: Path) -> str:
+    try:
+        n = float(path.stat().st_size)
+    except OSError:
+        return "missing"
+    for unit in ("B", "kB", "MB"):
+        if n < 1000:
+            return f"{n:.0f} {unit}" if unit == "B" else f"{n:.1f} {unit}"
+        n /= 1000
+    return f"{n:.1f} GB"
 
 
 @contextlib.contextmanager

@@ -174,7 +174,9 @@ def _observed(result: AuditResult, f: EstimatorFinding) -> str:
         return f"{name}: ran; the log has no controller state or actuator to compare with."
     rel = s.relative_final_error
     end = "" if rel is None else f" ends at {_pct(rel)} of the controller state's size"
-    if rel is not None and rel <= 100 * ROUNDING:
+    if rel == 0.0:
+        end = " ends at exactly 0"
+    elif rel is not None and rel <= 100 * ROUNDING:
         end += " (double-precision rounding: exact)"
     if f.observed_leak_time is not None:
         k = f.observed_leak_time

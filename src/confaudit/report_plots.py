@@ -84,8 +84,8 @@ def measurements_png(result: AuditResult) -> bytes:
     y = np.asarray(log.y, dtype=np.float64)
     names = [f"y{j + 1}" for j in range(y.shape[1])]
     _lines(early, full, y, None, None, names, log.samples, later=False)
-    for ax in (early, full):
-        _shade_missing(ax, result)
+    _shade_missing(early, result, 0, min(log.samples, EARLY))
+    _shade_missing(full, result, 0, log.samples)
     early.set_ylabel("y(k) − y_offset" if result.model.controller.y_offset is not None else "y(k)")
     return _png(fig)
 
@@ -297,6 +297,8 @@ def _lines(
     """Components over the first :data:`EARLY` samples (``early``) and, in ``rest``, over
     the samples after them (``later``) or over the whole log (each panel its own scale).
     The band is left out of ``rest`` where it is below ``resolved`` (rounding)."""
+    from matplotlib.ticker import MaxNLocator
+
     head = min(n, EARLY)
     k = np.arange(head)
     start = head if later else 0
@@ -336,7 +338,10 @@ def _lines(
         binned = " (min/max per bin)" if edges.size - 1 < n - start else ""
         rest.set_title(span + binned, fontsize=9.5)
         rest.set_xlabel("sample k")
+        rest.xaxis.set_major_locator(MaxNLocator(5, integer=True))
         rest.grid(True, alpha=0.25)
+        if band is not None:
+            rest.legend(fontsize=7.5, loc="best")
     early.set_xlabel("sample k")
     early.grid(True, alpha=0.25)
     early.legend(fontsize=7.5, loc="best")
@@ -378,9 +383,14 @@ def _time_axis(ax: Axes, n: int, ts: float) -> None:
     top.tick_params(labelsize=7.5)
 
 
-def _shade_missing(ax: Axes, result: AuditResult) -> None:
-    ranges = result.log.damage.missing_ranges
-    for i, (a, b) in enumerate(ranges[:200]):
+def _shade_missing(ax: Axes, result: AuditResult, start: int, stop: int) -> None:
+    """Grey spans over the missing samples in ``[start, stop)`` (the first 200 ranges)."""
+    shown = [
+        (max(a, start), min(b, stop))
+        for a, b in result.log.damage.missing_ranges
+        if a < stop and b > start
+    ]
+    for i, (a, b) in enumerate(shown[:200]):
         ax.axvspan(
             a - 0.5, b - 0.5, color="grey", alpha=0.25, lw=0, label="missing" if i == 0 else None
         )

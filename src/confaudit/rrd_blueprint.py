@@ -47,22 +47,12 @@ def _estimator(rrb: Any, result: AuditResult, f: EstimatorFinding) -> Any:
         a = DIVERGED_RANGE * state_scale(result.log.xc, result.theory.prior_trace)
         axis = rrb.ScalarAxis(range=(-a, a), zoom_lock=False)
     views = []
+    band = "band" in have
     if "error" in have:
-        views.append(
-            _view(
-                rrb, f"{f.name}: error xc − x̂c and ±√Σc band", root, ["error", "band"], have, axis
-            )
-        )
-        views.append(
-            _view(
-                rrb,
-                f"{f.name}: log10 ‖xc − x̂c‖ and log10 √tr Σc(k)",
-                root,
-                ["log10_error", "log10_band"],
-                have,
-                None,
-            )
-        )
+        title = f"{f.name}: error xc − x̂c" + (" and its ±√Σc(k) band" if band else "")
+        views.append(_view(rrb, title, root, ["error", "band"], have, axis))
+        title = f"{f.name}: log10 ‖xc − x̂c‖" + (" and log10 √tr Σc(k)" if band else "")
+        views.append(_view(rrb, title, root, ["log10_error", "log10_band"], have, None))
     elif "actuator_error" in have:
         views.append(_view(rrb, f"{f.name}: u − û", root, ["actuator_error"], have, axis))
     estimate = _view(rrb, f"{f.name}: estimate x̂c and logged xc", root, ["estimate"], have, axis)

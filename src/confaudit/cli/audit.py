@@ -38,6 +38,12 @@ def register(sub: Any) -> None:
     p.add_argument("--estimators", help=f"comma-separated subset of {','.join(ESTIMATORS)}")
     p.add_argument("--json", metavar="OUT.json", help="write the audit JSON here")
     p.add_argument(
+        "--report",
+        metavar="OUT.md|OUT.html",
+        help="write the report: Markdown with PNG plots beside it, or one self-contained HTML page",
+    )
+    p.add_argument("--rrd", metavar="OUT.rrd", help="write a Rerun recording of the traces")
+    p.add_argument(
         "--fail-on-leak",
         action="store_true",
         help="exit 3 when the verdict is leaks or leaks-slowly",
@@ -80,7 +86,11 @@ def run(args: argparse.Namespace) -> int:
         sample_time=args.sample_time,
     )
     options = AuditOptions(theory=theory_options(args), estimators=_estimators(args.estimators))
-    outputs = (args.json,)
+    if args.report is not None:
+        from confaudit.report import report_format
+
+        report_format(args.report)
+    outputs = (args.json, args.report, args.rrd)
     for out in outputs:  # fail before the work, not after it
         if out is not None:
             _atomic.check_writable(Path(out))
@@ -89,5 +99,19 @@ def run(args: argparse.Namespace) -> int:
     )
     if args.json:
         _atomic.write_text(args.json, json.dumps(result.to_json(), indent=2) + "\n")
+    written = []
+    if args.report:
+        from confaudit.report import write_report
+
+        files = write_report(result, args.report)
+        extra = f" (and {len(files) - 1} PNG files beside it)" if len(files) > 1 else ""
+        written.append(f"report: {files[0]}{extra}")
+    if args.rrd:
+        from confaudit.rrd import write_rrd
+
+        write_rrd(result, args.rrd)
+        written.append(f"recording: {args.rrd} (open it with: confaudit view {args.rrd})")
     print(audit_summary(result))
+    for line in written:
+        print(line)
     return EXIT_LEAK if args.fail_on_leak and result.leaks else 0

@@ -314,7 +314,7 @@ def _lines(
             early.fill_between(k, lo[:head], hi[:head], color=c, alpha=0.13, lw=0)
             if n > start:
                 shown = band[:, j] > resolved
-                label = "±√Σc(k)jj" if j == 0 else None
+                label = "±√Σc(k)jj" if j == 0 and np.any(shown[start:]) else None
                 _trace(
                     rest,
                     np.where(shown, hi, np.nan),
@@ -340,7 +340,7 @@ def _lines(
         rest.set_xlabel("sample k")
         rest.xaxis.set_major_locator(MaxNLocator(5, integer=True))
         rest.grid(True, alpha=0.25)
-        if band is not None:
+        if band is not None and np.any(band[start:] > resolved):
             rest.legend(fontsize=7.5, loc="best")
     early.set_xlabel("sample k")
     early.grid(True, alpha=0.25)

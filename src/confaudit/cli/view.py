@@ -12,7 +12,6 @@ from __future__ import annotations
 import argparse
 import os
 import shutil
-import subprocess
 import sys
 from pathlib import Path
 from typing import Any
@@ -39,20 +38,28 @@ def run(args: argparse.Namespace) -> int:
     if problem is not None:
         print(f"confaudit view: {path}: {problem}", file=sys.stderr)
         return EXIT_BAD_INPUT
-    exe = args.viewer or viewer_executable()
+    exe = shutil.which(args.viewer) if args.viewer else viewer_executable()
+    if args.viewer and exe is None:
+        print(f"confaudit view: --viewer {args.viewer}: no such executable", file=sys.stderr)
+        return EXIT_BAD_INPUT
     display = has_display()
     if exe is not None and display:
-        proc = subprocess.Popen(
-            [exe, str(path)],
-            stdin=subprocess.DEVNULL,
-            stdout=subprocess.DEVNULL,
-            stderr=subprocess.DEVNULL,
-            start_new_session=True,  # the viewer outlives this command
-        )
-        print(f"opening {path} in the Rerun viewer ({exe}, pid {proc.pid})")
+        pid = spawn_detached([exe, str(path)])
+        print(f"opening {path} in the Rerun viewer ({exe}, pid {pid})")
         return 0
     print(how_to_open(path, exe, display))
     return 0
+
+
+def spawn_detached(argv: list[str]) -> int:
+    """Start ``argv`` in its own session with no terminal I/O and do not wait for it: the
+    viewer outlives this command (a ``Popen`` left running would warn when collected)."""
+    devnull = os.open(os.devnull, os.O_RDWR)
+    try:
+        actions = [(os.POSIX_SPAWN_DUP2, devnull, fd) for fd in (0, 1, 2)]
+        return os.posix_spawn(argv[0], argv, dict(os.environ), file_actions=actions, setsid=True)
+    finally:
+        os.close(devnull)
 
 
 def viewer_executable() -> str | None:

@@ -1,0 +1,378 @@
+"""The ``.rrd`` recording, read back with rerun's own reader and CLI, and ``confaudit view``."""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import subprocess
+import sys
+from collections import defaultdict
+from pathlib import Path
+
+import numpy as np
+import pyarrow as pa
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from rerun.chunk import RrdReader
+
+from confaudit import rrd
+from confaudit._series import extreme_rows, row_norm
+from confaudit.audit import AuditOptions, AuditResult, audit
+from confaudit.cli import main
+from confaudit.errors import OutputError
+from confaudit.pipeline import audit_file
+from confaudit.summary import leak_sentence
+from confaudit.theory import TheoryOptions
+
+REPO = Path(__file__).resolve().parents[1]
+SAMPLES = REPO / "sample_logs"
+FAST = AuditOptions(theory=TheoryOptions(horizon=20_000))
+RERUN = Path(sys.executable).with_name("rerun")
+
+
+@dataclasses.dataclass
+class Logged:
+    """One entity's rows as read back: times and, per row, its batch (NaN row if empty)."""
+
+    k: np.ndarray
+    t_ns: np.ndarray
+    values: np.ndarray
+    empty: np.ndarray
+    chunks: int
+
+    def latest_at(self, n: int) -> np.ndarray:
+        """The value at every ``k < n``: the last row logged at or before it."""
+        idx = np.searchsorted(self.k, np.arange(n), side="right") - 1
+        assert idx[0] == 0, "nothing logged at k = 0"
+        return self.values[idx]
+
+
+def read_back(path: Path) -> tuple[dict[str, Logged], dict[str, dict[str, list]]]:
+    """Every time-series entity and every static one, from the file's chunk store.
+
+    ``RrdReader.store()`` reads the footer's manifest: it fails on a file without one.
+    """
+    store = RrdReader(path).store()
+    parts: dict[str, list] = defaultdict(list)
+    static: dict[str, dict[str, list]] = {}
+    for chunk in store.stream():
+        batch = chunk.to_record_batch()
+        names = batch.schema.names
+        if chunk.is_static:
+            static.setdefault(chunk.entity_path, {}).update(
+                {n: batch.column(n).to_pylist() for n in names if n != "rerun.controls.RowId"}
+            )
+            continue
+        if "Scalars:scalars" not in names:
+            continue
+        scalars = batch.column("Scalars:scalars")
+        parts[chunk.entity_path].append(
+            (
+                batch.column("k").to_numpy(),
+                batch.column("t").cast(pa.int64()).to_numpy(),
+                scalars.value_lengths().to_numpy(zero_copy_only=False),
+                scalars.flatten().to_numpy(),
+            )
+        )
+    out = {}
+    for entity, chunks in parts.items():
+        k = np.concatenate([c[0] for c in chunks])
+        t = np.concatenate([c[1] for c in chunks])
+        lengths = np.concatenate([c[2] for c in chunks])
+        flat = np.concatenate([c[3] for c in chunks])
+        m = int(lengths.max()) if lengths.size else 0
+        assert set(np.unique(lengths)) <= {0, m}, f"{entity}: ragged batches"
+        values = np.full((k.size, m), np.nan)
+        values[lengths == m] = flat.reshape(-1, m)
+        order = np.argsort(k, kind="stable")
+        out[entity] = Logged(k[order], t[order], values[order], (lengths == 0)[order], len(chunks))
+    return out, static
+
+
+def expected(values: np.ndarray) -> np.ndarray:
+    """What the file must hold: the array, with every row that has a non-finite entry a gap."""
+    a = np.asarray(values, dtype=np.float64)
+    a = a[:, None] if a.ndim == 1 else a
+    ok = np.isfinite(a).all(axis=1)
+    return np.where(ok[:, None], a, np.nan)
+
+
+@pytest.fixture(scope="module")
+def ks() -> AuditResult:
+    return audit_file(SAMPLES / "three-tank-KS.mcap", options=FAST)
+
+
+@pytest.fixture(scope="module")
+def ku() -> AuditResult:
+    return audit_file(SAMPLES / "three-tank-KU.mcap", options=FAST)
+
+
+@pytest.fixture(scope="module")
+def ks_rrd(ks, tmp_path_factory) -> Path:
+    path = tmp_path_factory.mktemp("rrd") / "ks.rrd"
+    rrd.write_rrd(ks, path)
+    return path
+
+
+def test_logged_values_equal_the_audit_arrays(ks, ks_rrd) -> None:
+    entities, _ = read_back(ks_rrd)
+    n = ks.log.samples
+    k = ks.estimators["kalman"]
+    checks = {
+        "/log/y": ks.log.y,
+        "/log/xc": ks.log.xc,
+        "/estimators/kalman/error": k.error,
+        "/estimators/kalman/estimate": k.trace.xc_hat,
+        "/estimators/kalman/band": np.hstack([k.band, -k.band]),
+        "/estimators/kalman/innovation": k.trace.innovation,
+        "/estimators/kalman/nis": k.trace.nis[:, None],
+        "/estimators/observer/error": ks.estimators["observer"].error,
+        "/estimators/replica/error": ks.estimators["replica"].error,
+        "/estimators/replica/estimate": ks.estimators["replica"].trace.xc_hat,
+    }
+    for entity, array in checks.items():
+        np.testing.assert_array_equal(entities[entity].latest_at(n), expected(array), entity)
+    # the log10 display trace is log10 of the error norm (exact zeros drawn at ZERO_LOG10)
+    norm = np.linalg.norm(k.error, axis=1)
+    log10 = entities["/estimators/kalman/log10_error"]
+    want = np.where(norm > 0, np.log10(np.where(norm > 0, norm, 1.0)), rrd.ZERO_LOG10)
+    np.testing.assert_allclose(log10.values[:, 0], want[log10.k], rtol=1e-12)
+
+
+def test_timelines_k_and_t(ks, ks_rrd) -> None:
+    entities, _ = read_back(ks_rrd)
+    y = entities["/log/y"]
+    n = ks.log.samples
+    np.testing.assert_array_equal(y.k, np.arange(n))  # noisy: every sample is a row
+    np.testing.assert_array_equal(y.t_ns, np.arange(n) * 500_000_000)  # k * Ts, Ts = 0.5 s
+    for entity, e in entities.items():
+        np.testing.assert_array_equal(e.t_ns, e.k * 500_000_000, entity)
+
+
+def test_constant_runs_are_thinned_losslessly(ks, ks_rrd) -> None:
+    entities, _ = read_back(ks_rrd)
+    k = ks.estimators["kalman"]
+    band = entities["/estimators/kalman/band"]
+    # the gain freezes at converged_at: after it the band is one value, logged twice
+    assert k.trace.converged_at is not None
+    assert band.k.size <= k.trace.converged_at + 3
+    assert band.k[-1] == ks.log.samples - 1
+    # the replica's error is exactly 0 from some k on
+    assert entities["/estimators/replica/error"].k.size < 100
+
+
+def test_bulk_chunks(ks, ks_rrd) -> None:
+    entities, _ = read_back(ks_rrd)
+    # 4000 samples < one block: one chunk per entity, not one per sample
+    assert ks.log.samples < rrd.BLOCK
+    assert all(e.chunks == 1 for e in entities.values())
+
+
+def test_text_document_holds_the_verdict(ks, ks_rrd) -> None:
+    _, static = read_back(ks_rrd)
+    doc = static[rrd.VERDICT_ENTITY]
+    text = doc["TextDocument:text"][0][0]
+    assert doc["TextDocument:media_type"][0][0] == "text/markdown"
+    assert text.startswith("# Confidentiality audit of three-tank-KS.mcap")
+    assert "**Verdict: leaks.**" in text
+    assert leak_sentence(ks.theory, ks.log.sample_time) in text
+    assert "| `residual_ratio` |" in text
+    assert "![" not in text  # no plots in the viewer's text
+
+
+def test_blueprint_is_in_the_file(ks_rrd) -> None:
+    reader = RrdReader(ks_rrd)
+    (rec,) = reader.recordings()
+    (bp,) = reader.blueprints()
+    assert rec.application_id == bp.application_id == rrd.APPLICATION_ID
+    views: dict[str, str] = {}
+    queries: list[list[str]] = []
+    timeline = None
+    for chunk in reader.stream(store=bp):
+        batch = chunk.to_record_batch()
+        cols = batch.schema.names
+        if "ViewBlueprint:display_name" in cols:
+            name = batch.column("ViewBlueprint:display_name").to_pylist()[0][0]
+            views[name] = batch.column("ViewBlueprint:class_identifier").to_pylist()[0][0]
+        if "ViewContents:query" in cols:
+            queries.append(batch.column("ViewContents:query").to_pylist()[0])
+        if "TimePanelBlueprint:timeline" in cols:
+            timeline = batch.column("TimePanelBlueprint:timeline").to_pylist()[0][0]
+    assert views["verdict"] == "TextDocument"
+    assert views["measurements y"] == "TimeSeries"
+    for name in ("kalman", "observer"):
+        assert views[f"{name}: error xc − x̂c and its ±√Σc(k) band"] == "TimeSeries"
+        assert [f"/estimators/{name}/error", f"/estimators/{name}/band"] in queries
+    assert views["replica: error xc − x̂c"] == "TimeSeries"
+    assert ["/estimators/kalman/estimate", "/log/xc"] in queries
+    assert timeline == "k"
+
+
+def test_rerun_cli_verifies_the_file(ks_rrd, tmp_path) -> None:
+    home = tmp_path / "home"  # the CLI writes an analytics id on first use: keep it here
+    env = {
+        **os.environ,
+        "HOME": str(home),
+        "XDG_CONFIG_HOME": str(home / "config"),
+        "XDG_DATA_HOME": str(home / "data"),
+        "XDG_CACHE_HOME": str(home / "cache"),
+    }
+    proc = subprocess.run(
+        [str(RERUN), "rrd", "verify", str(ks_rrd)],
+        capture_output=True,
+        text=True,
+        env=env,
+        check=False,
+        timeout=120,
+    )
+    assert proc.returncode == 0, proc.stderr
+    assert "verified without error" in proc.stdout + proc.stderr
+
+
+def test_diverged_estimates_and_gaps_write_no_infinity(ku, tmp_path) -> None:
+    path = tmp_path / "ku.rrd"
+    rrd.write_rrd(ku, path)
+    entities, _ = read_back(path)
+    n = ku.log.samples
+    for entity, e in entities.items():
+        assert np.all(np.isfinite(e.values[~e.empty])), entity
+    replica = ku.estimators["replica"]
+    at = replica.trace.diverged_at
+    assert at is not None
+    err = entities["/estimators/replica/error"]
+    np.testing.assert_array_equal(err.latest_at(n), expected(replica.error))
+    assert err.empty[-1] and err.k.size <= at + 2  # one gap row, thinned, after the overflow
+    est = entities["/estimators/replica/estimate"]
+    np.testing.assert_array_equal(est.latest_at(n), expected(replica.trace.xc_hat))
+
+
+def test_missing_samples_are_gaps(ks, tmp_path) -> None:
+    y = np.array(ks.log.y)
+    y[100:150] = np.nan
+    y[2000] = np.nan
+    log = dataclasses.replace(ks.log, y=y, missing_samples=51)
+    res = audit(log, ks.model, FAST, log_path="gappy", theory=ks.theory)
+    path = tmp_path / "gaps.rrd"
+    rrd.write_rrd(res, path)
+    entities, _ = read_back(path)
+    ys = entities["/log/y"]
+    # a gap is an empty batch at its first sample (and its last, the run being thinned)
+    assert set(ys.k[ys.empty]) == {100, 149, 2000}
+    np.testing.assert_array_equal(ys.latest_at(log.samples), expected(y))
+    innov = entities["/estimators/kalman/innovation"]
+    assert set(innov.k[innov.empty]) == {100, 149, 2000}
+    np.testing.assert_array_equal(
+        innov.latest_at(log.samples), expected(res.estimators["kalman"].trace.innovation)
+    )
+
+
+def test_unwritable_target_is_an_output_error(ks, tmp_path) -> None:
+    with pytest.raises(OutputError, match="does not exist"):
+        rrd.write_rrd(ks, tmp_path / "missing" / "x.rrd")
+    target = tmp_path / "x.rrd"
+    rrd.write_rrd(ks, target)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["x.rrd"]  # no temp file left
+
+
+# --- thinning and decimation, against plain loops ---------------------------------------
+
+_values = st.sampled_from([0.0, -0.0, 1.0, 2.5, np.nan, np.inf, -np.inf])
+
+
+@settings(max_examples=150, deadline=None)
+@given(
+    st.integers(1, 3).flatmap(
+        lambda m: st.lists(st.lists(_values, min_size=m, max_size=m), min_size=1, max_size=40)
+    )
+)
+def test_kept_rows_reconstruct_every_row(rows) -> None:
+    a = np.array(rows, dtype=np.float64)
+    keep = rrd.kept_rows(a)
+    assert keep[0] and keep[-1]
+    kept = np.flatnonzero(keep)
+    bits = a.view(np.int64)
+    finite = np.isfinite(a).all(axis=1)
+    for i in range(a.shape[0]):
+        j = kept[np.searchsorted(kept, i, side="right") - 1]
+        assert finite[i] == finite[j]
+        if finite[i]:
+            assert np.array_equal(bits[i], bits[j])  # bitwise: -0.0 is not 0.0
+    for i in kept[1:-1]:  # nothing kept that the neighbours make redundant
+        same_prev = finite[i] == finite[i - 1] and (
+            not finite[i] or np.array_equal(bits[i], bits[i - 1])
+        )
+        same_next = finite[i] == finite[i + 1] and (
+            not finite[i] or np.array_equal(bits[i], bits[i + 1])
+        )
+        assert not (same_prev and same_next)
+
+
+def test_extreme_rows_keep_each_bins_extremes_and_gaps() -> None:
+    rng = np.random.default_rng(7)
+    y = rng.standard_normal(100_000)
+    y[rng.integers(0, y.size, 300)] = np.nan
+    y[5000:5100] = np.inf
+    picked = extreme_rows(y, 2000)
+    assert np.all(np.diff(picked) > 0) and picked[0] == 0 and picked[-1] == y.size - 1
+    assert picked.size <= 2000 + 2000 // 2 + 2
+    width = int(np.ceil(2 * y.size / 2000))
+    chosen = set(picked.tolist())
+    for start in range(0, y.size, width):
+        seg = y[start : start + width]
+        idx = [i for i in range(start, start + seg.size) if i in chosen]
+        finite = seg[np.isfinite(seg)]
+        if finite.size:
+            got = y[idx][np.isfinite(y[idx])]
+            assert got.min() == finite.min() and got.max() == finite.max()
+        if not np.all(np.isfinite(seg)):
+            assert not np.all(np.isfinite(y[idx]))  # the gap is still there
+    np.testing.assert_array_equal(extreme_rows(y[:500], 2000), np.arange(500))
+
+
+def test_row_norm_against_numpy_and_hypot() -> None:
+    rng = np.random.default_rng(3)
+    a = rng.standard_normal((50, 3))
+    np.testing.assert_allclose(row_norm(a), np.linalg.norm(a, axis=1), rtol=1e-15)
+    big = np.array([[3e200, 4e200, 0.0], [np.inf, np.nan, 1.0], [1.0, np.nan, 2.0]])
+    out = row_norm(big)
+    assert out[0] == pytest.approx(5e200, rel=1e-15)
+    assert np.isnan(out[1]) and np.isnan(out[2])  # unknown entries: unknown norm
+
+
+# --- confaudit view -----------------------------------------------------------------------
+
+
+def test_view_without_display_says_how(ks_rrd, monkeypatch, capsys) -> None:
+    monkeypatch.delenv("DISPLAY", raising=False)
+    monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
+    assert main(["view", str(ks_rrd)]) == 0
+    out = capsys.readouterr().out
+    assert out.count("\n") == 1  # one paragraph
+    assert "no display" in out and "rerun --web-viewer" in out and str(ks_rrd) in out
+
+
+def test_view_spawns_the_viewer_on_a_display(ks_rrd, tmp_path, monkeypatch, capsys) -> None:
+    seen = tmp_path / "argv.txt"
+    viewer = tmp_path / "viewer"
+    viewer.write_text(
+        f"#!{sys.executable}\nimport sys\nopen({str(seen)!r}, 'w').write(sys.argv[1])\n"
+    )
+    viewer.chmod(0o755)
+    monkeypatch.setenv("DISPLAY", ":99")
+    assert main(["view", str(ks_rrd), "--viewer", str(viewer)]) == 0
+    out = capsys.readouterr().out
+    assert out.startswith(f"opening {ks_rrd}")
+    pid = int(out.rsplit("pid ", 1)[1].rstrip(")\n"))
+    os.waitpid(pid, 0)  # our child: reap it
+    assert seen.read_text() == str(ks_rrd)
+
+
+@pytest.mark.parametrize("name", ["missing.rrd", "report.md", "fake.rrd"])
+def test_view_bad_file_is_one_line_exit_2(name, tmp_path, capsys) -> None:
+    path = tmp_path / name
+    if name != "missing.rrd":
+        path.write_text("# not a recording\n")
+    assert main(["view", str(path)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and str(path) in err

@@ -163,7 +163,9 @@ def _norm_panel(
     if isinstance(f.trace, PredictorTrace) and f.band is not None and stop > 0:
         theory = np.sqrt(np.sum(np.asarray(f.trace.sigma_c_diag)[:stop], axis=1))
         resolved = _resolved(f.trace)
-        theory = np.minimum(np.where(theory > 0, theory, floor), CEILING)
+        # an overflowed covariance (a diverging observer) is not drawn at all
+        theory = np.where(np.isfinite(theory), np.where(theory == 0.0, floor, theory), np.nan)
+        theory = np.minimum(theory, CEILING)
         above = np.where(theory > resolved, theory, np.nan)
         _trace(
             ax,

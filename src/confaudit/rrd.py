@@ -1,8 +1,9 @@
 """A Rerun ``.rrd`` recording of an audit: the traces, to scroll through in ``rerun OUT.rrd``.
 
 Written with an explicit :class:`rerun.RecordingStream` (no global recording, no
-viewer), one ``send_columns`` call per entity (never one call per sample), on two
-timelines: ``k`` (sequence: the sample index) and ``t`` (duration since the log's
+viewer), in bulk: ``send_columns`` with whole blocks of :data:`BLOCK` samples per call
+(one call per entity for logs up to 32768 samples, 31 for 10^6; never one per sample),
+on two timelines: ``k`` (sequence: the sample index) and ``t`` (duration since the log's
 start, ``k * Ts``). Entities (:data:`ROOT_ESTIMATORS` per estimator)::
 
     /verdict                           static Markdown: the report's text, no plots
@@ -10,8 +11,8 @@ start, ``k * Ts``). Entities (:data:`ROOT_ESTIMATORS` per estimator)::
     /estimators/NAME/error             xc - xc^ per component
     /estimators/NAME/band              +-sqrt(diag Sc(k)) per component (kalman, observer)
     /estimators/NAME/estimate          xc^
-    /estimators/NAME/log10_error       log10 ||xc - xc^|| (exact zeros at ZERO_LOG10)
-    /estimators/NAME/log10_band        log10 sqrt(tr Sc(k))
+    /estimators/NAME/log10_error       log10 ||xc - xc^|| (exact zeros at ZERO_LOG10) *
+    /estimators/NAME/log10_band        log10 sqrt(tr Sc(k)) *
     /estimators/NAME/innovation, /nis  the predictor's innovation and its NIS
     /estimators/NAME/actuator_error    u - u^, only when the log has no xc
 
@@ -21,7 +22,9 @@ draws as a break in the lines; nothing non-finite is written. Runs of identical 
 are thinned to their first and last row (bitwise equal, so the value at every ``k`` is
 still the latest one logged at or before it); this keeps a band that froze after the
 gain converged, an estimate that stopped at its overflow, or an exactly-zero error from
-costing a row per sample.
+costing a row per sample. The entities marked * exist for display only (the viewer has
+no log axis): beyond :data:`DISPLAY_ROWS` samples they keep each bin's extremes (and its
+gaps) at their own ``k``; every other entity holds the audit's arrays exactly.
 
 The file is written under a temporary name beside the target, the stream flushed and
 disconnected (the footer written), then renamed (:mod:`confaudit._atomic`).
@@ -71,17 +74,19 @@ def write_rrd(result: AuditResult, path: str | os.PathLike[str]) -> None:
     """
     import rerun as rr
 
+    from confaudit.report import verdict_markdown
     from confaudit.rrd_blueprint import blueprint
 
     target = Path(path)
     _atomic.check_writable(target)
     bp = blueprint(result)
+    text = verdict_markdown(result)
     with _atomic.atomic_path(target) as tmp:
         # a fresh id: the viewer merges recordings that share one
         rec = rr.RecordingStream(APPLICATION_ID, recording_id=uuid.uuid4())
         try:
             rec.save(tmp, default_blueprint=bp)
-            _log(rec, result)
+            _log(rec, result, text)
         except (ValueError, TypeError, RuntimeError) as exc:
             raise OutputError(f"{target}: rerun refused the recording ({exc})") from None
         finally:
@@ -161,15 +166,13 @@ def finite_rows(values: FloatArray) -> Any:
 # --- logging --------------------------------------------------------------------------
 
 
-def _log(rec: Any, result: AuditResult) -> None:
+def _log(rec: Any, result: AuditResult, text: str) -> None:
     import rerun as rr
-
-    from confaudit.report import verdict_markdown
 
     log = result.log
     rec.log(
         VERDICT_ENTITY,
-        rr.TextDocument(verdict_markdown(result), media_type=rr.MediaType.MARKDOWN),
+        rr.TextDocument(text, media_type=rr.MediaType.MARKDOWN),
         static=True,
         strict=True,
     )

@@ -212,7 +212,7 @@ def _numbers(result: AuditResult) -> list[Block]:
         ),
         ("`prior_trace`", _num(th.prior_trace), "tr Σ0,c: what the attacker knows with no data"),
         ("`residual_ratio`", _num(th.residual_ratio), "attacker_error_trace / prior_trace"),
-        ("`leak_time`", leak, f"first k with tr Σc(k) ≤ {th.options.epsilon:g} · prior_trace"),
+        ("`leak_time`", leak, _leak_meaning(result)),
         ("`samples`", f"{log.samples} ({log.samples * ts:g} s at Ts = {ts:g} s)", "audited"),
         ("`missing_samples`", str(log.missing_samples), "grid points without a measurement"),
         ("`damaged`", _yes(log.damage.damaged), "truncated or corrupt chunks"),
@@ -246,6 +246,13 @@ def _numbers(result: AuditResult) -> list[Block]:
             ),
         ]
     return out
+
+
+def _leak_meaning(result: AuditResult) -> str:
+    eps = f"{result.theory.options.epsilon:g}"
+    if result.theory.prior_trace is None:
+        return f"no plant model: first k with ‖Ac^k‖₂² ≤ {eps}, the replica's error bound"
+    return f"first k with tr Σc(k) ≤ {eps} · prior_trace"
 
 
 def _estimator_row(result: AuditResult, f: EstimatorFinding) -> tuple[str, ...]:
@@ -401,10 +408,11 @@ def _figures(result: AuditResult) -> list[tuple[str, str, str, bytes]]:
 
     figs: list[tuple[str, str, str, bytes]] = []
     for name, f in result.estimators.items():
+        band = " with its theoretical band" if f.band is not None else ""
         cap = (
             f"The {name} estimator. Top: the norm of the error on a log scale against time on "
             "a log scale; where the trace reaches the rounding line the listener knows the "
-            "controller state exactly. Bottom: each component with its theoretical band."
+            f"controller state exactly. Bottom: each component{band}."
         )
         if f.diverged:
             cap = f"The {name} estimator diverged: its error up to the overflow."

@@ -86,7 +86,7 @@ def measurements_png(result: AuditResult) -> bytes:
     _lines(early, full, y, None, None, names, log.samples, later=False)
     _shade_missing(early, result, 0, min(log.samples, EARLY))
     _shade_missing(full, result, 0, log.samples)
-    early.set_ylabel("y(k) − y_offset" if result.model.controller.y_offset is not None else "y(k)")
+    early.set_ylabel("y(k) as logged")
     return _png(fig)
 
 
@@ -188,11 +188,20 @@ def _norm_panel(
                 ls=":",
             )
         seen.append(theory)
-    if th.prior_trace is not None and th.prior_trace > 0 and f.error is not None:
+    # the audit's observed leak time uses tr Sigma0_c, or without a plant the log's own
+    # mean ||xc||^2 (audit._empirical_prior): draw the threshold it was measured against
+    prior, what_prior = th.prior_trace, "tr Σ0,c"
+    if prior is None and log.xc is not None:
+        prior, what_prior = state_scale(log.xc, None) ** 2, "mean ‖xc‖² of the log"
+    if prior is not None and prior > 0 and f.error is not None:
         eps = th.options.epsilon
-        level = np.sqrt(eps * th.prior_trace)
+        level = np.sqrt(eps * prior)
         ax.axhline(
-            level, color="C3", ls=":", lw=1.0, label=f"leak threshold √(ε tr Σ0,c), ε = {eps:g}"
+            level,
+            color="C3",
+            ls=":",
+            lw=1.0,
+            label=f"leak threshold √(ε · {what_prior}), ε = {eps:g}",
         )
         seen.append(np.array([level]))
     if f.error is not None and seen and np.nanmin(np.concatenate(seen)) <= 1e3 * rounding:

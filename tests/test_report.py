@@ -241,3 +241,20 @@ def test_envelope_is_min_and_max_per_bin() -> None:
     edges = log_edges(10**6, 1000)
     assert edges[0] == 0 and edges[-1] == 10**6 and np.all(np.diff(edges[:21]) == 1)
     assert edges.size <= 1000 + 22
+
+
+def test_controller_only_model_report(tmp_path) -> None:
+    from confaudit.model import Controller, Model
+    from confaudit.modelfile import bundled_model_path, load_model, save_model
+
+    c = load_model(bundled_model_path("three-tank-KS.toml")).controller
+    only = tmp_path / "ctrl.toml"
+    save_model(Model(0.5, Controller(c.A, c.B), name="replica only"), only)
+    res = audit_file(SAMPLES / "three-tank-KS.mcap", model=load_audit_model(only), options=FAST)
+    files = write_report(res, tmp_path / "ctrl.md")
+    assert [p.name for p in files[1:]] == ["ctrl-replica.png", "ctrl-measurements.png"]
+    text = files[0].read_text()
+    assert "no plant model: first k with ‖Ac^k‖₂² ≤ 0.001" in text
+    assert "Result: **passed** (relative residual" in text
+    assert "| `stabilizable` | n/a (not in the model) |" in text
+    assert "with its theoretical band" not in text

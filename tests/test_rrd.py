@@ -376,3 +376,22 @@ def test_view_bad_file_is_one_line_exit_2(name, tmp_path, capsys) -> None:
     assert main(["view", str(path)]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and str(path) in err
+
+
+def test_log_without_controller_state_records_the_actuator_error(ks, tmp_path) -> None:
+    log = dataclasses.replace(ks.log, xc=None)
+    res = audit(log, ks.model, FAST, log_path="no-xc", theory=ks.theory)
+    path = tmp_path / "no-xc.rrd"
+    rrd.write_rrd(res, path)
+    entities, static = read_back(path)
+    assert "/log/xc" not in entities
+    k = res.estimators["kalman"]
+    assert k.error is None and k.actuator_error is not None
+    assert "/estimators/kalman/error" not in entities
+    got = entities["/estimators/kalman/actuator_error"].latest_at(log.samples)
+    np.testing.assert_array_equal(got, expected(k.actuator_error))
+    np.testing.assert_array_equal(
+        entities["/estimators/kalman/estimate"].latest_at(log.samples), expected(k.trace.xc_hat)
+    )
+    text = static[rrd.VERDICT_ENTITY]["TextDocument:text"][0][0]
+    assert "the log has no controller state" in text

@@ -238,7 +238,7 @@ def _numbers(result: AuditResult) -> list[Block]:
                     "final_error_rms",
                     "relative_final_error",
                     "below threshold from k",
-                    "gain constant from k",
+                    "Σz converged at k",
                     "mean NIS",
                     "diverged at k",
                 ),
@@ -266,7 +266,7 @@ def _estimator_row(result: AuditResult, f: EstimatorFinding) -> tuple[str, ...]:
         "∞" if f.diverged else _num(s.relative_final_error),
         _num(f.observed_leak_time),
         _num(t.converged_at) if isinstance(t, PredictorTrace) else "—",
-        _num(mean_nis) if predictor else "—",
+        _num(mean_nis) if predictor and not f.diverged else "—",
         _num(t.diverged_at) if t.diverged_at is not None else "—",
     )
 

@@ -135,17 +135,17 @@ def entity_values(finding: EstimatorFinding, name: str) -> FloatArray:
     raise KeyError(f"{f.name} has no entity {name!r}")
 
 
-def kept_rows(values: FloatArray) -> Any:
+def kept_rows(values: FloatArray, finite: Any = None) -> Any:
     """Rows to log: all but the interior of runs of identical rows.
 
     Rows compare bitwise (``-0.0`` differs from ``0.0``); a row with a non-finite entry is
-    a gap, and all gaps are alike.
+    a gap, and all gaps are alike. ``finite`` may pass :func:`finite_rows` of ``values``.
     """
     n = values.shape[0]
     keep = np.ones(n, dtype=bool)
     if n <= 2:
         return keep
-    finite = finite_rows(values)
+    finite = finite_rows(values) if finite is None else finite
     bits = values.view(np.int64)  # same item size: a view whatever the strides
     same_bits = np.ones(n - 1, dtype=bool)
     for j in range(values.shape[1]):  # column by column: all(axis=1) over 3 columns is slow
@@ -243,19 +243,31 @@ def _series(
 ) -> None:
     """Thin ``values`` (identical runs; with ``max_rows``, to each bin's extremes for a
     display-only trace) and send the rest."""
-    keep = kept_rows(values)
+    finite = finite_rows(values)
+    keep = kept_rows(values, finite)
     index = None if keep.all() else np.flatnonzero(keep)
     if max_rows is not None and values.shape[0] > max_rows:
         index = np.flatnonzero(keep) if index is None else index
         index = index[extreme_rows(values[index, 0], max_rows)]
-    _send(rec, grid, entity, values if index is None else values[index], index, names)
+    if index is None:
+        _send(rec, grid, entity, values, None, names, finite)
+    else:
+        _send(rec, grid, entity, values[index], index, names, finite[index])
 
 
 def _send(
-    rec: Any, grid: _Grid, entity: str, values: FloatArray, index: Any, names: list[str]
+    rec: Any,
+    grid: _Grid,
+    entity: str,
+    values: FloatArray,
+    index: Any,
+    names: list[str],
+    finite: Any = None,
 ) -> None:
     """Static series names and colours, then ``values`` (every sample when ``index`` is
-    None, else the samples ``index``) in blocks of :data:`BLOCK` rows."""
+    None, else the samples ``index``; ``finite`` their :func:`finite_rows`) in blocks of
+    :data:`BLOCK` rows."""
+    finite_all = finite_rows(values) if finite is None else finite
     rr = grid.rr
     m = values.shape[1]
     rec.log(
@@ -267,7 +279,7 @@ def _send(
     for start in range(0, values.shape[0], BLOCK):
         part = slice(start, start + BLOCK)
         block = values[part]
-        finite = finite_rows(block)
+        finite = finite_all[part]
         if finite.all():
             column = rr.Scalars.columns(scalars=block)  # one batch of m per row
         else:  # gaps: empty batches, which the viewer draws as breaks

@@ -400,26 +400,30 @@ def test_progress_bar_on_a_terminal(tmp_path: Path) -> None:
 
 
 def test_reports_and_recordings_per_log(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    pytest.importorskip("confaudit.report")
-    pytest.importorskip("confaudit.rrd")
-    logs = _copies(tmp_path, 2)
+    from rerun.chunk import RrdReader
+
+    logs = tmp_path / "logs"
+    logs.mkdir()
+    record(load_model(bundled_model_path("three-tank-KU.toml")), logs / "ku.v1.mcap", steps=500)
     out = tmp_path / "out"
     args = ["batch", str(logs), "--out", str(out), "--jobs", "1", "--rrd", "--report", "html"]
     status, stdout, _ = run(args, capsys)
-    assert status == 0 and "2 audited" in stdout
-    for name in ("log-00", "log-01"):
-        doc = json.loads((out / f"{name}.json").read_text())
-        assert doc["error"] is None
-        assert doc["batch"]["outputs"]["rrd"] == f"{name}.rrd"
-        assert (out / f"{name}.rrd").stat().st_size > 0
-        report = doc["batch"]["outputs"]["report"]
-        assert report[0] == f"{name}.html" and all((out / p).is_file() for p in report)
+    assert status == 0 and "1 audited" in stdout
+    doc = json.loads((out / "ku.v1.json").read_text())
+    assert doc["error"] is None and doc["batch"]["outputs"]["rrd"] == "ku.v1.rrd"
+    entities = {c.entity_path for c in RrdReader(out / "ku.v1.rrd").store().stream()}
+    assert "/estimators/kalman/error" in entities  # complete: read back by rerun
+    assert doc["batch"]["outputs"]["report"] == ["ku.v1.html"]
+    assert "confidential" in (out / "ku.v1.html").read_text()
     md = (out / "summary.md").read_text()
-    assert "[report](log-00.html)" in md and "[rrd](log-00.rrd)" in md
-    assert "0 audited, 2 skipped" in run(args, capsys)[1]
-    # another report format, or a missing recording, is work to do again
-    (out / "log-01.rrd").unlink()
-    assert "1 audited, 1 skipped" in run(args, capsys)[1]
+    assert "[report](ku.v1.html)" in md and "[rrd](ku.v1.rrd)" in md
+    assert "0 audited, 1 skipped" in run(args, capsys)[1]
+    # a missing recording, or another report format, is work to do again
+    (out / "ku.v1.rrd").unlink()
+    assert "1 audited, 0 skipped" in run(args, capsys)[1]
+    assert (out / "ku.v1.rrd").is_file()
     status, stdout, _ = run([*args[:-1], "md"], capsys)
-    assert "2 audited, 0 skipped" in stdout
-    assert (out / "log-00.md").is_file()
+    assert status == 0 and "1 audited, 0 skipped" in stdout
+    report = json.loads((out / "ku.v1.json").read_text())["batch"]["outputs"]["report"]
+    assert report[0] == "ku.v1.md" and len(report) > 1  # the Markdown and its PNGs
+    assert all((out / p).is_file() for p in report)

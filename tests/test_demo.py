@@ -157,10 +157,21 @@ def test_each_audit_is_what_audit_gives_and_models_are_attached(demo: tuple[Path
 
 
 def test_reports_and_recordings(demo: tuple[Path, str]) -> None:
-    pytest.importorskip("confaudit.report")
-    pytest.importorskip("confaudit.rrd")
+    from rerun.chunk import RrdReader
+
     out, stdout = demo
     for name in LOGS:
-        assert (out / "audits" / f"{name}.html").is_file()
-        assert (out / "audits" / f"{name}.rrd").stat().st_size > 0
+        page = (out / "audits" / f"{name}.html").read_text()
+        doc = json.loads((out / "audits" / f"{name}.json").read_text())
+        assert page.startswith("<!DOCTYPE html>") and doc["verdict"] in page
+        assert f"audits/{name}.html" in (out / "demo.md").read_text()
+    # the recording is complete (its footer manifest is there) and covers the whole log
+    store = RrdReader(out / "audits" / "ki.rrd").store()
+    last_k = {}
+    for chunk in store.stream():
+        batch = chunk.to_record_batch()
+        if not chunk.is_static and "k" in batch.schema.names:
+            k = batch.column("k").to_numpy()
+            last_k[chunk.entity_path] = max(last_k.get(chunk.entity_path, -1), int(k.max()))
+    assert last_k["/estimators/kalman/error"] == 20_000 - 1
     assert f"rerun {out / 'audits' / 'ki.rrd'}" in stdout

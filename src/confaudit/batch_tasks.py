@@ -66,12 +66,12 @@ def audit_task(task: AuditTask, theory: TheoryResult | None) -> dict[str, Any]:
         out = Path(task.out_dir)
         try:
             if task.rrd:
-                from confaudit.rrd import write_rrd  # type: ignore[import-not-found,unused-ignore]
+                from confaudit.rrd import write_rrd
 
                 write_rrd(result, out / f"{task.name}.rrd")
                 outputs["rrd"] = f"{task.name}.rrd"
             if task.report is not None:
-                from confaudit.report import write_report  # type: ignore[import-not-found,unused-ignore]
+                from confaudit.report import write_report
 
                 paths = write_report(result, out / f"{task.name}.{task.report}")
                 outputs["report"] = [_relative(p, out) for p in paths]

@@ -25,7 +25,7 @@ import json
 import os
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -98,7 +98,6 @@ class DemoResult:
     table: Path
     summary: Path
     elapsed_s: float
-    notes: tuple[str, ...] = field(default=())
 
     @property
     def agrees(self) -> bool:
@@ -181,7 +180,6 @@ def run_demo(
     defended: list[DefendedTrace] = []
     reports: list[Path] = []
     recordings: list[Path] = []
-    notes: list[str] = []
     for i, log in enumerate(logs):
         path = dirs["logs"] / f"{log.name}.mcap"
         say(AUDIT_STAGE, i, len(logs))
@@ -189,10 +187,9 @@ def run_demo(
         doc = result.to_json()
         audits[log.key] = doc
         _atomic.write_text(dirs["audits"] / f"{log.name}.json", json.dumps(doc, indent=2) + "\n")
-        rep, rec, note = _outputs(result, dirs["audits"] / log.name, cfg)
+        rep, rec = _outputs(result, dirs["audits"] / log.name, cfg)
         reports += rep
         recordings += rec
-        notes += [n for n in note if n not in notes]
         _keep_for_figures(log, result, cfg, traces, defended, path)
         del result
         say(AUDIT_STAGE, i + 1, len(logs))
@@ -236,7 +233,6 @@ def run_demo(
         table=table_path,
         summary=summary_files[2],
         elapsed_s=elapsed,
-        notes=tuple(notes),
     )
     _atomic.write_text(result_.index, index_markdown(result_, cfg))
     _atomic.write_text(result_.index_html, index_html(result_, cfg))
@@ -247,30 +243,22 @@ def _relay(say: Progress, what: str, total: int, done: int) -> None:
     say(what, done, total)
 
 
-def _outputs(
-    result: AuditResult, stem: Path, cfg: DemoConfig
-) -> tuple[list[Path], list[Path], list[str]]:
-    """The report and ``.rrd`` of one audit, by the writers of the report/rrd modules."""
+def _outputs(result: AuditResult, stem: Path, cfg: DemoConfig) -> tuple[list[Path], list[Path]]:
+    """The HTML report and the ``.rrd`` of one audit (the report and rrd modules' writers)."""
     reports: list[Path] = []
     recordings: list[Path] = []
-    notes: list[str] = []
+    # not stem.with_suffix: the names hold dots (ks-defended-0.1)
     if cfg.report:
-        try:
-            from confaudit.report import write_report  # type: ignore[import-not-found,unused-ignore]
-        except ImportError:
-            notes.append("no per-log reports: confaudit.report is not part of this installation")
-        else:
-            reports += [Path(p) for p in write_report(result, stem.parent / f"{stem.name}.html")]
+        from confaudit.report import write_report
+
+        reports += [Path(p) for p in write_report(result, stem.parent / f"{stem.name}.html")]
     if cfg.rrd:
-        try:
-            from confaudit.rrd import write_rrd  # type: ignore[import-not-found,unused-ignore]
-        except ImportError:
-            notes.append("no .rrd recordings: confaudit.rrd is not part of this installation")
-        else:
-            target = stem.parent / f"{stem.name}.rrd"  # not with_suffix: names hold dots
-            write_rrd(result, target)
-            recordings.append(target)
-    return reports, recordings, notes
+        from confaudit.rrd import write_rrd
+
+        target = stem.parent / f"{stem.name}.rrd"
+        write_rrd(result, target)
+        recordings.append(target)
+    return reports, recordings
 
 
 def _keep_for_figures(

@@ -71,7 +71,6 @@ def index_markdown(r: DemoResult, cfg: DemoConfig) -> str:
         f"* report: [{_rel(p, root)}]({_rel(p, root)})" for p in r.reports if p.suffix == ".html"
     ]
     lines += [f"* recording: `rerun {p}`" for p in r.recordings]
-    lines += [f"* note: {n}" for n in r.notes]
     return "\n".join(lines) + "\n"
 
 
@@ -98,7 +97,6 @@ def index_html(r: DemoResult, cfg: DemoConfig) -> str:
         if p.suffix == ".html"
     ]
     links += [f"<li>recording: <code>rerun {e(str(p))}</code></li>" for p in r.recordings]
-    links += [f"<li>note: {e(n)}</li>" for n in r.notes]
     return (
         '<!DOCTYPE html>\n<html lang="en"><head><meta charset="utf-8">'
         "<title>confaudit demo</title><style>body{font-family:system-ui,sans-serif;margin:2em;"

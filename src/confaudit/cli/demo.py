@@ -64,7 +64,6 @@ def _where(r: DemoResult) -> str:
         sizes = ", ".join(f"{p.name} ({_size(p)})" for p in r.recordings)
         lines.append(f"  Rerun recordings in {ki.parent}: {sizes}")
         lines.append(f"  open one in the Rerun viewer: rerun {ki}")
-    lines += [f"  note: {n}" for n in r.notes]
     return "\n".join(lines)
 
 

@@ -56,7 +56,8 @@ def test_outputs_exist_and_the_end_says_where(demo: tuple[Path, str]) -> None:
         assert (out / "logs" / f"{name}.mcap").is_file()
         assert (out / "audits" / f"{name}.json").is_file()
     tail = stdout.splitlines()
-    assert any(str(out / "demo.md") in line for line in tail[-12:])
+    assert any(f"xdg-open {out / 'demo.html'}" in line for line in tail[-10:])
+    assert tail[-1].endswith(f"rerun {out / 'audits' / 'ki.rrd'}")
     assert "every number agrees with the paper" in stdout
     # the printed table is the one written
     printed = _table(stdout)

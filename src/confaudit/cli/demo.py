@@ -48,22 +48,22 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _where(r: DemoResult) -> str:
+    verdict = "every number agrees with the paper" if r.agrees else "SOME NUMBERS DISAGREE (NO)"
     lines = [
-        f"{'every number agrees with the paper' if r.agrees else 'SOME NUMBERS DISAGREE (marked NO)'}; "
-        f"done in {r.elapsed_s:.0f} s. Results in {r.out_dir}/:",
-        f"  {r.index}  (and {r.index_html.name}): the table and Figures 2-4",
-        *(f"  {p}" for p in r.figures),
+        f"{verdict}; done in {r.elapsed_s:.0f} s. Results in {r.out_dir}/:",
+        f"  {r.index_html} (and {r.index.name}): the table, Figures 2-4 and links to the rest;",
+        f"    open it in a browser: xdg-open {r.index_html}",
+        f"  figures: {', '.join(str(p) for p in r.figures)}",
         f"  {r.summary}: the verdict of every log",
     ]
     html = [p for p in r.reports if p.suffix == ".html"]
     if html:
-        lines.append(f"  reports: {', '.join(str(p) for p in html)}")
-        lines.append(f"  open one in a browser, e.g. xdg-open {html[0]}")
+        lines.append(f"  per-log reports: {', '.join(str(p) for p in html)}")
     if r.recordings:
         ki = next((p for p in r.recordings if p.stem == "ki"), r.recordings[0])
         sizes = ", ".join(f"{p.name} ({_size(p)})" for p in r.recordings)
         lines.append(f"  Rerun recordings in {ki.parent}: {sizes}")
-        lines.append(f"  open one in the Rerun viewer: rerun {ki}")
+        lines.append(f"    open one in the Rerun viewer: rerun {ki}")
     return "\n".join(lines)
 
 

@@ -12,37 +12,10 @@ import numba
 import numpy as np
 import numpy.typing as npt
 
+from confaudit import _riccati_kernels as kern
 from confaudit._validate import FloatArray
 
 BoolArray = npt.NDArray[np.bool_]
-
-
-@numba.njit(cache=True, nogil=True, error_model="numpy")
-def _matmul(A: FloatArray, B: FloatArray, out: FloatArray) -> None:  # pragma: no cover
-    """``out = A B``."""
-    for i in range(A.shape[0]):
-        for j in range(B.shape[1]):
-            acc = 0.0
-            for l in range(A.shape[1]):
-                acc += A[i, l] * B[l, j]
-            out[i, j] = acc
-
-
-@numba.njit(cache=True, nogil=True, error_model="numpy")
-def _cholesky(M: FloatArray, Lc: FloatArray) -> None:  # pragma: no cover
-    """Lower Cholesky factor of the symmetric part of ``M`` (PD: ``M >= R > 0`` here)."""
-    m = M.shape[0]
-    for i in range(m):
-        for j in range(i + 1):
-            acc = 0.5 * (M[i, j] + M[j, i])
-            for l in range(j):
-                acc -= Lc[i, l] * Lc[j, l]
-            if i == j:
-                Lc[i, i] = np.sqrt(acc)
-            else:
-                Lc[i, j] = acc / Lc[j, j]
-        for j in range(i + 1, m):
-            Lc[i, j] = 0.0
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
@@ -134,14 +107,8 @@ def predictor(
                 for j in range(n):
                     out_cov[k, i, j] = S[i, j]
         if not sy_valid:
-            _matmul(Cz, S, CS)
-            for i in range(m):
-                for j in range(m):
-                    acc = R[i, j]
-                    for l in range(n):
-                        acc += CS[i, l] * Cz[j, l]
-                    Sy[i, j] = acc
-            _cholesky(Sy, Lc)
+            kern.innovation_covariance(Cz, S, R, CS, Sy)
+            kern.cholesky(Sy, Lc)
             sy_valid = True
         for i in range(m):
             for j in range(m):
@@ -159,7 +126,7 @@ def predictor(
             for i in range(n):
                 zh[i] = zn[i]
             if finite:
-                _matmul(Az_prime, S, AS)
+                kern.matmul(Az_prime, S, AS)
                 for i in range(n):
                     for j in range(i + 1):
                         acc = Q_prime[i, j]
@@ -198,21 +165,8 @@ def predictor(
         out_nis[k] = nis if usable else np.nan
 
         if not gain_valid:
-            # Lz = Az S Cz^T Sy^-1, row by row through the Cholesky factor of Sy
-            _matmul(Az, S, AS)
-            for row in range(n):
-                for i in range(m):
-                    acc = 0.0
-                    for l in range(n):
-                        acc += AS[row, l] * Cz[i, l]
-                    for l in range(i):
-                        acc -= Lc[i, l] * K[row, l]
-                    K[row, i] = acc / Lc[i, i]
-                for i in range(m - 1, -1, -1):
-                    acc = K[row, i]
-                    for l in range(i + 1, m):
-                        acc -= Lc[l, i] * K[row, l]
-                    K[row, i] = acc / Lc[i, i]
+            kern.matmul(Az, S, AS)
+            kern.gain(AS, Cz, Lc, K)  # Lz = Az S Cz^T Sy^-1
             gain_valid = True
 
         for i in range(n):
@@ -227,46 +181,13 @@ def predictor(
 
         if frozen or not finite:
             continue
-        # Joseph form S+ = F S F^T + Q + K R K^T, lower triangle mirrored (the symmetrisation)
+        # Joseph form S+ = F S F^T + Q + K R K^T, in confaudit.riccati's summation order:
+        # the same Sigma(k) to the bit, hence the same step at which it counts as converged
         if optimal:
-            for i in range(n):
-                for j in range(n):
-                    acc = Az[i, j]
-                    acc2 = AS[i, j]
-                    for a in range(m):
-                        acc -= K[i, a] * Cz[a, j]
-                        acc2 -= K[i, a] * CS[a, j]
-                    F[i, j] = acc
-                    FS[i, j] = acc2
-                for a in range(m):
-                    acc = 0.0
-                    for b in range(m):
-                        acc += K[i, b] * R[b, a]
-                    KR[i, a] = acc
+            kern.joseph_factors(Az, Cz, R, K, AS, CS, F, FS, KR)
         else:
-            _matmul(F, S, FS)
-        # the summation order of confaudit.riccati's kernel: the same Sigma(k) to the bit,
-        # hence the same step at which the one-ulp cycle counts as converged
-        change = 0.0
-        scale = 0.0
-        for i in range(n):
-            for j in range(i + 1):
-                acc = Q[i, j]
-                for l in range(n):
-                    acc += FS[i, l] * F[j, l]
-                for a in range(m):
-                    acc += KR[i, a] * K[j, a]
-                new[i, j] = acc
-        for i in range(n):
-            for j in range(i + 1):
-                v = new[i, j]
-                d = abs(v - S[i, j])
-                if d > change:
-                    change = d
-                if abs(v) > scale:
-                    scale = abs(v)
-                S[i, j] = v
-                S[j, i] = v
+            kern.matmul(F, S, FS)
+        change, scale = kern.joseph_update(Q, F, FS, K, KR, S, new)
         sy_valid = False
         gain_valid = not optimal
         if not np.isfinite(scale) or not np.isfinite(change):

@@ -25,6 +25,7 @@ from typing import Literal
 import numba
 import numpy as np
 
+from confaudit import _riccati_kernels as kern
 from confaudit._validate import FloatArray, frozen
 
 Backend = Literal["numba", "numpy"]
@@ -157,7 +158,7 @@ def _kernel_numpy(
     return S, -1
 
 
-@numba.njit(cache=True, nogil=True)
+@numba.njit(cache=True, nogil=True, error_model="numpy")
 def _kernel_numba(
     Az: FloatArray,
     Cz: FloatArray,
@@ -176,7 +177,6 @@ def _kernel_numba(
     m = Cz.shape[0]
     store = diag.shape[0] > 0
     AS = np.empty((n, n))
-    ASC = np.empty((n, m))
     CS = np.empty((m, n))
     Sy = np.empty((m, m))
     Lc = np.empty((m, m))
@@ -193,88 +193,12 @@ def _kernel_numba(
     trace[0] = tr
     streak = 0
     for k in range(steps):
-        # AS = Az S, ASC = AS Cz^T, CS = Cz S, Sy = CS Cz^T + R
-        for i in range(n):
-            for j in range(n):
-                acc = 0.0
-                for l in range(n):
-                    acc += Az[i, l] * S[l, j]
-                AS[i, j] = acc
-        for i in range(n):
-            for j in range(m):
-                acc = 0.0
-                for l in range(n):
-                    acc += AS[i, l] * Cz[j, l]
-                ASC[i, j] = acc
-        for i in range(m):
-            for j in range(n):
-                acc = 0.0
-                for l in range(n):
-                    acc += Cz[i, l] * S[l, j]
-                CS[i, j] = acc
-        for i in range(m):
-            for j in range(m):
-                acc = R[i, j]
-                for l in range(n):
-                    acc += CS[i, l] * Cz[j, l]
-                Sy[i, j] = acc
-        # Cholesky Sy = Lc Lc^T, then K = ASC Sy^-1 row by row (Sy symmetric PD)
-        for i in range(m):
-            for j in range(i + 1):
-                acc = 0.5 * (Sy[i, j] + Sy[j, i])
-                for l in range(j):
-                    acc -= Lc[i, l] * Lc[j, l]
-                if i == j:
-                    Lc[i, i] = np.sqrt(acc)
-                else:
-                    Lc[i, j] = acc / Lc[j, j]
-        for r in range(n):
-            for i in range(m):  # forward: Lc t = ASC[r]
-                acc = ASC[r, i]
-                for l in range(i):
-                    acc -= Lc[i, l] * K[r, l]
-                K[r, i] = acc / Lc[i, i]
-            for i in range(m - 1, -1, -1):  # backward: Lc^T k = t
-                acc = K[r, i]
-                for l in range(i + 1, m):
-                    acc -= Lc[l, i] * K[r, l]
-                K[r, i] = acc / Lc[i, i]
-        # F = Az - K Cz, F S = AS - K CS; new = F S F^T + Q + (K R) K^T (Joseph form),
-        # only the lower triangle: mirroring it is the re-symmetrisation
-        for i in range(n):
-            for j in range(n):
-                acc = Az[i, j]
-                acc2 = AS[i, j]
-                for l in range(m):
-                    acc -= K[i, l] * Cz[l, j]
-                    acc2 -= K[i, l] * CS[l, j]
-                F[i, j] = acc
-                FS[i, j] = acc2
-            for a in range(m):
-                acc = 0.0
-                for b in range(m):
-                    acc += K[i, b] * R[b, a]
-                KR[i, a] = acc
-        for i in range(n):
-            for j in range(i + 1):
-                acc = Q[i, j]
-                for l in range(n):
-                    acc += FS[i, l] * F[j, l]
-                for a in range(m):
-                    acc += KR[i, a] * K[j, a]
-                new[i, j] = acc
-        change = 0.0
-        scale = 0.0
-        for i in range(n):
-            for j in range(i + 1):
-                v = new[i, j]
-                d = abs(v - S[i, j])
-                if d > change:
-                    change = d
-                if abs(v) > scale:
-                    scale = abs(v)
-                S[i, j] = v
-                S[j, i] = v
+        kern.matmul(Az, S, AS)
+        kern.innovation_covariance(Cz, S, R, CS, Sy)
+        kern.cholesky(Sy, Lc)
+        kern.gain(AS, Cz, Lc, K)
+        kern.joseph_factors(Az, Cz, R, K, AS, CS, F, FS, KR)
+        change, scale = kern.joseph_update(Q, F, FS, K, KR, S, new)
         tr = 0.0
         for i in range(c0, c1):
             tr += S[i, i]

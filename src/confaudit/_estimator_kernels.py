@@ -64,15 +64,7 @@ def predictor(
     yk = np.empty(m)
     r = np.empty(m)
     t = np.empty(m)
-    AS = np.empty((n, n))
-    CS = np.empty((m, n))
-    Sy = np.empty((m, m))
-    Lc = np.empty((m, m))
-    K = np.empty((n, m))
-    F = np.empty((n, n))
-    FS = np.empty((n, n))
-    new = np.empty((n, n))
-    KR = np.empty((n, m))
+    AS, CS, Sy, Lc, K, F, FS, KR, new = kern.workspace(n, m)
     if not optimal:
         # a fixed gain fixes F = Az - K Cz and K R of the Joseph term
         for i in range(n):

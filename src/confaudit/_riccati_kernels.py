@@ -21,6 +21,34 @@ from confaudit._validate import FloatArray
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
+def workspace(
+    n: int, m: int
+) -> tuple[
+    FloatArray,
+    FloatArray,
+    FloatArray,
+    FloatArray,
+    FloatArray,
+    FloatArray,
+    FloatArray,
+    FloatArray,
+    FloatArray,
+]:  # pragma: no cover
+    """The work arrays of one step: ``AS, CS, Sy, Lc, K, F, FS, KR, new``."""
+    return (
+        np.empty((n, n)),
+        np.empty((m, n)),
+        np.empty((m, m)),
+        np.empty((m, m)),
+        np.empty((n, m)),
+        np.empty((n, n)),
+        np.empty((n, n)),
+        np.empty((n, m)),
+        np.empty((n, n)),
+    )
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
 def matmul(A: FloatArray, B: FloatArray, out: FloatArray) -> None:  # pragma: no cover
     """``out = A B``."""
     for i in range(A.shape[0]):

@@ -176,15 +176,7 @@ def _kernel_numba(
     n = Az.shape[0]
     m = Cz.shape[0]
     store = diag.shape[0] > 0
-    AS = np.empty((n, n))
-    CS = np.empty((m, n))
-    Sy = np.empty((m, m))
-    Lc = np.empty((m, m))
-    K = np.empty((n, m))
-    F = np.empty((n, n))
-    FS = np.empty((n, n))
-    KR = np.empty((n, m))
-    new = np.empty((n, n))
+    AS, CS, Sy, Lc, K, F, FS, KR, new = kern.workspace(n, m)
     tr = 0.0
     for i in range(c0, c1):
         tr += S[i, i]

@@ -15,7 +15,6 @@ import argparse
 import statistics
 import subprocess
 import sys
-import tempfile
 import time
 from pathlib import Path
 
@@ -24,8 +23,8 @@ from filterpy.kalman import KalmanFilter
 from mcap.reader import make_reader
 from mcap_protobuf.decoder import DecoderFactory
 
+from _benchlog import ks_log
 from confaudit.closedloop import closed_loop
-from confaudit.logs.write import record
 from confaudit.modelfile import bundled_model_path, load_model
 
 RUNS = 3
@@ -59,15 +58,8 @@ def main() -> None:
     ap.add_argument("--samples", type=int, default=10**6)
     ap.add_argument("--keep", type=Path, help="directory to keep the log in (reused if present)")
     args = ap.parse_args()
-    tmp = tempfile.TemporaryDirectory()
-    folder = args.keep or Path(tmp.name)
-    log = folder / f"ks-{args.samples}.mcap"
-    if not log.exists():
-        t = time.perf_counter()
-        record(
-            load_model(bundled_model_path("three-tank-KS.toml")), log, steps=args.samples, seed=1
-        )
-        print(f"recorded {log} ({args.samples:,} samples) in {time.perf_counter() - t:.1f} s")
+    log, _alive = ks_log(args.samples, args.keep)  # the temporary folder lives until main ends
+    folder = log.parent
     exe = [
         sys.executable,
         "-m",

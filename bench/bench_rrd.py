@@ -15,7 +15,6 @@ from __future__ import annotations
 import argparse
 import os
 import statistics
-import tempfile
 import time
 import uuid
 from pathlib import Path
@@ -23,10 +22,9 @@ from pathlib import Path
 import numpy as np
 import rerun as rr
 
+from _benchlog import ks_log
 from confaudit import rrd
 from confaudit.audit import AuditResult
-from confaudit.logs.write import record
-from confaudit.modelfile import bundled_model_path, load_model
 from confaudit.pipeline import audit_file
 
 RUNS = 3
@@ -74,14 +72,8 @@ def main() -> None:
     ap.add_argument("--samples", type=int, default=10**6)
     ap.add_argument("--keep", type=Path, help="directory to keep the log in (reused if present)")
     args = ap.parse_args()
-    tmp = tempfile.TemporaryDirectory()
-    folder = args.keep or Path(tmp.name)
-    log = folder / f"ks-{args.samples}.mcap"
-    if not log.exists():
-        t = time.perf_counter()
-        model = load_model(bundled_model_path("three-tank-KS.toml"))
-        record(model, log, steps=args.samples, seed=1)
-        print(f"recorded {log} ({args.samples:,} samples) in {time.perf_counter() - t:.1f} s")
+    log, _alive = ks_log(args.samples, args.keep)  # the temporary folder lives until main ends
+    folder = log.parent
     result = audit_file(log)
     n_series = len(entities(result))
     out = folder / "bench.rrd"

@@ -1,0 +1,23 @@
+"""The 10^6-sample K_S log the audit and .rrd benchmarks both start from."""
+
+from __future__ import annotations
+
+import tempfile
+import time
+from pathlib import Path
+
+from confaudit.logs.write import record
+from confaudit.modelfile import bundled_model_path, load_model
+
+
+def ks_log(samples: int, keep: Path | None) -> tuple[Path, tempfile.TemporaryDirectory[str]]:
+    """A recorded K_S log of ``samples`` samples (seed 1), in ``keep`` (reused if there)
+    or in a temporary folder that lives as long as the returned handle."""
+    tmp = tempfile.TemporaryDirectory()
+    folder = keep or Path(tmp.name)
+    log = folder / f"ks-{samples}.mcap"
+    if not log.exists():
+        t = time.perf_counter()
+        record(load_model(bundled_model_path("three-tank-KS.toml")), log, steps=samples, seed=1)
+        print(f"recorded {log} ({samples:,} samples) in {time.perf_counter() - t:.1f} s")
+    return log, tmp

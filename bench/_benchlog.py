@@ -6,8 +6,8 @@ import tempfile
 import time
 from pathlib import Path
 
-from confaudit.logs.write import record
-from confaudit.modelfile import bundled_model_path, load_model
+from confaudit.model.file import bundled_model_path, load_model
+from confaudit.workflows.record import record
 
 
 def ks_log(samples: int, keep: Path | None) -> tuple[Path, tempfile.TemporaryDirectory[str]]:

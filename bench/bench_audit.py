@@ -24,8 +24,8 @@ from mcap.reader import make_reader
 from mcap_protobuf.decoder import DecoderFactory
 
 from _benchlog import ks_log
-from confaudit.closedloop import closed_loop
-from confaudit.modelfile import bundled_model_path, load_model
+from confaudit.maths.closedloop import closed_loop
+from confaudit.model.file import bundled_model_path, load_model
 
 RUNS = 3
 BASELINE_SAMPLES = 20_000

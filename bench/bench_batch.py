@@ -21,9 +21,9 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
-from confaudit.batch import BatchOptions, Engine, discover, local_engine, run_batch
-from confaudit.logs.write import record
-from confaudit.modelfile import bundled_model_path, load_model
+from confaudit.model.file import bundled_model_path, load_model
+from confaudit.workflows.batch.run import BatchOptions, Engine, discover, local_engine, run_batch
+from confaudit.workflows.record import record
 
 
 def make_logs(directory: Path, count: int, samples: int) -> None:

@@ -25,10 +25,10 @@ from collections.abc import Callable
 import numpy as np
 from filterpy.kalman import KalmanFilter
 
-from confaudit import estimators
-from confaudit.closedloop import ClosedLoop, closed_loop
-from confaudit.model import Model
-from confaudit.modelfile import bundled_model_path, load_model
+from confaudit.maths.closedloop import ClosedLoop, closed_loop
+from confaudit.maths.estimators import replay as estimators
+from confaudit.model.file import bundled_model_path, load_model
+from confaudit.model.records import Model
 
 
 def simulate(model: Model, steps: int, seed: int) -> np.ndarray:

@@ -2,7 +2,7 @@
 
 Three figures, measured in the same run:
 
-* **recorder** -- :func:`confaudit.logs.write.record` exactly as ``confaudit record`` runs
+* **recorder** -- :func:`confaudit.workflows.record.record` exactly as ``confaudit record`` runs
   it (numba kernel, bulk payloads, zstd chunks, CRCs, fsync and atomic rename), on
   ``--steps`` samples (default 10^6), median of ``--runs`` runs after a warm-up;
 * **naive** -- the obvious implementation: a per-sample Python simulation (numpy per
@@ -40,9 +40,10 @@ from confaudit.logs.schemas import (
     channel_encoding,
     protobuf_file_descriptor_set,
 )
-from confaudit.logs.write import CHUNK_LIMIT, TOPICS, record, sample_times
-from confaudit.modelfile import bundled_model_path, load_model
-from confaudit.simulate import DEFAULT_BLOCK_SIZE, loop_matrices
+from confaudit.logs.write import CHUNK_LIMIT, TOPICS, sample_times
+from confaudit.maths.simulate import DEFAULT_BLOCK_SIZE, loop_matrices
+from confaudit.model.file import bundled_model_path, load_model
+from confaudit.workflows.record import record
 
 TARGET = 60_000
 

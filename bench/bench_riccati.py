@@ -11,9 +11,9 @@ from __future__ import annotations
 import statistics
 import time
 
-from confaudit import riccati
-from confaudit.closedloop import closed_loop
-from confaudit.modelfile import bundled_model_path, load_model
+from confaudit.maths import riccati
+from confaudit.maths.closedloop import closed_loop
+from confaudit.model.file import bundled_model_path, load_model
 
 STEPS = 10**6
 NUMPY_STEPS = 50_000

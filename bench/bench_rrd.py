@@ -1,4 +1,4 @@
-"""Time :func:`confaudit.rrd.write_rrd` on a 10^6-sample audit beside per-sample ``rr.log``.
+"""Time :func:`confaudit.outputs.rrd.write.write_rrd` on a 10^6-sample audit beside per-sample ``rr.log``.
 
 The audit is of a recorded K_S log (every estimator: the most entities). ``write_rrd``
 is timed whole (blueprint, every entity, flush, footer, fsync, rename), median of
@@ -23,9 +23,10 @@ import numpy as np
 import rerun as rr
 
 from _benchlog import ks_log
-from confaudit import rrd
-from confaudit.audit import AuditResult
-from confaudit.pipeline import audit_file
+from confaudit.audit.core import AuditResult
+from confaudit.outputs.rrd import entities as rrd_entities
+from confaudit.outputs.rrd import write as rrd
+from confaudit.workflows.audit_file import audit_file
 
 RUNS = 3
 BASELINE_SAMPLES = 5_000
@@ -37,8 +38,10 @@ def entities(result: AuditResult) -> dict[str, np.ndarray]:
     if result.log.xc is not None:
         out["/log/xc"] = np.asarray(result.log.xc)
     for name, f in result.estimators.items():
-        for entity in rrd.entity_names(f):
-            out[f"{rrd.ROOT_ESTIMATORS}/{name}/{entity}"] = rrd.entity_values(f, entity)
+        for entity in rrd_entities.entity_names(f):
+            out[f"{rrd_entities.ROOT_ESTIMATORS}/{name}/{entity}"] = rrd_entities.entity_values(
+                f, entity
+            )
     return out
 
 

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import pytest
 
-from confaudit.model import Model
-from confaudit.modelfile import bundled_model_path, load_model
+from confaudit.model.file import bundled_model_path, load_model
+from confaudit.model.records import Model
 
 
 def _load(which: str) -> Model:

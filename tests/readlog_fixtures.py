@@ -57,7 +57,9 @@ VECTOR_JSON_SCHEMA = (
 
 def model_toml() -> str:
     """A real bundled model file (what the recorder attaches)."""
-    return (Path(confaudit.__file__).parent / "models" / "three-tank-KS.toml").read_text()
+    return (
+        Path(confaudit.__file__).parent / "model" / "bundled" / "three-tank-KS.toml"
+    ).read_text()
 
 
 def signals(n: int, seed: int, topics: Mapping[str, int] = TOPICS) -> dict[str, np.ndarray]:

@@ -11,14 +11,14 @@ import numpy as np
 import pytest
 from mcap_ros2.writer import Writer as Ros2Writer
 
-from confaudit.audit import AuditOptions
+from confaudit.audit.core import AuditOptions
 from confaudit.cli import main
-from confaudit.closedloop import closed_loop
-from confaudit.logs.write import record
-from confaudit.modelfile import bundled_model_path, load_model
-from confaudit.pipeline import Selection, audit_file, load_audit_model
-from confaudit.simulate import simulate
-from confaudit.theory import TheoryOptions
+from confaudit.maths.closedloop import closed_loop
+from confaudit.maths.simulate import simulate
+from confaudit.maths.theory import TheoryOptions
+from confaudit.model.file import bundled_model_path, load_model
+from confaudit.workflows.audit_file import Selection, audit_file, load_audit_model
+from confaudit.workflows.record import record
 
 REPO = Path(__file__).resolve().parents[1]
 SAMPLES = REPO / "sample_logs"
@@ -232,8 +232,8 @@ def test_dimension_mismatch_is_one_line(tmp_path, capsys) -> None:
 def test_controller_only_model_runs_the_replica(tmp_path) -> None:
     c = load_model(bundled_model_path("three-tank-KS.toml")).controller
     only = tmp_path / "ctrl.toml"
-    from confaudit.model import Controller, Model
-    from confaudit.modelfile import save_model
+    from confaudit.model.file import save_model
+    from confaudit.model.records import Controller, Model
 
     save_model(Model(0.5, Controller(c.A, c.B)), only)
     doc = _audit_json([str(SAMPLES / "three-tank-KS.mcap"), "--model", str(only)], tmp_path)

@@ -16,20 +16,20 @@ from typing import Any
 
 import pytest
 
-from confaudit.batch import (
+from confaudit.cli import main
+from confaudit.maths.theory import TheoryOptions, TheoryResult, analyse
+from confaudit.model.file import bundled_model_path, load_model
+from confaudit.model.records import Model
+from confaudit.workflows.audit_file import audit_file
+from confaudit.workflows.batch.run import (
     BatchOptions,
     discover,
     local_engine,
     model_sha256,
     run_batch,
 )
-from confaudit.batch_summary import VERDICT_ORDER, build_summary
-from confaudit.cli import main
-from confaudit.logs.write import record
-from confaudit.model import Model
-from confaudit.modelfile import bundled_model_path, load_model
-from confaudit.pipeline import audit_file
-from confaudit.theory import TheoryOptions, TheoryResult, analyse
+from confaudit.workflows.batch.summary import VERDICT_ORDER, build_summary
+from confaudit.workflows.record import record
 from readlog_fixtures import signals, write_log
 
 SAMPLE_LOGS = Path(__file__).resolve().parent.parent / "sample_logs"

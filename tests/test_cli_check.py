@@ -67,7 +67,7 @@ def test_subprocess_no_traceback(tmp_path) -> None:
 
 def test_cli_defaults_equal_library_defaults() -> None:
     from confaudit.cli import build_parser
-    from confaudit.theory import TheoryOptions
+    from confaudit.maths.theory import TheoryOptions
 
     args = build_parser().parse_args(["check", "x.toml"])
     d = TheoryOptions()

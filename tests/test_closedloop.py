@@ -5,9 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from confaudit.closedloop import closed_loop, relative_residual, riccati_map
 from confaudit.errors import ModelError
-from confaudit.model import Controller, Model
+from confaudit.maths.closedloop import closed_loop, relative_residual, riccati_map
+from confaudit.model.records import Controller, Model
 
 
 @pytest.mark.parametrize("which", ["model_ks", "model_ku", "model_ki"])

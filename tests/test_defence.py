@@ -19,10 +19,11 @@ import scipy.linalg
 from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 
-from confaudit import riccati
 from confaudit.cli import main
-from confaudit.closedloop import closed_loop, spectral_radius
-from confaudit.defence import (
+from confaudit.errors import DefenceError
+from confaudit.maths import riccati
+from confaudit.maths.closedloop import closed_loop, spectral_radius
+from confaudit.maths.defence.design import (
     DefenceOptions,
     DefenceResult,
     ExistingNoise,
@@ -30,12 +31,11 @@ from confaudit.defence import (
     psd_clip,
     sweep,
 )
-from confaudit.defence_expect import expected_log_statistics, log_expectations, mean_square_sd
-from confaudit.defence_sdp import Objective, budget_weight, minimal_degradation, solve_sdp
-from confaudit.errors import DefenceError
-from confaudit.model import Controller, Model, Plant
-from confaudit.modelfile import dumps_model, load_model, resolve_model_path, same_model, save_model
-from confaudit.theory import TheoryOptions, Verdict, analyse
+from confaudit.maths.defence.expect import expected_log_statistics, log_expectations, mean_square_sd
+from confaudit.maths.defence.sdp import Objective, budget_weight, minimal_degradation, solve_sdp
+from confaudit.maths.theory import TheoryOptions, Verdict, analyse
+from confaudit.model.file import dumps_model, load_model, resolve_model_path, same_model, save_model
+from confaudit.model.records import Controller, Model, Plant
 
 THEORY = TheoryOptions(horizon=20_000)
 

@@ -2,7 +2,7 @@
 
 For gamma_p = 0.1 and 10 the defended model is recorded (20,000 samples) and audited; the
 audit's kalman error and the logged state mean squares are held against the theory
-(:mod:`confaudit.defence_expect`) to 4 standard deviations of their sampling error.
+(:mod:`confaudit.maths.defence.expect`) to 4 standard deviations of their sampling error.
 """
 
 from __future__ import annotations
@@ -10,14 +10,14 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from confaudit.audit import AuditOptions
-from confaudit.defence import DefenceOptions, design
-from confaudit.defence_expect import LogExpectations, expected_log_statistics
+from confaudit.audit.core import AuditOptions
 from confaudit.logs.read import TopicField, read_log
-from confaudit.logs.write import record
-from confaudit.modelfile import bundled_model_path, load_model
-from confaudit.pipeline import audit_file
-from confaudit.theory import TheoryOptions
+from confaudit.maths.defence.design import DefenceOptions, design
+from confaudit.maths.defence.expect import LogExpectations, expected_log_statistics
+from confaudit.maths.theory import TheoryOptions
+from confaudit.model.file import bundled_model_path, load_model
+from confaudit.workflows.audit_file import audit_file
+from confaudit.workflows.record import record
 
 N = 20_000
 SIGMAS = 4.0

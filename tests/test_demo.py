@@ -12,8 +12,8 @@ import scipy.signal
 
 from confaudit.cli import main
 from confaudit.logs.read import read_log
-from confaudit.modelfile import bundled_model_path, load_model, loads_model, same_model
-from confaudit.pipeline import audit_file
+from confaudit.model.file import bundled_model_path, load_model, loads_model, same_model
+from confaudit.workflows.audit_file import audit_file
 
 LOGS = ("ks", "ku", "ki", "ks-defended-0.1", "ks-defended-10")
 

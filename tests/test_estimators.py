@@ -3,7 +3,7 @@
 References: filterpy's ``KalmanFilter`` (update then ``predict(u=y)`` with ``F = Az``,
 ``B = S R^-1``; an explicit prediction-only step with ``F = Az'``, ``Q = Q'`` on a missing
 sample), a plain numpy loop in the *correlated* form written here (no decorrelation at
-all), the numpy backend, :mod:`confaudit.riccati` and :func:`theory.fixed_gain`, and the
+all), the numpy backend, :mod:`confaudit.maths.riccati` and :func:`theory.fixed_gain`, and the
 statistics of closed loops simulated here with a seeded numpy loop.
 
 "Relative" agreement is judged per sample against the largest size the reference series
@@ -26,10 +26,10 @@ from filterpy.kalman import KalmanFilter
 from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 
-from confaudit import riccati
-from confaudit.closedloop import ClosedLoop, closed_loop, spectral_radius
 from confaudit.errors import LogError, ModelError
-from confaudit.estimators import (
+from confaudit.maths import riccati
+from confaudit.maths.closedloop import ClosedLoop, closed_loop, spectral_radius
+from confaudit.maths.estimators.replay import (
     ESTIMATORS,
     EstimatorOptions,
     KalmanTrace,
@@ -43,9 +43,9 @@ from confaudit.estimators import (
     run_observer,
     run_replica,
 )
-from confaudit.model import Controller, Model, Plant
-from confaudit.modelfile import load_model, resolve_model_path
-from confaudit.theory import fixed_gain, observer_gain
+from confaudit.maths.theory import fixed_gain, observer_gain
+from confaudit.model.file import load_model, resolve_model_path
+from confaudit.model.records import Controller, Model, Plant
 
 RTOL = 1e-9
 MODELS = ("KS", "KU", "KI")

@@ -4,14 +4,14 @@ from __future__ import annotations
 
 import numpy as np
 
-from confaudit.findings import (
+from confaudit.maths.findings import (
     actuator_error,
     controller_equation_consistency,
     error_summary,
     nis_consistency,
     tail_slice,
 )
-from confaudit.model import Controller
+from confaudit.model.records import Controller
 
 
 def test_tail_is_last_ten_percent() -> None:

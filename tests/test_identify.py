@@ -9,7 +9,7 @@ import pytest
 import scipy.io
 
 from confaudit.errors import IdentificationError
-from confaudit.identify import identify_controller
+from confaudit.maths.identify import identify_controller
 
 TCLAB = (
     Path(__file__).resolve().parents[1].parent

@@ -15,10 +15,10 @@ import numpy as np
 import pytest
 
 from confaudit.cli import main
-from confaudit.logs.write import record
-from confaudit.model import Model
-from confaudit.modelfile import load_model, loads_model, save_model
-from confaudit.theory import analyse
+from confaudit.maths.theory import analyse
+from confaudit.model.file import load_model, loads_model, save_model
+from confaudit.model.records import Model
+from confaudit.workflows.record import record
 
 
 def run(args: list[str], capsys: pytest.CaptureFixture[str]) -> tuple[int, str, str]:

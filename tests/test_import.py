@@ -27,16 +27,16 @@ from hypothesis.extra import numpy as hnp
 from mcap.reader import make_reader
 from mcap_protobuf.decoder import DecoderFactory
 
-from confaudit.arrayfiles import parse_array_bytes
 from confaudit.cli import main
 from confaudit.errors import ImportDataError
-from confaudit.identify_log import identify_log
-from confaudit.importer import parse_start_time, select_signals
+from confaudit.logs.arrayfiles import parse_array_bytes
 from confaudit.logs.read import read_log
-from confaudit.logs.write import record
-from confaudit.model import Model
-from confaudit.modelfile import load_model, save_model
-from confaudit.pipeline import audit_file, load_audit_model
+from confaudit.model.file import load_model, save_model
+from confaudit.model.records import Model
+from confaudit.workflows.audit_file import audit_file, load_audit_model
+from confaudit.workflows.identify_log import identify_log
+from confaudit.workflows.import_ import parse_start_time, select_signals
+from confaudit.workflows.record import record
 
 Y0 = (1.5, -2.0)
 

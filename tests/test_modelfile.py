@@ -11,7 +11,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from confaudit.errors import ModelError
-from confaudit.modelfile import (
+from confaudit.model.file import (
     bundled_model_path,
     dumps_model,
     load_model,
@@ -267,8 +267,8 @@ def test_arbitrary_text_never_crashes(text: str) -> None:
 def test_zoh_equals_scipy_cont2discrete() -> None:
     import scipy.signal
 
-    from confaudit.model import zoh
-    from confaudit.threetank import A_CONT, B_CONT
+    from confaudit.model.records import zoh
+    from confaudit.model.threetank import A_CONT, B_CONT
 
     Ad, Bd = zoh(A_CONT, B_CONT, 0.5)
     ref = scipy.signal.cont2discrete(

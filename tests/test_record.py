@@ -30,10 +30,11 @@ from confaudit.cli import main
 from confaudit.errors import OutputError, RecordError
 from confaudit.logs import write as write_module
 from confaudit.logs.schemas import JSON_SCHEMA, ROS2_SCHEMA_TEXT, Encoding
-from confaudit.logs.write import CHUNK_LIMIT, TOPICS, record, write_log
-from confaudit.model import Controller, Model
-from confaudit.modelfile import bundled_model_path, load_model, loads_model, same_model
-from confaudit.simulate import Block, simulate, simulate_blocks
+from confaudit.logs.write import CHUNK_LIMIT, TOPICS, write_log
+from confaudit.maths.simulate import Block, simulate, simulate_blocks
+from confaudit.model.file import bundled_model_path, load_model, loads_model, same_model
+from confaudit.model.records import Controller, Model
+from confaudit.workflows.record import record
 
 STEPS = 5000
 SEED = 7

@@ -17,8 +17,8 @@ from mcap_protobuf.decoder import DecoderFactory
 
 from confaudit.cli import main
 from confaudit.logs.write import TOPICS
-from confaudit.modelfile import bundled_model_path, load_model
-from confaudit.simulate import DEFAULT_BLOCK_SIZE, simulate
+from confaudit.maths.simulate import DEFAULT_BLOCK_SIZE, simulate
+from confaudit.model.file import bundled_model_path, load_model
 
 KS = "three-tank-KS.toml"
 

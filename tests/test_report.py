@@ -13,16 +13,16 @@ import matplotlib.image
 import numpy as np
 import pytest
 
-from confaudit._series import envelope, linear_edges, log_edges
-from confaudit.audit import AuditOptions, AuditResult, audit
+from confaudit.audit.core import AuditOptions, AuditResult, audit
 from confaudit.cli import main
 from confaudit.errors import OutputError
 from confaudit.logs.logdata import DamageReport
-from confaudit.pipeline import audit_file, load_audit_model
-from confaudit.report import report_blocks, verdict_markdown, write_report
-from confaudit.report_render import Para
-from confaudit.summary import leak_sentence
-from confaudit.theory import TheoryOptions
+from confaudit.maths.theory import TheoryOptions
+from confaudit.outputs._series import envelope, linear_edges, log_edges
+from confaudit.outputs.report.document import report_blocks, verdict_markdown, write_report
+from confaudit.outputs.report.render import Para
+from confaudit.outputs.text import leak_sentence
+from confaudit.workflows.audit_file import audit_file, load_audit_model
 
 REPO = Path(__file__).resolve().parents[1]
 SAMPLES = REPO / "sample_logs"
@@ -244,8 +244,8 @@ def test_envelope_is_min_and_max_per_bin() -> None:
 
 
 def test_controller_only_model_report(tmp_path) -> None:
-    from confaudit.model import Controller, Model
-    from confaudit.modelfile import bundled_model_path, load_model, save_model
+    from confaudit.model.file import bundled_model_path, load_model, save_model
+    from confaudit.model.records import Controller, Model
 
     c = load_model(bundled_model_path("three-tank-KS.toml")).controller
     only = tmp_path / "ctrl.toml"

@@ -9,9 +9,9 @@ from filterpy.kalman import KalmanFilter
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from confaudit import riccati
-from confaudit.closedloop import closed_loop, relative_residual, riccati_map
-from confaudit.model import Controller, Model, Plant
+from confaudit.maths import riccati
+from confaudit.maths.closedloop import closed_loop, relative_residual, riccati_map
+from confaudit.model.records import Controller, Model, Plant
 
 
 def _run(cl, steps, **kw):

@@ -16,14 +16,15 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from rerun.chunk import RrdReader
 
-from confaudit import rrd
-from confaudit._series import extreme_rows, row_norm
-from confaudit.audit import AuditOptions, AuditResult, audit
+from confaudit.audit.core import AuditOptions, AuditResult, audit
 from confaudit.cli import main
 from confaudit.errors import OutputError
-from confaudit.pipeline import audit_file
-from confaudit.summary import leak_sentence
-from confaudit.theory import TheoryOptions
+from confaudit.maths.theory import TheoryOptions
+from confaudit.outputs._series import extreme_rows, row_norm
+from confaudit.outputs.rrd import entities as rrd_entities
+from confaudit.outputs.rrd import write as rrd
+from confaudit.outputs.text import leak_sentence
+from confaudit.workflows.audit_file import audit_file
 
 REPO = Path(__file__).resolve().parents[1]
 SAMPLES = REPO / "sample_logs"
@@ -136,7 +137,7 @@ def test_logged_values_equal_the_audit_arrays(ks, ks_rrd) -> None:
     # the log10 display trace is log10 of the error norm (exact zeros drawn at ZERO_LOG10)
     norm = np.linalg.norm(k.error, axis=1)
     log10 = entities["/estimators/kalman/log10_error"]
-    want = np.where(norm > 0, np.log10(np.where(norm > 0, norm, 1.0)), rrd.ZERO_LOG10)
+    want = np.where(norm > 0, np.log10(np.where(norm > 0, norm, 1.0)), rrd_entities.ZERO_LOG10)
     np.testing.assert_allclose(log10.values[:, 0], want[log10.k], rtol=1e-12)
 
 
@@ -171,7 +172,7 @@ def test_bulk_chunks(ks, ks_rrd) -> None:
 
 def test_text_document_holds_the_verdict(ks, ks_rrd) -> None:
     _, static = read_back(ks_rrd)
-    doc = static[rrd.VERDICT_ENTITY]
+    doc = static[rrd_entities.VERDICT_ENTITY]
     text = doc["TextDocument:text"][0][0]
     assert doc["TextDocument:media_type"][0][0] == "text/markdown"
     assert text.startswith("# Confidentiality audit of three-tank-KS.mcap")
@@ -393,5 +394,5 @@ def test_log_without_controller_state_records_the_actuator_error(ks, tmp_path) -
     np.testing.assert_array_equal(
         entities["/estimators/kalman/estimate"].latest_at(log.samples), expected(k.trace.xc_hat)
     )
-    text = static[rrd.VERDICT_ENTITY]["TextDocument:text"][0][0]
+    text = static[rrd_entities.VERDICT_ENTITY]["TextDocument:text"][0][0]
     assert "the log has no controller state" in text

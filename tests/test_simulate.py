@@ -5,17 +5,17 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from confaudit.closedloop import closed_loop
 from confaudit.errors import ModelError, RecordError
-from confaudit.model import Controller, Model, Plant
-from confaudit.modelfile import bundled_model_path, load_model
-from confaudit.simulate import (
+from confaudit.maths.closedloop import closed_loop
+from confaudit.maths.simulate import (
     Block,
     loop_matrices,
     psd_factor,
     simulate,
     simulate_blocks,
 )
+from confaudit.model.file import bundled_model_path, load_model
+from confaudit.model.records import Controller, Model, Plant
 
 BUNDLED = ("three-tank-KS", "three-tank-KU", "three-tank-KI")
 

@@ -23,9 +23,9 @@ from mcap.reader import make_reader
 
 from confaudit.cli import main
 from confaudit.logs.read import read_log
-from confaudit.modelfile import load_model
-from confaudit.pipeline import Selection, audit_file, load_audit_model
-from confaudit.theory import replica_leak_time
+from confaudit.maths.theory import replica_leak_time
+from confaudit.model.file import load_model
+from confaudit.workflows.audit_file import Selection, audit_file, load_audit_model
 
 REPO = Path(__file__).resolve().parents[1]
 SAMPLES = REPO / "sample_logs" / "tclab"
@@ -225,7 +225,7 @@ def test_mid_run_listener_catches_up_as_the_readme_says(made: dict[str, Path]) -
 
 
 def test_the_other_numbers_of_the_readme(made: dict[str, Path], source: dict[str, Any]) -> None:
-    from confaudit.identify import identify_controller
+    from confaudit.maths.identify import identify_controller
 
     text = " ".join(README.read_text().split())
     ident = identify_controller(source["y"], source["xc"], y_offset=np.full(2, 40.0))

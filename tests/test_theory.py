@@ -6,11 +6,8 @@ import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from confaudit import threetank
-from confaudit.closedloop import closed_loop
-from confaudit.model import Controller, Model, Plant
-from confaudit.modelfile import bundled_model_path
-from confaudit.theory import (
+from confaudit.maths.closedloop import closed_loop
+from confaudit.maths.theory import (
     Convergence,
     TheoryOptions,
     Verdict,
@@ -19,6 +16,9 @@ from confaudit.theory import (
     observer_gain,
     replica_leak_time,
 )
+from confaudit.model import threetank
+from confaudit.model.file import bundled_model_path
+from confaudit.model.records import Controller, Model, Plant
 
 VERDICT_KEYS = {
     "verdict",

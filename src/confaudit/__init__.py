@@ -4,8 +4,7 @@ The mathematics follows Umsonst and Sandberg, "On the confidentiality of control
 states under sensor attacks" (Sections 2-5).
 """
 
+from confaudit._version import __version__
 from confaudit.errors import ConfauditError
-
-__version__ = "0.1.0"
 
 __all__ = ["ConfauditError", "__version__"]

@@ -14,7 +14,7 @@ import sys
 from collections.abc import Sequence
 from typing import NoReturn
 
-from confaudit import __version__
+from confaudit._version import __version__
 from confaudit.errors import ConfauditError
 
 #: Command name -> (module, one-line help); a command is offered when its module exists.

@@ -70,10 +70,10 @@ def run(args: argparse.Namespace) -> int:
     from pathlib import Path
 
     from confaudit import _atomic
-    from confaudit.audit import AuditOptions
+    from confaudit.audit.core import AuditOptions
     from confaudit.logs.read import parse_topic_field
-    from confaudit.pipeline import Selection, audit_file, load_audit_model
-    from confaudit.summary import audit_summary
+    from confaudit.outputs.text import audit_summary
+    from confaudit.workflows.audit_file import Selection, audit_file, load_audit_model
 
     selection = Selection(
         measurement=tuple(parse_topic_field(t) for t in args.measurement or ()) or None,
@@ -87,7 +87,7 @@ def run(args: argparse.Namespace) -> int:
     )
     options = AuditOptions(theory=theory_options(args), estimators=_estimators(args.estimators))
     if args.report is not None:
-        from confaudit.report import report_format
+        from confaudit.outputs.report.document import report_format
 
         report_format(args.report)
     outputs = (args.json, args.report, args.rrd)
@@ -101,13 +101,13 @@ def run(args: argparse.Namespace) -> int:
         _atomic.write_text(args.json, json.dumps(result.to_json(), indent=2) + "\n")
     written = []
     if args.report:
-        from confaudit.report import write_report
+        from confaudit.outputs.report.document import write_report
 
         files = write_report(result, args.report)
         extra = f" (and {len(files) - 1} PNG files beside it)" if len(files) > 1 else ""
         written.append(f"report: {files[0]}{extra}")
     if args.rrd:
-        from confaudit.rrd import write_rrd
+        from confaudit.outputs.rrd.write import write_rrd
 
         write_rrd(result, args.rrd)
         written.append(f"recording: {args.rrd} (open it with: confaudit view {args.rrd})")

@@ -12,7 +12,7 @@ from typing import TYPE_CHECKING, Any
 from confaudit.cli.check import add_theory_options, theory_options
 
 if TYPE_CHECKING:
-    from confaudit.batch import BatchResult, LogOutcome
+    from confaudit.workflows.batch.run import BatchResult, LogOutcome
 
 _EPILOG = """\
 Each log gives DIR/<name>.json (the audit JSON, or an "error" for a log that could not
@@ -68,8 +68,10 @@ def register(sub: Any) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from confaudit.audit import AuditOptions
-    from confaudit.batch import (
+    from confaudit.audit.core import AuditOptions
+    from confaudit.errors import ConfauditError
+    from confaudit.workflows.audit_file import load_audit_model
+    from confaudit.workflows.batch.run import (
         BatchOptions,
         dask_engine,
         default_jobs,
@@ -77,8 +79,6 @@ def run(args: argparse.Namespace) -> int:
         local_engine,
         run_batch,
     )
-    from confaudit.errors import ConfauditError
-    from confaudit.pipeline import load_audit_model
 
     if args.scheduler is not None and args.jobs is not None:
         raise ConfauditError("--jobs and --scheduler exclude each other (the cluster decides)")
@@ -104,7 +104,7 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _report(result: BatchResult, where: str) -> str:
-    from confaudit.batch_summary import text_table
+    from confaudit.workflows.batch.summary import text_table
 
     s = result.summary
     skipped = result.count("skipped")

@@ -7,7 +7,7 @@ import json
 from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:
-    from confaudit.theory import TheoryOptions
+    from confaudit.maths.theory import TheoryOptions
 
 # Heavy modules (numba, scipy) are imported inside run(): building the parser for
 # `confaudit --help` or another command must stay fast.
@@ -43,7 +43,7 @@ def add_theory_options(p: argparse.ArgumentParser) -> None:
 
 def theory_options(args: argparse.Namespace) -> TheoryOptions:
     from confaudit.errors import ModelError
-    from confaudit.theory import TheoryOptions
+    from confaudit.maths.theory import TheoryOptions
 
     if not 0.0 < args.epsilon < 1.0:
         raise ModelError(f"--epsilon: must be in (0, 1), got {args.epsilon}")
@@ -70,9 +70,9 @@ def register(sub: Any) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from confaudit.modelfile import load_model, resolve_model_path
-    from confaudit.summary import text_summary
-    from confaudit.theory import analyse
+    from confaudit.maths.theory import analyse
+    from confaudit.model.file import load_model, resolve_model_path
+    from confaudit.outputs.text import text_summary
 
     path = resolve_model_path(args.model)
     model = load_model(path)

@@ -10,11 +10,16 @@ from typing import Any
 
 from confaudit import _atomic
 from confaudit.cli.check import add_theory_options, theory_options
-from confaudit.defence import DefenceOptions, DefenceResult, ExistingNoise, design, sweep
-from confaudit.defence_sdp import CVXPY_NAME, Objective
-from confaudit.defence_summary import sweep_rows, sweep_table, text_report
 from confaudit.errors import DefenceError, OutputError
-from confaudit.modelfile import (
+from confaudit.maths.defence.design import (
+    DefenceOptions,
+    DefenceResult,
+    ExistingNoise,
+    design,
+    sweep,
+)
+from confaudit.maths.defence.sdp import CVXPY_NAME, Objective
+from confaudit.model.file import (
     dumps_model,
     load_model,
     loads_model,
@@ -22,6 +27,7 @@ from confaudit.modelfile import (
     same_model,
     save_model,
 )
+from confaudit.outputs.defence_text import sweep_rows, sweep_table, text_report
 
 _EPILOG = """\
 A model that already has a nonzero Sigma_nu is refused unless you say what to do with it:
@@ -161,7 +167,7 @@ def run(args: argparse.Namespace) -> int:
         doc["sweep"] = sweep_rows(results)
         text += ["trade-off (attacker's residual on xc vs budget):", sweep_table(results)]
         if args.plot is not None:
-            from confaudit.defence_plot import plot_sweep
+            from confaudit.outputs.defence_plot import plot_sweep
 
             plot_sweep(results, args.plot, force=args.force)
             doc["plot"] = str(args.plot)

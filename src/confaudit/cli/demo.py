@@ -10,7 +10,8 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:
-    from confaudit.demo import DemoResult, Progress
+    from confaudit.workflows.demo.config import DemoResult
+    from confaudit.workflows.demo.run import Progress
 
 
 def register(sub: Any) -> None:
@@ -34,8 +35,8 @@ def register(sub: Any) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from confaudit.demo import DemoConfig, run_demo
-    from confaudit.demo_table import markdown_table
+    from confaudit.workflows.demo import DemoConfig, run_demo
+    from confaudit.workflows.demo.table import markdown_table
 
     config = DemoConfig.quick() if args.quick else DemoConfig()
     with _progress() as on_progress:

@@ -57,10 +57,10 @@ def run(args: argparse.Namespace) -> int:
     from pathlib import Path
 
     from confaudit import _atomic
-    from confaudit.identify_log import identify_log
-    from confaudit.importer import parse_values
     from confaudit.logs.read import parse_topic_field
-    from confaudit.pipeline import Selection
+    from confaudit.workflows.audit_file import Selection
+    from confaudit.workflows.identify_log import identify_log
+    from confaudit.workflows.import_ import parse_values
 
     _atomic.check_writable(Path(args.output), force=args.force)  # fail before the work
     selection = Selection(

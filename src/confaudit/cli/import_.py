@@ -67,9 +67,9 @@ def _names(text: str | None) -> tuple[str, ...]:
 
 
 def run(args: argparse.Namespace) -> int:
-    from confaudit.importer import import_file, parse_start_time, parse_values
     from confaudit.logs.schemas import Encoding
-    from confaudit.modelfile import load_model, resolve_model_path
+    from confaudit.model.file import load_model, resolve_model_path
+    from confaudit.workflows.import_ import import_file, parse_start_time, parse_values
 
     model = load_model(resolve_model_path(args.model)) if args.model else None
     report = import_file(

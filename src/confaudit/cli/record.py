@@ -20,8 +20,9 @@ from types import FrameType
 from typing import Any
 
 from confaudit.logs.schemas import Encoding
-from confaudit.logs.write import WriteResult, record
-from confaudit.modelfile import load_model, resolve_model_path
+from confaudit.logs.write import WriteResult
+from confaudit.model.file import load_model, resolve_model_path
+from confaudit.workflows.record import record
 
 _STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
 

@@ -2,6 +2,6 @@
 reader (:mod:`.read`: fast path, library fallback, salvage of damaged files).
 
 The layout is pinned in docs/log-layout.md (DESIGN.md, "Log layout written by record").
-The submodules are imported explicitly (``from confaudit.logs.write import record``) so
+The submodules are imported explicitly (``from confaudit.logs.write import write_log``) so
 that reading a log never pulls in the simulation.
 """

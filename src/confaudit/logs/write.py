@@ -23,33 +23,22 @@ from __future__ import annotations
 import collections
 import hashlib
 import math
-import os
 from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass
-from pathlib import Path
-from typing import IO
+from typing import IO, Protocol
 
 import numpy as np
 import numpy.typing as npt
 from mcap.writer import LIBRARY_IDENTIFIER, CompressionType, Writer
 
-from confaudit import __version__
-from confaudit._atomic import atomic_path
 from confaudit._validate import FloatArray
-from confaudit.errors import ConfauditError, ModelError, OutputError, RecordError
+from confaudit._version import __version__
+from confaudit.errors import ModelError, RecordError
+from confaudit.limits import check_steps
 from confaudit.logs.importmeta import check_import_metadata
 from confaudit.logs.schemas import ChannelEncoding, Encoding, channel_encoding
-from confaudit.model import Model
-from confaudit.modelfile import dumps_model
-from confaudit.simulate import (
-    DEFAULT_BLOCK_SIZE,
-    Backend,
-    Block,
-    check_seed,
-    check_steps,
-    loop_matrices,
-    simulate_blocks,
-)
+from confaudit.model.file import dumps_model
+from confaudit.model.records import Model
 
 #: Topic of each logged signal, in the order the messages of one sample are written.
 TOPICS: tuple[tuple[str, str], ...] = (
@@ -82,6 +71,24 @@ METADATA_KEYS = (
 ARRAY_BLOCK = 4096
 #: Log times are uint64 nanoseconds.
 _MAX_TIME = (1 << 64) - 1
+
+
+class SampleBlock(Protocol):
+    """Consecutive samples ``start .. start + samples - 1``, one row each, of every topic
+    of :data:`TOPICS` (as :class:`confaudit.maths.simulate.Block` holds them)."""
+
+    @property
+    def start(self) -> int: ...
+    @property
+    def samples(self) -> int: ...
+    @property
+    def y(self) -> FloatArray: ...
+    @property
+    def u(self) -> FloatArray: ...
+    @property
+    def x(self) -> FloatArray: ...
+    @property
+    def xc(self) -> FloatArray: ...
 
 
 @dataclass(frozen=True)
@@ -120,7 +127,7 @@ def check_t0(t0_ns: int, steps: int, sample_time: float) -> None:
 def write_log(
     stream: IO[bytes],
     model: Model,
-    blocks: Iterable[Block],
+    blocks: Iterable[SampleBlock],
     *,
     steps: int,
     seed: int,
@@ -130,7 +137,7 @@ def write_log(
     on_block: Callable[[int], None] | None = None,
     extra_metadata: Mapping[str, str] | None = None,
 ) -> WriteResult:
-    """Write the samples of ``blocks`` (from :func:`confaudit.simulate.simulate_blocks`).
+    """Write the samples of ``blocks`` (e.g. from :func:`confaudit.maths.simulate.simulate_blocks`).
 
     Parameters
     ----------
@@ -306,64 +313,6 @@ def write_arrays(
     writer.add_metadata(METADATA_NAME, {**metadata, **metadata_extra})
     writer.finish()  # type: ignore[no-untyped-call]
     return WriteResult(samples, samples, False, enc.encoding, n_topics)
-
-
-def record(
-    model: Model,
-    target: str | os.PathLike[str],
-    *,
-    steps: int,
-    seed: int = 0,
-    encoding: Encoding = Encoding.PROTOBUF,
-    t0_ns: int = 0,
-    force: bool = False,
-    should_stop: Callable[[], bool] | None = None,
-    on_block: Callable[[int], None] | None = None,
-    block_size: int = DEFAULT_BLOCK_SIZE,
-    backend: Backend = "numba",
-) -> WriteResult:
-    """Simulate ``model`` for ``steps`` samples and write the log to ``target`` atomically.
-
-    The log is written under a temporary name beside ``target``, synced, and renamed when
-    complete (also after a stop request, with the samples so far), so ``target`` never
-    holds a partial file. Refuses an existing ``target`` unless ``force``.
-
-    Raises
-    ------
-    ModelError
-        The model cannot be simulated (no plant, no actuator map, unstable closed loop).
-    RecordError
-        ``steps``, ``seed`` or ``t0_ns`` out of range.
-    OutputError
-        ``target`` exists (without ``force``), its directory is missing or not writable,
-        or writing failed (e.g. the disk is full).
-    """
-    check_steps(steps)
-    check_seed(seed)
-    check_t0(t0_ns, steps, model.sample_time)
-    matrices = loop_matrices(model)
-    try:
-        with atomic_path(Path(target), force=force) as tmp, open(tmp, "wb") as fh:
-            result = write_log(
-                fh,
-                model,
-                simulate_blocks(matrices, steps, seed, block_size=block_size, backend=backend),
-                steps=steps,
-                seed=seed,
-                encoding=encoding,
-                t0_ns=t0_ns,
-                should_stop=should_stop,
-                on_block=on_block,
-            )
-            fh.flush()
-            os.fsync(fh.fileno())
-    except ConfauditError:
-        raise
-    except OSError as exc:
-        # The directory refused the temporary file, or the disk filled up: the
-        # temporary file is gone and the target untouched.
-        raise OutputError(f"{target}: cannot write the log ({exc.strerror or exc})") from None
-    return result
 
 
 def _start(

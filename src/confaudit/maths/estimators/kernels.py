@@ -1,0 +1,235 @@
+"""numba kernels of the attacker's estimators (see :mod:`confaudit.maths.estimators.replay`).
+
+Explicit loops over small dense matrices, nothing assumed about their structure
+(no block sparsity of ``Az`` or ``Cz`` is exploited), ``cache=True`` so the compile
+cost (seconds) is paid once per machine, ``nogil=True`` so estimators may run in
+threads. :mod:`confaudit.maths.estimators.replay` holds the plain-numpy twin used as reference.
+"""
+
+from __future__ import annotations
+
+import numba
+import numpy as np
+import numpy.typing as npt
+
+from confaudit._validate import FloatArray
+from confaudit.maths import _riccati_kernels as kern
+
+BoolArray = npt.NDArray[np.bool_]
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def predictor(
+    Az: FloatArray,
+    SRinv: FloatArray,
+    Cz: FloatArray,
+    Q: FloatArray,
+    R: FloatArray,
+    Az_prime: FloatArray,
+    Q_prime: FloatArray,
+    fixed_gain: FloatArray,
+    optimal: bool,
+    Sigma: FloatArray,
+    y: FloatArray,
+    y_offset: FloatArray,
+    missing: BoolArray,
+    c0: int,
+    c1: int,
+    rtol: float,
+    patience: int,
+    singular_pivot: float,
+    out_z: FloatArray,
+    out_r: FloatArray,
+    out_Sy: FloatArray,
+    out_nis: FloatArray,
+    out_diag: FloatArray,
+    out_const: BoolArray,
+    out_cov: FloatArray,
+) -> tuple[FloatArray, FloatArray, int]:  # pragma: no cover - compiled; tested against numpy
+    """One-step predictor eq. (5) (``optimal``) or eq. (7) (``fixed_gain``) over ``y``.
+
+    Per sample ``k`` it writes the prior ``z^(k)``, the innovation and its covariance,
+    the NIS, ``diag Sc(k)``, whether ``Sigma(k)`` was frozen, and (if ``out_cov`` has
+    ``N`` rows) ``Sigma(k)``. Missing samples take the correlated prediction step
+    ``z^ <- Az' z^``, ``Sigma <- Az' Sigma Az'^T + Q'``. Returns the final ``Sigma``,
+    the gain last used and the first ``k`` at which ``Sigma`` froze (``-1``: never).
+    """
+    n = Az.shape[0]
+    m = Cz.shape[0]
+    N = y.shape[0]
+    store_cov = out_cov.shape[0] > 0
+    S = Sigma.copy()
+    zh = np.zeros(n)
+    zn = np.empty(n)
+    yk = np.empty(m)
+    r = np.empty(m)
+    t = np.empty(m)
+    AS, CS, Sy, Lc, K, F, FS, KR, new = kern.workspace(n, m)
+    if not optimal:
+        # a fixed gain fixes F = Az - K Cz and K R of the Joseph term
+        for i in range(n):
+            for a in range(m):
+                K[i, a] = fixed_gain[i, a]
+        for i in range(n):
+            for j in range(n):
+                acc = Az[i, j]
+                for a in range(m):
+                    acc -= K[i, a] * Cz[a, j]
+                F[i, j] = acc
+        for i in range(n):
+            for a in range(m):
+                acc = 0.0
+                for b in range(m):
+                    acc += K[i, b] * R[b, a]
+                KR[i, a] = acc
+    sy_valid = False  # CS, Sy and Lc belong to the current S
+    gain_valid = not optimal  # K (and AS) belong to the current S
+    frozen = False
+    finite = True
+    streak = 0
+    first_frozen = -1
+    for k in range(N):
+        for i in range(n):
+            out_z[k, i] = zh[i]
+        for i in range(c0, c1):
+            out_diag[k, i - c0] = S[i, i]
+        out_const[k] = frozen
+        if store_cov:
+            for i in range(n):
+                for j in range(n):
+                    out_cov[k, i, j] = S[i, j]
+        if not sy_valid:
+            kern.innovation_covariance(Cz, S, R, CS, Sy)
+            kern.cholesky(Sy, Lc)
+            sy_valid = True
+        for i in range(m):
+            for j in range(m):
+                out_Sy[k, i, j] = Sy[i, j]
+
+        if missing[k]:
+            for i in range(m):
+                out_r[k, i] = np.nan
+            out_nis[k] = np.nan
+            for i in range(n):
+                acc = 0.0
+                for l in range(n):
+                    acc += Az_prime[i, l] * zh[l]
+                zn[i] = acc
+            for i in range(n):
+                zh[i] = zn[i]
+            if finite:
+                kern.matmul(Az_prime, S, AS)
+                for i in range(n):
+                    for j in range(i + 1):
+                        acc = Q_prime[i, j]
+                        for l in range(n):
+                            acc += AS[i, l] * Az_prime[j, l]
+                        S[i, j] = acc
+                        S[j, i] = acc
+            frozen = False
+            streak = 0
+            sy_valid = False
+            gain_valid = not optimal
+            continue
+
+        for i in range(m):
+            yk[i] = y[k, i] - y_offset[i]
+        for i in range(m):
+            acc = yk[i]
+            for l in range(n):
+                acc -= Cz[i, l] * zh[l]
+            r[i] = acc
+            out_r[k, i] = acc
+        # NIS r^T Sy^-1 r = |Lc^-1 r|^2 (NaN once r or Sy has overflowed or Sy is singular)
+        nis = 0.0
+        for i in range(m):
+            acc = r[i]
+            for l in range(i):
+                acc -= Lc[i, l] * t[l]
+            t[i] = acc / Lc[i, i]
+            nis += t[i] * t[i]
+        usable = np.isfinite(nis)
+        for i in range(m):
+            # a pivot lost to cancellation: Sy numerically singular (a diverging observer)
+            usable = usable and Lc[i, i] * Lc[i, i] > singular_pivot * Sy[i, i]
+            for j in range(m):
+                usable = usable and np.isfinite(Sy[i, j])
+        out_nis[k] = nis if usable else np.nan
+
+        if not gain_valid:
+            kern.matmul(Az, S, AS)
+            kern.gain(AS, Cz, Lc, K)  # Lz = Az S Cz^T Sy^-1
+            gain_valid = True
+
+        for i in range(n):
+            acc = 0.0
+            for l in range(n):
+                acc += Az[i, l] * zh[l]
+            for a in range(m):
+                acc += SRinv[i, a] * yk[a] + K[i, a] * r[a]
+            zn[i] = acc
+        for i in range(n):
+            zh[i] = zn[i]
+
+        if frozen or not finite:
+            continue
+        # Joseph form S+ = F S F^T + Q + K R K^T, in confaudit.maths.riccati's summation order:
+        # the same Sigma(k) to the bit, hence the same step at which it counts as converged
+        if optimal:
+            kern.joseph_factors(Az, Cz, R, K, AS, CS, F, FS, KR)
+        else:
+            kern.matmul(F, S, FS)
+        change, scale = kern.joseph_update(Q, F, FS, K, KR, S, new)
+        sy_valid = False
+        gain_valid = not optimal
+        if not np.isfinite(scale) or not np.isfinite(change):
+            # a diverging fixed-gain error covariance: report NaN from here on
+            finite = False
+            for i in range(n):
+                for j in range(n):
+                    S[i, j] = np.nan
+            if optimal:
+                for i in range(n):
+                    for a in range(m):
+                        K[i, a] = np.nan
+                gain_valid = True
+            continue
+        if change <= rtol * scale:
+            streak += 1
+        else:
+            streak = 0
+        if streak >= patience:
+            frozen = True
+            if first_frozen < 0:
+                first_frozen = k + 1
+    return S, K, first_frozen
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def replica(
+    Ac: FloatArray,
+    Bc: FloatArray,
+    y: FloatArray,
+    y_offset: FloatArray,
+    missing: BoolArray,
+    out: FloatArray,
+) -> None:  # pragma: no cover - compiled; tested against numpy
+    """Controller replica ``xc^(k+1) = Ac xc^ + Bc (y - y_offset)``, zero deviation if missing."""
+    n = Ac.shape[0]
+    m = Bc.shape[1]
+    xh = np.zeros(n)
+    xn = np.empty(n)
+    for k in range(y.shape[0]):
+        for i in range(n):
+            out[k, i] = xh[i]
+        skip = missing[k]
+        for i in range(n):
+            acc = 0.0
+            for l in range(n):
+                acc += Ac[i, l] * xh[l]
+            if not skip:
+                for a in range(m):
+                    acc += Bc[i, a] * (y[k, a] - y_offset[a])
+            xn[i] = acc
+        for i in range(n):
+            xh[i] = xn[i]

@@ -1,0 +1,307 @@
+"""The verdict of DESIGN.md from the model alone (paper Sections 3 and 4).
+
+* Theorem 1 / Corollary 1: ``Sc(k) -> 0`` iff ``rho(Ac) <= 1`` (with ``Snu = 0``);
+* Proposition 2: exponentially iff ``rho(Ac) < 1``; Proposition 3 (the marginal case):
+  slowly, not exponentially;
+* Proposition 4: any ``Snu != 0`` makes perfect estimation impossible;
+* Theorem 2: a fixed gain ``Lz = [L1; 0]`` with ``rho(A - L1 C) < 1`` estimates ``xc``
+  perfectly iff ``rho(Ac) < 1`` (:func:`fixed_gain`).
+
+Controller-only models (no plant) can only be judged for the controller replica
+``xc^(k+1) = Ac xc^ + Bc y``, whose error obeys ``e(k+1) = Ac e(k)``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from enum import StrEnum
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+from confaudit._validate import FloatArray, frozen
+from confaudit.maths import riccati
+from confaudit.maths.assumptions import check_assumptions
+from confaudit.maths.closedloop import ClosedLoop, closed_loop, lyapunov, spectral_radius
+from confaudit.model.records import Model
+
+
+class Verdict(StrEnum):
+    LEAKS = "leaks"
+    LEAKS_SLOWLY = "leaks-slowly"
+    PARTIAL = "partial"
+    CONFIDENTIAL = "confidential"
+    UNKNOWN = "unknown"
+
+
+class Convergence(StrEnum):
+    EXPONENTIAL = "exponential"
+    SUB_EXPONENTIAL = "sub-exponential"
+    NONE = "none"
+
+
+@dataclass(frozen=True)
+class TheoryOptions:
+    """Tolerances and horizon of the verdict (all reported beside it).
+
+    Attributes
+    ----------
+    epsilon
+        ``leak_time`` is the first ``k`` with ``tr Sc(k) <= epsilon * prior_trace``.
+    min_residual
+        ``partial`` rather than ``confidential`` below this ``residual_ratio``.
+    unit_circle_tol
+        ``|rho(Ac) - 1| <= unit_circle_tol`` counts as a mode on the unit circle.
+    horizon
+        Steps of the Riccati recursion (the paper ran ``10**6``).
+    backend
+        Engine of the recursion.
+    """
+
+    epsilon: float = 1e-3
+    min_residual: float = 0.01
+    unit_circle_tol: float = 1e-9
+    horizon: int = 10**6
+    backend: riccati.Backend = "numba"
+
+
+@dataclass(frozen=True, eq=False)
+class TheoryResult:
+    """Everything the verdict table of DESIGN.md reports, plus the arrays behind it."""
+
+    verdict: Verdict
+    perfectly_estimable: bool
+    convergence: Convergence
+    controller_spectral_radius: float
+    closed_loop_spectral_radius: float | None
+    attacker_error_trace: float | None
+    prior_trace: float | None
+    residual_ratio: float | None
+    leak_time: int | None
+    assumptions: dict[str, bool | None]
+    options: TheoryOptions
+    controller_eigenvalues: npt.NDArray[np.complex128]
+    attacker_error_trace_at_horizon: float | None = None
+    converged_at: int | None = None
+    sequence: riccati.RiccatiSequence | None = None
+    closed: ClosedLoop | None = None
+    notes: tuple[str, ...] = field(default=())
+
+    def to_json(self) -> dict[str, Any]:
+        """The DESIGN.md verdict keys (JSON-ready), then the options and extras."""
+        eig = self.controller_eigenvalues
+        return {
+            "verdict": str(self.verdict),
+            "perfectly_estimable": self.perfectly_estimable,
+            "convergence": str(self.convergence),
+            "controller_spectral_radius": self.controller_spectral_radius,
+            "closed_loop_spectral_radius": self.closed_loop_spectral_radius,
+            "attacker_error_trace": self.attacker_error_trace,
+            "prior_trace": self.prior_trace,
+            "residual_ratio": self.residual_ratio,
+            "leak_time": self.leak_time,
+            "assumptions": dict(self.assumptions),
+            "epsilon": self.options.epsilon,
+            "min_residual": self.options.min_residual,
+            "unit_circle_tolerance": self.options.unit_circle_tol,
+            "horizon": self.options.horizon,
+            "attacker_error_trace_at_horizon": self.attacker_error_trace_at_horizon,
+            "riccati_converged_at": self.converged_at,
+            "controller_eigenvalues": [[float(z.real), float(z.imag)] for z in eig],
+            "notes": list(self.notes),
+        }
+
+
+@dataclass(frozen=True, eq=False)
+class FixedGainResult:
+    """Theorem 2 for one attacker gain ``Lz``.
+
+    ``Sigma`` is the steady-state error covariance of the fixed-gain observer (eq. 8),
+    ``None`` when ``Az - Lz Cz`` is not stable and the error diverges.
+    """
+
+    perfect: bool
+    error_spectral_radius: float
+    Sigma: FloatArray | None
+    controller_error_trace: float | None
+    gain_has_zero_controller_rows: bool
+
+
+def leak_time(trace_c: FloatArray, prior: float, epsilon: float) -> int | None:
+    """First ``k`` with ``trace_c[k] <= epsilon * prior``, or ``None`` within the horizon."""
+    hit = np.flatnonzero(trace_c <= epsilon * prior)
+    return int(hit[0]) if hit.size else None
+
+
+def replica_leak_time(Ac: FloatArray, epsilon: float, horizon: int) -> int | None:
+    """First ``k`` with ``||Ac^k||_2^2 <= epsilon``: the replica's error ``Ac^k e(0)``
+    then has ``tr Sc(k) <= epsilon tr Sc(0)`` whatever ``Sc(0)``."""
+    M = np.eye(Ac.shape[0])
+    for k in range(horizon + 1):
+        if np.linalg.norm(M, 2) ** 2 <= epsilon:
+            return k
+        M = Ac @ M
+        if not np.all(np.isfinite(M)):
+            return None
+    return None
+
+
+def analyse(
+    model: Model, options: TheoryOptions | None = None, *, store_diag: bool = False
+) -> TheoryResult:
+    """The verdict of DESIGN.md for ``model``."""
+    opt = options or TheoryOptions()
+    c = model.controller
+    eig = np.linalg.eigvals(c.A).astype(np.complex128)
+    rho_c = float(np.max(np.abs(eig)))
+    tol = opt.unit_circle_tol
+    stable_c = rho_c < 1.0 - tol
+    marginal = abs(rho_c - 1.0) <= tol
+    defended = c.defended
+    assumptions = check_assumptions(model, tol)
+    notes: list[str] = []
+    perfectly = (stable_c or marginal) and not defended
+
+    if model.plant is None or c.C is None:
+        notes.append("no plant model (or no actuator map): only the controller replica is judged")
+        if defended:
+            verdict, conv = Verdict.UNKNOWN, Convergence.NONE
+            notes.append("Sigma_nu makes the replica's error noisy; its size needs the plant model")
+            lt = None
+            err: float | None = None
+            ratio: float | None = None
+        elif stable_c:
+            verdict, conv = Verdict.LEAKS, Convergence.EXPONENTIAL
+            lt = replica_leak_time(c.A, opt.epsilon, opt.horizon)
+            err, ratio = 0.0, 0.0
+        else:
+            verdict, conv = Verdict.UNKNOWN, Convergence.NONE
+            lt, err, ratio = None, None, None
+        return TheoryResult(
+            verdict=verdict,
+            perfectly_estimable=perfectly,
+            convergence=conv,
+            controller_spectral_radius=rho_c,
+            closed_loop_spectral_radius=None,
+            attacker_error_trace=err,
+            prior_trace=None,
+            residual_ratio=ratio,
+            leak_time=lt,
+            assumptions=assumptions,
+            options=opt,
+            controller_eigenvalues=eig,
+            notes=tuple(notes),
+        )
+
+    cl = closed_loop(model)
+    if cl.Sigma0 is None:
+        notes.append(
+            f"closed loop unstable (rho(Az') = {cl.closed_loop_spectral_radius:.6g} >= 1): "
+            "Assumption 2 fails, no stationary covariance, no verdict"
+        )
+        return TheoryResult(
+            verdict=Verdict.UNKNOWN,
+            perfectly_estimable=perfectly,
+            convergence=Convergence.NONE,
+            controller_spectral_radius=rho_c,
+            closed_loop_spectral_radius=cl.closed_loop_spectral_radius,
+            attacker_error_trace=None,
+            prior_trace=None,
+            residual_ratio=None,
+            leak_time=None,
+            assumptions=assumptions,
+            options=opt,
+            controller_eigenvalues=eig,
+            closed=cl,
+            notes=tuple(notes),
+        )
+
+    seq = riccati.recursion(
+        cl.Az,
+        cl.Cz,
+        cl.Q,
+        cl.R,
+        cl.Sigma0,
+        opt.horizon,
+        cl.controller_block,
+        store_diag=store_diag,
+        backend=opt.backend,
+    )
+    blk = cl.controller_block
+    prior = float(np.trace(cl.Sigma0[blk, blk]))
+    at_horizon = float(seq.trace_c[-1])
+    if perfectly:
+        # Theorem 1: the limit is the strong solution blkdiag(P, 0), whatever the horizon.
+        err = 0.0 if marginal else max(at_horizon, 0.0)
+        if seq.converged_at is None and not marginal:
+            notes.append("the Riccati recursion had not converged within the horizon")
+    else:
+        err = at_horizon
+        if seq.converged_at is None:
+            notes.append(
+                "the Riccati recursion had not converged within the horizon: "
+                "attacker_error_trace is its value at the horizon"
+            )
+    ratio = err / prior if prior > 0 else None
+    if perfectly and stable_c:
+        verdict, conv = Verdict.LEAKS, Convergence.EXPONENTIAL
+    elif perfectly:
+        verdict, conv = Verdict.LEAKS_SLOWLY, Convergence.SUB_EXPONENTIAL
+        notes.append(
+            "a controller mode on the unit circle: the error tends to zero, but only "
+            "polynomially fast (Proposition 3)"
+        )
+    else:
+        conv = Convergence.NONE
+        verdict = (
+            Verdict.PARTIAL
+            if ratio is not None and ratio < opt.min_residual
+            else Verdict.CONFIDENTIAL
+        )
+    return TheoryResult(
+        verdict=verdict,
+        perfectly_estimable=perfectly,
+        convergence=conv,
+        controller_spectral_radius=rho_c,
+        closed_loop_spectral_radius=cl.closed_loop_spectral_radius,
+        attacker_error_trace=err,
+        prior_trace=prior,
+        residual_ratio=ratio,
+        leak_time=leak_time(seq.trace_c, prior, opt.epsilon),
+        assumptions=assumptions,
+        options=opt,
+        controller_eigenvalues=eig,
+        attacker_error_trace_at_horizon=at_horizon,
+        converged_at=seq.converged_at,
+        sequence=seq,
+        closed=cl,
+        notes=tuple(notes),
+    )
+
+
+def fixed_gain(cl: ClosedLoop, Lz: FloatArray, *, tol: float = 1e-9) -> FixedGainResult:
+    """Theorem 2: the fixed-gain observer ``z^(k+1) = Az z^ + S R^-1 y + Lz (y - Cz z^)``.
+
+    Its error covariance obeys ``S(k+1) = (Az - Lz Cz) S (Az - Lz Cz)^T + Q + Lz R Lz^T``
+    (eq. 8); when ``rho(Az - Lz Cz) < 1`` it tends to the Lyapunov solution returned here.
+    ``perfect`` means the controller block of that limit is zero (to ``tol`` relative).
+    """
+    Lz = np.asarray(Lz, dtype=float)
+    F = cl.Az - Lz @ cl.Cz
+    rho = spectral_radius(F)
+    zero_rows = bool(np.all(Lz[cl.controller_block] == 0.0))
+    if rho >= 1.0:
+        return FixedGainResult(False, rho, None, None, zero_rows)
+    Sigma = lyapunov(F, cl.Q + Lz @ cl.R @ Lz.T, "fixed-gain error covariance")
+    blk = cl.controller_block
+    tr_c = float(np.trace(Sigma[blk, blk]))
+    scale = max(float(np.trace(Sigma)), np.finfo(float).tiny)
+    return FixedGainResult(tr_c <= tol * scale, rho, frozen(Sigma), tr_c, zero_rows)
+
+
+def observer_gain(cl: ClosedLoop) -> FloatArray | None:
+    """The attacker gain ``Lz = [Lbar; 0]`` of Theorem 2 with the plant's Kalman gain."""
+    if cl.Lbar is None:
+        return None
+    return frozen(np.vstack([cl.Lbar, np.zeros((cl.n_c, cl.n_y))]))

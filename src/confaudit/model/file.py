@@ -1,0 +1,222 @@
+"""Model files (TOML, the contract of DESIGN.md): parse, validate, write.
+
+Parsing only: the mathematics of discretisation and of the observer-based
+shorthand lives in :mod:`confaudit.model.records`. Every malformed file gets one
+:class:`~confaudit.errors.ModelError` whose message names the key.
+"""
+
+from __future__ import annotations
+
+import difflib
+import importlib.resources
+import os
+import tomllib
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import tomli_w
+
+from confaudit import _atomic
+from confaudit._validate import FloatArray, as_matrix, as_positive_float
+from confaudit.errors import ModelError
+from confaudit.model.records import Controller, Model, Plant, observer_based_controller, zoh
+
+_TOP_KEYS = ("name", "sample_time", "plant", "controller")
+_PLANT_KEYS = ("A", "B", "C", "Sigma_w", "Sigma_v", "continuous")
+_CONTROLLER_KEYS = ("A", "B", "C", "D", "K", "L", "Sigma_nu", "y_offset")
+
+
+def load_model(path: str | os.PathLike[str]) -> Model:
+    """Read and validate the model file at ``path``."""
+    p = Path(path)
+    try:
+        raw = p.read_bytes()
+    except FileNotFoundError:
+        raise ModelError(f"{p}: model file not found") from None
+    except OSError as exc:
+        raise ModelError(f"{p}: cannot read model file ({exc.strerror})") from None
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError:
+        raise ModelError(f"{p}: not a TOML model file (not UTF-8 text)") from None
+    return loads_model(text, source=str(p))
+
+
+def loads_model(text: str, source: str = "<model>") -> Model:
+    """Parse and validate model-file ``text``; ``source`` prefixes syntax errors."""
+    try:
+        doc = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ModelError(f"{source}: invalid TOML ({exc})") from None
+    return model_from_mapping(doc)
+
+
+def model_from_mapping(doc: Mapping[str, Any]) -> Model:
+    """Build a :class:`Model` from an already parsed TOML document."""
+    _reject_unknown(doc, _TOP_KEYS, "")
+    if "sample_time" not in doc:
+        raise ModelError("sample_time: missing (the sample period in seconds is required)")
+    name = doc.get("name")
+    if name is not None and not isinstance(name, str):
+        raise ModelError("name: must be a string")
+    plant = _plant(_table(doc, "plant"), doc["sample_time"]) if "plant" in doc else None
+    if "controller" not in doc:
+        raise ModelError("controller: missing (the [controller] table is required)")
+    controller = _controller(_table(doc, "controller"), plant)
+    return Model(doc["sample_time"], controller, plant, name)
+
+
+def dumps_model(model: Model, header: str | None = None) -> str:
+    """The canonical model file of ``model``: discrete time, controller as A, B, C, D.
+
+    Floats are written with ``repr``, so loading the text gives back the same bits.
+    """
+    lines: list[str] = []
+    if header:
+        lines += [f"# {line}".rstrip() for line in header.splitlines()]
+    if model.name is not None:
+        lines.append(tomli_w.dumps({"name": model.name}).strip())
+    lines.append(f"sample_time = {model.sample_time!r}")
+    if model.plant is not None:
+        p = model.plant
+        lines += ["", "[plant]", "continuous = false"]
+        for key in ("A", "B", "C", "Sigma_w", "Sigma_v"):
+            lines.append(_matrix_toml(key, getattr(p, key)))
+    c = model.controller
+    lines += ["", "[controller]"]
+    for key in ("A", "B", "C", "D", "Sigma_nu"):
+        value = getattr(c, key)
+        if value is not None:
+            lines.append(_matrix_toml(key, value))
+    if c.y_offset is not None:
+        lines.append(f"y_offset = [{', '.join(repr(float(v)) for v in c.y_offset)}]")
+    return "\n".join(lines) + "\n"
+
+
+def save_model(
+    model: Model, path: str | os.PathLike[str], header: str | None = None, *, force: bool = True
+) -> None:
+    """Write ``model`` to ``path`` atomically (see :func:`dumps_model`)."""
+    _atomic.write_text(path, dumps_model(model, header), force=force)
+
+
+def _matrix_toml(key: str, matrix: FloatArray) -> str:
+    rows = ",\n".join("  [" + ", ".join(repr(float(v)) for v in row) + "]" for row in matrix)
+    return f"{key} = [\n{rows},\n]"
+
+
+def _table(doc: Mapping[str, Any], key: str) -> Mapping[str, Any]:
+    value = doc[key]
+    if not isinstance(value, dict):
+        raise ModelError(f"{key}: must be a table ([{key}])")
+    return value
+
+
+def _reject_unknown(table: Mapping[str, Any], allowed: tuple[str, ...], prefix: str) -> None:
+    for key in table:
+        if key not in allowed:
+            close = difflib.get_close_matches(key, allowed, n=1)
+            hint = f" (did you mean {prefix}{close[0]}?)" if close else ""
+            raise ModelError(f"{prefix}{key}: unknown key{hint}")
+
+
+def _require(table: Mapping[str, Any], key: str, prefix: str) -> Any:
+    if key not in table:
+        raise ModelError(f"{prefix}{key}: missing")
+    return table[key]
+
+
+def _plant(table: Mapping[str, Any], sample_time: Any) -> Plant:
+    _reject_unknown(table, _PLANT_KEYS, "plant.")
+    continuous = table.get("continuous", False)
+    if not isinstance(continuous, bool):
+        raise ModelError("plant.continuous: must be true or false")
+    A = as_matrix(_require(table, "A", "plant."), "plant.A")
+    n = A.shape[0]
+    if A.shape[1] != n:
+        raise ModelError(f"plant.A: must be square, got {A.shape[0]}x{A.shape[1]}")
+    B = as_matrix(_require(table, "B", "plant."), "plant.B", n, None)
+    C = as_matrix(_require(table, "C", "plant."), "plant.C", None, n)
+    if continuous:
+        # sample_time is validated by Model too; ZOH needs it before that.
+        A, B = zoh(A, B, as_positive_float(sample_time, "sample_time"))
+    return Plant(
+        A, B, C, _require(table, "Sigma_w", "plant."), _require(table, "Sigma_v", "plant.")
+    )
+
+
+def _controller(table: Mapping[str, Any], plant: Plant | None) -> Controller:
+    _reject_unknown(table, _CONTROLLER_KEYS, "controller.")
+    shorthand = [k for k in ("K", "L") if k in table]
+    explicit = [k for k in ("A", "B", "C", "D") if k in table]
+    sigma_nu = table.get("Sigma_nu")
+    y_offset = table.get("y_offset")
+    if shorthand:
+        if explicit:
+            raise ModelError(
+                f"controller.{shorthand[0]}: give either K and L or A, B, C, D, not both "
+                f"(controller.{explicit[0]} is also set)"
+            )
+        for k in ("K", "L"):
+            if k not in table:
+                raise ModelError(f"controller.{k}: missing (the observer-based form needs K and L)")
+        if plant is None:
+            raise ModelError("controller.K: the observer-based form (K, L) needs a [plant] table")
+        Ac, Bc, Cc, Dc = observer_based_controller(plant, table["K"], table["L"])
+        return Controller(Ac, Bc, Cc, Dc, sigma_nu, y_offset)
+    Ac = as_matrix(_require(table, "A", "controller."), "controller.A")
+    n_y = plant.n_y if plant is not None else None
+    Bc = as_matrix(_require(table, "B", "controller."), "controller.B", Ac.shape[0], n_y)
+    Cc_: FloatArray | None = None
+    Dc_: FloatArray | None = None
+    if "C" in table or "D" in table:
+        n_u = plant.n_u if plant is not None else None
+        if "C" not in table:
+            raise ModelError("controller.C: missing (give both C and D, or neither)")
+        Cc_ = as_matrix(table["C"], "controller.C", n_u, Ac.shape[0])
+        if "D" not in table:
+            raise ModelError("controller.D: missing (give both C and D, or neither)")
+        Dc_ = as_matrix(table["D"], "controller.D", Cc_.shape[0], Bc.shape[1])
+    return Controller(Ac, Bc, Cc_, Dc_, sigma_nu, y_offset)
+
+
+def same_model(a: Model, b: Model) -> bool:
+    """True when two models have bit-identical matrices, sample time and name."""
+    if a.sample_time != b.sample_time or a.name != b.name:
+        return False
+    pairs: list[tuple[Any, Any]] = []
+    if (a.plant is None) != (b.plant is None):
+        return False
+    if a.plant is not None and b.plant is not None:
+        pairs += [(getattr(a.plant, k), getattr(b.plant, k)) for k in _PLANT_KEYS[:5]]
+    pairs += [
+        (getattr(a.controller, k), getattr(b.controller, k))
+        for k in ("A", "B", "C", "D", "Sigma_nu", "y_offset")
+    ]
+    for x, y in pairs:
+        if (x is None) != (y is None):
+            return False
+        if x is not None and not np.array_equal(x, y):
+            return False
+    return True
+
+
+BUNDLED_MODELS = ("three-tank-KS.toml", "three-tank-KU.toml", "three-tank-KI.toml")
+
+
+def bundled_model_path(name: str) -> Path:
+    """Path of a bundled model (``three-tank-KS.toml`` etc.; ``.toml`` may be left out)."""
+    file = name if name.endswith(".toml") else f"{name}.toml"
+    if file not in BUNDLED_MODELS:
+        raise ModelError(f"{name}: no such bundled model (have {', '.join(BUNDLED_MODELS)})")
+    return Path(str(importlib.resources.files("confaudit.model") / "bundled" / file))
+
+
+def resolve_model_path(arg: str | os.PathLike[str]) -> Path:
+    """``arg`` itself when it exists, else the bundled model of that name."""
+    p = Path(arg)
+    if p.exists() or (p.name not in BUNDLED_MODELS and f"{p.name}.toml" not in BUNDLED_MODELS):
+        return p
+    return bundled_model_path(p.name)

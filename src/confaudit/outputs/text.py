@@ -1,0 +1,175 @@
+"""Plain-text summary of a verdict, for ``confaudit check`` (no I/O here).
+
+Besides the numbers it says what Section 4.2 of the paper says about the two
+controllers that resist the attack: an unstable one (confidential, at a price) and
+a marginal one (the leak is slow but real, Proposition 3).
+"""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING
+
+from confaudit.maths.theory import TheoryResult, Verdict
+
+if TYPE_CHECKING:
+    from confaudit.audit.core import AuditResult
+
+_SENTENCE = {
+    Verdict.LEAKS: "LEAKS: a listener on the sensor channel reconstructs the controller state "
+    "exactly, exponentially fast.",
+    Verdict.LEAKS_SLOWLY: "LEAKS SLOWLY: the listener's error tends to zero, but not "
+    "exponentially (a controller mode on the unit circle).",
+    Verdict.PARTIAL: "PARTIAL: the listener never reconstructs the controller state exactly, "
+    "but gets close.",
+    Verdict.CONFIDENTIAL: "CONFIDENTIAL: the listener's error on the controller state stays large.",
+    Verdict.UNKNOWN: "UNKNOWN: the model does not allow a verdict.",
+}
+
+
+def _num(x: float | None, fmt: str = ".4g") -> str:
+    return "n/a" if x is None else format(x, fmt)
+
+
+def text_summary(
+    result: TheoryResult, title: str | None = None, sample_time: float | None = None
+) -> str:
+    """A short human summary: verdict, spectral radii, leak time, assumptions, advice."""
+    r = result
+    lines = []
+    if title:
+        lines.append(title)
+    lines.append(_SENTENCE[r.verdict])
+    lines.append(f"  controller spectral radius rho(Ac)   {r.controller_spectral_radius:.6g}")
+    lines.append(
+        f"  closed-loop spectral radius rho(Az') {_num(r.closed_loop_spectral_radius, '.6g')}"
+    )
+    if r.leak_time is not None:
+        when = f"{r.leak_time} samples"
+        if sample_time is not None:
+            when += f" ({r.leak_time * sample_time:g} s)"
+        lines.append(f"  leak time (error <= {r.options.epsilon:g} x prior) {when}")
+    else:
+        lines.append(f"  leak time: not within {r.options.horizon} samples")
+    lines.append(
+        f"  attacker error trace / prior trace   {_num(r.attacker_error_trace)}"
+        f" / {_num(r.prior_trace)}  (ratio {_num(r.residual_ratio)})"
+    )
+    lines.append(
+        f"  perfectly estimable (Corollary 1)    {'yes' if r.perfectly_estimable else 'no'}"
+    )
+    lines.append("  assumptions:")
+    for name, ok in r.assumptions.items():
+        mark = "n/a" if ok is None else ("holds" if ok else "VIOLATED")
+        lines.append(f"    {name:<38} {mark}")
+    lines.extend(f"  note: {n}" for n in r.notes)
+    tol = r.options.unit_circle_tol
+    if r.controller_spectral_radius > 1.0 + tol:
+        lines += [
+            "  The controller is unstable, and that is what keeps its state confidential",
+            "  (Section 4.2). The price: a larger sensitivity integral (Bode) than a stable",
+            "  controller needs, and an unstable open loop if the feedback is ever broken.",
+            "  Prefer noise injection (confaudit defend) unless the plant needs an unstable",
+            "  controller anyway.",
+        ]
+    elif abs(r.controller_spectral_radius - 1.0) <= tol and r.perfectly_estimable:
+        lines += [
+            "  A controller mode on the unit circle only slows the listener down: the error",
+            "  still tends to zero (Proposition 3). This is not a defence.",
+        ]
+    return "\n".join(lines)
+
+
+def leak_sentence(result: TheoryResult, sample_time: float) -> str:
+    """The verdict as a sentence an operator understands."""
+    r = result
+    pct = f"{100 * r.options.epsilon:g} %"
+    when = ""
+    if r.leak_time is not None:
+        when = f" after {r.leak_time} samples ({r.leak_time * sample_time:g} s)"
+    if r.verdict is Verdict.LEAKS:
+        return (
+            "A listener on the sensor channel reconstructs the controller state to within "
+            f"{pct} of its variance{when}, and exactly in the limit."
+        )
+    if r.verdict is Verdict.LEAKS_SLOWLY:
+        return (
+            "A listener on the sensor channel reconstructs the controller state, but slowly: "
+            f"to within {pct}{when}, and the rest only polynomially fast "
+            "(a controller mode on the unit circle)."
+        )
+    ratio = "n/a" if r.residual_ratio is None else f"{100 * r.residual_ratio:.3g} %"
+    if r.verdict is Verdict.PARTIAL:
+        return (
+            "A listener on the sensor channel gets close to the controller state but never "
+            f"exactly: its error settles at {ratio} of what it knows without data."
+        )
+    if r.verdict is Verdict.CONFIDENTIAL:
+        return (
+            "The controller state stays confidential: a listener's error settles at "
+            f"{ratio} of what it knows without data."
+        )
+    return "No verdict is possible with this model: " + ("; ".join(r.notes) or "see the notes")
+
+
+def audit_summary(result: AuditResult) -> str:
+    """A short human summary of an audit (what ``confaudit audit`` prints)."""
+    a, log, th = result, result.log, result.theory
+    lines = [
+        f"{a.log_path}: {log.samples} samples at Ts = {log.sample_time:g} s "
+        f"(model: {a.model.name or 'unnamed'}, from {a.model_source})",
+        f"verdict: {th.verdict}. {leak_sentence(th, log.sample_time)}",
+        f"  rho(Ac) = {th.controller_spectral_radius:.6g}, "
+        f"rho(Az') = {_num(th.closed_loop_spectral_radius, '.6g')}, "
+        f"residual ratio = {_num(th.residual_ratio)}",
+    ]
+    c = a.consistency
+    if c.passed is None:
+        lines.append(
+            "  model vs log: not tested ("
+            + ("no data" if c.method != "none" else "no test applies")
+            + ")"
+        )
+    elif c.method == "nis-chi2":
+        lines.append(
+            f"  model vs log: {'consistent' if c.passed else 'INCONSISTENT'} "
+            f"(mean NIS {c.mean_nis:.4g} for {result.model.controller.n_y} expected, p = {c.p_value:.3g})"
+        )
+    else:
+        lines.append(
+            f"  model vs log: controller equation {'holds' if c.passed else 'does NOT hold'} "
+            f"(relative residual {c.statistic:.3g})"
+        )
+    d = log.damage
+    if d.damaged or log.missing_samples:
+        lost = f"{d.chunks_lost} chunk(s) lost" if d.damaged else "no damage"
+        lines.append(
+            f"  damage: {lost}{', truncated' if d.truncated else ''}; "
+            f"{log.missing_samples} samples missing in {len(d.missing_ranges)} range(s)"
+        )
+    for name, f in a.estimators.items():
+        s = f.summary
+        if f.diverged:
+            lines.append(
+                f"  {name:<9} diverged at k = {f.trace.diverged_at}: its error grows without bound "
+                "(rho(Ac) > 1; Theorem 2)"
+            )
+        elif s.final_error_rms is not None:
+            lines.append(
+                f"  {name:<9} final error rms {s.final_error_rms:.4g} "
+                f"(relative {_num(s.relative_final_error)})"
+                + (
+                    f", below threshold from k = {f.observed_leak_time}"
+                    if f.observed_leak_time is not None
+                    else ""
+                )
+            )
+        elif f.actuator_summary is not None and f.actuator_summary.final_error_rms is not None:
+            lines.append(
+                f"  {name:<9} final actuator-channel error rms {f.actuator_summary.final_error_rms:.4g} "
+                f"(relative {_num(f.actuator_summary.relative_final_error)})"
+            )
+        else:
+            lines.append(
+                f"  {name:<9} ran (the log has no controller state or actuator to compare)"
+            )
+    return "\n".join(lines)

@@ -1,0 +1,131 @@
+"""Glue from files to an :class:`~confaudit.audit.core.AuditResult` (used by ``audit`` and ``batch``).
+
+Reads the log, chooses the model (``--model`` if given, else the log's ``model.toml``
+attachment), checks that the two agree in their dimensions, and audits. An operating
+point stored in the log's metadata (``y_offset``, written by ``confaudit import``) is
+given to a model that has none; a model whose own ``y_offset`` differs is refused. No
+mathematics.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+import numpy as np
+
+from confaudit.audit.core import AuditOptions, AuditResult, audit
+from confaudit.errors import LogError, ModelError
+from confaudit.logs.read import LogData, TopicField, read_log
+from confaudit.maths.theory import TheoryResult
+from confaudit.model.file import load_model, loads_model, resolve_model_path
+from confaudit.model.records import Model
+
+
+@dataclass(frozen=True)
+class Selection:
+    """Which channels of the log to use (``None``: our layout's defaults)."""
+
+    measurement: tuple[TopicField, ...] | None = None
+    controller_state: TopicField | None = None
+    actuator: TopicField | None = None
+    start: float | None = None
+    end: float | None = None
+    sample_time: float | None = None
+
+
+def load_audit_model(model_path: str | os.PathLike[str] | None) -> tuple[Model, str] | None:
+    """The model of ``--model`` and where it came from, or ``None`` when not given."""
+    if model_path is None:
+        return None
+    path = resolve_model_path(model_path)
+    return load_model(path), str(path)
+
+
+def model_from_log(log: LogData, log_path: str) -> tuple[Model, str]:
+    """The model attached to the log as ``model.toml``."""
+    if log.model_toml is None:
+        raise LogError(f"{log_path}: the log has no model.toml attachment; give --model MODEL")
+    try:
+        return loads_model(log.model_toml, source=f"{log_path}:model.toml"), "attachment model.toml"
+    except ModelError as exc:
+        raise LogError(f"{log_path}: its model.toml attachment is unusable ({exc})") from None
+
+
+def read_for_model(path: str | os.PathLike[str], model: Model | None, sel: Selection) -> LogData:
+    """Read the log, checking its channels against the model's dimensions when known."""
+    c = model.controller if model is not None else None
+    return read_log(
+        path,
+        measurement=list(sel.measurement) if sel.measurement else None,
+        controller_state=sel.controller_state,
+        actuator=sel.actuator,
+        sample_time=sel.sample_time
+        if sel.sample_time is not None
+        else (model.sample_time if model else None),
+        start=sel.start,
+        end=sel.end,
+        expected_dims=None if c is None else c.n_y,
+        expected_xc_dims=None if c is None else c.n_c,
+        expected_u_dims=None if c is None else c.n_u,
+    )
+
+
+def audit_file(
+    path: str | os.PathLike[str],
+    *,
+    model: tuple[Model, str] | None = None,
+    selection: Selection | None = None,
+    options: AuditOptions | None = None,
+    theory: TheoryResult | None = None,
+) -> AuditResult:
+    """Read and audit the log at ``path``.
+
+    ``model`` is ``(Model, source)`` from :func:`load_audit_model`, or ``None`` to use the
+    log's attachment; ``theory`` may carry a verdict already computed for that model.
+    """
+    sel = selection or Selection()
+    p = str(Path(path))
+    if model is None:
+        # the attachment is needed before the dimensions can be checked: read twice only
+        # in the rare case that the first read's defaults disagree with the model
+        log = read_for_model(path, None, sel)
+        chosen, source = model_from_log(log, p)
+        log = _recheck(path, log, chosen, sel)
+    else:
+        chosen, source = model
+        log = read_for_model(path, chosen, sel)
+    chosen = with_log_offset(chosen, log, p)
+    return audit(log, chosen, options, log_path=p, model_source=source, theory=theory)
+
+
+def with_log_offset(model: Model, log: LogData, log_path: str) -> Model:
+    """``model`` with the operating point of the log's metadata when it has none of its own."""
+    stated = log.y_offset
+    own = model.controller.y_offset
+    if stated is None:
+        return model
+    if own is None:
+        return model.with_controller(replace(model.controller, y_offset=stated))
+    # a rounding-sized difference (40 against 313.15 - 273.15) is no disagreement
+    if own.shape != stated.shape or not np.allclose(own, stated, rtol=1e-9, atol=1e-12):
+        raise ModelError(
+            f"{log_path}: the log's metadata y_offset {stated.tolist()} differs from the "
+            f"model's controller.y_offset {own.tolist()}"
+        )
+    return model
+
+
+def _recheck(path: str | os.PathLike[str], log: LogData, model: Model, sel: Selection) -> LogData:
+    c = model.controller
+    dims_ok = log.y.shape[1] == c.n_y
+    xc_ok = log.xc is None or log.xc.shape[1] == c.n_c
+    u_ok = log.u is None or c.n_u is None or log.u.shape[1] == c.n_u
+    ts_ok = (
+        sel.sample_time is not None
+        or abs(log.sample_time - model.sample_time) <= 1e-9 * model.sample_time
+    )
+    if dims_ok and xc_ok and u_ok and ts_ok:
+        return log
+    return read_for_model(path, model, sel)

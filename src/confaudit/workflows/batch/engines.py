@@ -1,0 +1,147 @@
+"""Where a batch runs: an executor, how many tasks in flight, how large objects travel.
+
+:class:`Engine` wraps a :class:`concurrent.futures.Executor`: in-process
+(:class:`InlineExecutor`, ``--jobs 1``), a spawn-started ``ProcessPoolExecutor``, or a
+dask.distributed cluster through ``Client(address).get_executor()``, where shared objects
+(the theory of a model) are scattered once instead of travelling with every task. dask is
+imported only when a cluster is asked for.
+"""
+
+from __future__ import annotations
+
+import concurrent.futures as cf
+import contextlib
+import importlib
+import multiprocessing
+import os
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from typing import Any, TypeVar
+
+from confaudit.errors import ClusterError, ConfauditError
+from confaudit.workflows.batch.inputs import LogInput
+
+T = TypeVar("T")
+#: Most logs one task of a process pool audits.
+MAX_CHUNK = 16
+#: Below this total log size the default is to audit in-process (see :func:`default_jobs`).
+SMALL_BATCH_BYTES = 200 * 1024 * 1024
+
+
+class InlineExecutor(cf.Executor):
+    """Runs each task in the calling process when it is submitted (``--jobs 1``)."""
+
+    def submit(self, fn: Callable[..., T], /, *args: Any, **kwargs: Any) -> cf.Future[T]:
+        fut: cf.Future[T] = cf.Future()
+        try:
+            fut.set_result(fn(*args, **kwargs))
+        except BaseException as exc:  # a future carries any failure to its reader
+            fut.set_exception(exc)
+        return fut
+
+
+@dataclass
+class Engine:
+    """An executor, how many tasks to keep in flight, and how to share large objects.
+
+    ``share(obj)`` returns what to pass as a task argument so that the task receives
+    ``obj``: the object itself for local executors, a scattered dask future on a cluster
+    (sent to each worker once, so a cluster needs no chunking).
+    """
+
+    executor: cf.Executor
+    slots: int
+    description: str
+    share: Callable[[Any], Any] = lambda obj: obj
+    on_close: Callable[[], None] | None = None
+    workers: int = 1
+    chunking: bool = False
+
+    def chunk_size(self, logs: int) -> int:
+        """Logs per task. A process pool pickles a task's arguments, the theory included
+        (~8 MB for the default horizon of 10^6), so it gets runs of logs, about four
+        tasks per worker, at most :data:`MAX_CHUNK` logs each (the work a kill can lose)."""
+        if not self.chunking:
+            return 1
+        return max(1, min(MAX_CHUNK, -(-logs // (4 * self.workers))))
+
+    def close(self) -> None:
+        if isinstance(self.executor, cf.ProcessPoolExecutor):
+            # after an interrupt, queued audits are dropped rather than run to the end
+            self.executor.shutdown(wait=True, cancel_futures=True)
+        else:
+            self.executor.shutdown(wait=True)
+        if self.on_close is not None:
+            self.on_close()
+
+    def __enter__(self) -> Engine:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+def default_jobs(inputs: Sequence[LogInput]) -> int:
+    """The CPUs available, or 1 (in-process) for a batch whose logs total less than
+    :data:`SMALL_BATCH_BYTES`: starting workers (spawn, imports, numba's cache) costs about
+    1.5 s, which a pool only earns back on a few seconds of work."""
+    cpus = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    total = 0
+    for i in inputs:
+        with contextlib.suppress(OSError):
+            total += i.path.stat().st_size
+    return 1 if total < SMALL_BATCH_BYTES else max(1, cpus or 1)
+
+
+def local_engine(jobs: int, *, pool: bool | None = None) -> Engine:
+    """In-process for ``jobs == 1`` (unless ``pool``), else a process pool of ``jobs``.
+
+    Workers are started by ``spawn``: the parent may hold threads (a progress bar), and
+    forking a threaded process can deadlock.
+    """
+    if jobs < 1:
+        raise ConfauditError(f"--jobs: must be >= 1, got {jobs}")
+    if not (pool if pool is not None else jobs > 1):
+        return Engine(InlineExecutor(), 1, "in-process")
+    ctx = multiprocessing.get_context("spawn")
+    ex = cf.ProcessPoolExecutor(max_workers=jobs, mp_context=ctx)
+    return Engine(ex, 2 * jobs, f"process pool of {jobs}", workers=jobs, chunking=True)
+
+
+def dask_engine(address: str, *, timeout: float = 10.0) -> Engine:
+    """A dask.distributed cluster at ``address`` (``tcp://HOST:PORT``).
+
+    Raises
+    ------
+    ClusterError
+        dask.distributed is not installed, the address is malformed, or the scheduler
+        does not answer within ``timeout`` seconds.
+    """
+    try:
+        # untyped library: used through Any
+        distributed: Any = importlib.import_module("distributed")
+    except ImportError:
+        raise ClusterError(
+            "--scheduler needs dask.distributed, which is not installed: "
+            "pip install 'confaudit[dask]'"
+        ) from None
+    try:
+        client = distributed.Client(address, timeout=timeout, set_as_default=False)
+    except (OSError, TimeoutError, ValueError) as exc:
+        reason = " ".join(str(exc).split()) or type(exc).__name__
+        raise ClusterError(
+            f"--scheduler {address}: cannot connect to a Dask scheduler within "
+            f"{timeout:g} s ({reason})"
+        ) from None
+    threads = sum(client.nthreads().values())
+
+    def share(obj: Any) -> Any:
+        return client.scatter(obj, hash=False)
+
+    return Engine(
+        client.get_executor(pure=False),
+        max(4, 2 * threads),
+        f"Dask cluster at {address} ({threads} worker threads)",
+        share=share,
+        on_close=client.close,
+    )

@@ -1,0 +1,152 @@
+"""The inputs of a batch: discovery of the logs, their output names, content keys.
+
+Files as given, ``*.mcap`` below directories, glob matches; each gets a unique output
+name (:func:`discover`). The keys of a result (:mod:`confaudit.workflows.batch.run`'s resume) are the
+SHA-256 of the log's bytes, of the canonical model text and of the audit options; the
+model of a log that brings its own is read from its ``model.toml`` attachment here,
+cheaply, so that its theory can be computed once per model (:func:`attached_model`).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import hashlib
+import json
+import os
+from collections import Counter
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass
+from glob import glob
+from pathlib import Path
+
+from confaudit.audit.core import AuditOptions
+from confaudit.errors import ConfauditError, LogError
+from confaudit.model.file import dumps_model, loads_model
+from confaudit.model.records import Model
+
+#: Output stems that would clash with the summary files.
+RESERVED_NAMES = frozenset({"summary"})
+_GLOB_MAGIC = frozenset("*?[")
+#: How far into a log without a summary :func:`attached_model` looks for ``model.toml``.
+ATTACHMENT_SCAN_BYTES = 8 * 1024 * 1024
+
+
+@dataclass(frozen=True)
+class LogInput:
+    """One log of the batch: ``path`` (absolute) is read, ``display`` is shown, and the
+    results are ``OUT/<name>.json`` (``name`` unique within the batch)."""
+
+    path: Path
+    display: str
+    name: str
+
+
+def discover(specs: Sequence[str | os.PathLike[str]]) -> list[LogInput]:
+    """Files as given, ``*.mcap`` below directories (recursively, sorted), glob matches.
+
+    A path that does not exist and a pattern that matches nothing stay in the list (their
+    row will say so). The same file named twice is audited once. Raises
+    :class:`~confaudit.errors.LogError` when nothing at all is given.
+    """
+    found: list[tuple[Path, str]] = []
+    for spec in specs:
+        text = os.fspath(spec)
+        if Path(text).is_dir():
+            found += [(p, str(p)) for p in sorted(Path(text).rglob("*.mcap")) if p.is_file()]
+        elif Path(text).exists() or not (_GLOB_MAGIC & set(text)):
+            found.append((Path(text), text))
+        else:
+            matches = sorted(glob(text, recursive=True))
+            if not matches:
+                found.append((Path(text), text))
+            for m in matches:
+                p = Path(m)
+                if p.is_dir():
+                    found += [(q, str(q)) for q in sorted(p.rglob("*.mcap")) if q.is_file()]
+                else:
+                    found.append((p, m))
+    seen: set[Path] = set()
+    unique: list[tuple[Path, str]] = []
+    for p, shown in found:
+        resolved = p.resolve()
+        if resolved not in seen:
+            seen.add(resolved)
+            unique.append((resolved, shown))
+    if not unique:
+        raise LogError("no logs found: give MCAP files, directories or glob patterns")
+    return [LogInput(p, shown, n) for (p, shown), n in zip(unique, _names(unique), strict=True)]
+
+
+def _stem(path: Path) -> str:
+    name = path.name
+    return name[: -len(".mcap")] if name.lower().endswith(".mcap") else name
+
+
+def _names(items: Sequence[tuple[Path, str]]) -> list[str]:
+    """The basename without ``.mcap``; where that collides (case-insensitively, as on some
+    filesystems) or is reserved, the stem plus 8 hex digits of the path's SHA-256, which
+    keeps a log's name stable from one run to the next."""
+    stems = [_stem(p) for p, _ in items]
+    count = Counter(s.casefold() for s in stems)
+    names = []
+    for (p, _), s in zip(items, stems, strict=True):
+        if count[s.casefold()] > 1 or s.casefold() in RESERVED_NAMES or not s:
+            s = f"{s}-{hashlib.sha256(str(p).encode()).hexdigest()[:8]}"
+        names.append(s)
+    if len({n.casefold() for n in names}) != len(names):  # a file literally named stem-<hash>
+        names = [f"{n}-{i}" for i, n in enumerate(names)]
+    return names
+
+
+def file_sha256(path: Path) -> str:
+    """SHA-256 of the file's bytes (read in blocks)."""
+    with open(path, "rb") as fh:
+        return hashlib.file_digest(fh, "sha256").hexdigest()
+
+
+def model_sha256(model: Model) -> str:
+    """SHA-256 of the model's canonical text (:func:`~confaudit.model.file.dumps_model`)."""
+    return hashlib.sha256(dumps_model(model).encode("utf-8")).hexdigest()
+
+
+def options_sha256(options: AuditOptions) -> str:
+    """SHA-256 of the audit options (a change invalidates earlier results)."""
+    doc = {**asdict(options), "theory": asdict(options.theory)}
+    return hashlib.sha256(json.dumps(doc, sort_keys=True, default=str).encode()).hexdigest()
+
+
+def attached_model(path: Path) -> Model | None:
+    """The log's ``model.toml`` attachment, or ``None`` when it cannot be found cheaply.
+
+    Through the summary's attachment index; for a log without a usable summary (cut
+    short), by walking records from the start without decompressing chunks, for at most
+    :data:`ATTACHMENT_SCAN_BYTES` (the recorder writes the attachment first). ``None``
+    leaves the model to the audit, which salvages the file and reports why.
+    """
+    from mcap.reader import make_reader
+    from mcap.records import Attachment
+    from mcap.stream_reader import StreamReader
+
+    data: bytes | None = None
+    # damage shows in many exception types: any of them means "look further"
+    with contextlib.suppress(Exception), open(path, "rb") as fh:
+        for att in make_reader(fh).iter_attachments():
+            if att.name == "model.toml":
+                data = att.data
+                break
+        else:
+            return None  # an intact summary without the attachment
+    if data is None:
+        with contextlib.suppress(Exception), open(path, "rb") as fh:
+            for record in StreamReader(fh, emit_chunks=True, record_size_limit=1 << 26).records:
+                if isinstance(record, Attachment) and record.name == "model.toml":
+                    data = record.data
+                    break
+                if fh.tell() > ATTACHMENT_SCAN_BYTES:
+                    break
+    if data is None:
+        return None
+    try:
+        return loads_model(data.decode("utf-8"))
+    except (UnicodeDecodeError, ConfauditError):
+        return None

@@ -1,0 +1,112 @@
+"""``demo.md`` and ``demo.html``: the reproduction's front page (table, figures, links).
+
+Rendering only: the numbers come from :class:`confaudit.workflows.demo.run.DemoResult`.
+"""
+
+from __future__ import annotations
+
+import html
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+from confaudit.workflows.demo.table import FOOTNOTE, markdown_table
+
+if TYPE_CHECKING:
+    from confaudit.workflows.demo.config import DemoConfig, DemoResult
+
+
+def _rel(p: Path, root: Path) -> str:
+    try:
+        return str(p.resolve().relative_to(root.resolve()))
+    except ValueError:
+        return str(p)
+
+
+def _captions(cfg: DemoConfig) -> list[tuple[str, str]]:
+    return [
+        (
+            "figures/figure2.png",
+            f"Figure 2: the attacker's error on xc over the first {cfg.fig2_window} samples. "
+            "With the stable K_S it falls to rounding within a few dozen steps (the leak); "
+            "with the unstable K_U it stays a noisy plateau.",
+        ),
+        (
+            "figures/figure3.png",
+            f"Figure 3: the marginal K_I over {cfg.ki_steps:,} steps on log-log axes: the "
+            "error falls like k^-1/2, not exponentially, and is still not zero at the end.",
+        ),
+        (
+            "figures/figure4.png",
+            f"Figure 4: K_S with the designed noise at γp = {', '.join(f'{g:g}' for g in cfg.gammas)} "
+            f"(first {cfg.fig4_window} samples): the attacker's error stays noisy, the plant "
+            "state barely changes, the controller state gets noisier.",
+        ),
+    ]
+
+
+def index_markdown(r: DemoResult, cfg: DemoConfig) -> str:
+    """``demo.md``: what was run, the table, the figures, and where the rest is."""
+    root = r.out_dir
+    lines = [
+        "# confaudit demo: Umsonst & Sandberg, Section 5, reproduced",
+        "",
+        f"Logs of {cfg.steps:,} samples (K_S, K_U, defended K_S) and {cfg.ki_steps:,} (K_I), "
+        f"seed {cfg.seed}; {r.elapsed_s:.0f} s in all.",
+        "",
+        "## The paper's numbers beside ours",
+        "",
+        markdown_table(r.rows),
+        "",
+        FOOTNOTE,
+        "",
+    ]
+    for png, caption in _captions(cfg):
+        lines += [f"![{caption.split(':')[0]}]({png})", "", caption, ""]
+    lines += [
+        "## Per-log results",
+        "",
+        f"* summary: [{_rel(r.summary, root)}]({_rel(r.summary, root)})",
+    ]
+    lines += [
+        f"* report: [{_rel(p, root)}]({_rel(p, root)})" for p in r.reports if p.suffix == ".html"
+    ]
+    lines += [f"* recording: `rerun {p}`" for p in r.recordings]
+    return "\n".join(lines) + "\n"
+
+
+def index_html(r: DemoResult, cfg: DemoConfig) -> str:
+    """``demo.html``: the same as ``demo.md``, for a browser."""
+    e = html.escape
+    root = r.out_dir
+    mark = {True: "yes", False: "NO", None: ""}
+    rows = "\n".join(
+        f"<tr><td>{e(x.quantity)}</td><td>{e(x.paper)}</td><td>{e(x.ours)}</td>"
+        f'<td class="{"ok" if x.agrees else "bad" if x.agrees is False else ""}">{mark[x.agrees]}</td></tr>'
+        for x in r.rows
+    )
+    figs = "\n".join(
+        f'<figure><img src="{e(png)}" alt="{e(c.split(":")[0])}"><figcaption>{e(c)}</figcaption></figure>'
+        for png, c in _captions(cfg)
+    )
+    links = [
+        f'<li>summary: <a href="{e(_rel(r.summary, root))}">{e(_rel(r.summary, root))}</a></li>'
+    ]
+    links += [
+        f'<li>report: <a href="{e(_rel(p, root))}">{e(_rel(p, root))}</a></li>'
+        for p in r.reports
+        if p.suffix == ".html"
+    ]
+    links += [f"<li>recording: <code>rerun {e(str(p))}</code></li>" for p in r.recordings]
+    return (
+        '<!DOCTYPE html>\n<html lang="en"><head><meta charset="utf-8">'
+        "<title>confaudit demo</title><style>body{font-family:system-ui,sans-serif;margin:2em;"
+        "max-width:62em}table{border-collapse:collapse}td,th{border:1px solid #ccc;padding:.3em .6em}"
+        "th{background:#f3f3f3}.ok{background:#d5efd5}.bad{background:#f8d0d0}img{max-width:100%}"
+        "figure{margin:2em 0}</style></head><body>\n"
+        "<h1>confaudit demo: Umsonst &amp; Sandberg, Section 5, reproduced</h1>\n"
+        f"<p>Logs of {cfg.steps:,} samples (K_S, K_U, defended K_S) and {cfg.ki_steps:,} (K_I), "
+        f"seed {cfg.seed}; {r.elapsed_s:.0f} s in all.</p>\n"
+        "<h2>The paper's numbers beside ours</h2>\n<table><tr><th>quantity</th><th>paper</th>"
+        f"<th>ours</th><th>agrees</th></tr>\n{rows}\n</table>\n<p>{e(FOOTNOTE)}</p>\n{figs}\n"
+        f"<h2>Per-log results</h2>\n<ul>{''.join(links)}</ul>\n</body></html>\n"
+    )

@@ -57,6 +57,7 @@ def test_ku_log_matches_the_riccati_limit(tmp_path) -> None:
     assert doc["estimators"]["replica"]["diverged_at"] is not None  # Theorem 2: no fixed gain
 
 
+@pytest.mark.slow
 def test_ki_log_leaks_slowly(tmp_path) -> None:
     doc = _audit_json([str(SAMPLES / "three-tank-KI.mcap")], tmp_path)
     assert doc["verdict"] == "leaks-slowly"
@@ -206,6 +207,7 @@ def test_gaps_are_counted_and_not_joined(long_ks, tmp_path) -> None:
     ("content", "needle"),
     [(b"", "empty"), (b"not an mcap file at all" * 10, "MCAP"), (b"\x89MCAP0\r\n", "")],
 )
+@pytest.mark.slow
 def test_bad_files_exit_2_without_traceback(content, needle, tmp_path) -> None:
     bad = tmp_path / "bad.mcap"
     bad.write_bytes(content)

@@ -237,6 +237,7 @@ def test_failed_logs_are_retried(tmp_path: Path, capsys: pytest.CaptureFixture[s
     assert json.loads((out / "later.json").read_text())["verdict"] == "leaks"
 
 
+@pytest.mark.slow
 def test_killed_batch_resumes_without_redoing(tmp_path: Path) -> None:
     n = 40
     logs = _copies(tmp_path, n)
@@ -344,6 +345,7 @@ def test_theory_is_computed_once_per_distinct_model(tmp_path: Path) -> None:
     assert calls == [model_sha256(ks)]
 
 
+@pytest.mark.slow
 def test_process_pool_gives_the_same_results(tmp_path: Path) -> None:
     inputs = discover([_copies(tmp_path, 20), tmp_path / "missing.mcap"])
     with local_engine(1) as engine:
@@ -376,6 +378,7 @@ def test_bad_command_is_one_line_exit_2(tmp_path: Path, capsys: pytest.CaptureFi
     assert status == 2 and "--jobs" in err
 
 
+@pytest.mark.slow
 def test_progress_bar_on_a_terminal(tmp_path: Path) -> None:
     import pty
 

@@ -13,6 +13,9 @@ import pytest
 
 from confaudit.cli import main
 
+#: Dask clusters and subprocesses: part of the whole suite, not of the quick run.
+pytestmark = pytest.mark.slow
+
 distributed = pytest.importorskip("distributed")
 
 SAMPLE_LOGS = Path(__file__).resolve().parent.parent / "sample_logs"

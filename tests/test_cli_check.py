@@ -52,6 +52,7 @@ def test_bad_option_is_one_line_exit_2(capsys) -> None:
     assert capsys.readouterr().err.count("\n") == 1
 
 
+@pytest.mark.slow
 def test_subprocess_no_traceback(tmp_path) -> None:
     missing = tmp_path / "missing.toml"
     proc = subprocess.run(

@@ -9,6 +9,9 @@ import pytest
 
 from confaudit.cli import COMMANDS, build_parser, main
 
+#: Fresh interpreters in subprocesses: part of the whole suite, not of the quick run.
+pytestmark = pytest.mark.slow
+
 HEAVY = ("numba", "scipy", "cvxpy", "mcap", "matplotlib", "rerun", "dask", "filterpy")
 
 

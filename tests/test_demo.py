@@ -15,6 +15,9 @@ from confaudit.logs.read import read_log
 from confaudit.model.file import bundled_model_path, load_model, loads_model, same_model
 from confaudit.workflows.audit_file import audit_file
 
+#: The demo end to end (~15 s): part of the whole suite, not of the quick run.
+pytestmark = pytest.mark.slow
+
 LOGS = ("ks", "ku", "ki", "ks-defended-0.1", "ks-defended-10")
 
 

@@ -169,6 +169,7 @@ def _wait_for_part(proc: subprocess.Popen[str], directory: Path, size: int) -> P
     raise AssertionError("the recording did not get going")
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(("sig", "status"), [(signal.SIGINT, 130), (signal.SIGTERM, 143)])
 def test_signal_stops_cleanly_and_keeps_every_sample(
     tmp_path: Path, sig: signal.Signals, status: int
@@ -215,6 +216,7 @@ def test_signal_stops_cleanly_and_keeps_every_sample(
     assert n > 4 * samples
 
 
+@pytest.mark.slow
 def test_sigkill_leaves_no_file_under_the_target_name(tmp_path: Path) -> None:
     log = tmp_path / "killed.mcap"
     proc = _start(log, 100_000_000)
@@ -229,6 +231,7 @@ def test_sigkill_leaves_no_file_under_the_target_name(tmp_path: Path) -> None:
     assert part.name.endswith(".part")
 
 
+@pytest.mark.slow
 def test_progress_bar_on_a_terminal(tmp_path: Path) -> None:
     import pty
 

@@ -63,6 +63,7 @@ def test_ku_limit_equals_stabilising_dare(model_ku) -> None:
     assert np.max(np.abs(np.linalg.eigvals(cl.Az - L @ cl.Cz))) < 1
 
 
+@pytest.mark.slow
 def test_ku_stays_symmetric_psd_for_a_million_steps(model_ku) -> None:
     cl = closed_loop(model_ku)
     seq = riccati.recursion(
@@ -74,6 +75,7 @@ def test_ku_stays_symmetric_psd_for_a_million_steps(model_ku) -> None:
     assert np.min(np.linalg.eigvalsh(seq.final)) > -1e-12 * np.max(np.abs(seq.final))
 
 
+@pytest.mark.slow
 def test_ki_decays_slowly_and_stays_psd(model_ki) -> None:
     cl = closed_loop(model_ki)
     seq = _run(cl, 10**6)

@@ -210,6 +210,7 @@ def test_blueprint_is_in_the_file(ks_rrd) -> None:
     assert timeline == "k"
 
 
+@pytest.mark.slow
 def test_rerun_cli_verifies_the_file(ks_rrd, tmp_path) -> None:
     home = tmp_path / "home"  # the CLI writes an analytics id on first use: keep it here
     env = {

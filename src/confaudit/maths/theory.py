@@ -147,76 +147,100 @@ def replica_leak_time(Ac: FloatArray, epsilon: float, horizon: int) -> int | Non
     return None
 
 
+@dataclass(frozen=True)
+class _Controller:
+    """What the controller alone decides (Corollary 1): its spectrum and noise."""
+
+    eigenvalues: npt.NDArray[np.complex128]
+    spectral_radius: float
+    stable: bool
+    marginal: bool
+    defended: bool
+
+    @property
+    def perfectly_estimable(self) -> bool:
+        return (self.stable or self.marginal) and not self.defended
+
+
 def analyse(
     model: Model, options: TheoryOptions | None = None, *, store_diag: bool = False
 ) -> TheoryResult:
-    """The verdict of DESIGN.md for ``model``."""
+    """The verdict of DESIGN.md for ``model``.
+
+    Without a plant (or an actuator map) only the controller replica is judged; with an
+    unstable closed loop no verdict is possible (Assumption 2 fails); otherwise the
+    Riccati recursion from ``Sigma0`` decides (Theorem 1, Propositions 2-4).
+    """
     opt = options or TheoryOptions()
     c = model.controller
     eig = np.linalg.eigvals(c.A).astype(np.complex128)
     rho_c = float(np.max(np.abs(eig)))
     tol = opt.unit_circle_tol
-    stable_c = rho_c < 1.0 - tol
-    marginal = abs(rho_c - 1.0) <= tol
-    defended = c.defended
-    assumptions = check_assumptions(model, tol)
-    notes: list[str] = []
-    perfectly = (stable_c or marginal) and not defended
-
+    ctrl = _Controller(eig, rho_c, rho_c < 1.0 - tol, abs(rho_c - 1.0) <= tol, c.defended)
+    base: dict[str, Any] = {
+        "perfectly_estimable": ctrl.perfectly_estimable,
+        "controller_spectral_radius": rho_c,
+        "assumptions": check_assumptions(model, tol),
+        "options": opt,
+        "controller_eigenvalues": eig,
+    }
     if model.plant is None or c.C is None:
-        notes.append("no plant model (or no actuator map): only the controller replica is judged")
-        if defended:
-            verdict, conv = Verdict.UNKNOWN, Convergence.NONE
-            notes.append("Sigma_nu makes the replica's error noisy; its size needs the plant model")
-            lt = None
-            err: float | None = None
-            ratio: float | None = None
-        elif stable_c:
-            verdict, conv = Verdict.LEAKS, Convergence.EXPONENTIAL
-            lt = replica_leak_time(c.A, opt.epsilon, opt.horizon)
-            err, ratio = 0.0, 0.0
-        else:
-            verdict, conv = Verdict.UNKNOWN, Convergence.NONE
-            lt, err, ratio = None, None, None
-        return TheoryResult(
-            verdict=verdict,
-            perfectly_estimable=perfectly,
-            convergence=conv,
-            controller_spectral_radius=rho_c,
-            closed_loop_spectral_radius=None,
-            attacker_error_trace=err,
-            prior_trace=None,
-            residual_ratio=ratio,
-            leak_time=lt,
-            assumptions=assumptions,
-            options=opt,
-            controller_eigenvalues=eig,
-            notes=tuple(notes),
-        )
-
+        return _replica_only(c.A, ctrl, opt, base)
     cl = closed_loop(model)
     if cl.Sigma0 is None:
-        notes.append(
-            f"closed loop unstable (rho(Az') = {cl.closed_loop_spectral_radius:.6g} >= 1): "
-            "Assumption 2 fails, no stationary covariance, no verdict"
-        )
         return TheoryResult(
             verdict=Verdict.UNKNOWN,
-            perfectly_estimable=perfectly,
             convergence=Convergence.NONE,
-            controller_spectral_radius=rho_c,
             closed_loop_spectral_radius=cl.closed_loop_spectral_radius,
             attacker_error_trace=None,
             prior_trace=None,
             residual_ratio=None,
             leak_time=None,
-            assumptions=assumptions,
-            options=opt,
-            controller_eigenvalues=eig,
             closed=cl,
-            notes=tuple(notes),
+            notes=(
+                f"closed loop unstable (rho(Az') = {cl.closed_loop_spectral_radius:.6g} >= 1): "
+                "Assumption 2 fails, no stationary covariance, no verdict",
+            ),
+            **base,
         )
+    return _from_recursion(cl, ctrl, opt, base, store_diag)
 
+
+def _replica_only(
+    Ac: FloatArray, ctrl: _Controller, opt: TheoryOptions, base: dict[str, Any]
+) -> TheoryResult:
+    """A controller-only model: the replica's error ``e(k+1) = Ac e(k)`` (Theorem 2)."""
+    notes = ["no plant model (or no actuator map): only the controller replica is judged"]
+    lt: int | None = None
+    err: float | None = None
+    ratio: float | None = None
+    if ctrl.defended:
+        verdict, conv = Verdict.UNKNOWN, Convergence.NONE
+        notes.append("Sigma_nu makes the replica's error noisy; its size needs the plant model")
+    elif ctrl.stable:
+        verdict, conv = Verdict.LEAKS, Convergence.EXPONENTIAL
+        lt = replica_leak_time(Ac, opt.epsilon, opt.horizon)
+        err, ratio = 0.0, 0.0
+    else:
+        verdict, conv = Verdict.UNKNOWN, Convergence.NONE
+    return TheoryResult(
+        verdict=verdict,
+        convergence=conv,
+        closed_loop_spectral_radius=None,
+        attacker_error_trace=err,
+        prior_trace=None,
+        residual_ratio=ratio,
+        leak_time=lt,
+        notes=tuple(notes),
+        **base,
+    )
+
+
+def _from_recursion(
+    cl: ClosedLoop, ctrl: _Controller, opt: TheoryOptions, base: dict[str, Any], store_diag: bool
+) -> TheoryResult:
+    """The verdict from the Riccati recursion eq. (6) started at ``Sigma0``."""
+    assert cl.Sigma0 is not None
     seq = riccati.recursion(
         cl.Az,
         cl.Cz,
@@ -231,10 +255,11 @@ def analyse(
     blk = cl.controller_block
     prior = float(np.trace(cl.Sigma0[blk, blk]))
     at_horizon = float(seq.trace_c[-1])
-    if perfectly:
+    notes: list[str] = []
+    if ctrl.perfectly_estimable:
         # Theorem 1: the limit is the strong solution blkdiag(P, 0), whatever the horizon.
-        err = 0.0 if marginal else max(at_horizon, 0.0)
-        if seq.converged_at is None and not marginal:
+        err = 0.0 if ctrl.marginal else max(at_horizon, 0.0)
+        if seq.converged_at is None and not ctrl.marginal:
             notes.append("the Riccati recursion had not converged within the horizon")
     else:
         err = at_horizon
@@ -244,9 +269,9 @@ def analyse(
                 "attacker_error_trace is its value at the horizon"
             )
     ratio = err / prior if prior > 0 else None
-    if perfectly and stable_c:
+    if ctrl.perfectly_estimable and ctrl.stable:
         verdict, conv = Verdict.LEAKS, Convergence.EXPONENTIAL
-    elif perfectly:
+    elif ctrl.perfectly_estimable:
         verdict, conv = Verdict.LEAKS_SLOWLY, Convergence.SUB_EXPONENTIAL
         notes.append(
             "a controller mode on the unit circle: the error tends to zero, but only "
@@ -261,22 +286,18 @@ def analyse(
         )
     return TheoryResult(
         verdict=verdict,
-        perfectly_estimable=perfectly,
         convergence=conv,
-        controller_spectral_radius=rho_c,
         closed_loop_spectral_radius=cl.closed_loop_spectral_radius,
         attacker_error_trace=err,
         prior_trace=prior,
         residual_ratio=ratio,
         leak_time=leak_time(seq.trace_c, prior, opt.epsilon),
-        assumptions=assumptions,
-        options=opt,
-        controller_eigenvalues=eig,
         attacker_error_trace_at_horizon=at_horizon,
         converged_at=seq.converged_at,
         sequence=seq,
         closed=cl,
         notes=tuple(notes),
+        **base,
     )
 
 

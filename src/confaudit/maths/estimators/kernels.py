@@ -8,6 +8,8 @@ threads. :mod:`confaudit.maths.estimators.replay` holds the plain-numpy twin use
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import numba
 import numpy as np
 import numpy.typing as npt
@@ -18,33 +20,55 @@ from confaudit.maths import _riccati_kernels as kern
 BoolArray = npt.NDArray[np.bool_]
 
 
+class PredictorSystem(NamedTuple):
+    """The matrices of one predictor: eq. (5) when ``optimal``, else eq. (7) with
+    ``fixed_gain`` (its ``Lz``; ignored when ``optimal``). ``Az_prime``/``Q_prime`` serve
+    the correlated prediction step of a missing sample."""
+
+    Az: FloatArray
+    SRinv: FloatArray
+    Cz: FloatArray
+    Q: FloatArray
+    R: FloatArray
+    Az_prime: FloatArray
+    Q_prime: FloatArray
+    fixed_gain: FloatArray
+    optimal: bool
+
+
+class PredictorRule(NamedTuple):
+    """Where ``xc`` sits in ``z`` (``c0:c1``), when ``Sigma`` counts as converged
+    (relative change ``<= rtol`` for ``patience`` steps), and when a Cholesky pivot makes
+    the NIS meaningless (``singular_pivot``)."""
+
+    c0: int
+    c1: int
+    rtol: float
+    patience: int
+    singular_pivot: float
+
+
+class PredictorOutputs(NamedTuple):
+    """Per-sample output arrays, ``N`` rows each (``cov`` has 0 rows unless stored)."""
+
+    z: FloatArray
+    r: FloatArray
+    Sy: FloatArray
+    nis: FloatArray
+    diag: FloatArray
+    const: BoolArray
+    cov: FloatArray
+
+
 @numba.njit(cache=True, nogil=True, error_model="numpy")
 def predictor(
-    Az: FloatArray,
-    SRinv: FloatArray,
-    Cz: FloatArray,
-    Q: FloatArray,
-    R: FloatArray,
-    Az_prime: FloatArray,
-    Q_prime: FloatArray,
-    fixed_gain: FloatArray,
-    optimal: bool,
+    system: PredictorSystem,
+    rule: PredictorRule,
     Sigma: FloatArray,
     y: FloatArray,
     y_offset: FloatArray,
     missing: BoolArray,
-    c0: int,
-    c1: int,
-    rtol: float,
-    patience: int,
-    singular_pivot: float,
-    out_z: FloatArray,
-    out_r: FloatArray,
-    out_Sy: FloatArray,
-    out_nis: FloatArray,
-    out_diag: FloatArray,
-    out_const: BoolArray,
-    out_cov: FloatArray,
+    out: PredictorOutputs,
 ) -> tuple[FloatArray, FloatArray, int]:  # pragma: no cover - compiled; tested against numpy
     """One-step predictor eq. (5) (``optimal``) or eq. (7) (``fixed_gain``) over ``y``.
 
@@ -54,6 +78,15 @@ def predictor(
     ``z^ <- Az' z^``, ``Sigma <- Az' Sigma Az'^T + Q'``. Returns the final ``Sigma``,
     the gain last used and the first ``k`` at which ``Sigma`` froze (``-1``: never).
     """
+    Az, SRinv, Cz, Q, R = system.Az, system.SRinv, system.Cz, system.Q, system.R
+    Az_prime, Q_prime, fixed_gain, optimal = (
+        system.Az_prime,
+        system.Q_prime,
+        system.fixed_gain,
+        system.optimal,
+    )
+    c0, c1, rtol, patience, singular_pivot = rule
+    out_z, out_r, out_Sy, out_nis, out_diag, out_const, out_cov = out
     n = Az.shape[0]
     m = Cz.shape[0]
     N = y.shape[0]

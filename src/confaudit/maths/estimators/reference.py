@@ -11,7 +11,12 @@ import numpy as np
 import scipy.linalg
 
 from confaudit._validate import FloatArray
-from confaudit.maths.estimators.kernels import BoolArray
+from confaudit.maths.estimators.kernels import (
+    BoolArray,
+    PredictorOutputs,
+    PredictorRule,
+    PredictorSystem,
+)
 
 # --- plain numpy reference (one sample per iteration, numpy linear algebra) -----------------
 
@@ -47,33 +52,18 @@ def _nis(r: FloatArray, Sy: FloatArray, singular_pivot: float) -> float:
 
 
 def predictor_numpy(
-    Az: FloatArray,
-    SRinv: FloatArray,
-    Cz: FloatArray,
-    Q: FloatArray,
-    R: FloatArray,
-    Az_prime: FloatArray,
-    Q_prime: FloatArray,
-    fixed_gain: FloatArray,
-    optimal: bool,
+    system: PredictorSystem,
+    rule: PredictorRule,
     Sigma: FloatArray,
     y: FloatArray,
     y_offset: FloatArray,
     missing: BoolArray,
-    c0: int,
-    c1: int,
-    rtol: float,
-    patience: int,
-    singular_pivot: float,
-    out_z: FloatArray,
-    out_r: FloatArray,
-    out_Sy: FloatArray,
-    out_nis: FloatArray,
-    out_diag: FloatArray,
-    out_const: BoolArray,
-    out_cov: FloatArray,
+    out: PredictorOutputs,
 ) -> tuple[FloatArray, FloatArray, int]:
     """Reference twin of :func:`confaudit.maths.estimators.kernels.predictor` (same contract)."""
+    Az, SRinv, Cz, Q, R, Az_prime, Q_prime, fixed_gain, optimal = system
+    c0, c1, rtol, patience, singular_pivot = rule
+    out_z, out_r, out_Sy, out_nis, out_diag, out_const, out_cov = out
     S = np.array(Sigma)
     zh = np.zeros(Az.shape[0])
     L = np.array(fixed_gain)

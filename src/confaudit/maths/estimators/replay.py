@@ -54,7 +54,7 @@ import os
 from collections.abc import Collection
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
-from typing import Any, ClassVar, Literal, TypeVar, get_args
+from typing import ClassVar, Literal, TypeVar, get_args
 
 import numpy as np
 import numpy.typing as npt
@@ -398,53 +398,46 @@ def _predictor(
         gain = np.array(Lz)
     N, n, m = y.shape[0], cl.n_z, cl.n_y
     blk = cl.controller_block
-    out_z = np.empty((N, n))
-    out_r = np.empty((N, m))
-    out_Sy = np.empty((N, m, m))
-    out_nis = np.empty(N)
-    out_diag = np.empty((N, cl.n_c))
-    out_const = np.empty(N, dtype=np.bool_)
-    out_cov = np.empty((N if opt.store_covariance else 0, n, n))
-    args: tuple[Any, ...] = (
-        *(np.array(M) for M in (cl.Az, cl.SRinv, cl.Cz, cl.Q, cl.R, cl.Az_prime, cl.Q_prime)),
-        gain,
-        optimal,
-        np.array(cl.Sigma0),
-        y,
-        _offset(ctrl),
-        miss,
-        int(blk.start),
-        int(blk.stop),
-        float(opt.rtol),
-        int(opt.patience),
-        SINGULAR_PIVOT,
-        out_z,
-        out_r,
-        out_Sy,
-        out_nis,
-        out_diag,
-        out_const,
-        out_cov,
+    out = kernels.PredictorOutputs(
+        z=np.empty((N, n)),
+        r=np.empty((N, m)),
+        Sy=np.empty((N, m, m)),
+        nis=np.empty(N),
+        diag=np.empty((N, cl.n_c)),
+        const=np.empty(N, dtype=np.bool_),
+        cov=np.empty((N if opt.store_covariance else 0, n, n)),
     )
-    if backend == "numba":
-        final, last_gain, conv = kernels.predictor(*args)
-    else:
-        final, last_gain, conv = _predictor_numpy(*args)
+    system = kernels.PredictorSystem(
+        Az=np.array(cl.Az),
+        SRinv=np.array(cl.SRinv),
+        Cz=np.array(cl.Cz),
+        Q=np.array(cl.Q),
+        R=np.array(cl.R),
+        Az_prime=np.array(cl.Az_prime),
+        Q_prime=np.array(cl.Q_prime),
+        fixed_gain=gain,
+        optimal=optimal,
+    )
+    rule = kernels.PredictorRule(
+        int(blk.start), int(blk.stop), float(opt.rtol), int(opt.patience), SINGULAR_PIVOT
+    )
+    engine = kernels.predictor if backend == "numba" else _predictor_numpy
+    final, last_gain, conv = engine(system, rule, np.array(cl.Sigma0), y, _offset(ctrl), miss, out)
     cls = KalmanTrace if optimal else ObserverTrace
     return cls(
-        xc_hat=_ro_view(out_z[:, blk]),
-        x_hat=_ro_view(out_z[:, : cl.n_x]),
-        innovation=_ro(out_r),
-        innovation_cov=_ro(out_Sy),
-        nis=_ro(out_nis),
-        sigma_c_diag=_ro(out_diag),
-        gain_constant=_ro(out_const),
+        xc_hat=_ro_view(out.z[:, blk]),
+        x_hat=_ro_view(out.z[:, : cl.n_x]),
+        innovation=_ro(out.r),
+        innovation_cov=_ro(out.Sy),
+        nis=_ro(out.nis),
+        sigma_c_diag=_ro(out.diag),
+        gain_constant=_ro(out.const),
         missing=miss,
         converged_at=None if conv < 0 else int(conv),
         gain=frozen(last_gain),
         final_covariance=frozen(final),
-        covariance=_ro(out_cov) if opt.store_covariance else None,
-        diverged_at=_first_nonfinite(out_z),
+        covariance=_ro(out.cov) if opt.store_covariance else None,
+        diverged_at=_first_nonfinite(out.z),
     )
 
 

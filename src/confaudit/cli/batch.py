@@ -5,10 +5,10 @@ from __future__ import annotations
 import argparse
 import contextlib
 import os
-import sys
 from collections.abc import Callable, Iterator
 from typing import TYPE_CHECKING, Any
 
+from confaudit.cli._progress import progress_bar
 from confaudit.cli.check import add_theory_options, theory_options
 
 if TYPE_CHECKING:
@@ -133,30 +133,13 @@ Hooks = tuple[Callable[[int, int], None] | None, Callable[["LogOutcome"], None] 
 
 @contextlib.contextmanager
 def _progress() -> Iterator[Hooks]:
-    """A rich progress bar on stderr when it is a terminal; no hooks otherwise."""
-    if not sys.stderr.isatty():
-        yield None, None
-        return
-    from rich.console import Console
-    from rich.progress import (
-        BarColumn,
-        MofNCompleteColumn,
-        Progress,
-        TextColumn,
-        TimeElapsedColumn,
-        TimeRemainingColumn,
-    )
-
-    with Progress(
-        TextColumn("auditing"),
-        BarColumn(),
-        MofNCompleteColumn(),
-        TextColumn("{task.fields[failed]} failed"),
-        TimeElapsedColumn(),
-        TimeRemainingColumn(),
-        console=Console(stderr=True),
-        transient=True,
+    """Logs audited and failed, as a bar on a terminal; no hooks otherwise."""
+    with progress_bar(
+        "auditing", "bar", "count", "{task.fields[failed]} failed", "elapsed", "remaining"
     ) as bar:
+        if bar is None:
+            yield None, None
+            return
         task = bar.add_task("batch", total=None, failed=0)
         failed = 0
 

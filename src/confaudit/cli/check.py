@@ -71,11 +71,10 @@ def register(sub: Any) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from confaudit.maths.theory import analyse
-    from confaudit.model.file import load_model, resolve_model_path
+    from confaudit.model.file import open_model
     from confaudit.outputs.text import text_summary
 
-    path = resolve_model_path(args.model)
-    model = load_model(path)
+    model, path = open_model(args.model)
     result = analyse(model, theory_options(args))
     if args.json:
         doc = {"model": model.name, "model_file": str(path), **result.to_json()}

@@ -21,9 +21,8 @@ from confaudit.maths.defence.design import (
 from confaudit.maths.defence.sdp import CVXPY_NAME, Objective
 from confaudit.model.file import (
     dumps_model,
-    load_model,
     loads_model,
-    resolve_model_path,
+    open_model,
     same_model,
     save_model,
 )
@@ -141,12 +140,11 @@ def run(args: argparse.Namespace) -> int:
         existing=existing,
         theory=theory_options(args),
     )
-    path = resolve_model_path(args.model)
+    model, path = open_model(args.model)
     if args.output is not None:
         _atomic.check_writable(Path(args.output), force=args.force)
     if args.plot is not None:
         _atomic.check_writable(Path(args.plot), force=args.force)
-    model = load_model(path)
 
     doc: dict[str, Any] = {"model": model.name, "model_file": str(path)}
     text: list[str] = []

@@ -4,10 +4,11 @@ from __future__ import annotations
 
 import argparse
 import contextlib
-import sys
 from collections.abc import Iterator
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
+
+from confaudit.cli._progress import progress_bar
 
 if TYPE_CHECKING:
     from confaudit.workflows.demo.config import DemoResult
@@ -82,21 +83,13 @@ def _size(path: Path) -> str:
 
 @contextlib.contextmanager
 def _progress() -> Iterator[Progress | None]:
-    """A rich progress bar on stderr when it is a terminal; nothing otherwise."""
-    if not sys.stderr.isatty():
-        yield None
-        return
-    from rich.console import Console
-    from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
-
-    with Progress(
-        TextColumn("{task.description:<60}"),
-        BarColumn(),
-        TextColumn("{task.percentage:>3.0f}%"),
-        TimeElapsedColumn(),
-        console=Console(stderr=True),
-        transient=False,
+    """The demo's stages, one bar each, kept on screen when done; nothing off a terminal."""
+    with progress_bar(
+        "{task.description:<60}", "bar", "percent", "elapsed", transient=False
     ) as bar:
+        if bar is None:
+            yield None
+            return
         tasks: dict[str, tuple[Any, int]] = {}
 
         def update(what: str, done: int, total: int) -> None:

@@ -68,10 +68,10 @@ def _names(text: str | None) -> tuple[str, ...]:
 
 def run(args: argparse.Namespace) -> int:
     from confaudit.logs.schemas import Encoding
-    from confaudit.model.file import load_model, resolve_model_path
+    from confaudit.model.file import open_model
     from confaudit.workflows.import_ import import_file, parse_start_time, parse_values
 
-    model = load_model(resolve_model_path(args.model)) if args.model else None
+    model = open_model(args.model)[0] if args.model else None
     report = import_file(
         args.file,
         args.output,

@@ -19,9 +19,10 @@ from collections.abc import Callable, Iterator
 from types import FrameType
 from typing import Any
 
+from confaudit.cli._progress import progress_bar
 from confaudit.logs.schemas import Encoding
 from confaudit.logs.write import WriteResult
-from confaudit.model.file import load_model, resolve_model_path
+from confaudit.model.file import open_model
 from confaudit.workflows.record import record
 
 _STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
@@ -60,8 +61,7 @@ def register(sub: Any) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    path = resolve_model_path(args.model)
-    model = load_model(path)
+    model, _ = open_model(args.model)
     stop = _StopRequest()
     with _progress(args.steps) as on_block, _catch_stop_signals(stop):
         result = record(
@@ -126,27 +126,11 @@ def _catch_stop_signals(handler: _StopRequest) -> Iterator[None]:
 
 @contextlib.contextmanager
 def _progress(steps: int) -> Iterator[Callable[[int], None] | None]:
-    """A rich progress bar on stderr when it is a terminal; nothing otherwise."""
-    if not sys.stderr.isatty() or steps <= 0:
-        yield None
-        return
-    from rich.console import Console
-    from rich.progress import (
-        BarColumn,
-        MofNCompleteColumn,
-        Progress,
-        TextColumn,
-        TimeRemainingColumn,
-    )
-
-    with Progress(
-        TextColumn("recording"),
-        BarColumn(),
-        MofNCompleteColumn(),
-        TimeRemainingColumn(),
-        console=Console(stderr=True),
-        transient=True,
-    ) as bar:
+    """Samples written so far, as a bar on a terminal (see :mod:`confaudit.cli._progress`)."""
+    with progress_bar("recording", "bar", "count", "remaining") as bar:
+        if bar is None or steps <= 0:
+            yield None
+            return
         task = bar.add_task("record", total=steps)
 
         def advance(done: int) -> None:

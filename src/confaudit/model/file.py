@@ -220,3 +220,10 @@ def resolve_model_path(arg: str | os.PathLike[str]) -> Path:
     if p.exists() or (p.name not in BUNDLED_MODELS and f"{p.name}.toml" not in BUNDLED_MODELS):
         return p
     return bundled_model_path(p.name)
+
+
+def open_model(name_or_path: str | os.PathLike[str]) -> tuple[Model, Path]:
+    """The model a user names (a file, or a bundled name such as ``three-tank-KS``) and the
+    file it was read from."""
+    path = resolve_model_path(name_or_path)
+    return load_model(path), path

@@ -9,10 +9,7 @@ import numpy as np
 
 from confaudit.maths.defence.design import DefenceResult
 from confaudit.maths.defence.sdp import CVXPY_NAME
-
-
-def _g(x: float, fmt: str = ".6g") -> str:
-    return format(x, fmt)
+from confaudit.outputs._format import num
 
 
 def _matrix(M: Any, indent: str) -> list[str]:
@@ -32,7 +29,7 @@ def text_report(result: DefenceResult, title: str | None = None) -> str:
         else "tr of the attacker's error on xc"
     )
     out.append(f"defence of Proposition 5: maximise {objective}")
-    out.append(f"  budget gamma_p = {_g(o.gamma_p)}, floor gamma_c = {_g(o.floor)}")
+    out.append(f"  budget gamma_p = {num(o.gamma_p, '.6g')}, floor gamma_c = {num(o.floor, '.6g')}")
     solver = f"  solver {CVXPY_NAME[s.solver]}: {s.status}"
     if s.iterations is not None:
         solver += f" in {s.iterations} iterations"
@@ -42,7 +39,7 @@ def text_report(result: DefenceResult, title: str | None = None) -> str:
         out.append(f"  (fallback: {s.fallback})")
     out.append("Sigma_nu (the noise the controller adds to its state update):")
     out += _matrix(r.Sigma_nu, "    ")
-    eig = "  ".join(_g(float(v), ".4g") for v in r.Sigma_nu_eigenvalues[::-1])
+    eig = "  ".join(num(float(v), ".4g") for v in r.Sigma_nu_eigenvalues[::-1])
     out.append(f"  eigenvalues {eig}  (numerical rank {r.rank} of {r.n_c})")
     out.append("attacker's steady-state error (trace)     before        after")
     for label, block in (
@@ -51,7 +48,9 @@ def text_report(result: DefenceResult, title: str | None = None) -> str:
     ):
         b, a = r.attacker_error("before", block), r.attacker_error("after", block)
         out.append(f"  {label:<38} {b:>12.6g} {a:>12.6g}")
-    out.append(f"degradation tr dSigma0 = {_g(r.degradation)} (budget {_g(o.gamma_p)})")
+    out.append(
+        f"degradation tr dSigma0 = {num(r.degradation, '.6g')} (budget {num(o.gamma_p, '.6g')})"
+    )
     for part in ("plant", "controller"):
         d = r.plant_degradation if part == "plant" else r.controller_degradation
         b, a = r.state_trace("before", part), r.state_trace("after", part)

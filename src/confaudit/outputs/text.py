@@ -10,24 +10,10 @@ from __future__ import annotations
 from typing import TYPE_CHECKING
 
 from confaudit.maths.theory import TheoryResult, Verdict
+from confaudit.outputs._format import num
 
 if TYPE_CHECKING:
     from confaudit.audit.core import AuditResult
-
-_SENTENCE = {
-    Verdict.LEAKS: "LEAKS: a listener on the sensor channel reconstructs the controller state "
-    "exactly, exponentially fast.",
-    Verdict.LEAKS_SLOWLY: "LEAKS SLOWLY: the listener's error tends to zero, but not "
-    "exponentially (a controller mode on the unit circle).",
-    Verdict.PARTIAL: "PARTIAL: the listener never reconstructs the controller state exactly, "
-    "but gets close.",
-    Verdict.CONFIDENTIAL: "CONFIDENTIAL: the listener's error on the controller state stays large.",
-    Verdict.UNKNOWN: "UNKNOWN: the model does not allow a verdict.",
-}
-
-
-def _num(x: float | None, fmt: str = ".4g") -> str:
-    return "n/a" if x is None else format(x, fmt)
 
 
 def text_summary(
@@ -38,21 +24,19 @@ def text_summary(
     lines = []
     if title:
         lines.append(title)
-    lines.append(_SENTENCE[r.verdict])
+    lines.append(f"{verdict_label(r.verdict)}: {leak_sentence(r, sample_time)}")
     lines.append(f"  controller spectral radius rho(Ac)   {r.controller_spectral_radius:.6g}")
     lines.append(
-        f"  closed-loop spectral radius rho(Az') {_num(r.closed_loop_spectral_radius, '.6g')}"
+        f"  closed-loop spectral radius rho(Az') {num(r.closed_loop_spectral_radius, '.6g')}"
     )
     if r.leak_time is not None:
-        when = f"{r.leak_time} samples"
-        if sample_time is not None:
-            when += f" ({r.leak_time * sample_time:g} s)"
+        when = samples_and_seconds(r.leak_time, sample_time)
         lines.append(f"  leak time (error <= {r.options.epsilon:g} x prior) {when}")
     else:
         lines.append(f"  leak time: not within {r.options.horizon} samples")
     lines.append(
-        f"  attacker error trace / prior trace   {_num(r.attacker_error_trace)}"
-        f" / {_num(r.prior_trace)}  (ratio {_num(r.residual_ratio)})"
+        f"  attacker error trace / prior trace   {num(r.attacker_error_trace)}"
+        f" / {num(r.prior_trace)}  (ratio {num(r.residual_ratio)})"
     )
     lines.append(
         f"  perfectly estimable (Corollary 1)    {'yes' if r.perfectly_estimable else 'no'}"
@@ -79,13 +63,21 @@ def text_summary(
     return "\n".join(lines)
 
 
-def leak_sentence(result: TheoryResult, sample_time: float) -> str:
-    """The verdict as a sentence an operator understands."""
+def samples_and_seconds(k: int, sample_time: float | None) -> str:
+    """``12 samples (6 s)``; without a sample time just the count."""
+    return f"{k} samples" + ("" if sample_time is None else f" ({k * sample_time:g} s)")
+
+
+def verdict_label(verdict: Verdict) -> str:
+    """The verdict as a headline word: ``LEAKS SLOWLY`` for ``leaks-slowly``."""
+    return str(verdict).upper().replace("-", " ")
+
+
+def leak_sentence(result: TheoryResult, sample_time: float | None) -> str:
+    """The verdict as a sentence an operator understands (the one wording of every output)."""
     r = result
     pct = f"{100 * r.options.epsilon:g} %"
-    when = ""
-    if r.leak_time is not None:
-        when = f" after {r.leak_time} samples ({r.leak_time * sample_time:g} s)"
+    when = "" if r.leak_time is None else f" after {samples_and_seconds(r.leak_time, sample_time)}"
     if r.verdict is Verdict.LEAKS:
         return (
             "A listener on the sensor channel reconstructs the controller state to within "
@@ -119,8 +111,8 @@ def audit_summary(result: AuditResult) -> str:
         f"(model: {a.model.name or 'unnamed'}, from {a.model_source})",
         f"verdict: {th.verdict}. {leak_sentence(th, log.sample_time)}",
         f"  rho(Ac) = {th.controller_spectral_radius:.6g}, "
-        f"rho(Az') = {_num(th.closed_loop_spectral_radius, '.6g')}, "
-        f"residual ratio = {_num(th.residual_ratio)}",
+        f"rho(Az') = {num(th.closed_loop_spectral_radius, '.6g')}, "
+        f"residual ratio = {num(th.residual_ratio)}",
     ]
     c = a.consistency
     if c.passed is None:
@@ -156,7 +148,7 @@ def audit_summary(result: AuditResult) -> str:
         elif s.final_error_rms is not None:
             lines.append(
                 f"  {name:<9} final error rms {s.final_error_rms:.4g} "
-                f"(relative {_num(s.relative_final_error)})"
+                f"(relative {num(s.relative_final_error)})"
                 + (
                     f", below threshold from k = {f.observed_leak_time}"
                     if f.observed_leak_time is not None
@@ -166,7 +158,7 @@ def audit_summary(result: AuditResult) -> str:
         elif f.actuator_summary is not None and f.actuator_summary.final_error_rms is not None:
             lines.append(
                 f"  {name:<9} final actuator-channel error rms {f.actuator_summary.final_error_rms:.4g} "
-                f"(relative {_num(f.actuator_summary.relative_final_error)})"
+                f"(relative {num(f.actuator_summary.relative_final_error)})"
             )
         else:
             lines.append(

@@ -19,7 +19,7 @@ from confaudit.audit.core import AuditOptions, AuditResult, audit
 from confaudit.errors import LogError, ModelError
 from confaudit.logs.read import LogData, TopicField, read_log
 from confaudit.maths.theory import TheoryResult
-from confaudit.model.file import load_model, loads_model, resolve_model_path
+from confaudit.model.file import loads_model, open_model
 from confaudit.model.records import Model
 
 
@@ -39,8 +39,8 @@ def load_audit_model(model_path: str | os.PathLike[str] | None) -> tuple[Model, 
     """The model of ``--model`` and where it came from, or ``None`` when not given."""
     if model_path is None:
         return None
-    path = resolve_model_path(model_path)
-    return load_model(path), str(path)
+    model, path = open_model(model_path)
+    return model, str(path)
 
 
 def model_from_log(log: LogData, log_path: str) -> tuple[Model, str]:

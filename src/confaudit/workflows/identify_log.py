@@ -21,7 +21,7 @@ from confaudit._validate import FloatArray
 from confaudit.errors import IdentificationError, LogError, ModelError
 from confaudit.logs.read import LogData
 from confaudit.maths.identify import Identification, identify_controller
-from confaudit.model.file import dumps_model, load_model, loads_model, resolve_model_path
+from confaudit.model.file import dumps_model, loads_model, open_model
 from confaudit.model.records import Controller, Model
 from confaudit.workflows.audit_file import Selection, read_for_model
 
@@ -124,8 +124,7 @@ def identify_log(
     sel = selection or Selection()
     plant_of: Model | None = None
     if plant_model is not None:
-        plant_path = resolve_model_path(plant_model)
-        plant_of = load_model(plant_path)
+        plant_of, plant_path = open_model(plant_model)
         if plant_of.plant is None:
             raise ModelError(f"{plant_path}: --plant needs a model file with a [plant] table")
     log = read_for_model(path, None, sel)

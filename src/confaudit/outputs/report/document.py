@@ -24,6 +24,7 @@ from confaudit.errors import OutputError
 from confaudit.maths.estimators.replay import PredictorTrace
 from confaudit.maths.findings import ALPHA, CONTROLLER_RESIDUAL_TOL
 from confaudit.maths.theory import Verdict
+from confaudit.outputs._format import num
 from confaudit.outputs._series import ROUNDING
 from confaudit.outputs.report.render import (
     Block,
@@ -203,15 +204,15 @@ def _numbers(result: AuditResult) -> list[Block]:
             "Corollary 1: ρ(Ac) ≤ 1 and Σν = 0",
         ),
         ("`convergence`", th.convergence.value, "how tr Σc(k) tends to its limit"),
-        ("`controller_spectral_radius`", _num(th.controller_spectral_radius, ".6g"), "ρ(Ac)"),
-        ("`closed_loop_spectral_radius`", _num(th.closed_loop_spectral_radius, ".6g"), "ρ(Az')"),
+        ("`controller_spectral_radius`", num(th.controller_spectral_radius, ".6g"), "ρ(Ac)"),
+        ("`closed_loop_spectral_radius`", num(th.closed_loop_spectral_radius, ".6g"), "ρ(Az')"),
         (
             "`attacker_error_trace`",
-            _num(th.attacker_error_trace),
+            num(th.attacker_error_trace),
             "tr Σc∞: the attacker's steady-state error on xc",
         ),
-        ("`prior_trace`", _num(th.prior_trace), "tr Σ0,c: what the attacker knows with no data"),
-        ("`residual_ratio`", _num(th.residual_ratio), "attacker_error_trace / prior_trace"),
+        ("`prior_trace`", num(th.prior_trace), "tr Σ0,c: what the attacker knows with no data"),
+        ("`residual_ratio`", num(th.residual_ratio), "attacker_error_trace / prior_trace"),
         ("`leak_time`", leak, _leak_meaning(result)),
         ("`samples`", f"{log.samples} ({log.samples * ts:g} s at Ts = {ts:g} s)", "audited"),
         ("`missing_samples`", str(log.missing_samples), "grid points without a measurement"),
@@ -262,12 +263,12 @@ def _estimator_row(result: AuditResult, f: EstimatorFinding) -> tuple[str, ...]:
     mean_nis = f.to_json().get("mean_nis") if predictor else None
     return (
         f.name,
-        "∞" if f.diverged else _num(s.final_error_rms),
-        "∞" if f.diverged else _num(s.relative_final_error),
-        _num(f.observed_leak_time),
-        _num(t.converged_at) if isinstance(t, PredictorTrace) else "—",
-        _num(mean_nis) if predictor and not f.diverged else "—",
-        _num(t.diverged_at) if t.diverged_at is not None else "—",
+        "∞" if f.diverged else num(s.final_error_rms),
+        "∞" if f.diverged else num(s.relative_final_error),
+        num(f.observed_leak_time),
+        num(t.converged_at) if isinstance(t, PredictorTrace) else "—",
+        num(mean_nis) if predictor and not f.diverged else "—",
+        num(t.diverged_at) if t.diverged_at is not None else "—",
     )
 
 
@@ -338,8 +339,8 @@ def _consistency_numbers(result: AuditResult) -> str:
     c = result.consistency
     if c.method == "nis-chi2" and c.statistic is not None:
         return (
-            f"NIS sum {c.statistic:.6g} for {c.dof} degrees of freedom, mean NIS {_num(c.mean_nis)} "
-            f"for {result.model.controller.n_y} expected, p = {_num(c.p_value, '.3g')}, "
+            f"NIS sum {c.statistic:.6g} for {c.dof} degrees of freedom, mean NIS {num(c.mean_nis)} "
+            f"for {result.model.controller.n_y} expected, p = {num(c.p_value, '.3g')}, "
             f"α = {ALPHA:g}"
         )
     if c.statistic is not None:
@@ -356,7 +357,7 @@ def _damage(result: AuditResult) -> list[Block]:
         out.append(Para(f"The log is intact: {chunks}no sample missing."))
     else:
         rows = (
-            ("chunks in the file", _num(d.chunks_total)),
+            ("chunks in the file", num(d.chunks_total)),
             ("chunks lost", str(d.chunks_lost)),
             ("CRC failures", str(d.crc_failures)),
             ("truncated", _yes(d.truncated)),
@@ -450,14 +451,6 @@ _VERDICT_MEANING = {
     Verdict.CONFIDENTIAL: "Σc∞ stays large: the state stays confidential",
     Verdict.UNKNOWN: "no plant model and ρ(Ac) ≥ 1: no verdict possible",
 }
-
-
-def _num(x: float | int | None, fmt: str = ".4g") -> str:
-    if x is None:
-        return "n/a"
-    if isinstance(x, int):
-        return str(x)
-    return format(x, fmt)
 
 
 def _yes(b: bool) -> str:

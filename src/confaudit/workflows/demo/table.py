@@ -20,6 +20,7 @@ import numpy.typing as npt
 from confaudit.maths.defence.design import DefenceResult
 from confaudit.maths.defence.expect import log_expectations
 from confaudit.model.records import Model
+from confaudit.outputs._format import num
 
 #: Spectra printed in Section 5 (K_S, A - L C: the poles placed), as printed.
 PAPER_SPECTRA: dict[str, tuple[str, ...]] = {
@@ -135,10 +136,6 @@ def spectrum_rows(models: Mapping[str, Model]) -> list[Row]:
     return rows
 
 
-def _num(x: float | None, fmt: str = ".4g") -> str:
-    return "n/a" if x is None else format(x, fmt)
-
-
 def verdict_rows(audits: Mapping[str, Mapping[str, Any]]) -> list[Row]:
     """Section 5.2 in words beside the verdicts and the logs (``audits``: audit JSONs)."""
     ks, ku, ki = audits["KS"], audits["KU"], audits["KI"]
@@ -149,20 +146,20 @@ def verdict_rows(audits: Mapping[str, Mapping[str, Any]]) -> list[Row]:
             "K_S: attacker's error on xc",
             "→ 0 quickly: perfect estimate",
             f"{ks['verdict']} (tr Σc ≤ 1e-3 prior at k = {ks['leak_time']}; "
-            f"log: final rms {_num(kal['KS']['final_error_rms'], '.2g')})",
+            f"log: final rms {num(kal['KS']['final_error_rms'], '.2g')})",
             ks["verdict"] == "leaks",
         ),
         Row(
             "K_U: attacker's error on xc",
             "stays noisy: no perfect estimate",
-            f"{ku['verdict']} (residual ratio {_num(ku['residual_ratio'], '.3g')}; "
-            f"log: relative error {_num(kal['KU']['relative_final_error'], '.3g')})",
+            f"{ku['verdict']} (residual ratio {num(ku['residual_ratio'], '.3g')}; "
+            f"log: relative error {num(kal['KU']['relative_final_error'], '.3g')})",
             ku["verdict"] in ("confidential", "partial"),
         ),
         Row(
             "K_I: attacker's error on xc",
             "→ 0, not exponentially; not 0 after 10⁶ steps",
-            f"{ki['verdict']} (log of {ki['samples']} samples: final rms {_num(ki_rms, '.2g')})",
+            f"{ki['verdict']} (log of {ki['samples']} samples: final rms {num(ki_rms, '.2g')})",
             ki["verdict"] == "leaks-slowly" and ki_rms is not None and ki_rms > 1e-9,
         ),
     ]
@@ -196,14 +193,14 @@ def defence_rows(
             Row(
                 f"{tag}: verdict",
                 "no perfect estimate",
-                f"{doc['verdict']} (residual ratio {_num(doc['residual_ratio'], '.3g')})",
+                f"{doc['verdict']} (residual ratio {num(doc['residual_ratio'], '.3g')})",
                 doc["verdict"] not in ("leaks", "leaks-slowly"),
             ),
             Row(
                 f"{tag}: attacker's error tr Σ̃c∞",
                 "> 0",
-                f"{d.attacker_error('after', True):.4g} (log: rms² {_num(None if rms is None else rms**2, '.4g')}, "
-                f"rms {_num(rms)} vs {exp.final_error_rms:.4g} ± {sd:.2g})",
+                f"{d.attacker_error('after', True):.4g} (log: rms² {num(None if rms is None else rms**2, '.4g')}, "
+                f"rms {num(rms)} vs {exp.final_error_rms:.4g} ± {sd:.2g})",
                 rms is not None and abs(rms - exp.final_error_rms) <= SIGMAS * sd,
             ),
             Row(

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import argparse
-import json
+from pathlib import Path
 from typing import Any
 
 from confaudit.cli.check import add_theory_options, theory_options
@@ -67,13 +67,11 @@ def _estimators(text: str | None) -> tuple[Any, ...] | None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from pathlib import Path
-
-    from confaudit import _atomic
     from confaudit.audit.core import AuditOptions
     from confaudit.logs.read import parse_topic_field
     from confaudit.outputs.text import audit_summary
     from confaudit.workflows.audit_file import Selection, audit_file, load_audit_model
+    from confaudit.workflows.audit_outputs import AuditOutputs, write_audit_outputs
 
     selection = Selection(
         measurement=tuple(parse_topic_field(t) for t in args.measurement or ()) or None,
@@ -86,32 +84,21 @@ def run(args: argparse.Namespace) -> int:
         sample_time=args.sample_time,
     )
     options = AuditOptions(theory=theory_options(args), estimators=_estimators(args.estimators))
-    if args.report is not None:
-        from confaudit.outputs.report.document import report_format
-
-        report_format(args.report)
-    outputs = (args.json, args.report, args.rrd)
-    for out in outputs:  # fail before the work, not after it
-        if out is not None:
-            _atomic.check_writable(Path(out))
+    outputs = AuditOutputs(json=_path(args.json), report=_path(args.report), rrd=_path(args.rrd))
+    outputs.check()
     result = audit_file(
         args.log, model=load_audit_model(args.model), selection=selection, options=options
     )
-    if args.json:
-        _atomic.write_text(args.json, json.dumps(result.to_json(), indent=2) + "\n")
-    written = []
-    if args.report:
-        from confaudit.outputs.report.document import write_report
-
-        files = write_report(result, args.report)
-        extra = f" (and {len(files) - 1} PNG files beside it)" if len(files) > 1 else ""
-        written.append(f"report: {files[0]}{extra}")
-    if args.rrd:
-        from confaudit.outputs.rrd.write import write_rrd
-
-        write_rrd(result, args.rrd)
-        written.append(f"recording: {args.rrd} (open it with: confaudit view {args.rrd})")
+    written = write_audit_outputs(result, outputs)
     print(audit_summary(result))
-    for line in written:
-        print(line)
+    if written.report:
+        n = len(written.report) - 1
+        extra = f" (and {n} PNG files beside it)" if n else ""
+        print(f"report: {written.report[0]}{extra}")
+    if written.rrd is not None:
+        print(f"recording: {written.rrd} (open it with: confaudit view {written.rrd})")
     return EXIT_LEAK if args.fail_on_leak and result.leaks else 0
+
+
+def _path(arg: str | None) -> Path | None:
+    return None if arg is None else Path(arg)

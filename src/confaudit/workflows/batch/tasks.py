@@ -2,7 +2,8 @@
 
 Module-level functions (picklable by reference) that never raise for a bad log: any
 failure becomes the ``error`` of the log's JSON document, so one bad log cannot end the
-batch. The report and ``.rrd`` writers are imported only when asked for.
+batch. The report and ``.rrd`` writers are imported only when asked for
+(:mod:`confaudit.workflows.audit_outputs`).
 """
 
 from __future__ import annotations
@@ -18,6 +19,7 @@ from confaudit.audit.core import AuditOptions
 from confaudit.errors import ConfauditError
 from confaudit.maths.theory import TheoryOptions, TheoryResult
 from confaudit.model.records import Model
+from confaudit.workflows.audit_outputs import AuditOutputs, write_audit_outputs
 from confaudit.workflows.batch.inputs import model_sha256
 
 ReportFormat = Literal["md", "html"]
@@ -65,16 +67,14 @@ def audit_task(task: AuditTask, theory: TheoryResult | None) -> dict[str, Any]:
         used = model_sha256(result.model)
         out = Path(task.out_dir)
         try:
-            if task.rrd:
-                from confaudit.outputs.rrd.write import write_rrd
-
-                write_rrd(result, out / f"{task.name}.rrd")
-                outputs["rrd"] = f"{task.name}.rrd"
-            if task.report is not None:
-                from confaudit.outputs.report.document import write_report
-
-                paths = write_report(result, out / f"{task.name}.{task.report}")
-                outputs["report"] = [_relative(p, out) for p in paths]
+            written = write_audit_outputs(
+                result,
+                AuditOutputs.beside(out / task.name, json=False, report=task.report, rrd=task.rrd),
+            )
+            if written.rrd is not None:
+                outputs["rrd"] = written.rrd.name
+            if written.report:
+                outputs["report"] = [_relative(p, out) for p in written.report]
         except Exception as exc:
             doc["error"] = f"audited, but writing its outputs failed: {message(exc)}"
             doc["error_type"] = type(exc).__name__

@@ -21,7 +21,6 @@ write its JSON, HTML report (:func:`confaudit.outputs.report.document.write_repo
 from __future__ import annotations
 
 import functools
-import json
 import os
 import time
 from collections.abc import Callable
@@ -40,6 +39,7 @@ from confaudit.maths.defence.design import DefenceOptions, DefenceResult, design
 from confaudit.model.file import bundled_model_path, load_model, save_model
 from confaudit.model.records import Model
 from confaudit.workflows.audit_file import audit_file
+from confaudit.workflows.audit_outputs import AuditOutputs, write_audit_outputs
 from confaudit.workflows.batch.summary import build_summary, write_summary
 from confaudit.workflows.demo.config import DemoConfig, DemoResult
 from confaudit.workflows.demo.index import index_html, index_markdown
@@ -137,12 +137,18 @@ def run_demo(
         path = dirs["logs"] / f"{log.name}.mcap"
         say(AUDIT_STAGE, i, len(logs))
         result = audit_file(path)
-        doc = result.to_json()
-        audits[log.key] = doc
-        _atomic.write_text(dirs["audits"] / f"{log.name}.json", json.dumps(doc, indent=2) + "\n")
-        rep, rec = _outputs(result, dirs["audits"] / log.name, cfg)
-        reports += rep
-        recordings += rec
+        audits[log.key] = result.to_json()
+        written = write_audit_outputs(
+            result,
+            AuditOutputs.beside(
+                dirs["audits"] / log.name,
+                json=True,
+                report="html" if cfg.report else None,
+                rrd=cfg.rrd,
+            ),
+        )
+        reports += written.report
+        recordings += [] if written.rrd is None else [written.rrd]
         _keep_for_figures(log, result, cfg, traces, defended, path)
         del result
         say(AUDIT_STAGE, i + 1, len(logs))
@@ -194,24 +200,6 @@ def run_demo(
 
 def _relay(say: Progress, what: str, total: int, done: int) -> None:
     say(what, done, total)
-
-
-def _outputs(result: AuditResult, stem: Path, cfg: DemoConfig) -> tuple[list[Path], list[Path]]:
-    """The HTML report and the ``.rrd`` of one audit (the report and rrd modules' writers)."""
-    reports: list[Path] = []
-    recordings: list[Path] = []
-    # not stem.with_suffix: the names hold dots (ks-defended-0.1)
-    if cfg.report:
-        from confaudit.outputs.report.document import write_report
-
-        reports += [Path(p) for p in write_report(result, stem.parent / f"{stem.name}.html")]
-    if cfg.rrd:
-        from confaudit.outputs.rrd.write import write_rrd
-
-        target = stem.parent / f"{stem.name}.rrd"
-        write_rrd(result, target)
-        recordings.append(target)
-    return reports, recordings
 
 
 def _keep_for_figures(

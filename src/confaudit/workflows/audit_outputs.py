@@ -1,0 +1,83 @@
+"""What an audit leaves behind: its JSON, its report and its Rerun recording.
+
+The one place that writes them (``confaudit audit``, each log of a batch, the demo), so
+that every caller names its files the same way and checks them before the work. The
+writers themselves are imported only when their output is asked for (matplotlib and
+rerun cost seconds to import).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+from confaudit import _atomic
+from confaudit.audit.core import AuditResult
+
+
+@dataclass(frozen=True)
+class AuditOutputs:
+    """Where to write an audit's outputs; ``None`` leaves one out.
+
+    ``report`` is Markdown (``.md``, PNG plots beside it) or one HTML page (``.html``).
+    """
+
+    json: Path | None = None
+    report: Path | None = None
+    rrd: Path | None = None
+
+    @classmethod
+    def beside(
+        cls, stem: str | os.PathLike[str], *, json: bool, report: str | None, rrd: bool
+    ) -> AuditOutputs:
+        """``stem.json``, ``stem.<report>`` and ``stem.rrd`` (``stem`` may hold dots)."""
+        s = Path(stem)
+
+        def named(suffix: str) -> Path:
+            return s.parent / f"{s.name}.{suffix}"
+
+        return cls(
+            json=named("json") if json else None,
+            report=named(report) if report else None,
+            rrd=named("rrd") if rrd else None,
+        )
+
+    def paths(self) -> tuple[Path, ...]:
+        return tuple(p for p in (self.json, self.report, self.rrd) if p is not None)
+
+    def check(self, *, force: bool = True) -> None:
+        """Fail before the work, not after it: an unknown report format, a missing or
+        unwritable directory (and, without ``force``, an existing file)."""
+        if self.report is not None:
+            from confaudit.outputs.report.document import report_format
+
+            report_format(self.report)
+        for p in self.paths():
+            _atomic.check_writable(p, force=force)
+
+
+@dataclass(frozen=True)
+class WrittenOutputs:
+    """The files an audit wrote: the JSON, the report with its PNG files, the ``.rrd``."""
+
+    json: Path | None
+    report: tuple[Path, ...]
+    rrd: Path | None
+
+
+def write_audit_outputs(result: AuditResult, outputs: AuditOutputs) -> WrittenOutputs:
+    """Write every output ``outputs`` names, each atomically."""
+    if outputs.json is not None:
+        _atomic.write_text(outputs.json, json.dumps(result.to_json(), indent=2) + "\n")
+    report: tuple[Path, ...] = ()
+    if outputs.report is not None:
+        from confaudit.outputs.report.document import write_report
+
+        report = tuple(Path(p) for p in write_report(result, outputs.report))
+    if outputs.rrd is not None:
+        from confaudit.outputs.rrd.write import write_rrd
+
+        write_rrd(result, outputs.rrd)
+    return WrittenOutputs(outputs.json, report, outputs.rrd)

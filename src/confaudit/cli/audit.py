@@ -6,6 +6,7 @@ import argparse
 from pathlib import Path
 from typing import Any
 
+from confaudit.cli._channels import add_channel_options, selection
 from confaudit.cli.check import add_theory_options, theory_options
 
 EXIT_LEAK = 3
@@ -16,25 +17,7 @@ def register(sub: Any) -> None:
     p = sub.add_parser("audit", help="audit a log: does a listener on the sensor channel learn xc?")
     p.add_argument("log", help="MCAP log (ours, or a foreign ROS 2 / protobuf / JSON one)")
     p.add_argument("--model", help="model file (default: the log's model.toml attachment)")
-    p.add_argument(
-        "--measurement",
-        action="append",
-        metavar="TOPIC[:FIELD]",
-        help="sensor channel (repeatable; concatenated in order; default /plant/y)",
-    )
-    p.add_argument(
-        "--controller-state",
-        metavar="TOPIC[:FIELD]",
-        help="logged controller state (default /controller/xc when present)",
-    )
-    p.add_argument(
-        "--actuator",
-        metavar="TOPIC[:FIELD]",
-        help="logged actuator signal (default /plant/u when present)",
-    )
-    p.add_argument("--start", type=float, help="audit from this time (s after the log's start)")
-    p.add_argument("--end", type=float, help="audit up to this time (s after the log's start)")
-    p.add_argument("--sample-time", type=float, help="override the sample period (s)")
+    add_channel_options(p, window=True)
     p.add_argument("--estimators", help=f"comma-separated subset of {','.join(ESTIMATORS)}")
     p.add_argument("--json", metavar="OUT.json", help="write the audit JSON here")
     p.add_argument(
@@ -68,26 +51,15 @@ def _estimators(text: str | None) -> tuple[Any, ...] | None:
 
 def run(args: argparse.Namespace) -> int:
     from confaudit.audit.core import AuditOptions
-    from confaudit.logs.read import parse_topic_field
     from confaudit.outputs.text import audit_summary
-    from confaudit.workflows.audit_file import Selection, audit_file, load_audit_model
+    from confaudit.workflows.audit_file import audit_file, load_audit_model
     from confaudit.workflows.audit_outputs import AuditOutputs, write_audit_outputs
 
-    selection = Selection(
-        measurement=tuple(parse_topic_field(t) for t in args.measurement or ()) or None,
-        controller_state=parse_topic_field(args.controller_state)
-        if args.controller_state
-        else None,
-        actuator=parse_topic_field(args.actuator) if args.actuator else None,
-        start=args.start,
-        end=args.end,
-        sample_time=args.sample_time,
-    )
     options = AuditOptions(theory=theory_options(args), estimators=_estimators(args.estimators))
     outputs = AuditOutputs(json=_path(args.json), report=_path(args.report), rrd=_path(args.rrd))
     outputs.check()
     result = audit_file(
-        args.log, model=load_audit_model(args.model), selection=selection, options=options
+        args.log, model=load_audit_model(args.model), selection=selection(args), options=options
     )
     written = write_audit_outputs(result, outputs)
     print(audit_summary(result))

@@ -6,6 +6,8 @@ import argparse
 import json
 from typing import Any
 
+from confaudit.cli._channels import add_channel_options, selection
+
 #: Relative residual above which the fit is said not to be exact.
 INEXACT = 1e-6
 
@@ -39,15 +41,7 @@ def register(sub: Any) -> None:
         metavar="PLANT_MODEL.toml",
         help="merge with the plant of this model file (needs u in the log)",
     )
-    p.add_argument(
-        "--measurement",
-        action="append",
-        metavar="TOPIC[:FIELD]",
-        help="sensor channel (repeatable; default /plant/y)",
-    )
-    p.add_argument("--controller-state", metavar="TOPIC[:FIELD]", help="default /controller/xc")
-    p.add_argument("--actuator", metavar="TOPIC[:FIELD]", help="default /plant/u when present")
-    p.add_argument("--sample-time", type=float, help="override the sample period (s)")
+    add_channel_options(p, window=False)
     p.add_argument("--json", action="store_true", help="print the findings as JSON")
     p.add_argument("--force", action="store_true", help="overwrite MODEL.toml if it exists")
     p.set_defaults(func=run)
@@ -57,23 +51,14 @@ def run(args: argparse.Namespace) -> int:
     from pathlib import Path
 
     from confaudit import _atomic
-    from confaudit.logs.read import parse_topic_field
-    from confaudit.workflows.audit_file import Selection
     from confaudit.workflows.identify_log import identify_log
     from confaudit.workflows.import_ import parse_values
 
     _atomic.check_writable(Path(args.output), force=args.force)  # fail before the work
-    selection = Selection(
-        measurement=tuple(parse_topic_field(t) for t in args.measurement or ()) or None,
-        controller_state=parse_topic_field(args.controller_state)
-        if args.controller_state
-        else None,
-        actuator=parse_topic_field(args.actuator) if args.actuator else None,
-        sample_time=args.sample_time,
-    )
+    chosen = selection(args)
     found = identify_log(
         args.log,
-        selection=selection,
+        selection=chosen,
         y_offset=parse_values(args.y_offset, "--y-offset") if args.y_offset else None,
         estimate_offset=args.estimate_offset,
         plant_model=args.plant,

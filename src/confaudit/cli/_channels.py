@@ -1,0 +1,55 @@
+"""The channel options of the commands that read a log (``audit``, ``identify``).
+
+``--measurement``, ``--controller-state``, ``--actuator`` (each ``TOPIC[:FIELD]``), the
+time window and the sample-time override, turned into one
+:class:`~confaudit.workflows.audit_file.Selection`.
+"""
+
+from __future__ import annotations
+
+import argparse
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from confaudit.workflows.audit_file import Selection
+
+
+def add_channel_options(p: argparse.ArgumentParser, *, window: bool) -> None:
+    """The options naming the log's channels (and, with ``window``, ``--start``/``--end``)."""
+    p.add_argument(
+        "--measurement",
+        action="append",
+        metavar="TOPIC[:FIELD]",
+        help="sensor channel (repeatable; concatenated in order; default /plant/y)",
+    )
+    p.add_argument(
+        "--controller-state",
+        metavar="TOPIC[:FIELD]",
+        help="logged controller state (default /controller/xc when present)",
+    )
+    p.add_argument(
+        "--actuator",
+        metavar="TOPIC[:FIELD]",
+        help="logged actuator signal (default /plant/u when present)",
+    )
+    if window:
+        p.add_argument("--start", type=float, help="from this time (s after the log's start)")
+        p.add_argument("--end", type=float, help="up to this time (s after the log's start)")
+    p.add_argument("--sample-time", type=float, help="override the sample period (s)")
+
+
+def selection(args: argparse.Namespace) -> Selection:
+    """The :class:`Selection` the options of :func:`add_channel_options` describe."""
+    from confaudit.logs.read import parse_topic_field
+    from confaudit.workflows.audit_file import Selection
+
+    return Selection(
+        measurement=tuple(parse_topic_field(t) for t in args.measurement or ()) or None,
+        controller_state=None
+        if args.controller_state is None
+        else parse_topic_field(args.controller_state),
+        actuator=None if args.actuator is None else parse_topic_field(args.actuator),
+        start=getattr(args, "start", None),
+        end=getattr(args, "end", None),
+        sample_time=args.sample_time,
+    )

@@ -410,7 +410,7 @@ def test_round_trip_keeps_sigma_nu_bits(
 
 def test_existing_sigma_nu(designs: dict[tuple[float, str], DefenceResult]) -> None:
     defended = designs[(10.0, "whole")].model
-    with pytest.raises(DefenceError, match=r"already injects noise.*--replace.*--add"):
+    with pytest.raises(DefenceError, match=r"already injects noise.*\(set existing\)"):
         design(defended, DefenceOptions(1.0, theory=THEORY))
     rep = design(defended, DefenceOptions(0.1, existing=ExistingNoise.REPLACE, theory=THEORY))
     fresh = designs[(0.1, "whole")]

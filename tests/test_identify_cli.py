@@ -152,7 +152,7 @@ REFUSALS = [
     (
         "plant-needs-plant",
         ["ks.mcap", "--plant", "{d}/no-plant.toml"],
-        r"--plant needs a model file with a \[plant\] table",
+        r"--plant: .*no-plant.toml: merging needs a model file with a \[plant\] table",
     ),
     (
         "plant-sample-time",

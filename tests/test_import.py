@@ -431,7 +431,7 @@ MALFORMED: list[tuple[str, str, bytes | str, list[str], str]] = [
         "d.csv",
         GOOD_CSV,
         ["--y", "a", "--xc", "a"],
-        r"'a' is chosen twice \(--y and --xc\)",
+        r"'a' is chosen twice \(as y and as xc\)",
     ),
     (
         "hdf5-mat",
@@ -475,7 +475,7 @@ MALFORMED: list[tuple[str, str, bytes | str, list[str], str]] = [
         ["--y", "y"],
         r"d.xlsx: unknown file type \('.xlsx'\); confaudit reads .mat, .npz, .csv",
     ),
-    ("no-sample-time", "d.csv", GOOD_CSV, ["--y", "a", "--no-ts"], r"--sample-time is required"),
+    ("no-sample-time", "d.csv", GOOD_CSV, ["--y", "a", "--no-ts"], r"--sample-time: not given, and an array file does not say"),
     (
         "y-offset-count",
         "d.csv",
@@ -497,7 +497,7 @@ MALFORMED: list[tuple[str, str, bytes | str, list[str], str]] = [
         ["--y", "a", "--start-time", "yesterday"],
         r"--start-time: 'yesterday' is neither an ISO 8601 time",
     ),
-    ("no-y", "d.csv", GOOD_CSV, ["--xc", "a"], r"--y is required"),
+    ("no-y", "d.csv", GOOD_CSV, ["--xc", "a"], r"--y: not given: name the measurement"),
 ]
 
 

@@ -25,7 +25,7 @@ def check_writable(target: Path, *, force: bool = True) -> None:
     if target.is_dir():
         raise OutputError(f"{target}: is a directory")
     if not force and target.exists():
-        raise OutputError(f"{target}: exists already (use --force to overwrite)")
+        raise OutputError(f"{target}: exists already, not overwritten", fix="force")
 
 
 @contextlib.contextmanager

@@ -185,8 +185,8 @@ def _which(
     for name in requested:
         if name not in possible:
             raise ModelError(
-                f"--estimators: {name} is not possible with this model "
-                f"(possible: {', '.join(possible)})"
+                f"{name} is not possible with this model (possible: {', '.join(possible)})",
+                parameter="estimators",
             )
     return tuple(requested)
 

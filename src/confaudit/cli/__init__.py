@@ -77,12 +77,26 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         status: int = args.func(args)
     except ConfauditError as exc:
-        print(f"confaudit {args.command}: {_one_line(str(exc))}", file=sys.stderr)
+        flags = {**_flags(parser, args.command), **getattr(args, "flag_names", {})}
+        text = exc.render(lambda p: flags.get(p, p), "use")
+        print(f"confaudit {args.command}: {_one_line(text)}", file=sys.stderr)
         return EXIT_BAD_INPUT
     except KeyboardInterrupt:
         print(f"confaudit {args.command}: interrupted", file=sys.stderr)
         return 130
     return status
+
+
+def _flags(parser: argparse.ArgumentParser, command: str) -> dict[str, str]:
+    """``dest -> --long-flag`` of ``command``'s options: how the CLI names a library
+    error's ``parameter`` and ``fix``."""
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction) and command in action.choices:
+            sub = action.choices[command]
+            return {
+                a.dest: max(a.option_strings, key=len) for a in sub._actions if a.option_strings
+            }
+    return {}
 
 
 def _one_line(message: str) -> str:

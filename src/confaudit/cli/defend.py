@@ -84,6 +84,8 @@ def register(sub: Any) -> None:
     )
     p.add_argument("--plot", metavar="OUT.png", help="with --sweep: draw the trade-off curve")
     p.add_argument("--force", action="store_true", help="overwrite existing output files")
+    # the library's ``existing`` choice is these two flags here
+    p.set_defaults(flag_names={"existing": "--replace or --add"})
     add_theory_options(p)
     p.set_defaults(func=run)
 

@@ -97,7 +97,7 @@ def identify_controller(
         raise IdentificationError(
             f"the data do not determine the controller: the regression on {what} is "
             f"rank-deficient (scaled condition number {cond:.3g}); the log needs more excitation"
-            + (" or a given --y-offset" if estimate else "")
+            + (" or a given operating point (y_offset)" if estimate else "")
         )
     Y = xc[1:][rows]
     Theta, res_state = _lstsq(Phi, Y)

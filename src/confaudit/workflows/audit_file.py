@@ -46,7 +46,7 @@ def load_audit_model(model_path: str | os.PathLike[str] | None) -> tuple[Model, 
 def model_from_log(log: LogData, log_path: str) -> tuple[Model, str]:
     """The model attached to the log as ``model.toml``."""
     if log.model_toml is None:
-        raise LogError(f"{log_path}: the log has no model.toml attachment; give --model MODEL")
+        raise LogError(f"{log_path}: the log has no model.toml attachment", fix="model")
     try:
         return loads_model(log.model_toml, source=f"{log_path}:model.toml"), "attachment model.toml"
     except ModelError as exc:

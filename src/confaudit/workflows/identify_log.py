@@ -28,8 +28,8 @@ from confaudit.workflows.audit_file import Selection, read_for_model
 OffsetSource = Literal["given", "estimated", "log metadata", "model.toml attachment", "none"]
 
 _OFFSET_TEXT: dict[OffsetSource, str] = {
-    "given": "given (--y-offset)",
-    "estimated": "estimated with the matrices (--estimate-offset)",
+    "given": "given",
+    "estimated": "estimated with the matrices",
     "log metadata": "from the log's metadata",
     "model.toml attachment": "from the log's model.toml attachment",
     "none": "none known, zero used",
@@ -120,18 +120,23 @@ def identify_log(
         ``plant_model`` is unusable or does not fit the identified controller.
     """
     if y_offset is not None and estimate_offset:
-        raise IdentificationError("give --y-offset or --estimate-offset, not both")
+        raise IdentificationError(
+            "an offset was given and its estimate asked for: choose one", parameter="y_offset"
+        )
     sel = selection or Selection()
     plant_of: Model | None = None
     if plant_model is not None:
         plant_of, plant_path = open_model(plant_model)
         if plant_of.plant is None:
-            raise ModelError(f"{plant_path}: --plant needs a model file with a [plant] table")
+            raise ModelError(
+                f"{plant_path}: merging needs a model file with a [plant] table", parameter="plant"
+            )
     log = read_for_model(path, None, sel)
     if log.xc is None:
         raise LogError(
-            f"{path}: the log has no controller state (/controller/xc, or --controller-state): "
-            "nothing to identify the controller from"
+            f"{path}: the log has no controller state (no /controller/xc): "
+            "nothing to identify the controller from",
+            fix="controller_state",
         )
     n_y = int(log.y.shape[1])
     offset, source = _offset(log, y_offset, estimate_offset, n_y)
@@ -151,14 +156,16 @@ def identify_log(
         )
     if result.Cc is None:
         raise IdentificationError(
-            "--plant: merging with a plant needs Cc and Dc, which need the actuator signal u "
-            "in the log (none found; --actuator TOPIC names it)"
+            "merging with a plant needs Cc and Dc, which need the actuator signal u "
+            "in the log (none found)",
+            parameter="plant",
+            fix="actuator",
         )
     ts = plant_of.sample_time
     if abs(ts - log.sample_time) > 1e-9 * ts:
         raise ModelError(
-            f"--plant: the plant model's sample_time {ts!r} differs from the log's "
-            f"{log.sample_time!r}"
+            f"the plant model's sample_time {ts!r} differs from the log's {log.sample_time!r}",
+            parameter="plant",
         )
     title = f"{plant_of.name or Path(plant_model or '').name}, with the {name}"
     merged = Model(ts, ctrl, plant_of.plant, title)
@@ -173,7 +180,9 @@ def _offset(
     if given is not None:
         values = list(given) * n_y if len(given) == 1 else list(given)
         if len(values) != n_y:
-            raise IdentificationError(f"--y-offset: {len(given)} values for {n_y} channels of y")
+            raise IdentificationError(
+                f"{len(given)} values for {n_y} channels of y", parameter="y_offset"
+            )
         return np.array(values, dtype=np.float64), "given"
     stated = log.y_offset
     if stated is not None:

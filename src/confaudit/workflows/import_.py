@@ -112,14 +112,16 @@ def select_signals(source: ArrayFile, selection: Mapping[Role, Sequence[str]]) -
         numeric, is complex, empty, a scalar or more than 2-D; arrays of different lengths.
     """
     if not selection.get("y"):
-        raise ImportDataError("--y is required: name the measurement array(s) or column(s)")
+        raise ImportDataError(
+            "not given: name the measurement array(s) or column(s)", parameter="y"
+        )
     chosen: dict[str, Role] = {}
     raw: dict[Role, list[tuple[str, RawArray]]] = {}
     for role in ROLES:
         for name in selection.get(role, ()):
             if name in chosen:
                 raise ImportDataError(
-                    f"{source.name}: {name!r} is chosen twice (--{chosen[name]} and --{role})"
+                    f"{source.name}: {name!r} is chosen twice (as {chosen[name]} and as {role})"
                 )
             chosen[name] = role
             raw.setdefault(role, []).append((name, _numeric(source, name)))
@@ -223,15 +225,18 @@ def parse_start_time(text: str) -> int:
             when = dt.datetime.fromisoformat(t)
         except ValueError:
             raise ImportDataError(
-                f"--start-time: {text!r} is neither an ISO 8601 time "
-                "(e.g. 2024-05-01T12:00:00Z) nor an integer number of nanoseconds"
+                f"{text!r} is neither an ISO 8601 time "
+                "(e.g. 2024-05-01T12:00:00Z) nor an integer number of nanoseconds",
+                parameter="start_time",
             ) from None
         if when.tzinfo is None:
             when = when.replace(tzinfo=dt.UTC)
         d = when - _EPOCH
         ns = (d.days * 86_400 + d.seconds) * 1_000_000_000 + d.microseconds * 1000
     if not 0 <= ns <= _MAX_NS:
-        raise ImportDataError(f"--start-time: {text!r} is before 1970 or beyond uint64 ns")
+        raise ImportDataError(
+            f"{text!r} is before 1970 or beyond uint64 ns", parameter="start_time"
+        )
     return ns
 
 
@@ -246,13 +251,16 @@ def resolve_y_offset(
         if len(values) == 1:
             values = values * n_y
         if len(values) != n_y:
-            raise ImportDataError(f"--y-offset: {len(values)} values for {n_y} channels of y")
+            raise ImportDataError(
+                f"{len(values)} values for {n_y} channels of y", parameter="y_offset"
+            )
         offset = np.array(values, dtype=np.float64)
     own = None if model is None else model.controller.y_offset
     if own is not None:
         if offset is not None and (own.shape != offset.shape or not np.allclose(own, offset)):
             raise ImportDataError(
-                f"--y-offset {offset.tolist()} differs from the model's y_offset {own.tolist()}"
+                f"{offset.tolist()} differs from the model's y_offset {own.tolist()}",
+                parameter="y_offset",
             )
         offset = np.array(own) if offset is None else offset
     return offset
@@ -285,13 +293,13 @@ def import_file(
     if sample_time is None:
         if model is None:
             raise ImportDataError(
-                "--sample-time is required: an array file does not say how far apart its "
-                "samples are"
+                "not given, and an array file does not say how far apart its samples are",
+                parameter="sample_time",
             )
         sample_time = model.sample_time
     if not (np.isfinite(sample_time) and sample_time > 0):
         raise ImportDataError(
-            f"--sample-time: must be a positive number of seconds, not {sample_time}"
+            f"must be a positive number of seconds, not {sample_time}", parameter="sample_time"
         )
     source = read_array_file(path)
     data = select_signals(source, selection)
@@ -300,7 +308,8 @@ def import_file(
     gaps = sum(s.gaps for s in data.signals.values())
     if Encoding(encoding) is Encoding.JSON and gaps:
         raise ImportDataError(
-            f"--encoding json cannot carry the {gaps} gaps (NaN) of these data: use protobuf or ros2"
+            f"json cannot carry the {gaps} gaps (NaN) of these data: use protobuf or ros2",
+            parameter="encoding",
         )
     extra = {"source_file": source.name, "source_sha256": source.sha256}
     if offset is not None:

@@ -268,8 +268,9 @@ def _base_model(model: Model, existing: ExistingNoise) -> Model:
         return model
     if existing is ExistingNoise.REFUSE:
         raise DefenceError(
-            "controller.Sigma_nu: the model already injects noise; use --replace to design a "
-            "new Sigma_nu in its place, or --add to design an additional one on top of it"
+            "controller.Sigma_nu: the model already injects noise; say whether to design a "
+            "new Sigma_nu in its place or an additional one on top of it",
+            fix="existing",
         )
     if existing is ExistingNoise.REPLACE:
         return model.with_controller(Controller(c.A, c.B, c.C, c.D, None, c.y_offset))

@@ -100,7 +100,7 @@ def local_engine(jobs: int, *, pool: bool | None = None) -> Engine:
     forking a threaded process can deadlock.
     """
     if jobs < 1:
-        raise ConfauditError(f"--jobs: must be >= 1, got {jobs}")
+        raise ConfauditError(f"must be >= 1, got {jobs}", parameter="jobs")
     if not (pool if pool is not None else jobs > 1):
         return Engine(InlineExecutor(), 1, "in-process")
     ctx = multiprocessing.get_context("spawn")
@@ -122,16 +122,17 @@ def dask_engine(address: str, *, timeout: float = 10.0) -> Engine:
         distributed: Any = importlib.import_module("distributed")
     except ImportError:
         raise ClusterError(
-            "--scheduler needs dask.distributed, which is not installed: "
-            "pip install 'confaudit[dask]'"
+            "a Dask scheduler needs dask.distributed, which is not installed: "
+            "pip install 'confaudit[dask]'",
+            parameter="scheduler",
         ) from None
     try:
         client = distributed.Client(address, timeout=timeout, set_as_default=False)
     except (OSError, TimeoutError, ValueError) as exc:
         reason = " ".join(str(exc).split()) or type(exc).__name__
         raise ClusterError(
-            f"--scheduler {address}: cannot connect to a Dask scheduler within "
-            f"{timeout:g} s ({reason})"
+            f"{address}: cannot connect to a Dask scheduler within {timeout:g} s ({reason})",
+            parameter="scheduler",
         ) from None
     threads = sum(client.nthreads().values())
 

@@ -202,11 +202,13 @@ def run_batch(
 
 def _make_dir(out: Path) -> None:
     if out.exists() and not out.is_dir():
-        raise OutputError(f"--out {out}: exists and is not a directory")
+        raise OutputError(f"{out}: exists and is not a directory", parameter="out")
     try:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
-        raise OutputError(f"--out {out}: cannot create the directory ({exc.strerror})") from None
+        raise OutputError(
+            f"{out}: cannot create the directory ({exc.strerror})", parameter="out"
+        ) from None
     _atomic.check_writable(out / "summary.json")
 
 

@@ -475,7 +475,13 @@ MALFORMED: list[tuple[str, str, bytes | str, list[str], str]] = [
         ["--y", "y"],
         r"d.xlsx: unknown file type \('.xlsx'\); confaudit reads .mat, .npz, .csv",
     ),
-    ("no-sample-time", "d.csv", GOOD_CSV, ["--y", "a", "--no-ts"], r"--sample-time: not given, and an array file does not say"),
+    (
+        "no-sample-time",
+        "d.csv",
+        GOOD_CSV,
+        ["--y", "a", "--no-ts"],
+        r"--sample-time: not given, and an array file does not say",
+    ),
     (
         "y-offset-count",
         "d.csv",

@@ -169,13 +169,10 @@ def write_log(
 
     widths = _widths(model)
     metadata_extra = _checked_extra(extra_metadata, widths[0])
-    writer, channels = _start(stream, enc, [topic for topic, _ in TOPICS], widths)
-    writer.add_attachment(t0_ns, t0_ns, ATTACHMENT_NAME, ATTACHMENT_MEDIA_TYPE, model_toml)
+    out = _Messages(stream, enc, [topic for topic, _ in TOPICS], widths, model_toml, t0_ns)
 
     samples = 0
     interrupted = False
-    add = writer.add_message
-    n_topics = len(TOPICS)
     blocks_it = iter(blocks)
     while samples < steps:
         if should_stop is not None and should_stop():
@@ -188,13 +185,8 @@ def write_log(
             raise RecordError(f"block starts at sample {block.start}, expected {samples}")
         if tuple(getattr(block, attr).shape[1] for _, attr in TOPICS) != widths:
             raise RecordError("block vector sizes do not match the model")
-        n = block.samples
-        times = np.repeat(sample_times(samples, n, model.sample_time, t0_ns), n_topics).tolist()
-        seqs = np.repeat(np.arange(samples, samples + n, dtype=np.int64), n_topics).tolist()
-        payloads = enc.encode_interleaved([getattr(block, attr) for _, attr in TOPICS])
-        # map() drives add_message from C: the per-message cost is add_message's own.
-        collections.deque(map(add, channels * n, times, payloads, times, seqs), maxlen=0)
-        samples += n
+        out.add(samples, model.sample_time, [getattr(block, attr) for _, attr in TOPICS])
+        samples += block.samples
         if on_block is not None:
             on_block(samples)
 
@@ -210,8 +202,7 @@ def write_log(
         "model_sha256": hashlib.sha256(model_toml).hexdigest(),
         "created_by": CREATED_BY,
     }
-    writer.add_metadata(METADATA_NAME, {**metadata, **metadata_extra})
-    writer.finish()  # type: ignore[no-untyped-call]
+    out.finish({**metadata, **metadata_extra})
     return WriteResult(samples, int(steps), interrupted, enc.encoding)
 
 
@@ -286,17 +277,9 @@ def write_arrays(
         model_toml = dumps_model(model).encode("utf-8")
     metadata_extra = _checked_extra(extra_metadata, widths[0])
 
-    writer, channels = _start(stream, enc, [topic for topic, _ in present], widths)
-    if model_toml is not None:
-        writer.add_attachment(t0_ns, t0_ns, ATTACHMENT_NAME, ATTACHMENT_MEDIA_TYPE, model_toml)
-    add = writer.add_message
-    n_topics = len(present)
+    out = _Messages(stream, enc, [topic for topic, _ in present], widths, model_toml, t0_ns)
     for start in range(0, samples, ARRAY_BLOCK):
-        n = min(ARRAY_BLOCK, samples - start)
-        times = np.repeat(sample_times(start, n, ts, t0_ns), n_topics).tolist()
-        seqs = np.repeat(np.arange(start, start + n, dtype=np.int64), n_topics).tolist()
-        payloads = enc.encode_interleaved([a[start : start + n] for a in arrays])
-        collections.deque(map(add, channels * n, times, payloads, times, seqs), maxlen=0)
+        out.add(start, ts, [a[start : start + ARRAY_BLOCK] for a in arrays])
 
     metadata = {
         "tool_version": __version__,
@@ -310,29 +293,65 @@ def write_arrays(
     }
     if model_toml is not None:
         metadata["model_sha256"] = hashlib.sha256(model_toml).hexdigest()
-    writer.add_metadata(METADATA_NAME, {**metadata, **metadata_extra})
-    writer.finish()  # type: ignore[no-untyped-call]
-    return WriteResult(samples, samples, False, enc.encoding, n_topics)
+    out.finish({**metadata, **metadata_extra})
+    return WriteResult(samples, samples, False, enc.encoding, len(present))
 
 
-def _start(
-    stream: IO[bytes], enc: ChannelEncoding, topics: list[str], widths: tuple[int, ...]
-) -> tuple[Writer, list[int]]:
-    """Open the writer (chunking, compression, CRCs as pinned) and register the channels."""
-    payload_bound = 9 + 22 + enc.max_payload(max(widths))
-    schema_bound = 9 + 64 + len(enc.schema_name) + len(enc.schema_data)
-    writer = Writer(
-        stream,
-        # add_message closes a chunk once it exceeds chunk_size, so leave room for one record.
-        chunk_size=CHUNK_LIMIT - max(payload_bound, schema_bound),
-        compression=CompressionType.ZSTD,
-        enable_crcs=True,
-        enable_data_crcs=True,
-    )
-    writer.start(profile=enc.profile, library=f"confaudit/{__version__}; {LIBRARY_IDENTIFIER}")
-    schema_id = writer.register_schema(enc.schema_name, enc.schema_encoding, enc.schema_data)
-    channels = [writer.register_channel(t, enc.message_encoding, schema_id) for t in topics]
-    return writer, channels
+class _Messages:
+    """One log being written: the writer started (chunking, compression, CRCs as pinned),
+    the channels registered, the model attached; then blocks of samples, then the metadata.
+
+    The shared loop of :func:`write_log` and :func:`write_arrays`.
+    """
+
+    def __init__(
+        self,
+        stream: IO[bytes],
+        enc: ChannelEncoding,
+        topics: list[str],
+        widths: tuple[int, ...],
+        model_toml: bytes | None,
+        t0_ns: int,
+    ) -> None:
+        payload_bound = 9 + 22 + enc.max_payload(max(widths))
+        schema_bound = 9 + 64 + len(enc.schema_name) + len(enc.schema_data)
+        self.writer = Writer(
+            stream,
+            # add_message closes a chunk once it exceeds chunk_size: leave room for one record
+            chunk_size=CHUNK_LIMIT - max(payload_bound, schema_bound),
+            compression=CompressionType.ZSTD,
+            enable_crcs=True,
+            enable_data_crcs=True,
+        )
+        self.writer.start(
+            profile=enc.profile, library=f"confaudit/{__version__}; {LIBRARY_IDENTIFIER}"
+        )
+        schema_id = self.writer.register_schema(
+            enc.schema_name, enc.schema_encoding, enc.schema_data
+        )
+        self.channels = [
+            self.writer.register_channel(t, enc.message_encoding, schema_id) for t in topics
+        ]
+        self.enc = enc
+        self.t0_ns = t0_ns
+        if model_toml is not None:
+            self.writer.add_attachment(
+                t0_ns, t0_ns, ATTACHMENT_NAME, ATTACHMENT_MEDIA_TYPE, model_toml
+            )
+
+    def add(self, start: int, sample_time: float, arrays: list[FloatArray]) -> None:
+        """Samples ``start ..`` of every topic (one array per topic, same row count)."""
+        n, n_topics = int(arrays[0].shape[0]), len(self.channels)
+        times = np.repeat(sample_times(start, n, sample_time, self.t0_ns), n_topics).tolist()
+        seqs = np.repeat(np.arange(start, start + n, dtype=np.int64), n_topics).tolist()
+        payloads = self.enc.encode_interleaved(arrays)
+        # map() drives add_message from C: the per-message cost is add_message's own.
+        add = self.writer.add_message
+        collections.deque(map(add, self.channels * n, times, payloads, times, seqs), maxlen=0)
+
+    def finish(self, metadata: dict[str, str]) -> None:
+        self.writer.add_metadata(METADATA_NAME, metadata)
+        self.writer.finish()  # type: ignore[no-untyped-call]
 
 
 def _checked_extra(extra: Mapping[str, str] | None, n_y: int) -> dict[str, str]:

@@ -24,7 +24,7 @@ import functools
 import os
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -77,31 +77,96 @@ def run_demo(
     *,
     progress: Progress | None = None,
 ) -> DemoResult:
-    """Reproduce Section 5 into ``out_dir`` (created; the demo's own files are replaced)."""
+    """Reproduce Section 5 into ``out_dir`` (created; the demo's own files are replaced).
+
+    The stages: design the defences, record the logs, audit them, draw the figures, put
+    the paper's numbers beside ours, write the front page.
+    """
     cfg = config or DemoConfig()
     start = time.perf_counter()
     say = progress or (lambda what, done, total: None)
     out = Path(out_dir)
-    dirs: dict[str, Path] = {name: out / name for name in ("models", "logs", "audits", "figures")}
+    dirs = _directories(out)
+    models = {w: _bundled(w) for w in ("KS", "KU", "KI")}
+    designs = _defences(models["KS"], cfg, dirs["models"], say)
+    logs = _plan(models, designs, cfg)
+    _record(logs, dirs["logs"], cfg, say)
+    done = _audit(logs, dirs, cfg, say)
+
+    say("drawing Figures 2-4", 0, 3)
+    ts = models["KS"].sample_time
+    traces = done.traces
+    figs = (
+        figure2(traces["KS"], traces["KU"], dirs["figures"] / "figure2.png", sample_time=ts),
+        figure3(traces["KI"], dirs["figures"] / "figure3.png", ks_band=traces["KS"].band),
+        figure4(done.defended, dirs["figures"] / "figure4.png", sample_time=ts),
+    )
+    say("drawing Figures 2-4", 3, 3)
+
+    audits = done.audits
+    rows = (
+        *spectrum_rows(models),
+        *verdict_rows(audits),
+        *defence_rows(
+            designs, {d.options.gamma_p: audits[f"KS-{d.options.gamma_p:g}"] for d in designs}
+        ),
+    )
+    table_path = out / "paper-comparison.md"
+    _atomic.write_text(
+        table_path,
+        "# Umsonst & Sandberg, Section 5: the paper beside confaudit\n\n"
+        + markdown_table(rows)
+        + f"\n\n{FOOTNOTE}\n",
+    )
+    summary = build_summary([(f"logs/{g.name}.mcap", g.name, audits[g.key]) for g in logs])
+    summary_files = write_summary(summary, dirs["audits"])
+    result = DemoResult(
+        out_dir=out,
+        rows=tuple(rows),
+        audits=audits,
+        figures=figs,
+        reports=tuple(done.reports),
+        recordings=tuple(done.recordings),
+        index=out / "demo.md",
+        index_html=out / "demo.html",
+        table=table_path,
+        summary=summary_files[2],
+        elapsed_s=time.perf_counter() - start,
+    )
+    _atomic.write_text(result.index, index_markdown(result, cfg))
+    _atomic.write_text(result.index_html, index_html(result, cfg))
+    return result
+
+
+def _directories(out: Path) -> dict[str, Path]:
+    dirs = {name: out / name for name in ("models", "logs", "audits", "figures")}
     for folder in (out, *dirs.values()):
         try:
             folder.mkdir(parents=True, exist_ok=True)
         except OSError as exc:
             raise OutputError(f"{folder}: cannot create the directory ({exc.strerror})") from None
-    models = {w: _bundled(w) for w in ("KS", "KU", "KI")}
+    return dirs
 
-    say("designing the defence (SDP of Proposition 5)", 0, len(cfg.gammas))
+
+def _defences(ks: Model, cfg: DemoConfig, folder: Path, say: Progress) -> list[DefenceResult]:
+    """The SDP of Proposition 5 for K_S at each ``gamma_p``, each defended model saved."""
+    stage = "designing the defence (SDP of Proposition 5)"
+    say(stage, 0, len(cfg.gammas))
     designs: list[DefenceResult] = []
     for i, g in enumerate(cfg.gammas):
-        d = design(models["KS"], DefenceOptions(gamma_p=g))
+        d = design(ks, DefenceOptions(gamma_p=g))
         header = (
             f"K_S defended by `confaudit demo` (gamma_p = {g:g}, tr dSigma0 = {d.degradation:.6g})"
         )
-        save_model(d.model, dirs["models"] / f"three-tank-KS-defended-{g:g}.toml", header)
+        save_model(d.model, folder / f"three-tank-KS-defended-{g:g}.toml", header)
         designs.append(d)
-        say("designing the defence (SDP of Proposition 5)", i + 1, len(cfg.gammas))
+        say(stage, i + 1, len(cfg.gammas))
+    return designs
 
-    logs = [
+
+def _plan(models: dict[str, Model], designs: list[DefenceResult], cfg: DemoConfig) -> list[_Log]:
+    """The logs to record: K_S, K_U, K_I and each defended K_S."""
+    return [
         _Log("KS", "ks", models["KS"], cfg.steps),
         _Log("KU", "ku", models["KU"], cfg.steps),
         _Log("KI", "ki", models["KI"], cfg.ki_steps),
@@ -116,28 +181,41 @@ def run_demo(
             for d in designs
         ),
     ]
+
+
+def _record(logs: list[_Log], folder: Path, cfg: DemoConfig, say: Progress) -> None:
     for log in logs:
         what = f"recording {log.name}.mcap ({log.steps:,} samples)"
         say(what, 0, log.steps)
         record(
             log.model,
-            dirs["logs"] / f"{log.name}.mcap",
+            folder / f"{log.name}.mcap",
             steps=log.steps,
             seed=cfg.seed,
             force=True,
             on_block=functools.partial(_relay, say, what, log.steps),
         )
 
-    audits: dict[str, dict[str, Any]] = {}
-    traces: dict[str, ErrorTrace] = {}
-    defended: list[DefendedTrace] = []
-    reports: list[Path] = []
-    recordings: list[Path] = []
+
+@dataclass
+class _Audited:
+    """What the audits leave for the table, the figures and the front page."""
+
+    audits: dict[str, dict[str, Any]] = field(default_factory=dict)
+    traces: dict[str, ErrorTrace] = field(default_factory=dict)
+    defended: list[DefendedTrace] = field(default_factory=list)
+    reports: list[Path] = field(default_factory=list)
+    recordings: list[Path] = field(default_factory=list)
+
+
+def _audit(logs: list[_Log], dirs: dict[str, Path], cfg: DemoConfig, say: Progress) -> _Audited:
+    """Audit each log, write its JSON, report and recording, keep what the figures need."""
+    done = _Audited()
     for i, log in enumerate(logs):
         path = dirs["logs"] / f"{log.name}.mcap"
         say(AUDIT_STAGE, i, len(logs))
         result = audit_file(path)
-        audits[log.key] = result.to_json()
+        done.audits[log.key] = result.to_json()
         written = write_audit_outputs(
             result,
             AuditOutputs.beside(
@@ -147,55 +225,12 @@ def run_demo(
                 rrd=cfg.rrd,
             ),
         )
-        reports += written.report
-        recordings += [] if written.rrd is None else [written.rrd]
-        _keep_for_figures(log, result, cfg, traces, defended, path)
-        del result
+        done.reports += written.report
+        done.recordings += [] if written.rrd is None else [written.rrd]
+        _keep_for_figures(log, result, cfg, done.traces, done.defended, path)
+        del result  # the 10^6-sample K_I audit holds ~1 GB: gone before the next one
         say(AUDIT_STAGE, i + 1, len(logs))
-
-    say("drawing Figures 2-4", 0, 3)
-    ts = models["KS"].sample_time
-    figs = (
-        figure2(traces["KS"], traces["KU"], dirs["figures"] / "figure2.png", sample_time=ts),
-        figure3(traces["KI"], dirs["figures"] / "figure3.png", ks_band=traces["KS"].band),
-        figure4(defended, dirs["figures"] / "figure4.png", sample_time=ts),
-    )
-    say("drawing Figures 2-4", 3, 3)
-
-    rows = (
-        *spectrum_rows(models),
-        *verdict_rows(audits),
-        *defence_rows(
-            designs, {d.options.gamma_p: audits[f"KS-{d.options.gamma_p:g}"] for d in designs}
-        ),
-    )
-    table = markdown_table(rows)
-    table_path = out / "paper-comparison.md"
-    _atomic.write_text(
-        table_path,
-        "# Umsonst & Sandberg, Section 5: the paper beside confaudit\n\n"
-        + table
-        + f"\n\n{FOOTNOTE}\n",
-    )
-    summary = build_summary([(f"logs/{g.name}.mcap", g.name, audits[g.key]) for g in logs])
-    summary_files = write_summary(summary, dirs["audits"])
-    elapsed = time.perf_counter() - start
-    result_ = DemoResult(
-        out_dir=out,
-        rows=tuple(rows),
-        audits=audits,
-        figures=figs,
-        reports=tuple(reports),
-        recordings=tuple(recordings),
-        index=out / "demo.md",
-        index_html=out / "demo.html",
-        table=table_path,
-        summary=summary_files[2],
-        elapsed_s=elapsed,
-    )
-    _atomic.write_text(result_.index, index_markdown(result_, cfg))
-    _atomic.write_text(result_.index_html, index_html(result_, cfg))
-    return result_
+    return done
 
 
 def _relay(say: Progress, what: str, total: int, done: int) -> None:

@@ -258,3 +258,29 @@ def test_controller_only_model_report(tmp_path) -> None:
     assert "Result: **passed** (relative residual" in text
     assert "| `stabilizable` | n/a (not in the model) |" in text
     assert "with its theoretical band" not in text
+
+
+def test_error_legends_name_the_signal_once(ks) -> None:
+    """Regression: the legend read ``xc1 − x̂xc1``; it is ``xc1 − x̂c1`` (and ``u1 − û1``)."""
+    import matplotlib.figure
+
+    from confaudit.outputs.report import plots
+
+    assert plots.error_labels("xc", 2) == ["xc1 − x̂c1", "xc2 − x̂c2"]
+    assert plots.error_labels("u", 1) == ["u1 − û1"]
+    fig = matplotlib.figure.Figure()
+    early, later = fig.subplots(1, 2)
+    f = ks.estimators["kalman"]
+    plots._components(early, later, ks, f, np.asarray(f.error), "xc − x̂c")
+    labels = [line.get_label() for line in early.get_lines()]
+    shown = [s for s in labels if "−" in s]
+    assert shown and all("x̂xc" not in s for s in shown), labels
+    assert any(s.startswith("xc1 − x̂c1") for s in shown), labels
+
+
+def test_about_table_has_a_header(ks) -> None:
+    """Regression: "About this audit" began with an empty header row (``| | |``)."""
+    md = verdict_markdown(ks)
+    about = md[md.index("## About this audit") :]
+    first_row = next(line for line in about.splitlines() if line.startswith("|"))
+    assert first_row.replace(" ", "") == "|item|value|", first_row

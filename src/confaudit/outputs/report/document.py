@@ -401,7 +401,7 @@ def _about(result: AuditResult) -> list[Block]:
         )
         for s in log.sources
     ]
-    return [Heading(2, "About this audit"), Table(("", ""), tuple(rows))]
+    return [Heading(2, "About this audit"), Table(("item", "value"), tuple(rows))]
 
 
 def _figures(result: AuditResult) -> list[tuple[str, str, str, bytes]]:

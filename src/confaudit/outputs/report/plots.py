@@ -284,13 +284,19 @@ def _components(
         centre: FloatArray | None = signal
         early.set_ylabel("estimate x̂c (band around it)")
     else:
-        sym = "u" if what.startswith("u") else "xc"
-        names = [f"{sym}{j + 1} − x̂{sym}{j + 1}" for j in range(signal.shape[1])]
+        actuator = what.startswith("u")
+        names = error_labels("u" if actuator else "xc", signal.shape[1])
         centre = None
         early.set_ylabel(what.split(" (")[0] + " per component")
-        if sym == "u":
+        if actuator:
             band = None  # the band is of xc, not of u
     _lines(early, later, signal, band, centre, names, n, later=True, resolved=resolved)
+
+
+def error_labels(signal: str, m: int) -> list[str]:
+    """Legend of each error component: ``xc1 − x̂c1`` (state) or ``u1 − û1`` (actuator)."""
+    hat = "x̂c" if signal == "xc" else "û"
+    return [f"{signal}{j + 1} − {hat}{j + 1}" for j in range(m)]
 
 
 def _lines(

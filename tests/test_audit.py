@@ -286,3 +286,65 @@ def test_actuator_channel_shows_the_error_when_xc_is_not_logged(tmp_path) -> Non
     k = doc["estimators"]["kalman"]
     assert k["final_error_rms"] is None
     assert k["relative_final_actuator_error"] < 1e-12  # K_S leaks: Cc (xc - xc^) -> 0
+
+
+def _ks_at_one_second(tmp_path: Path) -> Path:
+    text = bundled_model_path("three-tank-KS.toml").read_text()
+    assert "sample_time = 0.5" in text
+    path = tmp_path / "ks-1s.toml"
+    path.write_text(text.replace("sample_time = 0.5", "sample_time = 1.0"))
+    return path
+
+
+def test_model_with_another_sample_time_is_refused(tmp_path, capsys) -> None:
+    """Regression: a model at Ts = 1 s audited a 0.5 s log as "2001 samples", exit 0."""
+    model = _ks_at_one_second(tmp_path)
+    log = str(SAMPLES / "three-tank-KS.mcap")
+    assert main(["audit", log, "--model", str(model), "--horizon", "2000"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "Traceback" not in err
+    assert "sample time is 0.5 s (from its metadata) but the model's is 1 s" in err, err
+    assert err.rstrip().endswith("(use --sample-time)"), err
+    # the explicit override audits, and says what was overridden
+    out = tmp_path / "o.json"
+    args = ["audit", log, "--model", str(model), "--sample-time", "1", "--json", str(out)]
+    assert main([*args, "--horizon", "2000"]) == 0
+    assert "discretised" not in capsys.readouterr().out  # the model is at the given 1 s
+    doc = json.loads(out.read_text())
+    assert doc["sample_time"] == 1.0 and doc["sample_time_source"] == "argument"
+    assert doc["samples"] == 2001  # t = 0 .. 1999.5 s on a 1 s grid: k = 0 .. 2000
+    # an override that disagrees with the model is said beside the verdict
+    assert main(["audit", log, "--sample-time", "1", "--horizon", "2000"]) == 0
+    said = capsys.readouterr().out
+    assert "sample time: audited at the given 1 s; the model was discretised at 0.5 s" in said
+
+
+def test_sample_time_source_is_the_logs_own(tmp_path) -> None:
+    """Regression: with a model given, the source read "argument" whatever the log said."""
+    model = load_audit_model("three-tank-KS.toml")
+    result = audit_file(SAMPLES / "three-tank-KS.mcap", model=model, options=FAST)
+    assert result.log.sample_time_source == "metadata"
+    assert result.to_json()["sample_time_source"] == "metadata"
+    given = audit_file(
+        SAMPLES / "three-tank-KS.mcap",
+        model=model,
+        selection=Selection(sample_time=0.5),
+        options=FAST,
+    )
+    assert given.log.sample_time_source == "argument"
+
+
+def test_model_that_does_not_fit_says_so_in_the_verdict_and_can_fail(tmp_path, capsys) -> None:
+    args = ["audit", str(SAMPLES / "three-tank-KS.mcap"), "--model", "three-tank-KU.toml"]
+    args += ["--horizon", "2000"]
+    assert main(args) == 0
+    verdict = next(
+        line for line in capsys.readouterr().out.splitlines() if line.startswith("verdict:")
+    )
+    assert "THE MODEL DOES NOT FIT THIS LOG" in verdict
+    assert main([*args, "--fail-on-mismatch"]) == 4
+    assert main([*args, "--fail-on-mismatch", "--fail-on-leak"]) == 4
+    capsys.readouterr()
+    fits = ["audit", str(SAMPLES / "three-tank-KS.mcap"), "--horizon", "2000"]
+    assert main([*fits, "--fail-on-mismatch"]) == 0
+    assert "DOES NOT FIT" not in capsys.readouterr().out

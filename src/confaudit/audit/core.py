@@ -126,6 +126,7 @@ class AuditResult:
             "model": self.model.name,
             "model_source": self.model_source,
             "sample_time": log.sample_time,
+            "sample_time_source": log.sample_time_source,
             "t0_ns": log.t0_ns,
             "samples": log.samples,
             "missing_samples": log.missing_samples,

@@ -10,6 +10,8 @@ from confaudit.cli._channels import add_channel_options, selection
 from confaudit.cli.check import add_theory_options, theory_options
 
 EXIT_LEAK = 3
+#: The model does not fit the log (with ``--fail-on-mismatch``).
+EXIT_MISMATCH = 4
 ESTIMATORS = ("kalman", "observer", "replica")
 
 
@@ -30,6 +32,12 @@ def register(sub: Any) -> None:
         "--fail-on-leak",
         action="store_true",
         help="exit 3 when the verdict is leaks or leaks-slowly",
+    )
+    p.add_argument(
+        "--fail-on-mismatch",
+        action="store_true",
+        help="exit 4 when the model does not fit the log (the consistency test fails); "
+        "checked before --fail-on-leak",
     )
     add_theory_options(p)
     p.set_defaults(func=run)
@@ -69,6 +77,8 @@ def run(args: argparse.Namespace) -> int:
         print(f"report: {written.report[0]}{extra}")
     if written.rrd is not None:
         print(f"recording: {written.rrd} (open it with: confaudit view {written.rrd})")
+    if args.fail_on_mismatch and result.consistency.passed is False:
+        return EXIT_MISMATCH
     return EXIT_LEAK if args.fail_on_leak and result.leaks else 0
 
 

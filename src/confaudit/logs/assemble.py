@@ -47,8 +47,12 @@ class ReadOptions(TypedDict, total=False):
     controller_state, actuator
         Default ``/controller/xc`` and ``/plant/u`` when the log has them.
     sample_time
-        Seconds; else the ``confaudit`` metadata's, else the ``model.toml`` attachment's
-        (each only if it agrees with the message spacing), else the median spacing.
+        Seconds, as the user gives it (an override); else the ``confaudit`` metadata's,
+        else the ``model.toml`` attachment's, else ``model_sample_time`` (each only if it
+        agrees with the message spacing), else the median spacing.
+    model_sample_time
+        The sample time of the model the caller will audit with: a candidate, not an
+        override, so that the caller can tell when the log says otherwise.
     start, end
         Window in seconds from ``t0`` (inclusive).
     expected_dims, expected_xc_dims, expected_u_dims
@@ -61,6 +65,7 @@ class ReadOptions(TypedDict, total=False):
     controller_state: TopicField | None
     actuator: TopicField | None
     sample_time: float | None
+    model_sample_time: float | None
     start: float | None
     end: float | None
     expected_dims: int | None
@@ -139,7 +144,13 @@ class Assembler:
 
         model_toml = self._model_toml()
         metadata = self._metadata()
-        ts, ts_source = self._sample_time(options.get("sample_time"), meas[0], metadata, model_toml)
+        ts, ts_source = self._sample_time(
+            options.get("sample_time"),
+            meas[0],
+            metadata,
+            model_toml,
+            options.get("model_sample_time"),
+        )
         ts_ns = ts * 1e9
         t0 = self._t0(meas[0], ts_ns, metadata)
         samples = self._samples(meas, t0, ts_ns)
@@ -298,6 +309,7 @@ class Assembler:
         first: Series,
         metadata: Mapping[str, Mapping[str, str]],
         model_toml: str | None,
+        model_ts: float | None,
     ) -> tuple[float, SampleTimeSource]:
         if given is not None:
             if not (math.isfinite(given) and given > 0):
@@ -311,6 +323,7 @@ class Assembler:
         stated: list[tuple[SampleTimeSource, Any]] = [
             ("metadata", metadata.get(METADATA_NAME, {}).get("sample_time")),
             ("model.toml", _toml_sample_time(model_toml)),
+            ("model", model_ts),
         ]
         for source, raw in stated:
             if raw is None:

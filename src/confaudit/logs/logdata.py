@@ -18,7 +18,9 @@ from confaudit.logs.grid import BoolArray
 from confaudit.logs.importmeta import parse_y_offset_text
 
 Role = Literal["measurement", "controller_state", "actuator"]
-SampleTimeSource = Literal["argument", "metadata", "model.toml", "message spacing"]
+#: Where the sample time came from: given explicitly, the recorder's metadata, the log's
+#: ``model.toml`` attachment, the model the audit uses, or the median message spacing.
+SampleTimeSource = Literal["argument", "metadata", "model.toml", "model", "message spacing"]
 
 
 @dataclass(frozen=True)

@@ -109,11 +109,22 @@ def audit_summary(result: AuditResult) -> str:
     lines = [
         f"{a.log_path}: {log.samples} samples at Ts = {log.sample_time:g} s "
         f"(model: {a.model.name or 'unnamed'}, from {a.model_source})",
-        f"verdict: {th.verdict}. {leak_sentence(th, log.sample_time)}",
+        f"verdict: {th.verdict}. {leak_sentence(th, log.sample_time)}"
+        + (
+            " BUT THE MODEL DOES NOT FIT THIS LOG (consistency test failed): "
+            "this verdict is about the model, not about the loop that made the log."
+            if a.consistency.passed is False
+            else ""
+        ),
         f"  rho(Ac) = {th.controller_spectral_radius:.6g}, "
         f"rho(Az') = {num(th.closed_loop_spectral_radius, '.6g')}, "
         f"residual ratio = {num(th.residual_ratio)}",
     ]
+    if abs(log.sample_time - a.model.sample_time) > 1e-9 * a.model.sample_time:
+        lines.append(
+            f"  sample time: audited at the given {log.sample_time:g} s; the model was "
+            f"discretised at {a.model.sample_time:g} s"
+        )
     c = a.consistency
     if c.passed is None:
         lines.append(

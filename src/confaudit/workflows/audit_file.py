@@ -23,6 +23,10 @@ from confaudit.model.file import loads_model, open_model
 from confaudit.model.records import Model
 
 
+#: Relative difference of two sample times that still counts as the same.
+SAMPLE_TIME_RTOL = 1e-9
+
+
 @dataclass(frozen=True)
 class Selection:
     """Which channels of the log to use (``None``: our layout's defaults)."""
@@ -54,21 +58,46 @@ def model_from_log(log: LogData, log_path: str) -> tuple[Model, str]:
 
 
 def read_for_model(path: str | os.PathLike[str], model: Model | None, sel: Selection) -> LogData:
-    """Read the log, checking its channels against the model's dimensions when known."""
+    """Read the log, checking its channels and its sample time against the model's.
+
+    The model's sample time is a candidate for the log's, never an override: a log whose
+    metadata (or message spacing) says otherwise is refused, unless the user gave the
+    sample time explicitly (``sel.sample_time``).
+    """
     c = model.controller if model is not None else None
-    return read_log(
+    log = read_log(
         path,
         measurement=list(sel.measurement) if sel.measurement else None,
         controller_state=sel.controller_state,
         actuator=sel.actuator,
-        sample_time=sel.sample_time
-        if sel.sample_time is not None
-        else (model.sample_time if model else None),
+        sample_time=sel.sample_time,
+        model_sample_time=None if model is None else model.sample_time,
         start=sel.start,
         end=sel.end,
         expected_dims=None if c is None else c.n_y,
         expected_xc_dims=None if c is None else c.n_c,
         expected_u_dims=None if c is None else c.n_u,
+    )
+    if model is not None:
+        check_sample_time(log, model, str(path))
+    return log
+
+
+def sample_times_agree(log: LogData, model: Model) -> bool:
+    """The log's grid and the model's discretisation have the same sample time."""
+    return abs(log.sample_time - model.sample_time) <= SAMPLE_TIME_RTOL * model.sample_time
+
+
+def check_sample_time(log: LogData, model: Model, log_path: str) -> None:
+    """Refuse a model whose sample time is not the log's (a verdict computed from the wrong
+    model is worse than none), unless the log's was given explicitly."""
+    if sample_times_agree(log, model) or log.sample_time_source == "argument":
+        return
+    raise LogError(
+        f"{log_path}: the log's sample time is {log.sample_time:g} s (from its "
+        f"{log.sample_time_source}) but the model's is {model.sample_time:g} s: the model "
+        "does not describe this log",
+        fix="sample_time",
     )
 
 
@@ -122,10 +151,7 @@ def _recheck(path: str | os.PathLike[str], log: LogData, model: Model, sel: Sele
     dims_ok = log.y.shape[1] == c.n_y
     xc_ok = log.xc is None or log.xc.shape[1] == c.n_c
     u_ok = log.u is None or c.n_u is None or log.u.shape[1] == c.n_u
-    ts_ok = (
-        sel.sample_time is not None
-        or abs(log.sample_time - model.sample_time) <= 1e-9 * model.sample_time
-    )
-    if dims_ok and xc_ok and u_ok and ts_ok:
+    if dims_ok and xc_ok and u_ok:
+        check_sample_time(log, model, str(path))
         return log
     return read_for_model(path, model, sel)

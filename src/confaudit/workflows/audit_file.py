@@ -22,7 +22,6 @@ from confaudit.maths.theory import TheoryResult
 from confaudit.model.file import loads_model, open_model
 from confaudit.model.records import Model
 
-
 #: Relative difference of two sample times that still counts as the same.
 SAMPLE_TIME_RTOL = 1e-9
 

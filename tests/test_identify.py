@@ -11,18 +11,17 @@ import scipy.io
 from confaudit.errors import IdentificationError
 from confaudit.maths.identify import identify_controller
 
+#: The real TCLab log, committed with its licence (sample_logs/tclab/data/README.md).
 TCLAB = (
-    Path(__file__).resolve().parents[1].parent
-    / "shared"
-    / "data"
+    Path(__file__).resolve().parents[1]
+    / "sample_logs"
     / "tclab"
+    / "data"
     / "DataOfTCLabForDetectorTuning.mat"
 )
 
 
 def _tclab() -> tuple[np.ndarray, np.ndarray, float]:
-    if not TCLAB.exists():
-        pytest.skip(f"{TCLAB} not present")
     d = scipy.io.loadmat(TCLAB)
     return d["TempMeasured"].T, d["deltaX_controller"].T, float(d["Tss"].ravel()[0]) - 273.15
 

@@ -1,7 +1,8 @@
-"""The real TCLab log (``../shared/data/tclab``): import, identify, audit, mid-run listener.
+"""The real TCLab log (``sample_logs/tclab/data``): import, identify, audit, mid-run listener.
 
-The commands are taken from ``sample_logs/tclab/README.md`` itself and run on the real
-file; the committed model and audit JSON must be what they give, and the numbers the
+The commands are taken from ``sample_logs/tclab/README.md`` itself and run as written, from
+a directory laid out like the repository root, on the real file committed in the
+repository; the committed model and audit JSON must be what they give, and the numbers the
 README quotes must be what the audit's own error traces show. Independent references:
 ``scipy.io.loadmat`` for the samples, a plain numpy loop for ``Ac^k e(0)``, and
 ``||Ac^k||`` for the theoretical bound.
@@ -9,10 +10,12 @@ README quotes must be what the audit's own error traces show. Independent refere
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
 import re
 import shlex
+import shutil
 from pathlib import Path
 from typing import Any
 
@@ -31,20 +34,17 @@ REPO = Path(__file__).resolve().parents[1]
 SAMPLES = REPO / "sample_logs" / "tclab"
 README = SAMPLES / "README.md"
 MAT = "DataOfTCLabForDetectorTuning.mat"
+#: The data, committed with their licence and attribution (sample_logs/tclab/data/README.md).
+DATA = SAMPLES / "data"
+#: SHA-256 of the upstream file (the data README and the TCLab README quote it).
+MAT_SHA256 = "99a8cfa9ef24365857839c0501cd40a0a527abbae7b7802ea38a73e5576e5ab8"
+#: Files the README's commands write; the committed ones are copied in first, so that the
+#: commands meet what a clone has (identify must overwrite the committed model).
+COMMITTED = ("tclab-controller.toml", "tclab-audit.json", "tclab-audit-start-5000.json")
 #: Listener start times (s) of the README's table.
 STARTS = (1000, 5000, 10000)
 #: Relative error thresholds of the table; 1e-12 is what the README calls rounding level.
 THRESHOLDS = (1e-3, 1e-6, 1e-12)
-
-
-def _tclab_file() -> Path:
-    # ../shared beside the repository (CI, the main checkout); a worktree under wt/ has it
-    # one level further up
-    for base in (REPO.parent, REPO.parent.parent):
-        path = base / "shared" / "data" / "tclab" / MAT
-        if path.exists():
-            return path
-    pytest.skip(f"{MAT} not present in ../shared/data/tclab")
 
 
 def _readme_commands() -> list[str]:
@@ -53,16 +53,40 @@ def _readme_commands() -> list[str]:
     return [line for line in block.group(1).splitlines() if line.startswith("confaudit ")]
 
 
+def _report_command() -> str:
+    """The report command the README's table gives for ``tclab-report.md``."""
+    found = re.search(r"`(confaudit audit [^`]* --report [^`]*)`", README.read_text())
+    assert found is not None, "README gives no report command"
+    return found.group(1)
+
+
+def test_the_data_are_the_upstream_file_with_licence_and_attribution() -> None:
+    mat = DATA / MAT
+    assert hashlib.sha256(mat.read_bytes()).hexdigest() == MAT_SHA256
+    licence = (DATA / "LICENSE.txt").read_text()
+    assert licence.startswith("MIT License") and "Copyright (c) 2022 David Umsonst" in licence
+    attribution = " ".join((DATA / "README.md").read_text().split())
+    assert (
+        MAT_SHA256 in attribution
+        and "DavidUmsonst/FiniteSampleGuaranteesForQuantileEstimation" in attribution
+    )
+    assert "LICENSE.txt" in attribution
+
+
 @pytest.fixture(scope="module")
 def made(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
-    """Run the README's commands with the real file, writing into a temporary directory."""
-    mat = _tclab_file()
-    out = tmp_path_factory.mktemp("tclab")
-    for line in _readme_commands():
-        line = line.replace(f"../shared/data/tclab/{MAT}", str(mat))
-        line = line.replace("sample_logs/tclab/", f"{out}/")
-        assert main(shlex.split(line)[1:]) == 0, line
-    return {"dir": out, "mat": mat, "log": out / "tclab.mcap"}
+    """Run the README's commands exactly as written, from a directory laid out like the
+    repository root: ``sample_logs/tclab/`` holding the committed files and the data."""
+    root = tmp_path_factory.mktemp("root")
+    out = root / "sample_logs" / "tclab"
+    out.mkdir(parents=True)
+    (out / "data").symlink_to(DATA, target_is_directory=True)
+    for name in COMMITTED:
+        shutil.copy2(SAMPLES / name, out / name)
+    with contextlib.chdir(root):
+        for line in [*_readme_commands(), _report_command()]:
+            assert main(shlex.split(line)[1:]) == 0, line
+    return {"dir": out, "mat": DATA / MAT, "log": out / "tclab.mcap"}
 
 
 @pytest.fixture(scope="module")
@@ -122,8 +146,7 @@ def _same_json(got: Any, want: Any, path: str = "") -> None:
     if isinstance(want, dict):
         assert set(got) == set(want), path
         for k in want:
-            if k not in ("log", "model_source"):
-                _same_json(got[k], want[k], f"{path}.{k}")
+            _same_json(got[k], want[k], f"{path}.{k}")
     elif isinstance(want, list):
         assert len(got) == len(want), path
         for i, (g, w) in enumerate(zip(got, want, strict=True)):
@@ -138,8 +161,26 @@ def _same_json(got: Any, want: Any, path: str = "") -> None:
 def test_committed_audits_are_what_the_commands_give(made: dict[str, Path], name: str) -> None:
     want = json.loads((SAMPLES / name).read_text())
     got = json.loads((made["dir"] / name).read_text())
-    _same_json(got, want)
+    _same_json(got, want)  # the paths too: the commands ran as written, from the root
     assert want["log"] == "sample_logs/tclab/tclab.mcap"
+    assert want["model_source"] == "sample_logs/tclab/tclab-controller.toml"
+
+
+def test_the_report_command_writes_the_committed_report(made: dict[str, Path]) -> None:
+    fresh = (made["dir"] / "tclab-report.md").read_text()
+    committed = (SAMPLES / "tclab-report.md").read_text()
+    pngs = re.findall(r"\]\((tclab-report-[a-z]+\.png)\)", committed)
+    assert sorted(pngs) == ["tclab-report-measurements.png", "tclab-report-replica.png"]
+    assert re.findall(r"\]\((tclab-report-[a-z]+\.png)\)", fresh) == pngs
+    for png in pngs:
+        assert (made["dir"] / png).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+        assert (SAMPLES / png).is_file()
+
+    # every line but those quoting errors at rounding level (their last digits are noise)
+    def stable(text: str) -> list[str]:
+        return [line for line in text.splitlines() if not re.search(r"e-1[0-9]", line)]
+
+    assert stable(fresh) == stable(committed)
 
 
 def test_replica_leaks_to_rounding_level(made: dict[str, Path]) -> None:

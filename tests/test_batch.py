@@ -58,7 +58,7 @@ def strip_timing(doc: dict[str, Any]) -> dict[str, Any]:
 
 
 def audit_json_only(doc: dict[str, Any]) -> dict[str, Any]:
-    """The audit JSON of DESIGN.md inside a per-log result (without the batch's additions)."""
+    """The audit JSON of docs/json.md inside a per-log result (without the batch's additions)."""
     return {k: v for k, v in doc.items() if k not in ("batch", "error")}
 
 

@@ -28,7 +28,7 @@ REPO = Path(__file__).resolve().parents[1]
 SAMPLES = REPO / "sample_logs"
 FAST = AuditOptions(theory=TheoryOptions(horizon=20_000))
 PNG = b"\x89PNG\r\n\x1a\n"
-#: DESIGN.md's verdict keys and the audit keys beside them.
+#: The verdict keys of docs/json.md and the audit keys beside them.
 VERDICT_KEYS = (
     "verdict",
     "perfectly_estimable",

@@ -1,4 +1,4 @@
-"""The verdict of DESIGN.md against the paper's Section 5 and Theorems 1-2."""
+"""The verdict (docs/json.md) against the paper's Section 5 and Theorems 1-2."""
 
 from __future__ import annotations
 

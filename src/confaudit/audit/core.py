@@ -118,7 +118,7 @@ class AuditResult:
         return self.theory.verdict in (Verdict.LEAKS, Verdict.LEAKS_SLOWLY)
 
     def to_json(self) -> dict[str, Any]:
-        """DESIGN.md's audit JSON: the verdict keys at the top level, then the log's findings."""
+        """The audit JSON of docs/json.md: the verdict keys at the top level, then the log's findings."""
         log, dmg = self.log, self.log.damage
         return {
             **self.theory.to_json(),

@@ -1,4 +1,4 @@
-"""The verdict of DESIGN.md from the model alone (paper Sections 3 and 4).
+"""The verdict (docs/json.md) from the model alone (paper Sections 3 and 4).
 
 * Theorem 1 / Corollary 1: ``Sc(k) -> 0`` iff ``rho(Ac) <= 1`` (with ``Snu = 0``);
 * Proposition 2: exponentially iff ``rho(Ac) < 1``; Proposition 3 (the marginal case):
@@ -68,7 +68,7 @@ class TheoryOptions:
 
 @dataclass(frozen=True, eq=False)
 class TheoryResult:
-    """Everything the verdict table of DESIGN.md reports, plus the arrays behind it."""
+    """Everything the verdict keys of docs/json.md report, plus the arrays behind it."""
 
     verdict: Verdict
     perfectly_estimable: bool
@@ -89,7 +89,7 @@ class TheoryResult:
     notes: tuple[str, ...] = field(default=())
 
     def to_json(self) -> dict[str, Any]:
-        """The DESIGN.md verdict keys (JSON-ready), then the options and extras."""
+        """The verdict keys of docs/json.md (JSON-ready), then the options and extras."""
         eig = self.controller_eigenvalues
         return {
             "verdict": str(self.verdict),
@@ -150,7 +150,7 @@ def replica_leak_time(Ac: FloatArray, epsilon: float, horizon: int) -> int | Non
 def analyse(
     model: Model, options: TheoryOptions | None = None, *, store_diag: bool = False
 ) -> TheoryResult:
-    """The verdict of DESIGN.md for ``model``."""
+    """The verdict (docs/json.md) for ``model``."""
     opt = options or TheoryOptions()
     c = model.controller
     eig = np.linalg.eigvals(c.A).astype(np.complex128)

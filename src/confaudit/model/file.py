@@ -1,4 +1,4 @@
-"""Model files (TOML, the contract of DESIGN.md): parse, validate, write.
+"""Model files (TOML, the contract of docs/model-file.md): parse, validate, write.
 
 Parsing only: the mathematics of discretisation and of the observer-based
 shorthand lives in :mod:`confaudit.model.records`. Every malformed file gets one

@@ -184,7 +184,7 @@ class DefenceResult:
         return self._tr(M, self._x if part == "plant" else self._c)
 
     def to_json(self) -> dict[str, Any]:
-        """JSON-ready report of the design (the DESIGN verdict keys under ``verdict``)."""
+        """JSON-ready report of the design (the verdict keys of docs/json.md under ``verdict``)."""
         o, s = self.options, self.sdp
         return {
             "gamma_p": o.gamma_p,

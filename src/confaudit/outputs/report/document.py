@@ -2,7 +2,7 @@
 
 The verdict comes first, as a sentence an operator understands
 (:func:`confaudit.outputs.text.leak_sentence`) followed by what the log itself shows; then
-the numbers (every verdict key of DESIGN.md and each estimator's final error), the
+the numbers (every verdict key of docs/json.md and each estimator's final error), the
 paper's assumptions, the consistency test of model against log, damage and gaps, the
 plots (:mod:`confaudit.outputs.report.plots`) and where the data came from. The same blocks
 (:mod:`confaudit.outputs.report.render`) give the Markdown, the HTML and, without the plots,

@@ -2,7 +2,7 @@
 
 :func:`discover` turns files, directories (``*.mcap`` below them) and glob patterns into
 :class:`LogInput` items with unique output names; :func:`run_batch` audits them and writes
-one JSON per log (``OUT/<name>.json``: the audit JSON of DESIGN.md plus ``error`` and a
+one JSON per log (``OUT/<name>.json``: the audit JSON of docs/json.md plus ``error`` and a
 ``batch`` record) and, when asked, the per-log report and ``.rrd``; the summary is then
 rebuilt from the per-log JSONs (:mod:`confaudit.workflows.batch.summary`).
 

@@ -11,7 +11,7 @@ STAMP  := $(VENV)/.installed
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install -qq --upgrade pip
-	$(BIN)/python -m pip install -qq -e '.[dev,dask]'
+	$(BIN)/python -m pip install -qq -e '.[dev,dask,control]'
 	touch $(STAMP)
 
 demo: $(STAMP)

@@ -43,3 +43,12 @@ class RecordError(ConfauditError, ValueError):
 
 class ClusterError(ConfauditError, ConnectionError):
     """A compute cluster cannot be used (not installed, unreachable, malformed address)."""
+
+
+class ArrayError(LogError):
+    """Arrays given in place of a log (``confaudit.audit_arrays``) have the wrong shape or
+    length, or hold no usable sample."""
+
+
+class MissingDependencyError(ConfauditError, ImportError):
+    """An optional dependency (a pip extra such as ``confaudit[control]``) is not installed."""

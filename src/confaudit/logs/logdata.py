@@ -1,20 +1,24 @@
 """What :func:`confaudit.logs.read.read_log` returns: a log on its sample grid.
 
-Frozen records only; arrays are read-only. ``DamageReport.to_json`` gives the damage
+Frozen records only; arrays are read-only. :meth:`LogData.from_arrays` makes the same
+record from arrays already on a grid (a notebook's data), without a file. ``DamageReport.to_json`` gives the damage
 details that the audit JSON puts beside ``damaged``.
 """
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping
 from dataclasses import dataclass
+from types import MappingProxyType
 from typing import Any, Literal
 
 import numpy as np
+import numpy.typing as npt
 
-from confaudit.errors import LogError
+from confaudit.errors import ArrayError, LogError
 from confaudit.logs.fastpath import F64Array
-from confaudit.logs.grid import BoolArray
+from confaudit.logs.grid import BoolArray, missing_ranges
 from confaudit.logs.importmeta import parse_y_offset_text
 
 Role = Literal["measurement", "controller_state", "actuator"]
@@ -161,3 +165,130 @@ class LogData:
         if text is None:
             return None
         return parse_y_offset_text(text, int(self.y.shape[1]), LogError)
+
+    @classmethod
+    def from_arrays(
+        cls,
+        y: npt.ArrayLike,
+        xc: npt.ArrayLike | None = None,
+        u: npt.ArrayLike | None = None,
+        *,
+        sample_time: float,
+        t0_ns: int = 0,
+        expected_dims: int | None = None,
+        expected_xc_dims: int | None = None,
+        expected_u_dims: int | None = None,
+    ) -> LogData:
+        """A log of arrays already on the sample grid: row ``k`` is sample ``k``.
+
+        What :func:`~confaudit.logs.read.read_log` gives for an intact MCAP log of the same
+        arrays (:func:`confaudit.logs.write.write_arrays`), bit for bit in ``y``, ``xc``
+        and ``u``: a row of ``y`` with any NaN or infinity is a missing sample (the whole
+        row becomes NaN, counted in ``missing_samples``, ``missing_ranges`` and
+        ``nonfinite_samples``); ``xc`` and ``u`` are kept as given, NaN where absent. There
+        is no file: no channels, metadata or attachment, no damage (``chunks_total`` is
+        ``None``), and the sources name the topic ``arrays``.
+
+        Parameters
+        ----------
+        y, xc, u
+            ``(samples, n)`` arrays of real numbers (a 1-D array is one channel); ``xc``
+            and ``u`` may be left out.
+        sample_time
+            Seconds between rows.
+        t0_ns
+            Time of row 0, in nanoseconds.
+        expected_dims, expected_xc_dims, expected_u_dims
+            Widths the model needs; a different width raises.
+
+        Raises
+        ------
+        ArrayError
+            Not real numbers, not 1-D or 2-D, empty, of different lengths or widths other
+            than expected, a sample time or ``t0_ns`` out of range, or no usable row of
+            ``y``.
+        """
+        if isinstance(sample_time, bool) or not (
+            isinstance(sample_time, int | float) and math.isfinite(sample_time) and sample_time > 0
+        ):
+            raise ArrayError(
+                f"sample_time: must be a positive number of seconds, got {sample_time!r}"
+            )
+        if isinstance(t0_ns, bool) or not isinstance(t0_ns, int | np.integer) or t0_ns < 0:
+            raise ArrayError(f"t0_ns: must be an integer >= 0, got {t0_ns!r}")
+        Y = _signal(y, "y", expected_dims)
+        samples = int(Y.shape[0])
+        others: dict[str, F64Array | None] = {}
+        for key, value, width in (("xc", xc, expected_xc_dims), ("u", u, expected_u_dims)):
+            arr = None if value is None else _signal(value, key, width)
+            if arr is not None and arr.shape[0] != samples:
+                raise ArrayError(f"{key} has {arr.shape[0]} rows but y has {samples}")
+            others[key] = arr
+        usable: BoolArray = np.asarray(np.isfinite(Y).all(axis=1))
+        if not usable.any():
+            raise ArrayError("no usable measurement: every row of y holds NaN or infinity")
+        Y[~usable] = np.nan
+        bad = int((~usable).sum())
+        roles: tuple[tuple[Role, str, F64Array | None], ...] = (
+            ("measurement", "y", Y),
+            ("controller_state", "xc", others["xc"]),
+            ("actuator", "u", others["u"]),
+        )
+        sources = tuple(
+            SourceInfo(role, "arrays", key, int(a.shape[1]), samples, False, 0, 0)
+            for role, key, a in roles
+            if a is not None
+        )
+        for a in (Y, *others.values()):
+            if a is not None:
+                a.setflags(write=False)
+        return cls(
+            t0_ns=int(t0_ns),
+            sample_time=float(sample_time),
+            sample_time_source="argument",
+            samples=samples,
+            y=Y,
+            xc=others["xc"],
+            u=others["u"],
+            model_toml=None,
+            metadata=MappingProxyType({}),
+            channels=(),
+            sources=sources,
+            damage=DamageReport(
+                damaged=False,
+                chunks_total=None,
+                chunks_lost=0,
+                crc_failures=0,
+                truncated=False,
+                summary_intact=True,
+                missing_ranges=tuple(missing_ranges(usable)),
+                nonfinite_samples=bad,
+                notes=(),
+            ),
+            missing_samples=bad,
+            used_fast_path=False,
+            profile="",
+        )
+
+
+def _signal(value: npt.ArrayLike, key: str, width: int | None) -> F64Array:
+    """A writable float64 ``(samples, n)`` copy of ``value`` (1-D: one channel)."""
+    try:
+        raw = np.asarray(value)
+    except (TypeError, ValueError):
+        raise ArrayError(f"{key}: not an array of numbers") from None
+    if raw.dtype.kind not in "iuf":
+        raise ArrayError(f"{key}: entries must be real numbers, got dtype {raw.dtype}")
+    arr = np.array(raw, dtype=np.float64, copy=True)
+    if arr.ndim == 1:
+        arr = arr.reshape(-1, 1)
+    if arr.ndim != 2:
+        raise ArrayError(f"{key}: expected a (samples, n) array, got {arr.ndim} dimensions")
+    if arr.shape[0] == 0 or arr.shape[1] == 0:
+        raise ArrayError(f"{key}: empty ({arr.shape[0]}x{arr.shape[1]})")
+    if width is not None and arr.shape[1] != width:
+        raise ArrayError(
+            f"{key} has {arr.shape[1]} columns but the model expects {width} "
+            "(rows are samples, columns channels)"
+        )
+    return arr

@@ -2,7 +2,9 @@
 three-tank models of the paper's Section 5.
 
 ``records`` holds the frozen dataclasses (paper Section 2.1), ``file`` the TOML format of
-the contract (``docs/model-file.md``), ``threetank`` how the bundled files are derived.
+the contract (``docs/model-file.md``), ``statespace`` how python-control or scipy systems and
+plain arrays are read (``Model.from_statespace``), ``threetank`` how the bundled files are
+derived.
 """
 
 from confaudit.model.file import (

@@ -14,6 +14,7 @@ All records are frozen and validated on construction; arrays are read-only.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Any, cast
 
 import numpy as np
 import numpy.typing as npt
@@ -27,6 +28,9 @@ from confaudit._validate import (
     as_vector,
 )
 from confaudit.errors import ModelError
+
+if TYPE_CHECKING:
+    from confaudit.model.statespace import SystemLike
 
 
 @dataclass(frozen=True, eq=False)
@@ -156,6 +160,95 @@ class Model:
     def with_controller(self, controller: Controller, name: str | None = None) -> Model:
         """The same loop with another controller (e.g. with a defence ``Sigma_nu``)."""
         return Model(self.sample_time, controller, self.plant, self.name if name is None else name)
+
+    @classmethod
+    def from_statespace(
+        cls,
+        plant: SystemLike | None,
+        controller: SystemLike,
+        *,
+        sample_time: float | None = None,
+        Sigma_w: npt.ArrayLike | None = None,
+        Sigma_v: npt.ArrayLike | None = None,
+        Sigma_nu: npt.ArrayLike | None = None,
+        y_offset: npt.ArrayLike | None = None,
+        name: str | None = None,
+    ) -> Model:
+        """The loop of a plant and a controller given as state-space systems.
+
+        Parameters
+        ----------
+        plant
+            A python-control ``StateSpace`` (or scipy ``signal.StateSpace``), or a tuple
+            ``(A, B, C[, D][, dt])`` (see :mod:`confaudit.model.statespace`); ``None`` for a
+            controller-only model. Continuous time (``dt = 0``) is discretised by ZOH at
+            ``sample_time`` (:func:`zoh`, as ``continuous = true`` in a model file). ``D``
+            must be zero: the plant of eq. (1) has no feedthrough.
+        controller
+            The same kinds, in discrete time: a continuous controller is refused, since
+            how it is discretised (ZOH, Tustin, ...) fixes the state ``xc`` the audit is
+            about; discretise it as implemented (``control.c2d``). ``(A, B)`` gives a
+            controller whose actuator map is unknown.
+        sample_time
+            Seconds; may be left out when a system states its period (``dt > 0``), and must
+            agree with every stated period.
+        Sigma_w, Sigma_v
+            Covariances of the discrete-time plant noise ``w(k)``, ``v(k)`` of eq. (1) (not
+            continuous spectral densities); required with a plant.
+        Sigma_nu, y_offset, name
+            As in the model file: the controller's noise (Section 4.1), its operating point,
+            the model's name.
+
+        Raises
+        ------
+        ModelError
+            Naming the key: a system that is not one, a nonzero plant ``D``, a continuous
+            controller, sample periods that disagree or are missing, dimensions that do not
+            fit, covariances missing or not symmetric PSD.
+        """
+        from confaudit.model.statespace import common_sample_time, read_system
+
+        p = None if plant is None else read_system(plant, "plant")
+        c = read_system(controller, "controller")
+        ts = common_sample_time(sample_time, p, c)
+        plant_record = None
+        if p is not None:
+            for key, value in (("Sigma_w", Sigma_w), ("Sigma_v", Sigma_v)):
+                if value is None:
+                    raise ModelError(f"plant.{key}: missing (the plant's noise covariance)")
+            A, B = zoh(p.A, p.B, ts) if p.continuous else (p.A, p.B)
+            # read_system gives a plant its C; the records coerce and validate the rest
+            plant_record = Plant(
+                A, B, cast(FloatArray, p.C), cast(FloatArray, Sigma_w), cast(FloatArray, Sigma_v)
+            )
+        elif Sigma_w is not None or Sigma_v is not None:
+            raise ModelError("plant.Sigma_w: given, but there is no plant")
+        ctrl = Controller(
+            c.A, c.B, c.C, c.D, cast(FloatArray | None, Sigma_nu), cast(FloatArray | None, y_offset)
+        )
+        return cls(ts, ctrl, plant_record, name)
+
+    def to_statespace(self) -> tuple[Any, Any]:
+        """``(plant, controller)`` as python-control ``StateSpace`` objects.
+
+        Both discrete with ``dt = sample_time``; the plant's ``D`` is zero; ``plant`` is
+        ``None`` for a controller-only model. The covariances, ``y_offset`` and the name
+        are not part of a ``StateSpace``: give them back to :meth:`from_statespace`.
+
+        Raises
+        ------
+        ModelError
+            The controller has no actuator map (``C``, ``D``).
+        MissingDependencyError
+            python-control is not installed (``pip install 'confaudit[control]'``).
+        """
+        from confaudit.model.statespace import to_control
+
+        c, p, ts = self.controller, self.plant, self.sample_time
+        if c.C is None or c.D is None:
+            raise ModelError("controller.C: no actuator map (C, D): not a state-space system")
+        plant = None if p is None else to_control(p.A, p.B, p.C, np.zeros((p.n_y, p.n_u)), ts)
+        return plant, to_control(c.A, c.B, c.C, c.D, ts)
 
 
 def observer_based_controller(

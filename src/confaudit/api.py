@@ -1,0 +1,388 @@
+"""The Python API: what the command line does, for a notebook (docs/api.md).
+
+Each function returns the record the command line renders, with ``to_json()`` giving the
+keys of its ``--json`` output: :func:`check` a
+:class:`~confaudit.maths.theory.TheoryResult` (``confaudit check``), :func:`audit_log` and
+:func:`audit_arrays` an :class:`~confaudit.audit.core.AuditResult` (``confaudit audit``).
+:func:`audit_arrays` audits arrays in memory through the very path an MCAP log takes
+(:meth:`LogData.from_arrays <confaudit.logs.logdata.LogData.from_arrays>`, then
+:func:`~confaudit.audit.core.audit`), so it gives the numbers the same data give as a log.
+
+Models come from a file or a bundled name (:func:`load_model`), or from python-control
+``StateSpace`` objects or arrays (:meth:`Model.from_statespace
+<confaudit.model.records.Model.from_statespace>`). Errors are
+:class:`~confaudit.errors.ConfauditError` subclasses whose message names the argument.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from collections.abc import Sequence
+from typing import Literal, cast, get_args
+
+import numpy.typing as npt
+
+from confaudit.audit.core import AuditOptions, AuditResult, audit
+from confaudit.errors import ModelError
+from confaudit.logs.logdata import LogData, TopicField, parse_topic_field
+from confaudit.logs.schemas import Encoding
+from confaudit.logs.write import WriteResult
+from confaudit.maths.estimators.replay import EstimatorName
+from confaudit.maths.riccati import Backend
+from confaudit.maths.simulate import Block
+from confaudit.maths.simulate import simulate as _simulate
+from confaudit.maths.theory import TheoryOptions, TheoryResult, analyse
+from confaudit.model import file
+from confaudit.model.records import Model
+from confaudit.workflows.audit_file import Selection, audit_file
+from confaudit.workflows.record import record as _record
+
+__all__ = [
+    "EncodingName",
+    "EstimatorName",
+    "ModelLike",
+    "audit_arrays",
+    "audit_log",
+    "check",
+    "load_model",
+    "record",
+    "simulate",
+]
+
+#: Channel encodings of :func:`record` (``confaudit record --encoding``).
+EncodingName = Literal["protobuf", "ros2", "json"]
+#: A :class:`Model`, a model file, or the name of a bundled model (``three-tank-KS``).
+ModelLike = Model | str | os.PathLike[str]
+#: ``model_source`` of an audit whose model was given as an object.
+IN_MEMORY_MODEL = "in-memory model"
+#: ``log`` of an audit of arrays (there is no file).
+ARRAYS_LOG = "<arrays>"
+
+
+def load_model(path_or_name: str | os.PathLike[str]) -> Model:
+    """Read the model file at ``path_or_name``, or the bundled model of that name.
+
+    Parameters
+    ----------
+    path_or_name
+        A TOML model file (docs/model-file.md), or ``three-tank-KS``, ``three-tank-KU``,
+        ``three-tank-KI`` (``.toml`` optional): the paper's Section 5 models.
+
+    Raises
+    ------
+    ModelError
+        The file is missing or malformed (the message names the key).
+    """
+    return file.load_model(file.resolve_model_path(path_or_name))
+
+
+def check(
+    model: ModelLike,
+    *,
+    epsilon: float = 1e-3,
+    min_residual: float = 0.01,
+    unit_circle_tol: float = 1e-9,
+    horizon: int = 10**6,
+    backend: Backend = "numba",
+) -> TheoryResult:
+    """The verdict from the model alone, as ``confaudit check`` gives it.
+
+    Theorem 1 / Corollary 1 and Propositions 2-4 of the paper: can a listener on the sensor
+    channel estimate the controller state perfectly, and how fast.
+
+    Parameters
+    ----------
+    model
+        A :class:`Model`, a model file or a bundled model's name.
+    epsilon
+        ``leak_time`` is the first ``k`` with ``tr Sc(k) <= epsilon * prior_trace``; in (0, 1).
+    min_residual
+        ``partial`` rather than ``confidential`` below this ``residual_ratio``; in (0, 1).
+    unit_circle_tol
+        ``|rho(Ac) - 1|`` within this counts as a mode on the unit circle; in [0, 0.5).
+    horizon
+        Steps of the Riccati recursion (the paper ran ``10**6``); at least 1.
+    backend
+        Engine of the recursion: ``"numba"`` or the ``"numpy"`` reference.
+
+    Returns
+    -------
+    TheoryResult
+        ``verdict``, ``leak_time``, ``attacker_error_trace``, ...; ``to_json()`` is what
+        ``confaudit check --json`` prints.
+
+    Raises
+    ------
+    ModelError
+        A malformed model, or an option out of range.
+    TheoryError
+        A matrix equation could not be solved to the required accuracy.
+    """
+    options = _theory_options(epsilon, min_residual, unit_circle_tol, horizon, backend)
+    return analyse(_model(model)[0], options)
+
+
+def audit_log(
+    path: str | os.PathLike[str],
+    model: ModelLike | None = None,
+    *,
+    measurement: str | Sequence[str] | None = None,
+    controller_state: str | None = None,
+    actuator: str | None = None,
+    start: float | None = None,
+    end: float | None = None,
+    sample_time: float | None = None,
+    estimators: Sequence[EstimatorName] | str | None = None,
+    epsilon: float = 1e-3,
+    min_residual: float = 0.01,
+    unit_circle_tol: float = 1e-9,
+    horizon: int = 10**6,
+    backend: Backend = "numba",
+) -> AuditResult:
+    """Audit an MCAP log, as ``confaudit audit LOG`` does.
+
+    Parameters
+    ----------
+    path
+        The log: ours (``confaudit record``/``import``) or a foreign ROS 2, protobuf or
+        JSON one, intact or damaged (docs/log-layout.md).
+    model
+        A :class:`Model`, a model file or a bundled name; ``None`` uses the log's
+        ``model.toml`` attachment.
+    measurement
+        Sensor channel(s) ``TOPIC[:FIELD]``, several concatenated in order (default
+        ``/plant/y``).
+    controller_state, actuator
+        ``TOPIC[:FIELD]`` of the logged controller state and actuator signal (default
+        ``/controller/xc`` and ``/plant/u`` when the log has them).
+    start, end
+        Audit only this window, in seconds after the log's first sample (inclusive).
+    sample_time
+        Override the sample period (seconds; default the model's).
+    estimators
+        A subset of ``"kalman"``, ``"observer"``, ``"replica"`` (a list, or one string
+        ``"kalman,observer"``); default every one the model allows.
+    epsilon, min_residual, unit_circle_tol, horizon, backend
+        As for :func:`check`.
+
+    Returns
+    -------
+    AuditResult
+        The verdict beside what the log shows; ``to_json()`` is the ``--json`` output.
+
+    Raises
+    ------
+    LogError
+        The log is unreadable, lacks a topic, has no usable measurement, or its channels'
+        widths disagree with the model.
+    ModelError
+        A malformed model, an estimator the model does not allow, an option out of range.
+    """
+    selection = Selection(
+        measurement=_topics(measurement),
+        controller_state=None if controller_state is None else parse_topic_field(controller_state),
+        actuator=None if actuator is None else parse_topic_field(actuator),
+        start=start,
+        end=end,
+        sample_time=sample_time,
+    )
+    options = AuditOptions(
+        theory=_theory_options(epsilon, min_residual, unit_circle_tol, horizon, backend),
+        estimators=_estimators(estimators),
+    )
+    chosen = None if model is None else _model(model)
+    return audit_file(path, model=chosen, selection=selection, options=options)
+
+
+def audit_arrays(
+    y: npt.ArrayLike,
+    model: ModelLike,
+    xc: npt.ArrayLike | None = None,
+    u: npt.ArrayLike | None = None,
+    *,
+    sample_time: float | None = None,
+    t0_ns: int = 0,
+    estimators: Sequence[EstimatorName] | str | None = None,
+    epsilon: float = 1e-3,
+    min_residual: float = 0.01,
+    unit_circle_tol: float = 1e-9,
+    horizon: int = 10**6,
+    backend: Backend = "numba",
+) -> AuditResult:
+    """Audit arrays in memory: row ``k`` is sample ``k``, as a log's grid would hold it.
+
+    The numbers are those of :func:`audit_log` on an MCAP log of the same arrays: the
+    arrays become the :class:`~confaudit.logs.logdata.LogData` the reader would give
+    (:meth:`~confaudit.logs.logdata.LogData.from_arrays`) and take the same audit.
+
+    Parameters
+    ----------
+    y
+        ``(samples, n_y)`` measurements (what a listener on the sensor channel sees); a
+        row with any NaN or infinity is a missing sample, as a gap in a log.
+    model
+        A :class:`Model`, a model file or a bundled name.
+    xc, u
+        ``(samples, n_c)`` controller states and ``(samples, n_u)`` actuator signals, when
+        known (NaN where absent): the audit measures the estimators' errors against them.
+    sample_time
+        Seconds between rows (default the model's).
+    t0_ns
+        Time of row 0 in nanoseconds (reported as ``t0_ns``).
+    estimators, epsilon, min_residual, unit_circle_tol, horizon, backend
+        As for :func:`audit_log`.
+
+    Returns
+    -------
+    AuditResult
+        As :func:`audit_log`'s; its ``log`` is ``"<arrays>"``.
+
+    Raises
+    ------
+    ArrayError
+        Arrays of the wrong shape (widths other than the model's, different lengths, not
+        2-D), not real numbers, or without one usable row of ``y``.
+    ModelError
+        As for :func:`audit_log`.
+    """
+    m, source = _model(model)
+    c = m.controller
+    log = LogData.from_arrays(
+        y,
+        xc,
+        u,
+        sample_time=m.sample_time if sample_time is None else sample_time,
+        t0_ns=t0_ns,
+        expected_dims=c.n_y,
+        expected_xc_dims=c.n_c,
+        expected_u_dims=c.n_u,
+    )
+    options = AuditOptions(
+        theory=_theory_options(epsilon, min_residual, unit_circle_tol, horizon, backend),
+        estimators=_estimators(estimators),
+    )
+    return audit(log, m, options, log_path=ARRAYS_LOG, model_source=source)
+
+
+def simulate(model: ModelLike, steps: int, *, seed: int = 0) -> Block:
+    """Simulate the closed loop of eqs. (1)-(2) for ``steps`` samples, as ``record`` does.
+
+    The run starts in steady state (Assumption 3) and draws its noise from
+    ``numpy.random.default_rng(seed)``: the same ``seed`` gives the same samples as
+    ``confaudit record --seed``.
+
+    Returns
+    -------
+    Block
+        ``y``, ``u``, ``x``, ``xc``: ``(steps, n)`` arrays, row ``k`` sample ``k``.
+
+    Raises
+    ------
+    ModelError
+        The model has no plant or no actuator map, or its closed loop is unstable.
+    RecordError
+        ``steps`` or ``seed`` out of range.
+    """
+    return _simulate(_model(model)[0], steps, seed)
+
+
+def record(
+    model: ModelLike,
+    path: str | os.PathLike[str],
+    steps: int,
+    *,
+    seed: int = 0,
+    encoding: EncodingName = "protobuf",
+    t0_ns: int = 0,
+    force: bool = False,
+) -> WriteResult:
+    """Simulate ``steps`` samples and write them as an MCAP log, as ``confaudit record``.
+
+    The log has the layout of docs/log-layout.md with the model attached, and is written
+    atomically (never a partial file at ``path``).
+
+    Raises
+    ------
+    ModelError
+        As for :func:`simulate`.
+    RecordError
+        ``steps``, ``seed`` or ``t0_ns`` out of range.
+    OutputError
+        ``path`` exists (without ``force``) or cannot be written.
+    """
+    if encoding not in get_args(EncodingName):
+        raise ModelError(f"encoding: expected protobuf, ros2 or json, got {encoding!r}")
+    return _record(
+        _model(model)[0],
+        path,
+        steps=steps,
+        seed=seed,
+        encoding=Encoding(encoding),
+        t0_ns=t0_ns,
+        force=force,
+    )
+
+
+def _model(model: ModelLike) -> tuple[Model, str]:
+    """The model and where it came from (the audit's ``model_source``)."""
+    if isinstance(model, Model):
+        return model, IN_MEMORY_MODEL
+    if isinstance(model, str | os.PathLike):
+        path = file.resolve_model_path(model)
+        return file.load_model(path), str(path)
+    raise ModelError(
+        f"model: expected a Model, a model file or a bundled name, got {type(model).__name__}"
+    )
+
+
+def _theory_options(
+    epsilon: float, min_residual: float, unit_circle_tol: float, horizon: int, backend: Backend
+) -> TheoryOptions:
+    """The options of the verdict, checked as the command line checks them."""
+    for key, value, lo, hi in (
+        ("epsilon", epsilon, 0.0, 1.0),
+        ("min_residual", min_residual, 0.0, 1.0),
+    ):
+        if not _real(value) or not lo < value < hi:
+            raise ModelError(f"{key}: must be in (0, 1), got {value!r}")
+    if not _real(unit_circle_tol) or not 0.0 <= unit_circle_tol < 0.5:
+        raise ModelError(f"unit_circle_tol: must be in [0, 0.5), got {unit_circle_tol!r}")
+    if isinstance(horizon, bool) or not isinstance(horizon, int) or horizon < 1:
+        raise ModelError(f"horizon: must be an integer >= 1, got {horizon!r}")
+    if backend not in get_args(Backend):
+        raise ModelError(f"backend: expected numba or numpy, got {backend!r}")
+    return TheoryOptions(
+        epsilon=float(epsilon),
+        min_residual=float(min_residual),
+        unit_circle_tol=float(unit_circle_tol),
+        horizon=int(horizon),
+        backend=backend,
+    )
+
+
+def _real(value: object) -> bool:
+    return not isinstance(value, bool) and isinstance(value, int | float) and math.isfinite(value)
+
+
+def _estimators(
+    names: Sequence[EstimatorName] | str | None,
+) -> tuple[EstimatorName, ...] | None:
+    if names is None:
+        return None
+    items = names.split(",") if isinstance(names, str) else list(names)
+    known = get_args(EstimatorName)
+    out: list[EstimatorName] = []
+    for raw in items:
+        name = raw.strip() if isinstance(raw, str) else raw
+        if name not in known:
+            raise ModelError(f"estimators: unknown estimator {name!r} (have {', '.join(known)})")
+        out.append(cast(EstimatorName, name))
+    return tuple(out)
+
+
+def _topics(measurement: str | Sequence[str] | None) -> tuple[TopicField, ...] | None:
+    if measurement is None:
+        return None
+    items = [measurement] if isinstance(measurement, str) else list(measurement)
+    return tuple(parse_topic_field(t) for t in items) or None

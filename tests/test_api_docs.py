@@ -3,6 +3,7 @@ and the README points to the page."""
 
 from __future__ import annotations
 
+import os
 import re
 from pathlib import Path
 
@@ -24,7 +25,8 @@ def test_the_block_finder_finds_blocks() -> None:
 
 
 def test_the_api_page_runs(tmp_path, monkeypatch, capsys) -> None:
-    pytest.importorskip("control")  # the page shows python-control; `make` installs it
+    if not os.environ.get("CI"):  # `make` installs the control extra: CI must have it
+        pytest.importorskip("control")
     blocks = python_blocks(PAGE.read_text())
     assert len(blocks) >= 8
     monkeypatch.chdir(tmp_path)

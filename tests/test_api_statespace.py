@@ -8,6 +8,8 @@ discretised by scipy's ``signal.cont2discrete`` and the controller ``Ac = A - B 
 
 from __future__ import annotations
 
+import importlib
+import os
 import sys
 import tomllib
 
@@ -19,7 +21,10 @@ import confaudit
 from confaudit.errors import MissingDependencyError, ModelError
 from confaudit.model.file import bundled_model_path, same_model
 
-control = pytest.importorskip("control")  # the extra; `make` installs it, CI runs these
+#: The ``control`` extra: `make` installs it, so CI must have it; elsewhere it may be missing.
+control = (
+    importlib.import_module("control") if os.environ.get("CI") else pytest.importorskip("control")
+)
 
 #: The continuous three-tank plant of the paper's Section 5.
 A_CONT = np.array([[-2.0, 2.0, 0.0], [2.0, -4.0, 2.0], [0.0, 2.0, -3.0]])

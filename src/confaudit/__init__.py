@@ -11,10 +11,12 @@ The Python API (docs/api.md) is reached from here: :func:`load_model`, :func:`ch
 
 import importlib as _importlib
 from types import ModuleType as _ModuleType
-from typing import TYPE_CHECKING
 
 from confaudit._version import __version__
 from confaudit.errors import ArrayError, ConfauditError, LogError, ModelError, TheoryError
+
+#: ``typing.TYPE_CHECKING`` without importing ``typing`` (type checkers take it by its name).
+TYPE_CHECKING = False
 
 if TYPE_CHECKING:
     from confaudit.api import (

@@ -12,7 +12,7 @@ import pytest
 
 import confaudit
 from confaudit.cli import main
-from confaudit.errors import ArrayError, LogError, ModelError
+from confaudit.errors import ArrayError, LogError, ModelError, OutputError, RecordError
 from confaudit.logs.logdata import LogData
 from confaudit.logs.read import read_log
 from confaudit.logs.write import write_arrays
@@ -181,6 +181,11 @@ def test_a_recorded_log_audits_as_its_simulation(tmp_path) -> None:
     from_arrays = confaudit.audit_arrays(run.y, model, xc=run.xc, u=run.u, horizon=H)
     assert from_log.model_source == "attachment model.toml"
     assert _numbers(from_arrays.to_json()) == _numbers(from_log.to_json())
+    with pytest.raises(RecordError, match="encoding"):
+        confaudit.record(model, tmp_path / "x.mcap", 10, encoding="xml")  # type: ignore[arg-type]
+    with pytest.raises(OutputError):
+        confaudit.record(model, path, 10)  # exists, and no force
+    assert not (tmp_path / "x.mcap").exists()
 
 
 def test_audit_log_gives_what_the_cli_writes(tmp_path) -> None:

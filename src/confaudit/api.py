@@ -24,7 +24,7 @@ from typing import Literal, cast, get_args
 import numpy.typing as npt
 
 from confaudit.audit.core import AuditOptions, AuditResult, audit
-from confaudit.errors import ModelError
+from confaudit.errors import ModelError, RecordError
 from confaudit.logs.logdata import LogData, TopicField, parse_topic_field
 from confaudit.logs.schemas import Encoding
 from confaudit.logs.write import WriteResult
@@ -307,12 +307,12 @@ def record(
     ModelError
         As for :func:`simulate`.
     RecordError
-        ``steps``, ``seed`` or ``t0_ns`` out of range.
+        ``steps``, ``seed`` or ``t0_ns`` out of range, an unknown ``encoding``.
     OutputError
         ``path`` exists (without ``force``) or cannot be written.
     """
     if encoding not in get_args(EncodingName):
-        raise ModelError(f"encoding: expected protobuf, ros2 or json, got {encoding!r}")
+        raise RecordError(f"encoding: expected protobuf, ros2 or json, got {encoding!r}")
     return _record(
         _model(model)[0],
         path,

@@ -22,7 +22,9 @@ from confaudit.model.file import bundled_model_path, same_model
 H = 20_000
 #: Keys of the audit JSON that say where the data came from, not what they hold (the log's
 #: path, the model's source); ``damage.chunks_total`` counts MCAP chunks, and arrays have none.
-SOURCE_KEYS = {"log", "model_source"}
+#: Provenance: which file, which model file, and where the sample time was read from (the
+#: arrays come with theirs as an argument, a log states it in its metadata).
+SOURCE_KEYS = {"log", "model_source", "sample_time_source"}
 
 
 def _numbers(doc: dict) -> dict:

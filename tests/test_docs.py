@@ -102,7 +102,18 @@ def test_theory_options_and_their_defaults_are_documented() -> None:
 def test_exit_statuses_are_documented() -> None:
     table = _sections((DOCS / "commands.md").read_text())["Exit status"]
     codes = {int(c) for c in re.findall(r"^\| (\d+) \|", table, re.M)}
-    assert codes == {0, EXIT_BAD_INPUT, EXIT_LEAK, 130, 143}
+    import importlib
+
+    from confaudit.cli import COMMANDS
+
+    defined = {
+        value
+        for module, _ in COMMANDS.values()
+        for name, value in vars(importlib.import_module(f"confaudit.cli.{module}")).items()
+        if name.startswith("EXIT_") and isinstance(value, int)
+    }
+    assert {EXIT_BAD_INPUT, EXIT_LEAK} <= defined
+    assert codes == {0, 130, 143} | defined
 
 
 # --- json.md ---------------------------------------------------------------------------

@@ -17,6 +17,7 @@ from typing import Any
 import pytest
 
 from confaudit.cli import main
+from confaudit.errors import LogError
 from confaudit.maths.theory import TheoryOptions, TheoryResult, analyse
 from confaudit.model.file import bundled_model_path, load_model
 from confaudit.model.records import Model
@@ -94,17 +95,14 @@ def test_batch_every_row_bad_logs_are_rows(
     fleet: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
     out = tmp_path / "out"
-    missing = str(fleet / "nowhere.mcap")
-    status, stdout, err = run(
-        ["batch", str(fleet), missing, "--out", str(out), "--jobs", "1"], capsys
-    )
+    status, stdout, err = run(["batch", str(fleet), "--out", str(out), "--jobs", "1"], capsys)
     assert status == 0, err
     assert err == ""  # no progress bar off a terminal
     summary = json.loads((out / "summary.json").read_text())
     names = {Path(r["log"]).name: r for r in summary["rows"]}
-    assert len(summary["rows"]) == len(SAMPLES) + 6 == summary["logs"]
+    assert len(summary["rows"]) == len(SAMPLES) + 5 == summary["logs"]
     # every failed row is named on stdout with its error, and in the summary
-    failed = {f"{n}.mcap": e for n, e in BAD.items()} | {"nowhere.mcap": "no such file"}
+    failed = {f"{n}.mcap": e for n, e in BAD.items()}
     assert summary["failed"] == len(failed)
     for name, needle in failed.items():
         row = names[name]
@@ -112,11 +110,11 @@ def test_batch_every_row_bad_logs_are_rows(
         assert row["verdict"] is None
         line = next(ln for ln in stdout.splitlines() if ln.startswith("  FAILED") and name in ln)
         assert needle in line
-    assert "4 failed" in stdout.splitlines()[0]
+    assert "3 failed" in stdout.splitlines()[0]
     # failed rows on top, then the verdicts worst first
     rows = summary["rows"]
-    assert all(r["error"] for r in rows[:4]) and not any(r["error"] for r in rows[4:])
-    ranks = [VERDICT_ORDER.index(r["verdict"]) for r in rows[4:]]
+    assert all(r["error"] for r in rows[:3]) and not any(r["error"] for r in rows[3:])
+    ranks = [VERDICT_ORDER.index(r["verdict"]) for r in rows[3:]]
     assert ranks == sorted(ranks)
     # good rows: the verdicts of Section 5, and each row is the audit of that log alone
     for stem, verdict in EXPECTED.items():
@@ -136,7 +134,7 @@ def test_batch_every_row_bad_logs_are_rows(
     assert [r["log"] for r in table] == [r["log"] for r in rows]
     assert [r["verdict"] for r in table] == [r["verdict"] or "" for r in rows]
     md = (out / "summary.md").read_text()
-    assert "odd\\|name&<x>.mcap" in md and "## Failed (4)" in md
+    assert "odd\\|name&<x>.mcap" in md and "## Failed (3)" in md
     page = (out / "summary.html").read_text()
     assert "odd|name&amp;&lt;x&gt;.mcap" in page and "<x>" not in page
     texts = _html_cells(page)
@@ -297,11 +295,44 @@ def test_discovery_globs_directories_and_duplicates(tmp_path: Path) -> None:
     shutil.copy(SAMPLES[0], tmp_path / "deep" / "er" / "x.mcap")
     shutil.copy(SAMPLES[0], tmp_path / "top.mcap")
     (tmp_path / "deep" / "ignored.txt").write_text("-")
-    found = discover(
-        [tmp_path / "deep", str(tmp_path / "*.mcap"), tmp_path / "top.mcap", str(tmp_path / "z*")]
-    )
-    assert [(i.path.name, i.name) for i in found[:2]] == [("x.mcap", "x"), ("top.mcap", "top")]
-    assert len(found) == 3 and found[2].display == str(tmp_path / "z*")  # unmatched: a row
+    found = discover([tmp_path / "deep", str(tmp_path / "*.mcap"), tmp_path / "top.mcap"])
+    assert [(i.path.name, i.name) for i in found] == [("x.mcap", "x"), ("top.mcap", "top")]
+
+
+def test_an_argument_that_matches_nothing_is_a_bad_command(
+    fleet: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """Regression: a path that did not exist was a failed row and the batch exited 0."""
+    (tmp_path / "empty").mkdir()
+    given = [str(fleet / "nowhere.mcap"), str(tmp_path / "z*"), str(tmp_path / "empty")]
+    with pytest.raises(LogError) as info:
+        discover([fleet, *given])
+    text = str(info.value)
+    assert "nowhere.mcap: no such file or directory" in text
+    assert "z*: the pattern matches nothing" in text
+    assert "empty: a directory without *.mcap files" in text
+    status, stdout, err = run(["batch", given[0], "--out", str(tmp_path / "o")], capsys)
+    assert status == 2 and err.count("\n") == 1 and "no such file or directory" in err
+    assert stdout == "" and not (tmp_path / "o").exists()
+
+
+def test_strict_makes_a_failed_row_an_exit_status(
+    fleet: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    bad = tmp_path / "bad"
+    bad.mkdir()
+    (bad / "junk.mcap").write_bytes(b"not a log")
+    shutil.copy(SAMPLES[0], bad / "good.mcap")
+    args = ["batch", str(bad), "--out", str(tmp_path / "o"), "--jobs", "1", "--horizon", "2000"]
+    status, stdout, _ = run(args, capsys)
+    assert status == 0 and "1 failed" in stdout
+    status, stdout, _ = run([*args, "--strict"], capsys)
+    assert status == 5 and "FAILED" in stdout
+    good = ["batch", str(bad / "good.mcap"), "--out", str(tmp_path / "g"), "--horizon", "2000"]
+    status, stdout, _ = run([*good, "--strict"], capsys)
+    assert status == 0
+    assert stdout.startswith("batch: 1 log on in-process: 1 audited"), stdout  # not "1 logs"
+    assert "1 log: 1 leaks-slowly; none failed" in stdout, stdout  # SAMPLES[0] is K_I
 
 
 def _count_calls(calls: list[str]):  # type: ignore[no-untyped-def]
@@ -347,7 +378,8 @@ def test_theory_is_computed_once_per_distinct_model(tmp_path: Path) -> None:
 
 @pytest.mark.slow
 def test_process_pool_gives_the_same_results(tmp_path: Path) -> None:
-    inputs = discover([_copies(tmp_path, 20), tmp_path / "missing.mcap"])
+    (tmp_path / "junk.mcap").write_bytes(b"not a log")  # a failed row
+    inputs = discover([_copies(tmp_path, 20), tmp_path / "junk.mcap"])
     with local_engine(1) as engine:
         inline = run_batch(inputs, tmp_path / "one", BatchOptions(), engine)
     with local_engine(2) as engine:
@@ -371,7 +403,7 @@ def test_bad_command_is_one_line_exit_2(tmp_path: Path, capsys: pytest.CaptureFi
     assert status == 2 and err.count("\n") == 1 and "nope.toml" in err
     (tmp_path / "empty").mkdir()
     status, _, err = run(["batch", str(tmp_path / "empty"), "--out", str(tmp_path / "o")], capsys)
-    assert status == 2 and "no logs found" in err
+    assert status == 2 and "a directory without *.mcap files" in err
     status, _, err = run(
         ["batch", str(SAMPLES[0]), "--out", str(tmp_path / "o"), "--jobs", "0"], capsys
     )

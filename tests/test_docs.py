@@ -166,9 +166,10 @@ def documents(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
     docs["identify"] = _run_json(["identify", ks, "-o", str(tmp / "id.toml"), "--json"])
     with _stdout():
         out = tmp / "batch"
-        assert main(["batch", ks, str(tmp / "missing.mcap"), "--out", str(out), *FAST]) == 0
+        (tmp / "junk.mcap").write_bytes(b"not a log")  # a failed row
+        assert main(["batch", ks, str(tmp / "junk.mcap"), "--out", str(out), *FAST]) == 0
     docs["batch-log"] = json.loads((out / "three-tank-KS.json").read_text())
-    docs["batch-failed"] = json.loads((out / "missing.json").read_text())
+    docs["batch-failed"] = json.loads((out / "junk.json").read_text())
     docs["summary"] = json.loads((out / "summary.json").read_text())
     with open(out / "summary.csv", newline="") as fh:
         docs["summary-csv"] = next(csv.reader(fh))

@@ -10,6 +10,7 @@ from typing import TYPE_CHECKING, Any
 
 from confaudit.cli._progress import progress_bar
 from confaudit.cli.check import add_theory_options, theory_options
+from confaudit.outputs._format import count
 
 if TYPE_CHECKING:
     from confaudit.workflows.batch.run import BatchResult, LogOutcome
@@ -25,6 +26,10 @@ On a Dask cluster (--scheduler tcp://HOST:PORT) the workers read the logs and wr
 reports and .rrd files by the absolute paths given here: put the logs and DIR on a
 filesystem every worker mounts at the same path, and install confaudit on the workers.
 """
+
+
+#: ``--strict`` and at least one log failed.
+EXIT_FAILED_ROWS = 5
 
 
 def _default_jobs() -> int:
@@ -63,6 +68,12 @@ def register(sub: Any) -> None:
     p.add_argument("--report", choices=["md", "html"], help="also write a report per log")
     p.add_argument("--rrd", action="store_true", help="also write a Rerun .rrd per log")
     p.add_argument("--force", action="store_true", help="redo logs already audited in DIR")
+    p.add_argument(
+        "--strict",
+        action="store_true",
+        help=f"exit {EXIT_FAILED_ROWS} when any log failed (for CI; by default failed logs "
+        "are rows of the summary and the exit status is 0)",
+    )
     add_theory_options(p)
     p.set_defaults(func=run)
 
@@ -100,7 +111,7 @@ def run(args: argparse.Namespace) -> int:
             inputs, args.out, options, engine, on_plan=on_plan, on_outcome=on_outcome
         )
     print(_report(result, engine.description))
-    return 0
+    return EXIT_FAILED_ROWS if args.strict and result.count("failed") else 0
 
 
 def _report(result: BatchResult, where: str) -> str:
@@ -109,7 +120,7 @@ def _report(result: BatchResult, where: str) -> str:
     s = result.summary
     skipped = result.count("skipped")
     lines = [
-        f"batch: {len(result.outcomes)} logs on {where}: {result.count('audited')} audited, "
+        f"batch: {count(len(result.outcomes), 'log')} on {where}: {result.count('audited')} audited, "
         f"{skipped} skipped, {result.count('failed')} failed",
     ]
     if skipped:

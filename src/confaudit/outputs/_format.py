@@ -10,3 +10,8 @@ def num(x: float | int | None, fmt: str = ".4g") -> str:
     if isinstance(x, int) and not isinstance(x, bool):
         return str(x)
     return format(x, fmt)
+
+
+def count(n: int, noun: str, plural: str | None = None) -> str:
+    """``1 log``, ``2 logs`` (``plural`` for nouns that do not take an ``s``)."""
+    return f"{n} {noun if n == 1 else (plural or noun + 's')}"

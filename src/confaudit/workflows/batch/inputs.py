@@ -44,27 +44,34 @@ class LogInput:
 def discover(specs: Sequence[str | os.PathLike[str]]) -> list[LogInput]:
     """Files as given, ``*.mcap`` below directories (recursively, sorted), glob matches.
 
-    A path that does not exist and a pattern that matches nothing stay in the list (their
-    row will say so). The same file named twice is audited once. Raises
-    :class:`~confaudit.errors.LogError` when nothing at all is given.
+    The same file named twice is audited once. A file that is not a log is a row of the
+    batch (its error says why), but an argument that names nothing — no such file, a
+    pattern that matches nothing, a directory without ``*.mcap`` — is a mistake in the
+    command, not a row.
+
+    Raises
+    ------
+    LogError
+        Nothing given, or an argument that matches no log (every such argument named).
     """
     found: list[tuple[Path, str]] = []
+    empty: list[str] = []
     for spec in specs:
         text = os.fspath(spec)
+        before = len(found)
         if Path(text).is_dir():
-            found += [(p, str(p)) for p in sorted(Path(text).rglob("*.mcap")) if p.is_file()]
+            found += _below(Path(text))
         elif Path(text).exists() or not (_GLOB_MAGIC & set(text)):
-            found.append((Path(text), text))
-        else:
-            matches = sorted(glob(text, recursive=True))
-            if not matches:
+            if Path(text).exists():
                 found.append((Path(text), text))
-            for m in matches:
+        else:
+            for m in sorted(glob(text, recursive=True)):
                 p = Path(m)
-                if p.is_dir():
-                    found += [(q, str(q)) for q in sorted(p.rglob("*.mcap")) if q.is_file()]
-                else:
-                    found.append((p, m))
+                found += _below(p) if p.is_dir() else [(p, m)]
+        if len(found) == before:
+            empty.append(_why_empty(text))
+    if empty:
+        raise LogError("; ".join(empty))
     seen: set[Path] = set()
     unique: list[tuple[Path, str]] = []
     for p, shown in found:
@@ -75,6 +82,18 @@ def discover(specs: Sequence[str | os.PathLike[str]]) -> list[LogInput]:
     if not unique:
         raise LogError("no logs found: give MCAP files, directories or glob patterns")
     return [LogInput(p, shown, n) for (p, shown), n in zip(unique, _names(unique), strict=True)]
+
+
+def _below(folder: Path) -> list[tuple[Path, str]]:
+    return [(p, str(p)) for p in sorted(folder.rglob("*.mcap")) if p.is_file()]
+
+
+def _why_empty(text: str) -> str:
+    if Path(text).is_dir():
+        return f"{text}: a directory without *.mcap files"
+    if _GLOB_MAGIC & set(text):
+        return f"{text}: the pattern matches nothing"
+    return f"{text}: no such file or directory"
 
 
 def _stem(path: Path) -> str:

@@ -25,6 +25,7 @@ from pathlib import Path
 from typing import Any
 
 from confaudit import _atomic
+from confaudit.outputs._format import count
 
 #: Verdicts from worst (leaks) to best (confidential).
 VERDICT_ORDER = ("leaks", "leaks-slowly", "partial", "unknown", "confidential")
@@ -102,7 +103,7 @@ class Summary:
     def headline(self) -> str:
         """``7 logs: 3 leaks, 1 confidential; 2 failed``."""
         parts = [f"{n} {v}" for v, n in self.verdict_counts().items()]
-        text = f"{len(self.rows)} log{'s' if len(self.rows) != 1 else ''}"
+        text = count(len(self.rows), "log")
         text += ": " + (", ".join(parts) if parts else "none audited")
         return text + (f"; {len(self.failed)} failed" if self.failed else "; none failed")
 

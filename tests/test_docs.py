@@ -248,3 +248,21 @@ def test_the_model_file_keys_are_documented() -> None:
         assert f"controller.{key}" in " ".join(ticked), key
     for name in model_file.BUNDLED_MODELS:
         assert f"`{name}`" in text, name
+
+
+def test_the_readme_synopsis_is_the_contracts() -> None:
+    """Regression: the README's synopsis of ``audit`` had lost --sample-time, --estimators
+    and the theory options; it is now the contract's, and stays so."""
+    readme = (REPO / "README.md").read_text()
+    contract = (DOCS / "commands.md").read_text()
+
+    def synopsis(text: str) -> str:
+        m = re.search(r"^```\n(confaudit check.*?)```$", text, re.S | re.M)
+        assert m is not None
+        return m.group(1)
+
+    assert synopsis(readme) == synopsis(contract)
+    audit = synopsis(readme).split("confaudit audit", 1)[1].split("confaudit view", 1)[0]
+    for option in ("--sample-time", "--estimators", "THEORY OPTIONS", "--cross-check"):
+        assert option in audit
+    assert "--epsilon" in synopsis(readme)

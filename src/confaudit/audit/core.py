@@ -18,7 +18,9 @@ from typing import Any
 import numpy as np
 
 from confaudit._validate import FloatArray
+from confaudit.errors import ModelError
 from confaudit.logs.read import LogData
+from confaudit.maths.estimators.crosscheck import CrossCheck, cross_check
 from confaudit.maths.estimators.replay import (
     EstimatorName,
     EstimatorTrace,
@@ -45,6 +47,8 @@ class AuditOptions:
     theory: TheoryOptions = field(default_factory=TheoryOptions)
     estimators: tuple[EstimatorName, ...] | None = None
     tail_fraction: float = 0.1
+    #: Replay the first this many samples through filterpy as well (``None``: do not).
+    cross_check: int | None = None
 
 
 @dataclass(frozen=True, eq=False)
@@ -111,6 +115,7 @@ class AuditResult:
     log: LogData
     estimators: dict[EstimatorName, EstimatorFinding]
     consistency: Consistency
+    cross_check: CrossCheck | None = None
 
     @property
     def leaks(self) -> bool:
@@ -146,6 +151,7 @@ class AuditResult:
             "has_controller_state": log.xc is not None,
             "has_actuator": log.u is not None,
             "estimators": {name: f.to_json() for name, f in self.estimators.items()},
+            "cross_check": None if self.cross_check is None else self.cross_check.to_json(),
         }
 
 
@@ -172,6 +178,7 @@ def audit(
         log=log,
         estimators=findings,
         consistency=_consistency(traces, log, model),
+        cross_check=_cross_check(traces, log, model, th, opt.cross_check),
     )
 
 
@@ -181,8 +188,6 @@ def _which(
     possible = tuple(applicable_estimators(model, th.closed))
     if requested is None:
         return possible
-    from confaudit.errors import ModelError
-
     for name in requested:
         if name not in possible:
             raise ModelError(
@@ -190,6 +195,32 @@ def _which(
                 parameter="estimators",
             )
     return tuple(requested)
+
+
+def _cross_check(
+    traces: dict[EstimatorName, EstimatorTrace],
+    log: LogData,
+    model: Model,
+    th: TheoryResult,
+    samples: int | None,
+) -> CrossCheck | None:
+    """The kalman estimate of the first ``samples`` held to filterpy's (a second engine)."""
+    if samples is None:
+        return None
+    kalman = traces.get("kalman")
+    if not isinstance(kalman, PredictorTrace) or th.closed is None:
+        raise ModelError(
+            "the cross-check replays the kalman estimator, which needs the plant model "
+            "and a stable closed loop",
+            parameter="cross_check",
+        )
+    if samples < 1:
+        raise ModelError(f"must be at least 1 sample, got {samples}", parameter="cross_check")
+    n = min(samples, log.samples)
+    c = model.controller
+    offset = np.zeros(c.n_y) if c.y_offset is None else np.array(c.y_offset)
+    z_hat = np.hstack([kalman.x_hat[:n], kalman.xc_hat[:n]])
+    return cross_check(th.closed, np.asarray(log.y[:n]), offset, kalman.missing[:n], z_hat)
 
 
 def _finding(

@@ -21,6 +21,16 @@ def register(sub: Any) -> None:
     p.add_argument("--model", help="model file (default: the log's model.toml attachment)")
     add_channel_options(p, window=True)
     p.add_argument("--estimators", help=f"comma-separated subset of {','.join(ESTIMATORS)}")
+    p.add_argument(
+        "--cross-check",
+        nargs="?",
+        type=int,
+        const=10_000,
+        metavar="N",
+        help="also replay the first N samples (default 10000) through filterpy's KalmanFilter, "
+        "an independent implementation, and fail (exit 2) if the kalman estimate differs by "
+        "more than 1e-8 relative",
+    )
     p.add_argument("--json", metavar="OUT.json", help="write the audit JSON here")
     p.add_argument(
         "--report",
@@ -63,7 +73,11 @@ def run(args: argparse.Namespace) -> int:
     from confaudit.workflows.audit_file import audit_file, load_audit_model
     from confaudit.workflows.audit_outputs import AuditOutputs, write_audit_outputs
 
-    options = AuditOptions(theory=theory_options(args), estimators=_estimators(args.estimators))
+    options = AuditOptions(
+        theory=theory_options(args),
+        estimators=_estimators(args.estimators),
+        cross_check=args.cross_check,
+    )
     outputs = AuditOutputs(json=_path(args.json), report=_path(args.report), rrd=_path(args.rrd))
     outputs.check()
     result = audit_file(

@@ -10,7 +10,7 @@ from __future__ import annotations
 from typing import TYPE_CHECKING
 
 from confaudit.maths.theory import TheoryResult, Verdict
-from confaudit.outputs._format import num
+from confaudit.outputs._format import count, num
 
 if TYPE_CHECKING:
     from confaudit.audit.core import AuditResult
@@ -141,6 +141,13 @@ def audit_summary(result: AuditResult) -> str:
         lines.append(
             f"  model vs log: controller equation {'holds' if c.passed else 'does NOT hold'} "
             f"(relative residual {c.statistic:.3g})"
+        )
+    x = a.cross_check
+    if x is not None:
+        lines.append(
+            f"  cross-check: kalman agrees with {x.implementation} over the first "
+            f"{count(x.samples, 'sample')} (largest deviation {x.max_relative_deviation:.2g} "
+            f"relative, tolerance {x.tolerance:g})"
         )
     d = log.damage
     if d.damaged or log.missing_samples:

@@ -16,10 +16,9 @@ Models come from a file or a bundled name (:func:`load_model`), or from python-c
 
 from __future__ import annotations
 
-import math
 import os
 from collections.abc import Sequence
-from typing import Literal, cast, get_args
+from typing import Literal, get_args
 
 import numpy.typing as npt
 
@@ -28,7 +27,7 @@ from confaudit.errors import ModelError, RecordError
 from confaudit.logs.logdata import LogData, TopicField, parse_topic_field
 from confaudit.logs.schemas import Encoding
 from confaudit.logs.write import WriteResult
-from confaudit.maths.estimators.replay import EstimatorName
+from confaudit.maths.estimators.replay import EstimatorName, parse_estimators
 from confaudit.maths.riccati import Backend
 from confaudit.maths.simulate import Block
 from confaudit.maths.simulate import simulate as _simulate
@@ -329,56 +328,31 @@ def _model(model: ModelLike) -> tuple[Model, str]:
     if isinstance(model, Model):
         return model, IN_MEMORY_MODEL
     if isinstance(model, str | os.PathLike):
-        path = file.resolve_model_path(model)
-        return file.load_model(path), str(path)
+        loaded, path = file.open_model(model)
+        return loaded, str(path)
     raise ModelError(
-        f"model: expected a Model, a model file or a bundled name, got {type(model).__name__}"
+        f"expected a Model, a model file or a bundled name, got {type(model).__name__}",
+        parameter="model",
     )
 
 
 def _theory_options(
     epsilon: float, min_residual: float, unit_circle_tol: float, horizon: int, backend: Backend
 ) -> TheoryOptions:
-    """The options of the verdict, checked as the command line checks them."""
-    for key, value, lo, hi in (
-        ("epsilon", epsilon, 0.0, 1.0),
-        ("min_residual", min_residual, 0.0, 1.0),
-    ):
-        if not _real(value) or not lo < value < hi:
-            raise ModelError(f"{key}: must be in (0, 1), got {value!r}")
-    if not _real(unit_circle_tol) or not 0.0 <= unit_circle_tol < 0.5:
-        raise ModelError(f"unit_circle_tol: must be in [0, 0.5), got {unit_circle_tol!r}")
-    if isinstance(horizon, bool) or not isinstance(horizon, int) or horizon < 1:
-        raise ModelError(f"horizon: must be an integer >= 1, got {horizon!r}")
-    if backend not in get_args(Backend):
-        raise ModelError(f"backend: expected numba or numpy, got {backend!r}")
+    """The options of the verdict (:class:`TheoryOptions` checks them, as for the CLI)."""
     return TheoryOptions(
-        epsilon=float(epsilon),
-        min_residual=float(min_residual),
-        unit_circle_tol=float(unit_circle_tol),
-        horizon=int(horizon),
+        epsilon=epsilon,
+        min_residual=min_residual,
+        unit_circle_tol=unit_circle_tol,
+        horizon=horizon,
         backend=backend,
     )
-
-
-def _real(value: object) -> bool:
-    return not isinstance(value, bool) and isinstance(value, int | float) and math.isfinite(value)
 
 
 def _estimators(
     names: Sequence[EstimatorName] | str | None,
 ) -> tuple[EstimatorName, ...] | None:
-    if names is None:
-        return None
-    items = names.split(",") if isinstance(names, str) else list(names)
-    known = get_args(EstimatorName)
-    out: list[EstimatorName] = []
-    for raw in items:
-        name = raw.strip() if isinstance(raw, str) else raw
-        if name not in known:
-            raise ModelError(f"estimators: unknown estimator {name!r} (have {', '.join(known)})")
-        out.append(cast(EstimatorName, name))
-    return tuple(out)
+    return parse_estimators(names)
 
 
 def _topics(measurement: str | Sequence[str] | None) -> tuple[TopicField, ...] | None:

@@ -53,29 +53,16 @@ def register(sub: Any) -> None:
     p.set_defaults(func=run)
 
 
-def _estimators(text: str | None) -> tuple[Any, ...] | None:
-    from confaudit.errors import ModelError
-
-    if text is None:
-        return None
-    names = tuple(n.strip() for n in text.split(",") if n.strip())
-    for n in names:
-        if n not in ESTIMATORS:
-            raise ModelError(
-                f"--estimators: unknown estimator {n!r} (have {', '.join(ESTIMATORS)})"
-            )
-    return names
-
-
 def run(args: argparse.Namespace) -> int:
     from confaudit.audit.core import AuditOptions
+    from confaudit.maths.estimators.replay import parse_estimators
     from confaudit.outputs.text import audit_summary
     from confaudit.workflows.audit_file import audit_file, load_audit_model
     from confaudit.workflows.audit_outputs import AuditOutputs, write_audit_outputs
 
     options = AuditOptions(
         theory=theory_options(args),
-        estimators=_estimators(args.estimators),
+        estimators=parse_estimators(args.estimators),
         cross_check=args.cross_check,
     )
     outputs = AuditOutputs(json=_path(args.json), report=_path(args.report), rrd=_path(args.rrd))

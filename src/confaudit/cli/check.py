@@ -42,17 +42,8 @@ def add_theory_options(p: argparse.ArgumentParser) -> None:
 
 
 def theory_options(args: argparse.Namespace) -> TheoryOptions:
-    from confaudit.errors import ModelError
     from confaudit.maths.theory import TheoryOptions
 
-    if not 0.0 < args.epsilon < 1.0:
-        raise ModelError(f"--epsilon: must be in (0, 1), got {args.epsilon}")
-    if not 0.0 < args.min_residual < 1.0:
-        raise ModelError(f"--min-residual: must be in (0, 1), got {args.min_residual}")
-    if not 0.0 <= args.unit_circle_tol < 0.5:
-        raise ModelError(f"--unit-circle-tol: must be in [0, 0.5), got {args.unit_circle_tol}")
-    if args.horizon < 1:
-        raise ModelError(f"--horizon: must be >= 1, got {args.horizon}")
     return TheoryOptions(
         epsilon=args.epsilon,
         min_residual=args.min_residual,

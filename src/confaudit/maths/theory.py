@@ -15,12 +15,13 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from enum import StrEnum
-from typing import Any
+from typing import Any, get_args
 
 import numpy as np
 import numpy.typing as npt
 
 from confaudit._validate import FloatArray, frozen
+from confaudit.errors import ModelError
 from confaudit.maths import riccati
 from confaudit.maths.assumptions import check_assumptions
 from confaudit.maths.closedloop import ClosedLoop, closed_loop, lyapunov, spectral_radius
@@ -64,6 +65,24 @@ class TheoryOptions:
     unit_circle_tol: float = 1e-9
     horizon: int = 10**6
     backend: riccati.Backend = "numba"
+
+    def __post_init__(self) -> None:
+        for key, lo, hi, closed in (
+            ("epsilon", 0.0, 1.0, False),
+            ("min_residual", 0.0, 1.0, False),
+            ("unit_circle_tol", 0.0, 0.5, True),
+        ):
+            v = getattr(self, key)
+            real = isinstance(v, int | float) and not isinstance(v, bool) and np.isfinite(v)
+            if not real or not ((lo <= v) if closed else (lo < v)) or not v < hi:
+                bounds = f"{'[' if closed else '('}{lo:g}, {hi:g})"
+                raise ModelError(f"must be in {bounds}, got {v!r}", parameter=key)
+            object.__setattr__(self, key, float(v))
+        h = self.horizon
+        if isinstance(h, bool) or not isinstance(h, int | np.integer) or h < 1:
+            raise ModelError(f"must be an integer >= 1, got {h!r}", parameter="horizon")
+        if self.backend not in get_args(riccati.Backend):
+            raise ModelError(f"expected numba or numpy, got {self.backend!r}", parameter="backend")
 
 
 @dataclass(frozen=True, eq=False)

@@ -51,7 +51,7 @@ Two engines compute the same numbers: the numba kernels of
 from __future__ import annotations
 
 import os
-from collections.abc import Collection
+from collections.abc import Collection, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from typing import ClassVar, Literal, TypeVar, get_args
@@ -335,6 +335,25 @@ def measurements(y: npt.ArrayLike, n_y: int) -> FloatArray:
             f"got shape {arr.shape}"
         )
     return arr
+
+
+def parse_estimators(names: Sequence[str] | str | None) -> tuple[EstimatorName, ...] | None:
+    """Estimator names as a user writes them (``"kalman,replica"`` or a list), checked."""
+    if names is None:
+        return None
+    items = names.split(",") if isinstance(names, str) else list(names)
+    out: list[EstimatorName] = []
+    for raw in items:
+        name = raw.strip() if isinstance(raw, str) else raw
+        if not name and isinstance(names, str):
+            continue
+        if name not in ESTIMATORS:
+            raise ModelError(
+                f"unknown estimator {name!r} (have {', '.join(ESTIMATORS)})",
+                parameter="estimators",
+            )
+        out.append(name)
+    return tuple(out)
 
 
 def _requested(which: Collection[EstimatorName] | None) -> tuple[EstimatorName, ...]:

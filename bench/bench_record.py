@@ -1,10 +1,11 @@
-"""Benchmark of ``confaudit record``: samples/s for 10^6 steps, all four topics.
+"""Benchmark of ``confaudit record``: samples/s for 10^7 steps, all four topics.
 
 Three figures, measured in the same run:
 
 * **recorder** -- :func:`confaudit.workflows.record.record` exactly as ``confaudit record`` runs
-  it (numba kernel, bulk payloads, zstd chunks, CRCs, fsync and atomic rename), on
-  ``--steps`` samples (default 10^6), median of ``--runs`` runs after a warm-up;
+  it (numba kernel, Message records laid out by numba, zstd chunks on two threads, CRCs,
+  fsync and atomic rename), on ``--steps`` samples (default 10^7), median of ``--runs``
+  runs after a warm-up, each in a child process whose peak RSS is reported;
 * **naive** -- the obvious implementation: a per-sample Python simulation (numpy per
   step), one protobuf object per message and ``mcap_protobuf``'s writer
   (``write_message``). It is timed on ``--naive-steps`` samples (default 50 000) and its
@@ -16,7 +17,11 @@ Three figures, measured in the same run:
 The three are timed in turn within each run, so a change of load on the shared machine
 affects all of them alike; the script prints medians, every run, and the ratios.
 
-Run: ``.venv/bin/python bench/bench_record.py [--steps N] [--runs R]``.
+Targets (issue 14): the recorder at >= 500 000 samples/s for 10^7 samples, and >= 5x the
+ceiling of the library's own writer measured in the same run.
+
+Run: ``.venv/bin/python bench/bench_record.py [--steps N] [--runs R] [--dir DIR]`` (a 10^7
+log is 1.7 GB; ``--dir`` chooses where it is written and deleted).
 """
 
 from __future__ import annotations
@@ -24,6 +29,7 @@ from __future__ import annotations
 import argparse
 import collections
 import statistics
+import sys
 import tempfile
 import time
 from pathlib import Path
@@ -43,9 +49,26 @@ from confaudit.logs.schemas import (
 from confaudit.logs.write import CHUNK_LIMIT, TOPICS, sample_times
 from confaudit.maths.simulate import DEFAULT_BLOCK_SIZE, loop_matrices
 from confaudit.model.file import bundled_model_path, load_model
-from confaudit.workflows.record import record
 
-TARGET = 60_000
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _child import mb, run_child
+
+TARGET = 500_000
+TARGET_VS_CEILING = 5.0
+_RECORD = """
+import sys, time
+from pathlib import Path
+from confaudit.model.file import bundled_model_path, load_model
+from confaudit.logs.schemas import Encoding
+from confaudit.workflows.record import record
+model = load_model(bundled_model_path("three-tank-KS"))
+target, steps, enc = Path(sys.argv[1]), int(sys.argv[2]), Encoding(sys.argv[3])
+t = time.perf_counter()
+result = record(model, target, steps=steps, seed=1, encoding=enc, force=True)
+print(time.perf_counter() - t)
+assert result.samples == steps
+target.unlink()
+"""
 
 
 def vector_class() -> Any:
@@ -55,14 +78,11 @@ def vector_class() -> Any:
     return message_factory.GetMessageClass(pool.FindMessageTypeByName(PROTO_MESSAGE))
 
 
-def time_recorder(model: Any, steps: int, directory: Path, encoding: Encoding) -> float:
+def time_recorder(steps: int, directory: Path, encoding: Encoding) -> tuple[float, int]:
+    """Seconds of ``record()`` (timed inside a fresh child) and that child's peak RSS."""
     target = directory / "recorder.mcap"
-    t = time.perf_counter()
-    result = record(model, target, steps=steps, seed=1, encoding=encoding, force=True)
-    dt = time.perf_counter() - t
-    assert result.samples == steps
-    target.unlink()
-    return dt
+    run = run_child([sys.executable, "-c", _RECORD, str(target), str(steps), encoding.value])
+    return float(run.stdout.split()[-1]), run.peak_rss
 
 
 def time_naive(model: Any, steps: int, directory: Path) -> float:
@@ -138,7 +158,7 @@ def time_ceiling(model: Any, steps: int, directory: Path) -> float:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--steps", type=int, default=1_000_000)
+    ap.add_argument("--steps", type=int, default=10_000_000)
     ap.add_argument("--runs", type=int, default=3)
     ap.add_argument("--naive-steps", type=int, default=50_000)
     ap.add_argument("--ceiling-steps", type=int, default=500_000)
@@ -150,8 +170,12 @@ def main() -> None:
 
     with tempfile.TemporaryDirectory(dir=args.dir) as tmp:
         d = Path(tmp)
-        time_recorder(model, 20_000, d, encoding)  # warm-up: numba cache, imports
-        rec = [args.steps / time_recorder(model, args.steps, d, encoding) for _ in range(args.runs)]
+        time_recorder(20_000, d, encoding)  # warm-up: numba cache
+        rec, rss = [], []
+        for _ in range(args.runs):
+            dt, peak = time_recorder(args.steps, d, encoding)
+            rec.append(args.steps / dt)
+            rss.append(peak)
         naive = [
             args.naive_steps / time_naive(model, args.naive_steps, d) for _ in range(args.runs)
         ]
@@ -161,11 +185,11 @@ def main() -> None:
         ]
 
     r, n, c = statistics.median(rec), statistics.median(naive), statistics.median(ceil)
-    print(f"three-tank K_S, {args.steps} steps, 4 topics, encoding {encoding.value}")
+    print(f"three-tank K_S, {args.steps:,} steps, 4 topics, encoding {encoding.value}")
     print(f"runs: {args.runs} (medians; all runs in brackets)")
     print(
         f"recorder : {r:10,.0f} samples/s  {4 * r:11,.0f} messages/s"
-        f"  [{', '.join(f'{v:,.0f}' for v in rec)}]"
+        f"  [{', '.join(f'{v:,.0f}' for v in rec)}]  peak RSS {mb(max(rss))}"
     )
     print(
         f"naive    : {n:10,.0f} samples/s  {4 * n:11,.0f} messages/s"
@@ -178,8 +202,12 @@ def main() -> None:
         f"  (Writer.add_message alone, {args.ceiling_steps} steps)"
     )
     print(f"recorder / naive   = {r / n:5.1f}x")
-    print(f"recorder / ceiling = {r / c:5.2f}")
+    print(f"recorder / ceiling = {r / c:5.2f}x")
     print(f"target {TARGET:,} samples/s: {'met' if r >= TARGET else 'NOT met'}")
+    print(
+        f"target >= {TARGET_VS_CEILING:g}x the library ceiling: "
+        f"{'met' if r / c >= TARGET_VS_CEILING else 'NOT met'}"
+    )
 
 
 if __name__ == "__main__":

@@ -12,15 +12,15 @@ recording was interrupted.
 importer's): only the topics it is given, the model attachment only when a model is
 known, and no ``seed``.
 
-Payloads are built in bulk (:mod:`confaudit.logs.schemas`) and handed to
-``mcap.writer.Writer.add_message`` ready-made, so writing runs close to the speed of
-``add_message`` itself. The library installs no signal handlers: a caller that wants to
+The Message records of a block are laid out in bulk by numba and written by
+:class:`confaudit.logs.mcapwriter.ChunkedWriter`, which gives the bytes of
+``mcap.writer.Writer`` (the library's chunks, indexes, summary and CRCs) without its
+per-message Python cost. The library installs no signal handlers: a caller that wants to
 stop early passes ``should_stop``, which is polled between blocks.
 """
 
 from __future__ import annotations
 
-import collections
 import hashlib
 import math
 from collections.abc import Callable, Iterable, Mapping
@@ -29,13 +29,20 @@ from typing import IO, Protocol
 
 import numpy as np
 import numpy.typing as npt
-from mcap.writer import LIBRARY_IDENTIFIER, CompressionType, Writer
 
 from confaudit._validate import FloatArray
 from confaudit._version import __version__
 from confaudit.errors import ModelError, RecordError
 from confaudit.limits import check_steps
+from confaudit.logs._writekernels import (
+    MESSAGE_HEAD,
+    SLACK,
+    fixed_records,
+    fixed_template,
+    payload_records,
+)
 from confaudit.logs.importmeta import check_import_metadata
+from confaudit.logs.mcapwriter import ChunkedWriter, MessageBlock
 from confaudit.logs.schemas import ChannelEncoding, Encoding, channel_encoding
 from confaudit.model.file import dumps_model
 from confaudit.model.records import Model
@@ -68,7 +75,12 @@ METADATA_KEYS = (
     "created_by",
 )
 #: Rows per block when writing arrays (bounds the payload lists held at once).
-ARRAY_BLOCK = 4096
+ARRAY_BLOCK = 1 << 14
+#: zstd level of the chunks: level 1 compresses these float records as well as the
+#: library's level 3 (within 1 %) at twice the speed.
+ZSTD_LEVEL = 1
+#: The Header record's ``library`` field.
+LIBRARY = f"confaudit/{__version__}"
 #: Log times are uint64 nanoseconds.
 _MAX_TIME = (1 << 64) - 1
 
@@ -171,13 +183,43 @@ def write_log(
     metadata_extra = _checked_extra(extra_metadata, widths[0])
     out = _Messages(stream, enc, [topic for topic, _ in TOPICS], widths, model_toml, t0_ns)
 
+    try:
+        samples, interrupted = _write_samples(
+            out, blocks, steps, widths, model.sample_time, should_stop, on_block
+        )
+        metadata = {
+            "tool_version": __version__,
+            "seed": str(int(seed)),
+            "steps": str(int(steps)),
+            "samples": str(samples),
+            "encoding": enc.encoding.value,
+            "sample_time": repr(float(model.sample_time)),
+            "t0_ns": str(int(t0_ns)),
+            "interrupted": "true" if interrupted else "false",
+            "model_sha256": hashlib.sha256(model_toml).hexdigest(),
+            "created_by": CREATED_BY,
+        }
+        out.finish({**metadata, **metadata_extra})
+    finally:
+        out.close()
+    return WriteResult(samples, int(steps), interrupted, enc.encoding)
+
+
+def _write_samples(
+    out: _Messages,
+    blocks: Iterable[SampleBlock],
+    steps: int,
+    widths: tuple[int, ...],
+    sample_time: float,
+    should_stop: Callable[[], bool] | None,
+    on_block: Callable[[int], None] | None,
+) -> tuple[int, bool]:
+    """Write the blocks until ``steps`` samples or a stop request; ``(samples, interrupted)``."""
     samples = 0
-    interrupted = False
     blocks_it = iter(blocks)
     while samples < steps:
         if should_stop is not None and should_stop():
-            interrupted = True
-            break
+            return samples, True
         block = next(blocks_it, None)
         if block is None:
             raise RecordError(f"the simulation ended after {samples} of {steps} samples")
@@ -185,25 +227,11 @@ def write_log(
             raise RecordError(f"block starts at sample {block.start}, expected {samples}")
         if tuple(getattr(block, attr).shape[1] for _, attr in TOPICS) != widths:
             raise RecordError("block vector sizes do not match the model")
-        out.add(samples, model.sample_time, [getattr(block, attr) for _, attr in TOPICS])
+        out.add(samples, sample_time, [getattr(block, attr) for _, attr in TOPICS])
         samples += block.samples
         if on_block is not None:
             on_block(samples)
-
-    metadata = {
-        "tool_version": __version__,
-        "seed": str(int(seed)),
-        "steps": str(int(steps)),
-        "samples": str(samples),
-        "encoding": enc.encoding.value,
-        "sample_time": repr(float(model.sample_time)),
-        "t0_ns": str(int(t0_ns)),
-        "interrupted": "true" if interrupted else "false",
-        "model_sha256": hashlib.sha256(model_toml).hexdigest(),
-        "created_by": CREATED_BY,
-    }
-    out.finish({**metadata, **metadata_extra})
-    return WriteResult(samples, int(steps), interrupted, enc.encoding)
+    return samples, False
 
 
 def write_arrays(
@@ -278,22 +306,24 @@ def write_arrays(
     metadata_extra = _checked_extra(extra_metadata, widths[0])
 
     out = _Messages(stream, enc, [topic for topic, _ in present], widths, model_toml, t0_ns)
-    for start in range(0, samples, ARRAY_BLOCK):
-        out.add(start, ts, [a[start : start + ARRAY_BLOCK] for a in arrays])
-
-    metadata = {
-        "tool_version": __version__,
-        "steps": str(samples),
-        "samples": str(samples),
-        "encoding": enc.encoding.value,
-        "sample_time": repr(ts),
-        "t0_ns": str(int(t0_ns)),
-        "interrupted": "false",
-        "created_by": created_by,
-    }
-    if model_toml is not None:
-        metadata["model_sha256"] = hashlib.sha256(model_toml).hexdigest()
-    out.finish({**metadata, **metadata_extra})
+    try:
+        for start in range(0, samples, ARRAY_BLOCK):
+            out.add(start, ts, [a[start : start + ARRAY_BLOCK] for a in arrays])
+        metadata = {
+            "tool_version": __version__,
+            "steps": str(samples),
+            "samples": str(samples),
+            "encoding": enc.encoding.value,
+            "sample_time": repr(ts),
+            "t0_ns": str(int(t0_ns)),
+            "interrupted": "false",
+            "created_by": created_by,
+        }
+        if model_toml is not None:
+            metadata["model_sha256"] = hashlib.sha256(model_toml).hexdigest()
+        out.finish({**metadata, **metadata_extra})
+    finally:
+        out.close()
     return WriteResult(samples, samples, False, enc.encoding, len(present))
 
 
@@ -301,7 +331,9 @@ class _Messages:
     """One log being written: the writer started (chunking, compression, CRCs as pinned),
     the channels registered, the model attached; then blocks of samples, then the metadata.
 
-    The shared loop of :func:`write_log` and :func:`write_arrays`.
+    The shared loop of :func:`write_log` and :func:`write_arrays`. The Message records of
+    a block are laid out by numba (:mod:`._writekernels`) straight from the float rows
+    (``json``: from the encoded payloads) and handed to :class:`ChunkedWriter` at once.
     """
 
     def __init__(
@@ -315,25 +347,38 @@ class _Messages:
     ) -> None:
         payload_bound = 9 + 22 + enc.max_payload(max(widths))
         schema_bound = 9 + 64 + len(enc.schema_name) + len(enc.schema_data)
-        self.writer = Writer(
+        self.writer = ChunkedWriter(
             stream,
-            # add_message closes a chunk once it exceeds chunk_size: leave room for one record
+            # a chunk closes once it exceeds chunk_size: leave room for one record
             chunk_size=CHUNK_LIMIT - max(payload_bound, schema_bound),
-            compression=CompressionType.ZSTD,
-            enable_crcs=True,
-            enable_data_crcs=True,
-        )
-        self.writer.start(
-            profile=enc.profile, library=f"confaudit/{__version__}; {LIBRARY_IDENTIFIER}"
+            profile=enc.profile,
+            library=LIBRARY,
+            level=ZSTD_LEVEL,
         )
         schema_id = self.writer.register_schema(
             enc.schema_name, enc.schema_encoding, enc.schema_data
         )
-        self.channels = [
-            self.writer.register_channel(t, enc.message_encoding, schema_id) for t in topics
-        ]
+        self.channels = np.array(
+            [self.writer.register_channel(t, enc.message_encoding, schema_id) for t in topics],
+            dtype=np.int64,
+        )
         self.enc = enc
         self.t0_ns = t0_ns
+        self.widths = np.array(widths, dtype=np.int64)
+        self.columns = np.concatenate([[0], np.cumsum(self.widths)[:-1]]).astype(np.int64)
+        if enc.prefix is not None:
+            prefixes = [enc.prefix(w) for w in widths]
+            self.template = np.frombuffer(
+                fixed_template(prefixes, list(widths), self.channels.tolist()), np.uint8
+            )
+            self.sizes = np.array(
+                [MESSAGE_HEAD + len(p) + 8 * w for p, w in zip(prefixes, widths, strict=True)],
+                dtype=np.int64,
+            )
+            starts = np.concatenate([[0], np.cumsum(self.sizes)[:-1]])
+            self.heads = np.concatenate(
+                [starts, starts + MESSAGE_HEAD + [len(p) for p in prefixes]]
+            ).astype(np.int64)
         if model_toml is not None:
             self.writer.add_attachment(
                 t0_ns, t0_ns, ATTACHMENT_NAME, ATTACHMENT_MEDIA_TYPE, model_toml
@@ -341,17 +386,45 @@ class _Messages:
 
     def add(self, start: int, sample_time: float, arrays: list[FloatArray]) -> None:
         """Samples ``start ..`` of every topic (one array per topic, same row count)."""
-        n, n_topics = int(arrays[0].shape[0]), len(self.channels)
-        times = np.repeat(sample_times(start, n, sample_time, self.t0_ns), n_topics).tolist()
-        seqs = np.repeat(np.arange(start, start + n, dtype=np.int64), n_topics).tolist()
-        payloads = self.enc.encode_interleaved(arrays)
-        # map() drives add_message from C: the per-message cost is add_message's own.
-        add = self.writer.add_message
-        collections.deque(map(add, self.channels * n, times, payloads, times, seqs), maxlen=0)
+        n, k = int(arrays[0].shape[0]), len(self.channels)
+        if n == 0:
+            return
+        times = sample_times(start, n, sample_time, self.t0_ns)
+        if self.enc.prefix is not None:
+            values = np.empty((n, int(self.widths.sum())), dtype="<f8")
+            for a, c, w in zip(arrays, self.columns.tolist(), self.widths.tolist(), strict=True):
+                values[:, c : c + w] = a
+            sizes = np.tile(self.sizes, n)
+            total = int(self.sizes.sum()) * n
+            buf = np.empty(total + SLACK, dtype=np.uint8)
+            fixed_records(
+                values.view(np.uint64),
+                self.columns,
+                self.widths,
+                self.template,
+                self.heads,
+                start,
+                times,
+                buf,
+            )
+            out = buf[:total]
+        else:
+            payloads = self.enc.encode_interleaved(arrays)
+            lengths = np.fromiter(map(len, payloads), dtype=np.int64, count=n * k)
+            flat = np.frombuffer(b"".join(payloads) or b"\0", dtype=np.uint8)
+            sizes = lengths + MESSAGE_HEAD
+            out = np.empty(int(sizes.sum()), dtype=np.uint8)
+            payload_records(flat, np.cumsum(lengths), k, self.channels, start, times, out)
+        self.writer.add_messages(
+            MessageBlock(out, sizes, np.tile(self.channels, n), np.repeat(times, k))
+        )
 
     def finish(self, metadata: dict[str, str]) -> None:
         self.writer.add_metadata(METADATA_NAME, metadata)
-        self.writer.finish()  # type: ignore[no-untyped-call]
+        self.writer.finish()
+
+    def close(self) -> None:
+        self.writer.close()
 
 
 def _checked_extra(extra: Mapping[str, str] | None, n_y: int) -> dict[str, str]:

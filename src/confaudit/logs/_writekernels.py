@@ -107,7 +107,7 @@ def fixed_records(
             for w in range(widths[j]):
                 p = q + 8 * w
                 views[p & 7][p >> 3] = values[i, c + w]
-    return values.shape[0] * g
+    return int(values.shape[0] * g)
 
 
 def fixed_template(prefixes: list[bytes], widths: list[int], channels: list[int]) -> bytes:

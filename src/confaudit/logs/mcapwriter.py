@@ -92,7 +92,7 @@ class _Ready:
 def _record(write: object) -> bytes:
     builder = RecordBuilder()
     write(builder)  # type: ignore[operator]
-    return bytes(builder.end())
+    return bytes(builder.end())  # type: ignore[no-untyped-call]
 
 
 class ChunkedWriter:
@@ -131,7 +131,10 @@ class ChunkedWriter:
         self._chunks: list[ChunkIndex] = []
         self._attachments: list[AttachmentIndex] = []
         self._metadata: list[MetadataIndex] = []
-        self._open_chunk()
+        self._pieces: list[bytes | memoryview] = []
+        self._index_parts: list[tuple[I64Array, U64Array, I64Array]] = []
+        self._count = self._chunk_msgs = 0
+        self._chunk_start = self._chunk_end = 0
         self._write(MAGIC)
         self._write(_record(Header(profile=profile, library=library).write))
 
@@ -222,15 +225,15 @@ class ChunkedWriter:
         self._chunk_start = t_lo if self._chunk_msgs == 0 else min(t_lo, self._chunk_start)
         self._chunk_end = max(t_hi, self._chunk_end)
         self._index_parts.append((block.channels[a:b], times, starts[a:b] - lo + self._count))
-        self._pieces.append(memoryview(block.records)[lo:hi])
+        self._pieces.append(memoryview(block.records.data)[lo:hi])
         self._count += hi - lo
         self._chunk_msgs += b - a
 
     # -- chunks ------------------------------------------------------------------------------
 
     def _open_chunk(self) -> None:
-        self._pieces: list[bytes | memoryview] = []
-        self._index_parts: list[tuple[I64Array, U64Array, I64Array]] = []
+        self._pieces = []
+        self._index_parts = []
         self._count = 0
         self._chunk_msgs = 0
         self._chunk_start = self._chunk_end = 0
@@ -346,7 +349,7 @@ class ChunkedWriter:
         offset_start = summary_start + builder.count
         for o in offsets:
             o.write(builder)
-        summary = bytes(builder.end())
+        summary = bytes(builder.end())  # type: ignore[no-untyped-call]
         footer_head = struct.pack("<BQQQ", Opcode.FOOTER, 20, summary_start, offset_start)
         crc = zlib.crc32(footer_head, zlib.crc32(summary))
         self._out.write(summary)

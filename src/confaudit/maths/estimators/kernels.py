@@ -3,7 +3,14 @@
 Explicit loops over small dense matrices, nothing assumed about their structure
 (no block sparsity of ``Az`` or ``Cz`` is exploited), ``cache=True`` so the compile
 cost (seconds) is paid once per machine, ``nogil=True`` so estimators may run in
-threads. :mod:`confaudit.maths.estimators.replay` holds the plain-numpy twin used as reference.
+threads. :mod:`confaudit.maths.estimators.reference` holds the plain-numpy twins used as
+reference.
+
+A kernel replays one block of samples and carries everything the next block needs in a
+state it updates in place (:class:`PredictorState`, the replica's estimate): replaying a
+log block by block gives, to the bit, the numbers of replaying it at once, whatever the
+blocks (tests/test_estimator_blocks.py), so a log of any length is replayed in bounded
+memory.
 """
 
 from __future__ import annotations
@@ -48,6 +55,58 @@ class PredictorRule(NamedTuple):
     singular_pivot: float
 
 
+#: Entries of :attr:`PredictorState.flags`.
+SY_VALID, GAIN_VALID, FROZEN, FINITE, STREAK, FIRST_FROZEN, K0 = range(7)
+
+
+class PredictorState(NamedTuple):
+    """What a predictor carries from one block to the next, updated in place.
+
+    ``S`` is ``Sigma(k)`` and ``z`` the estimate ``z^(k)`` at the next sample ``k``; the
+    other arrays are the step's work arrays (the innovation covariance, its Cholesky
+    factor and the gain stay valid across steps while ``Sigma`` is frozen); ``flags``
+    holds, by the indices above, whether ``Sy``/``Lc`` and the gain belong to ``S``,
+    whether ``Sigma`` is frozen and finite, the convergence streak, the first ``k`` at
+    which ``Sigma`` froze (``-1``: never) and ``k`` itself.
+    """
+
+    S: FloatArray
+    z: FloatArray
+    AS: FloatArray
+    CS: FloatArray
+    Sy: FloatArray
+    Lc: FloatArray
+    K: FloatArray
+    F: FloatArray
+    FS: FloatArray
+    KR: FloatArray
+    new: FloatArray
+    flags: npt.NDArray[np.int64]
+
+
+def predictor_state(Sigma0: FloatArray, n_y: int, optimal: bool) -> PredictorState:
+    """The state before sample 0: ``Sigma(0) = Sigma0``, ``z^(0) = 0``."""
+    n = Sigma0.shape[0]
+    flags = np.zeros(7, np.int64)
+    flags[GAIN_VALID] = not optimal
+    flags[FINITE] = 1
+    flags[FIRST_FROZEN] = -1
+    return PredictorState(
+        np.array(Sigma0, dtype=np.float64),
+        np.zeros(n),
+        np.zeros((n, n)),
+        np.zeros((n_y, n)),
+        np.zeros((n_y, n_y)),
+        np.zeros((n_y, n_y)),
+        np.zeros((n, n_y)),
+        np.zeros((n, n)),
+        np.zeros((n, n)),
+        np.zeros((n, n_y)),
+        np.zeros((n, n)),
+        flags,
+    )
+
+
 class PredictorOutputs(NamedTuple):
     """Per-sample output arrays, ``N`` rows each (``cov`` has 0 rows unless stored)."""
 
@@ -64,19 +123,20 @@ class PredictorOutputs(NamedTuple):
 def predictor(
     system: PredictorSystem,
     rule: PredictorRule,
-    Sigma: FloatArray,
+    state: PredictorState,
     y: FloatArray,
     y_offset: FloatArray,
     missing: BoolArray,
     out: PredictorOutputs,
-) -> tuple[FloatArray, FloatArray, int]:  # pragma: no cover - compiled; tested against numpy
-    """One-step predictor eq. (5) (``optimal``) or eq. (7) (``fixed_gain``) over ``y``.
+) -> None:  # pragma: no cover - compiled; tested against numpy
+    """One-step predictor eq. (5) (``optimal``) or eq. (7) (``fixed_gain``) over the block ``y``.
 
     Per sample ``k`` it writes the prior ``z^(k)``, the innovation and its covariance,
     the NIS, ``diag Sc(k)``, whether ``Sigma(k)`` was frozen, and (if ``out_cov`` has
-    ``N`` rows) ``Sigma(k)``. Missing samples take the correlated prediction step
-    ``z^ <- Az' z^``, ``Sigma <- Az' Sigma Az'^T + Q'``. Returns the final ``Sigma``,
-    the gain last used and the first ``k`` at which ``Sigma`` froze (``-1``: never).
+    rows) ``Sigma(k)``. Missing samples take the correlated prediction step
+    ``z^ <- Az' z^``, ``Sigma <- Az' Sigma Az'^T + Q'``. ``state`` starts at the block's
+    first sample and ends after its last (``state.S``: the final ``Sigma``, ``state.K``:
+    the gain last used, ``flags[FIRST_FROZEN]``: the first ``k`` at which ``Sigma`` froze).
     """
     Az, SRinv, Cz, Q, R = system.Az, system.SRinv, system.Cz, system.Q, system.R
     Az_prime, Q_prime, fixed_gain, optimal = (
@@ -91,13 +151,11 @@ def predictor(
     m = Cz.shape[0]
     N = y.shape[0]
     store_cov = out_cov.shape[0] > 0
-    S = Sigma.copy()
-    zh = np.zeros(n)
+    S, zh, AS, CS, Sy, Lc, K, F, FS, KR, new, flags = state
     zn = np.empty(n)
     yk = np.empty(m)
     r = np.empty(m)
     t = np.empty(m)
-    AS, CS, Sy, Lc, K, F, FS, KR, new = kern.workspace(n, m)
     if not optimal:
         # a fixed gain fixes F = Az - K Cz and K R of the Joseph term
         for i in range(n):
@@ -115,12 +173,13 @@ def predictor(
                 for b in range(m):
                     acc += K[i, b] * R[b, a]
                 KR[i, a] = acc
-    sy_valid = False  # CS, Sy and Lc belong to the current S
-    gain_valid = not optimal  # K (and AS) belong to the current S
-    frozen = False
-    finite = True
-    streak = 0
-    first_frozen = -1
+    sy_valid = flags[SY_VALID] != 0  # CS, Sy and Lc belong to the current S
+    gain_valid = flags[GAIN_VALID] != 0  # K (and AS) belong to the current S
+    frozen = flags[FROZEN] != 0
+    finite = flags[FINITE] != 0
+    streak = flags[STREAK]
+    first_frozen = flags[FIRST_FROZEN]
+    k0 = flags[K0]
     for k in range(N):
         for i in range(n):
             out_z[k, i] = zh[i]
@@ -234,8 +293,14 @@ def predictor(
         if streak >= patience:
             frozen = True
             if first_frozen < 0:
-                first_frozen = k + 1
-    return S, K, first_frozen
+                first_frozen = k0 + k + 1
+    flags[SY_VALID] = sy_valid
+    flags[GAIN_VALID] = gain_valid
+    flags[FROZEN] = frozen
+    flags[FINITE] = finite
+    flags[STREAK] = streak
+    flags[FIRST_FROZEN] = first_frozen
+    flags[K0] = k0 + N
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
@@ -246,11 +311,13 @@ def replica(
     y_offset: FloatArray,
     missing: BoolArray,
     out: FloatArray,
+    xh: FloatArray,
 ) -> None:  # pragma: no cover - compiled; tested against numpy
-    """Controller replica ``xc^(k+1) = Ac xc^ + Bc (y - y_offset)``, zero deviation if missing."""
+    """Controller replica ``xc^(k+1) = Ac xc^ + Bc (y - y_offset)``, zero deviation if
+    missing, over the block ``y``; ``xh`` is ``xc^`` at the block's first sample and is
+    left at ``xc^`` after its last."""
     n = Ac.shape[0]
     m = Bc.shape[1]
-    xh = np.zeros(n)
     xn = np.empty(n)
     for k in range(y.shape[0]):
         for i in range(n):

@@ -12,9 +12,15 @@ import scipy.linalg
 
 from confaudit._validate import FloatArray
 from confaudit.maths.estimators.kernels import (
+    FINITE,
+    FIRST_FROZEN,
+    FROZEN,
+    K0,
+    STREAK,
     BoolArray,
     PredictorOutputs,
     PredictorRule,
+    PredictorState,
     PredictorSystem,
 )
 
@@ -28,13 +34,16 @@ def replica_numpy(
     y_offset: FloatArray,
     missing: BoolArray,
     out: FloatArray,
+    state: FloatArray,
 ) -> None:
-    xh = np.zeros(Ac.shape[0])
+    """Reference twin of :func:`confaudit.maths.estimators.kernels.replica` (same contract)."""
+    xh = np.array(state)
     with np.errstate(over="ignore", invalid="ignore"):
         for k in range(y.shape[0]):
             out[k] = xh
             u = np.zeros_like(y_offset) if missing[k] else y[k] - y_offset
             xh = Ac @ xh + Bc @ u
+    state[:] = xh
 
 
 def _nis(r: FloatArray, Sy: FloatArray, singular_pivot: float) -> float:
@@ -54,21 +63,23 @@ def _nis(r: FloatArray, Sy: FloatArray, singular_pivot: float) -> float:
 def predictor_numpy(
     system: PredictorSystem,
     rule: PredictorRule,
-    Sigma: FloatArray,
+    state: PredictorState,
     y: FloatArray,
     y_offset: FloatArray,
     missing: BoolArray,
     out: PredictorOutputs,
-) -> tuple[FloatArray, FloatArray, int]:
-    """Reference twin of :func:`confaudit.maths.estimators.kernels.predictor` (same contract)."""
+) -> None:
+    """Reference twin of :func:`confaudit.maths.estimators.kernels.predictor` (same contract;
+    of the state it uses ``S``, ``z``, ``K`` and the flags of the recursion)."""
     Az, SRinv, Cz, Q, R, Az_prime, Q_prime, fixed_gain, optimal = system
     c0, c1, rtol, patience, singular_pivot = rule
     out_z, out_r, out_Sy, out_nis, out_diag, out_const, out_cov = out
-    S = np.array(Sigma)
-    zh = np.zeros(Az.shape[0])
-    L = np.array(fixed_gain)
-    frozen_, finite = False, True
-    streak, first = 0, -1
+    flags = state.flags
+    S = np.array(state.S)
+    zh = np.array(state.z)
+    L = np.array(state.K) if optimal else np.array(fixed_gain)
+    frozen_, finite = bool(flags[FROZEN]), bool(flags[FINITE])
+    streak, first, k0 = int(flags[STREAK]), int(flags[FIRST_FROZEN]), int(flags[K0])
     with np.errstate(over="ignore", invalid="ignore"):
         for k in range(y.shape[0]):
             out_z[k] = zh
@@ -112,5 +123,9 @@ def predictor_numpy(
             if streak >= patience:
                 frozen_ = True
                 if first < 0:
-                    first = k + 1
-    return S, L, first
+                    first = k0 + k + 1
+    state.S[:] = S
+    state.z[:] = zh
+    state.K[:] = L
+    flags[FROZEN], flags[FINITE], flags[STREAK] = frozen_, finite, streak
+    flags[FIRST_FROZEN], flags[K0] = first, k0 + y.shape[0]

@@ -63,12 +63,14 @@ from confaudit._validate import FloatArray, frozen
 from confaudit.errors import LogError, ModelError
 from confaudit.maths import riccati
 from confaudit.maths.closedloop import ClosedLoop, closed_loop
-from confaudit.maths.estimators import kernels
 from confaudit.maths.estimators.kernels import BoolArray
-from confaudit.maths.estimators.reference import predictor_numpy as _predictor_numpy
-from confaudit.maths.estimators.reference import replica_numpy as _replica_numpy
-from confaudit.maths.theory import observer_gain
-from confaudit.model.records import Controller, Model
+from confaudit.maths.estimators.steppers import (
+    BlockOutputs,
+    PredictorStepper,
+    ReplicaStepper,
+    Stepper,
+)
+from confaudit.model.records import Model
 
 EstimatorName = Literal["kalman", "observer", "replica"]
 #: Every estimator, in report order.
@@ -218,6 +220,55 @@ def applicable_estimators(
     return ESTIMATORS
 
 
+def make_steppers(
+    model: Model,
+    which: Collection[EstimatorName] | None = None,
+    backend: Backend = "numba",
+    *,
+    options: EstimatorOptions | None = None,
+    closed: ClosedLoop | None = None,
+) -> dict[EstimatorName, Stepper]:
+    """One :class:`~confaudit.maths.estimators.steppers.Stepper` per estimator ``which``
+    (``None``: :func:`applicable_estimators`), each at sample 0, in report order.
+
+    Raises
+    ------
+    ModelError
+        An estimator was asked for that the model does not support.
+    """
+    names = _requested(which)
+    needs_plant = any(name != "replica" for name in names)
+    cl = closed
+    if needs_plant and cl is None and model.plant is not None and model.controller.has_actuator_map:
+        cl = closed_loop(model)
+    possible = applicable_estimators(model, cl) if needs_plant else ("replica",)
+    if which is None:
+        names = possible
+    for name in names:
+        if name not in possible:
+            raise ModelError(_why_not(model, cl, name))
+    opt = options or EstimatorOptions()
+    out: dict[EstimatorName, Stepper] = {}
+    for name in ESTIMATORS:
+        if name not in names:
+            continue
+        if name == "replica":
+            out[name] = ReplicaStepper(model.controller, backend)
+        else:
+            assert cl is not None
+            out[name] = PredictorStepper(
+                name,
+                cl,
+                model.controller,
+                backend,
+                rtol=opt.rtol,
+                patience=opt.patience,
+                singular_pivot=SINGULAR_PIVOT,
+                store_covariance=opt.store_covariance,
+            )
+    return out
+
+
 def run_estimators(
     model: Model,
     y: npt.ArrayLike,
@@ -239,26 +290,14 @@ def run_estimators(
     LogError
         ``y`` is not a 2-D array with one column per controller input.
     """
-    names = _requested(which)
-    needs_plant = any(name != "replica" for name in names)
-    cl = closed
-    if needs_plant and cl is None and model.plant is not None and model.controller.has_actuator_map:
-        cl = closed_loop(model)
-    possible = applicable_estimators(model, cl) if needs_plant else ("replica",)
-    if which is None:
-        names = possible
-    for name in names:
-        if name not in possible:
-            raise ModelError(_why_not(model, cl, name))
+    steps = make_steppers(model, which, backend, options=options, closed=closed)
     ys = measurements(y, model.controller.n_y)
     miss = missing_samples(ys)
-    order = [name for name in ESTIMATORS if name in names]
+    order = list(steps)
 
     def one(name: EstimatorName) -> EstimatorTrace:
-        if name == "replica":
-            return _replica(model.controller, ys, miss, backend)
-        assert cl is not None
-        return _predictor(name, cl, model.controller, ys, miss, backend, options)
+        stepper = steps[name]
+        return trace_of(stepper, stepper.step(ys, miss), miss)
 
     # The numba kernels release the GIL (nogil=True): on a multi-core machine the
     # estimators run side by side; the numpy reference stays sequential.
@@ -271,6 +310,32 @@ def run_estimators(
     out: dict[EstimatorName, EstimatorTrace] = dict(zip(order, traces, strict=True))
     miss.setflags(write=False)  # shared by every trace; read-only only now, numba types differ
     return out
+
+
+def trace_of(stepper: Stepper, o: BlockOutputs, miss: BoolArray) -> EstimatorTrace:
+    """The trace of a whole log replayed as the one block ``o``."""
+    if not isinstance(stepper, PredictorStepper):
+        return ReplicaTrace(
+            xc_hat=_ro(o.xc_hat), missing=miss, diverged_at=_first_nonfinite(o.xc_hat)
+        )
+    assert o.z is not None and o.innovation is not None and o.innovation_cov is not None
+    assert o.nis is not None and o.sigma_c_diag is not None and o.gain_constant is not None
+    cls = KalmanTrace if stepper.name == "kalman" else ObserverTrace
+    return cls(
+        xc_hat=_ro_view(o.xc_hat),
+        x_hat=_ro_view(o.z[:, : stepper.cl.n_x]),
+        innovation=_ro(o.innovation),
+        innovation_cov=_ro(o.innovation_cov),
+        nis=_ro(o.nis),
+        sigma_c_diag=_ro(o.sigma_c_diag),
+        gain_constant=_ro(o.gain_constant),
+        missing=miss,
+        converged_at=stepper.converged_at,
+        gain=frozen(stepper.gain),
+        final_covariance=frozen(stepper.final_covariance),
+        covariance=None if o.covariance is None else _ro(o.covariance),
+        diverged_at=_first_nonfinite(o.z),
+    )
 
 
 def run_kalman(
@@ -378,86 +443,9 @@ def _why_not(model: Model, cl: ClosedLoop | None, name: EstimatorName) -> str:
     return f"plant: the plant's filter Riccati equation has no solution, no {name} gain"
 
 
-def _offset(ctrl: Controller) -> FloatArray:
-    return np.zeros(ctrl.n_y) if ctrl.y_offset is None else np.array(ctrl.y_offset)
-
-
 def _first_nonfinite(a: FloatArray) -> int | None:
     bad = np.flatnonzero(~np.isfinite(a).all(axis=1))
     return int(bad[0]) if bad.size else None
-
-
-def _replica(ctrl: Controller, y: FloatArray, miss: BoolArray, backend: Backend) -> ReplicaTrace:
-    out = np.empty((y.shape[0], ctrl.n_c))
-    args = (np.array(ctrl.A), np.array(ctrl.B), y, _offset(ctrl), miss, out)
-    if backend == "numba":
-        kernels.replica(*args)
-    else:
-        _replica_numpy(*args)
-    return ReplicaTrace(xc_hat=_ro(out), missing=miss, diverged_at=_first_nonfinite(out))
-
-
-def _predictor(
-    name: EstimatorName,
-    cl: ClosedLoop,
-    ctrl: Controller,
-    y: FloatArray,
-    miss: BoolArray,
-    backend: Backend,
-    options: EstimatorOptions | None,
-) -> KalmanTrace | ObserverTrace:
-    opt = options or EstimatorOptions()
-    assert cl.Sigma0 is not None
-    optimal = name == "kalman"
-    if optimal:
-        gain = np.zeros((cl.n_z, cl.n_y))
-    else:
-        Lz = observer_gain(cl)
-        assert Lz is not None
-        gain = np.array(Lz)
-    N, n, m = y.shape[0], cl.n_z, cl.n_y
-    blk = cl.controller_block
-    out = kernels.PredictorOutputs(
-        z=np.empty((N, n)),
-        r=np.empty((N, m)),
-        Sy=np.empty((N, m, m)),
-        nis=np.empty(N),
-        diag=np.empty((N, cl.n_c)),
-        const=np.empty(N, dtype=np.bool_),
-        cov=np.empty((N if opt.store_covariance else 0, n, n)),
-    )
-    system = kernels.PredictorSystem(
-        Az=np.array(cl.Az),
-        SRinv=np.array(cl.SRinv),
-        Cz=np.array(cl.Cz),
-        Q=np.array(cl.Q),
-        R=np.array(cl.R),
-        Az_prime=np.array(cl.Az_prime),
-        Q_prime=np.array(cl.Q_prime),
-        fixed_gain=gain,
-        optimal=optimal,
-    )
-    rule = kernels.PredictorRule(
-        int(blk.start), int(blk.stop), float(opt.rtol), int(opt.patience), SINGULAR_PIVOT
-    )
-    engine = kernels.predictor if backend == "numba" else _predictor_numpy
-    final, last_gain, conv = engine(system, rule, np.array(cl.Sigma0), y, _offset(ctrl), miss, out)
-    cls = KalmanTrace if optimal else ObserverTrace
-    return cls(
-        xc_hat=_ro_view(out.z[:, blk]),
-        x_hat=_ro_view(out.z[:, : cl.n_x]),
-        innovation=_ro(out.r),
-        innovation_cov=_ro(out.Sy),
-        nis=_ro(out.nis),
-        sigma_c_diag=_ro(out.diag),
-        gain_constant=_ro(out.const),
-        missing=miss,
-        converged_at=None if conv < 0 else int(conv),
-        gain=frozen(last_gain),
-        final_covariance=frozen(final),
-        covariance=_ro(out.cov) if opt.store_covariance else None,
-        diverged_at=_first_nonfinite(out.z),
-    )
 
 
 def _ro(a: _A) -> _A:

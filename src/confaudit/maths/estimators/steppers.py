@@ -1,0 +1,174 @@
+"""The estimators as steppers: one state each, stepped over a block of samples at a time.
+
+:func:`steppers` gives, for a model, one :class:`Stepper` per estimator; each holds its
+state (:class:`~confaudit.maths.estimators.kernels.PredictorState`, the replica's
+estimate) and :meth:`Stepper.step` replays the next block of measurements, returning
+that block's outputs (:class:`BlockOutputs`) and leaving the state at the block's end.
+Replaying a log in blocks gives bit for bit what replaying it at once gives
+(tests/test_estimator_blocks.py), so :func:`confaudit.maths.estimators.replay.run_estimators`
+is one block, and the streaming audit any number of them. A further estimator plugs in
+as a further :class:`Stepper`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Protocol
+
+import numpy as np
+
+from confaudit._validate import FloatArray
+from confaudit.maths.closedloop import ClosedLoop
+from confaudit.maths.estimators import kernels
+from confaudit.maths.estimators.kernels import BoolArray
+from confaudit.maths.estimators.reference import predictor_numpy, replica_numpy
+from confaudit.maths.riccati import Backend
+from confaudit.maths.theory import observer_gain
+from confaudit.model.records import Controller
+
+
+@dataclass(frozen=True, eq=False)
+class BlockOutputs:
+    """What an estimator gives for samples ``k0 .. k0 + b - 1``.
+
+    ``xc_hat`` always (``b x n_c``); a predictor also ``z`` (``b x n_z``, whose
+    controller block ``xc_hat`` is a view of), the innovation, its covariance, the NIS,
+    ``diag Sc(k)``, whether the gain was constant, and the covariances when stored.
+    """
+
+    k0: int
+    xc_hat: FloatArray
+    z: FloatArray | None = None
+    innovation: FloatArray | None = None
+    innovation_cov: FloatArray | None = None
+    nis: FloatArray | None = None
+    sigma_c_diag: FloatArray | None = None
+    gain_constant: BoolArray | None = None
+    covariance: FloatArray | None = None
+
+
+class Stepper(Protocol):
+    """One estimator's state and its step over a block (see module docstring)."""
+
+    @property
+    def name(self) -> str: ...
+
+    @property
+    def predictor(self) -> bool: ...
+
+    def step(self, y: FloatArray, missing: BoolArray) -> BlockOutputs: ...
+
+
+def controller_offset(ctrl: Controller) -> FloatArray:
+    """The operating point ``y_offset`` the controller subtracts (zero without one)."""
+    return np.zeros(ctrl.n_y) if ctrl.y_offset is None else np.array(ctrl.y_offset)
+
+
+class ReplicaStepper:
+    """``xc^(k+1) = Ac xc^(k) + Bc (y(k) - y_offset)``, from ``xc^(0) = 0``."""
+
+    name = "replica"
+    predictor = False
+
+    def __init__(self, ctrl: Controller, backend: Backend = "numba") -> None:
+        self.Ac, self.Bc = np.array(ctrl.A), np.array(ctrl.B)
+        self.offset = controller_offset(ctrl)
+        self.state = np.zeros(ctrl.n_c)
+        self.engine = kernels.replica if backend == "numba" else replica_numpy
+        self.k = 0
+
+    def step(self, y: FloatArray, missing: BoolArray) -> BlockOutputs:
+        out = np.empty((y.shape[0], self.Ac.shape[0]))
+        self.engine(self.Ac, self.Bc, y, self.offset, missing, out, self.state)
+        k0, self.k = self.k, self.k + y.shape[0]
+        return BlockOutputs(k0, out)
+
+
+class PredictorStepper:
+    """The kalman (``optimal``) or Theorem 2's observer over the closed loop ``cl``."""
+
+    def __init__(
+        self,
+        name: str,
+        cl: ClosedLoop,
+        ctrl: Controller,
+        backend: Backend = "numba",
+        *,
+        rtol: float,
+        patience: int,
+        singular_pivot: float,
+        store_covariance: bool = False,
+    ) -> None:
+        assert cl.Sigma0 is not None
+        self.name = name
+        self.predictor = True
+        optimal = name == "kalman"
+        if optimal:
+            gain = np.zeros((cl.n_z, cl.n_y))
+        else:
+            Lz = observer_gain(cl)
+            assert Lz is not None
+            gain = np.array(Lz)
+        self.cl = cl
+        self.system = kernels.PredictorSystem(
+            Az=np.array(cl.Az),
+            SRinv=np.array(cl.SRinv),
+            Cz=np.array(cl.Cz),
+            Q=np.array(cl.Q),
+            R=np.array(cl.R),
+            Az_prime=np.array(cl.Az_prime),
+            Q_prime=np.array(cl.Q_prime),
+            fixed_gain=gain,
+            optimal=optimal,
+        )
+        blk = cl.controller_block
+        self.block = blk
+        self.rule = kernels.PredictorRule(
+            int(blk.start), int(blk.stop), float(rtol), int(patience), float(singular_pivot)
+        )
+        self.state = kernels.predictor_state(np.array(cl.Sigma0), cl.n_y, optimal)
+        self.offset = controller_offset(ctrl)
+        self.store_covariance = store_covariance
+        self.engine = kernels.predictor if backend == "numba" else predictor_numpy
+
+    def step(self, y: FloatArray, missing: BoolArray) -> BlockOutputs:
+        cl, b = self.cl, y.shape[0]
+        n, m = cl.n_z, cl.n_y
+        out = kernels.PredictorOutputs(
+            z=np.empty((b, n)),
+            r=np.empty((b, m)),
+            Sy=np.empty((b, m, m)),
+            nis=np.empty(b),
+            diag=np.empty((b, cl.n_c)),
+            const=np.empty(b, dtype=np.bool_),
+            cov=np.empty((b if self.store_covariance else 0, n, n)),
+        )
+        k0 = int(self.state.flags[kernels.K0])
+        self.engine(self.system, self.rule, self.state, y, self.offset, missing, out)
+        return BlockOutputs(
+            k0,
+            out.z[:, self.block],
+            out.z,
+            out.r,
+            out.Sy,
+            out.nis,
+            out.diag,
+            out.const,
+            out.cov if self.store_covariance else None,
+        )
+
+    @property
+    def converged_at(self) -> int | None:
+        """First ``k`` at which ``Sigma`` froze so far, or ``None``."""
+        k = int(self.state.flags[kernels.FIRST_FROZEN])
+        return None if k < 0 else k
+
+    @property
+    def final_covariance(self) -> FloatArray:
+        """``Sigma`` after the last sample stepped."""
+        return self.state.S
+
+    @property
+    def gain(self) -> FloatArray:
+        """The gain used last."""
+        return self.state.K

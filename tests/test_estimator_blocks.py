@@ -1,0 +1,99 @@
+"""Replaying a log block by block gives the whole-log replay to the bit (both engines).
+
+The reference is the estimators replayed over the whole log in one call; the same
+measurements are then cut into blocks at random places (hypothesis), each block stepped
+from the state the previous one left, and every output (estimates, innovations, their
+covariances, NIS, ``diag Sc``, the frozen flags, the final covariance, the gain and
+the convergence step) must be bitwise equal. Gaps (NaN rows) are put where the blocks
+are cut and elsewhere, since a gap un-freezes the covariance recursion.
+"""
+
+from __future__ import annotations
+
+import itertools
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from confaudit.maths.estimators.replay import (
+    EstimatorOptions,
+    make_steppers,
+    missing_samples,
+    run_estimators,
+)
+from confaudit.maths.estimators.steppers import PredictorStepper
+from confaudit.maths.simulate import simulate
+from confaudit.model.file import bundled_model_path, load_model
+
+N = 1200
+
+
+def _same(a: np.ndarray, b: np.ndarray) -> bool:
+    """Bitwise equality (NaN equal to NaN of the same bits)."""
+    a, b = np.ascontiguousarray(a), np.ascontiguousarray(b)
+    return a.shape == b.shape and a.tobytes() == b.tobytes()
+
+
+def _log(name: str, seed: int, gaps: list[tuple[int, int]]) -> tuple[object, np.ndarray]:
+    model = load_model(bundled_model_path(f"three-tank-{name}"))
+    y = simulate(model, N, seed).y - np.asarray(model.controller.y_offset or 0.0)
+    y = np.array(y)
+    for a, b in gaps:
+        y[a:b] = np.nan
+    return model, y
+
+
+@settings(max_examples=12, deadline=None)
+@given(
+    name=st.sampled_from(["KS", "KU", "KI"]),
+    backend=st.sampled_from(["numba", "numpy"]),
+    cuts=st.lists(st.integers(1, N - 1), min_size=1, max_size=8, unique=True),
+    gap=st.integers(0, N - 40),
+)
+def test_blocks_equal_the_whole_log(name: str, backend: str, cuts: list[int], gap: int) -> None:
+    cuts = sorted(cuts)
+    gaps = [(gap, gap + 7), (cuts[0], cuts[0] + 3)]
+    model, y = _log(name, 3, gaps)
+    opt = EstimatorOptions(store_covariance=True)
+    whole = run_estimators(model, y, backend=backend, options=opt)  # type: ignore[arg-type]
+    steps = make_steppers(model, backend=backend, options=opt)  # type: ignore[arg-type]
+    assert set(steps) == set(whole)
+    miss = missing_samples(y)
+    edges = [0, *cuts, N]
+    for est, stepper in steps.items():
+        parts = [stepper.step(y[a:b], miss[a:b]) for a, b in itertools.pairwise(edges)]
+        assert [p.k0 for p in parts] == edges[:-1]
+        ref = whole[est]
+        assert _same(np.concatenate([p.xc_hat for p in parts]), ref.xc_hat)
+        if not isinstance(stepper, PredictorStepper):
+            continue
+        for field, attr in (
+            ("innovation", "innovation"),
+            ("innovation_cov", "innovation_cov"),
+            ("nis", "nis"),
+            ("sigma_c_diag", "sigma_c_diag"),
+            ("gain_constant", "gain_constant"),
+            ("covariance", "covariance"),
+        ):
+            got = np.concatenate([getattr(p, field) for p in parts])
+            assert _same(got, getattr(ref, attr)), (est, field)
+        assert _same(stepper.final_covariance, ref.final_covariance)  # type: ignore[attr-defined]
+        assert _same(stepper.gain, ref.gain)  # type: ignore[attr-defined]
+        assert stepper.converged_at == ref.converged_at  # type: ignore[attr-defined]
+
+
+@pytest.mark.parametrize("backend", ["numba", "numpy"])
+def test_one_sample_blocks_after_convergence(backend: str) -> None:
+    """Single-sample blocks straddling the freeze of the covariance and a later gap."""
+    model, y = _log("KS", 5, [(700, 703)])
+    whole = run_estimators(model, y, backend=backend)  # type: ignore[arg-type]
+    conv = whole["kalman"].converged_at  # type: ignore[union-attr]
+    assert conv is not None and conv < 690
+    steps = make_steppers(model, backend=backend)  # type: ignore[arg-type]
+    miss = missing_samples(y)
+    edges = [0, conv - 2, *range(conv - 1, conv + 3), 699, 700, 701, 702, 703, N]
+    for est, stepper in steps.items():
+        parts = [stepper.step(y[a:b], miss[a:b]) for a, b in itertools.pairwise(edges)]
+        assert _same(np.concatenate([p.xc_hat for p in parts]), whole[est].xc_hat)

@@ -18,7 +18,6 @@ from confaudit.cli import main
 from confaudit.errors import OutputError
 from confaudit.logs.logdata import DamageReport
 from confaudit.maths.theory import TheoryOptions
-from confaudit.outputs._series import envelope, linear_edges, log_edges
 from confaudit.outputs.report.document import report_blocks, verdict_markdown, write_report
 from confaudit.outputs.report.render import Para
 from confaudit.outputs.text import leak_sentence
@@ -148,7 +147,7 @@ def test_diverged_estimators_are_said_not_plotted(ku, tmp_path) -> None:
     for name in ("observer", "replica"):
         assert f"- **{name}**: diverged" in text
         row = next(ln for ln in text.splitlines() if ln.startswith(f"| {name} |"))
-        assert "| ∞ | ∞ |" in row and f"| {ku.estimators[name].trace.diverged_at} |" in row
+        assert "| ∞ | ∞ |" in row and f"| {ku.estimators[name].diverged_at} |" in row
     assert "- **kalman**: error never stays below the leak threshold" in text
     _image((tmp_path / "ku-replica.png").read_bytes())
 
@@ -216,33 +215,6 @@ def test_audit_cli_checks_outputs_before_the_work(bad, tmp_path, capsys) -> None
     assert not ok.exists()  # nothing was audited, nothing written
 
 
-# --- decimation, against plain loops ------------------------------------------------------
-
-
-def test_envelope_is_min_and_max_per_bin() -> None:
-    rng = np.random.default_rng(11)
-    y = rng.standard_normal(10_007)
-    y[rng.integers(0, y.size, 500)] = np.nan
-    y[3000:3100] = np.nan  # a bin of NaN only stays NaN
-    for edges in (
-        linear_edges(0, y.size, 97),
-        log_edges(y.size, 120),
-        linear_edges(500, 900, 1000),
-    ):
-        assert np.all(np.diff(edges) > 0)
-        centre, lo, hi = envelope(y, edges)
-        for i in range(edges.size - 1):
-            seg = y[edges[i] : edges[i + 1]]
-            assert centre[i] == 0.5 * (edges[i] + edges[i + 1] - 1)
-            if np.all(np.isnan(seg)):
-                assert np.isnan(lo[i]) and np.isnan(hi[i])
-            else:
-                assert lo[i] == np.nanmin(seg) and hi[i] == np.nanmax(seg)
-    edges = log_edges(10**6, 1000)
-    assert edges[0] == 0 and edges[-1] == 10**6 and np.all(np.diff(edges[:21]) == 1)
-    assert edges.size <= 1000 + 22
-
-
 def test_controller_only_model_report(tmp_path) -> None:
     from confaudit.model.file import bundled_model_path, load_model, save_model
     from confaudit.model.records import Controller, Model
@@ -271,7 +243,7 @@ def test_error_legends_name_the_signal_once(ks) -> None:
     fig = matplotlib.figure.Figure()
     early, later = fig.subplots(1, 2)
     f = ks.estimators["kalman"]
-    plots._components(early, later, ks, f, np.asarray(f.error), "xc − x̂c")
+    plots._components(early, later, ks, f, "error", "xc − x̂c")
     labels = [line.get_label() for line in early.get_lines()]
     shown = [s for s in labels if "−" in s]
     assert shown and all("x̂xc" not in s for s in shown), labels

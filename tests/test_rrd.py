@@ -12,15 +12,12 @@ from pathlib import Path
 import numpy as np
 import pyarrow as pa
 import pytest
-from hypothesis import given, settings
-from hypothesis import strategies as st
 from rerun.chunk import RrdReader
 
 from confaudit.audit.core import AuditOptions, AuditResult, audit
 from confaudit.cli import main
 from confaudit.errors import OutputError
 from confaudit.maths.theory import TheoryOptions
-from confaudit.outputs._series import extreme_rows, row_norm
 from confaudit.outputs.rrd import entities as rrd_entities
 from confaudit.outputs.rrd import write as rrd
 from confaudit.outputs.text import leak_sentence
@@ -101,12 +98,13 @@ def expected(values: np.ndarray) -> np.ndarray:
 
 @pytest.fixture(scope="module")
 def ks() -> AuditResult:
-    return audit_file(SAMPLES / "three-tank-KS.mcap", options=FAST)
+    # in memory: the tests compare the recording with the whole per-sample traces
+    return audit_file(SAMPLES / "three-tank-KS.mcap", options=FAST, keep_traces=True)
 
 
 @pytest.fixture(scope="module")
 def ku() -> AuditResult:
-    return audit_file(SAMPLES / "three-tank-KU.mcap", options=FAST)
+    return audit_file(SAMPLES / "three-tank-KU.mcap", options=FAST, keep_traces=True)
 
 
 @pytest.fixture(scope="module")
@@ -189,7 +187,9 @@ def test_blueprint_is_in_the_file(ks_rrd) -> None:
     assert rec.application_id == bp.application_id == rrd.APPLICATION_ID
     views: dict[str, str] = {}
     queries: list[list[str]] = []
-    timeline = None
+    timeline = play = None
+    ranges: list[object] = []
+    legends: list[bool] = []
     for chunk in reader.stream(store=bp):
         batch = chunk.to_record_batch()
         cols = batch.schema.names
@@ -200,6 +200,12 @@ def test_blueprint_is_in_the_file(ks_rrd) -> None:
             queries.append(batch.column("ViewContents:query").to_pylist()[0])
         if "TimePanelBlueprint:timeline" in cols:
             timeline = batch.column("TimePanelBlueprint:timeline").to_pylist()[0][0]
+        if "TimePanelBlueprint:play_state" in cols:
+            play = batch.column("TimePanelBlueprint:play_state").to_pylist()[0][0]
+        if "TimeAxis:view_range" in cols:
+            ranges.append(batch.column("TimeAxis:view_range").to_pylist()[0][0])
+        if "PlotLegend:visible" in cols:
+            legends.append(batch.column("PlotLegend:visible").to_pylist()[0][0])
     assert views["verdict"] == "TextDocument"
     assert views["measurements y"] == "TimeSeries"
     for name in ("kalman", "observer"):
@@ -208,6 +214,11 @@ def test_blueprint_is_in_the_file(ks_rrd) -> None:
     assert views["replica: error xc − x̂c"] == "TimeSeries"
     assert ["/estimators/kalman/estimate", "/log/xc"] in queries
     assert timeline == "k"
+    assert play == 1  # PlayState.Paused: the viewer opens paused, not playing from k = 0
+    # every time series view spans the whole log, k = 0 .. N - 1, its legend shown
+    n_series = sum(kind == "TimeSeries" for kind in views.values())
+    assert len(ranges) == len(legends) == n_series and all(legends)
+    assert all(r == ranges[0] for r in ranges)
 
 
 @pytest.mark.slow
@@ -277,71 +288,6 @@ def test_unwritable_target_is_an_output_error(ks, tmp_path) -> None:
     assert sorted(p.name for p in tmp_path.iterdir()) == ["x.rrd"]  # no temp file left
 
 
-# --- thinning and decimation, against plain loops ---------------------------------------
-
-_values = st.sampled_from([0.0, -0.0, 1.0, 2.5, np.nan, np.inf, -np.inf])
-
-
-@settings(max_examples=150, deadline=None)
-@given(
-    st.integers(1, 3).flatmap(
-        lambda m: st.lists(st.lists(_values, min_size=m, max_size=m), min_size=1, max_size=40)
-    )
-)
-def test_kept_rows_reconstruct_every_row(rows) -> None:
-    a = np.array(rows, dtype=np.float64)
-    keep = rrd.kept_rows(a)
-    assert keep[0] and keep[-1]
-    kept = np.flatnonzero(keep)
-    bits = a.view(np.int64)
-    finite = np.isfinite(a).all(axis=1)
-    for i in range(a.shape[0]):
-        j = kept[np.searchsorted(kept, i, side="right") - 1]
-        assert finite[i] == finite[j]
-        if finite[i]:
-            assert np.array_equal(bits[i], bits[j])  # bitwise: -0.0 is not 0.0
-    for i in kept[1:-1]:  # nothing kept that the neighbours make redundant
-        same_prev = finite[i] == finite[i - 1] and (
-            not finite[i] or np.array_equal(bits[i], bits[i - 1])
-        )
-        same_next = finite[i] == finite[i + 1] and (
-            not finite[i] or np.array_equal(bits[i], bits[i + 1])
-        )
-        assert not (same_prev and same_next)
-
-
-def test_extreme_rows_keep_each_bins_extremes_and_gaps() -> None:
-    rng = np.random.default_rng(7)
-    y = rng.standard_normal(100_000)
-    y[rng.integers(0, y.size, 300)] = np.nan
-    y[5000:5100] = np.inf
-    picked = extreme_rows(y, 2000)
-    assert np.all(np.diff(picked) > 0) and picked[0] == 0 and picked[-1] == y.size - 1
-    assert picked.size <= 2000 + 2000 // 2 + 2
-    width = int(np.ceil(2 * y.size / 2000))
-    chosen = set(picked.tolist())
-    for start in range(0, y.size, width):
-        seg = y[start : start + width]
-        idx = [i for i in range(start, start + seg.size) if i in chosen]
-        finite = seg[np.isfinite(seg)]
-        if finite.size:
-            got = y[idx][np.isfinite(y[idx])]
-            assert got.min() == finite.min() and got.max() == finite.max()
-        if not np.all(np.isfinite(seg)):
-            assert not np.all(np.isfinite(y[idx]))  # the gap is still there
-    np.testing.assert_array_equal(extreme_rows(y[:500], 2000), np.arange(500))
-
-
-def test_row_norm_against_numpy_and_hypot() -> None:
-    rng = np.random.default_rng(3)
-    a = rng.standard_normal((50, 3))
-    np.testing.assert_allclose(row_norm(a), np.linalg.norm(a, axis=1), rtol=1e-15)
-    big = np.array([[3e200, 4e200, 0.0], [np.inf, np.nan, 1.0], [1.0, np.nan, 2.0]])
-    out = row_norm(big)
-    assert out[0] == pytest.approx(5e200, rel=1e-15)
-    assert np.isnan(out[1]) and np.isnan(out[2])  # unknown entries: unknown norm
-
-
 # --- confaudit view -----------------------------------------------------------------------
 
 
@@ -381,7 +327,7 @@ def test_view_bad_file_is_one_line_exit_2(name, tmp_path, capsys) -> None:
 
 
 def test_log_without_controller_state_records_the_actuator_error(ks, tmp_path) -> None:
-    log = dataclasses.replace(ks.log, xc=None)
+    log = dataclasses.replace(ks.log, xc=None, n_xc=None)
     res = audit(log, ks.model, FAST, log_path="no-xc", theory=ks.theory)
     path = tmp_path / "no-xc.rrd"
     rrd.write_rrd(res, path)

@@ -18,24 +18,16 @@ from typing import Any
 import numpy as np
 
 from confaudit._validate import FloatArray
+from confaudit.audit.analyse import Analyser, Analysis, AnalysisOptions, AuditSeries
 from confaudit.errors import ModelError
-from confaudit.logs.read import LogData
-from confaudit.maths.estimators.crosscheck import CrossCheck, cross_check
+from confaudit.logs.logdata import LogData, LogInfo
+from confaudit.maths.estimators.crosscheck import CrossCheck
 from confaudit.maths.estimators.replay import (
     EstimatorName,
     EstimatorTrace,
-    PredictorTrace,
     applicable_estimators,
-    run_estimators,
 )
-from confaudit.maths.findings import (
-    Consistency,
-    ErrorSummary,
-    actuator_error,
-    controller_equation_consistency,
-    error_summary,
-    nis_consistency,
-)
+from confaudit.maths.findings import Consistency, ErrorSummary
 from confaudit.maths.theory import TheoryOptions, TheoryResult, Verdict, analyse
 from confaudit.model.records import Model
 
@@ -57,46 +49,65 @@ class EstimatorFinding:
 
     Attributes
     ----------
-    error
-        ``xc - xc^`` per sample (NaN where the log has no ``xc``), or ``None`` without ``xc``.
-    actuator_error
-        ``u - (Cc xc^ + Dc (y - y0))`` per sample, when the log has ``u`` but no ``xc`` and
-        the model has ``Cc, Dc`` (``Cc`` times the state error: what the log can show).
-    band
-        ``sqrt(diag Sc(k))``, the theoretical standard deviation of each error component
-        (kalman and observer; ``None`` for the replica, whose error has no model-free law).
+    summary, actuator_summary
+        ``final_error_rms`` and its relative value over the tail, of ``xc - xc^`` (needs
+        ``xc`` in the log) and of ``u - (Cc xc^ + Dc (y - y0))`` (when the log has ``u``
+        but no ``xc`` and the model has ``Cc, Dc``: ``Cc`` times the state error).
     observed_leak_time
         First ``k`` from which ``||xc - xc^||^2 <= epsilon * prior`` holds to the end, with
         ``prior`` the theory's ``prior_trace``, or, for a model without a plant (no theory
         prior), the log's own ``mean ||xc||^2`` (what a listener knows with no data).
+    diverged_at, converged_at, mean_nis
+        First ``k`` with a non-finite estimate; first ``k`` at which the covariance froze
+        and the mean of the finite NIS (predictors only, else ``None``).
+    final_covariance
+        ``Sz`` after the last sample (predictors).
+    series
+        The decimated traces (:class:`~confaudit.audit.analyse.AuditSeries`).
+    trace, error, actuator_error, band
+        The whole per-sample traces, kept only by an in-memory audit
+        (:func:`audit`): the trace of :mod:`confaudit.maths.estimators.replay`, ``xc -
+        xc^`` (NaN where the log has no ``xc``; infinite from ``diverged_at`` on), the
+        actuator error, and ``sqrt(diag Sc(k))``. ``None`` from a streaming audit.
     """
 
     name: EstimatorName
-    trace: EstimatorTrace
-    error: FloatArray | None
-    actuator_error: FloatArray | None
-    band: FloatArray | None
+    predictor: bool
     summary: ErrorSummary
     actuator_summary: ErrorSummary | None
     observed_leak_time: int | None
+    diverged_at: int | None
+    converged_at: int | None
+    mean_nis: float | None
+    final_covariance: FloatArray | None
+    has_error: bool
+    has_actuator_error: bool
+    trace: EstimatorTrace | None = None
+    error: FloatArray | None = None
+    actuator_error: FloatArray | None = None
+    band: FloatArray | None = None
 
     @property
     def diverged(self) -> bool:
         """The estimate overflowed (an unstable ``Ac`` amplifies its error without bound)."""
-        return self.trace.diverged_at is not None
+        return self.diverged_at is not None
+
+    @property
+    def has_band(self) -> bool:
+        """The estimator has a theoretical band ``sqrt(diag Sc(k))`` (kalman, observer)."""
+        return self.predictor
 
     def to_json(self) -> dict[str, Any]:
-        t = self.trace
         doc: dict[str, Any] = {
             "final_error_rms": _finite_or_none(self.summary.final_error_rms),
             "relative_final_error": _finite_or_none(self.summary.relative_final_error),
             "tail_samples": self.summary.tail_samples,
             "observed_leak_time": self.observed_leak_time,
-            "diverged_at": t.diverged_at,
+            "diverged_at": self.diverged_at,
         }
-        if isinstance(t, PredictorTrace):
-            doc["converged_at"] = t.converged_at
-            doc["mean_nis"] = _finite_mean(t.nis)
+        if self.predictor:
+            doc["converged_at"] = self.converged_at
+            doc["mean_nis"] = self.mean_nis
         if self.actuator_summary is not None:
             a = self.actuator_summary
             doc["final_actuator_error_rms"] = _finite_or_none(a.final_error_rms)
@@ -106,15 +117,21 @@ class EstimatorFinding:
 
 @dataclass(frozen=True, eq=False)
 class AuditResult:
-    """Everything one audit found; rendered by the JSON, report and ``.rrd`` writers."""
+    """Everything one audit found; rendered by the JSON, report and ``.rrd`` writers.
+
+    ``log`` is the log's description (a :class:`~confaudit.logs.logdata.LogData` with its
+    arrays from an in-memory audit, a :class:`~confaudit.logs.logdata.LogInfo` from a
+    streaming one); ``series`` the decimated traces the report and the ``.rrd`` draw.
+    """
 
     log_path: str
     model: Model
     model_source: str
     theory: TheoryResult
-    log: LogData
+    log: LogInfo
     estimators: dict[EstimatorName, EstimatorFinding]
     consistency: Consistency
+    series: AuditSeries
     cross_check: CrossCheck | None = None
 
     @property
@@ -148,43 +165,17 @@ class AuditResult:
             },
             "model_matches_log": self.consistency.passed,
             "consistency": self.consistency.to_json(),
-            "has_controller_state": log.xc is not None,
-            "has_actuator": log.u is not None,
+            "has_controller_state": log.has_xc,
+            "has_actuator": log.has_u,
             "estimators": {name: f.to_json() for name, f in self.estimators.items()},
             "cross_check": None if self.cross_check is None else self.cross_check.to_json(),
         }
 
 
-def audit(
-    log: LogData,
-    model: Model,
-    options: AuditOptions | None = None,
-    *,
-    log_path: str = "<log>",
-    model_source: str = "<model>",
-    theory: TheoryResult | None = None,
-) -> AuditResult:
-    """Audit ``log`` against ``model`` (``theory`` may be passed in when already computed)."""
-    opt = options or AuditOptions()
-    th = theory if theory is not None else analyse(model, opt.theory)
-    which = _which(model, opt.estimators, th)
-    traces = run_estimators(model, log.y, which, closed=th.closed)
-    findings = {name: _finding(name, trace, log, model, th, opt) for name, trace in traces.items()}
-    return AuditResult(
-        log_path=log_path,
-        model=model,
-        model_source=model_source,
-        theory=th,
-        log=log,
-        estimators=findings,
-        consistency=_consistency(traces, log, model),
-        cross_check=_cross_check(traces, log, model, th, opt.cross_check),
-    )
-
-
-def _which(
+def chosen_estimators(
     model: Model, requested: Collection[EstimatorName] | None, th: TheoryResult
 ) -> tuple[EstimatorName, ...]:
+    """The estimators an audit runs: ``requested`` (each must be possible), else all."""
     possible = tuple(applicable_estimators(model, th.closed))
     if requested is None:
         return possible
@@ -197,107 +188,104 @@ def _which(
     return tuple(requested)
 
 
-def _cross_check(
-    traces: dict[EstimatorName, EstimatorTrace],
-    log: LogData,
+def analyser(
     model: Model,
-    th: TheoryResult,
-    samples: int | None,
-) -> CrossCheck | None:
-    """The kalman estimate of the first ``samples`` held to filterpy's (a second engine)."""
-    if samples is None:
-        return None
-    kalman = traces.get("kalman")
-    if not isinstance(kalman, PredictorTrace) or th.closed is None:
-        raise ModelError(
-            "the cross-check replays the kalman estimator, which needs the plant model "
-            "and a stable closed loop",
-            parameter="cross_check",
+    theory: TheoryResult,
+    options: AuditOptions,
+    *,
+    samples: int,
+    has_xc: bool,
+    has_u: bool,
+    keep_traces: bool = False,
+) -> Analyser:
+    """The :class:`~confaudit.audit.analyse.Analyser` of an audit of ``samples`` rows."""
+    return Analyser(
+        model,
+        theory,
+        AnalysisOptions(
+            estimators=chosen_estimators(model, options.estimators, theory),
+            tail_fraction=options.tail_fraction,
+            cross_check=options.cross_check,
+        ),
+        samples=samples,
+        has_xc=has_xc,
+        has_u=has_u,
+        keep_traces=keep_traces,
+    )
+
+
+def audit_result(
+    analysis: Analysis,
+    log: LogInfo,
+    model: Model,
+    theory: TheoryResult,
+    *,
+    log_path: str,
+    model_source: str,
+) -> AuditResult:
+    """The :class:`AuditResult` of a finished analysis of ``log``."""
+    findings = {
+        name: EstimatorFinding(
+            name=name,
+            predictor=a.predictor,
+            summary=a.summary,
+            actuator_summary=a.actuator_summary,
+            observed_leak_time=a.observed_leak_time,
+            diverged_at=a.diverged_at,
+            converged_at=a.converged_at,
+            mean_nis=a.mean_nis,
+            final_covariance=a.final_covariance,
+            has_error=log.has_xc,
+            has_actuator_error=a.actuator_summary is not None,
+            trace=a.trace,
+            error=a.error,
+            actuator_error=a.actuator_error,
+            band=a.band,
         )
-    if samples < 1:
-        raise ModelError(f"must be at least 1 sample, got {samples}", parameter="cross_check")
-    n = min(samples, log.samples)
-    c = model.controller
-    offset = np.zeros(c.n_y) if c.y_offset is None else np.array(c.y_offset)
-    z_hat = np.hstack([kalman.x_hat[:n], kalman.xc_hat[:n]])
-    return cross_check(th.closed, np.asarray(log.y[:n]), offset, kalman.missing[:n], z_hat)
+        for name, a in analysis.estimators.items()
+    }
+    return AuditResult(
+        log_path=log_path,
+        model=model,
+        model_source=model_source,
+        theory=theory,
+        log=log,
+        estimators=findings,
+        consistency=analysis.consistency,
+        series=analysis.series,
+        cross_check=analysis.cross_check,
+    )
 
 
-def _finding(
-    name: EstimatorName,
-    trace: EstimatorTrace,
+def audit(
     log: LogData,
     model: Model,
-    th: TheoryResult,
-    opt: AuditOptions,
-) -> EstimatorFinding:
-    xc_hat = trace.xc_hat
-    if trace.diverged_at is not None:
-        # past the overflow the estimate is meaningless: its error is infinite, not unknown
-        xc_hat = np.array(xc_hat)
-        xc_hat[trace.diverged_at :] = np.inf
-    error = None if log.xc is None else np.asarray(log.xc - xc_hat)
-    summary = (
-        error_summary(error, log.xc, opt.tail_fraction)
-        if error is not None and log.xc is not None
-        else ErrorSummary(None, None, 0)
+    options: AuditOptions | None = None,
+    *,
+    log_path: str = "<log>",
+    model_source: str = "<model>",
+    theory: TheoryResult | None = None,
+) -> AuditResult:
+    """Audit ``log`` against ``model`` in memory, keeping every per-sample trace.
+
+    ``theory`` may be passed in when already computed. The numbers are those of the
+    streaming audit of the same log (:mod:`confaudit.audit.analyse`: one block here).
+    """
+    opt = options or AuditOptions()
+    th = theory if theory is not None else analyse(model, opt.theory)
+    an = analyser(
+        model,
+        th,
+        opt,
+        samples=log.samples,
+        has_xc=log.xc is not None,
+        has_u=log.u is not None,
+        keep_traces=True,
     )
-    act = act_summary = None
-    c = model.controller
-    if log.xc is None and log.u is not None and c.C is not None:
-        # without the logged state, the actuator channel is what shows the estimate's error
-        act = actuator_error(c, log.y, log.u, xc_hat)
-        act_summary = error_summary(act, log.u, opt.tail_fraction)
-    band = (
-        np.sqrt(np.clip(trace.sigma_c_diag, 0.0, None))
-        if isinstance(trace, PredictorTrace)
-        else None
-    )
-    observed = None
-    prior = th.prior_trace if th.prior_trace is not None else _empirical_prior(log.xc)
-    if error is not None and prior is not None:
-        observed = _observed_leak_time(error, th.options.epsilon * prior)
-    return EstimatorFinding(name, trace, error, act, band, summary, act_summary, observed)
-
-
-def _empirical_prior(xc: FloatArray | None) -> float | None:
-    """``mean ||xc||^2`` over the logged samples: the stationary ``tr Sc0`` if the log is."""
-    if xc is None:
-        return None
-    ok = np.all(np.isfinite(xc), axis=1)
-    return float(np.mean(np.sum(xc[ok] ** 2, axis=1))) if np.any(ok) else None
-
-
-def _observed_leak_time(error: FloatArray, threshold: float) -> int | None:
-    with np.errstate(over="ignore", invalid="ignore"):
-        sq = np.sum(error**2, axis=1)
-    known = ~np.isnan(sq)
-    above = known & (sq > threshold)
-    if not np.any(known):
-        return None
-    if not np.any(above):
-        return int(np.flatnonzero(known)[0])
-    last = int(np.flatnonzero(above)[-1])
-    after = np.flatnonzero(known[last + 1 :])
-    return last + 1 + int(after[0]) if after.size else None
-
-
-def _consistency(
-    traces: dict[EstimatorName, EstimatorTrace], log: LogData, model: Model
-) -> Consistency:
-    kalman = traces.get("kalman")
-    if isinstance(kalman, PredictorTrace):
-        return nis_consistency(kalman.nis, model.controller.n_y)
-    if log.xc is not None:
-        return controller_equation_consistency(model.controller, log.y, log.xc)
-    return Consistency("none", None, None, None, None, None, 0)
+    an.add(log.y, log.xc, log.u)
+    return audit_result(an.finish(), log, model, th, log_path=log_path, model_source=model_source)
 
 
 def _finite_or_none(x: float | None) -> float | None:
     """JSON has no infinity: a diverged error is reported as null beside ``diverged_at``."""
     return x if x is not None and np.isfinite(x) else None
-
-
-def _finite_mean(a: FloatArray) -> float | None:
-    ok = np.isfinite(a)
-    return float(np.mean(a[ok])) if np.any(ok) else None

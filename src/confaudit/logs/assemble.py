@@ -168,14 +168,20 @@ class Assembler:
             raise LogError(
                 "no usable measurement: every sample in the window is missing or not finite"
             )
+        y_out = _frozen(y)
+        xc_out = None if extra["xc"] is None else _frozen(extra["xc"][lo:hi])
+        u_out = None if extra["u"] is None else _frozen(extra["u"][lo:hi])
         return LogData(
             t0_ns=t0 + round(lo * ts_ns),
             sample_time=ts,
             sample_time_source=ts_source,
             samples=hi - lo,
-            y=_frozen(y),
-            xc=None if extra["xc"] is None else _frozen(extra["xc"][lo:hi]),
-            u=None if extra["u"] is None else _frozen(extra["u"][lo:hi]),
+            y=y_out,
+            xc=xc_out,
+            u=u_out,
+            n_y=int(y_out.shape[1]),
+            n_xc=None if xc_out is None else int(xc_out.shape[1]),
+            n_u=None if u_out is None else int(u_out.shape[1]),
             model_toml=model_toml,
             metadata=metadata,
             channels=self._channels(),

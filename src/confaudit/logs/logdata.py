@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 from types import MappingProxyType
 from typing import Any, Literal
 
@@ -118,26 +118,22 @@ class SourceInfo:
 
 
 @dataclass(frozen=True, eq=False)
-class LogData:
-    """A log on its sample grid (arrays are read-only).
+class LogInfo:
+    """A log on its sample grid, without its arrays (what a streaming read describes).
 
     Attributes
     ----------
     t0_ns
         Log time of grid point 0 (after the ``start`` window is applied).
-    y
-        ``(samples, n_y)``; a row is all NaN where the sample is not usable.
-    xc, u
-        ``(samples, n)`` with NaN rows where absent, or None when not in the log.
+    n_y, n_xc, n_u
+        Widths of the measurement, the controller state and the actuator (``None``:
+        not in the log).
     """
 
     t0_ns: int
     sample_time: float
     sample_time_source: SampleTimeSource
     samples: int
-    y: F64Array
-    xc: F64Array | None
-    u: F64Array | None
     model_toml: str | None
     metadata: Mapping[str, Mapping[str, str]]
     channels: tuple[ChannelInfo, ...]
@@ -146,11 +142,17 @@ class LogData:
     missing_samples: int
     used_fast_path: bool
     profile: str
+    n_y: int
+    n_xc: int | None
+    n_u: int | None
 
     @property
-    def usable(self) -> BoolArray:
-        """Grid points with a finite measurement from every measurement topic."""
-        return np.asarray(np.isfinite(self.y).all(axis=1))
+    def has_xc(self) -> bool:
+        return self.n_xc is not None
+
+    @property
+    def has_u(self) -> bool:
+        return self.n_u is not None
 
     @property
     def y_offset(self) -> F64Array | None:
@@ -166,7 +168,43 @@ class LogData:
         text = self.metadata.get("confaudit", {}).get("y_offset")
         if text is None:
             return None
-        return parse_y_offset_text(text, int(self.y.shape[1]), LogError)
+        return parse_y_offset_text(text, self.n_y, LogError)
+
+
+@dataclass(frozen=True, eq=False)
+class LogData(LogInfo):
+    """A log on its sample grid (arrays are read-only).
+
+    Attributes
+    ----------
+    y
+        ``(samples, n_y)``; a row is all NaN where the sample is not usable.
+    xc, u
+        ``(samples, n)`` with NaN rows where absent, or None when not in the log.
+    """
+
+    y: F64Array
+    xc: F64Array | None
+    u: F64Array | None
+
+    def __post_init__(self) -> None:
+        widths = (
+            self.y.shape[1],
+            None if self.xc is None else self.xc.shape[1],
+            None if self.u is None else self.u.shape[1],
+        )
+        if widths != (self.n_y, self.n_xc, self.n_u):
+            raise ValueError(f"widths {widths} disagree with the arrays")
+
+    @property
+    def usable(self) -> BoolArray:
+        """Grid points with a finite measurement from every measurement topic."""
+        return np.asarray(np.isfinite(self.y).all(axis=1))
+
+    @property
+    def info(self) -> LogInfo:
+        """The description without the arrays."""
+        return LogInfo(**{f.name: getattr(self, f.name) for f in fields(LogInfo)})
 
     @classmethod
     def from_arrays(
@@ -270,6 +308,9 @@ class LogData:
             missing_samples=bad,
             used_fast_path=False,
             profile="",
+            n_y=int(Y.shape[1]),
+            n_xc=None if others["xc"] is None else int(others["xc"].shape[1]),
+            n_u=None if others["u"] is None else int(others["u"].shape[1]),
         )
 
 

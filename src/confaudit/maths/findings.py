@@ -22,7 +22,30 @@ import numpy as np
 import scipy.special
 
 from confaudit._validate import FloatArray
+from confaudit.maths.blockstats import (
+    ControllerResidual,
+    ErrorSummary,
+    MeanOf,
+    TailSummary,
+    actuator_rows,
+)
 from confaudit.model.records import Controller
+
+__all__ = [
+    "ALPHA",
+    "CONTROLLER_RESIDUAL_TOL",
+    "TAIL_FRACTION",
+    "Consistency",
+    "ErrorSummary",
+    "actuator_error",
+    "controller_consistency",
+    "controller_equation_consistency",
+    "error_summary",
+    "nis_consistency",
+    "nis_test",
+    "rows_times",
+    "tail_slice",
+]
 
 #: Fraction of the samples (the last ones) over which final errors are averaged.
 TAIL_FRACTION = 0.1
@@ -30,16 +53,6 @@ TAIL_FRACTION = 0.1
 ALPHA = 1e-3
 #: Largest relative residual of the controller equation that counts as a match.
 CONTROLLER_RESIDUAL_TOL = 1e-6
-
-
-@dataclass(frozen=True)
-class ErrorSummary:
-    """``final_error_rms = sqrt(mean ||xc - xc^||^2)`` over the last 10 % of samples
-    (those with a logged ``xc``) and that divided by ``sqrt(mean ||xc||^2)`` there."""
-
-    final_error_rms: float | None
-    relative_final_error: float | None
-    tail_samples: int
 
 
 @dataclass(frozen=True)
@@ -80,26 +93,22 @@ def tail_slice(n: int, fraction: float = TAIL_FRACTION) -> slice:
 def error_summary(
     error: FloatArray, reference: FloatArray, fraction: float = TAIL_FRACTION
 ) -> ErrorSummary:
-    """Summarise ``error = xc - xc^`` (rows NaN where unknown) against ``reference = xc``."""
+    """Summarise ``error = xc - xc^`` (rows NaN where unknown) against ``reference = xc``.
+
+    Over the tail (:func:`tail_slice`), the rows with a known error (no NaN; an infinite
+    error, a diverged estimate, counts as infinity) and a finite reference; the means are
+    of exact sums (:mod:`confaudit.maths.exactsum`), as the streaming audit takes them.
+    """
     tail = tail_slice(error.shape[0], fraction)
-    e, x = error[tail], reference[tail]
-    # NaN means unknown (a gap); an infinite error (a diverged estimate) counts, as infinity
-    ok = ~np.any(np.isnan(e), axis=1) & np.all(np.isfinite(x), axis=1)
-    if not np.any(ok):
-        return ErrorSummary(None, None, 0)
-    with np.errstate(over="ignore", invalid="ignore"):
-        rms = float(np.sqrt(np.mean(np.sum(e[ok] ** 2, axis=1))))
-    ref = float(np.sqrt(np.mean(np.sum(x[ok] ** 2, axis=1))))
-    return ErrorSummary(rms, rms / ref if ref > 0 else None, int(np.count_nonzero(ok)))
+    acc = TailSummary(tail.start)
+    acc.add(np.ascontiguousarray(error, dtype=np.float64), np.ascontiguousarray(reference), 0)
+    return acc.result()
 
 
-def nis_consistency(nis: FloatArray, dof_per_sample: int, alpha: float = ALPHA) -> Consistency:
-    """Two-sided chi-square test of the summed NIS (NaN entries, i.e. gaps, are skipped)."""
-    ok = np.isfinite(nis)
-    n = int(np.count_nonzero(ok))
+def nis_test(total: float, n: int, dof_per_sample: int, alpha: float = ALPHA) -> Consistency:
+    """The two-sided chi-square test of a NIS sum ``total`` over ``n`` samples."""
     if n == 0:
         return Consistency("nis-chi2", None, None, None, None, None, 0)
-    total = float(np.sum(nis[ok]))
     dof = n * dof_per_sample
     # chi2(dof) cdf and survival function as regularised incomplete gamma functions
     cdf = float(scipy.special.gammainc(dof / 2.0, total / 2.0))
@@ -108,22 +117,33 @@ def nis_consistency(nis: FloatArray, dof_per_sample: int, alpha: float = ALPHA) 
     return Consistency("nis-chi2", p >= alpha, total, dof, p, total / n, n)
 
 
-def controller_equation_consistency(
-    controller: Controller, y: FloatArray, xc: FloatArray
-) -> Consistency:
-    """Relative residual of ``xc(k+1) = Ac xc(k) + Bc (y(k) - y0)`` on the logged samples."""
-    y0 = controller.y_offset if controller.y_offset is not None else np.zeros(y.shape[1])
-    pred = rows_times(xc[:-1], controller.A) + rows_times(y[:-1] - y0, controller.B)
-    actual = xc[1:]
-    ok = np.all(np.isfinite(pred), axis=1) & np.all(np.isfinite(actual), axis=1)
-    n = int(np.count_nonzero(ok))
-    if n == 0:
+def nis_consistency(nis: FloatArray, dof_per_sample: int, alpha: float = ALPHA) -> Consistency:
+    """Two-sided chi-square test of the summed NIS (NaN entries, i.e. gaps, are skipped;
+    the sum is exact)."""
+    acc = MeanOf()
+    acc.add(nis)
+    return nis_test(acc.total, acc.count, dof_per_sample, alpha)
+
+
+def controller_consistency(result: tuple[float, int] | None) -> Consistency:
+    """The controller-equation test from ``(relative residual, rows)`` (``None``: no row)."""
+    if result is None:
         return Consistency("controller-equation", None, None, None, None, None, 0)
-    scale = float(np.linalg.norm(actual[ok]))
-    res = float(np.linalg.norm(pred[ok] - actual[ok])) / scale if scale > 0 else 0.0
+    res, n = result
     return Consistency(
         "controller-equation", res <= CONTROLLER_RESIDUAL_TOL, res, None, None, None, n
     )
+
+
+def controller_equation_consistency(
+    controller: Controller, y: FloatArray, xc: FloatArray
+) -> Consistency:
+    """Relative residual of ``xc(k+1) = Ac xc(k) + Bc (y(k) - y0)`` on the logged samples
+    (Frobenius norms over the rows where both sides are finite, sums exact)."""
+    y0 = controller.y_offset if controller.y_offset is not None else np.zeros(y.shape[1])
+    acc = ControllerResidual(np.array(controller.A), np.array(controller.B), np.asarray(y0))
+    acc.add(y, xc)
+    return controller_consistency(acc.result())
 
 
 def actuator_error(
@@ -136,5 +156,14 @@ def actuator_error(
     if controller.C is None or controller.D is None:
         raise ValueError("the actuator error needs the controller's C and D")
     y0 = controller.y_offset if controller.y_offset is not None else np.zeros(y.shape[1])
-    with np.errstate(over="ignore", invalid="ignore"):  # a diverged estimate overflows here
-        return u - (rows_times(xc_hat, controller.C) + rows_times(y - y0, controller.D))
+    out = np.empty(np.shape(u))
+    actuator_rows(
+        np.array(controller.C),
+        np.array(controller.D),
+        np.asarray(y0, dtype=np.float64),
+        np.ascontiguousarray(y, dtype=np.float64),
+        np.ascontiguousarray(u, dtype=np.float64),
+        np.ascontiguousarray(xc_hat, dtype=np.float64),
+        out,
+    )
+    return out

@@ -160,7 +160,7 @@ def audit_summary(result: AuditResult) -> str:
         s = f.summary
         if f.diverged:
             lines.append(
-                f"  {name:<9} diverged at k = {f.trace.diverged_at}: its error grows without bound "
+                f"  {name:<9} diverged at k = {f.diverged_at}: its error grows without bound "
                 "(rho(Ac) > 1; Theorem 2)"
             )
         elif s.final_error_rms is not None:

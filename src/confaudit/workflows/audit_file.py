@@ -107,11 +107,13 @@ def audit_file(
     selection: Selection | None = None,
     options: AuditOptions | None = None,
     theory: TheoryResult | None = None,
+    keep_traces: bool = False,
 ) -> AuditResult:
     """Read and audit the log at ``path``.
 
     ``model`` is ``(Model, source)`` from :func:`load_audit_model`, or ``None`` to use the
     log's attachment; ``theory`` may carry a verdict already computed for that model.
+    ``keep_traces`` reads the log into memory and keeps every per-sample trace.
     """
     sel = selection or Selection()
     p = str(Path(path))

@@ -21,7 +21,6 @@ from typing import Literal
 from confaudit import _atomic
 from confaudit.audit.core import AuditResult, EstimatorFinding
 from confaudit.errors import OutputError
-from confaudit.maths.estimators.replay import PredictorTrace
 from confaudit.maths.findings import ALPHA, CONTROLLER_RESIDUAL_TOL
 from confaudit.maths.theory import Verdict
 from confaudit.outputs._format import num
@@ -158,8 +157,8 @@ def _observed(result: AuditResult, f: EstimatorFinding) -> str:
     """One estimator's record in this log, in words."""
     ts = result.log.sample_time
     name = f"**{f.name}**"
-    if f.trace.diverged_at is not None:
-        k = f.trace.diverged_at
+    if f.diverged_at is not None:
+        k = f.diverged_at
         return (
             f"{name}: diverged; its error grows without bound and overflowed at k = {k} "
             f"({k * ts:g} s), as Theorem 2 predicts for ρ(Ac) > 1."
@@ -257,18 +256,17 @@ def _leak_meaning(result: AuditResult) -> str:
 
 
 def _estimator_row(result: AuditResult, f: EstimatorFinding) -> tuple[str, ...]:
-    t = f.trace
     s = f.summary
-    predictor = isinstance(t, PredictorTrace)
+    predictor = f.predictor
     mean_nis = f.to_json().get("mean_nis") if predictor else None
     return (
         f.name,
         "∞" if f.diverged else num(s.final_error_rms),
         "∞" if f.diverged else num(s.relative_final_error),
         num(f.observed_leak_time),
-        num(t.converged_at) if isinstance(t, PredictorTrace) else "—",
+        num(f.converged_at) if predictor else "—",
         num(mean_nis) if predictor and not f.diverged else "—",
-        num(t.diverged_at) if t.diverged_at is not None else "—",
+        num(f.diverged_at) if f.diverged_at is not None else "—",
     )
 
 
@@ -409,7 +407,7 @@ def _figures(result: AuditResult) -> list[tuple[str, str, str, bytes]]:
 
     figs: list[tuple[str, str, str, bytes]] = []
     for name, f in result.estimators.items():
-        band = " with its theoretical band" if f.band is not None else ""
+        band = " with its theoretical band" if f.has_band else ""
         cap = (
             f"The {name} estimator. Top: the norm of the error on a log scale against time on "
             "a log scale; where the trace reaches the rounding line the listener knows the "

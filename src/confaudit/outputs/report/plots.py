@@ -9,30 +9,26 @@ Per estimator one figure (the paper's Figures 2 and 3, Section 5): on top
 leak threshold ``sqrt(eps tr Sigma0_c)`` and double-precision rounding, over a
 logarithmic time axis so that the first samples and the last are both readable;
 below, each component ``xc_j - xc^_j`` with its band ``+-sqrt(Sc(k)_jj)``, for the
-first :data:`EARLY` samples and for the whole log. Long traces are drawn as a min/max
-envelope per bin (:func:`confaudit.outputs._series.envelope`). A diverged estimator is drawn up
-to its overflow, and the figure says so instead of drawing infinities.
+first :data:`EARLY` samples and for the whole log. Everything is drawn from the audit's
+decimated traces (:class:`confaudit.audit.analyse.AuditSeries`): the first samples exactly,
+long traces as the min/max envelope of their buckets merged into at most :data:`BINS`
+bins per axis, so a figure costs the same for any length of log. A diverged estimator is
+drawn up to its overflow, and the figure says so instead of drawing infinities.
 """
 
 from __future__ import annotations
 
 import io
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
 
 import numpy as np
 import scipy.special
 
 from confaudit._validate import FloatArray
-from confaudit.maths.estimators.replay import EstimatorName, PredictorTrace
+from confaudit.maths.decimate import HEAD, Decimated
+from confaudit.maths.estimators.replay import EstimatorName
 from confaudit.maths.findings import ALPHA
-from confaudit.outputs._series import (
-    ROUNDING,
-    envelope,
-    linear_edges,
-    log_edges,
-    row_norm,
-    state_scale,
-)
+from confaudit.outputs._series import ROUNDING, state_scale
 
 if TYPE_CHECKING:
     from matplotlib.axes import Axes
@@ -40,8 +36,8 @@ if TYPE_CHECKING:
 
     from confaudit.audit.core import AuditResult, EstimatorFinding
 
-#: Samples shown in the "transient" panels.
-EARLY = 100
+#: Samples shown in the "transient" panels (the traces keep that many exactly).
+EARLY = HEAD
 #: Envelope bins per axis: more than the axis is wide in pixels at :data:`DPI`.
 BINS = 1200
 DPI = 110
@@ -64,7 +60,7 @@ def estimator_png(result: AuditResult, name: EstimatorName) -> bytes:
     gs = fig.add_gridspec(2, 2, height_ratios=(1.0, 0.22) if f.diverged else (1.15, 1.0))
     top = fig.add_subplot(gs[0, :])
     fig.suptitle(f"{name}: {DESCRIPTION[name]}", fontsize=11)
-    signal, what = _signal(f)
+    signal, what = _signal(result, f)
     _norm_panel(top, result, f, signal, what)
     if f.diverged:
         _message(fig.add_subplot(gs[1, :]), _diverged_text(result, f))
@@ -81,8 +77,8 @@ def measurements_png(result: AuditResult) -> bytes:
     fig = _figure((8.6, 3.8))
     early, full = fig.subplots(1, 2, sharey=True)
     fig.suptitle("measurements y (the sensor channel the listener hears)", fontsize=11)
-    y = np.asarray(log.y, dtype=np.float64)
-    names = [f"y{j + 1}" for j in range(y.shape[1])]
+    y = result.series.log["y"]
+    names = [f"y{j + 1}" for j in range(y.m)]
     _lines(early, full, y, None, None, names, log.samples, later=False)
     _shade_missing(early, result, 0, min(log.samples, EARLY))
     _shade_missing(full, result, 0, log.samples)
@@ -92,27 +88,22 @@ def measurements_png(result: AuditResult) -> bytes:
 
 def consistency_png(result: AuditResult) -> bytes | None:
     """Running mean of the kalman's NIS inside the chi-square funnel of the test."""
-    k = result.estimators.get("kalman")
-    if k is None or not isinstance(k.trace, PredictorTrace):
+    series = result.series
+    if "kalman" not in result.estimators or series.nis_count is None:
         return None
-    nis = np.asarray(k.trace.nis, dtype=np.float64)
-    ok = np.isfinite(nis)
-    if not np.any(ok):
+    if series.nis_mean is None or not series.nis_count.size:
         return None
     n_y = result.model.controller.n_y
-    count = np.cumsum(ok)
-    mean = np.cumsum(np.where(ok, nis, 0.0)) / np.maximum(count, 1)
-    idx = np.unique(np.geomspace(1, nis.size, 600).round().astype(np.int64)) - 1
-    idx = idx[count[idx] > 0]
-    n = count[idx].astype(np.float64)
+    n = series.nis_count
+    mean = series.nis_mean
     lo = 2.0 * scipy.special.gammaincinv(n * n_y / 2.0, ALPHA / 2.0) / n
     hi = 2.0 * scipy.special.gammaincinv(n * n_y / 2.0, 1.0 - ALPHA / 2.0) / n
     fig = _figure((8.6, 3.6))
     ax = fig.add_subplot()
     ax.fill_between(n, lo, hi, color="C2", alpha=0.2, lw=0, label=f"{1 - ALPHA:g} interval")
-    ax.plot(n, mean[idx], color="C0", lw=1.2, label="running mean NIS of the kalman")
+    ax.plot(n, mean, color="C0", lw=1.2, label="running mean NIS of the kalman")
     ax.axhline(n_y, color="k", ls="--", lw=0.8, label=f"expected: n_y = {n_y}")
-    spread = mean[idx]
+    spread = mean
     if np.nanmax(spread) > 10 * n_y or np.nanmin(spread) < n_y / 10:
         ax.set_yscale("log")
     ax.set_xscale("log")
@@ -130,11 +121,12 @@ def consistency_png(result: AuditResult) -> bytes | None:
 # --- panels ---------------------------------------------------------------------------
 
 
-def _signal(f: EstimatorFinding) -> tuple[FloatArray | None, str]:
-    if f.error is not None:
-        return np.asarray(f.error, dtype=np.float64), "xc − x̂c"
-    if f.actuator_error is not None:
-        return np.asarray(f.actuator_error, dtype=np.float64), "u − û (error seen through u)"
+def _signal(result: AuditResult, f: EstimatorFinding) -> tuple[str | None, str]:
+    """The series drawn for ``f`` (its key in the estimator's traces) and what it is."""
+    if f.has_error:
+        return "error", "xc − x̂c"
+    if f.has_actuator_error:
+        return "actuator_error", "u − û (error seen through u)"
     return None, "x̂c"
 
 
@@ -142,58 +134,59 @@ def _norm_panel(
     ax: Axes,
     result: AuditResult,
     f: EstimatorFinding,
-    signal: FloatArray | None,
+    signal: str | None,
     what: str,
 ) -> None:
     log, th = result.log, result.theory
-    stop = f.trace.diverged_at if f.trace.diverged_at is not None else log.samples
-    scale = state_scale(log.xc, th.prior_trace)
+    traces = result.series.estimators[f.name]
+    stop = f.diverged_at if f.diverged_at is not None else log.samples
+    scale = state_scale(result.series.xc_mean_square, th.prior_trace)
     rounding = ROUNDING * scale
     floor = 1e-3 * rounding
-    edges = log_edges(stop, BINS)
     seen: list[FloatArray] = []  # what is drawn, for the y limits
     if signal is not None and stop > 0:
-        norm = np.minimum(row_norm(signal[:stop]), CEILING)
-        zeros = norm == 0.0
-        norm = np.where(zeros, floor, norm)
-        _trace(ax, norm, edges, color="C0", label=f"‖{what}‖")
-        seen.append(norm)
-        if np.any(zeros):
+        d = traces["error_norm@log" if signal == "error" else "actuator_norm@log"]
+        x, lo, hi = _log_bins(d, stop)
+        lo, hi = np.minimum(lo, CEILING), np.minimum(hi, CEILING)
+        zeros = bool(np.any(lo == 0.0))
+        lo, hi = np.where(lo == 0.0, floor, lo), np.where(hi == 0.0, floor, hi)
+        _band(ax, x, lo, hi, d, color="C0", label=f"‖{what}‖")
+        seen += [lo, hi]
+        if zeros:
             ax.axhline(floor, color="C0", ls=":", lw=0.8, label="exactly 0 (drawn at this level)")
-    if isinstance(f.trace, PredictorTrace) and f.band is not None and stop > 0:
-        theory = np.sqrt(np.sum(np.asarray(f.trace.sigma_c_diag)[:stop], axis=1))
-        resolved = _resolved(f.trace)
+    if f.has_band and "band_norm@log" in traces and stop > 0:
+        d = traces["band_norm@log"]
+        x, _, theory = _log_bins(d, stop)
+        resolved = _resolved(f.final_covariance)
         # an overflowed covariance (a diverging observer) is not drawn at all
         theory = np.where(np.isfinite(theory), np.where(theory == 0.0, floor, theory), np.nan)
         theory = np.minimum(theory, CEILING)
         above = np.where(theory > resolved, theory, np.nan)
-        _trace(
-            ax,
+        ax.plot(
+            x,
             above,
-            edges,
             color="k",
-            label="√tr Σc(k): rms of ‖xc − x̂c‖ under the model",
-            smooth=True,
             ls="--",
+            lw=0.9,
+            label="√tr Σc(k): rms of ‖xc − x̂c‖ under the model",
         )
         if np.any(theory <= resolved):
             below = np.where(theory <= resolved, theory, np.nan)
-            _trace(
-                ax,
+            ax.plot(
+                x,
                 below,
-                edges,
                 color="grey",
-                label="… at the covariance's rounding level (not resolved)",
-                smooth=True,
                 ls=":",
+                lw=0.9,
+                label="… at the covariance's rounding level (not resolved)",
             )
         seen.append(theory)
     # the audit's observed leak time uses tr Sigma0_c, or without a plant the log's own
-    # mean ||xc||^2 (audit._empirical_prior): draw the threshold it was measured against
+    # mean ||xc||^2: draw the threshold it was measured against
     prior, what_prior = th.prior_trace, "tr Σ0,c"
-    if prior is None and log.xc is not None:
-        prior, what_prior = state_scale(log.xc, None) ** 2, "mean ‖xc‖² of the log"
-    if prior is not None and prior > 0 and f.error is not None:
+    if prior is None and result.series.xc_mean_square is not None:
+        prior, what_prior = result.series.xc_mean_square, "mean ‖xc‖² of the log"
+    if prior is not None and prior > 0 and f.has_error:
         eps = th.options.epsilon
         level = np.sqrt(eps * prior)
         ax.axhline(
@@ -204,16 +197,14 @@ def _norm_panel(
             label=f"leak threshold √(ε · {what_prior}), ε = {eps:g}",
         )
         seen.append(np.array([level]))
-    if f.error is not None and seen and np.nanmin(np.concatenate(seen)) <= 1e3 * rounding:
+    if f.has_error and seen and np.nanmin(np.concatenate(seen)) <= 1e3 * rounding:
         ax.axhline(rounding, color="grey", ls="-.", lw=0.8, label="double-precision rounding of xc")
         seen.append(np.array([rounding]))
     if f.observed_leak_time is not None:
         k = f.observed_leak_time
         ax.axvline(k, color="C3", lw=0.8, alpha=0.6, label=f"below the threshold from k = {k}")
-    if f.trace.diverged_at is not None:
-        ax.axvline(
-            f.trace.diverged_at, color="C3", lw=1.2, label=f"overflow at k = {f.trace.diverged_at}"
-        )
+    if f.diverged_at is not None:
+        ax.axvline(f.diverged_at, color="C3", lw=1.2, label=f"overflow at k = {f.diverged_at}")
     _set_log_limits(ax, seen)
     _time_axis(ax, log.samples, log.sample_time)
     ax.set_ylabel("norm (log scale)")
@@ -222,14 +213,34 @@ def _norm_panel(
     ax.legend(fontsize=7.5, loc="best")
 
 
-def _resolved(trace: PredictorTrace) -> float:
+def _log_bins(d: Decimated, stop: int) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """Centres, minima and maxima of the logarithmic bins of ``d`` that start before ``stop``."""
+    keep = d.edges[:-1] < stop
+    starts, ends = d.edges[:-1][keep], np.minimum(d.edges[1:][keep], stop)
+    centre = 0.5 * (starts + ends - 1).astype(np.float64)
+    return centre, d.lo[keep, 0], d.hi[keep, 0]
+
+
+def _band(
+    ax: Axes, x: FloatArray, lo: FloatArray, hi: FloatArray, d: Decimated, *, color: str, label: str
+) -> None:
+    """``lo .. hi`` as a filled envelope, or one line where every bin is one sample."""
+    if np.array_equal(lo, hi, equal_nan=True):
+        ax.plot(x, hi, color=color, lw=0.9, label=label)
+    else:
+        ax.fill_between(x, lo, hi, color=color, alpha=0.55, lw=0.5, ec=color, label=label)
+
+
+def _resolved(final_covariance: FloatArray | None) -> float:
     """The smallest standard deviation the covariance recursion resolves.
 
     ``Sz`` is accurate to about eps times its largest entry, so ``sqrt(Sc_jj)`` below
     ``sqrt(eps max Sz_ii)`` is rounding: there the recursion stalls (the gain froze)
     while the error itself falls on to eps times ``|xc|``.
     """
-    cov = np.asarray(trace.final_covariance)
+    if final_covariance is None:
+        return 0.0
+    cov = np.asarray(final_covariance)
     if not np.all(np.isfinite(cov)):
         return 0.0
     return float(np.sqrt(ROUNDING * float(np.max(np.abs(np.diag(cov))))))
@@ -256,13 +267,13 @@ def _set_log_limits(ax: Axes, seen: list[FloatArray]) -> None:
 
 
 def _norm_title(f: EstimatorFinding, what: str) -> str:
-    s = f.summary if f.error is not None else f.actuator_summary
+    s = f.summary if f.has_error else f.actuator_summary
     if f.diverged:
-        return f"‖{what}‖ grows without bound and overflows at k = {f.trace.diverged_at}"
+        return f"‖{what}‖ grows without bound and overflows at k = {f.diverged_at}"
     if s is not None and s.final_error_rms is not None:
         rel = "" if s.relative_final_error is None else f", relative {s.relative_final_error:.3g}"
         return f"final rms {s.final_error_rms:.3g}{rel} over the last {s.tail_samples} samples"
-    if f.band is not None:
+    if f.has_band:
         return "the log has no controller state: the listener's uncertainty under the model"
     return "the log has no controller state to compare with"
 
@@ -272,25 +283,27 @@ def _components(
     later: Axes,
     result: AuditResult,
     f: EstimatorFinding,
-    signal: FloatArray | None,
+    signal: str | None,
     what: str,
 ) -> None:
     n = result.log.samples
-    band = None if f.band is None else np.asarray(f.band, dtype=np.float64)
-    resolved = _resolved(f.trace) if isinstance(f.trace, PredictorTrace) else 0.0
+    traces = result.series.estimators[f.name]
+    band = traces.get("band") if f.has_band else None
+    resolved = _resolved(f.final_covariance)
+    centre: Decimated | None = None
     if signal is None:
-        signal = np.asarray(f.trace.xc_hat, dtype=np.float64)
-        names = [f"x̂c{j + 1}" for j in range(signal.shape[1])]
-        centre: FloatArray | None = signal
+        values = traces["estimate"]
+        names = [f"x̂c{j + 1}" for j in range(values.m)]
+        centre = values
         early.set_ylabel("estimate x̂c (band around it)")
     else:
+        values = traces[signal]
         actuator = what.startswith("u")
-        names = error_labels("u" if actuator else "xc", signal.shape[1])
-        centre = None
+        names = error_labels("u" if actuator else "xc", values.m)
         early.set_ylabel(what.split(" (")[0] + " per component")
         if actuator:
             band = None  # the band is of xc, not of u
-    _lines(early, later, signal, band, centre, names, n, later=True, resolved=resolved)
+    _lines(early, later, values, band, centre, names, n, later=True, resolved=resolved)
 
 
 def error_labels(signal: str, m: int) -> list[str]:
@@ -299,12 +312,33 @@ def error_labels(signal: str, m: int) -> list[str]:
     return [f"{signal}{j + 1} − {hat}{j + 1}" for j in range(m)]
 
 
+def _binned(d: Decimated, start: int, stop: int) -> tuple[FloatArray, ...]:
+    """``d`` over ``[start, stop)`` in at most :data:`BINS` bins: centres, per-bin minima,
+    maxima and means (``(x, lo, hi, mean)``), the samples themselves when they are few."""
+    e = d.edges
+    b0 = int(np.searchsorted(e, start, side="right")) - 1
+    b1 = int(np.searchsorted(e, stop, side="left"))
+    b0, b1 = max(b0, 0), max(b1, b0 + 1)
+    if d.width == 1 and stop - start <= BINS:
+        x = e[b0:b1].astype(np.float64)
+        v = d.first[b0:b1]
+        return x, v, v, v
+    groups = np.unique(np.linspace(b0, b1, min(BINS, b1 - b0) + 1).round().astype(np.int64))
+    off = groups[:-1] - b0
+    with np.errstate(invalid="ignore"):
+        lo = np.fmin.reduceat(d.lo[b0:b1], off, axis=0)
+        hi = np.fmax.reduceat(d.hi[b0:b1], off, axis=0)
+        mean = np.add.reduceat(np.nan_to_num(d.mean[b0:b1]), off, axis=0) / np.diff(groups)[:, None]
+    x = 0.5 * (e[groups[:-1]] + e[groups[1:]] - 1).astype(np.float64)
+    return x, lo, hi, mean
+
+
 def _lines(
     early: Axes,
     rest: Axes,
-    values: FloatArray,
-    band: FloatArray | None,
-    centre: FloatArray | None,
+    values: Decimated,
+    band: Decimated | None,
+    centre: Decimated | None,
     names: list[str],
     n: int,
     *,
@@ -319,32 +353,40 @@ def _lines(
     head = min(n, EARLY)
     k = np.arange(head)
     start = head if later else 0
-    edges = linear_edges(start, n, BINS)
+    if n > start:
+        x, lo, hi, _ = _binned(values, start, n)
+        if band is not None:
+            bx, _, bhi, bmean = _binned(band, start, n)
+            mid = np.zeros_like(bhi) if centre is None else _binned(centre, start, n)[3]
+    raw = n <= start or (values.width == 1 and n - start <= BINS)
     for j, name in enumerate(names):
         c = f"C{j % 10}"
-        early.plot(k, values[:head, j], ".-", color=c, lw=0.8, ms=2.5, label=name)
+        early.plot(k, values.head[:head, j], ".-", color=c, lw=0.8, ms=2.5, label=name)
         if n > start:
-            _trace(rest, values[:, j], edges, color=c, label=name)
+            if raw:
+                rest.plot(x, hi[:, j], color=c, lw=0.9, label=name)
+            else:
+                rest.fill_between(
+                    x, lo[:, j], hi[:, j], color=c, alpha=0.55, lw=0.5, ec=c, label=name
+                )
         if band is not None:
-            mid = np.zeros(n) if centre is None else centre[:, j]
-            lo, hi = mid - band[:, j], mid + band[:, j]
-            early.fill_between(k, lo[:head], hi[:head], color=c, alpha=0.13, lw=0)
+            head_mid = np.zeros(head) if centre is None else centre.head[:head, j]
+            early.fill_between(
+                k,
+                head_mid - band.head[:head, j],
+                head_mid + band.head[:head, j],
+                color=c,
+                alpha=0.13,
+                lw=0,
+            )
             if n > start:
-                shown = band[:, j] > resolved
-                label = "±√Σc(k)jj" if j == 0 and np.any(shown[start:]) else None
-                _trace(
-                    rest,
-                    np.where(shown, hi, np.nan),
-                    edges,
-                    color=c,
-                    smooth=True,
-                    ls="--",
-                    lw=0.7,
-                    label=label,
-                )
-                _trace(
-                    rest, np.where(shown, lo, np.nan), edges, color=c, smooth=True, ls="--", lw=0.7
-                )
+                width = bhi[:, j] if centre is None else bmean[:, j]
+                shown = width > resolved
+                label = "±√Σc(k)jj" if j == 0 and np.any(shown) else None
+                up = np.where(shown, mid[:, j] + width, np.nan)
+                down = np.where(shown, mid[:, j] - width, np.nan)
+                rest.plot(bx, up, color=c, ls="--", lw=0.7, label=label)
+                rest.plot(bx, down, color=c, ls="--", lw=0.7)
     if band is not None:
         early.plot([], [], color="grey", alpha=0.4, lw=6, label="±√Σc(k)jj")
     early.set_title(f"first {head} samples", fontsize=9.5)
@@ -352,39 +394,16 @@ def _lines(
         _message(rest, f"the log has only {n} samples")
     else:
         span = f"samples {start} … {n - 1}" if later else f"all {n} samples"
-        binned = " (min/max per bin)" if edges.size - 1 < n - start else ""
+        binned = "" if raw else " (min/max per bin)"
         rest.set_title(span + binned, fontsize=9.5)
         rest.set_xlabel("sample k")
         rest.xaxis.set_major_locator(MaxNLocator(5, integer=True))
         rest.grid(True, alpha=0.25)
-        if band is not None and np.any(band[start:] > resolved):
+        if band is not None and np.any(bhi > resolved):
             rest.legend(fontsize=7.5, loc="best")
     early.set_xlabel("sample k")
     early.grid(True, alpha=0.25)
     early.legend(fontsize=7.5, loc="best")
-
-
-def _trace(
-    ax: Axes,
-    y: FloatArray,
-    edges: Any,
-    *,
-    color: str,
-    label: str | None = None,
-    smooth: bool = False,
-    ls: str = "-",
-    lw: float = 0.9,
-) -> None:
-    """Draw ``y`` over the bins ``edges``: raw when one sample per bin, else its envelope."""
-    if edges.size - 1 >= edges[-1] - edges[0]:
-        x = np.arange(edges[0], edges[-1])
-        ax.plot(x, y[edges[0] : edges[-1]], color=color, ls=ls, lw=lw, label=label)
-        return
-    centre, lo, hi = envelope(y, edges)
-    if smooth:
-        ax.plot(centre, hi, color=color, ls=ls, lw=lw, label=label)
-    else:
-        ax.fill_between(centre, lo, hi, color=color, alpha=0.55, lw=0.5, ec=color, label=label)
 
 
 def _time_axis(ax: Axes, n: int, ts: float) -> None:
@@ -415,7 +434,7 @@ def _shade_missing(ax: Axes, result: AuditResult, start: int, stop: int) -> None
 
 def _diverged_text(result: AuditResult, f: EstimatorFinding) -> str:
     th, ts = result.theory, result.log.sample_time
-    k = f.trace.diverged_at
+    k = f.diverged_at
     assert k is not None
     return (
         f"The {f.name}'s estimate diverged: its error grows like ρ(Ac)^k with "

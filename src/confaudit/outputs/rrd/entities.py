@@ -1,72 +1,102 @@
-"""The entities of an audit's ``.rrd``: their paths and the values logged under each.
+"""The entities of an audit's ``.rrd``: their paths, labels and the values logged under each.
 
 Shared by the writer (:mod:`.write`) and the blueprint (:mod:`.blueprint`), so that the
-layout and the data agree by construction.
+layout and the data agree by construction. Every entity is a per-sample series of the
+audit (:class:`~confaudit.audit.analyse.AuditSeries`, keyed as there), possibly
+transformed for display: ``log10_*`` is ``log10`` of a norm (the viewer has no log axis;
+an exact zero is drawn at :data:`ZERO_LOG10`) and ``band`` is ``+-sqrt(diag Sc(k))``.
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable
+from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 import numpy as np
 
 from confaudit._validate import FloatArray
-from confaudit.maths.estimators.replay import PredictorTrace
-from confaudit.outputs._series import row_norm
 
 if TYPE_CHECKING:
-    from confaudit.audit.core import EstimatorFinding
+    from confaudit.audit.core import AuditResult, EstimatorFinding
 
 ROOT_ESTIMATORS = "/estimators"
 VERDICT_ENTITY = "/verdict"
 #: ``log10 ||e||`` drawn for an error of exactly zero (double rounding is near -16).
 ZERO_LOG10 = -20.0
-#: Entities derived for display only (the viewer has no log axis).
-DISPLAY_ONLY = frozenset({"log10_error", "log10_band"})
 
 
-def entity_names(finding: EstimatorFinding) -> tuple[str, ...]:
-    """The entities logged under ``/estimators/NAME/``, in order (see module docstring)."""
-    f = finding
-    names: list[str] = []
-    if f.error is not None:
-        names += ["error", "log10_error"]
-    elif f.actuator_error is not None:
-        names.append("actuator_error")
-    if f.band is not None:
-        names += ["band", "log10_band"]
-    names.append("estimate")
-    if isinstance(f.trace, PredictorTrace):
-        names += ["innovation", "nis"]
-    return tuple(names)
+@dataclass(frozen=True)
+class Entity:
+    """One entity: its path, the audit series it shows (``owner``: ``log`` or an
+    estimator), how the series' rows become the entity's, and its series names."""
+
+    path: str
+    owner: str
+    series: str
+    transform: Callable[[FloatArray], FloatArray]
+    labels: Callable[[int], list[str]]
 
 
-def entity_values(finding: EstimatorFinding, name: str) -> FloatArray:
-    """The ``N x m`` array logged as ``/estimators/NAME/name``."""
-    f = finding
-    if name == "error" and f.error is not None:
-        return np.asarray(f.error, dtype=np.float64)
-    if name == "log10_error" and f.error is not None:
-        return _log10(row_norm(np.asarray(f.error, dtype=np.float64)))[:, None]
-    if name == "actuator_error" and f.actuator_error is not None:
-        return np.asarray(f.actuator_error, dtype=np.float64)
-    if name == "band" and f.band is not None:
-        band = np.asarray(f.band, dtype=np.float64)
-        return np.hstack([band, -band])
-    if name == "log10_band" and f.band is not None:
-        return _log10(row_norm(np.asarray(f.band, dtype=np.float64)))[:, None]
-    if name == "estimate":
-        return np.asarray(f.trace.xc_hat, dtype=np.float64)
-    if isinstance(f.trace, PredictorTrace):
-        if name == "innovation":
-            return np.asarray(f.trace.innovation, dtype=np.float64)
-        if name == "nis":
-            return np.asarray(f.trace.nis, dtype=np.float64)[:, None]
-    raise KeyError(f"{f.name} has no entity {name!r}")
-
-
-def _log10(x: FloatArray) -> FloatArray:
-    with np.errstate(divide="ignore"):
+def log10(x: FloatArray) -> FloatArray:
+    """``log10`` of a norm column, exact zeros at :data:`ZERO_LOG10`."""
+    with np.errstate(divide="ignore", invalid="ignore"):
         out = np.log10(x)
     out[x == 0.0] = ZERO_LOG10
     return np.asarray(out, dtype=np.float64)
+
+
+def plus_minus(x: FloatArray) -> FloatArray:
+    return np.hstack([x, -x])
+
+
+def _same(x: FloatArray) -> FloatArray:
+    return x
+
+
+def names(prefix: str) -> Callable[[int], list[str]]:
+    return lambda m: [prefix] if m == 1 else [f"{prefix}[{j + 1}]" for j in range(m)]
+
+
+def _band_labels(m: int) -> list[str]:
+    half = m // 2
+    return [f"+σ{j + 1}" for j in range(half)] + [f"−σ{j + 1}" for j in range(half)]
+
+
+def estimator_entities(finding: EstimatorFinding) -> list[Entity]:
+    """The entities under ``/estimators/NAME/``, in order."""
+    f = finding
+    root = f"{ROOT_ESTIMATORS}/{f.name}"
+    out: list[Entity] = []
+
+    def add(name: str, series: str, transform=_same, labels=None) -> None:  # type: ignore[no-untyped-def]
+        out.append(Entity(f"{root}/{name}", f.name, series, transform, labels or names(name)))
+
+    if f.has_error:
+        add("error", "error", labels=names("xc − x̂c"))
+        add("log10_error", "error_norm", log10, lambda m: ["log10 ‖xc − x̂c‖"])
+    elif f.has_actuator_error:
+        add("actuator_error", "actuator_error", labels=names("u − û"))
+    if f.has_band:
+        add("band", "band", plus_minus, _band_labels)
+        add("log10_band", "band_norm", log10, lambda m: ["log10 √tr Σc(k)"])
+    add("estimate", "estimate", labels=names("x̂c"))
+    if f.predictor:
+        add("innovation", "innovation", labels=names("r"))
+        add("nis", "nis", labels=lambda m: ["NIS"])
+    return out
+
+
+def entities(result: AuditResult) -> list[Entity]:
+    """Every time-series entity of ``result``'s recording, in order."""
+    out = [Entity("/log/y", "log", "y", _same, names("y"))]
+    if result.log.has_xc:
+        out.append(Entity("/log/xc", "log", "xc", _same, names("xc")))
+    for f in result.estimators.values():
+        out += estimator_entities(f)
+    return out
+
+
+def entity_names(finding: EstimatorFinding) -> tuple[str, ...]:
+    """The entity names under ``/estimators/NAME/`` (see :func:`estimator_entities`)."""
+    return tuple(e.path.rsplit("/", 1)[1] for e in estimator_entities(finding))

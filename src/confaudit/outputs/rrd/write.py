@@ -1,39 +1,47 @@
 """A Rerun ``.rrd`` recording of an audit: the traces, to scroll through in ``rerun OUT.rrd``.
 
 Written with an explicit :class:`rerun.RecordingStream` (no global recording, no
-viewer), in bulk: ``send_columns`` with whole blocks of :data:`BLOCK` samples per call
-(one call per entity for logs up to 32768 samples, 31 for 10^6; never one per sample),
-on two timelines: ``k`` (sequence: the sample index) and ``t`` (duration since the log's
-start, ``k * Ts``). Entities (:data:`ROOT_ESTIMATORS` per estimator)::
+viewer), in bulk (``send_columns``, :data:`BLOCK` rows per call), on two timelines: ``k``
+(sequence: the sample index) and ``t`` (duration since the log's start, ``k * Ts``).
+Entities (:mod:`.entities`)::
 
     /verdict                           static Markdown: the report's text, no plots
     /log/y, /log/xc                    the measurements and the logged controller state
     /estimators/NAME/error             xc - xc^ per component
     /estimators/NAME/band              +-sqrt(diag Sc(k)) per component (kalman, observer)
     /estimators/NAME/estimate          xc^
-    /estimators/NAME/log10_error       log10 ||xc - xc^|| (exact zeros at ZERO_LOG10) *
-    /estimators/NAME/log10_band        log10 sqrt(tr Sc(k)) *
+    /estimators/NAME/log10_error       log10 ||xc - xc^|| (exact zeros at ZERO_LOG10)
+    /estimators/NAME/log10_band        log10 sqrt(tr Sc(k))
     /estimators/NAME/innovation, /nis  the predictor's innovation and its NIS
     /estimators/NAME/actuator_error    u - u^, only when the log has no xc
 
-Missing and infinite values. A sample where any component of an entity is NaN (a gap)
-or infinite (a diverged estimate) is logged as an *empty* batch, which the viewer
-draws as a break in the lines; nothing non-finite is written. Runs of identical rows
-are thinned to their first and last row (bitwise equal, so the value at every ``k`` is
-still the latest one logged at or before it); this keeps a band that froze after the
-gain converged, an estimate that stopped at its overflow, or an exactly-zero error from
-costing a row per sample. The entities marked * exist for display only (the viewer has
-no log axis): beyond :data:`DISPLAY_ROWS` samples they keep each bin's extremes (and its
-gaps) at their own ``k``; every other entity holds the audit's arrays exactly.
+Detail. ``lean`` (the default) writes each entity from the audit's decimated traces
+(:class:`~confaudit.audit.analyse.AuditSeries`), in bounded size: at full resolution where
+that is cheap -- a log of at most :data:`~confaudit.maths.decimate.BUCKETS` samples, or a
+series that changes at few samples (a band that froze once the gain converged, an error
+that is exactly zero, an estimate stopped at its overflow: the first and last row of
+every run of identical rows, so the value at every ``k`` is still the latest logged at or
+before it) -- and otherwise as the envelope of its buckets, each bucket's minimum at its
+first sample and its maximum at its last (the line then fills the band the samples
+span). ``full`` writes every sample of every entity (:class:`RrdStream`, fed during the
+audit, so also in bounded memory).
 
-The file is written under a temporary name beside the target, the stream flushed and
-disconnected (the footer written), then renamed (:mod:`confaudit._atomic`).
+Missing and infinite values. A row where any component is NaN (a gap) or infinite (a
+diverged estimate) is logged as an *empty* batch, which the viewer draws as a break;
+nothing non-finite is written.
+
+The file is written under a temporary name beside the target, the blueprint sent last
+(it depends on what the audit found), the stream flushed and disconnected (the footer
+written), then renamed (:mod:`confaudit._atomic`).
 """
 
 from __future__ import annotations
 
+import contextlib
 import os
 import uuid
+from collections.abc import Iterator
+from enum import StrEnum
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -42,52 +50,98 @@ import numpy as np
 from confaudit import _atomic
 from confaudit._validate import FloatArray
 from confaudit.errors import OutputError
-from confaudit.outputs._series import extreme_rows
-from confaudit.outputs.rrd.entities import (
-    DISPLAY_ONLY,
-    ROOT_ESTIMATORS,
-    VERDICT_ENTITY,
-    entity_names,
-    entity_values,
-)
+from confaudit.maths.decimate import Decimated
+from confaudit.outputs.rrd.entities import VERDICT_ENTITY, Entity, entities
 
 if TYPE_CHECKING:
     from confaudit.audit.core import AuditResult
 
 APPLICATION_ID = "confaudit"
-#: Rows per ``send_columns`` call. One call per trace would make rerun encode a single
-#: ~40 MB chunk per entity for 10^6 samples, whose freshly mapped buffers cost more
-#: (page faults) than the encoding: 2^15-row blocks write 8 x 10^6 rows in 1.1-1.4 s
-#: instead of 3.6 s here, and are the size the viewer's chunk store works with.
+#: Rows per ``send_columns`` call (the size the viewer's chunk store works with).
 BLOCK = 1 << 15
-#: Rows kept at most of an entity derived for display only (:data:`DISPLAY_ONLY`): each
-#: bin's smallest and largest value (and its gaps) at their own k.
-DISPLAY_ROWS = 1 << 15
+
+
+class RrdDetail(StrEnum):
+    """How much of every trace the recording keeps (``--rrd-detail``)."""
+
+    LEAN = "lean"
+    FULL = "full"
 
 
 def write_rrd(result: AuditResult, path: str | os.PathLike[str]) -> None:
-    """Write the recording of ``result`` to ``path`` atomically.
+    """Write the lean recording of ``result`` to ``path`` atomically (module docstring).
 
     Raises
     ------
     OutputError
         The file cannot be written, or rerun refused the data.
     """
-    import rerun as rr
-
-    from confaudit.outputs.report.document import verdict_markdown
-    from confaudit.outputs.rrd.blueprint import blueprint
-
     target = Path(path)
     _atomic.check_writable(target)
-    bp = blueprint(result)
-    text = verdict_markdown(result)
+    with _recording(target) as rec:
+        grid = _Grid(result.log.samples, result.log.sample_time)
+        for e in entities(result):
+            d = _series_of(result, e)
+            k, values = lean_rows(d)
+            _declare(rec, e, e.transform(values[:1]).shape[1])
+            _send(rec, grid, e.path, e.transform(values), k)
+        _finish(rec, result)
+
+
+class RrdStream:
+    """The ``full`` recording, written while the audit runs: :meth:`tap` takes every block
+    of every series as the analyser computes it (``owner``: ``log`` or an estimator),
+    :meth:`finish` adds the verdict and the blueprint and puts the file in place."""
+
+    def __init__(self, path: str | os.PathLike[str], samples: int, sample_time: float) -> None:
+        self.target = Path(path)
+        _atomic.check_writable(self.target)
+        self.grid = _Grid(samples, sample_time)
+        self._stack = contextlib.ExitStack()
+        self.rec = self._stack.enter_context(_recording(self.target))
+        self.declared: set[str] = set()
+        self.wanted: dict[tuple[str, str], list[Entity]] | None = None
+
+    def want(self, result_entities: list[Entity]) -> None:
+        """The entities to write (known once the audit knows its estimators)."""
+        self.wanted = {}
+        for e in result_entities:
+            self.wanted.setdefault((e.owner, e.series), []).append(e)
+
+    def tap(self, owner: str, series: str, values: FloatArray, k0: int) -> None:
+        for e in (self.wanted or {}).get((owner, series), []):
+            v = e.transform(values if values.ndim == 2 else values.reshape(-1, 1))
+            if e.path not in self.declared:
+                _declare(self.rec, e, v.shape[1])
+                self.declared.add(e.path)
+            _send(self.rec, self.grid, e.path, v, np.arange(k0, k0 + v.shape[0]))
+
+    def finish(self, result: AuditResult) -> None:
+        try:
+            _finish(self.rec, result)
+        finally:
+            self._stack.close()
+
+    def abandon(self) -> None:
+        """Stop without a recording (the temporary file is removed)."""
+        with contextlib.suppress(_Abandon):
+            self._stack.__exit__(_Abandon, _Abandon(), None)
+
+
+class _Abandon(Exception):
+    pass
+
+
+@contextlib.contextmanager
+def _recording(target: Path) -> Iterator[Any]:
+    import rerun as rr
+
     with _atomic.atomic_path(target) as tmp:
         # a fresh id: the viewer merges recordings that share one
         rec = rr.RecordingStream(APPLICATION_ID, recording_id=uuid.uuid4())
         try:
-            rec.save(tmp, default_blueprint=bp)
-            _log(rec, result, text)
+            rec.save(tmp)
+            yield rec
         except (ValueError, TypeError, RuntimeError) as exc:
             raise OutputError(f"{target}: rerun refused the recording ({exc})") from None
         finally:
@@ -96,24 +150,61 @@ def write_rrd(result: AuditResult, path: str | os.PathLike[str]) -> None:
         _fsync(tmp, target)
 
 
-def kept_rows(values: FloatArray, finite: Any = None) -> Any:
-    """Rows to log: all but the interior of runs of identical rows.
+def _finish(rec: Any, result: AuditResult) -> None:
+    import rerun as rr
 
-    Rows compare bitwise (``-0.0`` differs from ``0.0``); a row with a non-finite entry is
-    a gap, and all gaps are alike. ``finite`` may pass :func:`finite_rows` of ``values``.
-    """
-    n = values.shape[0]
-    keep = np.ones(n, dtype=bool)
-    if n <= 2:
-        return keep
-    finite = finite_rows(values) if finite is None else finite
-    bits = values.view(np.int64)  # same item size: a view whatever the strides
-    same_bits = np.ones(n - 1, dtype=bool)
-    for j in range(values.shape[1]):  # column by column: all(axis=1) over 3 columns is slow
-        same_bits &= bits[1:, j] == bits[:-1, j]
-    same = np.where(finite[1:] & finite[:-1], same_bits, ~finite[1:] & ~finite[:-1])
-    keep[1:-1] = ~(same[:-1] & same[1:])
-    return keep
+    from confaudit.outputs.report.document import verdict_markdown
+    from confaudit.outputs.rrd.blueprint import blueprint
+
+    rec.log(
+        VERDICT_ENTITY,
+        rr.TextDocument(verdict_markdown(result), media_type=rr.MediaType.MARKDOWN),
+        static=True,
+        strict=True,
+    )
+    rec.send_blueprint(blueprint(result))
+
+
+def _series_of(result: AuditResult, e: Entity) -> Decimated:
+    s = result.series
+    return s.log[e.series] if e.owner == "log" else s.estimators[e.owner][e.series]  # type: ignore[index]
+
+
+def lean_rows(d: Decimated) -> tuple[Any, FloatArray]:
+    """The rows a lean recording logs of ``d``: ``(k, values)`` (see module docstring)."""
+    if d.change_k is not None and d.change_rows is not None:
+        return d.change_k, d.change_rows
+    if d.width == 1:
+        return d.edges[:-1], d.first
+    first, stop = d.edges[:-1], d.edges[1:]
+    size = stop - first
+    full_gap = d.nonfinite == size
+    gap = np.full((first.size, d.m), np.nan)
+    # bucket b: its minimum at its first sample, its maximum at its last; a bucket with
+    # nothing finite is one gap
+    k = np.stack([first, stop - 1], axis=1).reshape(-1)
+    values = np.stack([np.where(full_gap[:, None], gap, d.lo), d.hi], axis=1).reshape(-1, d.m)
+    keep = np.stack([np.ones_like(full_gap), ~full_gap & (size > 1)], axis=1).reshape(-1)
+    return k[keep], values[keep]
+
+
+class _Grid:
+    """The two timelines of the log's grid: ``k`` and ``t = k Ts``."""
+
+    def __init__(self, n: int, sample_time: float) -> None:
+        import rerun as rr
+
+        self.rr = rr
+        self.n = n
+        self.ts_ns = round(sample_time * 1e9)
+
+    def columns(self, k: Any) -> list[Any]:
+        rr = self.rr
+        k = np.asarray(k, dtype=np.int64)
+        return [
+            rr.TimeColumn("k", sequence=k),
+            rr.TimeColumn("t", duration=(k * self.ts_ns).astype("timedelta64[ns]")),
+        ]
 
 
 def finite_rows(values: FloatArray) -> Any:
@@ -124,119 +215,24 @@ def finite_rows(values: FloatArray) -> Any:
     return ok
 
 
-# --- logging --------------------------------------------------------------------------
-
-
-def _log(rec: Any, result: AuditResult, text: str) -> None:
+def _declare(rec: Any, e: Entity, m: int) -> None:
+    """Static series names and colours of an entity."""
     import rerun as rr
 
-    log = result.log
     rec.log(
-        VERDICT_ENTITY,
-        rr.TextDocument(text, media_type=rr.MediaType.MARKDOWN),
+        e.path,
+        rr.SeriesLines(names=e.labels(m), colors=[_colour(j, m, e.path) for j in range(m)]),
         static=True,
         strict=True,
     )
-    grid = _Grid(rr, log.samples, log.sample_time)
-    _series(rec, grid, "/log/y", np.asarray(log.y), _names("y", log.y.shape[1]))
-    if log.xc is not None:
-        _series(rec, grid, "/log/xc", np.asarray(log.xc), _names("xc", log.xc.shape[1]))
-    for name, f in result.estimators.items():
-        root = f"{ROOT_ESTIMATORS}/{name}"
-        for entity in entity_names(f):
-            path = f"{root}/{entity}"
-            if entity == "band" and f.band is not None:
-                # +-sigma thin like sigma: build the 2m columns for the kept rows only
-                sigma = np.asarray(f.band, dtype=np.float64)
-                index = np.flatnonzero(kept_rows(sigma))
-                rows = sigma[index]
-                _send(
-                    rec,
-                    grid,
-                    path,
-                    np.hstack([rows, -rows]),
-                    index,
-                    _labels(entity, 2 * rows.shape[1]),
-                )
-                continue
-            values = entity_values(f, entity)
-            limit = DISPLAY_ROWS if entity in DISPLAY_ONLY else None
-            _series(rec, grid, path, values, _labels(entity, values.shape[1]), limit)
 
 
-class _Grid:
-    """The two timelines of the log's grid: ``k`` and ``t = k Ts``, in blocks.
-
-    Entities logged at every sample share the time columns of each block.
-    """
-
-    def __init__(self, rr: Any, n: int, sample_time: float) -> None:
-        self.rr = rr
-        self.n = n
-        self.k = np.arange(n, dtype=np.int64)
-        self.t = (self.k * round(sample_time * 1e9)).astype("timedelta64[ns]")
-        self._blocks: dict[int, list[Any]] = {}
-
-    def columns(self, rows: Any) -> list[Any]:
-        """Time columns of ``rows``: a block slice (cached) or an index array."""
-        if isinstance(rows, slice):
-            cached = self._blocks.get(rows.start)
-            if cached is None:
-                cached = self._blocks[rows.start] = self._make(rows)
-            return cached
-        return self._make(rows)
-
-    def _make(self, rows: Any) -> list[Any]:
-        rr = self.rr
-        return [
-            rr.TimeColumn("k", sequence=self.k[rows]),
-            rr.TimeColumn("t", duration=self.t[rows]),
-        ]
-
-
-def _series(
-    rec: Any,
-    grid: _Grid,
-    entity: str,
-    values: FloatArray,
-    names: list[str],
-    max_rows: int | None = None,
-) -> None:
-    """Thin ``values`` (identical runs; with ``max_rows``, to each bin's extremes for a
-    display-only trace) and send the rest."""
-    finite = finite_rows(values)
-    keep = kept_rows(values, finite)
-    index = None if keep.all() else np.flatnonzero(keep)
-    if max_rows is not None and values.shape[0] > max_rows:
-        index = np.flatnonzero(keep) if index is None else index
-        index = index[extreme_rows(values[index, 0], max_rows)]
-    if index is None:
-        _send(rec, grid, entity, values, None, names, finite)
-    else:
-        _send(rec, grid, entity, values[index], index, names, finite[index])
-
-
-def _send(
-    rec: Any,
-    grid: _Grid,
-    entity: str,
-    values: FloatArray,
-    index: Any,
-    names: list[str],
-    finite: Any = None,
-) -> None:
-    """Static series names and colours, then ``values`` (every sample when ``index`` is
-    None, else the samples ``index``; ``finite`` their :func:`finite_rows`) in blocks of
-    :data:`BLOCK` rows."""
-    finite_all = finite_rows(values) if finite is None else finite
+def _send(rec: Any, grid: _Grid, entity: str, values: FloatArray, k: Any) -> None:
+    """``values`` at the samples ``k``, in blocks of :data:`BLOCK` rows; non-finite rows as
+    empty batches."""
     rr = grid.rr
     m = values.shape[1]
-    rec.log(
-        entity,
-        rr.SeriesLines(names=names, colors=[_colour(j, m, entity) for j in range(m)]),
-        static=True,
-        strict=True,
-    )
+    finite_all = finite_rows(values)
     for start in range(0, values.shape[0], BLOCK):
         part = slice(start, start + BLOCK)
         block = values[part]
@@ -248,31 +244,7 @@ def _send(
             column = rr.Scalars.columns(scalars=flat).partition(
                 np.where(finite, m, 0).astype(np.int32)
             )
-        times = grid.columns(part if index is None else index[part])
-        rec.send_columns(entity, times, column, strict=True)
-
-
-def _labels(entity: str, m: int) -> list[str]:
-    if entity == "band":
-        half = m // 2
-        return [f"+σ{j + 1}" for j in range(half)] + [f"−σ{j + 1}" for j in range(half)]
-    labels = {
-        "error": "xc − x̂c",
-        "estimate": "x̂c",
-        "actuator_error": "u − û",
-        "innovation": "r",
-    }
-    if entity in labels:
-        return _names(labels[entity], m)
-    return {
-        "log10_error": ["log10 ‖xc − x̂c‖"],
-        "log10_band": ["log10 √tr Σc(k)"],
-        "nis": ["NIS"],
-    }.get(entity, _names(entity, m))
-
-
-def _names(prefix: str, m: int) -> list[str]:
-    return [prefix] if m == 1 else [f"{prefix}[{j + 1}]" for j in range(m)]
+        rec.send_columns(entity, grid.columns(np.asarray(k)[part]), column, strict=True)
 
 
 #: matplotlib's tab10, so the viewer and the report agree on component colours.

@@ -34,7 +34,7 @@ from confaudit import _atomic
 from confaudit.audit.core import AuditResult
 from confaudit.errors import OutputError
 from confaudit.logs.logdata import TopicField
-from confaudit.logs.read import read_log
+from confaudit.logs.read import LogData, read_log
 from confaudit.maths.defence.design import DefenceOptions, DefenceResult, design
 from confaudit.model.file import bundled_model_path, load_model, save_model
 from confaudit.model.records import Model
@@ -214,7 +214,7 @@ def _audit(logs: list[_Log], dirs: dict[str, Path], cfg: DemoConfig, say: Progre
     for i, log in enumerate(logs):
         path = dirs["logs"] / f"{log.name}.mcap"
         say(AUDIT_STAGE, i, len(logs))
-        result = audit_file(path)
+        result = audit_file(path, keep_traces=True)  # the figures need whole traces
         done.audits[log.key] = result.to_json()
         written = write_audit_outputs(
             result,
@@ -256,7 +256,7 @@ def _keep_for_figures(
         traces[log.key] = ErrorTrace(np.array(kal.error), np.array(kal.band))
     else:
         w = min(cfg.fig4_window, kal.error.shape[0])
-        assert result.log.xc is not None
+        assert isinstance(result.log, LogData) and result.log.xc is not None
         # the plant state is logged on /plant/x: read it as if it were the measurement
         x = read_log(
             path, measurement=[TopicField("/plant/x")], end=(w - 1) * result.log.sample_time

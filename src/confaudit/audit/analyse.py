@@ -1,0 +1,463 @@
+"""The audit of a log as it streams past: estimators stepped, statistics and traces kept.
+
+:class:`Analyser` is fed the rows of a log on its grid (``y``, and ``xc``/``u`` when
+logged) in order, in blocks of any size (:meth:`Analyser.add`). Each block is replayed
+through every estimator's stepper (:mod:`confaudit.maths.estimators.steppers`), whose
+state carries over to the next block; of the outputs it keeps only what the audit's
+results need: the accumulators of :mod:`confaudit.maths.blockstats` (the tail of
+``final_error_rms``, the observed leak time, the NIS sums, the controller equation),
+the first samples for ``--cross-check``, and the decimated traces of
+:mod:`confaudit.maths.decimate` that the report and the ``.rrd`` draw. Memory is fixed
+by the number of buckets, not by the length of the log, and the numbers do not depend
+on how the log was cut into blocks, so the streaming audit of a file and the in-memory
+audit of the same arrays (:func:`confaudit.audit.core.audit`, one block) agree to the
+last bit. With ``keep_traces`` the whole per-sample traces are kept as well (the Python
+API and the demo's figures want them; then the audit must come in one block).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import numba
+import numpy as np
+
+from confaudit._validate import FloatArray
+from confaudit.errors import ModelError
+from confaudit.maths.blockstats import (
+    ControllerResidual,
+    ErrorSummary,
+    LeakTime,
+    MeanOf,
+    MeanSquare,
+    TailSummary,
+    actuator_rows,
+    row_squares,
+)
+from confaudit.maths.decimate import (
+    Decimated,
+    Decimator,
+    linear_edges,
+    log_edges,
+    row_norm,
+)
+from confaudit.maths.estimators.crosscheck import CrossCheck, cross_check
+from confaudit.maths.estimators.kernels import BoolArray
+from confaudit.maths.estimators.replay import (
+    EstimatorName,
+    EstimatorTrace,
+    make_steppers,
+    trace_of,
+)
+from confaudit.maths.estimators.steppers import (
+    BlockOutputs,
+    PredictorStepper,
+    Stepper,
+    controller_offset,
+)
+from confaudit.maths.findings import (
+    Consistency,
+    controller_consistency,
+    nis_test,
+    tail_slice,
+)
+from confaudit.maths.theory import TheoryResult
+from confaudit.model.records import Model
+
+#: Bins of the report's logarithmic time axis (its norm panel).
+LOG_BINS = 1200
+#: Points of the running mean NIS drawn in the report's consistency figure.
+NIS_POINTS = 600
+
+
+@dataclass(frozen=True)
+class AnalysisOptions:
+    """What the analyser needs from :class:`confaudit.audit.core.AuditOptions`."""
+
+    estimators: tuple[EstimatorName, ...]
+    tail_fraction: float = 0.1
+    cross_check: int | None = None
+
+
+@dataclass(frozen=True, eq=False)
+class EstimatorAnalysis:
+    """What an estimator's replay gave (before it is dressed as an ``EstimatorFinding``)."""
+
+    name: EstimatorName
+    predictor: bool
+    summary: ErrorSummary
+    actuator_summary: ErrorSummary | None
+    observed_leak_time: int | None
+    diverged_at: int | None
+    converged_at: int | None
+    mean_nis: float | None
+    final_covariance: FloatArray | None
+    series: dict[str, Decimated]
+    trace: EstimatorTrace | None = None
+    error: FloatArray | None = None
+    actuator_error: FloatArray | None = None
+    band: FloatArray | None = None
+
+
+@dataclass(frozen=True, eq=False)
+class AuditSeries:
+    """The decimated traces of an audit (what the report and the ``.rrd`` draw).
+
+    ``log`` holds ``y`` and, when logged, ``xc``; each estimator's entry holds
+    ``estimate`` and, as they apply, ``error``, ``error_norm``, ``actuator_error``,
+    ``actuator_norm``, ``band``, ``band_norm``, ``innovation`` and ``nis``, over the
+    linear buckets, and ``error_norm@log``, ``actuator_norm@log``, ``band_norm@log``
+    over the report's logarithmic bins. ``nis_count``/``nis_mean``: the kalman's running
+    mean NIS after a few numbers of finite NIS values (for the consistency figure).
+    ``xc_mean_square``: ``mean ||xc||^2`` of the log (the size of the state, exact).
+    """
+
+    samples: int
+    log: dict[str, Decimated]
+    estimators: dict[EstimatorName, dict[str, Decimated]]
+    nis_count: FloatArray | None = None
+    nis_mean: FloatArray | None = None
+    xc_mean_square: float | None = None
+
+
+@dataclass(frozen=True, eq=False)
+class Analysis:
+    """Everything the analyser found, for :class:`confaudit.audit.core.AuditResult`."""
+
+    estimators: dict[EstimatorName, EstimatorAnalysis]
+    consistency: Consistency
+    cross_check: CrossCheck | None
+    series: AuditSeries
+    xc_mean_square: float | None = None
+
+
+@numba.njit(cache=True, nogil=True)
+def _running_nis(
+    nis: FloatArray, k0: int, at: Any, out_sum: FloatArray, out_n: Any, state: FloatArray
+) -> None:  # pragma: no cover - compiled
+    """Running sum and count of the finite NIS, read at the samples ``at`` (sorted)."""
+    j = int(state[2])
+    for r in range(nis.shape[0]):
+        v = nis[r]
+        if np.isfinite(v):
+            state[0] += v
+            state[1] += 1.0
+        k = k0 + r
+        while j < at.shape[0] and at[j] == k:
+            out_sum[j] = state[0]
+            out_n[j] = state[1]
+            j += 1
+    state[2] = j
+
+
+class _Traces:
+    """The decimators of one estimator (or of the log), by entity name."""
+
+    def __init__(self, edges: Any, log_edges_: Any) -> None:
+        self.edges, self.log_edges = edges, log_edges_
+        self.by_name: dict[str, Decimator] = {}
+
+    def add(self, name: str, values: FloatArray, k0: int, *, log_axis: bool = False) -> None:
+        v = values if values.ndim == 2 else values.reshape(-1, 1)
+        if name not in self.by_name:
+            self.by_name[name] = Decimator(v.shape[1], self.edges)
+        self.by_name[name].add(v, k0)
+        if log_axis:
+            key = f"{name}@log"
+            if key not in self.by_name:
+                self.by_name[key] = Decimator(v.shape[1], self.log_edges, changes=0)
+            self.by_name[key].add(v, k0)
+
+    def result(self) -> dict[str, Decimated]:
+        return {name: d.result() for name, d in self.by_name.items()}
+
+
+@dataclass
+class _Estimator:
+    """Per estimator: its stepper and accumulators."""
+
+    stepper: Stepper
+    traces: _Traces
+    tail: TailSummary | None
+    leak: LeakTime | None
+    actuator_tail: TailSummary | None
+    nis: MeanOf | None
+    diverged_at: int | None = None
+    kept: list[BlockOutputs] = field(default_factory=list)
+    kept_error: list[FloatArray] = field(default_factory=list)
+    kept_actuator: list[FloatArray] = field(default_factory=list)
+
+
+class Analyser:
+    """One audit, fed block by block (see module docstring).
+
+    Parameters
+    ----------
+    model, theory
+        The model audited and its verdict (``theory.closed`` the closed loop).
+    options
+        Estimators to run, the tail fraction, the samples to cross-check.
+    samples
+        Rows the log will have in all (the grid of the window audited).
+    has_xc, has_u
+        Whether ``xc`` and ``u`` will be given.
+    keep_traces
+        Keep every per-sample output (see module docstring).
+    """
+
+    def __init__(
+        self,
+        model: Model,
+        theory: TheoryResult,
+        options: AnalysisOptions,
+        *,
+        samples: int,
+        has_xc: bool,
+        has_u: bool,
+        keep_traces: bool = False,
+    ) -> None:
+        self.model, self.theory, self.options = model, theory, options
+        self.samples = samples
+        self.has_xc, self.has_u = has_xc, has_u
+        self.keep_traces = keep_traces
+        c = model.controller
+        self.y0 = controller_offset(c)
+        self.edges = linear_edges(samples)
+        self.log_edges = log_edges(samples, LOG_BINS)
+        self.steppers = make_steppers(model, options.estimators, closed=theory.closed)
+        tail_start = tail_slice(samples, options.tail_fraction).start
+        prior = theory.prior_trace
+        threshold = None if prior is None else theory.options.epsilon * prior
+        self.actuator = not has_xc and has_u and c.C is not None and c.D is not None
+        self.per: dict[EstimatorName, _Estimator] = {}
+        for name, stepper in self.steppers.items():
+            self.per[name] = _Estimator(
+                stepper=stepper,
+                traces=_Traces(self.edges, self.log_edges),
+                tail=TailSummary(tail_start) if has_xc else None,
+                leak=LeakTime(threshold) if has_xc else None,
+                actuator_tail=TailSummary(tail_start) if self.actuator else None,
+                nis=MeanOf() if stepper.predictor else None,
+            )
+        self.log_traces = _Traces(self.edges, self.log_edges)
+        self.xc_square = MeanSquare() if has_xc else None
+        kalman = "kalman" in self.steppers
+        self.controller = (
+            ControllerResidual(np.array(c.A), np.array(c.B), self.y0)
+            if not kalman and has_xc
+            else None
+        )
+        self.nis_at = (
+            np.unique(np.geomspace(1, samples, NIS_POINTS).round().astype(np.int64)) - 1
+            if kalman and samples > 0
+            else None
+        )
+        self.nis_sum = np.zeros(0 if self.nis_at is None else self.nis_at.size)
+        self.nis_n = np.zeros_like(self.nis_sum)
+        self.nis_state = np.zeros(3)
+        self.check_rows = 0
+        if options.cross_check is not None:
+            self._check_cross_check(options.cross_check)
+            self.check_rows = min(options.cross_check, samples)
+        self.check_y: list[FloatArray] = []
+        self.check_miss: list[BoolArray] = []
+        self.check_z: list[FloatArray] = []
+        self.kept_miss: BoolArray = np.zeros(0, np.bool_)
+        self.rows = 0
+
+    def _check_cross_check(self, samples: int) -> None:
+        if (
+            not isinstance(self.steppers.get("kalman"), PredictorStepper)
+            or self.theory.closed is None
+        ):
+            raise ModelError(
+                "the cross-check replays the kalman estimator, which needs the plant model "
+                "and a stable closed loop",
+                parameter="cross_check",
+            )
+        if samples < 1:
+            raise ModelError(f"must be at least 1 sample, got {samples}", parameter="cross_check")
+
+    # -- rows ---------------------------------------------------------------------------------
+
+    def add(self, y: FloatArray, xc: FloatArray | None, u: FloatArray | None) -> None:
+        """The next rows of the log: ``y`` (NaN rows: missing samples), ``xc``, ``u``."""
+        k0 = self.rows
+        b = y.shape[0]
+        if b == 0:
+            return
+        if k0 + b > self.samples:
+            raise ValueError(f"rows {k0}..{k0 + b - 1} beyond the {self.samples} announced")
+        y = np.array(y, dtype=np.float64, order="C")  # writable and contiguous: one numba type
+        miss: BoolArray = np.asarray(~np.isfinite(y).all(axis=1), dtype=np.bool_)
+        if self.keep_traces:
+            if k0:
+                raise ValueError("an audit that keeps its traces comes in one block")
+            self.kept_miss = miss
+        self.log_traces.add("y", y, k0)
+        if xc is not None:
+            xc = np.ascontiguousarray(xc, dtype=np.float64)
+            self.log_traces.add("xc", xc, k0)
+            assert self.xc_square is not None
+            self.xc_square.add(xc)
+            if self.controller is not None:
+                self.controller.add(y, xc)
+        if u is not None:
+            u = np.ascontiguousarray(u, dtype=np.float64)
+        for name, est in self.per.items():
+            out = est.stepper.step(y, miss)
+            self._estimator(name, est, out, y, xc, u, miss)
+        self.rows += b
+
+    def _estimator(
+        self,
+        name: EstimatorName,
+        est: _Estimator,
+        out: BlockOutputs,
+        y: FloatArray,
+        xc: FloatArray | None,
+        u: FloatArray | None,
+        miss: BoolArray,
+    ) -> None:
+        k0, tr = out.k0, est.traces
+        if est.diverged_at is None:
+            bad = np.flatnonzero(
+                ~np.isfinite(out.z if out.z is not None else out.xc_hat).all(axis=1)
+            )
+            if bad.size:
+                est.diverged_at = k0 + int(bad[0])
+        xc_hat = out.xc_hat
+        if est.diverged_at is not None and est.diverged_at < k0 + xc_hat.shape[0]:
+            # past the overflow the estimate is meaningless: its error is infinite, not unknown
+            xc_hat = np.array(xc_hat)
+            xc_hat[max(0, est.diverged_at - k0) :] = np.inf
+        tr.add("estimate", out.xc_hat, k0)
+        if xc is not None:
+            with np.errstate(over="ignore", invalid="ignore"):
+                e = xc - xc_hat
+            assert est.tail is not None and est.leak is not None
+            est.tail.add(e, xc, k0)
+            sq = np.empty(e.shape[0])
+            row_squares(e, sq)
+            est.leak.add(sq, k0)
+            tr.add("error", e, k0)
+            tr.add("error_norm", row_norm(e), k0, log_axis=True)
+            if self.keep_traces:
+                est.kept_error.append(e)
+        elif self.actuator and u is not None:
+            c = self.model.controller
+            assert c.C is not None and c.D is not None and est.actuator_tail is not None
+            act = np.empty(u.shape)
+            actuator_rows(
+                np.array(c.C), np.array(c.D), self.y0, y, u, np.ascontiguousarray(xc_hat), act
+            )
+            est.actuator_tail.add(act, u, k0)
+            tr.add("actuator_error", act, k0)
+            tr.add("actuator_norm", row_norm(act), k0, log_axis=True)
+            if self.keep_traces:
+                est.kept_actuator.append(act)
+        if out.nis is not None:
+            assert est.nis is not None and out.sigma_c_diag is not None
+            assert out.innovation is not None and out.z is not None
+            est.nis.add(out.nis)
+            band = np.sqrt(np.clip(out.sigma_c_diag, 0.0, None))
+            tr.add("band", band, k0)
+            tr.add("band_norm", row_norm(band), k0, log_axis=True)
+            tr.add("innovation", out.innovation, k0)
+            tr.add("nis", out.nis, k0)
+            if name == "kalman":
+                if self.nis_at is not None:
+                    _running_nis(out.nis, k0, self.nis_at, self.nis_sum, self.nis_n, self.nis_state)
+                if k0 < self.check_rows:
+                    take = min(self.check_rows - k0, y.shape[0])
+                    n_x = out.z.shape[1] - out.xc_hat.shape[1]
+                    self.check_y.append(y[:take].copy())
+                    self.check_miss.append(miss[:take].copy())
+                    self.check_z.append(np.hstack([out.z[:take, :n_x], out.xc_hat[:take]]))
+        if self.keep_traces:
+            est.kept.append(out)
+
+    # -- end ------------------------------------------------------------------------------------
+
+    def finish(self) -> Analysis:
+        """The results; every announced row must have been added."""
+        if self.rows != self.samples:
+            raise ValueError(f"{self.rows} rows added of the {self.samples} announced")
+        th = self.theory
+        xc_ms = None if self.xc_square is None else self.xc_square.mean()
+        prior = th.prior_trace if th.prior_trace is not None else xc_ms
+        out: dict[EstimatorName, EstimatorAnalysis] = {}
+        for name, est in self.per.items():
+            out[name] = self._finding(name, est, prior)
+        return Analysis(
+            estimators=out,
+            consistency=self._consistency(),
+            cross_check=self._cross(),
+            series=AuditSeries(
+                samples=self.samples,
+                log=self.log_traces.result(),
+                estimators={name: e.series for name, e in out.items()},
+                nis_count=None if self.nis_at is None else self.nis_n[self.nis_n > 0],
+                nis_mean=None
+                if self.nis_at is None
+                else (self.nis_sum / np.maximum(self.nis_n, 1))[self.nis_n > 0],
+                xc_mean_square=xc_ms,
+            ),
+            xc_mean_square=xc_ms,
+        )
+
+    def _finding(
+        self, name: EstimatorName, est: _Estimator, prior: float | None
+    ) -> EstimatorAnalysis:
+        s = est.stepper
+        predictor = isinstance(s, PredictorStepper)
+        observed = None
+        if est.leak is not None and prior is not None:
+            observed = est.leak.result(self.theory.options.epsilon * prior)
+        trace = error = act = band = None
+        if self.keep_traces and est.kept:
+            (o,) = est.kept  # one block
+            trace = trace_of(s, o, self.kept_miss)
+            error = est.kept_error[0] if est.kept_error else None
+            act = est.kept_actuator[0] if est.kept_actuator else None
+            if o.sigma_c_diag is not None:
+                band = np.sqrt(np.clip(o.sigma_c_diag, 0.0, None))
+        return EstimatorAnalysis(
+            name=name,
+            predictor=predictor,
+            summary=est.tail.result() if est.tail is not None else ErrorSummary(None, None, 0),
+            actuator_summary=None if est.actuator_tail is None else est.actuator_tail.result(),
+            observed_leak_time=observed,
+            diverged_at=est.diverged_at,
+            converged_at=s.converged_at if isinstance(s, PredictorStepper) else None,
+            mean_nis=None if est.nis is None else est.nis.mean(),
+            final_covariance=np.array(s.final_covariance)
+            if isinstance(s, PredictorStepper)
+            else None,
+            series=est.traces.result(),
+            trace=trace,
+            error=error,
+            actuator_error=act,
+            band=band,
+        )
+
+    def _consistency(self) -> Consistency:
+        kalman = self.per.get("kalman")
+        if kalman is not None and kalman.nis is not None:
+            return nis_test(kalman.nis.total, kalman.nis.count, self.model.controller.n_y)
+        if self.controller is not None:
+            return controller_consistency(self.controller.result())
+        return Consistency("none", None, None, None, None, None, 0)
+
+    def _cross(self) -> CrossCheck | None:
+        if self.options.cross_check is None:
+            return None
+        assert self.theory.closed is not None
+        return cross_check(
+            self.theory.closed,
+            np.concatenate(self.check_y),
+            self.y0,
+            np.concatenate(self.check_miss),
+            np.concatenate(self.check_z),
+        )

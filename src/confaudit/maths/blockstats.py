@@ -1,0 +1,354 @@
+"""The audit's statistics (:mod:`confaudit.maths.findings`), accumulated block by block.
+
+Each accumulator takes the rows of a log in order, in blocks of any size, and gives at
+the end exactly what the whole-log formula gives: sums are exact
+(:mod:`confaudit.maths.exactsum`, rounded once), everything per row is computed by the
+numba kernels below in a fixed order, and what depends on the future (the observed
+leak time, whose threshold may be known only at the end) keeps the few rows that can
+still matter. Nothing here grows with the log but that leak-time stack, which holds the
+samples whose error exceeds every later one (a few per decade of samples in practice).
+
+* :class:`TailSummary` -- ``final_error_rms`` and its relative value over the tail
+  ``[tail_start, n)`` (:class:`ErrorSummary`, :func:`confaudit.maths.findings.error_summary`);
+* :class:`LeakTime` -- the first ``k`` from which ``||e||^2 <= threshold`` holds to the end;
+* :class:`MeanOf` -- the mean of the finite values (NIS) and their exact sum;
+* :class:`ControllerResidual` -- the controller equation on the logged ``xc``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numba
+import numpy as np
+
+from confaudit.maths import exactsum as es
+from confaudit.maths.exactsum import F64Array, I64Array
+
+
+@dataclass(frozen=True)
+class ErrorSummary:
+    """``final_error_rms = sqrt(mean ||xc - xc^||^2)`` over the last 10 % of samples
+    (those with a logged ``xc``) and that divided by ``sqrt(mean ||xc||^2)`` there."""
+
+    final_error_rms: float | None
+    relative_final_error: float | None
+    tail_samples: int
+
+
+@numba.njit(cache=True, nogil=True)
+def row_squares(a: F64Array, out: F64Array) -> None:  # pragma: no cover - compiled
+    """``out[k] = a[k, 0]**2 + a[k, 1]**2 + ...`` in that order (overflow gives inf)."""
+    for k in range(a.shape[0]):
+        acc = 0.0
+        for j in range(a.shape[1]):
+            acc += a[k, j] * a[k, j]
+        out[k] = acc
+
+
+@numba.njit(cache=True, nogil=True)
+def _tail(
+    e: F64Array, x: F64Array, k0: int, tail_start: int, acc_e: I64Array, acc_x: I64Array
+) -> int:  # pragma: no cover - compiled
+    """Rows of the tail with a known error (no NaN) and a finite reference into the sums."""
+    n = 0
+    m = e.shape[1]
+    for r in range(max(0, tail_start - k0), e.shape[0]):
+        ok = True
+        for j in range(m):
+            if np.isnan(e[r, j]) or not np.isfinite(x[r, j]):
+                ok = False
+        if not ok:
+            continue
+        se = 0.0
+        sx = 0.0
+        for j in range(m):
+            se += e[r, j] * e[r, j]
+            sx += x[r, j] * x[r, j]
+        es.add(acc_e, se)
+        es.add(acc_x, sx)
+        n += 1
+    return n
+
+
+class TailSummary:
+    """``sqrt(mean ||e||^2)`` and ``/ sqrt(mean ||x||^2)`` over the rows ``[tail_start, n)``
+    where ``e`` is known and ``x`` finite (an infinite error counts, as infinity)."""
+
+    def __init__(self, tail_start: int) -> None:
+        self.tail_start = tail_start
+        self.acc_e, self.acc_x = es.new_sum(), es.new_sum()
+        self.count = 0
+
+    def add(self, e: F64Array, x: F64Array, k0: int) -> None:
+        if k0 + e.shape[0] > self.tail_start:
+            self.count += _tail(e, x, k0, self.tail_start, self.acc_e, self.acc_x)
+
+    def result(self) -> ErrorSummary:
+        if self.count == 0:
+            return ErrorSummary(None, None, 0)
+        rms = float(np.sqrt(es.value(self.acc_e) / self.count))
+        ref = float(np.sqrt(es.value(self.acc_x) / self.count))
+        return ErrorSummary(rms, rms / ref if ref > 0 else None, self.count)
+
+
+@numba.njit(cache=True, nogil=True)
+def _leak_known(sq: F64Array, k0: int, threshold: float, state: I64Array) -> None:
+    """``state``: first known row, last row above the threshold, first known row after it."""
+    for r in range(sq.shape[0]):
+        v = sq[r]
+        if np.isnan(v):
+            continue
+        k = k0 + r
+        if state[0] < 0:
+            state[0] = k
+        if v > threshold:
+            state[1] = k
+            state[2] = -1
+        elif state[1] >= 0 and state[2] < 0:
+            state[2] = k
+
+
+@numba.njit(cache=True, nogil=True)
+def _leak_stack(
+    sq: F64Array,
+    k0: int,
+    start: int,
+    stack_k: I64Array,
+    stack_v: F64Array,
+    stack_next: I64Array,
+    state: I64Array,
+) -> int:  # pragma: no cover - compiled
+    """The rows whose value exceeds every later known one, each with the next known row
+    after it; ``state``: first known row, stack height. Returns the row it stopped at
+    (``sq.shape[0]``: done; less: the stack is full)."""
+    h = state[1]
+    cap = stack_k.shape[0]
+    for r in range(start, sq.shape[0]):
+        v = sq[r]
+        if np.isnan(v):
+            continue
+        k = k0 + r
+        if state[0] < 0:
+            state[0] = k
+        if h > 0 and stack_next[h - 1] < 0:
+            stack_next[h - 1] = k
+        while h > 0 and stack_v[h - 1] <= v:
+            h -= 1
+        if h >= cap:
+            state[1] = h
+            return r
+        stack_k[h] = k
+        stack_v[h] = v
+        stack_next[h] = -1
+        h += 1
+    state[1] = h
+    return int(sq.shape[0])
+
+
+class LeakTime:
+    """First ``k`` from which ``||e(k)||^2 <= threshold`` for every later known ``k``
+    (:func:`confaudit.audit.core` ``_observed_leak_time``); the threshold may be given
+    now or only to :meth:`result`."""
+
+    def __init__(self, threshold: float | None) -> None:
+        self.threshold = threshold
+        self.state = np.array([-1, -1, -1], np.int64) if threshold is not None else None
+        self.stack_state = np.array([-1, 0], np.int64)
+        self.stack_k = np.zeros(64, np.int64)
+        self.stack_v = np.zeros(64)
+        self.stack_next = np.zeros(64, np.int64)
+
+    def add(self, sq: F64Array, k0: int) -> None:
+        """``sq``: ``||e(k)||^2`` of the rows ``k0 ..`` (NaN: unknown)."""
+        if self.state is not None and self.threshold is not None:
+            _leak_known(sq, k0, self.threshold, self.state)
+            return
+        r = 0
+        while True:
+            r = _leak_stack(
+                sq, k0, r, self.stack_k, self.stack_v, self.stack_next, self.stack_state
+            )
+            if r >= sq.shape[0]:
+                return
+            size = 2 * self.stack_k.shape[0]
+            self.stack_k = np.resize(self.stack_k, size)
+            self.stack_v = np.resize(self.stack_v, size)
+            self.stack_next = np.resize(self.stack_next, size)
+
+    def result(self, threshold: float | None = None) -> int | None:
+        if self.state is not None:
+            first, last, after = (int(v) for v in self.state)
+        else:
+            assert threshold is not None
+            first = int(self.stack_state[0])
+            h = int(self.stack_state[1])
+            above = np.flatnonzero(self.stack_v[:h] > threshold)
+            last = int(self.stack_k[above[-1]]) if above.size else -1
+            after = int(self.stack_next[above[-1]]) if above.size else -1
+        if first < 0:
+            return None
+        if last < 0:
+            return first
+        return after if after >= 0 else None
+
+
+@numba.njit(cache=True, nogil=True)
+def _finite_sum(v: F64Array, acc: I64Array) -> int:  # pragma: no cover - compiled
+    n = 0
+    for x in v:
+        if np.isfinite(x):
+            es.add(acc, x)
+            n += 1
+    return n
+
+
+class MeanOf:
+    """The exact sum and the mean of the finite values seen (NaN and inf skipped)."""
+
+    def __init__(self) -> None:
+        self.acc = es.new_sum()
+        self.count = 0
+
+    def add(self, v: F64Array) -> None:
+        self.count += _finite_sum(np.ascontiguousarray(v, dtype=np.float64), self.acc)
+
+    @property
+    def total(self) -> float:
+        return es.value(self.acc)
+
+    def mean(self) -> float | None:
+        return self.total / self.count if self.count else None
+
+
+@numba.njit(cache=True, nogil=True)
+def _finite_rows_squares(x: F64Array, acc: I64Array) -> int:  # pragma: no cover - compiled
+    n = 0
+    for k in range(x.shape[0]):
+        ok = True
+        s = 0.0
+        for j in range(x.shape[1]):
+            if not np.isfinite(x[k, j]):
+                ok = False
+            s += x[k, j] * x[k, j]
+        if ok:
+            es.add(acc, s)
+            n += 1
+    return n
+
+
+class MeanSquare:
+    """``mean ||x(k)||^2`` over the rows whose entries are all finite."""
+
+    def __init__(self) -> None:
+        self.acc = es.new_sum()
+        self.count = 0
+
+    def add(self, x: F64Array) -> None:
+        self.count += _finite_rows_squares(np.ascontiguousarray(x, dtype=np.float64), self.acc)
+
+    def mean(self) -> float | None:
+        return es.value(self.acc) / self.count if self.count else None
+
+
+@numba.njit(cache=True, nogil=True)
+def _controller(
+    A: F64Array,
+    B: F64Array,
+    y0: F64Array,
+    y: F64Array,
+    xc: F64Array,
+    prev_y: F64Array,
+    prev_xc: F64Array,
+    have_prev: I64Array,
+    acc_res: I64Array,
+    acc_act: I64Array,
+) -> int:  # pragma: no cover - compiled
+    """Rows ``xc(k+1)`` against ``A xc(k) + B (y(k) - y0)`` (previous row carried over)."""
+    n_c = A.shape[0]
+    n = 0
+    pred = np.empty(n_c)
+    for r in range(y.shape[0]):
+        if have_prev[0]:
+            ok = True
+            for i in range(n_c):
+                acc = 0.0
+                for j in range(n_c):
+                    acc += A[i, j] * prev_xc[j]
+                for j in range(B.shape[1]):
+                    acc += B[i, j] * (prev_y[j] - y0[j])
+                pred[i] = acc
+                if not (np.isfinite(acc) and np.isfinite(xc[r, i])):
+                    ok = False
+            if ok:
+                sr = 0.0
+                sa = 0.0
+                for i in range(n_c):
+                    d = pred[i] - xc[r, i]
+                    sr += d * d
+                    sa += xc[r, i] * xc[r, i]
+                es.add(acc_res, sr)
+                es.add(acc_act, sa)
+                n += 1
+        for j in range(y.shape[1]):
+            prev_y[j] = y[r, j]
+        for i in range(n_c):
+            prev_xc[i] = xc[r, i]
+        have_prev[0] = 1
+    return n
+
+
+class ControllerResidual:
+    """``||A xc(k) + B (y(k) - y0) - xc(k+1)|| / ||xc(k+1)||`` over the rows where both
+    sides are finite (:func:`confaudit.maths.findings.controller_equation_consistency`)."""
+
+    def __init__(self, A: F64Array, B: F64Array, y0: F64Array) -> None:
+        self.A, self.B, self.y0 = (np.ascontiguousarray(a, dtype=np.float64) for a in (A, B, y0))
+        self.prev_y = np.zeros(self.B.shape[1])
+        self.prev_xc = np.zeros(self.A.shape[0])
+        self.have_prev = np.zeros(1, np.int64)
+        self.acc_res, self.acc_act = es.new_sum(), es.new_sum()
+        self.count = 0
+
+    def add(self, y: F64Array, xc: F64Array) -> None:
+        self.count += _controller(
+            self.A,
+            self.B,
+            self.y0,
+            np.ascontiguousarray(y, dtype=np.float64),
+            np.ascontiguousarray(xc, dtype=np.float64),
+            self.prev_y,
+            self.prev_xc,
+            self.have_prev,
+            self.acc_res,
+            self.acc_act,
+        )
+
+    def result(self) -> tuple[float, int] | None:
+        """``(relative residual, rows)``, or ``None`` without a usable row."""
+        if self.count == 0:
+            return None
+        scale = float(np.sqrt(es.value(self.acc_act)))
+        res = float(np.sqrt(es.value(self.acc_res))) / scale if scale > 0 else 0.0
+        return res, self.count
+
+
+@numba.njit(cache=True, nogil=True)
+def actuator_rows(
+    C: F64Array,
+    D: F64Array,
+    y0: F64Array,
+    y: F64Array,
+    u: F64Array,
+    xc_hat: F64Array,
+    out: F64Array,
+) -> None:  # pragma: no cover - compiled
+    """``out = u - (C xc^ + D (y - y0))`` per row, sums in index order (NaN/inf propagate)."""
+    for k in range(u.shape[0]):
+        for i in range(u.shape[1]):
+            acc = 0.0
+            for j in range(C.shape[1]):
+                acc += C[i, j] * xc_hat[k, j]
+            for j in range(D.shape[1]):
+                acc += D[i, j] * (y[k, j] - y0[j])
+            out[k, i] = u[k, i] - acc

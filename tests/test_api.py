@@ -148,7 +148,7 @@ def test_arrays_audit_to_the_same_numbers_as_their_mcap_log(
     from_arrays = confaudit.audit_arrays(
         given["y"], model, xc=given.get("xc"), u=given.get("u"), horizon=H
     )
-    from_log = confaudit.audit_log(path, model, horizon=H)
+    from_log = confaudit.audit_log(path, model, horizon=H, keep_traces=True)
     a, b = from_arrays.to_json(), from_log.to_json()
     assert _numbers(a) == _numbers(b)
     assert (a["log"], a["model_source"]) == ("<arrays>", "in-memory model")

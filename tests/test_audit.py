@@ -200,7 +200,7 @@ def test_gaps_are_counted_and_not_joined(long_ks, tmp_path) -> None:
     k = res.estimators["kalman"]
     assert k.summary.relative_final_error < 1e-9
     # a listener who starts mid-run faces the prior again: the first estimate is 0
-    np.testing.assert_array_equal(k.trace.xc_hat[0], 0.0)
+    np.testing.assert_array_equal(res.series.estimators["kalman"]["estimate"].head[0], 0.0)
 
 
 @pytest.mark.parametrize(

@@ -167,6 +167,7 @@ def test_wrong_model_warns_that_the_verdict_does_not_fit(tmp_path) -> None:
 
 
 def test_damage_and_gaps_are_listed(ks) -> None:
+    ks = audit_file(SAMPLES / "three-tank-KS.mcap", options=FAST, keep_traces=True)
     y = np.array(ks.log.y)
     y[1000:1200] = np.nan
     damage = dataclasses.replace(

@@ -199,7 +199,9 @@ def test_replica_leaks_to_rounding_level(made: dict[str, Path]) -> None:
 
 def _relative_error(made: dict[str, Path], start: float | None) -> tuple[np.ndarray, Any]:
     model = load_audit_model(made["dir"] / "tclab-controller.toml")
-    result = audit_file(made["log"], model=model, selection=Selection(start=start))
+    result = audit_file(
+        made["log"], model=model, selection=Selection(start=start), keep_traces=True
+    )
     err = result.estimators["replica"].error
     assert err is not None and result.log.xc is not None
     return err, result

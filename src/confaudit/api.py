@@ -138,6 +138,7 @@ def audit_log(
     unit_circle_tol: float = 1e-9,
     horizon: int = 10**6,
     backend: Backend = "numba",
+    keep_traces: bool = False,
 ) -> AuditResult:
     """Audit an MCAP log, as ``confaudit audit LOG`` does.
 
@@ -164,6 +165,11 @@ def audit_log(
         ``"kalman,observer"``); default every one the model allows.
     epsilon, min_residual, unit_circle_tol, horizon, backend
         As for :func:`check`.
+    keep_traces
+        Read the log into memory and keep every per-sample trace (``result.log.y``,
+        ``result.estimators[name].trace``, ``.error``, ...). By default the log streams
+        past in bounded memory and the result holds the numbers and the decimated traces
+        (``result.series``) only; the numbers are the same either way.
 
     Returns
     -------
@@ -191,7 +197,9 @@ def audit_log(
         estimators=_estimators(estimators),
     )
     chosen = None if model is None else _model(model)
-    return audit_file(path, model=chosen, selection=selection, options=options)
+    return audit_file(
+        path, model=chosen, selection=selection, options=options, keep_traces=keep_traces
+    )
 
 
 def audit_arrays(

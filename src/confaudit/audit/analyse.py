@@ -17,6 +17,7 @@ API and the demo's figures want them; then the audit must come in one block).
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -151,15 +152,23 @@ def _running_nis(
     state[2] = j
 
 
+#: Sees the rows of every series the analyser decimates: ``(owner, series, rows, k0)``
+#: (``owner``: ``log`` or an estimator), e.g. to record them at full detail.
+Tap = Callable[[str, str, FloatArray, int], None]
+
+
 class _Traces:
     """The decimators of one estimator (or of the log), by entity name."""
 
-    def __init__(self, edges: Any, log_edges_: Any) -> None:
+    def __init__(self, owner: str, edges: Any, log_edges_: Any, tap: Tap | None) -> None:
+        self.owner, self.tap = owner, tap
         self.edges, self.log_edges = edges, log_edges_
         self.by_name: dict[str, Decimator] = {}
 
     def add(self, name: str, values: FloatArray, k0: int, *, log_axis: bool = False) -> None:
         v = values if values.ndim == 2 else values.reshape(-1, 1)
+        if self.tap is not None:
+            self.tap(self.owner, name, v, k0)
         if name not in self.by_name:
             self.by_name[name] = Decimator(v.shape[1], self.edges)
         self.by_name[name].add(v, k0)
@@ -204,6 +213,8 @@ class Analyser:
         Whether ``xc`` and ``u`` will be given.
     keep_traces
         Keep every per-sample output (see module docstring).
+    tap
+        Called with the rows of every decimated series as they come (:data:`Tap`).
     """
 
     def __init__(
@@ -216,6 +227,7 @@ class Analyser:
         has_xc: bool,
         has_u: bool,
         keep_traces: bool = False,
+        tap: Tap | None = None,
     ) -> None:
         self.model, self.theory, self.options = model, theory, options
         self.samples = samples
@@ -234,13 +246,13 @@ class Analyser:
         for name, stepper in self.steppers.items():
             self.per[name] = _Estimator(
                 stepper=stepper,
-                traces=_Traces(self.edges, self.log_edges),
+                traces=_Traces(name, self.edges, self.log_edges, tap),
                 tail=TailSummary(tail_start) if has_xc else None,
                 leak=LeakTime(threshold) if has_xc else None,
                 actuator_tail=TailSummary(tail_start) if self.actuator else None,
                 nis=MeanOf() if stepper.predictor else None,
             )
-        self.log_traces = _Traces(self.edges, self.log_edges)
+        self.log_traces = _Traces("log", self.edges, self.log_edges, tap)
         self.xc_square = MeanSquare() if has_xc else None
         kalman = "kalman" in self.steppers
         self.controller = (

@@ -18,7 +18,7 @@ from typing import Any
 import numpy as np
 
 from confaudit._validate import FloatArray
-from confaudit.audit.analyse import Analyser, Analysis, AnalysisOptions, AuditSeries
+from confaudit.audit.analyse import Analyser, Analysis, AnalysisOptions, AuditSeries, Tap
 from confaudit.errors import ModelError
 from confaudit.logs.logdata import LogData, LogInfo
 from confaudit.maths.estimators.crosscheck import CrossCheck
@@ -197,6 +197,7 @@ def analyser(
     has_xc: bool,
     has_u: bool,
     keep_traces: bool = False,
+    tap: Tap | None = None,
 ) -> Analyser:
     """The :class:`~confaudit.audit.analyse.Analyser` of an audit of ``samples`` rows."""
     return Analyser(
@@ -211,6 +212,7 @@ def analyser(
         has_xc=has_xc,
         has_u=has_u,
         keep_traces=keep_traces,
+        tap=tap,
     )
 
 

@@ -28,7 +28,7 @@ from confaudit.logs.logdata import (
     SourceInfo,
     TopicField,
 )
-from confaudit.logs.salvage import Scan
+from confaudit.logs.salvage import LostSpan, Scan
 
 DEFAULT_MEASUREMENT = "/plant/y"
 DEFAULT_CONTROLLER_STATE = "/controller/xc"
@@ -318,96 +318,35 @@ class Assembler:
         model_ts: float | None,
     ) -> tuple[float, SampleTimeSource]:
         if given is not None:
-            if not (math.isfinite(given) and given > 0):
-                raise LogError(
-                    f"must be a positive number of seconds, not {given}", parameter="sample_time"
-                )
-            return float(given), "argument"
+            return choose_sample_time(given, None, first.topic, metadata, model_toml, model_ts, [])
         steps = np.diff(np.sort(first.times))
         steps = steps[steps > 0]
         spacing = float(np.median(steps)) / 1e9 if steps.size else None
-        stated: list[tuple[SampleTimeSource, Any]] = [
-            ("metadata", metadata.get(METADATA_NAME, {}).get("sample_time")),
-            ("model.toml", _toml_sample_time(model_toml)),
-            ("model", model_ts),
-        ]
-        for source, raw in stated:
-            if raw is None:
-                continue
-            try:
-                value = float(raw)
-            except (TypeError, ValueError):
-                self.notes.append(f"sample_time in {source} is not a number: ignored")
-                continue
-            if not (math.isfinite(value) and value > 0):
-                self.notes.append(f"sample_time in {source} is not positive: ignored")
-            elif spacing is not None and abs(value - spacing) > SAMPLE_TIME_RTOL * value:
-                self.notes.append(
-                    f"sample_time {value} in {source} disagrees with the message spacing "
-                    f"{spacing}: ignored"
-                )
-            else:
-                return value, source
-        if spacing is None or spacing <= 0:
-            raise LogError(
-                f"cannot tell the sample time from {first.topic} (fewer than two distinct "
-                "log times): give it"
-            )
-        return spacing, "message spacing"
+        return choose_sample_time(
+            given, spacing, first.topic, metadata, model_toml, model_ts, self.notes
+        )
 
     def _t0(self, first: Series, ts_ns: float, metadata: Mapping[str, Mapping[str, str]]) -> int:
-        t_first = int(first.times.min())
         ids = {c.id for c in topic_channels(self.scan, first.topic)}
-        earlier = [
-            span.start_time
-            for span in self.scan.lost_spans
-            if span.start_time < t_first and (not span.channels or span.channels & ids)
-        ]
-        t0 = t_first
-        if earlier:
-            # A lost chunk held earlier samples: extend the grid back by whole samples.
-            back = round((t_first - min(earlier)) / ts_ns)
-            t0 = t_first - round(back * ts_ns)
-            if back:
-                self.notes.append(f"{back} samples before the first recovered one were lost")
-        stated = metadata.get(METADATA_NAME, {}).get("t0_ns")
-        if (
-            stated is not None
-            and stated.lstrip("-").isdigit()
-            and abs(int(stated) - t0) < ts_ns / 4
-        ):
-            t0 = int(stated)  # the recorder's exact t0 removes the nanosecond rounding
-        return t0
+        return choose_t0(
+            int(first.times.min()), ts_ns, metadata, self.scan.lost_spans, ids, self.notes
+        )
 
     def _samples(self, meas: list[Series], t0: int, ts_ns: float) -> int:
-        last = max(int(grid.grid_index(s.times, t0, ts_ns).max()) for s in meas)
         ids = {c.id for c in topic_channels(self.scan, meas[0].topic)}
-        for span in self.scan.lost_spans:
-            if not span.channels or span.channels & ids:
-                last = max(last, int(grid.grid_index(np.array([span.end_time]), t0, ts_ns)[0]))
-        samples = last + 1
-        messages = sum(s.values.shape[0] for s in meas)
-        if samples < 1 or samples > 10 * messages + 1_000_000:
-            raise LogError(
-                f"sample grid of {samples} points for {messages} measurement messages: "
-                "log times or the sample time are implausible"
-            )
-        return samples
+        return grid_samples(
+            [int(s.times.max()) for s in meas],
+            sum(s.values.shape[0] for s in meas),
+            t0,
+            ts_ns,
+            self.scan.lost_spans,
+            ids,
+        )
 
     def _window(
         self, start: float | None, end: float | None, ts: float, samples: int
     ) -> tuple[int, int]:
-        for name, v in (("start", start), ("end", end)):
-            if v is not None and not math.isfinite(v):
-                raise LogError(f"must be a finite number of seconds, not {v}", parameter=name)
-        lo = 0 if start is None else max(0, math.ceil(start / ts - 1e-9))
-        hi = samples if end is None else min(samples, math.floor(end / ts + 1e-9) + 1)
-        if hi <= lo:
-            raise LogError(
-                f"time window [{start}, {end}] s holds no samples (the log spans 0 to "
-                f"{(samples - 1) * ts:g} s)"
-            )
-        return lo, hi
+        return window(start, end, ts, samples)
 
     def _channels(self) -> tuple[ChannelInfo, ...]:
         counts = np.zeros(1 << 16, np.int64)
@@ -427,6 +366,118 @@ class Assembler:
                 )
             )
         return tuple(out)
+
+
+def choose_sample_time(
+    given: float | None,
+    spacing: float | None,
+    topic: str,
+    metadata: Mapping[str, Mapping[str, str]],
+    model_toml: str | None,
+    model_ts: float | None,
+    notes: list[str],
+) -> tuple[float, SampleTimeSource]:
+    """The sample time and where it came from (:class:`ReadOptions`): ``given``, else the
+    first stated value that agrees with ``spacing`` (the median positive spacing of the
+    first measurement topic's log times, seconds), else ``spacing`` itself."""
+    if given is not None:
+        if not (math.isfinite(given) and given > 0):
+            raise LogError(
+                f"must be a positive number of seconds, not {given}", parameter="sample_time"
+            )
+        return float(given), "argument"
+    stated: list[tuple[SampleTimeSource, Any]] = [
+        ("metadata", metadata.get(METADATA_NAME, {}).get("sample_time")),
+        ("model.toml", _toml_sample_time(model_toml)),
+        ("model", model_ts),
+    ]
+    for source, raw in stated:
+        if raw is None:
+            continue
+        try:
+            value = float(raw)
+        except (TypeError, ValueError):
+            notes.append(f"sample_time in {source} is not a number: ignored")
+            continue
+        if not (math.isfinite(value) and value > 0):
+            notes.append(f"sample_time in {source} is not positive: ignored")
+        elif spacing is not None and abs(value - spacing) > SAMPLE_TIME_RTOL * value:
+            notes.append(
+                f"sample_time {value} in {source} disagrees with the message spacing "
+                f"{spacing}: ignored"
+            )
+        else:
+            return value, source
+    if spacing is None or spacing <= 0:
+        raise LogError(
+            f"cannot tell the sample time from {topic} (fewer than two distinct log times): give it"
+        )
+    return spacing, "message spacing"
+
+
+def choose_t0(
+    t_first: int,
+    ts_ns: float,
+    metadata: Mapping[str, Mapping[str, str]],
+    lost_spans: Sequence[LostSpan],
+    ids: set[int],
+    notes: list[str],
+) -> int:
+    """Log time of grid point 0: the first recovered measurement, moved back by the
+    whole samples a lost chunk held before it, or the recorder's exact ``t0_ns``."""
+    earlier = [
+        span.start_time
+        for span in lost_spans
+        if span.start_time < t_first and (not span.channels or span.channels & ids)
+    ]
+    t0 = t_first
+    if earlier:
+        # A lost chunk held earlier samples: extend the grid back by whole samples.
+        back = round((t_first - min(earlier)) / ts_ns)
+        t0 = t_first - round(back * ts_ns)
+        if back:
+            notes.append(f"{back} samples before the first recovered one were lost")
+    stated = metadata.get(METADATA_NAME, {}).get("t0_ns")
+    if stated is not None and stated.lstrip("-").isdigit() and abs(int(stated) - t0) < ts_ns / 4:
+        t0 = int(stated)  # the recorder's exact t0 removes the nanosecond rounding
+    return t0
+
+
+def grid_samples(
+    last_times: Sequence[int],
+    messages: int,
+    t0: int,
+    ts_ns: float,
+    lost_spans: Sequence[LostSpan],
+    ids: set[int],
+) -> int:
+    """Grid points up to the last measurement (or the end of a lost chunk that held one)."""
+    last = max(int(grid.grid_index(np.array([t]), t0, ts_ns)[0]) for t in last_times)
+    for span in lost_spans:
+        if not span.channels or span.channels & ids:
+            last = max(last, int(grid.grid_index(np.array([span.end_time]), t0, ts_ns)[0]))
+    samples = last + 1
+    if samples < 1 or samples > 10 * messages + 1_000_000:
+        raise LogError(
+            f"sample grid of {samples} points for {messages} measurement messages: "
+            "log times or the sample time are implausible"
+        )
+    return samples
+
+
+def window(start: float | None, end: float | None, ts: float, samples: int) -> tuple[int, int]:
+    """Grid points ``[lo, hi)`` of the time window ``[start, end]`` (seconds from ``t0``)."""
+    for name, v in (("start", start), ("end", end)):
+        if v is not None and not math.isfinite(v):
+            raise LogError(f"must be a finite number of seconds, not {v}", parameter=name)
+    lo = 0 if start is None else max(0, math.ceil(start / ts - 1e-9))
+    hi = samples if end is None else min(samples, math.floor(end / ts + 1e-9) + 1)
+    if hi <= lo:
+        raise LogError(
+            f"time window [{start}, {end}] s holds no samples (the log spans 0 to "
+            f"{(samples - 1) * ts:g} s)"
+        )
+    return lo, hi
 
 
 def _toml_sample_time(text: str | None) -> Any:

@@ -9,12 +9,20 @@ chunk index gives the candidates when the summary's CRC holds, otherwise the byt
 searched for chunk headers. The summary, when intact, also gives the total number of
 chunks, the schemas and channels of lost chunks, and the attachments and metadata that
 the walk may have skipped. Nothing is ever executed or unpickled.
+
+:func:`scan_file` keeps every recovered chunk (:attr:`Scan.blocks`); :func:`scan_stream`
+hands each one to a sink as soon as it is recovered, in file order, and keeps none, so a
+file of any size is walked in bounded memory (a memory map whose pages are given back
+behind the walk). At most :data:`AHEAD` chunks are decompressed ahead of the one being
+handed on, in both modes; the data-section CRC is taken beside the walk, range by range.
 """
 
 from __future__ import annotations
 
+import mmap
 import os
 import zlib
+from collections.abc import Callable
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
 
@@ -24,6 +32,13 @@ from confaudit.errors import LogError
 from confaudit.logs import records as rec
 from confaudit.logs.chunks import Prepared, chunk_candidates, prepare_chunk
 from confaudit.logs.fastpath import SCAN_OK, RecordTable, U8Array, scan_records
+
+#: Chunks decompressed ahead of the one the walk hands on (bounds the memory they hold).
+AHEAD = 8
+#: Bytes of the data section checksummed per job.
+_CRC_STEP = 1 << 23
+#: Bytes of the file kept mapped behind the walk before they are given back.
+_RELEASE_STEP = 1 << 25
 
 #: Opcodes that may appear at the top level of the data section.
 _DATA_OPS = frozenset(
@@ -80,6 +95,20 @@ class Scan:
     notes: list[str] = field(default_factory=list)
 
 
+#: Receives a recovered block with the schemas and channels known at that point.
+BlockSink = Callable[[Block, dict[int, rec.SchemaRecord], dict[int, rec.ChannelRecord]], None]
+
+
+def _check_magic(data: bytes | mmap.mmap) -> None:
+    if not len(data):
+        raise LogError("empty file: not an MCAP log")
+    head = bytes(data[: len(rec.MAGIC)])
+    if head != rec.MAGIC:
+        if rec.MAGIC.startswith(head):
+            raise LogError(f"MCAP file cut after {len(data)} bytes: no records")
+        raise LogError("not an MCAP file (the MCAP magic bytes are missing)")
+
+
 def scan_file(data: bytes) -> Scan:
     """Recover the records of the MCAP file ``data``.
 
@@ -89,14 +118,23 @@ def scan_file(data: bytes) -> Scan:
         Only when ``data`` is empty or does not start with the MCAP magic; damage is
         reported in the returned :class:`Scan`.
     """
-    if not data:
-        raise LogError("empty file: not an MCAP log")
-    if not data.startswith(rec.MAGIC):
-        if rec.MAGIC.startswith(data):
-            raise LogError(f"MCAP file cut after {len(data)} bytes: no records")
-        raise LogError("not an MCAP file (the MCAP magic bytes are missing)")
+    _check_magic(data)
     with ThreadPoolExecutor(max_workers=_workers()) as pool:
-        return _Walker(data, pool).run()
+        return Walker(data, pool).run()
+
+
+def scan_stream(
+    data: mmap.mmap, sink: BlockSink, on_summary: Callable[[Walker], None] | None = None
+) -> Scan:
+    """:func:`scan_file` on a memory-mapped file, each block handed to ``sink`` (in the
+    order recovered: file order, but for chunks that only the summary's index finds
+    after the walk) instead of kept; the returned :class:`Scan` has no blocks.
+    ``on_summary`` is called with the walker once the summary is read, before the walk."""
+    _check_magic(data)
+    with ThreadPoolExecutor(max_workers=_workers()) as pool:
+        walker = Walker(data, pool, sink)
+        walker.on_summary = on_summary
+        return walker.run()
 
 
 def _workers() -> int:
@@ -106,10 +144,16 @@ def _workers() -> int:
         return max(1, min(2, os.cpu_count() or 1))
 
 
-class _Walker:
-    def __init__(self, data: bytes, pool: ThreadPoolExecutor) -> None:
-        self.data = data
+class Walker:
+    def __init__(
+        self, data: bytes | mmap.mmap, pool: ThreadPoolExecutor, sink: BlockSink | None = None
+    ) -> None:
+        self.data: bytes = data  # type: ignore[assignment]  # an mmap reads as bytes do
         self.pool = pool
+        self.sink = sink
+        self.mapped = data if isinstance(data, mmap.mmap) else None
+        self.released = 0
+        self.on_summary: Callable[[Walker], None] | None = None
         self.arr: U8Array = np.frombuffer(data, np.uint8)
         self.out = Scan()
         self.index: list[rec.ChunkIndexRecord] | None = None
@@ -125,7 +169,7 @@ class _Walker:
         # Chunks met by the walk decompress in the background (zstd, zlib and the
         # numba framing release the GIL); they are collected in file order.
         self.jobs: list[tuple[int, Future[Prepared]]] = []
-        self.data_crc: tuple[int, Future[int]] | None = None
+        self.crc = _RunningCrc(self.data)
 
     # -- summary -------------------------------------------------------------------------
 
@@ -225,7 +269,11 @@ class _Walker:
                     self._add_channel(rec.read_channel(raw, body, body + length))
         except rec.BadRecord:
             return False
-        self.out.blocks.append(Block(offset, buf, table))
+        block = Block(offset, buf, table)
+        if self.sink is None:
+            self.out.blocks.append(block)
+        else:
+            self.sink(block, dict(self.out.schemas), dict(self.out.channels))
         return True
 
     def _apply(self, pos: int, prep: Prepared, *, quiet: bool) -> bool:
@@ -259,26 +307,40 @@ class _Walker:
             raise rec.BadRecord
         return ok, h.records_end
 
-    def _finish_jobs(self) -> None:
-        """Collect the chunks decompressed in the background, in file order."""
-        for pos, job in self.jobs:
+    def _finish_jobs(self, keep: int = 0) -> None:
+        """Collect the chunks decompressed in the background, in file order, until ``keep``
+        are left in flight."""
+        while len(self.jobs) > keep:
+            pos, job = self.jobs.pop(0)
             if not self._apply(pos, job.result(), quiet=False):
                 self.out.chunks_lost += 1
-        self.jobs = []
+            self._release(pos)
+
+    def _release(self, pos: int) -> None:
+        """Give back the mapped pages the walk is done with (below ``pos`` and checksummed)."""
+        if self.mapped is None:
+            return
+        upto = min(pos, self.crc.done) if self.crc.wanted else pos
+        upto -= upto % mmap.PAGESIZE
+        if upto - self.released >= _RELEASE_STEP:
+            self.mapped.madvise(mmap.MADV_DONTNEED, self.released, upto - self.released)
+            self.released = upto
 
     # -- walk --------------------------------------------------------------------------------
 
     def run(self) -> Scan:
         limit = self._summary()
-        end = limit - 13  # where a trusted summary puts the Data End record
-        if self.out.summary_intact and end > 8 and self.data[end] == rec.OP_DATA_END:
-            # Start the data-section CRC now, beside the walk, rather than at its end.
-            view = memoryview(self.data)[:end]
-            self.data_crc = (end, self.pool.submit(zlib.crc32, view))
-        self._walk(len(rec.MAGIC), limit)
-        self._flush_pending()
-        self._finish_jobs()
-        self._sweep_index(limit)
+        # the data-section CRC is taken beside the walk, when the file has an end to check
+        self.crc.wanted = not self.out.truncated
+        if self.on_summary is not None:
+            self.on_summary(self)
+        try:
+            self._walk(len(rec.MAGIC), limit)
+            self._flush_pending()
+            self._finish_jobs()
+            self._sweep_index(limit)
+        finally:
+            self.crc.close()
         self.out.blocks.sort(key=lambda b: b.offset)
         self._count()
         return self.out
@@ -303,6 +365,7 @@ class _Walker:
             if nxt is None:
                 return
             pos = nxt
+            self.crc.feed(pos)
 
     def _stray(self, pos: int, limit: int) -> None:
         if not self.out.truncated:
@@ -330,6 +393,7 @@ class _Walker:
             self.seen_chunks += 1
             self.visited.add(pos)
             self.jobs.append((pos, self.pool.submit(prepare_chunk, self.data, h)))
+            self._finish_jobs(AHEAD)
             content_end = h.records_end
             if stop > content_end and not self._plausible(stop, limit):
                 # The length field may be the damaged part: look again from the content end.
@@ -371,8 +435,7 @@ class _Walker:
             if stop - body != 4 or (stop < limit and data[stop] not in rec.AFTER_DATA_END):
                 raise rec.BadRecord
             crc = rec.read_u32(data, body, stop)
-            job = self.data_crc if self.data_crc is not None and self.data_crc[0] == pos else None
-            actual = job[1].result() if job else zlib.crc32(memoryview(data)[:pos])
+            actual = self.crc.value(pos)
             if crc != 0 and actual != crc:
                 out.crc_failures += 1
                 out.damaged = True
@@ -546,3 +609,44 @@ class _Walker:
                 f"{out.chunks_without_crc} chunks carry no CRC: corruption inside them "
                 "cannot be detected"
             )
+
+
+class _RunningCrc:
+    """The CRC-32 of ``data[:pos]``, taken range by range on a thread of its own (zlib
+    releases the GIL) as the walk moves on (:meth:`feed`), read with :meth:`value`."""
+
+    def __init__(self, data: bytes) -> None:
+        self.data = data
+        self.wanted = True
+        self.fed = 0  # bytes handed to the thread
+        self.done = 0  # bytes checksummed
+        self.crc = 0
+        self.pool = ThreadPoolExecutor(max_workers=1)
+        self.last: Future[None] | None = None
+
+    def _run(self, a: int, b: int) -> None:
+        self.crc = zlib.crc32(memoryview(self.data)[a:b], self.crc)
+        self.done = b
+
+    def feed(self, pos: int, *, step: int = _CRC_STEP) -> None:
+        if self.wanted and pos - self.fed >= step:
+            self.last = self.pool.submit(self._run, self.fed, pos)
+            self.fed = pos
+
+    def value(self, pos: int) -> int:
+        """CRC-32 of ``data[:pos]``."""
+        if pos < self.fed:  # the walk went back (it does not): start again
+            self.wait()
+            self.fed = self.done = self.crc = 0
+        if pos > self.fed:
+            self.wanted = True
+            self.feed(pos, step=0)
+        self.wait()
+        return self.crc
+
+    def wait(self) -> None:
+        if self.last is not None:
+            self.last.result()
+
+    def close(self) -> None:
+        self.pool.shutdown(wait=True, cancel_futures=True)

@@ -12,13 +12,17 @@ from __future__ import annotations
 import os
 from dataclasses import dataclass, replace
 from pathlib import Path
+from typing import Any, Protocol
 
 import numpy as np
 
-from confaudit.audit.core import AuditOptions, AuditResult, audit
+from confaudit.audit.analyse import Tap
+from confaudit.audit.core import AuditOptions, AuditResult, analyser, audit, audit_result
 from confaudit.errors import LogError, ModelError
-from confaudit.logs.read import LogData, TopicField, read_log
-from confaudit.maths.theory import TheoryResult
+from confaudit.logs.importmeta import parse_y_offset_text
+from confaudit.logs.read import LogData, ReadOptions, TopicField, read_log
+from confaudit.logs.stream import GridPlan, LogStream, NotStreamable
+from confaudit.maths.theory import TheoryResult, analyse
 from confaudit.model.file import loads_model, open_model
 from confaudit.model.records import Model
 
@@ -38,6 +42,44 @@ class Selection:
     sample_time: float | None = None
 
 
+class StatedLog(Protocol):
+    """What the model checks read of a log: its statements and its sample time."""
+
+    @property
+    def model_toml(self) -> str | None: ...
+    @property
+    def sample_time(self) -> float: ...
+    @property
+    def sample_time_source(self) -> str: ...
+    @property
+    def y_offset(self) -> Any: ...
+
+
+@dataclass(frozen=True)
+class _Planned:
+    """A log as a streaming pass plans it (:class:`StatedLog` before the rows are read)."""
+
+    plan: GridPlan
+    n_y: int
+
+    @property
+    def model_toml(self) -> str | None:
+        return self.plan.model_toml
+
+    @property
+    def sample_time(self) -> float:
+        return self.plan.sample_time
+
+    @property
+    def sample_time_source(self) -> str:
+        return self.plan.sample_time_source
+
+    @property
+    def y_offset(self) -> Any:
+        text = self.plan.metadata.get("confaudit", {}).get("y_offset")
+        return None if text is None else parse_y_offset_text(text, self.n_y, LogError)
+
+
 def load_audit_model(model_path: str | os.PathLike[str] | None) -> tuple[Model, str] | None:
     """The model of ``--model`` and where it came from, or ``None`` when not given."""
     if model_path is None:
@@ -46,7 +88,7 @@ def load_audit_model(model_path: str | os.PathLike[str] | None) -> tuple[Model, 
     return model, str(path)
 
 
-def model_from_log(log: LogData, log_path: str) -> tuple[Model, str]:
+def model_from_log(log: StatedLog, log_path: str) -> tuple[Model, str]:
     """The model attached to the log as ``model.toml``."""
     if log.model_toml is None:
         raise LogError(f"{log_path}: the log has no model.toml attachment", fix="model")
@@ -63,9 +105,16 @@ def read_for_model(path: str | os.PathLike[str], model: Model | None, sel: Selec
     metadata (or message spacing) says otherwise is refused, unless the user gave the
     sample time explicitly (``sel.sample_time``).
     """
+    log = read_log(path, **read_options(model, sel))
+    if model is not None:
+        check_sample_time(log, model, str(path))
+    return log
+
+
+def read_options(model: Model | None, sel: Selection) -> ReadOptions:
+    """The reader's options for ``sel``, with the widths and sample time of ``model``."""
     c = model.controller if model is not None else None
-    log = read_log(
-        path,
+    return ReadOptions(
         measurement=list(sel.measurement) if sel.measurement else None,
         controller_state=sel.controller_state,
         actuator=sel.actuator,
@@ -77,17 +126,14 @@ def read_for_model(path: str | os.PathLike[str], model: Model | None, sel: Selec
         expected_xc_dims=None if c is None else c.n_c,
         expected_u_dims=None if c is None else c.n_u,
     )
-    if model is not None:
-        check_sample_time(log, model, str(path))
-    return log
 
 
-def sample_times_agree(log: LogData, model: Model) -> bool:
+def sample_times_agree(log: StatedLog, model: Model) -> bool:
     """The log's grid and the model's discretisation have the same sample time."""
     return abs(log.sample_time - model.sample_time) <= SAMPLE_TIME_RTOL * model.sample_time
 
 
-def check_sample_time(log: LogData, model: Model, log_path: str) -> None:
+def check_sample_time(log: StatedLog, model: Model, log_path: str) -> None:
     """Refuse a model whose sample time is not the log's (a verdict computed from the wrong
     model is worse than none), unless the log's was given explicitly."""
     if sample_times_agree(log, model) or log.sample_time_source == "argument":
@@ -108,14 +154,33 @@ def audit_file(
     options: AuditOptions | None = None,
     theory: TheoryResult | None = None,
     keep_traces: bool = False,
+    tap: Tap | None = None,
 ) -> AuditResult:
     """Read and audit the log at ``path``.
 
     ``model`` is ``(Model, source)`` from :func:`load_audit_model`, or ``None`` to use the
     log's attachment; ``theory`` may carry a verdict already computed for that model.
-    ``keep_traces`` reads the log into memory and keeps every per-sample trace.
+    The log streams past in bounded memory (:mod:`confaudit.logs.stream`; a log that cannot
+    be read in order is read into memory); ``keep_traces`` reads it into memory and keeps
+    every per-sample trace. ``tap`` sees every block of every decimated series (see
+    :class:`~confaudit.audit.analyse.Analyser`).
     """
     sel = selection or Selection()
+    if not keep_traces:
+        try:
+            return _streaming(path, model, sel, options or AuditOptions(), theory, tap)
+        except NotStreamable:
+            pass  # a log that cannot be read in order: read it into memory
+    return _in_memory(path, model, sel, options, theory)
+
+
+def _in_memory(
+    path: str | os.PathLike[str],
+    model: tuple[Model, str] | None,
+    sel: Selection,
+    options: AuditOptions | None,
+    theory: TheoryResult | None,
+) -> AuditResult:
     p = str(Path(path))
     if model is None:
         # the attachment is needed before the dimensions can be checked: read twice only
@@ -130,7 +195,60 @@ def audit_file(
     return audit(log, chosen, options, log_path=p, model_source=source, theory=theory)
 
 
-def with_log_offset(model: Model, log: LogData, log_path: str) -> Model:
+def _streaming(
+    path: str | os.PathLike[str],
+    model: tuple[Model, str] | None,
+    sel: Selection,
+    opt: AuditOptions,
+    theory: TheoryResult | None,
+    tap: Tap | None,
+) -> AuditResult:
+    """One pass over the file (two when the grid it planned did not hold, :mod:`.logs.stream`)."""
+    p = str(Path(path))
+    plan: GridPlan | None = None
+    th = theory
+    for _ in range(2):
+        begin = getattr(tap, "begin", None)
+        if begin is not None:
+            begin()  # a pass starts: what a tap saw of an earlier one is void
+        options = read_options(None if model is None else model[0], sel)
+        with LogStream(path, options, plan) as stream:
+            header = stream.header()
+            if model is None:
+                chosen, source = model_from_log(_Planned(header.plan, 0), p)
+                c = chosen.controller
+                options["expected_dims"] = c.n_y
+                options["expected_xc_dims"] = c.n_c
+                options["expected_u_dims"] = c.n_u
+            else:
+                chosen, source = model
+            planned = _Planned(header.plan, chosen.controller.n_y)
+            fits = sample_times_agree(planned, chosen) or planned.sample_time_source == "argument"
+            chosen = with_log_offset(chosen, planned, p)
+            th = th if th is not None else analyse(chosen, opt.theory)
+            an = analyser(
+                chosen,
+                th,
+                opt,
+                samples=header.window_samples,
+                has_xc=header.plan.has_xc,
+                has_u=header.plan.has_u,
+                tap=tap,
+            )
+            # a model that does not fit the planned grid: the pass only checks the plan
+            end = stream.run(an.add if fits else _discard)
+        if end.info is not None:
+            check_sample_time(end.info, chosen, p)
+            return audit_result(an.finish(), end.info, chosen, th, log_path=p, model_source=source)
+        plan = end.retry
+    raise NotStreamable("the grid planned twice did not hold")
+
+
+def _discard(*rows: Any) -> None:
+    return None
+
+
+def with_log_offset(model: Model, log: StatedLog, log_path: str) -> Model:
     """``model`` with the operating point of the log's metadata when it has none of its own."""
     stated = log.y_offset
     own = model.controller.y_offset

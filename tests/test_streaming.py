@@ -62,10 +62,14 @@ def both(path: Path, *, may_refuse: bool = False, **options: Any) -> None:
     try:
         want = read_log(path, **options)
     except LogError as exc:
+        refused = str(exc)
+    else:
+        refused = None
+    if refused is not None:
         with pytest.raises((LogError, NotStreamable)) as info:
             read_streamed(path, **options)
         if not (may_refuse and info.type is NotStreamable):
-            assert str(info.value) == str(exc)
+            assert str(info.value) == refused
         return
     try:
         got = read_streamed(path, **options)

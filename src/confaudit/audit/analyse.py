@@ -17,7 +17,9 @@ API and the demo's figures want them; then the audit must come in one block).
 
 from __future__ import annotations
 
+import os
 from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -34,14 +36,15 @@ from confaudit.maths.blockstats import (
     MeanSquare,
     TailSummary,
     actuator_rows,
-    row_squares,
+    band_rows,
+    error_rows,
+    norm_rows,
 )
 from confaudit.maths.decimate import (
     Decimated,
     Decimator,
     linear_edges,
     log_edges,
-    row_norm,
 )
 from confaudit.maths.estimators.crosscheck import CrossCheck, cross_check
 from confaudit.maths.estimators.kernels import BoolArray
@@ -155,6 +158,14 @@ def _running_nis(
 #: Sees the rows of every series the analyser decimates: ``(owner, series, rows, k0)``
 #: (``owner``: ``log`` or an estimator), e.g. to record them at full detail.
 Tap = Callable[[str, str, FloatArray, int], None]
+
+
+def _workers(jobs: int) -> int:
+    try:
+        cores = len(os.sched_getaffinity(0))
+    except AttributeError:  # no sched_getaffinity on this platform
+        cores = os.cpu_count() or 1
+    return max(1, min(jobs, cores))
 
 
 class _Traces:
@@ -277,6 +288,7 @@ class Analyser:
         self.check_z: list[FloatArray] = []
         self.kept_miss: BoolArray = np.zeros(0, np.bool_)
         self.rows = 0
+        self.pool = ThreadPoolExecutor(max_workers=_workers(len(self.per)))
 
     def _check_cross_check(self, samples: int) -> None:
         if (
@@ -317,9 +329,16 @@ class Analyser:
                 self.controller.add(y, xc)
         if u is not None:
             u = np.ascontiguousarray(u, dtype=np.float64)
-        for name, est in self.per.items():
-            out = est.stepper.step(y, miss)
+        reuse = not self.keep_traces
+
+        def one(name: EstimatorName, est: _Estimator) -> None:
+            out = est.stepper.step(y, miss, reuse=reuse)
             self._estimator(name, est, out, y, xc, u, miss)
+
+        # the estimators are independent: side by side (their kernels release the GIL)
+        jobs = [self.pool.submit(one, name, est) for name, est in self.per.items()]
+        for job in jobs:
+            job.result()
         self.rows += b
 
     def _estimator(
@@ -340,42 +359,41 @@ class Analyser:
             if bad.size:
                 est.diverged_at = k0 + int(bad[0])
         xc_hat = out.xc_hat
-        if est.diverged_at is not None and est.diverged_at < k0 + xc_hat.shape[0]:
-            # past the overflow the estimate is meaningless: its error is infinite, not unknown
-            xc_hat = np.array(xc_hat)
-            xc_hat[max(0, est.diverged_at - k0) :] = np.inf
-        tr.add("estimate", out.xc_hat, k0)
+        b = xc_hat.shape[0]
+        # past the overflow the estimate is meaningless: its error is infinite, not unknown
+        inf_from = b if est.diverged_at is None else max(0, est.diverged_at - k0)
+        tr.add("estimate", xc_hat, k0)
         if xc is not None:
-            with np.errstate(over="ignore", invalid="ignore"):
-                e = xc - xc_hat
+            e, sq, norm = np.empty(xc.shape), np.empty(b), np.empty(b)
+            error_rows(xc, np.ascontiguousarray(xc_hat), inf_from, e, sq, norm)
             assert est.tail is not None and est.leak is not None
             est.tail.add(e, xc, k0)
-            sq = np.empty(e.shape[0])
-            row_squares(e, sq)
             est.leak.add(sq, k0)
             tr.add("error", e, k0)
-            tr.add("error_norm", row_norm(e), k0, log_axis=True)
+            tr.add("error_norm", norm, k0, log_axis=True)
             if self.keep_traces:
                 est.kept_error.append(e)
         elif self.actuator and u is not None:
             c = self.model.controller
             assert c.C is not None and c.D is not None and est.actuator_tail is not None
-            act = np.empty(u.shape)
-            actuator_rows(
-                np.array(c.C), np.array(c.D), self.y0, y, u, np.ascontiguousarray(xc_hat), act
-            )
+            hat = np.array(xc_hat)
+            hat[inf_from:] = np.inf
+            act, norm = np.empty(u.shape), np.empty(b)
+            actuator_rows(np.array(c.C), np.array(c.D), self.y0, y, u, hat, act)
+            norm_rows(act, norm)
             est.actuator_tail.add(act, u, k0)
             tr.add("actuator_error", act, k0)
-            tr.add("actuator_norm", row_norm(act), k0, log_axis=True)
+            tr.add("actuator_norm", norm, k0, log_axis=True)
             if self.keep_traces:
                 est.kept_actuator.append(act)
         if out.nis is not None:
             assert est.nis is not None and out.sigma_c_diag is not None
             assert out.innovation is not None and out.z is not None
             est.nis.add(out.nis)
-            band = np.sqrt(np.clip(out.sigma_c_diag, 0.0, None))
+            band, band_norm = np.empty(out.sigma_c_diag.shape), np.empty(b)
+            band_rows(np.ascontiguousarray(out.sigma_c_diag), band, band_norm)
             tr.add("band", band, k0)
-            tr.add("band_norm", row_norm(band), k0, log_axis=True)
+            tr.add("band_norm", band_norm, k0, log_axis=True)
             tr.add("innovation", out.innovation, k0)
             tr.add("nis", out.nis, k0)
             if name == "kalman":
@@ -392,8 +410,13 @@ class Analyser:
 
     # -- end ------------------------------------------------------------------------------------
 
+    def close(self) -> None:
+        """Stop the estimators' threads (also done by :meth:`finish`)."""
+        self.pool.shutdown(wait=True)
+
     def finish(self) -> Analysis:
         """The results; every announced row must have been added."""
+        self.close()
         if self.rows != self.samples:
             raise ValueError(f"{self.rows} rows added of the {self.samples} announced")
         th = self.theory
@@ -434,7 +457,9 @@ class Analyser:
             error = est.kept_error[0] if est.kept_error else None
             act = est.kept_actuator[0] if est.kept_actuator else None
             if o.sigma_c_diag is not None:
-                band = np.sqrt(np.clip(o.sigma_c_diag, 0.0, None))
+                diag = np.ascontiguousarray(o.sigma_c_diag)
+                band = np.empty(diag.shape)
+                band_rows(diag, band, np.empty(diag.shape[0]))
         return EstimatorAnalysis(
             name=name,
             predictor=predictor,

@@ -27,6 +27,7 @@ import contextlib
 import mmap
 import os
 import queue
+import sys
 import threading
 import tomllib
 from collections.abc import Mapping
@@ -37,6 +38,7 @@ from typing import Any
 import numpy as np
 
 from confaudit.errors import LogError
+from confaudit.logs import _placekernel as _pk
 from confaudit.logs import grid
 from confaudit.logs import records as rec
 from confaudit.logs.assemble import (
@@ -75,8 +77,8 @@ __all__ = [
     "read_streamed",
 ]
 
-#: Blocks queued between the walk and the consumer.
-_QUEUE = 8
+#: Batches of rows queued between the walk and the consumer.
+_QUEUE = 4
 
 
 @dataclass(frozen=True)
@@ -165,20 +167,35 @@ class LogStream:
         self.unknown_channels: set[int] = set()
         self.header_: StreamHeader | None = None
         self.walker: Walker
+        self.asm: RowAssembler | None = None
+        self.go = threading.Event()
+        self.header_got: StreamHeader | None = None
+        self.helper: Any = None
+        self._fast_key: tuple[Any, ...] | None = None
+        self._fast: tuple[I64Array, I64Array, I64Array] | None = None
         self.thread.start()  # last: the walk reads the attributes above
 
     # -- the walk (its own thread) -------------------------------------------------------------
 
     def _walk(self) -> None:
+        """The walk, and everything up to the rows of the grid (this thread)."""
         try:
             try:
                 scan = scan_stream(self.mm, self._block, self._on_summary)
+                self.scan = scan
+                if self.header_ is None:
+                    self._announce(done=True)
+                asm = self.asm
+                assert asm is not None
+                self._check_widths(final=True)
+                self.helper = self._check_end(asm)
+                asm.finish()
             except _Stopped:
                 raise
             except BaseException as exc:  # handed to the consumer, which raises it
                 self._put(("error", exc))
                 return
-            self._put(("done", scan))
+            self._put(("done", None))
         except _Stopped:
             return
 
@@ -193,16 +210,14 @@ class LogStream:
 
     def _on_summary(self, walker: Walker) -> None:
         self.walker = walker
-        info = {
+        self.summary = {
             "intact": walker.out.summary_intact,
             "truncated": walker.out.truncated,
             "index": list(walker.index or []),
             "attachments": list(walker.attachment_offsets),
             "metadata": list(walker.metadata_offsets),
-            "schemas": dict(walker.out.schemas),
-            "channels": dict(walker.out.channels),
         }
-        self._put(("summary", info))
+        self.schemas, self.channels = dict(walker.out.schemas), dict(walker.out.channels)
 
     def _block(
         self,
@@ -210,15 +225,54 @@ class LogStream:
         schemas: dict[int, rec.SchemaRecord],
         channels: dict[int, rec.ChannelRecord],
     ) -> None:
-        lost: list[LostSpan] | None = None
-        if self.header_ is None and self.walker.index is not None:
-            # chunks before this one that the walk lost (only until the grid is planned)
-            lost = [
+        """One recovered block: buffered until the grid is planned, then placed."""
+        self._account(block, schemas, channels)
+        asm = self.asm
+        if asm is not None:
+            fast = self._fast_roles(asm, channels)
+            if fast is not None and asm.place(block, *fast):
+                asm.settle()
+            else:
+                self._feed(asm, self._decode(block, schemas, channels))
+            return
+        if self.walker.index is not None:
+            # chunks before this one that the walk lost
+            self.lost_before = [
                 LostSpan(c.start_time, c.end_time, c.channels)
                 for c in self.walker.index
                 if c.offset < block.offset and c.offset not in self.walker.recovered
             ]
-        self._put(("block", (block, schemas, channels, lost)))
+        self.buffered.append((block, schemas, channels))
+        if self.roles:
+            self.decoded.append(self._decode(block, schemas, channels))
+        self._announce(done=False)
+
+    def _announce(self, *, done: bool) -> None:
+        """Plan the grid once that can be done, hand the plan over, and wait for the go."""
+        meas = list(self.options.get("measurement") or [TopicField(DEFAULT_MEASUREMENT)])
+        topics = self._topics()
+        if not done and meas[0].topic in topics and not self.roles:
+            self._choose_roles(topics)
+        first_times = [d[0][0] for d in self.decoded if d] if self.roles else []
+        if not done and not (self.roles and sum(t.size for t in first_times) >= 2):
+            return
+        if not self.roles:
+            self._choose_roles(topics)
+            first_times = [d[0][0] for d in self.decoded if d]
+        self.header_ = StreamHeader(self._plan(first_times), tuple(topics))
+        self._put(("header", self.header_))
+        while not self.go.wait(0.1):
+            if self.stop.is_set():
+                raise _Stopped
+        asm = self.asm
+        assert asm is not None
+        self._check_widths()
+        for decoded in self.decoded:
+            self._feed(asm, decoded)
+        self.buffered, self.decoded = [], []
+
+    def _rows(self, y: F64Array, xc: F64Array | None, u: F64Array | None) -> None:
+        self._put(("rows", (y, xc, u)))
 
     def close(self) -> None:
         self.stop.set()
@@ -250,35 +304,11 @@ class LogStream:
 
     def header(self) -> StreamHeader:
         """Walk until the grid can be planned; what the log states and the plan."""
-        if self.header_ is not None:
-            return self.header_
-        kind, info = self._next()
-        assert kind == "summary"
-        self.summary = info
-        self.schemas, self.channels = dict(info["schemas"]), dict(info["channels"])
-        meas = list(self.options.get("measurement") or [TopicField(DEFAULT_MEASUREMENT)])
-        first_times: list[I64Array] = []
-        done = False
-        while True:
-            topics = self._topics()
-            if not done and meas[0].topic in topics and not self.roles:
-                self._choose_roles(topics)
-            if self.roles:
-                first_times = [d[0][0] for d in self.decoded if d]
-                if sum(t.size for t in first_times) >= 2 or done:
-                    break
-            if done:
-                break
+        if self.header_got is None:
             kind, payload = self._next()
-            if kind == "done":
-                self.scan = payload
-                done = True
-                continue
-            self._buffer(payload)
-        if not self.roles:
-            self._choose_roles(self._topics())
-        self.header_ = StreamHeader(self._plan(first_times), tuple(self._topics()))
-        return self.header_
+            assert kind == "header"
+            self.header_got = payload
+        return self.header_got
 
     def _topics(self) -> list[str]:
         channels = self.scan.channels if self.scan is not None else self.channels
@@ -312,15 +342,6 @@ class LogStream:
         # blocks already buffered are decoded now
         self.decoded = [self._decode(*b[:3]) for b in self.buffered]
 
-    def _buffer(self, payload: tuple[Any, ...]) -> None:
-        block, schemas, channels, lost = payload
-        self._account(block, schemas, channels)
-        if lost is not None:
-            self.lost_before = lost
-        self.buffered.append((block, schemas, channels))
-        if self.roles:
-            self.decoded.append(self._decode(block, schemas, channels))
-
     def _account(
         self,
         block: Block,
@@ -333,8 +354,11 @@ class LogStream:
         self.schemas, self.channels = schemas, channels
         ids = block.table.channel
         if ids.size:
-            self.counts += np.bincount(ids, minlength=1 << 16)
-            self.unknown_channels.update(set(np.unique(ids).tolist()) - set(channels))
+            counts = np.bincount(ids)
+            self.counts[: counts.size] += counts
+            present = np.flatnonzero(counts).tolist()
+            if not set(present) <= channels.keys():
+                self.unknown_channels.update(set(present) - set(channels))
 
     def _decode(
         self,
@@ -427,43 +451,77 @@ class LogStream:
     def run(self, sink: RowSink) -> StreamEnd:
         """Hand the rows of the window to ``sink`` in order; the log's description at the end
         (or, when the plan of :meth:`header` did not hold, the plan to read it again with)."""
-        h = self.header()
-        plan = h.plan
+        plan = self.header().plan
         o = self.options
         widths: list[int | None] = []
         for r in self.roles:
-            if r.role == "controller_state":
-                widths.append(o.get("expected_xc_dims"))
-            elif r.role == "actuator":
-                widths.append(o.get("expected_u_dims"))
-            else:
-                widths.append(None)
-        asm = RowAssembler(
+            expected = {
+                "controller_state": o.get("expected_xc_dims"),
+                "actuator": o.get("expected_u_dims"),
+            }.get(r.role)
+            widths.append(expected if expected is not None else r.decoder.width)
+        self.asm = RowAssembler(
             plan.t0,
             plan.sample_time * 1e9,
             plan.samples,
             plan.lo,
             plan.hi,
             [r.role for r in self.roles],
-            sink,
+            self._rows,
             widths,
         )
-        self._check_widths()
-        for decoded in self.decoded:
-            self._feed(asm, decoded)
-        self.buffered, self.decoded = [], []
-        while self.scan is None:
+        self.go.set()
+        while True:
             kind, payload = self._next()
             if kind == "done":
-                self.scan = payload
                 break
-            block, schemas, channels, _ = payload
-            self._account(block, schemas, channels)
-            self._feed(asm, self._decode(block, schemas, channels))
-        self._check_widths(final=True)
-        helper = self._check_end(asm)
-        asm.finish()
-        return self._end(asm, helper)
+            sink(*payload)
+        return self._end(self.asm, self.helper)
+
+    def _fast_roles(
+        self, asm: RowAssembler, channels: dict[int, rec.ChannelRecord]
+    ) -> tuple[I64Array, I64Array, I64Array] | None:
+        """``(role_of, kinds, tags)`` for :meth:`.streamgrid.RowAssembler.place`, or
+        ``None`` when no topic can take the fixed-layout path yet."""
+        key = (len(channels), sum(len(r.decoder.codecs) for r in self.roles), tuple(asm.widths))
+        if key == self._fast_key:
+            return self._fast
+        self._fast_key = key
+        self._fast = None
+        if sys.byteorder != "little" or not self.options.get("allow_fast", True):
+            return None
+        role_of = np.full(1 << 16, -1, np.int64)
+        kinds = np.zeros(len(self.roles), np.int64)
+        tags = np.zeros(len(self.roles), np.int64)
+        any_fast = False
+        for j, r in enumerate(self.roles):
+            layout = None
+            for c in channels.values():
+                if c.topic != r.tf.topic:
+                    continue
+                codec = r.decoder.codecs.get(c.id)
+                plan = None if codec is None else codec[2]
+                ok = plan is not None and asm.widths[j] is not None
+                if ok and plan is not None and plan.fast == "protobuf-packed":
+                    ok = 1 <= plan.field_number <= 15
+                    kind, tag = _pk.PROTOBUF, (plan.field_number << 3) | 2
+                elif ok and plan is not None and plan.fast == "cdr-float64-multiarray":
+                    kind, tag = _pk.CDR, 0
+                else:
+                    ok = False
+                if ok and layout not in (None, (kind, tag)):
+                    ok = False  # one kernel layout per topic
+                if ok and role_of[c.id] == -1:
+                    layout = (kind, tag)
+                    role_of[c.id] = j
+                    any_fast = True
+                else:  # another layout, or a topic read in two roles: the general path
+                    role_of[c.id] = -2
+            if layout is not None:
+                kinds[j], tags[j] = layout
+        if any_fast:
+            self._fast = (role_of, kinds, tags)
+        return self._fast
 
     def _feed(self, asm: RowAssembler, decoded: list[tuple[I64Array, F64Array]]) -> None:
         for j, (times, values) in enumerate(decoded):
@@ -524,7 +582,7 @@ class LogStream:
         for j, r in enumerate(self.roles):
             if r.role != "measurement":
                 continue
-            if asm.placed[j].messages == 0:
+            if asm.placed(j).messages == 0:
                 raise LogError(f"no usable measurement: no message on {r.tf.topic} was recovered")
             if not r.decoder.width:
                 raise LogError(
@@ -538,11 +596,11 @@ class LogStream:
         o = self.options
         plan = self.header_.plan
         meas = [r for r in self.roles if r.role == "measurement"]
-        rows = {id(r): asm.placed[j].messages for j, r in enumerate(self.roles)}
+        rows = {id(r): asm.placed(j).messages for j, r in enumerate(self.roles)}
         self._check_widths(final=True)
         model_toml = helper._model_toml()
         metadata = helper._metadata()
-        first = asm.placed[0]
+        first = asm.placed(0)
         spacing = None if o.get("sample_time") is not None else asm.spacing.median_seconds()
         ts, source = choose_sample_time(
             o.get("sample_time"),
@@ -558,7 +616,7 @@ class LogStream:
         assert first.first_time is not None
         t0 = choose_t0(first.first_time, ts_ns, metadata, scan.lost_spans, ids0, helper.notes)
         last = [
-            asm.placed[j].last_time for j, r in enumerate(self.roles) if r.role == "measurement"
+            asm.placed(j).last_time for j, r in enumerate(self.roles) if r.role == "measurement"
         ]
         samples = grid_samples(
             [t for t in last if t is not None],
@@ -571,7 +629,7 @@ class LogStream:
         sources: list[SourceInfo] = []
         extra_rows: dict[str, int] = {}
         for j, r in enumerate(self.roles):
-            p = asm.placed[j]
+            p = asm.placed(j)
             if r.role != "measurement" and p.messages == 0:
                 key = "xc" if r.role == "controller_state" else "u"
                 helper.notes.append(f"no message on {r.tf.topic} was recovered: {key} left out")

@@ -17,10 +17,12 @@ that raises :class:`NotStreamable`, and the caller reads it into memory instead.
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
+from confaudit.logs import _placekernel as pk
 from confaudit.logs import grid
 from confaudit.logs.fastpath import F64Array, I64Array
 
@@ -28,8 +30,6 @@ from confaudit.logs.fastpath import F64Array, I64Array
 LAG = 1 << 16
 #: Rows handed on at once (fewer at the end).
 BATCH = 1 << 16
-#: Distinct spacings kept exactly (a regular clock has one or two).
-SPACINGS = 1 << 16
 
 RowSink = Callable[[F64Array, F64Array | None, F64Array | None], None]
 
@@ -38,66 +38,63 @@ class NotStreamable(Exception):
     """The log cannot be read in one pass in order (the reason says why)."""
 
 
-@dataclass
 class Spacing:
     """The positive spacings of a non-decreasing series of log times, counted exactly
-    while there are at most :data:`SPACINGS` distinct ones."""
+    while there are at most :data:`._placekernel.SPACINGS` distinct ones (the arrays the
+    placement kernel counts into)."""
 
-    counts: dict[int, int] = field(default_factory=dict)
-    last: int | None = None
-    overflow: bool = False
+    def __init__(self) -> None:
+        self.prev = np.zeros(1, np.int64)
+        self.values = np.zeros(pk.SPACINGS, np.int64)
+        self.counts = np.zeros(pk.SPACINGS, np.int64)
+        self.state = np.zeros(4, np.int64)
 
     def add(self, times: I64Array) -> None:
-        if not times.size:
-            return
-        t = times if self.last is None else np.concatenate([[self.last], times])
-        self.last = int(times[-1])
-        steps = np.diff(t)
-        steps = steps[steps > 0]
-        if self.overflow or not steps.size:
-            return
-        values, counts = np.unique(steps, return_counts=True)
-        for v, c in zip(values.tolist(), counts.tolist(), strict=True):
-            self.counts[v] = self.counts.get(v, 0) + c
-        if len(self.counts) > SPACINGS:
-            self.overflow = True
+        pk.spacing_times(times, self.prev, self.values, self.counts, self.state)
 
     def median_seconds(self) -> float | None:
         """``float(np.median(steps)) / 1e9`` as :mod:`.assemble` computes it."""
-        if self.overflow:
+        if self.state[1]:
             raise NotStreamable("the log times are too irregular to tell the spacing in one pass")
-        n = sum(self.counts.values())
+        d = int(self.state[0])
+        order = np.argsort(self.values[:d], kind="stable")
+        values, counts = self.values[:d][order], self.counts[:d][order]
+        n = int(counts.sum())
         if n == 0:
             return None
-        values = sorted(self.counts)
-        cum = np.cumsum([self.counts[v] for v in values])
-        lo = values[int(np.searchsorted(cum, (n - 1) // 2, side="right"))]
-        hi = values[int(np.searchsorted(cum, n // 2, side="right"))]
+        cum = np.cumsum(counts)
+        lo = int(values[int(np.searchsorted(cum, (n - 1) // 2, side="right"))])
+        hi = int(values[int(np.searchsorted(cum, n // 2, side="right"))])
         middle = np.array([lo] if n % 2 else [lo, hi], dtype=np.int64)
         return float(np.mean(middle)) / 1e9
 
 
-@dataclass
+@dataclass(frozen=True)
 class Placed:
     """What placing one topic's messages left behind (:class:`.grid.Placement`'s counts)."""
 
-    messages: int = 0
-    duplicates: int = 0
-    outside: int = 0
-    off_grid: int = 0
-    first_time: int | None = None
-    last_time: int | None = None
-    last_k: int = -1
+    messages: int
+    duplicates: int
+    outside: int
+    off_grid: int
+    first_time: int | None
+    last_time: int | None
 
 
 class _Role:
-    """One topic's pending rows: values and whether each row got a message."""
+    """One topic's pending rows: values and whether each row got a message (its own
+    arrays, or views of the assembler's shared ones)."""
 
-    def __init__(self, width: int, cap: int) -> None:
+    def __init__(
+        self, width: int, cap: int, views: tuple[F64Array, Any, Any] | None = None
+    ) -> None:
         self.width = width
-        self.values = np.full((cap, width), np.nan)
-        self.filled = np.zeros(cap, bool)
-        self.bad = np.zeros(cap, bool)
+        if views is None:
+            self.values = np.full((cap, width), np.nan)
+            self.filled = np.zeros(cap, bool)
+            self.bad = np.zeros(cap, bool)
+        else:
+            self.values, self.filled, self.bad = views
 
 
 class RowAssembler:
@@ -126,11 +123,27 @@ class RowAssembler:
         self.cap = LAG + 2 * BATCH
         self.pending: dict[int, _Role] = {}
         self.widths: list[int | None] = list(widths) if widths else [None] * len(roles)
-        self.placed = [Placed() for _ in roles]
+        # per topic (the columns of _placekernel): counts, times, last grid point, frontier
+        self.state = np.zeros((len(roles), pk.STATE_COLUMNS), np.int64)
+        self.state[:, pk.LAST_K] = -1
+        self.state[:, pk.FRONTIER] = -1
         self.base = 0  # rows below are handed on
         self.used = 0  # rows base .. base + used - 1 may hold something
         self.spacing = Spacing()
-        self.frontier = [-1] * len(roles)
+        self.matrix: F64Array | None = None
+        if all(w is not None for w in self.widths):
+            # every width known: one matrix for all topics, which the kernel fills
+            ws = [int(w) for w in self.widths if w is not None]
+            self.cols = np.concatenate([[0], np.cumsum(ws)[:-1]]).astype(np.int64)
+            self.matrix = np.full((self.cap, sum(ws)), np.nan)
+            self.raw = self.matrix.view(np.uint8)
+            self.filled = np.zeros((self.cap, len(roles)), bool)
+            self.bad = np.zeros((self.cap, len(roles)), bool)
+            for j, w in enumerate(ws):
+                c = int(self.cols[j])
+                views = (self.matrix[:, c : c + w], self.filled[:, j], self.bad[:, j])
+                self.pending[j] = _Role(w, self.cap, views)
+            self.kernel_widths = np.array(ws, np.int64)
         # window statistics
         self.missing = 0
         self.nonfinite = 0
@@ -139,45 +152,52 @@ class RowAssembler:
 
     # -- messages -------------------------------------------------------------------------------
 
+    def placed(self, j: int) -> Placed:
+        s = self.state[j]
+        seen = bool(s[pk.SEEN])
+        return Placed(
+            int(s[pk.MESSAGES]),
+            int(s[pk.DUPLICATES]),
+            int(s[pk.OUTSIDE]),
+            int(s[pk.OFF_GRID]),
+            int(s[pk.FIRST_TIME]) if seen else None,
+            int(s[pk.LAST_TIME]) if seen else None,
+        )
+
     def add(self, j: int, times: I64Array, values: F64Array) -> None:
-        """The messages of topic ``j`` of one block (file order)."""
-        p = self.placed[j]
+        """The messages of topic ``j`` of one block (file order): the general path."""
+        s = self.state[j]
         n = times.shape[0]
         if n == 0:
             return
-        if (p.last_time is not None and times[0] < p.last_time) or np.any(np.diff(times) < 0):
+        if (s[pk.SEEN] and times[0] < s[pk.LAST_TIME]) or np.any(np.diff(times) < 0):
             raise NotStreamable(f"the log times of {self.roles[j]} go back in file order")
-        if p.first_time is None:
-            p.first_time = int(times[0])
-        p.last_time = int(times[-1])
-        p.messages += n
+        if not s[pk.SEEN]:
+            s[pk.FIRST_TIME] = times[0]
+            s[pk.SEEN] = 1
+        s[pk.LAST_TIME] = times[-1]
+        s[pk.MESSAGES] += n
         if j == 0:
             self.spacing.add(times)
         k = grid.grid_index(times, self.t0, self.ts_ns)
         residual = (times - self.t0) - k * self.ts_ns
-        p.off_grid += int(np.count_nonzero(np.abs(residual) > self.ts_ns / 4))
+        s[pk.OFF_GRID] += int(np.count_nonzero(np.abs(residual) > self.ts_ns / 4))
         keep = (k >= 0) & (k < self.samples)
-        p.outside += int(n - np.count_nonzero(keep))
+        s[pk.OUTSIDE] += int(n - np.count_nonzero(keep))
         k, values = k[keep], values[keep]
         if not k.size:
             return
         first = np.ones(k.size, bool)
         first[1:] = k[1:] != k[:-1]
-        first[0] = k[0] != p.last_k
-        p.duplicates += int(k.size - np.count_nonzero(first))
+        first[0] = k[0] != s[pk.LAST_K]
+        s[pk.DUPLICATES] += int(k.size - np.count_nonzero(first))
         k, values = k[first], values[first]
         if not k.size:
             return
-        p.last_k = int(k[-1])
+        s[pk.LAST_K] = k[-1]
         if k[0] < self.base:
             raise NotStreamable(f"{self.roles[j]} fills grid points already handed on")
-        if self.widths[j] is None:
-            self.widths[j] = int(values.shape[1])
-        elif self.widths[j] != values.shape[1]:
-            raise NotStreamable(f"{self.roles[j]} holds vectors of another width than expected")
-        role = self.pending.get(j)
-        if role is None:
-            role = self.pending[j] = _Role(int(values.shape[1]), self.cap)
+        role = self._role(j, int(values.shape[1]))
         top = int(k[-1]) - self.base
         if top >= self.cap:
             self._emit(int(k[-1]) - self.cap + 1)
@@ -187,11 +207,67 @@ class RowAssembler:
         role.filled[at] = True
         role.bad[at] = ~np.isfinite(values).all(axis=1)
         self.used = max(self.used, top + 1)
-        self.frontier[j] = max(self.frontier[j], int(k[-1]))
+        s[pk.FRONTIER] = max(int(s[pk.FRONTIER]), int(k[-1]))
+
+    def _role(self, j: int, width: int) -> _Role:
+        if self.widths[j] is None:
+            self.widths[j] = width
+        elif self.widths[j] != width:
+            raise NotStreamable(f"{self.roles[j]} holds vectors of another width than expected")
+        role = self.pending.get(j)
+        if role is None:
+            role = self.pending[j] = _Role(width, self.cap)
+        return role
+
+    def place(self, block: Any, role_of: I64Array, kinds: I64Array, tags: I64Array) -> bool:
+        """The fixed-layout path for a whole block (:func:`._placekernel.place_block`);
+        false when the block needs the general path."""
+        if self.matrix is None:
+            return False
+        t = block.table
+        while True:
+            status, detail = pk.place_block(
+                block.buf,
+                t.channel,
+                t.log_time,
+                t.offset,
+                t.length,
+                role_of,
+                kinds,
+                tags,
+                self.kernel_widths,
+                self.cols,
+                self.t0,
+                self.ts_ns,
+                self.samples,
+                self.base,
+                self.cap,
+                self.matrix,
+                self.raw,
+                self.filled,
+                self.bad,
+                self.state,
+                self.spacing.prev,
+                self.spacing.values,
+                self.spacing.counts,
+                self.spacing.state,
+            )
+            if status == pk.OK:
+                top = int(self.state[:, pk.FRONTIER].max()) - self.base
+                self.used = max(self.used, top + 1)
+                return True
+            if status == pk.SLOW:
+                return False
+            if status == pk.EMIT:
+                self._emit(detail)
+                continue
+            what = "go back in file order" if status == pk.BACK else "fill handed-on grid points"
+            raise NotStreamable(f"the messages of {self.roles[detail]} {what}")
 
     def settle(self) -> None:
         """Hand on the rows no topic can add to any more, if there are a batch of them."""
-        done = max(min(self.frontier), max(self.frontier) - LAG)
+        frontier = self.state[:, pk.FRONTIER]
+        done = max(int(frontier.min()), int(frontier.max()) - LAG)
         if done - self.base >= BATCH:
             self._emit(done)
 

@@ -352,3 +352,58 @@ def actuator_rows(
             for j in range(D.shape[1]):
                 acc += D[i, j] * (y[k, j] - y0[j])
             out[k, i] = u[k, i] - acc
+
+
+@numba.njit(cache=True, nogil=True)
+def _row_norm(a: F64Array, k: int, s: float) -> float:  # pragma: no cover - compiled
+    """``||a[k]||`` given its sum of squares ``s``: NaN with a NaN entry, by ``hypot``
+    where the squares overflow (a diverging estimate reaches 1e308 before inf)."""
+    for j in range(a.shape[1]):
+        if np.isnan(a[k, j]):
+            return np.nan
+    if s - s == 0.0:
+        return float(np.sqrt(s))
+    h = 0.0
+    for j in range(a.shape[1]):
+        h = np.hypot(h, a[k, j])
+    return h
+
+
+@numba.njit(cache=True, nogil=True)
+def error_rows(
+    xc: F64Array, xc_hat: F64Array, inf_from: int, e: F64Array, sq: F64Array, norm: F64Array
+) -> None:  # pragma: no cover - compiled
+    """``e = xc - xc^`` (``xc^`` infinite from row ``inf_from`` on: a diverged estimate's
+    error is infinite, not unknown), ``sq = ||e||^2`` in index order and ``norm = ||e||``."""
+    for k in range(xc.shape[0]):
+        s = 0.0
+        for j in range(xc.shape[1]):
+            h = np.inf if k >= inf_from else xc_hat[k, j]
+            d = xc[k, j] - h
+            e[k, j] = d
+            s += d * d
+        sq[k] = s
+        norm[k] = _row_norm(e, k, s)
+
+
+@numba.njit(cache=True, nogil=True)
+def norm_rows(a: F64Array, norm: F64Array) -> None:  # pragma: no cover - compiled
+    """``norm = ||a(k)||`` per row (as :func:`error_rows`)."""
+    for k in range(a.shape[0]):
+        s = 0.0
+        for j in range(a.shape[1]):
+            s += a[k, j] * a[k, j]
+        norm[k] = _row_norm(a, k, s)
+
+
+@numba.njit(cache=True, nogil=True)
+def band_rows(diag: F64Array, band: F64Array, norm: F64Array) -> None:  # pragma: no cover
+    """``band = sqrt(max(diag Sc, 0))`` (NaN stays NaN) and its row norm ``sqrt(tr)``."""
+    for k in range(diag.shape[0]):
+        s = 0.0
+        for j in range(diag.shape[1]):
+            d = diag[k, j]
+            b = np.sqrt(d) if d > 0.0 else (0.0 if d <= 0.0 else d)
+            band[k, j] = b
+            s += b * b
+        norm[k] = _row_norm(band, k, s)

@@ -103,7 +103,7 @@ class Decimated:
 
 
 @numba.njit(cache=True, nogil=True)
-def _decimate(
+def _buckets(
     values: F64Array,
     k0: int,
     edges: I64Array,
@@ -114,48 +114,76 @@ def _decimate(
     first: F64Array,
     last: F64Array,
     nonfinite: I64Array,
-    head: F64Array,
-    change_k: I64Array,
-    change_rows: F64Array,
-    prev: F64Array,
     state: I64Array,
-) -> None:  # pragma: no cover - compiled; tested against numpy on whole arrays
-    """Rows ``k0 ..`` of ``values`` into the buckets; ``state``: current bucket, changes
-    kept (``-1`` once too many), whether ``prev`` holds a row, last change row kept."""
-    m = values.shape[1]
-    b = state[0]
+) -> None:  # pragma: no cover - compiled; tested against plain loops
+    """Rows ``k0 ..`` of ``values`` into their buckets, a bucket's rows at a time
+    (``state[0]``: the bucket the previous block ended in)."""
+    n, m = values.shape
     nb = edges.shape[0] - 1
-    cap = change_k.shape[0]
-    for r in range(values.shape[0]):
+    b = state[0]
+    r = 0
+    while r < n and b < nb:
         k = k0 + r
         while b < nb and edges[b + 1] <= k:
             b += 1
         if b >= nb:
             break
-        if k < head.shape[0]:
+        r1 = min(n, edges[b + 1] - k0)
+        if k == edges[b]:
             for j in range(m):
-                head[k, j] = values[r, j]
+                first[b, j] = values[r, j]
+        for j in range(m):
+            mn = lo[b, j]
+            mx = hi[b, j]
+            s = sums[b, j]
+            c = counts[b, j]
+            for q in range(r, r1):
+                v = values[q, j]
+                if v == v:  # not NaN
+                    if not (mn <= v):  # also when mn is NaN (nothing yet)
+                        mn = v
+                    if not (mx >= v):
+                        mx = v
+                    if v - v == 0.0:  # finite
+                        s += v
+                        c += 1
+            lo[b, j] = mn
+            hi[b, j] = mx
+            sums[b, j] = s
+            counts[b, j] = c
+            last[b, j] = values[r1 - 1, j]
+        for q in range(r, r1):
+            for j in range(m):
+                v = values[q, j]
+                if v - v != 0.0:
+                    nonfinite[b] += 1
+                    break
+        r = r1
+    state[0] = b
+
+
+@numba.njit(cache=True, nogil=True)
+def _changes(
+    values: F64Array,
+    k0: int,
+    change_k: I64Array,
+    change_rows: F64Array,
+    prev: F64Array,
+    state: I64Array,
+) -> None:  # pragma: no cover - compiled; tested against plain loops
+    """The first and last row of every run of identical rows (non-finite rows alike) into
+    ``change_k``/``change_rows``; ``state``: ``[1]`` rows kept (``-1``: too many),
+    ``[2]`` whether ``prev`` holds a row, ``[3]`` the last row kept."""
+    m = values.shape[1]
+    cap = change_k.shape[0]
+    for r in range(values.shape[0]):
+        if state[1] < 0:
+            return
+        k = k0 + r
         bad = False
         for j in range(m):
-            v = values[r, j]
-            if k == edges[b]:
-                first[b, j] = v
-            last[b, j] = v
-            if not np.isnan(v):
-                if np.isnan(lo[b, j]) or v < lo[b, j]:
-                    lo[b, j] = v
-                if np.isnan(hi[b, j]) or v > hi[b, j]:
-                    hi[b, j] = v
-            if np.isfinite(v):
-                sums[b, j] += v
-                counts[b, j] += 1
-            else:
+            if not np.isfinite(values[r, j]):
                 bad = True
-        if bad:
-            nonfinite[b] += 1
-        if state[1] < 0:
-            continue
-        # change points: rows differing from the previous one (non-finite rows alike)
         changed = state[2] == 0
         if not changed:
             pbad = False
@@ -176,14 +204,14 @@ def _decimate(
                 # the last row of the run that ends here
                 if n_kept >= cap:
                     state[1] = -1
-                    continue
+                    return
                 change_k[n_kept] = k - 1
                 for j in range(m):
                     change_rows[n_kept, j] = prev[j]
                 n_kept += 1
             if n_kept >= cap:
                 state[1] = -1
-                continue
+                return
             change_k[n_kept] = k
             for j in range(m):
                 change_rows[n_kept, j] = values[r, j]
@@ -192,7 +220,6 @@ def _decimate(
         for j in range(m):
             prev[j] = values[r, j]
         state[2] = 1
-    state[0] = b
 
 
 class Decimator:
@@ -216,13 +243,18 @@ class Decimator:
         self.prev = np.zeros(m)
         self.state = np.zeros(4, np.int64)
         self.state[3] = -2
+        if changes == 0:
+            self.state[1] = -1
 
     def add(self, values: F64Array, k0: int) -> None:
         """Rows ``k0 .. k0 + len(values) - 1`` (the next ones)."""
         v = np.ascontiguousarray(values, dtype=np.float64)
         if v.ndim == 1:
             v = v.reshape(-1, 1)
-        _decimate(
+        if k0 < self.head.shape[0]:
+            take = min(self.head.shape[0] - k0, v.shape[0])
+            self.head[k0 : k0 + take] = v[:take]
+        _buckets(
             v,
             k0,
             self.edges,
@@ -233,17 +265,15 @@ class Decimator:
             self.first,
             self.last,
             self.nonfinite,
-            self.head,
-            self.change_k,
-            self.change_rows,
-            self.prev,
             self.state,
         )
+        if self.state[1] >= 0:
+            _changes(v, k0, self.change_k, self.change_rows, self.prev, self.state)
 
     def result(self) -> Decimated:
         kept = int(self.state[1])
         change_k = change_rows = None
-        if kept >= 0:
+        if kept >= 0 and self.change_k.shape[0] > 0:
             change_k, change_rows = self.change_k[:kept].copy(), self.change_rows[:kept].copy()
             last = self.n - 1
             if self.state[2] and (kept == 0 or change_k[-1] != last):

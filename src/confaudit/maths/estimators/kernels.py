@@ -108,7 +108,8 @@ def predictor_state(Sigma0: FloatArray, n_y: int, optimal: bool) -> PredictorSta
 
 
 class PredictorOutputs(NamedTuple):
-    """Per-sample output arrays, ``N`` rows each (``cov`` has 0 rows unless stored)."""
+    """Per-sample output arrays, ``N`` rows each (``cov``, and ``Sy`` and ``const`` for a
+    replay that does not keep them, have 0 rows: not stored)."""
 
     z: FloatArray
     r: FloatArray
@@ -151,6 +152,8 @@ def predictor(
     m = Cz.shape[0]
     N = y.shape[0]
     store_cov = out_cov.shape[0] > 0
+    store_sy = out_Sy.shape[0] > 0
+    store_const = out_const.shape[0] > 0
     S, zh, AS, CS, Sy, Lc, K, F, FS, KR, new, flags = state
     zn = np.empty(n)
     yk = np.empty(m)
@@ -185,7 +188,8 @@ def predictor(
             out_z[k, i] = zh[i]
         for i in range(c0, c1):
             out_diag[k, i - c0] = S[i, i]
-        out_const[k] = frozen
+        if store_const:
+            out_const[k] = frozen
         if store_cov:
             for i in range(n):
                 for j in range(n):
@@ -194,9 +198,10 @@ def predictor(
             kern.innovation_covariance(Cz, S, R, CS, Sy)
             kern.cholesky(Sy, Lc)
             sy_valid = True
-        for i in range(m):
-            for j in range(m):
-                out_Sy[k, i, j] = Sy[i, j]
+        if store_sy:
+            for i in range(m):
+                for j in range(m):
+                    out_Sy[k, i, j] = Sy[i, j]
 
         if missing[k]:
             for i in range(m):

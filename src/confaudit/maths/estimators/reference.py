@@ -84,11 +84,13 @@ def predictor_numpy(
         for k in range(y.shape[0]):
             out_z[k] = zh
             out_diag[k] = np.diag(S)[c0:c1]
-            out_const[k] = frozen_
+            if out_const.shape[0]:
+                out_const[k] = frozen_
             if out_cov.shape[0]:
                 out_cov[k] = S
             Sy = Cz @ S @ Cz.T + R
-            out_Sy[k] = Sy
+            if out_Sy.shape[0]:
+                out_Sy[k] = Sy
             if missing[k]:
                 out_r[k] = np.nan
                 out_nis[k] = np.nan

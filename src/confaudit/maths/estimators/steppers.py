@@ -13,7 +13,7 @@ as a further :class:`Stepper`.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Protocol
+from typing import Any, Protocol
 
 import numpy as np
 
@@ -56,7 +56,18 @@ class Stepper(Protocol):
     @property
     def predictor(self) -> bool: ...
 
-    def step(self, y: FloatArray, missing: BoolArray) -> BlockOutputs: ...
+    def step(self, y: FloatArray, missing: BoolArray, *, reuse: bool = False) -> BlockOutputs:
+        """The block's outputs; with ``reuse`` in arrays the next step overwrites (and
+        without a predictor's innovation covariance and frozen flags)."""
+        ...
+
+
+def _buffer(store: dict[str, np.ndarray], key: str, shape: tuple[int, ...], dtype: Any) -> Any:
+    """``store[key]`` grown to at least ``shape[0]`` rows, its first ``shape[0]`` rows."""
+    a = store.get(key)
+    if a is None or a.shape[0] < shape[0] or a.shape[1:] != shape[1:]:
+        a = store[key] = np.empty(shape, dtype=dtype)
+    return a[: shape[0]]
 
 
 def controller_offset(ctrl: Controller) -> FloatArray:
@@ -76,9 +87,11 @@ class ReplicaStepper:
         self.state = np.zeros(ctrl.n_c)
         self.engine = kernels.replica if backend == "numba" else replica_numpy
         self.k = 0
+        self.buffers: dict[str, np.ndarray] = {}
 
-    def step(self, y: FloatArray, missing: BoolArray) -> BlockOutputs:
-        out = np.empty((y.shape[0], self.Ac.shape[0]))
+    def step(self, y: FloatArray, missing: BoolArray, *, reuse: bool = False) -> BlockOutputs:
+        shape = (y.shape[0], self.Ac.shape[0])
+        out = _buffer(self.buffers, "xc", shape, np.float64) if reuse else np.empty(shape)
         self.engine(self.Ac, self.Bc, y, self.offset, missing, out, self.state)
         k0, self.k = self.k, self.k + y.shape[0]
         return BlockOutputs(k0, out)
@@ -130,18 +143,27 @@ class PredictorStepper:
         self.offset = controller_offset(ctrl)
         self.store_covariance = store_covariance
         self.engine = kernels.predictor if backend == "numba" else predictor_numpy
+        self.buffers: dict[str, np.ndarray] = {}
 
-    def step(self, y: FloatArray, missing: BoolArray) -> BlockOutputs:
+    def step(self, y: FloatArray, missing: BoolArray, *, reuse: bool = False) -> BlockOutputs:
         cl, b = self.cl, y.shape[0]
         n, m = cl.n_z, cl.n_y
+        store = self.buffers
+
+        def new(key: str, shape: tuple[int, ...], dtype: Any = np.float64) -> Any:
+            if reuse:
+                return _buffer(store, key, shape, dtype)
+            return np.empty(shape, dtype=dtype)
+
         out = kernels.PredictorOutputs(
-            z=np.empty((b, n)),
-            r=np.empty((b, m)),
-            Sy=np.empty((b, m, m)),
-            nis=np.empty(b),
-            diag=np.empty((b, cl.n_c)),
-            const=np.empty(b, dtype=np.bool_),
-            cov=np.empty((b if self.store_covariance else 0, n, n)),
+            z=new("z", (b, n)),
+            r=new("r", (b, m)),
+            # a reused replay (the streaming audit) keeps neither Sy nor the frozen flags
+            Sy=new("Sy", (0 if reuse else b, m, m)),
+            nis=new("nis", (b,)),
+            diag=new("diag", (b, cl.n_c)),
+            const=new("const", (0 if reuse else b,), np.bool_),
+            cov=new("cov", (b if self.store_covariance else 0, n, n)),
         )
         k0 = int(self.state.flags[kernels.K0])
         self.engine(self.system, self.rule, self.state, y, self.offset, missing, out)
@@ -150,10 +172,10 @@ class PredictorStepper:
             out.z[:, self.block],
             out.z,
             out.r,
-            out.Sy,
+            None if reuse else out.Sy,
             out.nis,
             out.diag,
-            out.const,
+            None if reuse else out.const,
             out.cov if self.store_covariance else None,
         )
 

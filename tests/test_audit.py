@@ -348,3 +348,31 @@ def test_model_that_does_not_fit_says_so_in_the_verdict_and_can_fail(tmp_path, c
     fits = ["audit", str(SAMPLES / "three-tank-KS.mcap"), "--horizon", "2000"]
     assert main([*fits, "--fail-on-mismatch"]) == 0
     assert "DOES NOT FIT" not in capsys.readouterr().out
+
+
+@pytest.mark.slow
+def test_progress_bar_on_a_terminal_and_none_off_it(long_ks, tmp_path) -> None:
+    import os
+    import pty
+    import subprocess
+    import sys
+
+    master, slave = pty.openpty()
+    cmd = [sys.executable, "-m", "confaudit", "audit", str(long_ks), "--horizon", "20000"]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=slave, text=True)
+    os.close(slave)
+    chunks = []
+    while True:
+        try:
+            data = os.read(master, 4096)
+        except OSError:  # EIO: the child closed the terminal
+            break
+        if not data:
+            break
+        chunks.append(data)
+    os.close(master)
+    out, _ = proc.communicate(timeout=120)
+    assert proc.returncode == 0 and "verdict" in out.lower()
+    assert "auditing" in b"".join(chunks).decode(errors="replace")
+    quiet = subprocess.run(cmd, capture_output=True, text=True, check=True, timeout=120)
+    assert quiet.stderr == ""  # off a terminal: no bar

@@ -343,3 +343,97 @@ def test_log_without_controller_state_records_the_actuator_error(ks, tmp_path) -
     )
     text = static[rrd_entities.VERDICT_ENTITY]["TextDocument:text"][0][0]
     assert "the log has no controller state" in text
+
+
+# --- detail: full, and the lean envelope of a long log -------------------------------------
+
+
+def _rerun_home(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    home = tmp_path / "home"
+    for var, sub in (("HOME", ""), ("XDG_CONFIG_HOME", "config"), ("XDG_DATA_HOME", "data")):
+        monkeypatch.setenv(var, str(home / sub))
+
+
+def test_full_detail_holds_every_sample(ks, tmp_path, monkeypatch) -> None:
+    """``--rrd-detail full``: written while the (streaming) audit runs, every sample."""
+    _rerun_home(tmp_path, monkeypatch)
+    path = tmp_path / "full.rrd"
+    log = SAMPLES / "three-tank-KS.mcap"
+    assert (
+        main(["audit", str(log), "--rrd", str(path), "--rrd-detail", "full", "--horizon", "20000"])
+        == 0
+    )
+    entities, static = read_back(path)
+    n = ks.log.samples
+    k = ks.estimators["kalman"]
+    checks = {
+        "/log/y": ks.log.y,
+        "/estimators/kalman/error": k.error,
+        "/estimators/kalman/band": np.hstack([k.band, -k.band]),
+        "/estimators/kalman/innovation": k.trace.innovation,
+        "/estimators/replica/estimate": ks.estimators["replica"].trace.xc_hat,
+    }
+    for entity, array in checks.items():
+        e = entities[entity]
+        np.testing.assert_array_equal(e.k, np.arange(n), entity)  # every sample, no thinning
+        np.testing.assert_array_equal(e.values, expected(array), entity)
+    assert static[rrd_entities.VERDICT_ENTITY]["TextDocument:text"][0][0].startswith(
+        "# Confidentiality audit"
+    )
+    assert sorted(p.name for p in tmp_path.iterdir() if p.suffix == ".rrd") == ["full.rrd"]
+
+
+def test_lean_detail_of_a_long_log_is_the_bucket_envelope(tmp_path) -> None:
+    """More samples than buckets: each bucket's minimum at its first sample and its
+    maximum at its last; a series that changes rarely keeps its every change exactly."""
+    from confaudit.maths.decimate import BUCKETS
+    from confaudit.model.file import bundled_model_path, load_model
+
+    model = load_model(bundled_model_path("three-tank-KS"))
+    n = 3 * BUCKETS + 17
+    rng = np.random.default_rng(9)
+    y = rng.standard_normal((n, 2))
+    y[5000:5400] = np.nan  # a gap longer than a bucket
+    res = audit(
+        __import__("confaudit").logs.logdata.LogData.from_arrays(y, sample_time=0.5),
+        model,
+        FAST,
+        log_path="long",
+    )
+    path = tmp_path / "long.rrd"
+    rrd.write_rrd(res, path)
+    entities, _ = read_back(path)
+    d = res.series.log["y"]
+    got = entities["/log/y"]
+    edges = d.edges
+    assert got.k.size <= 2 * (edges.size - 1)
+    for b in range(edges.size - 1):
+        seg = y[edges[b] : edges[b + 1]]
+        rows = (got.k >= edges[b]) & (got.k < edges[b + 1])
+        vals = got.values[rows]
+        if np.isnan(seg).all():
+            assert got.empty[rows].all()  # a gap stays a gap
+            continue
+        np.testing.assert_array_equal(np.nanmin(vals, axis=0), np.nanmin(seg, axis=0))
+        np.testing.assert_array_equal(np.nanmax(vals, axis=0), np.nanmax(seg, axis=0))
+    # the kalman's band froze: it is logged at its changes, exactly
+    band = entities["/estimators/kalman/band"]
+    want = np.hstack([res.estimators["kalman"].band, -res.estimators["kalman"].band])
+    np.testing.assert_array_equal(band.latest_at(n), expected(want))
+    assert band.k.size < 1000  # it grew over the gap and froze again
+
+
+@pytest.mark.slow
+def test_lean_recording_of_a_million_samples_is_small(tmp_path, monkeypatch) -> None:
+    """A 10^6-sample audit's .rrd stays under 60 MB by default (it was ~400 MB)."""
+    _rerun_home(tmp_path, monkeypatch)
+    from confaudit.model.file import bundled_model_path, load_model
+    from confaudit.workflows.record import record
+
+    log = tmp_path / "m.mcap"
+    record(load_model(bundled_model_path("three-tank-KS")), log, steps=10**6, seed=2)
+    out = tmp_path / "m.rrd"
+    assert main(["audit", str(log), "--rrd", str(out)]) == 0
+    assert out.stat().st_size <= 60 * 2**20, out.stat().st_size
+    entities, _ = read_back(out)
+    assert entities["/log/y"].k[-1] == 10**6 - 1  # the whole log is there

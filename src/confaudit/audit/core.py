@@ -267,6 +267,7 @@ def audit(
     log_path: str = "<log>",
     model_source: str = "<model>",
     theory: TheoryResult | None = None,
+    tap: Tap | None = None,
 ) -> AuditResult:
     """Audit ``log`` against ``model`` in memory, keeping every per-sample trace.
 
@@ -283,6 +284,7 @@ def audit(
         has_xc=log.xc is not None,
         has_u=log.u is not None,
         keep_traces=True,
+        tap=tap,
     )
     an.add(log.y, log.xc, log.u)
     return audit_result(an.finish(), log, model, th, log_path=log_path, model_source=model_source)

@@ -7,6 +7,7 @@ from pathlib import Path
 from typing import Any
 
 from confaudit.cli._channels import add_channel_options, selection
+from confaudit.cli._progress import progress_bar
 from confaudit.cli.check import add_theory_options, theory_options
 
 EXIT_LEAK = 3
@@ -39,6 +40,14 @@ def register(sub: Any) -> None:
     )
     p.add_argument("--rrd", metavar="OUT.rrd", help="write a Rerun recording of the traces")
     p.add_argument(
+        "--rrd-detail",
+        choices=("lean", "full"),
+        default="lean",
+        help="lean (default): every trace at full resolution where that is cheap, else as "
+        "the min/max envelope of at most 32768 buckets (a 10^6-sample audit in tens of MB); "
+        "full: every sample of every trace (about 400 bytes a sample)",
+    )
+    p.add_argument(
         "--fail-on-leak",
         action="store_true",
         help="exit 3 when the verdict is leaks or leaks-slowly",
@@ -65,12 +74,35 @@ def run(args: argparse.Namespace) -> int:
         estimators=parse_estimators(args.estimators),
         cross_check=args.cross_check,
     )
-    outputs = AuditOutputs(json=_path(args.json), report=_path(args.report), rrd=_path(args.rrd))
-    outputs.check()
-    result = audit_file(
-        args.log, model=load_audit_model(args.model), selection=selection(args), options=options
+    outputs = AuditOutputs(
+        json=_path(args.json),
+        report=_path(args.report),
+        rrd=_path(args.rrd),
+        rrd_detail=args.rrd_detail,
     )
-    written = write_audit_outputs(result, outputs)
+    outputs.check()
+    stream = outputs.rrd_stream()
+    try:
+        with progress_bar("auditing", "bar", "percent", "remaining") as bar:
+            task = None if bar is None else bar.add_task("audit", total=None)
+
+            def advance(done: int, total: int) -> None:
+                if bar is not None and task is not None:
+                    bar.update(task, completed=done, total=total)
+
+            result = audit_file(
+                args.log,
+                model=load_audit_model(args.model),
+                selection=selection(args),
+                options=options,
+                tap=stream,
+                progress=advance if bar is not None else None,
+            )
+        written = write_audit_outputs(result, outputs, stream)
+    except BaseException:
+        if stream is not None:
+            stream.abandon()
+        raise
     print(audit_summary(result))
     if written.report:
         n = len(written.report) - 1

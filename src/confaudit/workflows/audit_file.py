@@ -10,6 +10,7 @@ mathematics.
 from __future__ import annotations
 
 import os
+from collections.abc import Callable
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any, Protocol
@@ -40,6 +41,10 @@ class Selection:
     start: float | None = None
     end: float | None = None
     sample_time: float | None = None
+
+
+#: Told ``(samples audited, samples in all)`` as a streaming audit goes.
+Progress = Callable[[int, int], None]
 
 
 class StatedLog(Protocol):
@@ -155,6 +160,7 @@ def audit_file(
     theory: TheoryResult | None = None,
     keep_traces: bool = False,
     tap: Tap | None = None,
+    progress: Progress | None = None,
 ) -> AuditResult:
     """Read and audit the log at ``path``.
 
@@ -163,15 +169,16 @@ def audit_file(
     The log streams past in bounded memory (:mod:`confaudit.logs.stream`; a log that cannot
     be read in order is read into memory); ``keep_traces`` reads it into memory and keeps
     every per-sample trace. ``tap`` sees every block of every decimated series (see
-    :class:`~confaudit.audit.analyse.Analyser`).
+    :class:`~confaudit.audit.analyse.Analyser`); ``progress`` is told the samples audited
+    and their number as the streaming audit goes.
     """
     sel = selection or Selection()
     if not keep_traces:
         try:
-            return _streaming(path, model, sel, options or AuditOptions(), theory, tap)
+            return _streaming(path, model, sel, options or AuditOptions(), theory, tap, progress)
         except NotStreamable:
             pass  # a log that cannot be read in order: read it into memory
-    return _in_memory(path, model, sel, options, theory)
+    return _in_memory(path, model, sel, options, theory, tap)
 
 
 def _in_memory(
@@ -180,6 +187,7 @@ def _in_memory(
     sel: Selection,
     options: AuditOptions | None,
     theory: TheoryResult | None,
+    tap: Tap | None = None,
 ) -> AuditResult:
     p = str(Path(path))
     if model is None:
@@ -192,7 +200,8 @@ def _in_memory(
         chosen, source = model
         log = read_for_model(path, chosen, sel)
     chosen = with_log_offset(chosen, log, p)
-    return audit(log, chosen, options, log_path=p, model_source=source, theory=theory)
+    _begin(tap, log.sample_time)
+    return audit(log, chosen, options, log_path=p, model_source=source, theory=theory, tap=tap)
 
 
 def _streaming(
@@ -202,15 +211,13 @@ def _streaming(
     opt: AuditOptions,
     theory: TheoryResult | None,
     tap: Tap | None,
+    progress: Progress | None = None,
 ) -> AuditResult:
     """One pass over the file (two when the grid it planned did not hold, :mod:`.logs.stream`)."""
     p = str(Path(path))
     plan: GridPlan | None = None
     th = theory
     for _ in range(2):
-        begin = getattr(tap, "begin", None)
-        if begin is not None:
-            begin()  # a pass starts: what a tap saw of an earlier one is void
         options = read_options(None if model is None else model[0], sel)
         with LogStream(path, options, plan) as stream:
             header = stream.header()
@@ -226,6 +233,7 @@ def _streaming(
             fits = sample_times_agree(planned, chosen) or planned.sample_time_source == "argument"
             chosen = with_log_offset(chosen, planned, p)
             th = th if th is not None else analyse(chosen, opt.theory)
+            _begin(tap, header.plan.sample_time)
             an = analyser(
                 chosen,
                 th,
@@ -235,8 +243,15 @@ def _streaming(
                 has_u=header.plan.has_u,
                 tap=tap,
             )
+            total = header.window_samples
+
+            def add(y: Any, xc: Any, u: Any, an: Any = an, total: int = total) -> None:
+                an.add(y, xc, u)
+                if progress is not None:
+                    progress(an.rows, total)
+
             # a model that does not fit the planned grid: the pass only checks the plan
-            end = stream.run(an.add if fits else _discard)
+            end = stream.run(add if fits else _discard)
         if end.info is not None:
             check_sample_time(end.info, chosen, p)
             return audit_result(an.finish(), end.info, chosen, th, log_path=p, model_source=source)
@@ -246,6 +261,13 @@ def _streaming(
 
 def _discard(*rows: Any) -> None:
     return None
+
+
+def _begin(tap: Tap | None, sample_time: float) -> None:
+    """A pass starts: what the tap saw of an earlier one is void (its ``begin``, if any)."""
+    begin = getattr(tap, "begin", None)
+    if begin is not None:
+        begin(sample_time)
 
 
 def with_log_offset(model: Model, log: StatedLog, log_path: str) -> Model:

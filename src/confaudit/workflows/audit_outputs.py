@@ -12,9 +12,16 @@ import json
 import os
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING, Literal
 
 from confaudit import _atomic
 from confaudit.audit.core import AuditResult
+
+if TYPE_CHECKING:
+    from confaudit.outputs.rrd.write import RrdStream
+
+#: How much of every trace the ``.rrd`` keeps (``--rrd-detail``; :mod:`confaudit.outputs.rrd.write`).
+RrdDetailName = Literal["lean", "full"]
 
 
 @dataclass(frozen=True)
@@ -22,11 +29,22 @@ class AuditOutputs:
     """Where to write an audit's outputs; ``None`` leaves one out.
 
     ``report`` is Markdown (``.md``, PNG plots beside it) or one HTML page (``.html``).
+    ``rrd_detail``: ``lean`` (decimated where the full traces would be large) or ``full``
+    (every sample, recorded while the audit runs: pass :meth:`rrd_stream` to the audit).
     """
 
     json: Path | None = None
     report: Path | None = None
     rrd: Path | None = None
+    rrd_detail: RrdDetailName = "lean"
+
+    def rrd_stream(self) -> RrdStream | None:
+        """The full-detail recording to feed during the audit (``None`` when lean or none)."""
+        if self.rrd is None or self.rrd_detail != "full":
+            return None
+        from confaudit.outputs.rrd.write import RrdStream
+
+        return RrdStream(self.rrd)
 
     @classmethod
     def beside(
@@ -67,8 +85,11 @@ class WrittenOutputs:
     rrd: Path | None
 
 
-def write_audit_outputs(result: AuditResult, outputs: AuditOutputs) -> WrittenOutputs:
-    """Write every output ``outputs`` names, each atomically."""
+def write_audit_outputs(
+    result: AuditResult, outputs: AuditOutputs, stream: RrdStream | None = None
+) -> WrittenOutputs:
+    """Write every output ``outputs`` names, each atomically (``stream``: the full-detail
+    recording fed during the audit, finished here)."""
     if outputs.json is not None:
         _atomic.write_text(outputs.json, json.dumps(result.to_json(), indent=2) + "\n")
     report: tuple[Path, ...] = ()
@@ -76,7 +97,9 @@ def write_audit_outputs(result: AuditResult, outputs: AuditOutputs) -> WrittenOu
         from confaudit.outputs.report.document import write_report
 
         report = tuple(Path(p) for p in write_report(result, outputs.report))
-    if outputs.rrd is not None:
+    if stream is not None:
+        stream.finish(result)
+    elif outputs.rrd is not None:
         from confaudit.outputs.rrd.write import write_rrd
 
         write_rrd(result, outputs.rrd)

@@ -58,7 +58,7 @@ def names(prefix: str) -> Callable[[int], list[str]]:
     return lambda m: [prefix] if m == 1 else [f"{prefix}[{j + 1}]" for j in range(m)]
 
 
-def _band_labels(m: int) -> list[str]:
+def band_labels(m: int) -> list[str]:
     half = m // 2
     return [f"+σ{j + 1}" for j in range(half)] + [f"−σ{j + 1}" for j in range(half)]
 
@@ -78,7 +78,7 @@ def estimator_entities(finding: EstimatorFinding) -> list[Entity]:
     elif f.has_actuator_error:
         add("actuator_error", "actuator_error", labels=names("u − û"))
     if f.has_band:
-        add("band", "band", plus_minus, _band_labels)
+        add("band", "band", plus_minus, band_labels)
         add("log10_band", "band_norm", log10, lambda m: ["log10 √tr Σc(k)"])
     add("estimate", "estimate", labels=names("x̂c"))
     if f.predictor:

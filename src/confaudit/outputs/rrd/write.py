@@ -51,7 +51,16 @@ from confaudit import _atomic
 from confaudit._validate import FloatArray
 from confaudit.errors import OutputError
 from confaudit.maths.decimate import Decimated
-from confaudit.outputs.rrd.entities import VERDICT_ENTITY, Entity, entities
+from confaudit.outputs.rrd.entities import (
+    ROOT_ESTIMATORS,
+    VERDICT_ENTITY,
+    Entity,
+    band_labels,
+    entities,
+    log10,
+    names,
+    plus_minus,
+)
 
 if TYPE_CHECKING:
     from confaudit.audit.core import AuditResult
@@ -59,6 +68,8 @@ if TYPE_CHECKING:
 APPLICATION_ID = "confaudit"
 #: Rows per ``send_columns`` call (the size the viewer's chunk store works with).
 BLOCK = 1 << 15
+#: Values sent at full detail between waits for the SDK to write them out.
+_FLUSH_VALUES = 1 << 20
 
 
 class RrdDetail(StrEnum):
@@ -88,44 +99,86 @@ def write_rrd(result: AuditResult, path: str | os.PathLike[str]) -> None:
         _finish(rec, result)
 
 
+def _same(x: FloatArray) -> FloatArray:
+    return x
+
+
+#: The entity each decimated series feeds at full detail: ``(series) -> (entity name,
+#: transform, labels)`` under ``/estimators/NAME/`` (and ``/log/`` for ``y``, ``xc``).
+_FULL = {
+    "error": ("error", _same, names("xc − x̂c")),
+    "error_norm": ("log10_error", log10, lambda m: ["log10 ‖xc − x̂c‖"]),
+    "actuator_error": ("actuator_error", _same, names("u − û")),
+    "band": ("band", plus_minus, band_labels),
+    "band_norm": ("log10_band", log10, lambda m: ["log10 √tr Σc(k)"]),
+    "estimate": ("estimate", _same, names("x̂c")),
+    "innovation": ("innovation", _same, names("r")),
+    "nis": ("nis", _same, lambda m: ["NIS"]),
+}
+
+
 class RrdStream:
-    """The ``full`` recording, written while the audit runs: :meth:`tap` takes every block
-    of every series as the analyser computes it (``owner``: ``log`` or an estimator),
+    """The ``full`` recording, written while the audit runs, in bounded memory:
+    :meth:`tap` takes every block of every series as the analyser computes it (``owner``:
+    ``log`` or an estimator), :meth:`begin` starts (again) at each pass over the log, and
     :meth:`finish` adds the verdict and the blueprint and puts the file in place."""
 
-    def __init__(self, path: str | os.PathLike[str], samples: int, sample_time: float) -> None:
+    def __init__(self, path: str | os.PathLike[str]) -> None:
         self.target = Path(path)
         _atomic.check_writable(self.target)
-        self.grid = _Grid(samples, sample_time)
+        self._stack: contextlib.ExitStack | None = None
+        self.declared: set[str] = set()
+        self.pending = 0
+
+    def begin(self, sample_time: float) -> None:
+        """A pass over the log starts: what an earlier one wrote is dropped."""
+        self.abandon()
         self._stack = contextlib.ExitStack()
         self.rec = self._stack.enter_context(_recording(self.target))
-        self.declared: set[str] = set()
-        self.wanted: dict[tuple[str, str], list[Entity]] | None = None
-
-    def want(self, result_entities: list[Entity]) -> None:
-        """The entities to write (known once the audit knows its estimators)."""
-        self.wanted = {}
-        for e in result_entities:
-            self.wanted.setdefault((e.owner, e.series), []).append(e)
+        self.grid = _Grid(0, sample_time)
+        self.declared = set()
+        self.pending = 0
 
     def tap(self, owner: str, series: str, values: FloatArray, k0: int) -> None:
-        for e in (self.wanted or {}).get((owner, series), []):
-            v = e.transform(values if values.ndim == 2 else values.reshape(-1, 1))
-            if e.path not in self.declared:
-                _declare(self.rec, e, v.shape[1])
-                self.declared.add(e.path)
-            _send(self.rec, self.grid, e.path, v, np.arange(k0, k0 + v.shape[0]))
+        if owner == "log":
+            if series not in ("y", "xc"):
+                return
+            e = Entity(f"/log/{series}", owner, series, _same, names(series))
+        else:
+            spec = _FULL.get(series)
+            if spec is None:
+                return
+            name, transform, labels = spec
+            e = Entity(f"{ROOT_ESTIMATORS}/{owner}/{name}", owner, series, transform, labels)
+        v = e.transform(values if values.ndim == 2 else values.reshape(-1, 1))
+        if e.path not in self.declared:
+            _declare(self.rec, e, v.shape[1])
+            self.declared.add(e.path)
+        _send(self.rec, self.grid, e.path, v, np.arange(k0, k0 + v.shape[0]))
+        self.pending += v.size
+        if self.pending >= _FLUSH_VALUES:
+            # the SDK encodes and writes on its own threads: wait for it, so that
+            # what it holds stays bounded
+            self.rec.flush()
+            self.pending = 0
+
+    __call__ = tap
 
     def finish(self, result: AuditResult) -> None:
+        assert self._stack is not None
         try:
             _finish(self.rec, result)
         finally:
-            self._stack.close()
+            stack, self._stack = self._stack, None
+            stack.close()
 
     def abandon(self) -> None:
         """Stop without a recording (the temporary file is removed)."""
+        if self._stack is None:
+            return
+        stack, self._stack = self._stack, None
         with contextlib.suppress(_Abandon):
-            self._stack.__exit__(_Abandon, _Abandon(), None)
+            stack.__exit__(_Abandon, _Abandon(), None)
 
 
 class _Abandon(Exception):

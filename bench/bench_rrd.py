@@ -1,11 +1,12 @@
 """Time :func:`confaudit.outputs.rrd.write.write_rrd` on a 10^6-sample audit beside per-sample ``rr.log``.
 
 The audit is of a recorded K_S log (every estimator: the most entities). ``write_rrd``
-is timed whole (blueprint, every entity, flush, footer, fsync, rename), median of
-``RUNS``. The baseline logs the same entities the obvious way, one ``rr.log`` call per
-sample and entity after ``set_time`` on both timelines, into a file stream; it is timed
-on the first ``BASELINE_SAMPLES`` samples and extrapolated linearly (in full it takes
-minutes), also a median of ``RUNS``.
+(the lean recording, from the audit's decimated traces) is timed whole (blueprint, every
+entity, flush, footer, fsync, rename), median of ``RUNS``, and its size printed (target:
+<= 60 MB at 10^6 samples). The baseline logs every sample of the same entities the
+obvious way, one ``rr.log`` call per sample and entity after ``set_time`` on both
+timelines, into a file stream; it is timed on the first ``BASELINE_SAMPLES`` samples and
+extrapolated linearly (in full it takes minutes), also a median of ``RUNS``.
 
     .venv/bin/python bench/bench_rrd.py [--samples N] [--keep DIR]
 """
@@ -38,10 +39,17 @@ def entities(result: AuditResult) -> dict[str, np.ndarray]:
     if result.log.xc is not None:
         out["/log/xc"] = np.asarray(result.log.xc)
     for name, f in result.estimators.items():
-        for entity in rrd_entities.entity_names(f):
-            out[f"{rrd_entities.ROOT_ESTIMATORS}/{name}/{entity}"] = rrd_entities.entity_values(
-                f, entity
-            )
+        assert f.trace is not None  # an in-memory audit keeps its traces
+        root = f"{rrd_entities.ROOT_ESTIMATORS}/{name}"
+        if f.error is not None:
+            out[f"{root}/error"] = np.asarray(f.error)
+        if f.band is not None:
+            out[f"{root}/band"] = np.hstack([f.band, -f.band])
+        out[f"{root}/estimate"] = np.asarray(f.trace.xc_hat)
+        for attr in ("innovation", "nis"):
+            if hasattr(f.trace, attr):
+                v = np.asarray(getattr(f.trace, attr))
+                out[f"{root}/{attr}"] = v if v.ndim == 2 else v[:, None]
     return out
 
 
@@ -77,7 +85,7 @@ def main() -> None:
     args = ap.parse_args()
     log, _alive = ks_log(args.samples, args.keep)  # the temporary folder lives until main ends
     folder = log.parent
-    result = audit_file(log)
+    result = audit_file(log, keep_traces=True)
     n_series = len(entities(result))
     out = folder / "bench.rrd"
     runs = [bulk(result, out) for _ in range(RUNS)]
@@ -97,6 +105,7 @@ def main() -> None:
     )
     print(f"  ratio                    : {t_base / t_bulk:.0f}x")
     print(f"  under 3 s                : {'yes' if t_bulk < 3.0 else 'NO'}")
+    print(f"  target <= 60 MB          : {'met' if size <= 60 * 2**20 / 1e6 else 'NOT met'}")
 
 
 if __name__ == "__main__":

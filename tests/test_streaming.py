@@ -287,3 +287,55 @@ def test_log_times_that_go_back_fall_back_to_memory(tmp_path: Path) -> None:
         read_streamed(back, sample_time=0.5)
     want = read_log(back, sample_time=0.5)
     assert want.samples == 300
+
+
+def _jittery_log(path: Path, n: int, ts: float, stated: str | None, seed: int = 1) -> None:
+    """A log whose log times jitter (a real clock): far more distinct spacings than the
+    streaming reader counts one by one."""
+    from mcap.writer import Writer
+
+    from confaudit.logs.schemas import Encoding, channel_encoding
+
+    rng = np.random.default_rng(seed)
+    enc = channel_encoding(Encoding.PROTOBUF)
+    times = (np.arange(n) * ts * 1e9 + rng.integers(-200_000, 200_000, n)).astype(np.int64)
+    times += 1_700_000_000_000_000_000
+    y = rng.standard_normal((n, 2))
+    with open(path, "wb") as fh:
+        w = Writer(fh, chunk_size=64 * 1024)
+        w.start()
+        sid = w.register_schema(enc.schema_name, enc.schema_encoding, enc.schema_data)
+        ch = w.register_channel("/plant/y", enc.message_encoding, sid)
+        for t, payload in zip(times.tolist(), enc.encode(y), strict=True):
+            w.add_message(ch, t, payload, t, 0)
+        if stated is not None:
+            w.add_metadata("confaudit", {"sample_time": stated})
+        w.finish()
+
+
+@pytest.mark.parametrize("stated", ["0.01", "0.0125", None])
+def test_jittery_log_times(tmp_path: Path, stated: str | None) -> None:
+    """Thousands of distinct spacings: a stated sample time that the median spacing
+    bears out is checked in one pass from the counts around it; one it refutes, or none,
+    needs the exact median, and the stream leaves the log to the in-memory reader."""
+    path = tmp_path / "jitter.mcap"
+    _jittery_log(path, 30_000, 0.01, stated)
+    want = read_log(path)
+    if stated == "0.01":
+        same_log(read_streamed(path), want)
+        assert want.sample_time_source == "metadata"
+    else:
+        with pytest.raises(NotStreamable):
+            read_streamed(path)
+    same_log(read_streamed(path, sample_time=0.01), read_log(path, sample_time=0.01))
+
+
+def test_agreeing_spacings_are_the_readers() -> None:
+    from confaudit.logs.assemble import SAMPLE_TIME_RTOL
+    from confaudit.logs.streamgrid import agreeing_spacings
+
+    for ts in (0.5, 0.01, 1e-3, 0.1, 1 / 3, 2.5e-5, 7.0):
+        lo, hi = agreeing_spacings(ts)
+        for d in (lo - 1, lo, (lo + hi) // 2, hi, hi + 1):
+            agrees = not abs(ts - d / 1e9) > SAMPLE_TIME_RTOL * ts
+            assert agrees == (lo <= d <= hi), (ts, d)

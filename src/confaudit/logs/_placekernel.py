@@ -83,37 +83,52 @@ def _f64(buf: U8Array, p: int) -> float:  # pragma: no cover - compiled
     return np.uint64(acc).view(np.float64)
 
 
+#: Slots of the spacing state: distinct spacings kept, overflow, whether a time was seen,
+#: the slot hit last; the bounds ``[lo, hi]`` (ns) of the spacings that agree with the
+#: stated sample time (``lo < 0``: none stated), how many spacings fell below and above
+#: them, and how many positive spacings there were.
+SP_DISTINCT, SP_OVERFLOW, SP_SEEN, SP_HIT, SP_LO, SP_HI, SP_BELOW, SP_ABOVE, SP_TOTAL = range(9)
+SP_STATE = 9
+
+
 @numba.njit(cache=True, nogil=True)
 def spacing_add(
     t: int, prev: I64Array, values: I64Array, counts: I64Array, state: I64Array
 ) -> None:  # pragma: no cover - compiled
-    """Count the spacing ``t - prev[0]`` (if positive); ``state``: distinct kept, overflow,
-    whether ``prev`` holds a time, the slot hit last."""
-    if state[2]:
+    """Count the spacing ``t - prev[0]`` (if positive), exactly while few are distinct,
+    and against the stated sample time's bounds (the slots above)."""
+    if state[SP_SEEN]:
         d = t - prev[0]
-        if d > 0 and state[1] == 0:
-            found = False
-            h = state[3]
-            if h < state[0] and values[h] == d:
-                counts[h] += 1
-                found = True
-            else:
-                for i in range(state[0]):
-                    if values[i] == d:
-                        counts[i] += 1
-                        state[3] = i
-                        found = True
-                        break
-            if not found:
-                if state[0] >= values.shape[0]:
-                    state[1] = 1
+        if d > 0:
+            state[SP_TOTAL] += 1
+            if state[SP_LO] >= 0:
+                if d < state[SP_LO]:
+                    state[SP_BELOW] += 1
+                elif d > state[SP_HI]:
+                    state[SP_ABOVE] += 1
+            if state[SP_OVERFLOW] == 0:
+                found = False
+                h = state[SP_HIT]
+                if h < state[SP_DISTINCT] and values[h] == d:
+                    counts[h] += 1
+                    found = True
                 else:
-                    values[state[0]] = d
-                    counts[state[0]] = 1
-                    state[3] = state[0]
-                    state[0] += 1
+                    for i in range(state[SP_DISTINCT]):
+                        if values[i] == d:
+                            counts[i] += 1
+                            state[SP_HIT] = i
+                            found = True
+                            break
+                if not found:
+                    if state[SP_DISTINCT] >= values.shape[0]:
+                        state[SP_OVERFLOW] = 1
+                    else:
+                        values[state[SP_DISTINCT]] = d
+                        counts[state[SP_DISTINCT]] = 1
+                        state[SP_HIT] = state[SP_DISTINCT]
+                        state[SP_DISTINCT] += 1
     prev[0] = t
-    state[2] = 1
+    state[SP_SEEN] = 1
 
 
 @numba.njit(cache=True, nogil=True)

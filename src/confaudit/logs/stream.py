@@ -469,6 +469,9 @@ class LogStream:
             [r.role for r in self.roles],
             self._rows,
             widths,
+            stated=plan.sample_time
+            if plan.sample_time_source in ("metadata", "model.toml", "model")
+            else None,
         )
         self.go.set()
         while True:
@@ -601,16 +604,40 @@ class LogStream:
         model_toml = helper._model_toml()
         metadata = helper._metadata()
         first = asm.placed(0)
-        spacing = None if o.get("sample_time") is not None else asm.spacing.median_seconds()
-        ts, source = choose_sample_time(
-            o.get("sample_time"),
-            spacing,
-            meas[0].tf.topic,
-            metadata,
-            model_toml,
-            o.get("model_sample_time"),
-            helper.notes,
-        )
+        given = o.get("sample_time")
+        if given is not None or asm.spacing.exact:
+            spacing = None if given is not None else asm.spacing.median_seconds()
+            ts, source = choose_sample_time(
+                given,
+                spacing,
+                meas[0].tf.topic,
+                metadata,
+                model_toml,
+                o.get("model_sample_time"),
+                helper.notes,
+            )
+        else:
+            # more distinct spacings than counted exactly (log times that jitter): the
+            # stated sample time holds if the median spacing is within its bounds
+            if plan.sample_time_source not in ("metadata", "model.toml", "model"):
+                raise NotStreamable(
+                    "the log times are too irregular to tell the spacing in one pass"
+                )
+            ts, source = choose_sample_time(
+                None,
+                None,
+                meas[0].tf.topic,
+                metadata,
+                model_toml,
+                o.get("model_sample_time"),
+                helper.notes,
+            )
+            if (ts, source) != (plan.sample_time, plan.sample_time_source) or not (
+                asm.spacing.agrees()
+            ):
+                raise NotStreamable(
+                    "the log times are too irregular to tell the spacing in one pass"
+                )
         ts_ns = ts * 1e9
         ids0 = {c.id for c in scan.channels.values() if c.topic == meas[0].tf.topic}
         assert first.first_time is not None

@@ -41,22 +41,32 @@ class NotStreamable(Exception):
 class Spacing:
     """The positive spacings of a non-decreasing series of log times, counted exactly
     while there are at most :data:`._placekernel.SPACINGS` distinct ones (the arrays the
-    placement kernel counts into)."""
+    placement kernel counts into), and, for a log whose times jitter more than that,
+    against the bounds of the spacings that agree with a stated sample time."""
 
-    def __init__(self) -> None:
+    def __init__(self, stated: float | None = None) -> None:
         self.prev = np.zeros(1, np.int64)
         self.values = np.zeros(pk.SPACINGS, np.int64)
         self.counts = np.zeros(pk.SPACINGS, np.int64)
-        self.state = np.zeros(4, np.int64)
+        self.state = np.zeros(pk.SP_STATE, np.int64)
+        self.state[pk.SP_LO] = self.state[pk.SP_HI] = -1
+        self.stated = stated
+        if stated is not None:
+            self.state[pk.SP_LO], self.state[pk.SP_HI] = agreeing_spacings(stated)
 
     def add(self, times: I64Array) -> None:
         pk.spacing_times(times, self.prev, self.values, self.counts, self.state)
 
+    @property
+    def exact(self) -> bool:
+        """Whether every spacing is counted (the median is known)."""
+        return not self.state[pk.SP_OVERFLOW]
+
     def median_seconds(self) -> float | None:
         """``float(np.median(steps)) / 1e9`` as :mod:`.assemble` computes it."""
-        if self.state[1]:
+        if not self.exact:
             raise NotStreamable("the log times are too irregular to tell the spacing in one pass")
-        d = int(self.state[0])
+        d = int(self.state[pk.SP_DISTINCT])
         order = np.argsort(self.values[:d], kind="stable")
         values, counts = self.values[:d][order], self.counts[:d][order]
         n = int(counts.sum())
@@ -67,6 +77,54 @@ class Spacing:
         hi = int(values[int(np.searchsorted(cum, n // 2, side="right"))])
         middle = np.array([lo] if n % 2 else [lo, hi], dtype=np.int64)
         return float(np.mean(middle)) / 1e9
+
+    def agrees(self) -> bool:
+        """Whether the median spacing agrees with the stated sample time (when the
+        spacings were too many to keep: from the counts below and above its bounds).
+
+        Raises :class:`NotStreamable` when the counts cannot tell: the two middle
+        spacings straddle a bound."""
+        s = self.state
+        n, below, above = int(s[pk.SP_TOTAL]), int(s[pk.SP_BELOW]), int(s[pk.SP_ABOVE])
+        if self.stated is None or n == 0:
+            raise NotStreamable("no stated sample time to hold the spacing to")
+        if n % 2:
+            mid = (n - 1) // 2
+            return below <= mid and above <= mid
+        a_in = below <= n // 2 - 1  # the lower middle spacing is within the bounds
+        b_in = above <= n // 2 - 1  # the upper one is
+        if a_in and b_in:
+            return True
+        if below >= n // 2 + 1 or above >= n // 2 + 1:
+            return False  # both middle spacings below (or above) the bounds
+        raise NotStreamable("the median spacing is at the edge of the stated sample time")
+
+
+def agreeing_spacings(stated: float) -> tuple[int, int]:
+    """The integer spacings ``d`` (ns) with which ``stated`` agrees, as
+    :func:`.assemble.choose_sample_time` decides it: ``[lo, hi]`` (empty: ``lo > hi``)."""
+    from confaudit.logs.assemble import SAMPLE_TIME_RTOL
+
+    def ok(d: int) -> bool:
+        return not abs(stated - d / 1e9) > SAMPLE_TIME_RTOL * stated
+
+    centre = round(stated * 1e9)
+    if not ok(centre):
+        return 0, -1  # a sample time of a nanosecond or less: nothing agrees
+    reach = int(stated * 1e9 * SAMPLE_TIME_RTOL) + 2
+    bad_lo, bad_hi = centre - 2 * reach, centre + 2 * reach
+    while ok(bad_lo):
+        bad_lo -= reach
+    while ok(bad_hi):
+        bad_hi += reach
+    lo, hi = centre, centre  # ok(lo), ok(hi); not ok(bad_lo), not ok(bad_hi)
+    while lo - bad_lo > 1:
+        mid = (lo + bad_lo) // 2
+        lo, bad_lo = (mid, bad_lo) if ok(mid) else (lo, mid)
+    while bad_hi - hi > 1:
+        mid = (hi + bad_hi) // 2
+        hi, bad_hi = (mid, bad_hi) if ok(mid) else (hi, mid)
+    return lo, hi
 
 
 @dataclass(frozen=True)
@@ -116,6 +174,7 @@ class RowAssembler:
         roles: list[str],
         sink: RowSink,
         widths: list[int | None] | None = None,
+        stated: float | None = None,
     ) -> None:
         self.t0, self.ts_ns, self.samples, self.lo, self.hi = t0, ts_ns, samples, lo, hi
         self.roles = roles
@@ -129,7 +188,7 @@ class RowAssembler:
         self.state[:, pk.FRONTIER] = -1
         self.base = 0  # rows below are handed on
         self.used = 0  # rows base .. base + used - 1 may hold something
-        self.spacing = Spacing()
+        self.spacing = Spacing(stated)
         self.matrix: F64Array | None = None
         if all(w is not None for w in self.widths):
             # every width known: one matrix for all topics, which the kernel fills

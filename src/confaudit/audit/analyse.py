@@ -38,6 +38,7 @@ from confaudit.maths.blockstats import (
     actuator_rows,
     band_rows,
     error_rows,
+    first_nonfinite_row,
     norm_rows,
 )
 from confaudit.maths.decimate import (
@@ -353,11 +354,9 @@ class Analyser:
     ) -> None:
         k0, tr = out.k0, est.traces
         if est.diverged_at is None:
-            bad = np.flatnonzero(
-                ~np.isfinite(out.z if out.z is not None else out.xc_hat).all(axis=1)
-            )
-            if bad.size:
-                est.diverged_at = k0 + int(bad[0])
+            bad = first_nonfinite_row(out.z if out.z is not None else out.xc_hat)
+            if bad >= 0:
+                est.diverged_at = k0 + bad
         xc_hat = out.xc_hat
         b = xc_hat.shape[0]
         # past the overflow the estimate is meaningless: its error is infinite, not unknown
@@ -365,7 +364,7 @@ class Analyser:
         tr.add("estimate", xc_hat, k0)
         if xc is not None:
             e, sq, norm = np.empty(xc.shape), np.empty(b), np.empty(b)
-            error_rows(xc, np.ascontiguousarray(xc_hat), inf_from, e, sq, norm)
+            error_rows(xc, xc_hat, inf_from, e, sq, norm)
             assert est.tail is not None and est.leak is not None
             est.tail.add(e, xc, k0)
             est.leak.add(sq, k0)

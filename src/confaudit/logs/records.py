@@ -200,7 +200,7 @@ def check_message_index(buf: bytes, pos: int, end: int) -> None:
     c = Cursor(buf, pos, end)
     c.u16()
     n = c.u32()
-    c.raw(n)
+    c._take(n)  # within the record (the entries themselves are not needed)
     if n % 16:
         raise BadRecord
     _exact(c, True)

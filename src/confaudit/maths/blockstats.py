@@ -407,3 +407,14 @@ def band_rows(diag: F64Array, band: F64Array, norm: F64Array) -> None:  # pragma
             band[k, j] = b
             s += b * b
         norm[k] = _row_norm(band, k, s)
+
+
+@numba.njit(cache=True, nogil=True)
+def first_nonfinite_row(a: F64Array) -> int:  # pragma: no cover - compiled
+    """The first row of ``a`` with a non-finite entry (``-1``: none)."""
+    for k in range(a.shape[0]):
+        for j in range(a.shape[1]):
+            v = a[k, j]
+            if v - v != 0.0:
+                return k
+    return -1

@@ -27,6 +27,8 @@ I64Array = npt.NDArray[np.int64]
 HEAD = 100
 #: Buckets of a trace over the whole log: <= 10^5 (issue 14); 2^15 keep the .rrd lean.
 BUCKETS = 1 << 15
+#: Change rows kept at most: a series that changes more often is kept as its buckets.
+CHANGES = 1 << 14
 
 
 def linear_edges(n: int, buckets: int = BUCKETS) -> I64Array:
@@ -225,7 +227,7 @@ def _changes(
 class Decimator:
     """Accumulates one series, block by block, into a :class:`Decimated` (module docstring)."""
 
-    def __init__(self, m: int, edges: I64Array, changes: int = 2 * BUCKETS) -> None:
+    def __init__(self, m: int, edges: I64Array, changes: int = CHANGES) -> None:
         nb = edges.shape[0] - 1
         self.m = m
         self.edges = np.ascontiguousarray(edges, dtype=np.int64)
@@ -248,7 +250,7 @@ class Decimator:
 
     def add(self, values: F64Array, k0: int) -> None:
         """Rows ``k0 .. k0 + len(values) - 1`` (the next ones)."""
-        v = np.ascontiguousarray(values, dtype=np.float64)
+        v = values if values.dtype == np.float64 else values.astype(np.float64)
         if v.ndim == 1:
             v = v.reshape(-1, 1)
         if k0 < self.head.shape[0]:

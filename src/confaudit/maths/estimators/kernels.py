@@ -177,6 +177,12 @@ def predictor(
                     acc += K[i, b] * R[b, a]
                 KR[i, a] = acc
     sy_valid = flags[SY_VALID] != 0  # CS, Sy and Lc belong to the current S
+    sy_ok = True
+    if sy_valid:
+        for i in range(m):
+            sy_ok = sy_ok and Lc[i, i] * Lc[i, i] > singular_pivot * Sy[i, i]
+            for j in range(m):
+                sy_ok = sy_ok and np.isfinite(Sy[i, j])
     gain_valid = flags[GAIN_VALID] != 0  # K (and AS) belong to the current S
     frozen = flags[FROZEN] != 0
     finite = flags[FINITE] != 0
@@ -198,6 +204,13 @@ def predictor(
             kern.innovation_covariance(Cz, S, R, CS, Sy)
             kern.cholesky(Sy, Lc)
             sy_valid = True
+            # whether a NIS on this Sy means anything (it holds as long as Sy does)
+            sy_ok = True
+            for i in range(m):
+                # a pivot lost to cancellation: Sy numerically singular (a diverging observer)
+                sy_ok = sy_ok and Lc[i, i] * Lc[i, i] > singular_pivot * Sy[i, i]
+                for j in range(m):
+                    sy_ok = sy_ok and np.isfinite(Sy[i, j])
         if store_sy:
             for i in range(m):
                 for j in range(m):
@@ -245,12 +258,7 @@ def predictor(
                 acc -= Lc[i, l] * t[l]
             t[i] = acc / Lc[i, i]
             nis += t[i] * t[i]
-        usable = np.isfinite(nis)
-        for i in range(m):
-            # a pivot lost to cancellation: Sy numerically singular (a diverging observer)
-            usable = usable and Lc[i, i] * Lc[i, i] > singular_pivot * Sy[i, i]
-            for j in range(m):
-                usable = usable and np.isfinite(Sy[i, j])
+        usable = np.isfinite(nis) and sy_ok
         out_nis[k] = nis if usable else np.nan
 
         if not gain_valid:

@@ -92,6 +92,7 @@ def audits_agree(path: Path, *, streams: bool = True, **kw: Any) -> dict[str, An
     else:
         got = audit_file(path, **kw).to_json()
     assert got == mem
+    assert audit_file(path, traces=False, **kw).to_json() == mem  # the JSON needs no traces
     return got
 
 

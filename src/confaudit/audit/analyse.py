@@ -172,15 +172,24 @@ def _workers(jobs: int) -> int:
 class _Traces:
     """The decimators of one estimator (or of the log), by entity name."""
 
-    def __init__(self, owner: str, edges: Any, log_edges_: Any, tap: Tap | None) -> None:
-        self.owner, self.tap = owner, tap
+    def __init__(
+        self, owner: str, edges: Any, log_edges_: Any, tap: Tap | None, enabled: bool = True
+    ) -> None:
+        self.owner, self.tap, self.enabled = owner, tap, enabled
         self.edges, self.log_edges = edges, log_edges_
         self.by_name: dict[str, Decimator] = {}
+
+    @property
+    def wanted(self) -> bool:
+        """Whether anything takes the series (the decimators, or the tap)."""
+        return self.enabled or self.tap is not None
 
     def add(self, name: str, values: FloatArray, k0: int, *, log_axis: bool = False) -> None:
         v = values if values.ndim == 2 else values.reshape(-1, 1)
         if self.tap is not None:
             self.tap(self.owner, name, v, k0)
+        if not self.enabled:
+            return
         if name not in self.by_name:
             self.by_name[name] = Decimator(v.shape[1], self.edges)
         self.by_name[name].add(v, k0)
@@ -227,6 +236,9 @@ class Analyser:
         Keep every per-sample output (see module docstring).
     tap
         Called with the rows of every decimated series as they come (:data:`Tap`).
+    decimate
+        Keep the decimated traces (``False``: an audit whose JSON is all that is wanted;
+        its :class:`AuditSeries` is then empty and no plot can be drawn from it).
     """
 
     def __init__(
@@ -240,6 +252,7 @@ class Analyser:
         has_u: bool,
         keep_traces: bool = False,
         tap: Tap | None = None,
+        decimate: bool = True,
     ) -> None:
         self.model, self.theory, self.options = model, theory, options
         self.samples = samples
@@ -258,13 +271,13 @@ class Analyser:
         for name, stepper in self.steppers.items():
             self.per[name] = _Estimator(
                 stepper=stepper,
-                traces=_Traces(name, self.edges, self.log_edges, tap),
+                traces=_Traces(name, self.edges, self.log_edges, tap, decimate),
                 tail=TailSummary(tail_start) if has_xc else None,
                 leak=LeakTime(threshold) if has_xc else None,
                 actuator_tail=TailSummary(tail_start) if self.actuator else None,
                 nis=MeanOf() if stepper.predictor else None,
             )
-        self.log_traces = _Traces("log", self.edges, self.log_edges, tap)
+        self.log_traces = _Traces("log", self.edges, self.log_edges, tap, decimate)
         self.xc_square = MeanSquare() if has_xc else None
         kalman = "kalman" in self.steppers
         self.controller = (
@@ -389,12 +402,13 @@ class Analyser:
             assert est.nis is not None and out.sigma_c_diag is not None
             assert out.innovation is not None and out.z is not None
             est.nis.add(out.nis)
-            band, band_norm = np.empty(out.sigma_c_diag.shape), np.empty(b)
-            band_rows(np.ascontiguousarray(out.sigma_c_diag), band, band_norm)
-            tr.add("band", band, k0)
-            tr.add("band_norm", band_norm, k0, log_axis=True)
-            tr.add("innovation", out.innovation, k0)
-            tr.add("nis", out.nis, k0)
+            if tr.wanted:
+                band, band_norm = np.empty(out.sigma_c_diag.shape), np.empty(b)
+                band_rows(np.ascontiguousarray(out.sigma_c_diag), band, band_norm)
+                tr.add("band", band, k0)
+                tr.add("band_norm", band_norm, k0, log_axis=True)
+                tr.add("innovation", out.innovation, k0)
+                tr.add("nis", out.nis, k0)
             if name == "kalman":
                 if self.nis_at is not None:
                     _running_nis(out.nis, k0, self.nis_at, self.nis_sum, self.nis_n, self.nis_state)

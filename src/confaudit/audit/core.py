@@ -198,6 +198,7 @@ def analyser(
     has_u: bool,
     keep_traces: bool = False,
     tap: Tap | None = None,
+    decimate: bool = True,
 ) -> Analyser:
     """The :class:`~confaudit.audit.analyse.Analyser` of an audit of ``samples`` rows."""
     return Analyser(
@@ -213,6 +214,7 @@ def analyser(
         has_u=has_u,
         keep_traces=keep_traces,
         tap=tap,
+        decimate=decimate,
     )
 
 

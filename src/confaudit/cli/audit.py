@@ -97,6 +97,8 @@ def run(args: argparse.Namespace) -> int:
                 options=options,
                 tap=stream,
                 progress=advance if bar is not None else None,
+                # the JSON alone needs no traces: only a report or a lean .rrd draws them
+                traces=outputs.report is not None or (outputs.rrd is not None and stream is None),
             )
         written = write_audit_outputs(result, outputs, stream)
     except BaseException:

@@ -161,6 +161,7 @@ def audit_file(
     keep_traces: bool = False,
     tap: Tap | None = None,
     progress: Progress | None = None,
+    traces: bool = True,
 ) -> AuditResult:
     """Read and audit the log at ``path``.
 
@@ -170,12 +171,15 @@ def audit_file(
     be read in order is read into memory); ``keep_traces`` reads it into memory and keeps
     every per-sample trace. ``tap`` sees every block of every decimated series (see
     :class:`~confaudit.audit.analyse.Analyser`); ``progress`` is told the samples audited
-    and their number as the streaming audit goes.
+    and their number as the streaming audit goes. ``traces=False`` keeps no decimated
+    traces (an audit for its JSON alone: no report or ``.rrd`` can be drawn from it).
     """
     sel = selection or Selection()
     if not keep_traces:
         try:
-            return _streaming(path, model, sel, options or AuditOptions(), theory, tap, progress)
+            return _streaming(
+                path, model, sel, options or AuditOptions(), theory, tap, progress, traces
+            )
         except NotStreamable:
             pass  # a log that cannot be read in order: read it into memory
     return _in_memory(path, model, sel, options, theory, tap)
@@ -212,6 +216,7 @@ def _streaming(
     theory: TheoryResult | None,
     tap: Tap | None,
     progress: Progress | None = None,
+    traces: bool = True,
 ) -> AuditResult:
     """One pass over the file (two when the grid it planned did not hold, :mod:`.logs.stream`)."""
     p = str(Path(path))
@@ -242,6 +247,7 @@ def _streaming(
                 has_xc=header.plan.has_xc,
                 has_u=header.plan.has_u,
                 tap=tap,
+                decimate=traces,
             )
             total = header.window_samples
 

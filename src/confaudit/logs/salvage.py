@@ -22,6 +22,7 @@ from __future__ import annotations
 import mmap
 import os
 import zlib
+from collections import deque
 from collections.abc import Callable
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
@@ -39,6 +40,8 @@ AHEAD = 8
 _CRC_STEP = 1 << 23
 #: Bytes of the file kept mapped behind the walk before they are given back.
 _RELEASE_STEP = 1 << 25
+#: Bytes the data-section checksum may fall behind the walk.
+_CRC_LAG = 1 << 26
 
 #: Opcodes that may appear at the top level of the data section.
 _DATA_OPS = frozenset(
@@ -613,7 +616,9 @@ class Walker:
 
 class _RunningCrc:
     """The CRC-32 of ``data[:pos]``, taken range by range on a thread of its own (zlib
-    releases the GIL) as the walk moves on (:meth:`feed`), read with :meth:`value`."""
+    releases the GIL) as the walk moves on (:meth:`feed`), read with :meth:`value`. The
+    walk waits when the checksum falls :data:`_CRC_LAG` bytes behind it, so that the pages
+    it must keep mapped for the checksum stay bounded."""
 
     def __init__(self, data: bytes) -> None:
         self.data = data
@@ -622,7 +627,7 @@ class _RunningCrc:
         self.done = 0  # bytes checksummed
         self.crc = 0
         self.pool = ThreadPoolExecutor(max_workers=1)
-        self.last: Future[None] | None = None
+        self.jobs: deque[Future[None]] = deque()
 
     def _run(self, a: int, b: int) -> None:
         self.crc = zlib.crc32(memoryview(self.data)[a:b], self.crc)
@@ -630,8 +635,10 @@ class _RunningCrc:
 
     def feed(self, pos: int, *, step: int = _CRC_STEP) -> None:
         if self.wanted and pos - self.fed >= step:
-            self.last = self.pool.submit(self._run, self.fed, pos)
+            self.jobs.append(self.pool.submit(self._run, self.fed, pos))
             self.fed = pos
+            while self.jobs and (self.jobs[0].done() or self.fed - self.done > _CRC_LAG):
+                self.jobs.popleft().result()
 
     def value(self, pos: int) -> int:
         """CRC-32 of ``data[:pos]``."""
@@ -645,8 +652,8 @@ class _RunningCrc:
         return self.crc
 
     def wait(self) -> None:
-        if self.last is not None:
-            self.last.result()
+        while self.jobs:
+            self.jobs.popleft().result()
 
     def close(self) -> None:
         self.pool.shutdown(wait=True, cancel_futures=True)

@@ -164,6 +164,8 @@ def documents(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
     sweep = ["--sweep", "1", "--plot", str(tmp / "sweep.png")]
     docs["defend"] = _run_json(["defend", "three-tank-KS.toml", *design, *sweep, "--json", *FAST])
     docs["identify"] = _run_json(["identify", ks, "-o", str(tmp / "id.toml"), "--json"])
+    io = ["identify", ks, "--from-io", "-o", str(tmp / "io.toml"), "--json"]
+    docs["identify-io"] = _run_json(io)
     with _stdout():
         out = tmp / "batch"
         (tmp / "junk.mcap").write_bytes(b"not a log")  # a failed row
@@ -218,7 +220,7 @@ def test_every_key_of_the_verdict_and_audit_json_is_documented(
     assert not missing, f"docs/json.md lacks {missing}"
 
 
-@pytest.mark.parametrize("which", ["defend", "identify", "summary"])
+@pytest.mark.parametrize("which", ["defend", "identify", "identify-io", "summary"])
 def test_every_key_of_the_other_documents_is_documented(
     documents: dict[str, Any], which: str
 ) -> None:

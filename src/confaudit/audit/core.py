@@ -236,16 +236,18 @@ def _finding(
         # past the overflow the estimate is meaningless: its error is infinite, not unknown
         xc_hat = np.array(xc_hat)
         xc_hat[trace.diverged_at :] = np.inf
-    error = None if log.xc is None else np.asarray(log.xc - xc_hat)
+    c = model.controller
+    # an identified realization's state is the logged xc only up to a change of basis
+    xc = None if c.state_basis == "identified" else log.xc
+    error = None if xc is None else np.asarray(xc - xc_hat)
     summary = (
-        error_summary(error, log.xc, opt.tail_fraction)
-        if error is not None and log.xc is not None
+        error_summary(error, xc, opt.tail_fraction)
+        if error is not None and xc is not None
         else ErrorSummary(None, None, 0)
     )
     act = act_summary = None
-    c = model.controller
-    if log.xc is None and log.u is not None and c.C is not None:
-        # without the logged state, the actuator channel is what shows the estimate's error
+    if xc is None and log.u is not None and c.C is not None:
+        # without a comparable state, the actuator channel is what shows the estimate's error
         act = actuator_error(c, log.y, log.u, xc_hat)
         act_summary = error_summary(act, log.u, opt.tail_fraction)
     band = (
@@ -254,7 +256,7 @@ def _finding(
         else None
     )
     observed = None
-    prior = th.prior_trace if th.prior_trace is not None else _empirical_prior(log.xc)
+    prior = th.prior_trace if th.prior_trace is not None else _empirical_prior(xc)
     if error is not None and prior is not None:
         observed = _observed_leak_time(error, th.options.epsilon * prior)
     return EstimatorFinding(name, trace, error, act, band, summary, act_summary, observed)
@@ -288,7 +290,7 @@ def _consistency(
     kalman = traces.get("kalman")
     if isinstance(kalman, PredictorTrace):
         return nis_consistency(kalman.nis, model.controller.n_y)
-    if log.xc is not None:
+    if log.xc is not None and model.controller.state_basis == "model":
         return controller_equation_consistency(model.controller, log.y, log.xc)
     return Consistency("none", None, None, None, None, None, 0)
 

@@ -1,4 +1,7 @@
-"""``confaudit identify LOG -o MODEL.toml``: least-squares identification of the controller."""
+"""``confaudit identify LOG -o MODEL.toml``: the controller identified from a log.
+
+From ``y`` and ``xc`` by least squares, or, with ``--from-io``, realized from ``y`` and
+``u`` alone (what an eavesdropper on both channels has)."""
 
 from __future__ import annotations
 
@@ -22,7 +25,9 @@ def register(sub: Any) -> None:
         "controller-only, or merged with the plant of --plant. Refuses when the data do not "
         "determine the matrices.",
     )
-    p.add_argument("log", help="MCAP log with the measurement and the controller state")
+    p.add_argument(
+        "log", help="MCAP log with the measurement and the controller state (or, --from-io, u)"
+    )
     p.add_argument("-o", "--output", required=True, metavar="MODEL.toml", help="model to write")
     offset = p.add_mutually_exclusive_group()
     offset.add_argument(
@@ -41,6 +46,19 @@ def register(sub: Any) -> None:
         metavar="PLANT_MODEL.toml",
         help="merge with the plant of this model file (needs u in the log)",
     )
+    p.add_argument(
+        "--from-io",
+        action="store_true",
+        help="realize the controller from y and u alone (no xc, never the log's model "
+        "attachment): subspace identification, order from the singular values; the state "
+        "basis is the realization's (state_basis = identified)",
+    )
+    p.add_argument(
+        "--order",
+        type=int,
+        metavar="N",
+        help="with --from-io: the controller order (default: at the largest singular-value gap)",
+    )
     add_channel_options(p, window=False)
     p.add_argument("--json", action="store_true", help="print the findings as JSON")
     p.add_argument("--force", action="store_true", help="overwrite MODEL.toml if it exists")
@@ -55,6 +73,14 @@ def run(args: argparse.Namespace) -> int:
     from confaudit.workflows.import_ import parse_values
 
     _atomic.check_writable(Path(args.output), force=args.force)  # fail before the work
+    if args.from_io:
+        return _run_from_io(args)
+    if args.order is not None:
+        from confaudit.errors import IdentificationError
+
+        raise IdentificationError(
+            "the order is chosen only when realizing from y and u", fix="from_io"
+        )
     chosen = selection(args)
     found = identify_log(
         args.log,
@@ -85,4 +111,50 @@ def run(args: argparse.Namespace) -> int:
         )
     kind = "controller only" if found.plant_source is None else f"plant of {found.plant_source}"
     print(f"wrote {args.output} ({kind})")
+    return 0
+
+
+#: A singular-value gap below this leaves the order uncertain (said in the summary).
+CLEAR_GAP = 1e3
+
+
+def _run_from_io(args: argparse.Namespace) -> int:
+    from confaudit import _atomic
+    from confaudit.workflows.identify_io import identify_io_log
+    from confaudit.workflows.import_ import parse_values
+
+    found = identify_io_log(
+        args.log,
+        selection=selection(args),
+        y_offset=parse_values(args.y_offset, "--y-offset") if args.y_offset else None,
+        estimate_offset=args.estimate_offset,
+        order=args.order,
+        plant_model=args.plant,
+    )
+    _atomic.write_text(args.output, found.text(), force=args.force)
+    if args.json:
+        print(json.dumps({**found.to_json(), "output": args.output}, indent=2))
+        return 0
+    r = found.result
+    sv = ", ".join(f"{v:.3g}" for v in r.singular_values[: r.order + 2])
+    print(f"realized the controller from y and u of {args.log}: {r.windows} windows")
+    how = "given" if r.order_given else "at the largest gap"
+    print(f"  order {r.order} ({how}); singular values {sv}")
+    if not r.order_given and r.order_gap < CLEAR_GAP:
+        print(
+            f"  note: no clear gap (ratio {r.order_gap:.3g}): the order is uncertain, "
+            "give it with --order"
+        )
+    print(f"  y_offset {r.y_offset.tolist()} ({found.offset_source})")
+    print(f"  relative residual                  {r.residual:.3g}")
+    print(f"  input excitation: condition number {r.condition_number:.4g}")
+    rho = r.controller_spectral_radius
+    print(f"  rho(Ac)                            {rho:.6g}" + (" (stable)" if rho < 1 else ""))
+    if r.residual > INEXACT:
+        print(
+            "  note: the realization is not exact: u does not follow a linear controller "
+            "of this order exactly (noise, a nonlinearity, or a wrong offset)"
+        )
+    kind = "controller only" if found.plant_source is None else f"plant of {found.plant_source}"
+    print(f"wrote {args.output} ({kind}; state basis: identified)")
     return 0

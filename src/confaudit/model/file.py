@@ -25,7 +25,7 @@ from confaudit.model.records import Controller, Model, Plant, observer_based_con
 
 _TOP_KEYS = ("name", "sample_time", "plant", "controller")
 _PLANT_KEYS = ("A", "B", "C", "Sigma_w", "Sigma_v", "continuous")
-_CONTROLLER_KEYS = ("A", "B", "C", "D", "K", "L", "Sigma_nu", "y_offset")
+_CONTROLLER_KEYS = ("A", "B", "C", "D", "K", "L", "Sigma_nu", "y_offset", "state_basis")
 
 
 def load_model(path: str | os.PathLike[str]) -> Model:
@@ -92,6 +92,8 @@ def dumps_model(model: Model, header: str | None = None) -> str:
             lines.append(_matrix_toml(key, value))
     if c.y_offset is not None:
         lines.append(f"y_offset = [{', '.join(repr(float(v)) for v in c.y_offset)}]")
+    if c.state_basis != "model":
+        lines.append(f'state_basis = "{c.state_basis}"')
     return "\n".join(lines) + "\n"
 
 
@@ -153,6 +155,7 @@ def _controller(table: Mapping[str, Any], plant: Plant | None) -> Controller:
     explicit = [k for k in ("A", "B", "C", "D") if k in table]
     sigma_nu = table.get("Sigma_nu")
     y_offset = table.get("y_offset")
+    basis = table.get("state_basis", "model")
     if shorthand:
         if explicit:
             raise ModelError(
@@ -165,7 +168,7 @@ def _controller(table: Mapping[str, Any], plant: Plant | None) -> Controller:
         if plant is None:
             raise ModelError("controller.K: the observer-based form (K, L) needs a [plant] table")
         Ac, Bc, Cc, Dc = observer_based_controller(plant, table["K"], table["L"])
-        return Controller(Ac, Bc, Cc, Dc, sigma_nu, y_offset)
+        return Controller(Ac, Bc, Cc, Dc, sigma_nu, y_offset, basis)
     Ac = as_matrix(_require(table, "A", "controller."), "controller.A")
     n_y = plant.n_y if plant is not None else None
     Bc = as_matrix(_require(table, "B", "controller."), "controller.B", Ac.shape[0], n_y)
@@ -179,12 +182,14 @@ def _controller(table: Mapping[str, Any], plant: Plant | None) -> Controller:
         if "D" not in table:
             raise ModelError("controller.D: missing (give both C and D, or neither)")
         Dc_ = as_matrix(table["D"], "controller.D", Cc_.shape[0], Bc.shape[1])
-    return Controller(Ac, Bc, Cc_, Dc_, sigma_nu, y_offset)
+    return Controller(Ac, Bc, Cc_, Dc_, sigma_nu, y_offset, basis)
 
 
 def same_model(a: Model, b: Model) -> bool:
     """True when two models have bit-identical matrices, sample time and name."""
     if a.sample_time != b.sample_time or a.name != b.name:
+        return False
+    if a.controller.state_basis != b.controller.state_basis:
         return False
     pairs: list[tuple[Any, Any]] = []
     if (a.plant is None) != (b.plant is None):

@@ -14,7 +14,7 @@ All records are frozen and validated on construction; arrays are read-only.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Any, cast
+from typing import TYPE_CHECKING, Any, Literal, cast, get_args
 
 import numpy as np
 import numpy.typing as npt
@@ -71,6 +71,9 @@ class Plant:
         return int(self.C.shape[0])
 
 
+StateBasis = Literal["model", "identified"]
+
+
 @dataclass(frozen=True, eq=False)
 class Controller:
     """Output-feedback controller of eq. (2).
@@ -85,8 +88,15 @@ class Controller:
     D: FloatArray | None = None
     Sigma_nu: FloatArray | None = None
     y_offset: FloatArray | None = None
+    #: ``identified``: a realization found from ``y`` and ``u`` alone, whose state is
+    #: defined only up to a change of basis (compare ``Cc xc``, never ``xc`` entrywise).
+    state_basis: StateBasis = "model"
 
     def __post_init__(self) -> None:
+        if self.state_basis not in get_args(StateBasis):
+            raise ModelError(
+                f"controller.state_basis: expected model or identified, got {self.state_basis!r}"
+            )
         A = as_matrix(self.A, "controller.A")
         n = A.shape[0]
         if A.shape[1] != n:

@@ -273,7 +273,9 @@ def _base_model(model: Model, existing: ExistingNoise) -> Model:
             fix="existing",
         )
     if existing is ExistingNoise.REPLACE:
-        return model.with_controller(Controller(c.A, c.B, c.C, c.D, None, c.y_offset))
+        return model.with_controller(
+            Controller(c.A, c.B, c.C, c.D, None, c.y_offset, c.state_basis)
+        )
     return model
 
 
@@ -282,7 +284,9 @@ def _defended(base: Model, added: FloatArray, options: DefenceOptions) -> Model:
     total = np.array(added) if c.Sigma_nu is None else np.asarray(c.Sigma_nu) + added
     total = 0.5 * (total + total.T)
     name = None if base.name is None else f"{base.name}, defended (gamma_p = {options.gamma_p:g})"
-    return base.with_controller(Controller(c.A, c.B, c.C, c.D, total, c.y_offset), name=name)
+    return base.with_controller(
+        Controller(c.A, c.B, c.C, c.D, total, c.y_offset, c.state_basis), name=name
+    )
 
 
 def design(model: Model, options: DefenceOptions) -> DefenceResult:

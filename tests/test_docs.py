@@ -160,6 +160,19 @@ def documents(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
     docs["audit-u"] = _write_json(
         ["audit", str(tmp / "yu.mcap"), "--json", str(tmp / "u.json"), *FAST], tmp / "u.json"
     )
+    # the attacker's own model: a copy of K_S with its controller off by 1 %
+    from dataclasses import replace
+
+    from confaudit.model.file import open_model, save_model
+
+    ks_model, _ = open_model("three-tank-KS.toml")
+    c = ks_model.controller
+    save_model(replace(ks_model, controller=replace(c, A=c.A * 1.01)), tmp / "off.toml")
+    other = ["--attacker-model", str(tmp / "off.toml")]
+    docs["check-mismatch"] = _run_json(["check", "three-tank-KS.toml", "--json", *other, *FAST])
+    docs["audit-mismatch"] = _write_json(
+        ["audit", ks, "--json", str(tmp / "m.json"), *other, *FAST], tmp / "m.json"
+    )
     design = ["--gamma", "1", "-o", str(tmp / "d.toml")]
     sweep = ["--sweep", "1", "--plot", str(tmp / "sweep.png")]
     docs["defend"] = _run_json(["defend", "three-tank-KS.toml", *design, *sweep, "--json", *FAST])
@@ -197,11 +210,21 @@ def _components(ticked: set[str]) -> set[str]:
 
 #: Children named by data, not by the contract: verdict counts and the assumption names
 #: (documented in prose); and the lists of summary rows, documented as columns.
-_BY_NAME = ("assumptions.", "verdicts.", "rows.", "batch.outputs.")
+_BY_NAME = ("assumptions.", "verdicts.", "rows.", "batch.outputs.", "attacker_model.stationary.")
 
 
 @pytest.mark.parametrize(
-    "which", ["check", "check-replica", "audit", "audit-u", "batch-log", "batch-failed"]
+    "which",
+    [
+        "check",
+        "check-replica",
+        "check-mismatch",
+        "audit",
+        "audit-u",
+        "audit-mismatch",
+        "batch-log",
+        "batch-failed",
+    ],
 )
 def test_every_key_of_the_verdict_and_audit_json_is_documented(
     documents: dict[str, Any], which: str

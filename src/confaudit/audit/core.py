@@ -12,14 +12,16 @@ and Rerun outputs all render. No files are touched here.
 from __future__ import annotations
 
 from collections.abc import Collection
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
 
 from confaudit._validate import FloatArray
+from confaudit.audit.mismatch import ComputedErrors, attacker_closed_loop, true_errors
 from confaudit.errors import ModelError
 from confaudit.logs.read import LogData
+from confaudit.maths.closedloop import ClosedLoop
 from confaudit.maths.estimators.crosscheck import CrossCheck, cross_check
 from confaudit.maths.estimators.replay import (
     EstimatorName,
@@ -36,6 +38,7 @@ from confaudit.maths.findings import (
     error_summary,
     nis_consistency,
 )
+from confaudit.maths.mismatch_verdict import analyse_mismatch
 from confaudit.maths.theory import TheoryOptions, TheoryResult, Verdict, analyse
 from confaudit.model.records import Model
 
@@ -49,6 +52,9 @@ class AuditOptions:
     tail_fraction: float = 0.1
     #: Replay the first this many samples through filterpy as well (``None``: do not).
     cross_check: int | None = None
+    #: The attacker's own model (``--attacker-model``): its estimators are replayed, the
+    #: verdict and the computed errors are those of :mod:`confaudit.maths.mismatch_verdict`.
+    attacker_model: Model | None = None
 
 
 @dataclass(frozen=True, eq=False)
@@ -79,6 +85,8 @@ class EstimatorFinding:
     summary: ErrorSummary
     actuator_summary: ErrorSummary | None
     observed_leak_time: int | None
+    #: The true errors of a mismatched attacker (``None`` for the paper's attacker).
+    computed: ComputedErrors | None = None
 
     @property
     def diverged(self) -> bool:
@@ -101,6 +109,8 @@ class EstimatorFinding:
             a = self.actuator_summary
             doc["final_actuator_error_rms"] = _finite_or_none(a.final_error_rms)
             doc["relative_final_actuator_error"] = _finite_or_none(a.relative_final_error)
+        if self.computed is not None:
+            doc.update(self.computed.to_json())
         return doc
 
 
@@ -116,6 +126,7 @@ class AuditResult:
     estimators: dict[EstimatorName, EstimatorFinding]
     consistency: Consistency
     cross_check: CrossCheck | None = None
+    attacker_source: str | None = None
 
     @property
     def leaks(self) -> bool:
@@ -125,11 +136,15 @@ class AuditResult:
     def to_json(self) -> dict[str, Any]:
         """The audit JSON of docs/json.md: the verdict keys at the top level, then the log's findings."""
         log, dmg = self.log, self.log.damage
+        extra = (
+            {} if self.attacker_source is None else {"attacker_model_source": self.attacker_source}
+        )
         return {
             **self.theory.to_json(),
             "log": self.log_path,
             "model": self.model.name,
             "model_source": self.model_source,
+            **extra,
             "sample_time": log.sample_time,
             "sample_time_source": log.sample_time_source,
             "t0_ns": log.t0_ns,
@@ -163,13 +178,33 @@ def audit(
     log_path: str = "<log>",
     model_source: str = "<model>",
     theory: TheoryResult | None = None,
+    attacker_source: str | None = None,
 ) -> AuditResult:
-    """Audit ``log`` against ``model`` (``theory`` may be passed in when already computed)."""
+    """Audit ``log`` against ``model`` (``theory`` may be passed in when already computed).
+
+    With ``options.attacker_model`` the estimators replayed are the attacker's (built from
+    its model), the verdict and each estimator's computed error are its true ones, and the
+    consistency test stays that of ``model`` (the truth) against the log.
+    """
     opt = options or AuditOptions()
-    th = theory if theory is not None else analyse(model, opt.theory)
-    which = _which(model, opt.estimators, th)
-    traces = run_estimators(model, log.y, which, closed=th.closed)
-    findings = {name: _finding(name, trace, log, model, th, opt) for name, trace in traces.items()}
+    attacker = opt.attacker_model
+    th = theory if theory is not None else _theory(model, attacker, opt)
+    est_model = model if attacker is None else attacker
+    est_closed = th.closed if attacker is None else attacker_closed_loop(attacker)
+    which = _which(est_model, opt.estimators, est_closed)
+    traces = run_estimators(est_model, log.y, which, closed=est_closed)
+    findings = {
+        name: _finding(name, trace, log, est_model, th, opt) for name, trace in traces.items()
+    }
+    if attacker is not None:
+        missing = {name: f.trace.missing for name, f in findings.items()}
+        found = true_errors(missing, model, th, attacker, est_closed, opt.tail_fraction)
+        for name, (computed, band) in found.items():
+            f = findings[name]
+            findings[name] = replace(f, computed=computed, band=f.band if band is None else band)
+        truth = _truth_traces(model, log, th)
+    else:
+        truth = traces
     return AuditResult(
         log_path=log_path,
         model=model,
@@ -177,15 +212,32 @@ def audit(
         theory=th,
         log=log,
         estimators=findings,
-        consistency=_consistency(traces, log, model),
-        cross_check=_cross_check(traces, log, model, th, opt.cross_check),
+        consistency=_consistency(truth, log, model),
+        cross_check=_cross_check(traces, log, est_model, est_closed, opt.cross_check),
+        attacker_source=attacker_source,
     )
 
 
+def _theory(model: Model, attacker: Model | None, opt: AuditOptions) -> TheoryResult:
+    if attacker is None:
+        return analyse(model, opt.theory)
+    return analyse_mismatch(model, attacker, opt.theory)
+
+
+def _truth_traces(
+    model: Model, log: LogData, th: TheoryResult
+) -> dict[EstimatorName, EstimatorTrace]:
+    """The true model's kalman, for the consistency test of the truth against the log."""
+    if "kalman" not in applicable_estimators(model, th.closed):
+        return {}
+    only: tuple[EstimatorName] = ("kalman",)
+    return run_estimators(model, log.y, only, closed=th.closed)
+
+
 def _which(
-    model: Model, requested: Collection[EstimatorName] | None, th: TheoryResult
+    model: Model, requested: Collection[EstimatorName] | None, closed: ClosedLoop | None
 ) -> tuple[EstimatorName, ...]:
-    possible = tuple(applicable_estimators(model, th.closed))
+    possible = tuple(applicable_estimators(model, closed))
     if requested is None:
         return possible
     for name in requested:
@@ -201,14 +253,14 @@ def _cross_check(
     traces: dict[EstimatorName, EstimatorTrace],
     log: LogData,
     model: Model,
-    th: TheoryResult,
+    closed: ClosedLoop | None,
     samples: int | None,
 ) -> CrossCheck | None:
     """The kalman estimate of the first ``samples`` held to filterpy's (a second engine)."""
     if samples is None:
         return None
     kalman = traces.get("kalman")
-    if not isinstance(kalman, PredictorTrace) or th.closed is None:
+    if not isinstance(kalman, PredictorTrace) or closed is None:
         raise ModelError(
             "the cross-check replays the kalman estimator, which needs the plant model "
             "and a stable closed loop",
@@ -220,7 +272,7 @@ def _cross_check(
     c = model.controller
     offset = np.zeros(c.n_y) if c.y_offset is None else np.array(c.y_offset)
     z_hat = np.hstack([kalman.x_hat[:n], kalman.xc_hat[:n]])
-    return cross_check(th.closed, np.asarray(log.y[:n]), offset, kalman.missing[:n], z_hat)
+    return cross_check(closed, np.asarray(log.y[:n]), offset, kalman.missing[:n], z_hat)
 
 
 def _finding(

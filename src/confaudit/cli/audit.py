@@ -7,7 +7,7 @@ from pathlib import Path
 from typing import Any
 
 from confaudit.cli._channels import add_channel_options, selection
-from confaudit.cli.check import add_theory_options, theory_options
+from confaudit.cli.check import add_attacker_model_option, add_theory_options, theory_options
 
 EXIT_LEAK = 3
 #: The model does not fit the log (with ``--fail-on-mismatch``).
@@ -19,6 +19,7 @@ def register(sub: Any) -> None:
     p = sub.add_parser("audit", help="audit a log: does a listener on the sensor channel learn xc?")
     p.add_argument("log", help="MCAP log (ours, or a foreign ROS 2 / protobuf / JSON one)")
     p.add_argument("--model", help="model file (default: the log's model.toml attachment)")
+    add_attacker_model_option(p)
     add_channel_options(p, window=True)
     p.add_argument("--estimators", help=f"comma-separated subset of {','.join(ESTIMATORS)}")
     p.add_argument(
@@ -68,7 +69,11 @@ def run(args: argparse.Namespace) -> int:
     outputs = AuditOutputs(json=_path(args.json), report=_path(args.report), rrd=_path(args.rrd))
     outputs.check()
     result = audit_file(
-        args.log, model=load_audit_model(args.model), selection=selection(args), options=options
+        args.log,
+        model=load_audit_model(args.model),
+        selection=selection(args),
+        options=options,
+        attacker=load_audit_model(args.attacker_model),
     )
     written = write_audit_outputs(result, outputs)
     print(audit_summary(result))

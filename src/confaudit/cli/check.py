@@ -56,8 +56,19 @@ def register(sub: Any) -> None:
     p = sub.add_parser("check", help="the verdict from a model file alone (no log)")
     p.add_argument("model", help="model file (TOML), or a bundled name such as three-tank-KS.toml")
     p.add_argument("--json", action="store_true", help="print the verdict keys as JSON")
+    add_attacker_model_option(p)
     add_theory_options(p)
     p.set_defaults(func=run)
+
+
+def add_attacker_model_option(p: argparse.ArgumentParser) -> None:
+    """``--attacker-model``, shared by ``check`` and ``audit``."""
+    p.add_argument(
+        "--attacker-model",
+        metavar="OTHER.toml",
+        help="the attacker's own model: its estimators are built from it, the data come "
+        "from the true model; the verdict is for the attacker as it really is",
+    )
 
 
 def run(args: argparse.Namespace) -> int:
@@ -66,9 +77,17 @@ def run(args: argparse.Namespace) -> int:
     from confaudit.outputs.text import text_summary
 
     model, path = open_model(args.model)
-    result = analyse(model, theory_options(args))
+    extra: dict[str, Any] = {}
+    if args.attacker_model:
+        from confaudit.maths.mismatch_verdict import analyse_mismatch
+
+        other, other_path = open_model(args.attacker_model)
+        result = analyse_mismatch(model, other, theory_options(args))
+        extra["attacker_model_file"] = str(other_path)
+    else:
+        result = analyse(model, theory_options(args))
     if args.json:
-        doc = {"model": model.name, "model_file": str(path), **result.to_json()}
+        doc = {"model": model.name, "model_file": str(path), **extra, **result.to_json()}
         print(json.dumps(doc, indent=2))
     else:
         print(

@@ -15,7 +15,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from enum import StrEnum
-from typing import Any, get_args
+from typing import Any, Protocol, get_args
 
 import numpy as np
 import numpy.typing as npt
@@ -85,6 +85,28 @@ class TheoryOptions:
             raise ModelError(f"expected numba or numpy, got {self.backend!r}", parameter="backend")
 
 
+class AttackerView(Protocol):
+    """What a verdict for an attacker with its own model carries
+    (:class:`confaudit.maths.mismatch_verdict.AttackerJudgement`)."""
+
+    @property
+    def identical(self) -> bool: ...
+
+    @property
+    def measure(self) -> str: ...
+
+    @property
+    def model_name(self) -> str | None: ...
+
+    @property
+    def belief_verdict(self) -> Verdict: ...
+
+    @property
+    def belief_trace(self) -> float | None: ...
+
+    def to_json(self) -> dict[str, Any]: ...
+
+
 @dataclass(frozen=True, eq=False)
 class TheoryResult:
     """Everything the verdict keys of docs/json.md report, plus the arrays behind it."""
@@ -106,10 +128,16 @@ class TheoryResult:
     sequence: riccati.RiccatiSequence | None = None
     closed: ClosedLoop | None = None
     notes: tuple[str, ...] = field(default=())
+    #: The attacker's own model when it is not the truth's (``--attacker-model``).
+    attacker: AttackerView | None = None
 
     def to_json(self) -> dict[str, Any]:
         """The verdict keys of docs/json.md (JSON-ready), then the options and extras."""
         eig = self.controller_eigenvalues
+        extra: dict[str, Any] = {}
+        if self.attacker is not None:
+            extra["attacker_belief_trace"] = self.attacker.belief_trace
+            extra["attacker_model"] = self.attacker.to_json()
         return {
             "verdict": str(self.verdict),
             "perfectly_estimable": self.perfectly_estimable,
@@ -129,6 +157,7 @@ class TheoryResult:
             "riccati_converged_at": self.converged_at,
             "controller_eigenvalues": [[float(z.real), float(z.imag)] for z in eig],
             "notes": list(self.notes),
+            **extra,
         }
 
 

@@ -41,6 +41,11 @@ def text_summary(
     lines.append(
         f"  perfectly estimable (Corollary 1)    {'yes' if r.perfectly_estimable else 'no'}"
     )
+    if r.attacker is not None and not r.attacker.identical:
+        lines.append(
+            f"  the attacker's own belief            {num(r.attacker.belief_trace)}"
+            f"  (its Riccati; its own verdict: {r.attacker.belief_verdict})"
+        )
     lines.append("  assumptions:")
     for name, ok in r.assumptions.items():
         mark = "n/a" if ok is None else ("holds" if ok else "VIOLATED")
@@ -116,6 +121,7 @@ def audit_summary(result: AuditResult) -> str:
             if a.consistency.passed is False
             else ""
         ),
+        *_attacker_line(a),
         f"  rho(Ac) = {th.controller_spectral_radius:.6g}, "
         f"rho(Az') = {num(th.closed_loop_spectral_radius, '.6g')}, "
         f"residual ratio = {num(th.residual_ratio)}",
@@ -182,4 +188,28 @@ def audit_summary(result: AuditResult) -> str:
             lines.append(
                 f"  {name:<9} ran (the log has no controller state or actuator to compare)"
             )
+        if f.computed is not None:
+            lines.append(f"  {'':<9} {_computed_text(f.computed.to_json())}")
     return "\n".join(lines)
+
+
+def _attacker_line(a: AuditResult) -> list[str]:
+    j = a.theory.attacker
+    if j is None or a.attacker_source is None:
+        return []
+    return [
+        f"  the attacker's estimators come from {j.model_name or 'its model'} "
+        f"({a.attacker_source}); it believes: {j.belief_verdict}"
+    ]
+
+
+def _computed_text(doc: dict[str, object]) -> str:
+    """The true error of a mismatched attacker's estimator, beside the measured one."""
+    if doc["error_bounded"] is False:
+        return "computed: the augmented system is unstable, the error grows without bound"
+    parts = []
+    if doc["computed_final_error_rms"] is not None:
+        parts.append(f"error rms {num(doc['computed_final_error_rms'])}")  # type: ignore[arg-type]
+    if doc["computed_final_actuator_error_rms"] is not None:
+        parts.append(f"actuator-channel error rms {num(doc['computed_final_actuator_error_rms'])}")  # type: ignore[arg-type]
+    return "computed (true) " + ", ".join(parts) if parts else "computed: n/a"

@@ -107,11 +107,14 @@ def audit_file(
     selection: Selection | None = None,
     options: AuditOptions | None = None,
     theory: TheoryResult | None = None,
+    attacker: tuple[Model, str] | None = None,
 ) -> AuditResult:
     """Read and audit the log at ``path``.
 
     ``model`` is ``(Model, source)`` from :func:`load_audit_model`, or ``None`` to use the
     log's attachment; ``theory`` may carry a verdict already computed for that model.
+    ``attacker`` is the attacker's own model (``--attacker-model``), given the log's
+    operating point like the true model.
     """
     sel = selection or Selection()
     p = str(Path(path))
@@ -125,7 +128,13 @@ def audit_file(
         chosen, source = model
         log = read_for_model(path, chosen, sel)
     chosen = with_log_offset(chosen, log, p)
-    return audit(log, chosen, options, log_path=p, model_source=source, theory=theory)
+    if attacker is None:
+        return audit(log, chosen, options, log_path=p, model_source=source, theory=theory)
+    opt = replace(options or AuditOptions(), attacker_model=with_log_offset(attacker[0], log, p))
+    return audit(
+        log, chosen, opt, log_path=p, model_source=source, theory=theory,
+        attacker_source=attacker[1],
+    )  # fmt: skip
 
 
 def with_log_offset(model: Model, log: LogData, log_path: str) -> Model:

@@ -26,6 +26,7 @@ from confaudit.maths.findings import ALPHA, CONTROLLER_RESIDUAL_TOL
 from confaudit.maths.theory import Verdict
 from confaudit.outputs._format import num
 from confaudit.outputs._series import ROUNDING
+from confaudit.outputs.report.attacker import ATTACKER_ASSUMPTION_TEXT, attacker_blocks
 from confaudit.outputs.report.render import (
     Block,
     Bullets,
@@ -103,6 +104,7 @@ def report_blocks(result: AuditResult, images: list[Image] | None) -> list[Block
     blocks: list[Block] = [Heading(1, _title(result))]
     blocks += _verdict(result)
     blocks += _numbers(result)
+    blocks += attacker_blocks(result)
     blocks += _assumptions(result)
     blocks += _consistency(result, images)
     blocks += _damage(result)
@@ -276,7 +278,8 @@ def _assumptions(result: AuditResult) -> list[Block]:
     rows = []
     for name, ok in result.theory.assumptions.items():
         mark = "n/a (not in the model)" if ok is None else ("holds" if ok else "**VIOLATED**")
-        rows.append((f"`{name}`", mark, ASSUMPTION_TEXT.get(name, "")))
+        text = ASSUMPTION_TEXT.get(name, ATTACKER_ASSUMPTION_TEXT.get(name, ""))
+        rows.append((f"`{name}`", mark, text))
     out: list[Block] = [
         Heading(2, "Assumptions"),
         Table(("assumption", "", "meaning"), tuple(rows)),

@@ -173,6 +173,10 @@ def documents(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
     docs["audit-mismatch"] = _write_json(
         ["audit", ks, "--json", str(tmp / "m.json"), *other, *FAST], tmp / "m.json"
     )
+    study = ["robustness", "three-tank-KS.toml", "--draws", "2", "--levels", "0.01,0.1"]
+    docs["robustness"] = _write_json(
+        [*study, "--identify", "100", "--json", str(tmp / "r.json"), *FAST], tmp / "r.json"
+    )
     design = ["--gamma", "1", "-o", str(tmp / "d.toml")]
     sweep = ["--sweep", "1", "--plot", str(tmp / "sweep.png")]
     docs["defend"] = _run_json(["defend", "three-tank-KS.toml", *design, *sweep, "--json", *FAST])
@@ -243,7 +247,7 @@ def test_every_key_of_the_verdict_and_audit_json_is_documented(
     assert not missing, f"docs/json.md lacks {missing}"
 
 
-@pytest.mark.parametrize("which", ["defend", "identify", "identify-io", "summary"])
+@pytest.mark.parametrize("which", ["defend", "identify", "identify-io", "robustness", "summary"])
 def test_every_key_of_the_other_documents_is_documented(
     documents: dict[str, Any], which: str
 ) -> None:

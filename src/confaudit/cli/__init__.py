@@ -27,6 +27,7 @@ COMMANDS = {
     "demo": ("demo", "reproduce the paper's Section 5 end to end"),
     "import": ("import_", "turn an array file (.mat, .npz, .csv) into a log"),
     "identify": ("identify", "identify the controller matrices from a log"),
+    "robustness": ("robustness", "how much model knowledge the leak needs"),
     "view": ("view", "open a Rerun recording (.rrd) in the viewer"),
 }
 

@@ -140,8 +140,9 @@ def analyse_mismatch(
     t = mm.truth_system(truth, cl)
     pred = mm.predictor(estimator, attacker, acl)
     ro = mm.readouts(truth, cl, attacker, pred.n_x)
+    judged = mm.readouts(truth, cl, attacker, pred.n_x, (measure,))  # per step: only this one
     seq = mm.sequence(
-        t, pred, ro, mm.initial_covariance(cl, pred.n_x), np.zeros(opt.horizon, dtype=np.bool_),
+        t, pred, judged, mm.initial_covariance(cl, pred.n_x), np.zeros(opt.horizon, dtype=np.bool_),
         rtol=_rtol(), patience=_patience(), unstable_tol=opt.unit_circle_tol,
     )  # fmt: skip
     table, rho_aug = _stationary_table(truth, cl, attacker, acl, ro, opt)
@@ -149,7 +150,7 @@ def analyse_mismatch(
         attacker, False, estimator, measure, belief, rho_att, rho_aug.get(estimator),
         seq.bounded, table, {n: float(p) for n, p in zip(ro.names, ro.prior, strict=True)},
     )  # fmt: skip
-    return _from_sequence(base, j, seq, ro, opt)
+    return _from_sequence(base, j, seq, judged, opt)
 
 
 def _rtol() -> float:

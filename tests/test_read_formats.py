@@ -222,8 +222,10 @@ def test_two_sensors_on_two_protobuf_topics_concatenated_in_order() -> None:
             measurement=[TopicField("/s/level", "s_height"), TopicField("/s/flow")],
             expected_dims=2,
         )
-    with pytest.raises(LogError, match=r"(several|no) repeated floating-point"):
-        read_log_bytes(raw, measurement=[TopicField("/s/level")])
+    # without a field, the lone scalar double of Level is taken, and said to be inferred
+    lone = read_log_bytes(raw, measurement=[TopicField("/s/level")])
+    assert (lone.sources[0].field, lone.sources[0].field_inferred) == ("s_height", True)
+    assert np.array_equal(lone.y, expect[:, :1], equal_nan=True)
 
 
 def test_json_without_schema_and_with_odd_whitespace() -> None:

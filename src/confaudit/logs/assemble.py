@@ -21,11 +21,13 @@ from confaudit.logs.decode import Series, decode_topic, topic_channels
 from confaudit.logs.fastpath import F64Array
 from confaudit.logs.logdata import (
     ChannelInfo,
+    Clock,
     DamageReport,
     LogData,
     Role,
     SampleTimeSource,
     SourceInfo,
+    TimeJitter,
     TopicField,
 )
 from confaudit.logs.salvage import Scan
@@ -59,6 +61,9 @@ class ReadOptions(TypedDict, total=False):
         Widths the model needs; a different width raises.
     allow_fast
         False forces the library decoders (the fast path gives identical arrays).
+    clock
+        ``log`` (default), ``publish`` or ``header``: which time of each message places
+        it on the grid (``header``: its ``header.stamp``).
     """
 
     measurement: Sequence[TopicField] | None
@@ -72,6 +77,7 @@ class ReadOptions(TypedDict, total=False):
     expected_xc_dims: int | None
     expected_u_dims: int | None
     allow_fast: bool
+    clock: Clock
 
 
 def one_line(text: str) -> str:
@@ -82,9 +88,10 @@ def one_line(text: str) -> str:
 class Assembler:
     """One scanned file assembled onto its sample grid (see :func:`confaudit.logs.read.read_log`)."""
 
-    def __init__(self, scan: Scan, allow_fast: bool) -> None:
+    def __init__(self, scan: Scan, allow_fast: bool, clock: Clock = "log") -> None:
         self.scan = scan
         self.allow_fast = allow_fast
+        self.clock = clock
         self.notes: list[str] = list(scan.notes)
         self.topics = sorted({c.topic for c in scan.channels.values()})
 
@@ -108,7 +115,9 @@ class Assembler:
     def _decode(self, tf: TopicField, role: Role, expected: int | None) -> Series:
         if tf.topic not in self.topics:
             raise self._missing_topic(role.replace("_", " "), tf.topic)
-        series = decode_topic(self.scan, tf.topic, tf.field, allow_fast=self.allow_fast)
+        series = decode_topic(
+            self.scan, tf.topic, tf.field, allow_fast=self.allow_fast, clock=self.clock
+        )
         if series.undecodable:
             self.notes.append(
                 f"{series.undecodable} messages on {tf.topic} could not be decoded at "
@@ -155,7 +164,7 @@ class Assembler:
         t0 = self._t0(meas[0], ts_ns, metadata)
         samples = self._samples(meas, t0, ts_ns)
         sources: list[SourceInfo] = []
-        y, present_bad = self._place_measurements(meas, t0, ts_ns, samples, sources)
+        y, present_bad, jitter = self._place_measurements(meas, t0, ts_ns, samples, sources)
         extra = {
             "xc": self._place_extra(xc, "controller_state", t0, ts_ns, samples, sources),
             "u": self._place_extra(u, "actuator", t0, ts_ns, samples, sources),
@@ -184,6 +193,7 @@ class Assembler:
             missing_samples=int((~usable).sum()),
             used_fast_path=all(s.fast for s in (*meas, xc, u) if s is not None),
             profile=self.scan.profile,
+            time_jitter=jitter,
         )
 
     # -- steps -----------------------------------------------------------------------------
@@ -207,13 +217,16 @@ class Assembler:
 
     def _place_measurements(
         self, meas: list[Series], t0: int, ts_ns: float, samples: int, sources: list[SourceInfo]
-    ) -> tuple[F64Array, grid.BoolArray]:
-        """``y`` on the grid (topics side by side) and the rows a message made non-finite."""
+    ) -> tuple[F64Array, grid.BoolArray, TimeJitter]:
+        """``y`` on the grid (topics side by side), the rows a message made non-finite, and
+        the jitter of the placed messages' times against their grid points."""
         y = np.full((samples, sum(s.values.shape[1] for s in meas)), np.nan)
         present_bad = np.zeros(samples, bool)
         col = 0
+        deviation: list[F64Array] = []
         for s in meas:
             p = grid.place(s.times, t0, ts_ns, samples)
+            deviation.append(((s.times[p.rows] - t0) - p.k * ts_ns) / 1e9)
             w = s.values.shape[1]
             block = s.values[p.rows]
             y[p.k, col : col + w] = block
@@ -221,7 +234,13 @@ class Assembler:
             col += w
             self._placement_notes(s, p)
             sources.append(self._source("measurement", s, p))
-        return y, present_bad
+        d = np.concatenate(deviation)
+        jitter = TimeJitter(
+            clock=self.clock,
+            rms_s=float(np.sqrt(np.mean(d * d))) if d.size else 0.0,
+            max_s=float(np.max(np.abs(d))) if d.size else 0.0,
+        )
+        return y, present_bad, jitter
 
     def _place_extra(
         self,
@@ -269,6 +288,9 @@ class Assembler:
             fast=s.fast,
             undecodable=s.undecodable,
             duplicates=p.duplicates,
+            field_inferred=s.field_inferred,
+            labels=s.labels,
+            units=s.units,
         )
 
     def _placement_notes(self, s: Series, p: grid.Placement) -> None:

@@ -24,8 +24,9 @@ from mcap_protobuf.decoder import DecoderFactory as ProtobufDecoders
 from mcap_ros2.decoder import DecoderFactory as Ros2Decoders
 
 from confaudit.errors import LogError
-from confaudit.logs import fastpath, fields
+from confaudit.logs import fastpath, fields, stamps
 from confaudit.logs.fastpath import F64Array, I64Array
+from confaudit.logs.logdata import Clock
 from confaudit.logs.records import ChannelRecord
 from confaudit.logs.salvage import Scan
 
@@ -39,13 +40,19 @@ class Series:
     Attributes
     ----------
     times
-        ``log_time`` (ns) of each decoded message.
+        Time (ns) of each decoded message on the chosen clock (``log_time`` by default).
     values
         ``(messages, n)`` float64.
     undecodable
         Messages left out because they could not be decoded or held no numbers there.
     fast
         True when every channel of the topic went through the fast path.
+    field_inferred
+        No field was named: :mod:`.fields` chose it from the schema.
+    labels, units
+        One per column: the channel metadata's ``labels``/``units`` (docs/log-layout.md)
+        when they fit, else the field's name (``temperature``; ``y[0]``, ``y[1]`` for the
+        ``data`` of ``/plant/y``) and the unit of a known ROS message (else ``""``).
     """
 
     topic: str
@@ -55,6 +62,9 @@ class Series:
     undecodable: int
     fast: bool
     schema: str
+    field_inferred: bool = False
+    labels: tuple[str, ...] = ()
+    units: tuple[str, ...] = ()
 
 
 @dataclass(frozen=True, eq=False)
@@ -68,15 +78,33 @@ def topic_channels(scan: Scan, topic: str) -> list[ChannelRecord]:
     return sorted((c for c in scan.channels.values() if c.topic == topic), key=lambda c: c.id)
 
 
-def decode_topic(scan: Scan, topic: str, field: str | None, *, allow_fast: bool = True) -> Series:
+def decode_topic(
+    scan: Scan,
+    topic: str,
+    field: str | None,
+    *,
+    allow_fast: bool = True,
+    clock: Clock = "log",
+) -> Series:
     """Decode every recovered message of ``topic`` at ``field`` (None: the default field).
+
+    ``clock`` chooses the times of the series: each message's ``log_time``, its
+    ``publish_time`` (MCAP only: a ROS bag stores one time per message), or the
+    ``header.stamp`` inside it (:mod:`.stamps`); a message whose stamp cannot be read is
+    left out like an undecodable one.
 
     Raises
     ------
     LogError
         Unknown encoding, unusable schema, a field that is missing, ambiguous or not
-        numeric, or messages whose vectors differ in length.
+        numeric, messages whose vectors differ in length, or a clock the log lacks.
     """
+    if clock == "publish" and scan.container != "mcap":
+        raise LogError(
+            f"a ROS bag stores one time per message (when it was recorded), no publish "
+            f"time: align {topic} on its log time or its header stamp",
+            parameter="clock",
+        )
     channels = topic_channels(scan, topic)
     if not channels:
         raise LogError(f"topic {topic} is not in the log")
@@ -84,7 +112,7 @@ def decode_topic(scan: Scan, topic: str, field: str | None, *, allow_fast: bool 
     times: list[I64Array] = []
     values: list[F64Array] = []
     undecodable = 0
-    fast = True
+    fast = clock != "header"
     names: list[str] = []
     plan_name = field or ""
     for channel in channels:
@@ -93,7 +121,7 @@ def decode_topic(scan: Scan, topic: str, field: str | None, *, allow_fast: bool 
         names.append(schema)
         plan_name = plan.name
         got: F64Array | None = None
-        if allow_fast and plan.fast is not None:
+        if allow_fast and plan.fast is not None and clock != "header":
             got = _fast(scan, pieces, plan)
         bad = np.zeros(0, bool)
         if got is None:
@@ -102,10 +130,11 @@ def decode_topic(scan: Scan, topic: str, field: str | None, *, allow_fast: bool 
         key = np.concatenate(
             [p.block * (1 << 32) + p.index for p in pieces] or [np.zeros(0, np.int64)]
         )
-        t = np.concatenate(
-            [scan.blocks[p.block].table.log_time[p.index] for p in pieces]
-            or [np.zeros(0, np.int64)]
-        )
+        t = _times(scan, pieces, clock)
+        if clock == "header":
+            t, missing = _stamps(scan, pieces, kind, decoder, topic, schema)
+            got = got[~missing[~bad]] if bad.size else got[~missing]
+            bad = (bad if bad.size else np.zeros(missing.size, bool)) | missing
         if bad.any():
             undecodable += int(bad.sum())
             key, t = key[~bad], t[~bad]
@@ -124,15 +153,112 @@ def decode_topic(scan: Scan, topic: str, field: str | None, *, allow_fast: bool 
     if len(channels) > 1:  # one channel is in file order already
         order = np.argsort(np.concatenate(keys), kind="stable")
         all_values, all_times = all_values[order], all_times[order]
+    labels, units = component_names(channels, topic, plan_name, width, names)
     return Series(
         topic=topic,
         field=plan_name,
+        labels=labels,
+        units=units,
         times=all_times,
         values=np.ascontiguousarray(all_values, dtype=np.float64),
         undecodable=undecodable,
         fast=fast,
         schema=", ".join(sorted(set(names))),
+        field_inferred=field is None,
     )
+
+
+#: Units of the lone fields of ROS sensor messages (their definitions' comments).
+_KNOWN_UNITS = {
+    ("sensor_msgs/msg/Temperature", "temperature"): "°C",
+    ("sensor_msgs/msg/FluidPressure", "fluid_pressure"): "Pa",
+    ("sensor_msgs/msg/Illuminance", "illuminance"): "lx",
+}
+
+
+def component_names(
+    channels: list[ChannelRecord], topic: str, field: str, width: int, schemas: list[str]
+) -> tuple[tuple[str, ...], tuple[str, ...]]:
+    """The labels and units of a topic's columns (see :class:`Series`)."""
+    meta = channels[0].metadata if channels else {}
+    labels = _string_list(meta.get("labels"), width)
+    units = _string_list(meta.get("units"), width)
+    if labels is None:
+        base = topic.rstrip("/").rsplit("/", 1)[-1] if field == "data" else field
+        base = base or field
+        labels = (base,) if width == 1 else tuple(f"{base}[{i}]" for i in range(width))
+    if units is None:
+        known = {_KNOWN_UNITS.get((_ros2_type(s), field)) for s in schemas}
+        unit = known.pop() if len(known) == 1 else None
+        units = tuple([unit or ""] * width)
+    return labels, units
+
+
+def _ros2_type(name: str) -> str:
+    """``pkg/Name`` or ``pkg/msg/Name`` as ``pkg/msg/Name``."""
+    parts = name.split("/")
+    return f"{parts[0]}/msg/{parts[-1]}" if len(parts) in (2, 3) else name
+
+
+def _string_list(text: str | None, width: int) -> tuple[str, ...] | None:
+    if text is None:
+        return None
+    try:
+        value = json.loads(text)
+    except (ValueError, RecursionError):
+        return None
+    if isinstance(value, list) and len(value) == width and all(isinstance(v, str) for v in value):
+        return tuple(value)
+    return None
+
+
+def _times(scan: Scan, pieces: list[_Piece], clock: Clock) -> I64Array:
+    """``log_time`` of each message of ``pieces``, or (``publish``) its ``publish_time``."""
+    if clock != "publish":
+        return np.concatenate(
+            [scan.blocks[p.block].table.log_time[p.index] for p in pieces]
+            or [np.zeros(0, np.int64)]
+        )
+    out = []
+    for p in pieces:
+        block = scan.blocks[p.block]
+        # the Message record's publish_time is the u64 just before its payload
+        at = block.table.offset[p.index][:, None] - 8 + np.arange(8)
+        out.append(block.buf[at].copy().view("<u8").reshape(-1).astype(np.int64))
+    return np.concatenate(out or [np.zeros(0, np.int64)])
+
+
+def _stamps(
+    scan: Scan,
+    pieces: list[_Piece],
+    kind: fields.Kind,
+    decoder: Decoder,
+    topic: str,
+    schema: str,
+) -> tuple[I64Array, np.ndarray]:
+    """The ``header.stamp`` (ns) of each message and which could not be read."""
+    times: list[int] = []
+    missing: list[bool] = []
+    seen_message = False
+    for piece in pieces:
+        for j in range(piece.index.shape[0]):
+            try:
+                message = decoder(_payload(scan, piece, j))
+            except fields.DECODE_ERRORS:
+                times.append(0)
+                missing.append(True)
+                continue
+            ns = stamps.stamp_ns(message, kind)
+            if ns is None and not seen_message:
+                raise LogError(
+                    f"topic {topic} ({schema}): its messages have no header.stamp (nor a "
+                    "timestamp field): align it on its log time or publish time",
+                    parameter="clock",
+                )
+            seen_message = True
+            times.append(0 if ns is None else ns)
+            missing.append(ns is None)
+    return np.array(times, np.int64), np.array(missing, bool)
 
 
 def _pieces(scan: Scan, channel_id: int) -> list[_Piece]:

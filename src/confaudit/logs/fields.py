@@ -2,8 +2,10 @@
 
 A field is a dotted path into the decoded message. Without one, the default is the only
 repeated floating-point field (searched through singular sub-messages), which is ``data``
-for ``Float64MultiArray`` and for confaudit's ``Vector``. A named field may also be a
-scalar number (read as a vector of one). Types come from the schema (protobuf descriptor,
+for ``Float64MultiArray`` and for confaudit's ``Vector``; a message without one gives its
+lone scalar floating-point field, ``variance``/``*covariance`` fields aside (``data`` of
+``std_msgs/Float64``, ``temperature`` of ``sensor_msgs/Temperature``). A named field may
+also be a scalar number (read as a vector of one). Types come from the schema (protobuf descriptor,
 ``ros2msg`` text, JSON Schema); a JSON channel without a usable schema is resolved on its
 first decodable message.
 
@@ -103,12 +105,34 @@ def _split(field: str) -> tuple[str, ...]:
     return parts
 
 
-def _choose(topic: str, schema: str, candidates: list[tuple[str, ...]]) -> tuple[str, ...]:
+def _is_uncertainty(name: str) -> bool:
+    """``variance``, ``*_covariance``: how sure a sensor is, not what it measured."""
+    return name == "variance" or name.endswith("covariance")
+
+
+def _choose(
+    topic: str,
+    schema: str,
+    candidates: list[tuple[str, ...]],
+    scalars: list[tuple[str, ...]] | None = None,
+) -> tuple[str, ...]:
+    """The only repeated float field; without one, the lone scalar float field (its
+    ``variance`` aside: ``std_msgs/Float64.data``, ``sensor_msgs/Temperature.temperature``)."""
     if len(candidates) == 1:
         return candidates[0]
+    lone = [c for c in scalars or [] if not _is_uncertainty(c[-1])]
+    if not candidates and len(lone) == 1:
+        return lone[0]
     if not candidates:
+        if lone:
+            names = ", ".join(".".join(c) for c in lone)
+            raise LogError(
+                f"topic {topic} ({schema}): no repeated floating-point field and several "
+                f"scalar ones ({names}); name one as {topic}:FIELD"
+            )
         raise LogError(
-            f"topic {topic} ({schema}): no repeated floating-point field; name one as {topic}:FIELD"
+            f"topic {topic} ({schema}): no repeated floating-point field and no lone scalar "
+            f"one; name one as {topic}:FIELD"
         )
     names = ", ".join(".".join(c) for c in candidates)
     raise LogError(
@@ -124,8 +148,9 @@ def protobuf_plan(topic: str, schema: str, descriptor: Any, field: str | None) -
     """Resolve ``field`` against a protobuf message descriptor."""
     if field is None:
         found: list[tuple[str, ...]] = []
-        _pb_search(descriptor, (), found, 0)
-        path = _choose(topic, schema, found)
+        scalars: list[tuple[str, ...]] = []
+        _pb_search(descriptor, (), found, scalars, 0)
+        path = _choose(topic, schema, found, scalars)
     else:
         path = _split(field)
     desc = descriptor
@@ -161,13 +186,17 @@ def protobuf_plan(topic: str, schema: str, descriptor: Any, field: str | None) -
 
 
 def _pb_search(
-    desc: Any, prefix: tuple[str, ...], found: list[tuple[str, ...]], depth: int
+    desc: Any,
+    prefix: tuple[str, ...],
+    found: list[tuple[str, ...]],
+    scalars: list[tuple[str, ...]],
+    depth: int,
 ) -> None:
     for f in desc.fields:
-        if f.type in _PB_FLOAT and f.is_repeated:
-            found.append((*prefix, f.name))
+        if f.type in _PB_FLOAT:
+            (found if f.is_repeated else scalars).append((*prefix, f.name))
         elif f.type == FieldDescriptor.TYPE_MESSAGE and not f.is_repeated and depth < _MAX_DEPTH:
-            _pb_search(f.message_type, (*prefix, f.name), found, depth + 1)
+            _pb_search(f.message_type, (*prefix, f.name), found, scalars, depth + 1)
 
 
 # -- ROS 2 ----------------------------------------------------------------------------------
@@ -230,8 +259,9 @@ def ros2_plan(topic: str, schema_name: str, text: str, field: str | None) -> Fie
         raise LogError(f"topic {topic}: schema {schema_name} defines no fields")
     if field is None:
         found: list[tuple[str, ...]] = []
-        _ros2_search(defs, main, (), found, 0)
-        path = _choose(topic, schema_name, found)
+        scalars: list[tuple[str, ...]] = []
+        _ros2_search(defs, main, (), found, scalars, 0)
+        path = _choose(topic, schema_name, found, scalars)
     else:
         path = _split(field)
     fields = defs[main]
@@ -281,13 +311,14 @@ def _ros2_search(
     key: str,
     prefix: tuple[str, ...],
     found: list[tuple[str, ...]],
+    scalars: list[tuple[str, ...]],
     depth: int,
 ) -> None:
     for f in defs.get(key, []):
-        if f.type in _ROS2_FLOAT and f.array:
-            found.append((*prefix, f.name))
+        if f.type in _ROS2_FLOAT:
+            (found if f.array else scalars).append((*prefix, f.name))
         elif f.type not in _ROS2_PRIMITIVE and not f.array and depth < _MAX_DEPTH:
-            _ros2_search(defs, f.type, (*prefix, f.name), found, depth + 1)
+            _ros2_search(defs, f.type, (*prefix, f.name), found, scalars, depth + 1)
 
 
 # -- JSON -------------------------------------------------------------------------------------
@@ -305,15 +336,16 @@ def json_plan(topic: str, schema: bytes | None, first: Any, field: str | None) -
             props = doc
     if field is None:
         found: list[tuple[str, ...]] = []
+        scalars: list[tuple[str, ...]] = []
         if props is not None:
-            _schema_search(props, (), found, 0)
+            _schema_search(props, (), found, scalars, 0)
         elif isinstance(first, dict):
-            _value_search(first, (), found, 0)
+            _value_search(first, (), found, scalars, 0)
         elif first is None:
             raise LogError(
                 f"topic {topic}: no message to infer a field from; name one as {topic}:FIELD"
             )
-        path = _choose(topic, "json", found)
+        path = _choose(topic, "json", found, scalars)
     else:
         path = _split(field)
     repeated = True
@@ -337,7 +369,11 @@ def json_plan(topic: str, schema: bytes | None, first: Any, field: str | None) -
 
 
 def _schema_search(
-    node: dict[str, Any], prefix: tuple[str, ...], found: list[tuple[str, ...]], depth: int
+    node: dict[str, Any],
+    prefix: tuple[str, ...],
+    found: list[tuple[str, ...]],
+    scalars: list[tuple[str, ...]],
+    depth: int,
 ) -> None:
     props = node.get("properties")
     if not isinstance(props, dict):
@@ -348,18 +384,26 @@ def _schema_search(
         items = sub.get("items")
         if sub.get("type") == "array" and isinstance(items, dict) and items.get("type") == "number":
             found.append((*prefix, name))
+        elif sub.get("type") == "number":
+            scalars.append((*prefix, name))
         elif sub.get("type") == "object" and depth < _MAX_DEPTH:
-            _schema_search(sub, (*prefix, name), found, depth + 1)
+            _schema_search(sub, (*prefix, name), found, scalars, depth + 1)
 
 
 def _value_search(
-    node: dict[str, Any], prefix: tuple[str, ...], found: list[tuple[str, ...]], depth: int
+    node: dict[str, Any],
+    prefix: tuple[str, ...],
+    found: list[tuple[str, ...]],
+    scalars: list[tuple[str, ...]],
+    depth: int,
 ) -> None:
     for name, value in node.items():
         if isinstance(value, list) and value and all(_is_number(v) for v in value):
             found.append((*prefix, name))
+        elif isinstance(value, float):
+            scalars.append((*prefix, name))
         elif isinstance(value, dict) and depth < _MAX_DEPTH:
-            _value_search(value, (*prefix, name), found, depth + 1)
+            _value_search(value, (*prefix, name), found, scalars, depth + 1)
 
 
 def extract(message: Any, plan: FieldPlan, kind: Kind) -> list[float] | None:

@@ -25,6 +25,9 @@ Role = Literal["measurement", "controller_state", "actuator"]
 #: Where the sample time came from: given explicitly, the recorder's metadata, the log's
 #: ``model.toml`` attachment, the model the audit uses, or the median message spacing.
 SampleTimeSource = Literal["argument", "metadata", "model.toml", "model", "message spacing"]
+#: Which time places a message on the grid: its log time, its publish time (MCAP), or the
+#: ``header.stamp`` inside it.
+Clock = Literal["log", "publish", "header"]
 
 
 @dataclass(frozen=True)
@@ -105,7 +108,13 @@ class ChannelInfo:
 
 @dataclass(frozen=True)
 class SourceInfo:
-    """A topic that was read: its role, resolved field, width and how it was decoded."""
+    """A topic that was read: its role, resolved field, width and how it was decoded.
+
+    ``field_inferred``: no field was named and the reader chose it (the only repeated
+    float field, or the lone scalar one). ``labels`` and ``units`` name the components
+    (from the channel metadata the recorder writes, else the field's name), one per
+    column; a unit is ``""`` where none is known.
+    """
 
     role: Role
     topic: str
@@ -115,6 +124,34 @@ class SourceInfo:
     fast: bool
     undecodable: int
     duplicates: int
+    field_inferred: bool = False
+    labels: tuple[str, ...] = ()
+    units: tuple[str, ...] = ()
+
+    def to_json(self) -> dict[str, Any]:
+        return {
+            "role": self.role,
+            "topic": self.topic,
+            "field": self.field,
+            "field_inferred": self.field_inferred,
+            "width": self.width,
+            "messages": self.messages,
+            "labels": list(self.labels),
+            "units": list(self.units),
+        }
+
+
+@dataclass(frozen=True)
+class TimeJitter:
+    """How far the chosen clock's times of the measurement messages are from their grid
+    points ``t0 + k Ts``: root mean square and largest absolute deviation, in seconds."""
+
+    clock: Clock
+    rms_s: float
+    max_s: float
+
+    def to_json(self) -> dict[str, Any]:
+        return {"clock": self.clock, "rms_s": self.rms_s, "max_s": self.max_s}
 
 
 @dataclass(frozen=True, eq=False)
@@ -146,6 +183,8 @@ class LogData:
     missing_samples: int
     used_fast_path: bool
     profile: str
+    #: The clock the grid was built on and its jitter (``None``: no file, :meth:`from_arrays`).
+    time_jitter: TimeJitter | None = None
 
     @property
     def usable(self) -> BoolArray:

@@ -22,10 +22,12 @@ from confaudit.logs.logdata import (
     DamageReport,
     LogData,
     SourceInfo,
+    TimeJitter,
     TopicField,
     parse_topic_field,
 )
-from confaudit.logs.salvage import scan_file
+from confaudit.logs.rosbag import bag_target, read_bag
+from confaudit.logs.salvage import Scan, scan_file
 
 __all__ = [
     "ChannelInfo",
@@ -33,6 +35,7 @@ __all__ = [
     "LogData",
     "ReadOptions",
     "SourceInfo",
+    "TimeJitter",
     "TopicField",
     "parse_topic_field",
     "read_log",
@@ -41,7 +44,10 @@ __all__ = [
 
 
 def read_log(path: str | os.PathLike[str], **options: Unpack[ReadOptions]) -> LogData:
-    """Read the MCAP log at ``path`` onto its sample grid (``options``: :class:`ReadOptions`).
+    """Read the log at ``path`` onto its sample grid (``options``: :class:`ReadOptions`).
+
+    ``path`` is an MCAP file, a ROS 2 bag (a bag directory or a ``.db3``) or a ROS 1
+    ``.bag`` (:mod:`confaudit.logs.rosbag`).
 
     Raises
     ------
@@ -49,6 +55,15 @@ def read_log(path: str | os.PathLike[str], **options: Unpack[ReadOptions]) -> Lo
         Unreadable, empty or non-MCAP file, unknown topic, no usable measurement, a
         field that is missing/ambiguous/not numeric, or a width that disagrees.
     """
+    target = bag_target(path)
+    if target is not None and target[0] != "mcap":
+        try:
+            scan = read_bag(target[0], target[1])
+            return _assembler(scan, options).run(options)
+        except LogError as exc:
+            raise LogError(one_line(exc.detail), parameter=exc.parameter, fix=exc.fix) from None
+    if target is not None:
+        path = target[1]
     try:
         with open(path, "rb") as fh:
             data = fh.read()
@@ -61,7 +76,11 @@ def read_log_bytes(data: bytes, **options: Unpack[ReadOptions]) -> LogData:
     """:func:`read_log` on the bytes of a file."""
     try:
         scan = scan_file(bytes(data))
-        return Assembler(scan, options.get("allow_fast", True)).run(options)
+        return _assembler(scan, options).run(options)
     except LogError as exc:
         # Names in the message come from the file: keep it one printable line.
         raise LogError(one_line(exc.detail), parameter=exc.parameter, fix=exc.fix) from None
+
+
+def _assembler(scan: Scan, options: ReadOptions) -> Assembler:
+    return Assembler(scan, options.get("allow_fast", True), options.get("clock", "log"))

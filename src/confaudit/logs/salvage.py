@@ -17,6 +17,7 @@ import os
 import zlib
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
+from typing import Literal
 
 import numpy as np
 
@@ -59,11 +60,16 @@ class LostSpan:
     channels: frozenset[int]
 
 
+#: What the scanned file was: an MCAP file, or a ROS bag turned into a Scan (logs/rosbag.py).
+Container = Literal["mcap", "rosbag1", "rosbag2"]
+
+
 @dataclass
 class Scan:
     """Everything recovered from one file, and the damage met on the way."""
 
     profile: str = ""
+    container: Container = "mcap"
     schemas: dict[int, rec.SchemaRecord] = field(default_factory=dict)
     channels: dict[int, rec.ChannelRecord] = field(default_factory=dict)
     blocks: list[Block] = field(default_factory=list)

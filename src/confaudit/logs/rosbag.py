@@ -1,0 +1,363 @@
+"""ROS bags as they are: ROS 2 sqlite3 bags (a bag directory or a ``.db3``) and ROS 1 ``.bag``.
+
+An intact bag is read with the ``rosbags`` library's readers (pure Python, no ROS
+install); a bag they refuse goes through the salvage readers (:mod:`.rosbag1_walk`,
+:mod:`.rosbag2_db3`), which read what can be read and report the rest. Either way the
+result becomes the in-memory :class:`~confaudit.logs.salvage.Scan` of an MCAP file whose
+channels are ROS 2 ``cdr`` with ``ros2msg`` schemas: ROS 2 payloads as they are, ROS 1
+payloads converted byte for byte (``rosbags``' ``ros1_to_cdr``; the header's ``seq`` is
+dropped, as ROS 2 has none). The decoding, the field selection, the grid and the damage
+report are then the MCAP reader's. A ROS 2 bag directory in the MCAP storage with one file
+is that MCAP file (:func:`bag_target`).
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any, Literal
+
+import numpy as np
+
+from confaudit.errors import LogError
+from confaudit.logs import records as rec
+from confaudit.logs.bagtypes import BagConnection, BagKind, BagRead
+from confaudit.logs.fastpath import SCAN_OK, RecordTable
+from confaudit.logs.rosbag1_walk import MAGIC as ROS1_MAGIC
+from confaudit.logs.rosbag1_walk import walk_bag
+from confaudit.logs.rosbag2_db3 import (
+    BagInfo,
+    decompress_file,
+    parse_metadata_yaml,
+    read_db3,
+)
+from confaudit.logs.salvage import Block, LostSpan, Scan
+
+#: File suffixes of bags (a ROS 2 bag may also be a directory).
+BAG_SUFFIXES = (".bag", ".db3")
+METADATA_YAML = "metadata.yaml"
+Target = tuple[Literal["rosbag1", "rosbag2", "mcap"], Path]
+
+
+def is_bag_dir(path: Path) -> bool:
+    """A ROS 2 bag directory: one with ``metadata.yaml`` or ``.db3`` files in it."""
+    return path.is_dir() and (
+        (path / METADATA_YAML).is_file() or any(p.is_file() for p in path.glob("*.db3"))
+    )
+
+
+def bag_target(path: str | os.PathLike[str]) -> Target | None:
+    """What reads ``path``: a ROS 1 bag, a ROS 2 bag, or (a ROS 2 bag directory in the MCAP
+    storage with one file) that MCAP file; ``None`` for anything else (an MCAP log).
+
+    Raises
+    ------
+    LogError
+        A directory that is not a ROS 2 bag.
+    """
+    p = Path(path)
+    if p.is_dir():
+        mcaps = sorted(f for f in p.glob("*.mcap") if f.is_file())
+        if is_bag_dir(p) and not any(p.glob("*.db3")) and len(mcaps) == 1:
+            return "mcap", mcaps[0]
+        if is_bag_dir(p):
+            return "rosbag2", p
+        raise LogError(
+            f"cannot read log {p}: a directory, and not a ROS 2 bag (no metadata.yaml, no "
+            ".db3 file)"
+        )
+    suffix = p.suffix.lower()
+    if suffix == ".db3":
+        return "rosbag2", p
+    if suffix == ".bag":
+        return "rosbag1", p
+    return None
+
+
+def read_bag(kind: BagKind, path: Path) -> Scan:
+    """The :class:`Scan` of the bag at ``path`` (damage reported in it, never raised).
+
+    Raises
+    ------
+    LogError
+        Nothing of the bag can be read (not a bag, empty, no topics table, no connection).
+    """
+    bag = _library(kind, path)
+    if bag is None:
+        bag = _salvage(kind, path)
+    if not bag.connections:
+        raise LogError(f"{path}: no connection recovered from the bag")
+    return to_scan(bag)
+
+
+# -- the rosbags readers (intact bags) -------------------------------------------------------
+
+
+def _library(kind: BagKind, path: Path) -> BagRead | None:
+    """The bag read by ``rosbags``, or ``None`` when it refuses it (then it is salvaged)."""
+    try:
+        if kind == "rosbag1":
+            from rosbags.rosbag1 import Reader as Reader1
+
+            with Reader1(path) as r1:
+                return _collect(kind, r1.connections, r1.messages())
+        from rosbags.rosbag2 import Reader as Reader2
+
+        if path.is_dir() and not (path / METADATA_YAML).is_file():
+            return None  # the library needs metadata.yaml; the salvage reader does not
+        with Reader2(path) as r2:
+            return _collect(kind, r2.connections, r2.messages())
+    except Exception:  # noqa: BLE001 (any failure of the library sends the bag to salvage)
+        return None
+
+
+def _collect(kind: BagKind, connections: Any, messages: Any) -> BagRead:
+    from rosbags.interfaces import MessageDefinitionFormat
+
+    bag = BagRead(kind=kind)
+    ids: dict[int, int] = {}
+    for c in connections:
+        ids[c.id] = len(ids) + 1
+        fmt = c.msgdef.format
+        text = c.msgdef.data if fmt != MessageDefinitionFormat.NONE else ""
+        if kind == "rosbag1":
+            definition_format: Any = "ros1msg"
+            serialization = "ros1"
+        else:
+            definition_format = "ros2idl" if fmt == MessageDefinitionFormat.IDL else "ros2msg"
+            serialization = getattr(c.ext, "serialization_format", "cdr")
+        bag.connections[ids[c.id]] = BagConnection(
+            id=ids[c.id],
+            topic=c.topic,
+            msgtype=c.msgtype,
+            definition=text if text else "",
+            definition_format=definition_format if text else "",
+            serialization=serialization,
+        )
+    for c, t, raw in messages:
+        bag.add(ids[c.id], int(t), bytes(raw))
+    return bag
+
+
+# -- the salvage readers ---------------------------------------------------------------------
+
+
+def _salvage(kind: BagKind, path: Path) -> BagRead:
+    if kind == "rosbag1":
+        data = _read_bytes(path)
+        if not data:
+            raise LogError(f"{path}: empty file: not a ROS bag")
+        if not data.startswith(ROS1_MAGIC):
+            if ROS1_MAGIC.startswith(data):
+                raise LogError(f"{path}: ROS 1 bag cut after {len(data)} bytes: no records")
+            raise LogError(f"{path}: not a ROS 1 bag (format 2.0 magic missing)")
+        bag = walk_bag(data)
+        bag.notes.insert(0, "the rosbags reader refused the bag: salvaged in file order")
+        return bag
+    return _salvage_rosbag2(path)
+
+
+def _salvage_rosbag2(path: Path) -> BagRead:
+    bag = BagRead(kind="rosbag2")
+    info = BagInfo()
+    folder = path if path.is_dir() else path.parent
+    meta = folder / METADATA_YAML
+    if meta.is_file():
+        try:
+            info = parse_metadata_yaml(meta.read_text(encoding="utf-8", errors="replace"))
+        except LogError as exc:
+            bag.damaged, bag.summary_intact = True, False
+            bag.notes.append(f"{exc.detail}: ignored")
+    else:
+        bag.summary_intact = False
+    if info.storage and info.storage != "sqlite3":
+        raise LogError(f"{path}: storage {info.storage!r} is damaged or unreadable")
+    files = _db3_files(path, info)
+    ids: dict[str, int] = {}
+    read = 0
+    for f in files:
+        name = f.name
+        data = _read_bytes(f)
+        if info.compression_mode == "file" or name.endswith(".zstd"):
+            data, complete = decompress_file(data)
+            if not complete:
+                bag.truncated = bag.damaged = True
+                bag.notes.append(f"{name}: its zstd stream is cut (truncated)")
+        try:
+            read += read_db3(data, name, bag, ids, message_zstd=info.compression_mode == "message")
+        except LogError as exc:
+            if len(files) == 1:
+                raise
+            bag.damaged = True
+            bag.notes.append(f"{exc.detail}: lost")
+            continue
+        span = info.file_spans.get(_relative(f, folder))
+        if span is not None and read < span[2] and bag.damaged:
+            bag.lost_spans.append((span[0], span[1], frozenset()))
+    if info.message_count is not None and read < info.message_count:
+        bag.damaged = True
+        bag.notes.append(
+            f"{read} of the {info.message_count} messages that metadata.yaml counts were read"
+        )
+        if info.start_ns is not None and info.duration_ns is not None and not bag.lost_spans:
+            bag.lost_spans.append((info.start_ns, info.start_ns + info.duration_ns, frozenset()))
+    bag.notes.insert(0, "the rosbags reader refused the bag: salvaged")
+    return bag
+
+
+def _db3_files(path: Path, info: BagInfo) -> list[Path]:
+    if not path.is_dir():
+        return [path]
+    if info.files:
+        files = [path / f for f in info.files]
+        missing = [f.name for f in files if not f.is_file()]
+        if missing:
+            raise LogError(f"{path}: files named in metadata.yaml are missing: {', '.join(missing)}")
+        return files
+    found = sorted(path.glob("*.db3"), key=_split_order)
+    if not found:
+        raise LogError(f"{path}: no .db3 file in the bag directory")
+    return found
+
+
+def _split_order(p: Path) -> tuple[str, int]:
+    """``name_10.db3`` after ``name_9.db3`` (rosbag2 numbers its splits)."""
+    stem, _, n = p.stem.rpartition("_")
+    return (stem, int(n)) if n.isdigit() else (p.stem, -1)
+
+
+def _relative(f: Path, folder: Path) -> str:
+    try:
+        return f.relative_to(folder).as_posix()
+    except ValueError:
+        return f.name
+
+
+def _read_bytes(path: Path) -> bytes:
+    try:
+        return path.read_bytes()
+    except OSError as exc:
+        raise LogError(f"cannot read {path}: {exc.strerror or exc}") from None
+
+
+# -- to the MCAP reader's Scan ----------------------------------------------------------------
+
+
+def to_scan(bag: BagRead) -> Scan:
+    """``bag`` as the :class:`Scan` of an MCAP file with ROS 2 ``cdr`` channels."""
+    scan = Scan(
+        profile="ros1" if bag.kind == "rosbag1" else "ros2",
+        container=bag.kind,
+        summary_intact=bag.summary_intact,
+        chunks_total=bag.chunks_total,
+        chunks_lost=bag.chunks_lost,
+        truncated=bag.truncated,
+        damaged=bag.damaged,
+        notes=list(bag.notes),
+    )
+    types = _Types(bag.kind)
+    converters: dict[int, Callable[[bytes], bytes] | None] = {}
+    # MCAP ids: 1.. (a schema id 0 means "no schema"; ROS 1 numbers connections from 0)
+    ids = {old: i for i, old in enumerate(sorted(bag.connections), start=1)}
+    for old, cid in ids.items():
+        c = bag.connections[old]
+        text, convert = types.schema(c)
+        scan.schemas[cid] = rec.SchemaRecord(
+            id=cid, name=_normal(c.msgtype), encoding="ros2msg", data=text.encode("utf-8")
+        )
+        scan.channels[cid] = rec.ChannelRecord(
+            id=cid, schema_id=cid, topic=c.topic, message_encoding="cdr", metadata={}
+        )
+        converters[cid] = convert
+    payloads: list[bytes] = []
+    keep: list[int] = []
+    channel: list[int] = []
+    for i, (old, raw) in enumerate(zip(bag.conn, bag.payloads, strict=True)):
+        if old not in ids:
+            continue  # a message of a connection whose record was lost
+        convert = converters[ids[old]]
+        payloads.append(raw if convert is None else convert(raw))
+        keep.append(i)
+        channel.append(ids[old])
+    lengths = np.array([len(p) for p in payloads], np.int64)
+    offsets = np.concatenate(([0], np.cumsum(lengths)[:-1])).astype(np.int64)
+    buf = np.frombuffer(b"".join(payloads), np.uint8)
+    idx = np.array(keep, np.int64)
+    table = RecordTable(
+        status=SCAN_OK,
+        channel=np.asarray(channel, np.int64),
+        log_time=np.asarray(bag.times, np.int64)[idx] if idx.size else np.zeros(0, np.int64),
+        offset=offsets[: idx.size],
+        length=lengths,
+        other=np.zeros((0, 3), np.int64),
+    )
+    scan.blocks.append(Block(offset=-1, buf=buf, table=table))
+    for start, end, conns in bag.lost_spans:
+        scan.lost_spans.append(LostSpan(start, end, frozenset(ids[c] for c in conns if c in ids)))
+    return scan
+
+
+def _normal(msgtype: str) -> str:
+    parts = msgtype.split("/")
+    return f"{parts[0]}/msg/{parts[-1]}" if len(parts) == 2 else msgtype
+
+
+class _Types:
+    """Message definitions as ROS 2 ``.msg`` text, and the ROS 1 -> CDR converters."""
+
+    def __init__(self, kind: BagKind) -> None:
+        from rosbags.typesys import Stores, get_typestore
+
+        self.kind = kind
+        self.default = get_typestore(Stores.LATEST)
+        self.store: Any = None
+        if kind == "rosbag1":
+            self.store = get_typestore(Stores.EMPTY)
+            # ros1_to_cdr drops the ROS 1 header's seq: the target is ROS 2's Header
+            self.store.register(
+                {"std_msgs/msg/Header": self.default.fielddefs["std_msgs/msg/Header"]}
+            )
+
+    def schema(self, c: BagConnection) -> tuple[str, Callable[[bytes], bytes] | None]:
+        """The ``ros2msg`` text of ``c``'s type ("" when unknown) and its converter."""
+        from rosbags.typesys import TypesysError, get_types_from_idl, get_types_from_msg
+
+        name = _normal(c.msgtype)
+        try:
+            if c.serialization == "ros1":
+                if c.definition:
+                    found = get_types_from_msg(c.definition, name)
+                    found.pop("std_msgs/msg/Header", None)
+                    self.store.register(found)
+                elif name in self.default.fielddefs:
+                    self.store.register({name: self.default.fielddefs[name]})
+                text, _ = self.store.generate_msgdef(name, ros_version=2)
+                return text, self._ros1(name)
+            if c.serialization != "cdr":
+                return "", None
+            if c.definition and c.definition_format == "ros2msg":
+                return c.definition, None
+            store = self.default
+            if c.definition and c.definition_format == "ros2idl":
+                from rosbags.typesys import Stores, get_typestore
+
+                store = get_typestore(Stores.EMPTY)
+                store.register(get_types_from_idl(c.definition))
+            if name not in store.fielddefs:
+                return "", None
+            text, _ = store.generate_msgdef(name, ros_version=2)
+            return text, None
+        except (TypesysError, KeyError, ValueError, TypeError):
+            return "", None
+
+    def _ros1(self, name: str) -> Callable[[bytes], bytes]:
+        store = self.store
+
+        def convert(raw: bytes) -> bytes:
+            try:
+                return bytes(store.ros1_to_cdr(raw, name))
+            except Exception:  # noqa: BLE001 (a payload the converter refuses is undecodable)
+                return b""
+
+        return convert

@@ -24,7 +24,7 @@ import numpy.typing as npt
 
 from confaudit.audit.core import AuditOptions, AuditResult, audit
 from confaudit.errors import ModelError, RecordError
-from confaudit.logs.logdata import LogData, TopicField, parse_topic_field
+from confaudit.logs.logdata import Clock, LogData, TopicField, parse_topic_field
 from confaudit.logs.schemas import Encoding
 from confaudit.logs.write import WriteResult
 from confaudit.maths.estimators.replay import EstimatorName, parse_estimators
@@ -132,6 +132,7 @@ def audit_log(
     start: float | None = None,
     end: float | None = None,
     sample_time: float | None = None,
+    clock: Clock = "log",
     estimators: Sequence[EstimatorName] | str | None = None,
     epsilon: float = 1e-3,
     min_residual: float = 0.01,
@@ -139,13 +140,14 @@ def audit_log(
     horizon: int = 10**6,
     backend: Backend = "numba",
 ) -> AuditResult:
-    """Audit an MCAP log, as ``confaudit audit LOG`` does.
+    """Audit a log, as ``confaudit audit LOG`` does.
 
     Parameters
     ----------
     path
-        The log: ours (``confaudit record``/``import``) or a foreign ROS 2, protobuf or
-        JSON one, intact or damaged (docs/log-layout.md).
+        The log: an MCAP file, ours (``confaudit record``/``import``) or a foreign ROS 2,
+        protobuf or JSON one, or a ROS bag (a ROS 2 bag directory or ``.db3``, a ROS 1
+        ``.bag``), intact or damaged (docs/log-layout.md).
     model
         A :class:`Model`, a model file or a bundled name; ``None`` uses the log's
         ``model.toml`` attachment.
@@ -159,6 +161,9 @@ def audit_log(
         Audit only this window, in seconds after the log's first sample (inclusive).
     sample_time
         Override the sample period (seconds; default the model's).
+    clock
+        ``"log"``, ``"publish"`` or ``"header"``: which time of each message places it on
+        the sample grid (``--time``).
     estimators
         A subset of ``"kalman"``, ``"observer"``, ``"replica"`` (a list, or one string
         ``"kalman,observer"``); default every one the model allows.
@@ -185,6 +190,7 @@ def audit_log(
         start=start,
         end=end,
         sample_time=sample_time,
+        clock=clock,
     )
     options = AuditOptions(
         theory=_theory_options(epsilon, min_residual, unit_circle_tol, horizon, backend),

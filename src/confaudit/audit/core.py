@@ -146,6 +146,8 @@ class AuditResult:
                 "nonfinite_samples": dmg.nonfinite_samples,
                 "notes": list(dmg.notes),
             },
+            "time_jitter": None if log.time_jitter is None else log.time_jitter.to_json(),
+            "sources": [s.to_json() for s in log.sources],
             "model_matches_log": self.consistency.passed,
             "consistency": self.consistency.to_json(),
             "has_controller_state": log.xc is not None,

@@ -1,7 +1,7 @@
-"""The channel options of the commands that read a log (``audit``, ``identify``).
+"""The channel options of the commands that read a log (``audit``, ``batch``, ``identify``).
 
 ``--measurement``, ``--controller-state``, ``--actuator`` (each ``TOPIC[:FIELD]``), the
-time window and the sample-time override, turned into one
+time window, the sample-time override and the clock (``--time``), turned into one
 :class:`~confaudit.workflows.audit_file.Selection`.
 """
 
@@ -12,6 +12,9 @@ from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:
     from confaudit.workflows.audit_file import Selection
+
+#: The choices of ``--time`` (:data:`confaudit.logs.logdata.Clock`).
+CLOCKS = ("log", "publish", "header")
 
 
 def add_channel_options(p: argparse.ArgumentParser, *, window: bool) -> None:
@@ -36,6 +39,14 @@ def add_channel_options(p: argparse.ArgumentParser, *, window: bool) -> None:
         p.add_argument("--start", type=float, help="from this time (s after the log's start)")
         p.add_argument("--end", type=float, help="up to this time (s after the log's start)")
     p.add_argument("--sample-time", type=float, help="override the sample period (s)")
+    p.add_argument(
+        "--time",
+        choices=CLOCKS,
+        default="log",
+        dest="clock",
+        help="which time of each message places it on the sample grid: its log time "
+        "(default), its publish time (MCAP), or the header.stamp inside it",
+    )
 
 
 def selection(args: argparse.Namespace) -> Selection:
@@ -52,4 +63,5 @@ def selection(args: argparse.Namespace) -> Selection:
         start=getattr(args, "start", None),
         end=getattr(args, "end", None),
         sample_time=args.sample_time,
+        clock=args.clock,
     )

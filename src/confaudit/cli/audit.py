@@ -17,7 +17,11 @@ ESTIMATORS = ("kalman", "observer", "replica")
 
 def register(sub: Any) -> None:
     p = sub.add_parser("audit", help="audit a log: does a listener on the sensor channel learn xc?")
-    p.add_argument("log", help="MCAP log (ours, or a foreign ROS 2 / protobuf / JSON one)")
+    p.add_argument(
+        "log",
+        help="MCAP log (ours, or a foreign ROS 2 / protobuf / JSON one), or a ROS bag (a ROS 2 "
+        "bag directory or .db3, a ROS 1 .bag)",
+    )
     p.add_argument("--model", help="model file (default: the log's model.toml attachment)")
     add_channel_options(p, window=True)
     p.add_argument("--estimators", help=f"comma-separated subset of {','.join(ESTIMATORS)}")

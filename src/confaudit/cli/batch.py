@@ -8,6 +8,7 @@ import os
 from collections.abc import Callable, Iterator
 from typing import TYPE_CHECKING, Any
 
+from confaudit.cli._channels import add_channel_options, selection
 from confaudit.cli._progress import progress_bar
 from confaudit.cli.check import add_theory_options, theory_options
 from confaudit.outputs._format import count
@@ -40,12 +41,18 @@ def register(sub: Any) -> None:
     p = sub.add_parser(
         "batch",
         help="audit many logs (files, directories, globs) and summarise them, worst first",
-        description="Audit every log given (directories: every *.mcap below them) on a "
+        description="Audit every log given (directories: every *.mcap, *.bag, *.db3 and ROS 2 bag "
+        "directory below them) on a "
         "local process pool or a Dask cluster, and write one JSON per log and a summary.",
         epilog=_EPILOG,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    p.add_argument("logs", nargs="+", metavar="LOGS", help="MCAP files, directories or globs")
+    p.add_argument(
+        "logs",
+        nargs="+",
+        metavar="LOGS",
+        help="MCAP files, ROS bags (.bag, .db3, bag directories), directories or globs",
+    )
     p.add_argument("--out", required=True, metavar="DIR", help="output directory")
     p.add_argument(
         "--jobs",
@@ -74,6 +81,7 @@ def register(sub: Any) -> None:
         help=f"exit {EXIT_FAILED_ROWS} when any log failed (for CI; by default failed logs "
         "are rows of the summary and the exit status is 0)",
     )
+    add_channel_options(p, window=True)
     add_theory_options(p)
     p.set_defaults(func=run)
 
@@ -99,6 +107,7 @@ def run(args: argparse.Namespace) -> int:
         report=args.report,
         rrd=args.rrd,
         force=args.force,
+        selection=selection(args),
     )
     inputs = discover(args.logs)
     engine = (

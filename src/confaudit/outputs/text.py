@@ -149,6 +149,17 @@ def audit_summary(result: AuditResult) -> str:
             f"{count(x.samples, 'sample')} (largest deviation {x.max_relative_deviation:.2g} "
             f"relative, tolerance {x.tolerance:g})"
         )
+    for src in log.sources:
+        if src.field_inferred and src.role == "measurement" and src.field != "data":
+            lines.append(
+                f"  {src.role}: {src.topic}:{src.field} (no field named: the one float field its schema offers)"
+            )
+    j = log.time_jitter
+    if j is not None and (j.clock != "log" or j.max_s > log.sample_time / 100):
+        lines.append(
+            f"  clock: {j.clock} time; jitter against the grid {j.rms_s:.3g} s rms, "
+            f"{j.max_s:.3g} s at most"
+        )
     d = log.damage
     if d.damaged or log.missing_samples:
         lost = f"{d.chunks_lost} chunk(s) lost" if d.damaged else "no damage"

@@ -17,6 +17,7 @@ import numpy as np
 
 from confaudit.audit.core import AuditOptions, AuditResult, audit
 from confaudit.errors import LogError, ModelError
+from confaudit.logs.logdata import Clock
 from confaudit.logs.read import LogData, TopicField, read_log
 from confaudit.maths.theory import TheoryResult
 from confaudit.model.file import loads_model, open_model
@@ -36,6 +37,8 @@ class Selection:
     start: float | None = None
     end: float | None = None
     sample_time: float | None = None
+    #: Which time of each message places it on the grid (``log``, ``publish``, ``header``).
+    clock: Clock = "log"
 
 
 def load_audit_model(model_path: str | os.PathLike[str] | None) -> tuple[Model, str] | None:
@@ -73,6 +76,7 @@ def read_for_model(path: str | os.PathLike[str], model: Model | None, sel: Selec
         model_sample_time=None if model is None else model.sample_time,
         start=sel.start,
         end=sel.end,
+        clock=sel.clock,
         expected_dims=None if c is None else c.n_y,
         expected_xc_dims=None if c is None else c.n_c,
         expected_u_dims=None if c is None else c.n_u,

@@ -1,6 +1,7 @@
 """The inputs of a batch: discovery of the logs, their output names, content keys.
 
-Files as given, ``*.mcap`` below directories, glob matches; each gets a unique output
+Files as given, ``*.mcap``, ``*.bag``, ``*.db3`` files and ROS 2 bag directories below
+directories, glob matches; each gets a unique output
 name (:func:`discover`). The keys of a result (:mod:`confaudit.workflows.batch.run`'s resume) are the
 SHA-256 of the log's bytes, of the canonical model text and of the audit options; the
 model of a log that brings its own is read from its ``model.toml`` attachment here,
@@ -21,9 +22,13 @@ from pathlib import Path
 
 from confaudit.audit.core import AuditOptions
 from confaudit.errors import ConfauditError, LogError
+from confaudit.logs.rosbag import BAG_SUFFIXES, bag_target, is_bag_dir
 from confaudit.model.file import dumps_model, loads_model
 from confaudit.model.records import Model
+from confaudit.workflows.audit_file import Selection
 
+#: The files below a directory that are logs (ROS 2 bag directories are logs too).
+LOG_SUFFIXES = (".mcap", *BAG_SUFFIXES)
 #: Output stems that would clash with the summary files.
 RESERVED_NAMES = frozenset({"summary"})
 _GLOB_MAGIC = frozenset("*?[")
@@ -42,7 +47,8 @@ class LogInput:
 
 
 def discover(specs: Sequence[str | os.PathLike[str]]) -> list[LogInput]:
-    """Files as given, ``*.mcap`` below directories (recursively, sorted), glob matches.
+    """Files as given, logs below directories (recursively, sorted: see :func:`_below`),
+    glob matches.
 
     The same file named twice is audited once. A file that is not a log is a row of the
     batch (its error says why), but an argument that names nothing — no such file, a
@@ -80,17 +86,29 @@ def discover(specs: Sequence[str | os.PathLike[str]]) -> list[LogInput]:
             seen.add(resolved)
             unique.append((resolved, shown))
     if not unique:
-        raise LogError("no logs found: give MCAP files, directories or glob patterns")
+        raise LogError("no logs found: give MCAP files, ROS bags, directories or glob patterns")
     return [LogInput(p, shown, n) for (p, shown), n in zip(unique, _names(unique), strict=True)]
 
 
 def _below(folder: Path) -> list[tuple[Path, str]]:
-    return [(p, str(p)) for p in sorted(folder.rglob("*.mcap")) if p.is_file()]
+    """The logs in ``folder``: ``*.mcap``, ``*.bag`` and ``*.db3`` files and ROS 2 bag
+    directories (each one log, not searched further), recursively, sorted; a bag
+    directory given itself is that one log."""
+    if is_bag_dir(folder):
+        return [(folder, str(folder))]
+    found: list[Path] = []
+    for root, dirs, files in os.walk(folder):
+        here = Path(root)
+        bags = {d for d in dirs if is_bag_dir(here / d)}
+        found += [here / d for d in bags]
+        dirs[:] = sorted(d for d in dirs if d not in bags)
+        found += [here / f for f in files if f.lower().endswith(LOG_SUFFIXES)]
+    return [(p, str(p)) for p in sorted(found) if p.is_dir() or p.is_file()]
 
 
 def _why_empty(text: str) -> str:
     if Path(text).is_dir():
-        return f"{text}: a directory without *.mcap files"
+        return f"{text}: a directory without *.mcap files (nor ROS bags)"
     if _GLOB_MAGIC & set(text):
         return f"{text}: the pattern matches nothing"
     return f"{text}: no such file or directory"
@@ -98,7 +116,10 @@ def _why_empty(text: str) -> str:
 
 def _stem(path: Path) -> str:
     name = path.name
-    return name[: -len(".mcap")] if name.lower().endswith(".mcap") else name
+    for suffix in LOG_SUFFIXES:
+        if name.lower().endswith(suffix):
+            return name[: -len(suffix)]
+    return name
 
 
 def _names(items: Sequence[tuple[Path, str]]) -> list[str]:
@@ -118,7 +139,15 @@ def _names(items: Sequence[tuple[Path, str]]) -> list[str]:
 
 
 def file_sha256(path: Path) -> str:
-    """SHA-256 of the file's bytes (read in blocks)."""
+    """SHA-256 of the file's bytes (read in blocks); of a bag directory, of the names and
+    SHA-256s of its files."""
+    if path.is_dir():
+        parts = [
+            f"{p.relative_to(path).as_posix()}\0{file_sha256(p)}\n"
+            for p in sorted(path.rglob("*"))
+            if p.is_file()
+        ]
+        return hashlib.sha256("".join(parts).encode()).hexdigest()
     with open(path, "rb") as fh:
         return hashlib.file_digest(fh, "sha256").hexdigest()
 
@@ -128,9 +157,12 @@ def model_sha256(model: Model) -> str:
     return hashlib.sha256(dumps_model(model).encode("utf-8")).hexdigest()
 
 
-def options_sha256(options: AuditOptions) -> str:
-    """SHA-256 of the audit options (a change invalidates earlier results)."""
-    doc = {**asdict(options), "theory": asdict(options.theory)}
+def options_sha256(options: AuditOptions, selection: Selection | None = None) -> str:
+    """SHA-256 of the audit options and the channel selection (a change invalidates
+    earlier results; without a selection, the key of the options alone)."""
+    doc: dict[str, object] = {**asdict(options), "theory": asdict(options.theory)}
+    if selection is not None and selection != Selection():
+        doc["selection"] = asdict(selection)
     return hashlib.sha256(json.dumps(doc, sort_keys=True, default=str).encode()).hexdigest()
 
 
@@ -146,6 +178,12 @@ def attached_model(path: Path) -> Model | None:
     from mcap.records import Attachment
     from mcap.stream_reader import StreamReader
 
+    with contextlib.suppress(LogError):
+        target = bag_target(path)
+        if target is not None and target[0] != "mcap":
+            return None  # a ROS bag has no attachments
+        if target is not None:
+            path = target[1]
     data: bytes | None = None
     # damage shows in many exception types: any of them means "look further"
     with contextlib.suppress(Exception), open(path, "rb") as fh:

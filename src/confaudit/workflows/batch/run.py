@@ -47,6 +47,7 @@ from confaudit.audit.core import AuditOptions
 from confaudit.errors import LogError, OutputError
 from confaudit.maths.theory import TheoryOptions, TheoryResult, analyse
 from confaudit.model.records import Model
+from confaudit.workflows.audit_file import Selection
 from confaudit.workflows.batch.engines import Engine, dask_engine, default_jobs, local_engine
 from confaudit.workflows.batch.inputs import (
     LogInput,
@@ -94,6 +95,8 @@ class BatchOptions:
     report: ReportFormat | None = None
     rrd: bool = False
     force: bool = False
+    #: The channels of every log (``None``: the layout's defaults, ``/plant/y`` ...).
+    selection: Selection | None = None
 
 
 @dataclass(frozen=True)
@@ -161,7 +164,7 @@ def run_batch(
     _make_dir(out)
     outcomes: dict[str, LogOutcome] = {}
     todo: list[_Planned] = []
-    options_key = options_sha256(options.audit)
+    options_key = options_sha256(options.audit, options.selection)
     fixed_key = None if options.model is None else "sha256:" + model_sha256(options.model[0])
     for inp in inputs:
         try:
@@ -318,6 +321,7 @@ def _audits(
                 options=options.audit,
                 report=options.report,
                 rrd=options.rrd,
+                selection=options.selection,
             )
             for p in chunk
         )

@@ -19,6 +19,7 @@ from confaudit.audit.core import AuditOptions
 from confaudit.errors import ConfauditError
 from confaudit.maths.theory import TheoryOptions, TheoryResult
 from confaudit.model.records import Model
+from confaudit.workflows.audit_file import Selection
 from confaudit.workflows.audit_outputs import AuditOutputs, write_audit_outputs
 from confaudit.workflows.batch.inputs import model_sha256
 
@@ -38,6 +39,7 @@ class AuditTask:
     options: AuditOptions
     report: ReportFormat | None
     rrd: bool
+    selection: Selection | None = None
 
 
 def theory_task(analyse_fn: AnalyseFn, model: Model, options: TheoryOptions) -> TheoryResult:
@@ -58,7 +60,13 @@ def audit_task(task: AuditTask, theory: TheoryResult | None) -> dict[str, Any]:
     used: str | None = None
     doc: dict[str, Any]
     try:
-        result = audit_file(task.source, model=task.model, options=task.options, theory=theory)
+        result = audit_file(
+            task.source,
+            model=task.model,
+            selection=task.selection,
+            options=task.options,
+            theory=theory,
+        )
     except Exception as exc:
         doc = {"log": task.source, "verdict": None, "error": message(exc)}
         doc["error_type"] = type(exc).__name__

@@ -237,3 +237,102 @@ def test_publish_time_of_a_bag_is_refused(data: dict[str, Any]) -> None:
 def test_header_time_without_header_is_refused(data: dict[str, Any]) -> None:
     with pytest.raises(LogError, match="no header.stamp"):
         read_log(data["bags"]["ros2", "multiarray"], clock="header")
+
+
+# -- time as the robot saw it ------------------------------------------------------------------
+
+_STAMPED = (
+    "std_msgs/Header header\nfloat64[] data\n"
+    "================================================================================\n"
+    "MSG: std_msgs/Header\nbuiltin_interfaces/Time stamp\nstring frame_id\n"
+    "================================================================================\n"
+    "MSG: builtin_interfaces/Time\nint32 sec\nuint32 nanosec\n"
+)
+
+
+def _delays(steps: int, ts: float, seed: int) -> np.ndarray:
+    """Transport delays between 0 and 0.9 Ts, varying message to message (ns)."""
+    return np.random.default_rng(seed).uniform(0.0, 0.9 * ts * 1e9, steps).astype(np.int64)
+
+
+def _stamped_mcap(path: Path, sig: dict[str, np.ndarray], ts: float, delay: np.ndarray) -> None:
+    """An MCAP log (mcap_ros2's writer) whose header stamps are the sampling instants and
+    whose log times are when the messages arrived: stamp + a varying delay."""
+    from mcap_ros2.writer import Writer as Ros2Writer
+
+    from rosbag_fixtures import grid_ns
+
+    with open(path, "wb") as fh:
+        w = Ros2Writer(fh, chunk_size=4096)
+        schema = w.register_msgdef("tank_msgs/msg/Stamped", _STAMPED)
+        for k in range(sig["y"].shape[0]):
+            stamp = grid_ns(k, ts)
+            for topic, key in (("/plant/y", "y"), ("/plant/u", "u"), ("/controller/xc", "xc")):
+                msg = {
+                    "header": {
+                        "stamp": {"sec": stamp // 10**9, "nanosec": stamp % 10**9},
+                        "frame_id": "tank",
+                    },
+                    "data": sig[key][k].tolist(),
+                }
+                t = stamp + int(delay[k])
+                w.write_message(topic, schema, msg, log_time=t, publish_time=stamp, sequence=k)
+        w.finish()
+
+
+def _stamped_bag(path: Path, sig: dict[str, np.ndarray], ts: float, delay: np.ndarray) -> None:
+    """A ROS 1 bag of the two sensors only, a Temperature and a Float64, recorded late by
+    ``delay``; the Temperature header holds the sampling instant."""
+    from rosbag_fixtures import grid_ns, messages, write_bag
+
+    channels = [c for c in messages("ros1", "temperature", sig, ts) if c[0].startswith("/tank")]
+    write_bag(path, "ros1", channels, lambda _t, k: grid_ns(k, ts) + int(delay[k]), len(delay))
+
+
+def test_header_time_aligns_a_delayed_log_and_log_time_shows_false_gaps(
+    data: dict[str, Any], model_ks: Model, tmp_path: Path
+) -> None:
+    ts = model_ks.sample_time
+    sig = data["sig"]
+    delay = _delays(STEPS, ts, seed=3)
+    path = tmp_path / "delayed.mcap"
+    _stamped_mcap(path, sig, ts, delay)
+    ref = _audit(data["ref"], model_ks)
+
+    good = _audit(path, model_ks, clock="header")
+    assert _findings(good) == _findings(ref)
+    assert np.array_equal(good.log.y, sig["y"]) and good.log.missing_samples == 0
+    j = good.log.time_jitter
+    assert j is not None and (j.clock, j.rms_s, j.max_s) == ("header", 0.0, 0.0)
+    assert good.to_json()["time_jitter"] == {"clock": "header", "rms_s": 0.0, "max_s": 0.0}
+    # publish_time holds the stamps too (the writer set it so): the same grid
+    assert np.array_equal(read_log(path, clock="publish").y, sig["y"])
+
+    # on arrival times the median spacing is not Ts: the user must give it
+    with pytest.raises(LogError, match="message spacing"):
+        _audit(path, model_ks, clock="log")
+    wrong = _audit(path, model_ks, clock="log", sample_time=ts)
+    assert wrong.log.missing_samples > 0  # gaps that the loop never had
+    assert any("share a grid point" in n for n in wrong.log.damage.notes)
+    assert not wrong.log.damage.damaged  # nothing is wrong with the file
+    jw = wrong.log.time_jitter
+    assert jw is not None and jw.clock == "log"
+    # the arrival times scatter around their grid points by up to Ts/2
+    assert 0.1 * ts < jw.rms_s and jw.max_s <= ts / 2 + 1e-9
+    rows = np.isfinite(wrong.log.y).all(axis=1)
+    assert not np.array_equal(wrong.log.y[rows], sig["y"][: rows.sum()])
+
+
+def test_header_time_of_a_ros1_bag(data: dict[str, Any], model_ks: Model, tmp_path: Path) -> None:
+    """Temperature's header stamp aligns its topic; the Float64 topic has no header."""
+    ts = model_ks.sample_time
+    delay = _delays(STEPS, ts, seed=4)
+    path = tmp_path / "delayed.bag"
+    _stamped_bag(path, data["sig"], ts, delay)
+    log = read_log(path, measurement=[TopicField("/tank/t0")], clock="header")
+    assert np.array_equal(log.y[:, 0], data["sig"]["y"][:, 0])
+    assert log.missing_samples == 0
+    late = read_log(path, measurement=[TopicField("/tank/t0")], clock="log")
+    assert late.missing_samples > 0
+    with pytest.raises(LogError, match="no header.stamp"):
+        read_log(path, measurement=[TopicField("/tank/h1")], clock="header")

@@ -43,6 +43,18 @@ def register(sub: Any) -> None:
     )
     p.add_argument("--rrd", metavar="OUT.rrd", help="write a Rerun recording of the traces")
     p.add_argument(
+        "--mcap-out",
+        metavar="AUDIT.mcap",
+        help="write the traces, the replayed channels and the verdict as an MCAP file "
+        "(JSON messages with JSON Schemas, on the log's clock) for Foxglove",
+    )
+    p.add_argument(
+        "--foxglove-layout",
+        metavar="OUT.json",
+        help="write a Foxglove layout with the plots of the .rrd's blueprint, on the "
+        "topics of --mcap-out",
+    )
+    p.add_argument(
         "--fail-on-leak",
         action="store_true",
         help="exit 3 when the verdict is leaks or leaks-slowly",
@@ -69,8 +81,14 @@ def run(args: argparse.Namespace) -> int:
         estimators=parse_estimators(args.estimators),
         cross_check=args.cross_check,
     )
-    outputs = AuditOutputs(json=_path(args.json), report=_path(args.report), rrd=_path(args.rrd))
-    outputs.check()
+    outputs = AuditOutputs(
+        json=_path(args.json),
+        report=_path(args.report),
+        rrd=_path(args.rrd),
+        mcap=_path(args.mcap_out),
+        foxglove_layout=_path(args.foxglove_layout),
+    )
+    outputs.check(inputs=tuple(p for p in (args.log, args.model) if p is not None))
     result = audit_file(
         args.log, model=load_audit_model(args.model), selection=selection(args), options=options
     )
@@ -82,6 +100,10 @@ def run(args: argparse.Namespace) -> int:
         print(f"report: {written.report[0]}{extra}")
     if written.rrd is not None:
         print(f"recording: {written.rrd} (open it with: confaudit view {written.rrd})")
+    if written.mcap is not None:
+        print(f"audit MCAP: {written.mcap} (open it in Foxglove, alone or beside the log)")
+    if written.foxglove_layout is not None:
+        print(f"Foxglove layout: {written.foxglove_layout}")
     if args.fail_on_mismatch and result.consistency.passed is False:
         return EXIT_MISMATCH
     return EXIT_LEAK if args.fail_on_leak and result.leaks else 0

@@ -1,4 +1,5 @@
-"""What an audit leaves behind: its JSON, its report and its Rerun recording.
+"""What an audit leaves behind: its JSON, its report, its Rerun recording, its MCAP file
+and Foxglove layout.
 
 The one place that writes them (``confaudit audit``, each log of a batch, the demo), so
 that every caller names its files the same way and checks them before the work. The
@@ -15,6 +16,7 @@ from pathlib import Path
 
 from confaudit import _atomic
 from confaudit.audit.core import AuditResult
+from confaudit.errors import OutputError
 
 
 @dataclass(frozen=True)
@@ -27,6 +29,8 @@ class AuditOutputs:
     json: Path | None = None
     report: Path | None = None
     rrd: Path | None = None
+    mcap: Path | None = None
+    foxglove_layout: Path | None = None
 
     @classmethod
     def beside(
@@ -45,17 +49,31 @@ class AuditOutputs:
         )
 
     def paths(self) -> tuple[Path, ...]:
-        return tuple(p for p in (self.json, self.report, self.rrd) if p is not None)
+        every = (self.json, self.report, self.rrd, self.mcap, self.foxglove_layout)
+        return tuple(p for p in every if p is not None)
 
-    def check(self, *, force: bool = True) -> None:
+    def check(
+        self, *, force: bool = True, inputs: tuple[str | os.PathLike[str], ...] = ()
+    ) -> None:
         """Fail before the work, not after it: an unknown report format, a missing or
-        unwritable directory (and, without ``force``, an existing file)."""
+        unwritable directory (and, without ``force``, an existing file), two outputs on one
+        file, or an output that is one of the ``inputs`` (or inside an input directory,
+        a ROS 2 bag)."""
         if self.report is not None:
             from confaudit.outputs.report.document import report_format
 
             report_format(self.report)
+        seen: set[Path] = set()
         for p in self.paths():
             _atomic.check_writable(p, force=force)
+            where = p.resolve()
+            for given in inputs:
+                source = Path(given).resolve()
+                if where == source or source in where.parents:
+                    raise OutputError(f"{p}: is the input {given}; an output never overwrites it")
+            if where in seen:
+                raise OutputError(f"{p}: named for two outputs")
+            seen.add(where)
 
 
 @dataclass(frozen=True)
@@ -65,6 +83,8 @@ class WrittenOutputs:
     json: Path | None
     report: tuple[Path, ...]
     rrd: Path | None
+    mcap: Path | None = None
+    foxglove_layout: Path | None = None
 
 
 def write_audit_outputs(result: AuditResult, outputs: AuditOutputs) -> WrittenOutputs:
@@ -80,4 +100,14 @@ def write_audit_outputs(result: AuditResult, outputs: AuditOutputs) -> WrittenOu
         from confaudit.outputs.rrd.write import write_rrd
 
         write_rrd(result, outputs.rrd)
-    return WrittenOutputs(outputs.json, report, outputs.rrd)
+    if outputs.mcap is not None:
+        from confaudit.outputs.foxglove import write_audit_mcap
+
+        write_audit_mcap(result, outputs.mcap)
+    if outputs.foxglove_layout is not None:
+        from confaudit.outputs.foxglove import write_foxglove_layout
+
+        write_foxglove_layout(result, outputs.foxglove_layout)
+    return WrittenOutputs(
+        outputs.json, report, outputs.rrd, outputs.mcap, outputs.foxglove_layout
+    )

@@ -69,7 +69,9 @@ def messages(
     elif layout == "float64":
         out += [(f"/tank/h{i}", FLOAT64, scalar("y", i)) for i in range(sig["y"].shape[1])]
     else:
-        out.append(("/tank/t0", TEMPERATURE, lambda k: temperature(fmt, sig["y"][k, 0], grid_ns(k, ts))))
+        out.append(
+            ("/tank/t0", TEMPERATURE, lambda k: temperature(fmt, sig["y"][k, 0], grid_ns(k, ts)))
+        )
         out += [(f"/tank/h{i}", FLOAT64, scalar("y", i)) for i in range(1, sig["y"].shape[1])]
     out += [("/plant/u", MULTIARRAY, multi("u")), ("/controller/xc", MULTIARRAY, multi("xc"))]
     return out

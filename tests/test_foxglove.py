@@ -80,9 +80,7 @@ def test_traces_are_the_audits_arrays_on_the_logs_clock(written: dict[str, Any])
         for k, (t, doc) in enumerate(rows):
             assert doc["k"] == k
             assert doc["timestamp"]["sec"] * 10**9 + doc["timestamp"]["nsec"] == t
-        return np.array(
-            [[math.nan if v is None else v for v in doc["values"]] for _, doc in rows]
-        )
+        return np.array([[math.nan if v is None else v for v in doc["values"]] for _, doc in rows])
 
     assert np.array_equal(column("/audit/log/y"), log.y, equal_nan=True)
     assert np.array_equal(column("/audit/log/xc"), log.xc, equal_nan=True)

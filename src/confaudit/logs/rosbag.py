@@ -108,7 +108,7 @@ def _library(kind: BagKind, path: Path) -> BagRead | None:
             return None  # the library needs metadata.yaml; the salvage reader does not
         with Reader2(path) as r2:
             return _collect(kind, r2.connections, r2.messages())
-    except Exception:  # noqa: BLE001 (any failure of the library sends the bag to salvage)
+    except Exception:  # any failure of the library sends the bag to salvage
         return None
 
 
@@ -213,7 +213,9 @@ def _db3_files(path: Path, info: BagInfo) -> list[Path]:
         files = [path / f for f in info.files]
         missing = [f.name for f in files if not f.is_file()]
         if missing:
-            raise LogError(f"{path}: files named in metadata.yaml are missing: {', '.join(missing)}")
+            raise LogError(
+                f"{path}: files named in metadata.yaml are missing: {', '.join(missing)}"
+            )
         return files
     found = sorted(path.glob("*.db3"), key=_split_order)
     if not found:
@@ -357,7 +359,7 @@ class _Types:
         def convert(raw: bytes) -> bytes:
             try:
                 return bytes(store.ros1_to_cdr(raw, name))
-            except Exception:  # noqa: BLE001 (a payload the converter refuses is undecodable)
+            except Exception:  # a payload the converter refuses is undecodable
                 return b""
 
         return convert

@@ -261,7 +261,9 @@ class _Walker:
                 conns.append(_connection(body, rec))
             elif rec.op == OP_MSG_DATA:
                 conn = _u32(rec.header.get("conn", b""))
-                msgs.append((conn, _time(rec.header.get("time", b"")), body[rec.data_start : rec.end]))
+                msgs.append(
+                    (conn, _time(rec.header.get("time", b"")), body[rec.data_start : rec.end])
+                )
             else:
                 raise _Bad
             pos = rec.end
@@ -329,7 +331,7 @@ def _record_cut(data: bytes, pos: int, end: int) -> bool:
     try:
         (hlen,) = struct.unpack_from("<I", data, pos)
         if pos + 4 + hlen > end:
-            return hlen <= _MAX_FIELD
+            return bool(hlen <= _MAX_FIELD)
         _fields(data, pos + 4, pos + 4 + hlen)
         return True  # the header frames, so it is the data that runs past the end
     except (_Bad, struct.error):

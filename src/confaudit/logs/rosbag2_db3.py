@@ -51,7 +51,8 @@ def parse_metadata_yaml(text: str) -> BagInfo:
     LogError
         Not YAML, or not a ``rosbag2_bagfile_information`` mapping.
     """
-    from ruamel.yaml import YAML, YAMLError
+    from ruamel.yaml import YAML
+    from ruamel.yaml.error import YAMLError
 
     try:
         doc = YAML(typ="safe", pure=True).load(text)

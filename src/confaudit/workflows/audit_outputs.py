@@ -52,9 +52,7 @@ class AuditOutputs:
         every = (self.json, self.report, self.rrd, self.mcap, self.foxglove_layout)
         return tuple(p for p in every if p is not None)
 
-    def check(
-        self, *, force: bool = True, inputs: tuple[str | os.PathLike[str], ...] = ()
-    ) -> None:
+    def check(self, *, force: bool = True, inputs: tuple[str | os.PathLike[str], ...] = ()) -> None:
         """Fail before the work, not after it: an unknown report format, a missing or
         unwritable directory (and, without ``force``, an existing file), two outputs on one
         file, or an output that is one of the ``inputs`` (or inside an input directory,
@@ -108,6 +106,4 @@ def write_audit_outputs(result: AuditResult, outputs: AuditOutputs) -> WrittenOu
         from confaudit.outputs.foxglove import write_foxglove_layout
 
         write_foxglove_layout(result, outputs.foxglove_layout)
-    return WrittenOutputs(
-        outputs.json, report, outputs.rrd, outputs.mcap, outputs.foxglove_layout
-    )
+    return WrittenOutputs(outputs.json, report, outputs.rrd, outputs.mcap, outputs.foxglove_layout)

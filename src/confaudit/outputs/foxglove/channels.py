@@ -113,8 +113,6 @@ def _log_labels(
 def _entity_labels(entity: str, m: int) -> tuple[str, ...]:
     if entity == "band":
         half = m // 2
-        return tuple(
-            [f"+sigma[{j}]" for j in range(half)] + [f"-sigma[{j}]" for j in range(half)]
-        )
+        return tuple([f"+sigma[{j}]" for j in range(half)] + [f"-sigma[{j}]" for j in range(half)])
     base = _ENTITY_LABELS.get(entity, entity)
     return (base,) if m == 1 else tuple(f"{base}[{j}]" for j in range(m))

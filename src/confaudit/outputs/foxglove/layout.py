@@ -29,7 +29,9 @@ def foxglove_layout(result: AuditResult) -> dict[str, Any]:
     """The layout for ``result``'s MCAP file (:func:`confaudit.outputs.foxglove.write`)."""
     chans = {c.topic: c for c in traces(result)}
     panels = _Panels()
-    verdict = panels.add("RosOut", {"searchTerms": [], "minLogLevel": 1, "topicToRender": VERDICT_TOPIC})
+    verdict = panels.add(
+        "RosOut", {"searchTerms": [], "minLogLevel": 1, "topicToRender": VERDICT_TOPIC}
+    )
     measurements = panels.plot("measurements y", [chans["/audit/log/y"]])
     left = _split(verdict, measurements, "column", 60.0)
     tabs = [

@@ -156,6 +156,4 @@ def _rows(values: Any) -> list[str]:
     a = np.asarray(values, dtype=np.float64)
     if bool(np.isfinite(a).all()):
         return [json.dumps(r) for r in a.tolist()]
-    return [
-        json.dumps([v if math.isfinite(v) else None for v in r]) for r in a.tolist()
-    ]
+    return [json.dumps([v if math.isfinite(v) else None for v in r]) for r in a.tolist()]

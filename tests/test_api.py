@@ -24,7 +24,7 @@ H = 20_000
 #: path, the model's source); ``damage.chunks_total`` counts MCAP chunks, and arrays have none.
 #: Provenance: which file, which model file, and where the sample time was read from (the
 #: arrays come with theirs as an argument, a log states it in its metadata).
-SOURCE_KEYS = {"log", "model_source", "sample_time_source"}
+SOURCE_KEYS = {"log", "model_source", "sample_time_source", "sources"}
 
 
 def _numbers(doc: dict) -> dict:

@@ -183,7 +183,7 @@ class LogData:
     missing_samples: int
     used_fast_path: bool
     profile: str
-    #: The clock the grid was built on and its jitter (``None``: no file, :meth:`from_arrays`).
+    #: The clock the grid was built on and the jitter of the messages against the grid.
     time_jitter: TimeJitter | None = None
 
     @property
@@ -309,6 +309,7 @@ class LogData:
             missing_samples=bad,
             used_fast_path=False,
             profile="",
+            time_jitter=TimeJitter("log", 0.0, 0.0),  # rows are on the grid by definition
         )
 
 

@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import collections
 import hashlib
+import json
 import math
 from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass
@@ -38,7 +39,7 @@ from confaudit.limits import check_steps
 from confaudit.logs.importmeta import check_import_metadata
 from confaudit.logs.schemas import ChannelEncoding, Encoding, channel_encoding
 from confaudit.model.file import dumps_model
-from confaudit.model.records import Model
+from confaudit.model.records import Model, split_unit
 
 #: Topic of each logged signal, in the order the messages of one sample are written.
 TOPICS: tuple[tuple[str, str], ...] = (
@@ -169,7 +170,8 @@ def write_log(
 
     widths = _widths(model)
     metadata_extra = _checked_extra(extra_metadata, widths[0])
-    out = _Messages(stream, enc, [topic for topic, _ in TOPICS], widths, model_toml, t0_ns)
+    names = [channel_metadata(attr, w, model) for (_, attr), w in zip(TOPICS, widths, strict=True)]
+    out = _Messages(stream, enc, [topic for topic, _ in TOPICS], widths, model_toml, t0_ns, names)
 
     samples = 0
     interrupted = False
@@ -277,7 +279,8 @@ def write_arrays(
         model_toml = dumps_model(model).encode("utf-8")
     metadata_extra = _checked_extra(extra_metadata, widths[0])
 
-    out = _Messages(stream, enc, [topic for topic, _ in present], widths, model_toml, t0_ns)
+    names = [channel_metadata(a, w, model) for (_, a), w in zip(present, widths, strict=True)]
+    out = _Messages(stream, enc, [topic for topic, _ in present], widths, model_toml, t0_ns, names)
     for start in range(0, samples, ARRAY_BLOCK):
         out.add(start, ts, [a[start : start + ARRAY_BLOCK] for a in arrays])
 
@@ -297,6 +300,21 @@ def write_arrays(
     return WriteResult(samples, samples, False, enc.encoding, len(present))
 
 
+def channel_metadata(attr: str, width: int, model: Model | None) -> dict[str, str]:
+    """A channel's ``labels`` and ``units`` (JSON lists, docs/log-layout.md): the model's
+    ``[plant] outputs``/``inputs`` names for ``y``/``u``, else ``y[0]``, ``y[1]``, ...;
+    a unit is a name's trailing ``[unit]``, else ``""``."""
+    plant = model.plant if model is not None else None
+    given = {"y": plant.outputs, "u": plant.inputs}.get(attr) if plant is not None else None
+    if given is not None and len(given) == width:
+        names = list(given)
+        units = [split_unit(n)[1] for n in names]
+    else:
+        names = [f"{attr}[{i}]" for i in range(width)]
+        units = [""] * width
+    return {"labels": json.dumps(names), "units": json.dumps(units)}
+
+
 class _Messages:
     """One log being written: the writer started (chunking, compression, CRCs as pinned),
     the channels registered, the model attached; then blocks of samples, then the metadata.
@@ -312,6 +330,7 @@ class _Messages:
         widths: tuple[int, ...],
         model_toml: bytes | None,
         t0_ns: int,
+        channel_meta: list[dict[str, str]],
     ) -> None:
         payload_bound = 9 + 22 + enc.max_payload(max(widths))
         schema_bound = 9 + 64 + len(enc.schema_name) + len(enc.schema_data)
@@ -330,7 +349,8 @@ class _Messages:
             enc.schema_name, enc.schema_encoding, enc.schema_data
         )
         self.channels = [
-            self.writer.register_channel(t, enc.message_encoding, schema_id) for t in topics
+            self.writer.register_channel(t, enc.message_encoding, schema_id, meta)
+            for t, meta in zip(topics, channel_meta, strict=True)
         ]
         self.enc = enc
         self.t0_ns = t0_ns

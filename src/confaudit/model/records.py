@@ -35,13 +35,20 @@ if TYPE_CHECKING:
 
 @dataclass(frozen=True, eq=False)
 class Plant:
-    """Discrete-time plant of eq. (1) with its noise covariances."""
+    """Discrete-time plant of eq. (1) with its noise covariances.
+
+    ``outputs`` and ``inputs`` optionally name the components of ``y`` and ``u`` (the
+    model file's ``[plant] outputs``/``inputs``): labels for logs, reports and recordings;
+    a trailing ``[unit]`` in a name is its unit (``"h1 [cm]"``).
+    """
 
     A: FloatArray
     B: FloatArray
     C: FloatArray
     Sigma_w: FloatArray
     Sigma_v: FloatArray
+    outputs: tuple[str, ...] | None = None
+    inputs: tuple[str, ...] | None = None
 
     def __post_init__(self) -> None:
         A = as_matrix(self.A, "plant.A")
@@ -57,6 +64,8 @@ class Plant:
         object.__setattr__(
             self, "Sigma_v", as_covariance(self.Sigma_v, "plant.Sigma_v", C.shape[0], definite=True)
         )
+        object.__setattr__(self, "outputs", _names(self.outputs, "plant.outputs", C.shape[0]))
+        object.__setattr__(self, "inputs", _names(self.inputs, "plant.inputs", B.shape[1]))
 
     @property
     def n_x(self) -> int:
@@ -69,6 +78,28 @@ class Plant:
     @property
     def n_y(self) -> int:
         return int(self.C.shape[0])
+
+
+def _names(value: Any, where: str, n: int) -> tuple[str, ...] | None:
+    """``value`` as ``n`` component names (or ``None``)."""
+    if value is None:
+        return None
+    if isinstance(value, str) or not isinstance(value, list | tuple):
+        raise ModelError(f"{where}: must be a list of {n} strings")
+    if not all(isinstance(v, str) and v.strip() for v in value):
+        raise ModelError(f"{where}: every name must be a non-empty string")
+    if len(value) != n:
+        raise ModelError(f"{where}: has {len(value)} names but there are {n} components")
+    return tuple(value)
+
+
+def split_unit(name: str) -> tuple[str, str]:
+    """``"h1 [cm]"`` -> ``("h1 [cm]", "cm")``: the name kept whole, the unit from its
+    trailing brackets (``""`` without)."""
+    text = name.rstrip()
+    if text.endswith("]") and "[" in text:
+        return name, text[text.rindex("[") + 1 : -1].strip()
+    return name, ""
 
 
 @dataclass(frozen=True, eq=False)

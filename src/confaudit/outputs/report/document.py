@@ -15,12 +15,14 @@ Markdown that refers to them.
 from __future__ import annotations
 
 import os
+import re
 from pathlib import Path
 from typing import Literal
 
 from confaudit import _atomic
 from confaudit.audit.core import AuditResult, EstimatorFinding
 from confaudit.errors import OutputError
+from confaudit.logs.logdata import SourceInfo
 from confaudit.maths.estimators.replay import PredictorTrace
 from confaudit.maths.findings import ALPHA, CONTROLLER_RESIDUAL_TOL
 from confaudit.maths.theory import Verdict
@@ -397,11 +399,35 @@ def _about(result: AuditResult) -> list[Block]:
     rows += [
         (
             s.role.replace("_", " "),
-            f"`{s.topic}:{s.field}` ({s.width} values, {s.messages} messages)",
+            f"`{s.topic}:{s.field}` ({s.width} values, {s.messages} messages"
+            + (
+                ", the field chosen from its schema"
+                if s.field_inferred and s.field != "data"
+                else ""
+            )
+            + ")"
+            + _components(s),
         )
         for s in log.sources
     ]
+    if log.time_jitter is not None and log.time_jitter.clock != "log":
+        j = log.time_jitter
+        rows.append(
+            ("clock", f"{j.clock} time; jitter {j.rms_s:.3g} s rms, {j.max_s:.3g} s at most")
+        )
     return [Heading(2, "About this audit"), Table(("item", "value"), tuple(rows))]
+
+
+def _components(s: SourceInfo) -> str:
+    """``: h1 [cm], h3 [cm]`` when the source's components have names of their own."""
+    if len(s.labels) != s.width or all(re.fullmatch(r"\w+\[\d+\]", n) for n in s.labels):
+        return ""
+    units = s.units if len(s.units) == s.width else ("",) * s.width
+    named = [
+        f"{n} [{u}]" if u and not n.endswith("]") else n
+        for n, u in zip(s.labels, units, strict=True)
+    ]
+    return ": " + ", ".join(named)
 
 
 def _figures(result: AuditResult) -> list[tuple[str, str, str, bytes]]:

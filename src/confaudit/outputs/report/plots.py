@@ -25,6 +25,7 @@ import scipy.special
 from confaudit._validate import FloatArray
 from confaudit.maths.estimators.replay import EstimatorName, PredictorTrace
 from confaudit.maths.findings import ALPHA
+from confaudit.outputs._labels import component_labels
 from confaudit.outputs._series import (
     ROUNDING,
     envelope,
@@ -82,7 +83,7 @@ def measurements_png(result: AuditResult) -> bytes:
     early, full = fig.subplots(1, 2, sharey=True)
     fig.suptitle("measurements y (the sensor channel the listener hears)", fontsize=11)
     y = np.asarray(log.y, dtype=np.float64)
-    names = [f"y{j + 1}" for j in range(y.shape[1])]
+    names = component_labels(log, "measurement") or [f"y{j + 1}" for j in range(y.shape[1])]
     _lines(early, full, y, None, None, names, log.samples, later=False)
     _shade_missing(early, result, 0, min(log.samples, EARLY))
     _shade_missing(full, result, 0, log.samples)

@@ -42,6 +42,7 @@ import numpy as np
 from confaudit import _atomic
 from confaudit._validate import FloatArray
 from confaudit.errors import OutputError
+from confaudit.outputs._labels import component_labels
 from confaudit.outputs._series import extreme_rows
 from confaudit.outputs.rrd.entities import (
     DISPLAY_ONLY,
@@ -138,7 +139,8 @@ def _log(rec: Any, result: AuditResult, text: str) -> None:
         strict=True,
     )
     grid = _Grid(rr, log.samples, log.sample_time)
-    _series(rec, grid, "/log/y", np.asarray(log.y), _names("y", log.y.shape[1]))
+    y_names = component_labels(log, "measurement") or _names("y", log.y.shape[1])
+    _series(rec, grid, "/log/y", np.asarray(log.y), y_names)
     if log.xc is not None:
         _series(rec, grid, "/log/xc", np.asarray(log.xc), _names("xc", log.xc.shape[1]))
     for name, f in result.estimators.items():

@@ -21,7 +21,9 @@ from confaudit.workflows.record import record
 
 REPO = Path(__file__).resolve().parents[1]
 KS = REPO / "src" / "confaudit" / "model" / "bundled" / "three-tank-KS.toml"
-NAMES = '[plant]\noutputs = ["tank 2 level [cm]", "tank 3 level [cm]"]\ninputs = ["pump 1", "pump 2"]'
+NAMES = (
+    '[plant]\noutputs = ["tank 2 level [cm]", "tank 3 level [cm]"]\ninputs = ["pump 1", "pump 2"]'
+)
 
 
 def _named() -> Model:

@@ -2,14 +2,21 @@
 
 Each module ``confaudit.cli.<command>`` defines ``register(subparsers)`` (adding its
 parser and setting ``func``). Only this package turns library errors into exit
-codes: 2 for bad input (one line on stderr, no traceback).
+codes: 2 for bad input (one line on stderr, no traceback). A mistyped command, option or
+choice gets a "did you mean" (difflib; argparse has ``suggest_on_error`` only from Python
+3.14). Shell completion is argcomplete's, answered here when the shell asks
+(``_ARGCOMPLETE`` set; ``confaudit completion SHELL`` prints the hook).
 """
 
 from __future__ import annotations
 
 import argparse
+import difflib
 import importlib
+import importlib.metadata
 import importlib.util
+import os
+import re
 import sys
 from collections.abc import Sequence
 from typing import NoReturn
@@ -28,17 +35,59 @@ COMMANDS = {
     "import": ("import_", "turn an array file (.mat, .npz, .csv) into a log"),
     "identify": ("identify", "identify the controller matrices from a log"),
     "view": ("view", "open a Rerun recording (.rrd) in the viewer"),
+    "completion": ("completion", "print the shell completion hook (bash, zsh, fish)"),
 }
+#: The distributions ``--version`` lists: what a result's reproduction depends on.
+VERSIONED = ("mcap", "numpy", "scipy", "rerun-sdk", "rosbags", "cvxpy", "numba")
 
 EXIT_OK = 0
 EXIT_BAD_INPUT = 2
 
 
 class _Parser(argparse.ArgumentParser):
-    """argparse with one-line errors (exit 2), as for every other bad input."""
+    """argparse with one-line errors (exit 2), as for every other bad input, and a
+    "did you mean" for a mistyped command, option or choice."""
 
     def error(self, message: str) -> NoReturn:
-        self.exit(EXIT_BAD_INPUT, f"{self.prog}: error: {message}\n")
+        self.exit(EXIT_BAD_INPUT, f"{self.prog}: error: {message}{_suggestion(self, message)}\n")
+
+
+def _suggestion(parser: argparse.ArgumentParser, message: str) -> str:
+    """`` (did you mean X?)`` for an invalid choice or an unrecognised option, else ``""``."""
+    m = re.search(r"invalid choice: '([^']*)' \(choose from (.*)\)", message)
+    if m:
+        word, choices = m.group(1), re.findall(r"'([^']*)'", m.group(2))
+    else:
+        m = re.search(r"unrecognized arguments: (\S+)", message)
+        if m is None or not m.group(1).startswith("-"):
+            return ""
+        word = m.group(1).split("=", 1)[0]
+        choices = [o for a in parser._actions for o in a.option_strings]
+    close = difflib.get_close_matches(word, choices, n=1, cutoff=0.6)
+    return f" (did you mean {close[0]}?)" if close else ""
+
+
+class _Version(argparse.Action):
+    """``--version``: confaudit's version and those of the libraries results depend on,
+    read from the installed distributions (nothing is imported)."""
+
+    def __init__(self, option_strings: Sequence[str], dest: str, **kwargs: object) -> None:
+        super().__init__(option_strings, dest, nargs=0, help="show the versions and exit")
+
+    def __call__(self, parser: argparse.ArgumentParser, *_: object) -> None:
+        print(version_text())
+        parser.exit(0)
+
+
+def version_text() -> str:
+    """``confaudit X`` and one ``name Y`` line per :data:`VERSIONED` distribution."""
+    lines = [f"confaudit {__version__}", f"python {sys.version.split()[0]}"]
+    for name in VERSIONED:
+        try:
+            lines.append(f"{name} {importlib.metadata.version(name)}")
+        except importlib.metadata.PackageNotFoundError:
+            lines.append(f"{name} not installed")
+    return "\n".join(lines)
 
 
 def build_parser(command: str | None = None) -> argparse.ArgumentParser:
@@ -51,7 +100,7 @@ def build_parser(command: str | None = None) -> argparse.ArgumentParser:
         prog="confaudit",
         description="Can a listener on the sensor channel reconstruct the controller state?",
     )
-    parser.add_argument("--version", action="version", version=f"confaudit {__version__}")
+    parser.add_argument("--version", action=_Version)
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
     for name, (module, summary) in COMMANDS.items():
         path = f"confaudit.cli.{module}"
@@ -72,7 +121,14 @@ def _command(argv: Sequence[str]) -> str:
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``confaudit`` script; returns the exit status."""
     argv = list(sys.argv[1:] if argv is None else argv)
+    if "_ARGCOMPLETE" in os.environ:  # the shell asks for completions: it needs every command
+        import argcomplete
+
+        argcomplete.autocomplete(build_parser())
     parser = build_parser(_command(argv))
+    args, extra = parser.parse_known_args(argv)
+    if extra:
+        _unrecognised(parser, args.command, extra)
     args = parser.parse_args(argv)
     try:
         status: int = args.func(args)
@@ -87,16 +143,28 @@ def main(argv: Sequence[str] | None = None) -> int:
     return status
 
 
+def _unrecognised(parser: argparse.ArgumentParser, command: str, extra: list[str]) -> NoReturn:
+    """argparse's "unrecognized arguments", said by the command's parser (which knows the
+    options that were meant)."""
+    sub = _subparser(parser, command) or parser
+    sub.error(f"unrecognized arguments: {' '.join(extra)}")
+
+
+def _subparser(parser: argparse.ArgumentParser, command: str) -> argparse.ArgumentParser | None:
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction) and command in action.choices:
+            sub: argparse.ArgumentParser = action.choices[command]
+            return sub
+    return None
+
+
 def _flags(parser: argparse.ArgumentParser, command: str) -> dict[str, str]:
     """``dest -> --long-flag`` of ``command``'s options: how the CLI names a library
     error's ``parameter`` and ``fix``."""
-    for action in parser._actions:
-        if isinstance(action, argparse._SubParsersAction) and command in action.choices:
-            sub = action.choices[command]
-            return {
-                a.dest: max(a.option_strings, key=len) for a in sub._actions if a.option_strings
-            }
-    return {}
+    sub = _subparser(parser, command)
+    if sub is None:
+        return {}
+    return {a.dest: max(a.option_strings, key=len) for a in sub._actions if a.option_strings}
 
 
 def _one_line(message: str) -> str:

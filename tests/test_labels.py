@@ -88,3 +88,20 @@ def test_unnamed_model_gives_numbered_labels(tmp_path: Path) -> None:
     assert log.sources[0].labels == ("y[0]", "y[1]")
     assert log.sources[0].units == ("", "")
     assert np.isfinite(log.y).all()
+
+
+def test_imported_arrays_names_are_the_labels(tmp_path: Path) -> None:
+    from confaudit.workflows.import_ import import_file
+
+    rng = np.random.default_rng(12)
+    np.savez(
+        tmp_path / "run.npz", level=rng.standard_normal(30), temps=rng.standard_normal((30, 2))
+    )
+    out = tmp_path / "run.mcap"
+    import_file(
+        tmp_path / "run.npz", out, selection={"y": ["level"], "xc": ["temps"]}, sample_time=1.0
+    )
+    log = read_log(out)
+    by_role = {s.role: s for s in log.sources}
+    assert by_role["measurement"].labels == ("level",)
+    assert by_role["controller_state"].labels == ("temps[0]", "temps[1]")

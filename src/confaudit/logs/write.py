@@ -24,7 +24,7 @@ import collections
 import hashlib
 import json
 import math
-from collections.abc import Callable, Iterable, Mapping
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import IO, Protocol
 
@@ -218,6 +218,7 @@ def write_arrays(
     model: Model | None = None,
     created_by: str = CREATED_BY_IMPORT,
     extra_metadata: Mapping[str, str] | None = None,
+    labels: Mapping[str, Sequence[str]] | None = None,
 ) -> WriteResult:
     """Write given samples (not simulated ones) in the pinned layout.
 
@@ -238,6 +239,9 @@ def write_arrays(
     extra_metadata
         Further ``confaudit`` keys, e.g. :data:`IMPORT_METADATA_KEYS`; the keys this
         function writes cannot be overridden.
+    labels
+        Component names per signal (``y``, ...), e.g. the imported arrays' names; they
+        take the place of the model's names in the channel metadata.
 
     Raises
     ------
@@ -279,7 +283,10 @@ def write_arrays(
         model_toml = dumps_model(model).encode("utf-8")
     metadata_extra = _checked_extra(extra_metadata, widths[0])
 
-    names = [channel_metadata(a, w, model) for (_, a), w in zip(present, widths, strict=True)]
+    names = [
+        channel_metadata(a, w, model, (labels or {}).get(a))
+        for (_, a), w in zip(present, widths, strict=True)
+    ]
     out = _Messages(stream, enc, [topic for topic, _ in present], widths, model_toml, t0_ns, names)
     for start in range(0, samples, ARRAY_BLOCK):
         out.add(start, ts, [a[start : start + ARRAY_BLOCK] for a in arrays])
@@ -300,12 +307,16 @@ def write_arrays(
     return WriteResult(samples, samples, False, enc.encoding, len(present))
 
 
-def channel_metadata(attr: str, width: int, model: Model | None) -> dict[str, str]:
-    """A channel's ``labels`` and ``units`` (JSON lists, docs/log-layout.md): the model's
-    ``[plant] outputs``/``inputs`` names for ``y``/``u``, else ``y[0]``, ``y[1]``, ...;
-    a unit is a name's trailing ``[unit]``, else ``""``."""
+def channel_metadata(
+    attr: str, width: int, model: Model | None, names: Sequence[str] | None = None
+) -> dict[str, str]:
+    """A channel's ``labels`` and ``units`` (JSON lists, docs/log-layout.md): ``names``,
+    else the model's ``[plant] outputs``/``inputs`` for ``y``/``u``, else ``y[0]``,
+    ``y[1]``, ...; a unit is a name's trailing ``[unit]``, else ``""``."""
     plant = model.plant if model is not None else None
     given = {"y": plant.outputs, "u": plant.inputs}.get(attr) if plant is not None else None
+    if names is not None and len(names) == width:
+        given = tuple(names)
     if given is not None and len(given) == width:
         names = list(given)
         units = [split_unit(n)[1] for n in names]

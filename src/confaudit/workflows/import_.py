@@ -63,6 +63,13 @@ class Signal:
     values: FloatArray
     gaps: int
 
+    def labels(self) -> list[str]:
+        """The components' names: an array's name, indexed when it has several columns."""
+        out: list[str] = []
+        for p in self.parts:
+            out += [p.name] if p.channels == 1 else [f"{p.name}[{i}]" for i in range(p.channels)]
+        return out
+
 
 @dataclass(frozen=True, eq=False)
 class ImportedData:
@@ -325,6 +332,7 @@ def import_file(
                 model=model,
                 created_by=CREATED_BY_IMPORT,
                 extra_metadata=extra,
+                labels={role: s.labels() for role, s in data.signals.items()},
             )
             fh.flush()
             os.fsync(fh.fileno())

@@ -39,6 +39,7 @@ def test_model_file_names_round_trip() -> None:
     assert again.plant is not None
     assert (again.plant.outputs, again.plant.inputs) == (m.plant.outputs, m.plant.inputs)
     assert split_unit("h1 [cm]") == ("h1 [cm]", "cm") and split_unit("h1") == ("h1", "")
+    assert split_unit("T[0]") == ("T[0]", "")  # an index, not a unit
 
 
 @pytest.mark.parametrize(
@@ -105,3 +106,4 @@ def test_imported_arrays_names_are_the_labels(tmp_path: Path) -> None:
     by_role = {s.role: s for s in log.sources}
     assert by_role["measurement"].labels == ("level",)
     assert by_role["controller_state"].labels == ("temps[0]", "temps[1]")
+    assert by_role["controller_state"].units == ("", "")

@@ -95,10 +95,11 @@ def _names(value: Any, where: str, n: int) -> tuple[str, ...] | None:
 
 def split_unit(name: str) -> tuple[str, str]:
     """``"h1 [cm]"`` -> ``("h1 [cm]", "cm")``: the name kept whole, the unit from its
-    trailing brackets (``""`` without)."""
+    trailing brackets (``""`` without, and for an index such as ``T[0]``)."""
     text = name.rstrip()
     if text.endswith("]") and "[" in text:
-        return name, text[text.rindex("[") + 1 : -1].strip()
+        unit = text[text.rindex("[") + 1 : -1].strip()
+        return name, "" if unit.isdigit() else unit
     return name, ""
 
 

@@ -105,6 +105,19 @@ def test_lone_float_fields_are_taken_and_said(data: dict[str, Any], model_ks: Mo
     assert doc["sources"][0]["field_inferred"] is True
 
 
+def test_ros2_bag_directory_without_metadata_yaml(data: dict[str, Any], tmp_path: Path) -> None:
+    """A recording that never closed its bag has no metadata.yaml: its .db3 is read."""
+    bag = tmp_path / "loop-ros2-multiarray"
+    shutil.copytree(data["bags"]["ros2", "multiarray"], bag)
+    (bag / "metadata.yaml").unlink()
+    log = read_log(bag)
+    assert np.array_equal(log.y, data["sig"]["y"])
+    assert not log.damage.damaged and not log.damage.summary_intact
+    # a folder that merely holds bags is not a bag
+    with pytest.raises(LogError, match="not a ROS 2 bag"):
+        read_log(tmp_path)
+
+
 @pytest.mark.parametrize("given", ["directory", "db3", "db3 alone"])
 def test_ros2_bag_as_directory_or_database(
     data: dict[str, Any], tmp_path: Path, given: str
@@ -336,3 +349,50 @@ def test_header_time_of_a_ros1_bag(data: dict[str, Any], model_ks: Model, tmp_pa
     assert late.missing_samples > 0
     with pytest.raises(LogError, match="no header.stamp"):
         read_log(path, measurement=[TopicField("/tank/h1")], clock="header")
+
+
+# -- a folder of bags ---------------------------------------------------------------------------
+
+
+def test_batch_audits_a_folder_of_bags(data: dict[str, Any], tmp_path: Path) -> None:
+    """Bags of every kind below one directory: each is one log (a bag directory is not
+    searched for its .db3), resumed by content, redone when the channels change."""
+    import contextlib
+    import io
+    import json
+
+    from confaudit.cli import main
+
+    folder = tmp_path / "robot"
+    (folder / "day2").mkdir(parents=True)
+    shutil.copytree(data["bags"]["ros2", "multiarray"], folder / "run1")
+    shutil.copy(data["bags"]["ros1", "multiarray"], folder / "day2" / "run2.bag")
+    (db3,) = data["bags"]["ros2", "multiarray"].glob("*.db3")
+    shutil.copy(db3, folder / "day2" / "run3.db3")
+    shutil.copy(data["ref"], folder / "run4.mcap")
+    out = tmp_path / "out"
+    args = ["batch", str(folder), "--out", str(out), "--model", "three-tank-KS", "--jobs", "1"]
+    with contextlib.redirect_stdout(io.StringIO()):
+        assert main([*args, "--horizon", "2000", "--strict"]) == 0
+    summary = json.loads((out / "summary.json").read_text())
+    rows = {Path(r["log"]).name: r for r in summary["rows"]}
+    assert set(rows) == {"run1", "run2.bag", "run3.db3", "run4.mcap"}
+    verdicts = {
+        json.loads((out / f"{n}.json").read_text())["verdict"]
+        for n in ("run1", "run2", "run3", "run4")
+    }
+    assert verdicts == {"leaks"}
+    docs = [json.loads((out / f"{n}.json").read_text()) for n in ("run1", "run2", "run3")]
+    ref = json.loads((out / "run4.json").read_text())
+    for doc in docs:
+        assert doc["estimators"] == ref["estimators"]
+    # unchanged content: skipped; a bag directory's content is its files'
+    with contextlib.redirect_stdout(io.StringIO()) as printed:
+        assert main([*args, "--horizon", "2000"]) == 0
+    assert "4 skipped" in printed.getvalue() or "skipped 4" in printed.getvalue()
+    (folder / "run1" / "metadata.yaml").write_text(
+        (folder / "run1" / "metadata.yaml").read_text() + "\n"
+    )
+    with contextlib.redirect_stdout(io.StringIO()) as printed:
+        assert main([*args, "--horizon", "2000"]) == 0
+    assert "3 skipped" in printed.getvalue() or "skipped 3" in printed.getvalue()

@@ -41,10 +41,15 @@ Target = tuple[Literal["rosbag1", "rosbag2", "mcap"], Path]
 
 
 def is_bag_dir(path: Path) -> bool:
-    """A ROS 2 bag directory: one with ``metadata.yaml`` or ``.db3`` files in it."""
-    return path.is_dir() and (
-        (path / METADATA_YAML).is_file() or any(p.is_file() for p in path.glob("*.db3"))
-    )
+    """A ROS 2 bag directory: one with ``metadata.yaml``, or (a recording that never closed
+    its bag, so never wrote it) whose ``.db3`` files are named after it, as rosbag2 names
+    them (``NAME/NAME_0.db3``); a folder that merely holds ``.db3`` files is not one."""
+    if not path.is_dir():
+        return False
+    if (path / METADATA_YAML).is_file():
+        return True
+    db3 = [p for p in path.glob("*.db3") if p.is_file()]
+    return bool(db3) and all(p.stem.startswith(path.name) for p in db3)
 
 
 def bag_target(path: str | os.PathLike[str]) -> Target | None:
@@ -65,7 +70,7 @@ def bag_target(path: str | os.PathLike[str]) -> Target | None:
             return "rosbag2", p
         raise LogError(
             f"cannot read log {p}: a directory, and not a ROS 2 bag (no metadata.yaml, no "
-            ".db3 file)"
+            ".db3 file named after it)"
         )
     suffix = p.suffix.lower()
     if suffix == ".db3":
@@ -202,7 +207,10 @@ def _salvage_rosbag2(path: Path) -> BagRead:
         )
         if info.start_ns is not None and info.duration_ns is not None and not bag.lost_spans:
             bag.lost_spans.append((info.start_ns, info.start_ns + info.duration_ns, frozenset()))
-    bag.notes.insert(0, "the rosbags reader refused the bag: salvaged")
+    if meta.is_file() or not path.is_dir():
+        bag.notes.insert(0, "the rosbags reader refused the bag: salvaged")
+    else:
+        bag.notes.insert(0, "no metadata.yaml (the recording did not close the bag): .db3 read")
     return bag
 
 

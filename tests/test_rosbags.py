@@ -396,3 +396,25 @@ def test_batch_audits_a_folder_of_bags(data: dict[str, Any], tmp_path: Path) -> 
     with contextlib.redirect_stdout(io.StringIO()) as printed:
         assert main([*args, "--horizon", "2000"]) == 0
     assert "3 skipped" in printed.getvalue() or "skipped 3" in printed.getvalue()
+
+
+def test_multiarray_conversion_is_rosbags_ros1_to_cdr() -> None:
+    """The byte-level shortcut for Float64MultiArray gives rosbags' own conversion."""
+    from rosbags.typesys import Stores, get_typestore
+
+    from confaudit.logs.rosbag import _multiarray_ros1_to_cdr
+
+    ts = get_typestore(Stores.ROS1_NOETIC)
+    T = ts.types
+    name = "std_msgs/msg/Float64MultiArray"
+    dims = [T["std_msgs/msg/MultiArrayDimension"](label="rows", size=2, stride=2)]
+    convert = _multiarray_ros1_to_cdr(ts, name)
+    rng = np.random.default_rng(2)
+    for dim in ([], dims):
+        for n in (0, 1, 5):
+            layout = T["std_msgs/msg/MultiArrayLayout"](dim=dim, data_offset=3)
+            raw = bytes(
+                ts.serialize_ros1(T[name](layout=layout, data=rng.standard_normal(n)), name)
+            )
+            assert convert(raw) == bytes(ts.ros1_to_cdr(raw, name))
+    assert convert(b"\x00" * 5) == b""  # not a message: undecodable

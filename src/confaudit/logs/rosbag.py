@@ -1,8 +1,9 @@
 """ROS bags as they are: ROS 2 sqlite3 bags (a bag directory or a ``.db3``) and ROS 1 ``.bag``.
 
-An intact bag is read with the ``rosbags`` library's readers (pure Python, no ROS
-install); a bag they refuse goes through the salvage readers (:mod:`.rosbag1_walk`,
-:mod:`.rosbag2_db3`), which read what can be read and report the rest. Either way the
+An intact ROS 2 bag is read with the ``rosbags`` library's reader (pure Python, no ROS
+install); one it refuses goes through the salvage reader (:mod:`.rosbag2_db3`). A ROS 1 bag
+is walked record by record (:mod:`.rosbag1_walk`), which reads what can be read and reports
+the rest. Message definitions, and the conversion of ROS 1 payloads, are ``rosbags``'. Either way the
 result becomes the in-memory :class:`~confaudit.logs.salvage.Scan` of an MCAP file whose
 channels are ROS 2 ``cdr`` with ``ros2msg`` schemas: ROS 2 payloads as they are, ROS 1
 payloads converted byte for byte (``rosbags``' ``ros1_to_cdr``; the header's ``seq`` is
@@ -100,13 +101,13 @@ def read_bag(kind: BagKind, path: Path) -> Scan:
 
 
 def _library(kind: BagKind, path: Path) -> BagRead | None:
-    """The bag read by ``rosbags``, or ``None`` when it refuses it (then it is salvaged)."""
+    """The ROS 2 bag read by ``rosbags``, or ``None`` when it refuses it (then it is
+    salvaged). A ROS 1 bag is always walked (:mod:`.rosbag1_walk`): in file order, as
+    ``rosbags``' reader gives it message for message (a test holds them equal), three to
+    four times faster, and the same code whether the bag is intact or not."""
+    if kind == "rosbag1":
+        return None
     try:
-        if kind == "rosbag1":
-            from rosbags.rosbag1 import Reader as Reader1
-
-            with Reader1(path) as r1:
-                return _collect(kind, r1.connections, r1.messages())
         from rosbags.rosbag2 import Reader as Reader2
 
         if path.is_dir() and not (path / METADATA_YAML).is_file():
@@ -126,12 +127,8 @@ def _collect(kind: BagKind, connections: Any, messages: Any) -> BagRead:
         ids[c.id] = len(ids) + 1
         fmt = c.msgdef.format
         text = c.msgdef.data if fmt != MessageDefinitionFormat.NONE else ""
-        if kind == "rosbag1":
-            definition_format: Any = "ros1msg"
-            serialization = "ros1"
-        else:
-            definition_format = "ros2idl" if fmt == MessageDefinitionFormat.IDL else "ros2msg"
-            serialization = getattr(c.ext, "serialization_format", "cdr")
+        definition_format: Any = "ros2idl" if fmt == MessageDefinitionFormat.IDL else "ros2msg"
+        serialization = getattr(c.ext, "serialization_format", "cdr")
         bag.connections[ids[c.id]] = BagConnection(
             id=ids[c.id],
             topic=c.topic,
@@ -157,9 +154,7 @@ def _salvage(kind: BagKind, path: Path) -> BagRead:
             if ROS1_MAGIC.startswith(data):
                 raise LogError(f"{path}: ROS 1 bag cut after {len(data)} bytes: no records")
             raise LogError(f"{path}: not a ROS 1 bag (format 2.0 magic missing)")
-        bag = walk_bag(data)
-        bag.notes.insert(0, "the rosbags reader refused the bag: salvaged in file order")
-        return bag
+        return walk_bag(data)
     return _salvage_rosbag2(path)
 
 
@@ -363,6 +358,8 @@ class _Types:
 
     def _ros1(self, name: str) -> Callable[[bytes], bytes]:
         store = self.store
+        if name == MULTIARRAY and _is_standard_multiarray(store):
+            return _multiarray_ros1_to_cdr(store, name)
 
         def convert(raw: bytes) -> bytes:
             try:
@@ -371,3 +368,37 @@ class _Types:
                 return b""
 
         return convert
+
+
+MULTIARRAY = "std_msgs/msg/Float64MultiArray"
+
+
+def _is_standard_multiarray(store: Any) -> bool:
+    """The bag's ``Float64MultiArray`` is the standard one (layout, then float64[] data)."""
+    try:
+        fields = store.fielddefs[MULTIARRAY][1]
+        layout = store.fielddefs["std_msgs/msg/MultiArrayLayout"][1]
+    except KeyError:
+        return False
+    return [f[0] for f in fields] == ["layout", "data"] and [f[0] for f in layout] == [
+        "dim",
+        "data_offset",
+    ]
+
+
+def _multiarray_ros1_to_cdr(store: Any, name: str) -> Callable[[bytes], bytes]:
+    """``ros1_to_cdr`` of a ``Float64MultiArray`` whose ``layout.dim`` is empty, by bytes:
+    ROS 1 ``dim_count 0, data_offset, n, n doubles`` is CDR ``00 01 00 00`` + the same 12
+    bytes + 4 bytes of alignment + the doubles; any other payload goes to rosbags."""
+
+    def convert(raw: bytes) -> bytes:
+        if len(raw) >= 12 and raw[:4] == b"\0\0\0\0":
+            n = int.from_bytes(raw[8:12], "little")
+            if len(raw) == 12 + 8 * n:  # no padding when there are no doubles to align
+                return b"\x00\x01\x00\x00" + raw[:12] + (b"\0\0\0\0" + raw[12:] if n else b"")
+        try:
+            return bytes(store.ros1_to_cdr(raw, name))
+        except Exception:  # a payload the converter refuses is undecodable
+            return b""
+
+    return convert

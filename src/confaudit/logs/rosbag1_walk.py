@@ -252,21 +252,49 @@ class _Walker:
     def _chunk_records(
         self, body: bytes
     ) -> tuple[list[BagConnection], list[tuple[int, int, bytes]]]:
+        """The connection and message records of a decompressed chunk (every record must
+        frame exactly). Message records, nearly all of them, are framed inline: the
+        general :func:`_record` costs a dict per record."""
         conns: list[BagConnection] = []
         msgs: list[tuple[int, int, bytes]] = []
-        pos = 0
-        while pos < len(body):
-            rec = _record(body, pos)
-            if rec.op == OP_CONNECTION:
-                conns.append(_connection(body, rec))
-            elif rec.op == OP_MSG_DATA:
-                conn = _u32(rec.header.get("conn", b""))
-                msgs.append(
-                    (conn, _time(rec.header.get("time", b"")), body[rec.data_start : rec.end])
-                )
+        unpack = struct.unpack_from
+        pos, size = 0, len(body)
+        while pos < size:
+            if size - pos < 4:
+                raise _Bad
+            (hlen,) = unpack("<I", body, pos)
+            q, he = pos + 4, pos + 4 + hlen
+            if he + 4 > size:
+                raise _Bad
+            op = conn = stamp = b""
+            while q < he:
+                if he - q < 4:
+                    raise _Bad
+                (n,) = unpack("<I", body, q)
+                q += 4
+                if n > he - q:
+                    raise _Bad
+                item = body[q : q + n]
+                if item[:3] == b"op=":
+                    op = item[3:]
+                elif item[:5] == b"conn=":
+                    conn = item[5:]
+                elif item[:5] == b"time=":
+                    stamp = item[5:]
+                elif b"=" not in item:
+                    raise _Bad
+                q += n
+            (dlen,) = unpack("<I", body, he)
+            ds = he + 4
+            if dlen > size - ds:
+                raise _Bad
+            if op == b"\x02":
+                msgs.append((_u32(conn), _time(stamp), body[ds : ds + dlen]))
+            elif op == b"\x07":
+                conns.append(_connection(body, _record(body, pos)))
             else:
                 raise _Bad
-            pos = rec.end
+            pos = ds + dlen
         return conns, msgs
 
     def _add_connection(self, rec: _Record) -> None:

@@ -418,3 +418,14 @@ def test_multiarray_conversion_is_rosbags_ros1_to_cdr() -> None:
             )
             assert convert(raw) == bytes(ts.ros1_to_cdr(raw, name))
     assert convert(b"\x00" * 5) == b""  # not a message: undecodable
+
+
+@pytest.mark.parametrize("fmt", FORMATS)
+def test_identify_reads_bags(data: dict[str, Any], fmt: Format) -> None:
+    """``identify`` fits the same controller from a bag as from the MCAP log."""
+    from confaudit.workflows.identify_log import identify_log
+
+    ref = identify_log(data["ref"]).to_json()
+    got = identify_log(data["bags"][fmt, "multiarray"]).to_json()
+    for key in ("samples", "Ac", "Bc", "Cc", "Dc", "residual_state", "condition_number"):
+        assert got[key] == ref[key], key

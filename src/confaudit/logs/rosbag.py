@@ -185,23 +185,31 @@ def _salvage_rosbag2(path: Path) -> BagRead:
                 bag.truncated = bag.damaged = True
                 bag.notes.append(f"{name}: its zstd stream is cut (truncated)")
         try:
-            read += read_db3(data, name, bag, ids, message_zstd=info.compression_mode == "message")
+            got = read_db3(data, name, bag, ids, message_zstd=info.compression_mode == "message")
         except LogError as exc:
             if len(files) == 1:
                 raise
             bag.damaged = True
             bag.notes.append(f"{exc.detail}: lost")
+            own = info.file_spans.get(_relative(f, folder))
+            if own is not None:
+                bag.lost_spans.append((own[0], own[1], frozenset()))
             continue
-        span = info.file_spans.get(_relative(f, folder))
-        if span is not None and read < span[2] and bag.damaged:
-            bag.lost_spans.append((span[0], span[1], frozenset()))
-    if info.message_count is not None and read < info.message_count:
+        read += got
+        own = info.file_spans.get(_relative(f, folder))
+        if own is not None and got < own[2] and bag.damaged:
+            bag.lost_spans.append((own[0], own[1], frozenset()))
+    count, span = info.message_count, None
+    if info.start_ns is not None and info.duration_ns is not None:
+        span = (info.start_ns, info.start_ns + info.duration_ns)
+    if not path.is_dir():  # one file of the bag: metadata.yaml's numbers for that file
+        own = info.file_spans.get(_relative(path, folder))
+        count, span = (own[2], own[:2]) if own is not None else (None, None)
+    if count is not None and read < count:
         bag.damaged = True
-        bag.notes.append(
-            f"{read} of the {info.message_count} messages that metadata.yaml counts were read"
-        )
-        if info.start_ns is not None and info.duration_ns is not None and not bag.lost_spans:
-            bag.lost_spans.append((info.start_ns, info.start_ns + info.duration_ns, frozenset()))
+        bag.notes.append(f"{read} of the {count} messages that metadata.yaml counts were read")
+        if span is not None and not bag.lost_spans:
+            bag.lost_spans.append((span[0], span[1], frozenset()))
     if meta.is_file() or not path.is_dir():
         bag.notes.insert(0, "the rosbags reader refused the bag: salvaged")
     else:

@@ -68,6 +68,26 @@ def test_outputs_exist_and_the_end_says_where(demo: tuple[Path, str]) -> None:
     assert all(v[2] == "yes" for v in printed.values()), printed
 
 
+def test_the_robustness_stage(demo: tuple[Path, str]) -> None:
+    out, stdout = demo
+    doc = json.loads((out / "robustness" / "robustness.json").read_text())
+    names = [m["model"] for m in doc["models"]]
+    assert [n.split()[-1] for n in names] == ["K_S", "K_U", "K_I"]
+    ks, ku, ki = doc["models"]
+    assert ks["estimators"]["kalman"]["tolerance"] == 0.01
+    assert ku["estimators"]["kalman"]["tolerance"] is None
+    assert ki["estimators"]["kalman"]["tolerance"] == 0.003
+    assert ks["identify"]["refused"][0] == doc["draws"]  # 50 samples: too few
+    front = (out / "demo.md").read_text()
+    assert "figures/robustness.png" in front and "robustness/robustness.html" in front
+    assert "| three-tank, stable controller K_S | 0.01 | 0.01 | 0.01 | 200 samples |" in front
+    png = (out / "figures" / "robustness.png").read_bytes()
+    assert png[:8] == b"\x89PNG\r\n\x1a\n"
+    html = (out / "robustness" / "robustness.html").read_text()
+    assert html.count("data:image/png;base64,") == 6
+    assert "how much model knowledge" in stdout
+
+
 def _independent_spectra() -> dict[str, np.ndarray]:
     """From the model files' raw K and L, discretised by scipy.signal (not confaudit's ZOH)."""
     out = {}

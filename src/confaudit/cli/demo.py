@@ -9,6 +9,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from confaudit.cli._progress import progress_bar
+from confaudit.cli._threads import single_threaded_blas
 
 if TYPE_CHECKING:
     from confaudit.workflows.demo.config import DemoResult
@@ -36,6 +37,7 @@ def register(sub: Any) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    single_threaded_blas()
     from confaudit.workflows.demo import DemoConfig, run_demo
     from confaudit.workflows.demo.table import markdown_table
 
@@ -56,6 +58,11 @@ def _where(r: DemoResult) -> str:
         f"  {r.index_html} (and {r.index.name}): the table, Figures 2-4 and links to the rest;",
         f"    open it in a browser: xdg-open {r.index_html}",
         f"  figures: {', '.join(str(p) for p in r.figures)}",
+        *(
+            [f"  {r.robustness.report_html}: how much model knowledge the leaks need"]
+            if r.robustness is not None
+            else []
+        ),
         f"  {r.summary}: the verdict of every log",
     ]
     html = [p for p in r.reports if p.suffix == ".html"]

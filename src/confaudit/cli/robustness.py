@@ -7,6 +7,7 @@ import json
 from pathlib import Path
 from typing import Any
 
+from confaudit.cli._threads import single_threaded_blas
 from confaudit.cli.check import add_theory_options, theory_options
 
 
@@ -49,19 +50,8 @@ def register(sub: Any) -> None:
     p.set_defaults(func=run)
 
 
-def _single_threaded_blas() -> None:
-    """Thousands of 3x3 to 12x12 solves: OpenBLAS's threads only wait for each other (17x
-    slower on a busy 2-core machine). Effective only before numpy is first imported."""
-    import os
-    import sys
-
-    if "numpy" not in sys.modules:
-        for var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
-            os.environ.setdefault(var, "1")
-
-
 def run(args: argparse.Namespace) -> int:
-    _single_threaded_blas()
+    single_threaded_blas()
     from confaudit import _atomic
     from confaudit.errors import ModelError
     from confaudit.maths.robustness import LEVELS

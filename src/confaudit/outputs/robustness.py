@@ -6,7 +6,6 @@ No mathematics and no I/O except the report writer (through :mod:`confaudit._ato
 
 from __future__ import annotations
 
-import io
 import os
 from pathlib import Path
 from typing import Any
@@ -15,12 +14,9 @@ from confaudit import _atomic
 from confaudit.outputs._format import num
 from confaudit.outputs.report.document import report_format
 from confaudit.outputs.report.render import Block, Heading, Image, Para, Table, to_html, to_markdown
+from confaudit.outputs.robustness_plots import plot_identify, plot_levels
 
 ESTIMATORS = ("kalman", "observer", "replica")
-#: Values below this are drawn at it on the log axes (an exact zero has no logarithm).
-FLOOR = 1e-32
-#: Values with no stationary error (null) are drawn at this height, marked.
-CEILING = 10.0
 
 
 def tolerance_sentence(m: dict[str, Any], perturb: str, fraction: float) -> str:
@@ -81,10 +77,10 @@ def write_robustness_report(doc: dict[str, Any], path: str | os.PathLike[str]) -
     _atomic.check_writable(target)
     images: dict[str, Image] = {}
     for k, m in enumerate(doc["models"]):
-        png = _plot_levels(doc, m)
+        png = plot_levels(doc, m)
         images[f"{k}-levels"] = Image(f"{target.stem}-{k}-levels.png", "error against eps", "", png)
         if m["identify"] is not None:
-            png = _plot_identify(m)
+            png = plot_identify(m)
             images[f"{k}-identify"] = Image(
                 f"{target.stem}-{k}-identify.png", "error against N", "", png
             )
@@ -196,119 +192,3 @@ def _identify_blocks(ident: dict[str, Any], title: str) -> list[Block]:
 
 def _captioned(img: Image, caption: str) -> Image:
     return Image(img.file_name, img.alt, caption, img.png)
-
-
-def _series(values: list[float | None]) -> tuple[list[float], list[bool]]:
-    ys, none = [], []
-    for v in values:
-        none.append(v is None)
-        ys.append(CEILING if v is None else max(v, FLOOR))
-    return ys, none
-
-
-def _bottom(estimators: dict[str, Any]) -> float:
-    """The lower end of the y axis: a third of the smallest value drawn (at least FLOOR)."""
-    vals = [
-        max(v, FLOOR)
-        for e in estimators.values()
-        for key in ("median", "q90")
-        for v in e.get(key, [])
-        if v is not None
-    ]
-    return min(vals, default=1e-3) / 3.0
-
-
-def _figure(ncols: float) -> Any:
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
-
-    fig = Figure(figsize=(4.0 * ncols, 3.6), layout="constrained")
-    FigureCanvasAgg(fig)
-    return fig
-
-
-def _png(fig: Any) -> bytes:
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=110)
-    return buf.getvalue()
-
-
-def _plot_levels(doc: dict[str, Any], m: dict[str, Any]) -> bytes:
-    """One log-log panel per estimator: median and q90 against eps, the 1e-3 line, eps*."""
-    fig = _figure(len(ESTIMATORS))
-    axes = fig.subplots(1, len(ESTIMATORS), sharey=True)
-    eps = doc["levels"]
-    for ax, name in zip(axes, ESTIMATORS, strict=True):
-        e = m["estimators"][name]
-        med, med_none = _series(e["median"])
-        q90, q_none = _series(e["q90"])
-        ax.loglog(eps, med, "o-", label="median")
-        ax.loglog(eps, q90, "s--", alpha=0.7, label=f"{100 * doc['quantile']:g} % quantile")
-        bad = [
-            x
-            for x, b in zip(
-                eps, [m or q for m, q in zip(med_none, q_none, strict=True)], strict=True
-            )
-            if b
-        ]
-        if bad:
-            ax.loglog(
-                bad, [CEILING] * len(bad), "rx", ms=9, label="no stationary error (drawn at 10)"
-            )
-        ax.axhline(
-            doc["leak_fraction"], color="grey", ls=":", label=f"{doc['leak_fraction']:g} of prior"
-        )
-        if e["tolerance"] is not None:
-            ax.axvline(
-                e["tolerance"],
-                color="green",
-                ls="-.",
-                alpha=0.6,
-                label=f"eps* = {e['tolerance']:g}",
-            )
-        ax.set_title(name)
-        ax.set_xlabel("relative model error eps")
-        ax.set_ylim(_bottom(m["estimators"]), CEILING * 3)
-        ax.grid(True, which="both", alpha=0.3)
-        ax.legend(fontsize=7, loc="lower right")
-    axes[0].set_ylabel("stationary error on xc / prior")
-    what = {"all": "plant and controller", "controller": "controller", "plant": "plant"}
-    fig.suptitle(
-        f"{m['model'] or m['model_file']}: the attacker's {what[doc['perturb']]} matrices "
-        "off by eps (relative, entrywise)"
-    )
-    return _png(fig)
-
-
-def _plot_identify(m: dict[str, Any]) -> bytes:
-    """The free-response error against N (log-log), per estimator."""
-    ident = m["identify"]
-    fig = _figure(1.6)
-    ax = fig.subplots()
-    for k, (name, marker) in enumerate(zip(ESTIMATORS, "os^", strict=True)):
-        e = ident["estimators"][name]
-        ys, none = _series(e["median"])
-        line = ax.loglog(ident["samples"], ys, marker + "-", label=f"{name} (median)")[0]
-        bad = [n for n, b in zip(ident["samples"], none, strict=True) if b]
-        if bad:
-            ax.loglog(
-                bad, [CEILING] * len(bad), "rx", ms=9, label="no finite error" if k == 0 else None
-            )
-        if e["exact_median"] is not None:
-            ax.axhline(
-                max(e["exact_median"], FLOOR),
-                color=line.get_color(),
-                ls="--",
-                alpha=0.5,
-                label=f"{name}, exact model",
-            )
-    ax.axhline(1.0, color="grey", ls=":", label="no knowledge (prior)")
-    ax.set_xlabel("samples N of y and u overheard")
-    ax.set_ylabel("free-response error / prior")
-    ax.set_ylim(_bottom(ident["estimators"]), CEILING * 3)
-    ax.grid(True, which="both", alpha=0.3)
-    ax.legend(fontsize=7)
-    ax.set_title(
-        f"{m['model'] or m['model_file']}:\nthe controller identified from N samples", fontsize=10
-    )
-    return _png(fig)

@@ -28,11 +28,14 @@ class DemoConfig:
     fig4_window: int = 300
     report: bool = True
     rrd: bool = True
+    #: ``robustness`` stage: draws per level and per N, and the N of ``--identify``.
+    robustness_draws: int = 20
+    identify_samples: tuple[int, ...] = (50, 100, 200, 1000)
 
     @classmethod
     def quick(cls) -> DemoConfig:
         """Short logs (K_I 20,000 samples): the same outputs in a few seconds."""
-        return cls(steps=2_000, ki_steps=20_000)
+        return cls(steps=2_000, ki_steps=20_000, robustness_draws=4, identify_samples=(50, 200))
 
 
 @dataclass(frozen=True)
@@ -50,6 +53,8 @@ class DemoResult:
     table: Path
     summary: Path
     elapsed_s: float
+    #: The ``robustness`` stage's JSON document and the files it wrote (``None``: not run).
+    robustness: Any = None
 
     @property
     def agrees(self) -> bool:

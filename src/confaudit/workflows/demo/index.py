@@ -9,6 +9,7 @@ import html
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+from confaudit.workflows.demo.robustness import tolerance_rows
 from confaudit.workflows.demo.table import FOOTNOTE, markdown_table
 
 if TYPE_CHECKING:
@@ -44,6 +45,66 @@ def _captions(cfg: DemoConfig) -> list[tuple[str, str]]:
     ]
 
 
+ROBUSTNESS_TITLE = "Beyond the paper: how much model knowledge the leak needs"
+ROBUSTNESS_TEXT = (
+    "The paper's attacker knows the model exactly. Here its matrices are off by a relative "
+    "eps (entrywise, seeded), and its true error follows from the augmented system; eps* is "
+    "the largest model error at which the median error stays below 0.1 % of the prior. "
+    "The last column: the samples of y and u after which an attacker that realized the "
+    "controller from them (identify --from-io) does as well as with the exact model."
+)
+ROBUSTNESS_HEADER = ("model", "eps* kalman", "eps* observer", "eps* replica", "identified from")
+
+
+def _robustness_markdown(r: DemoResult) -> list[str]:
+    part = r.robustness
+    if part is None:
+        return []
+    root = r.out_dir
+    rows = tolerance_rows(part.doc)
+    table = ["| " + " | ".join(ROBUSTNESS_HEADER) + " |", "|" + "---|" * len(ROBUSTNESS_HEADER)]
+    table += ["| " + " | ".join(row) + " |" for row in rows]
+    fig = _rel(part.figure, root)
+    return [
+        f"## {ROBUSTNESS_TITLE}",
+        "",
+        ROBUSTNESS_TEXT,
+        "",
+        *table,
+        "",
+        f"![robustness]({fig})",
+        "",
+        "The error on xc against the model error eps (left) and against the samples N the "
+        "controller was identified from (right).",
+        "",
+        f"* report: [{_rel(part.report_html, root)}]({_rel(part.report_html, root)}), "
+        f"JSON: [{_rel(part.json, root)}]({_rel(part.json, root)})",
+        "",
+    ]
+
+
+def _robustness_html(r: DemoResult) -> str:
+    part = r.robustness
+    if part is None:
+        return ""
+    e = html.escape
+    root = r.out_dir
+    head = "".join(f"<th>{e(h)}</th>" for h in ROBUSTNESS_HEADER)
+    rows = "".join(
+        "<tr>" + "".join(f"<td>{e(c)}</td>" for c in row) + "</tr>"
+        for row in tolerance_rows(part.doc)
+    )
+    rep = e(_rel(part.report_html, root))
+    return (
+        f"<h2>{e(ROBUSTNESS_TITLE)}</h2>\n<p>{e(ROBUSTNESS_TEXT)}</p>\n"
+        f"<table><tr>{head}</tr>{rows}</table>\n"
+        f'<figure><img src="{e(_rel(part.figure, root))}" alt="robustness"><figcaption>The error '
+        "on xc against the model error eps (left) and against the samples N the controller "
+        "was identified from (right).</figcaption></figure>\n"
+        f'<p>report: <a href="{rep}">{rep}</a></p>\n'
+    )
+
+
 def index_markdown(r: DemoResult, cfg: DemoConfig) -> str:
     """``demo.md``: what was run, the table, the figures, and where the rest is."""
     root = r.out_dir
@@ -62,6 +123,7 @@ def index_markdown(r: DemoResult, cfg: DemoConfig) -> str:
     ]
     for png, caption in _captions(cfg):
         lines += [f"![{caption.split(':')[0]}]({png})", "", caption, ""]
+    lines += _robustness_markdown(r)
     lines += [
         "## Per-log results",
         "",
@@ -108,5 +170,6 @@ def index_html(r: DemoResult, cfg: DemoConfig) -> str:
         f"seed {cfg.seed}; {r.elapsed_s:.0f} s in all.</p>\n"
         "<h2>The paper's numbers beside ours</h2>\n<table><tr><th>quantity</th><th>paper</th>"
         f"<th>ours</th><th>agrees</th></tr>\n{rows}\n</table>\n<p>{e(FOOTNOTE)}</p>\n{figs}\n"
+        f"{_robustness_html(r)}"
         f"<h2>Per-log results</h2>\n<ul>{''.join(links)}</ul>\n</body></html>\n"
     )

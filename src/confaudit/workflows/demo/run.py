@@ -16,6 +16,8 @@ write its JSON, HTML report (:func:`confaudit.outputs.report.document.write_repo
     OUT/logs/*.mcap                     the recorded logs
     OUT/audits/<log>.{json,html,rrd}    per-log audit JSON, report, recording
     OUT/audits/summary.{json,csv,md,html}
+    OUT/robustness/robustness.{json,md,html}   how much model knowledge the leaks need
+    OUT/figures/robustness.png
 """
 
 from __future__ import annotations
@@ -44,6 +46,7 @@ from confaudit.workflows.batch.summary import build_summary, write_summary
 from confaudit.workflows.demo.config import DemoConfig, DemoResult
 from confaudit.workflows.demo.index import index_html, index_markdown
 from confaudit.workflows.demo.plots import DefendedTrace, ErrorTrace, figure2, figure3, figure4
+from confaudit.workflows.demo.robustness import robustness_stage
 from confaudit.workflows.demo.table import (
     FOOTNOTE,
     defence_rows,
@@ -80,7 +83,8 @@ def run_demo(
     """Reproduce Section 5 into ``out_dir`` (created; the demo's own files are replaced).
 
     The stages: design the defences, record the logs, audit them, draw the figures, put
-    the paper's numbers beside ours, write the front page.
+    the paper's numbers beside ours, study the attacker's model knowledge
+    (:mod:`confaudit.workflows.demo.robustness`), write the front page.
     """
     cfg = config or DemoConfig()
     start = time.perf_counter()
@@ -120,6 +124,7 @@ def run_demo(
     )
     summary = build_summary([(f"logs/{g.name}.mcap", g.name, audits[g.key]) for g in logs])
     summary_files = write_summary(summary, dirs["audits"])
+    robust = robustness_stage(models, out, cfg, say)
     result = DemoResult(
         out_dir=out,
         rows=tuple(rows),
@@ -132,6 +137,7 @@ def run_demo(
         table=table_path,
         summary=summary_files[2],
         elapsed_s=time.perf_counter() - start,
+        robustness=robust,
     )
     _atomic.write_text(result.index, index_markdown(result, cfg))
     _atomic.write_text(result.index_html, index_html(result, cfg))

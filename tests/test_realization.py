@@ -276,3 +276,26 @@ def test_write_arrays_fixture_is_real_mcap(tmp_path: Path) -> None:
     buf = io.BytesIO()
     write_arrays(buf, {"y": np.zeros((3, 2))}, sample_time=0.5)
     assert buf.getvalue()[:5] == b"\x89MCAP"
+
+
+def test_an_identified_attacker_model_is_judged_basis_free(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """``audit --attacker-model`` with a realization: the truth from the log's attachment,
+    the verdict on the free response, the errors on the actuator channel."""
+    ks = SAMPLES / "three-tank-KS.mcap"
+    io_log = _io_log(ks, tmp_path / "yu.mcap")
+    realized = tmp_path / "r.toml"
+    assert main(["identify", str(io_log), "--from-io", "-o", str(realized)]) == 0
+    out = tmp_path / "a.json"
+    args = ["audit", str(ks), "--attacker-model", str(realized), "--json", str(out)]
+    assert main([*args, "--horizon", "5000"]) == 0
+    capsys.readouterr()
+    doc = json.loads(out.read_text())
+    assert doc["attacker_model"]["measure"] == "free-response"
+    assert doc["attacker_model"]["state_basis"] == "identified"
+    assert doc["verdict"] == "leaks" and doc["residual_ratio"] < 1e-9
+    rep = doc["estimators"]["replica"]
+    assert rep["final_error_rms"] is None and rep["computed_final_error_rms"] is None
+    assert rep["final_actuator_error_rms"] < 1e-12
+    assert rep["computed_final_actuator_error_rms"] < 1e-6

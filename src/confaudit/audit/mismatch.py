@@ -44,7 +44,8 @@ class ComputedErrors:
         if trace is None or not self.bounded:
             return None
         tail = trace[tail_slice(trace.shape[0], self.tail_fraction)]
-        value = float(np.sqrt(np.mean(tail))) if tail.size else None
+        # a zero error comes out as +-rounding: clip before the square root
+        value = float(np.sqrt(max(float(np.mean(tail)), 0.0))) if tail.size else None
         return value if value is not None and np.isfinite(value) else None
 
     def to_json(self) -> dict[str, Any]:

@@ -15,13 +15,14 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from enum import StrEnum
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 import numpy.typing as npt
 
 from confaudit._validate import FloatArray, frozen
 from confaudit.maths import riccati
+from confaudit.maths.access import Access, CrossCheck
 from confaudit.maths.assumptions import check_assumptions
 from confaudit.maths.closedloop import ClosedLoop, closed_loop, lyapunov, spectral_radius
 from confaudit.model.records import Model
@@ -87,10 +88,20 @@ class TheoryResult:
     sequence: riccati.RiccatiSequence | None = None
     closed: ClosedLoop | None = None
     notes: tuple[str, ...] = field(default=())
+    #: The attacker judged (set by :func:`confaudit.maths.attackers.analyse_access`).
+    access: Access | None = None
+    #: ``theorem`` (the paper's results decide) or ``numerical`` (the recursion does).
+    basis: Literal["theorem", "numerical"] | None = None
+    cross_check: CrossCheck | None = None
 
     def to_json(self) -> dict[str, Any]:
         """The DESIGN.md verdict keys (JSON-ready), then the options and extras."""
         eig = self.controller_eigenvalues
+        extra: dict[str, Any] = {}
+        if self.access is not None:
+            extra["access"] = self.access.to_json()
+            extra["verdict_basis"] = self.basis
+            extra["cross_check"] = None if self.cross_check is None else self.cross_check.to_json()
         return {
             "verdict": str(self.verdict),
             "perfectly_estimable": self.perfectly_estimable,
@@ -110,6 +121,7 @@ class TheoryResult:
             "riccati_converged_at": self.converged_at,
             "controller_eigenvalues": [[float(z.real), float(z.imag)] for z in eig],
             "notes": list(self.notes),
+            **extra,
         }
 
 

@@ -1,0 +1,370 @@
+"""numba kernel of the tapped attacker's covariance recursions (:mod:`.taprecursion`).
+
+Square-root (array) form: the covariance is carried as a factor ``U`` (``P = U U^T``) and
+each step is one orthogonal triangularisation of the pre-array::
+
+    [ H U     L_v  ]        [ X    0  ]   rows of m          X X^T = Om
+    [ U       0    ]  Th =  [ Yf   Zf ]   z(k)   | m(0..k)   Zf Zf^T = Pf(k)
+    [ Az' U   L_xi ]        [ Yp   Zp ]   z(k+1) | m(0..k)   Zp Zp^T = P(k+1)
+
+(Householder reflections from the right, one per row of ``m``, then a triangularisation
+of ``Zp`` into the next ``U``). A row of ``m`` whose
+residual variance is at most ``tol * max(Om_ii, scale_i)`` is skipped: it is (to that
+tolerance) a known combination of the rows before it, so conditioning on it would
+condition on rounding. Covariances stay PSD by construction, and exactly-known directions
+of an unstable controller stay known instead of amplifying rounding.
+
+The fixed-lag smoother carries, for each sample ``k`` still waiting for ``m(k+L)``, the
+rows ``[V_k, 0]`` of ``z(k)``'s error in the current factor's coordinates: each step's
+reflections act on them too (conditioning on the new rows of ``m`` removes the columns
+those rows take), and the columns that the next ``U`` does not use are independent of
+every later measurement, so their Gram matrix is added to ``G_k`` for good. When
+``m(k+L)`` has been processed, ``Ps(k) = V_k V_k^T + G_k``. No inverse appears anywhere.
+
+Explicit loops, ``cache=True``, ``nogil=True``. :mod:`confaudit.maths.taprecursion` holds
+the covariance-form numpy twin the tests hold this kernel to.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numba
+import numpy as np
+import numpy.typing as npt
+
+from confaudit._validate import FloatArray
+
+IntArray = npt.NDArray[np.int64]
+
+
+class TapSystem(NamedTuple):
+    """``z+ = A z + L_xi eps``, ``m = H z + L_v eps`` (``eps ~ N(0, I)``); ``scale`` per
+    row of ``m``: its prior innovation variance."""
+
+    A: FloatArray
+    L_xi: FloatArray
+    H: FloatArray
+    L_v: FloatArray
+    scale: FloatArray
+
+
+class TapRule(NamedTuple):
+    """Controller block ``c0:c1``; horizon ``steps``; smoother ``lag`` and the last
+    smoothed sample ``smooth_steps`` (``-1``: no smoother); convergence: ``P`` changes by
+    at most ``rtol`` (relative) and ``tr Sc`` by at most ``trace_rtol`` of itself or of
+    ``trace_floor``, for ``patience`` steps; ``pivot_tol`` (see module docstring)."""
+
+    c0: int
+    c1: int
+    steps: int
+    lag: int
+    smooth_steps: int
+    rtol: float
+    patience: int
+    pivot_tol: float
+    trace_rtol: float
+    trace_floor: float
+
+
+class TapOutputs(NamedTuple):
+    """Traces (``steps+1``, ``steps+1``, ``smooth_steps+1``) and diagonals of ``Sc(k)``
+    (0 rows unless stored) for predictor, filter, smoother; final covariances."""
+
+    pred: FloatArray
+    filt: FloatArray
+    smooth: FloatArray
+    pred_diag: FloatArray
+    filt_diag: FloatArray
+    smooth_diag: FloatArray
+    final_pred: FloatArray
+    final_filt: FloatArray
+    final_smooth: FloatArray
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _householder_row(
+    M: FloatArray, i: int, c: int, first: int, last: int, v: FloatArray
+) -> float:  # pragma: no cover
+    """Reflect columns ``c:`` so that row ``i`` keeps only column ``c``; apply the same
+    reflection to rows ``first:last``. Returns the new ``M[i, c]`` (its norm, signed)."""
+    cols = M.shape[1]
+    alpha = 0.0
+    for j in range(c, cols):
+        alpha += M[i, j] * M[i, j]
+    alpha = np.sqrt(alpha)
+    if alpha == 0.0:
+        return 0.0  # pragma: no cover
+    x0 = M[i, c]
+    s = -alpha if x0 >= 0.0 else alpha
+    vv = 0.0
+    for j in range(c, cols):
+        v[j] = M[i, j]
+    v[c] = x0 - s
+    for j in range(c, cols):
+        vv += v[j] * v[j]
+    if vv == 0.0:
+        return float(s)
+    beta = 2.0 / vv
+    for row in range(first, last):
+        if row == i:
+            continue
+        dot = 0.0
+        for j in range(c, cols):
+            dot += M[row, j] * v[j]
+        dot *= beta
+        if dot != 0.0:
+            for j in range(c, cols):
+                M[row, j] -= dot * v[j]
+    M[i, c] = s
+    for j in range(c + 1, cols):
+        M[i, j] = 0.0
+    return float(s)
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _gram(
+    M: FloatArray, row: int, n: int, c: int, out: FloatArray, add: bool
+) -> None:  # pragma: no cover
+    """``out (+)= M[row:row+n, c:] M[row:row+n, c:]^T``."""
+    cols = M.shape[1]
+    for i in range(n):
+        for j in range(i + 1):
+            acc = 0.0
+            for l in range(c, cols):
+                acc += M[row + i, l] * M[row + j, l]
+            if add:
+                out[i, j] += acc
+                if i != j:
+                    out[j, i] += acc
+            else:
+                out[i, j] = acc
+                out[j, i] = acc
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _trace_diag(
+    P: FloatArray, c0: int, c1: int, diag: FloatArray, row: int
+) -> float:  # pragma: no cover
+    tr = 0.0
+    for i in range(c0, c1):
+        tr += P[i, i]
+        if diag.shape[0] > 0:
+            diag[row, i - c0] = P[i, i]
+    return tr
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _pre_array(
+    sy: TapSystem, U: FloatArray, V: FloatArray, wins: IntArray, nw: int, M: FloatArray
+) -> None:  # pragma: no cover
+    """Rows: ``[H U, L_v]``, ``[A U, L_xi]``, ``[U, 0]`` (filter), ``[V_s, 0]`` (windows)."""
+    A, L_xi, H, L_v, _ = sy
+    n = A.shape[0]
+    q = H.shape[0]
+    r = L_xi.shape[1]
+    for a in range(q):
+        for j in range(n):
+            acc = 0.0
+            for l in range(n):
+                acc += H[a, l] * U[l, j]
+            M[a, j] = acc
+        for e in range(r):
+            M[a, n + e] = L_v[a, e]
+    for i in range(n):
+        for j in range(n):
+            acc = 0.0
+            for l in range(n):
+                acc += A[i, l] * U[l, j]
+            M[q + i, j] = acc
+            M[q + n + i, j] = U[i, j]
+        for e in range(r):
+            M[q + i, n + e] = L_xi[i, e]
+            M[q + n + i, n + e] = 0.0
+    for w in range(nw):
+        s = wins[w]
+        base = q + 2 * n + w * n
+        for i in range(n):
+            for j in range(n):
+                M[base + i, j] = V[s, i, j]
+            for e in range(r):
+                M[base + i, n + e] = 0.0
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _condition(
+    M: FloatArray, q: int, rows: int, scale: FloatArray, tol: float, v: FloatArray
+) -> int:  # pragma: no cover
+    """Triangularise the ``q`` rows of ``m`` (skipping known rows); returns the columns used."""
+    cols = M.shape[1]
+    c = 0
+    for a in range(q):
+        if c >= cols:
+            break
+        total = 0.0
+        for j in range(cols):
+            total += M[a, j] * M[a, j]
+        resid = 0.0
+        for j in range(c, cols):
+            resid += M[a, j] * M[a, j]
+        ref = total if total > scale[a] else scale[a]
+        if resid == 0.0 or resid <= tol * ref:
+            continue
+        _householder_row(M, a, c, a + 1, rows, v)
+        c += 1
+    return c
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def tap_recursion(
+    sy: TapSystem, rule: TapRule, U0: FloatArray, out: TapOutputs
+) -> int:  # pragma: no cover - compiled; tested against the numpy twin
+    """Predictor, filter and fixed-lag smoother covariances from ``P(0) = U0 U0^T``.
+
+    See :func:`confaudit.maths.taprecursion.tap_recursion` for the contract. Returns the
+    first ``k`` from which ``P(k)`` is constant (``-1``: not within the horizon).
+    """
+    c0, c1, steps, lag, smooth_steps, rtol, patience, tol, trace_rtol, floor = rule
+    n = sy.A.shape[0]
+    q = sy.H.shape[0]
+    cols = n + sy.L_xi.shape[1]
+    use_smooth = smooth_steps >= 0
+    slots = lag + 1 if use_smooth else 1
+    M = np.zeros((q + 2 * n + slots * n, cols))
+    v = np.zeros(cols)
+    U = U0.copy()
+    P = np.empty((n, n))
+    Pprev = np.empty((n, n))
+    Pf = np.empty((n, n))
+    Ps = np.empty((n, n))
+    V = np.zeros((slots, n, n))
+    G = np.zeros((slots, n, n))
+    start = np.full(slots, -1)
+    wins = np.zeros(slots, dtype=np.int64)
+    k_end = steps
+    if use_smooth and smooth_steps + lag > k_end:
+        k_end = smooth_steps + lag
+    streak = 0
+    conv = -1
+    last = -1
+    steady = -1
+    t = 0
+    while True:
+        main = last < 0
+        for i in range(n):
+            for j in range(i + 1):
+                acc = 0.0
+                for l in range(n):
+                    acc += U[i, l] * U[j, l]
+                P[i, j] = acc
+                P[j, i] = acc
+        if main and t > 0:
+            change = 0.0
+            big = 0.0
+            for i in range(n):
+                for j in range(n):
+                    d = abs(P[i, j] - Pprev[i, j])
+                    if d > change:
+                        change = d
+                    if abs(P[i, j]) > big:
+                        big = abs(P[i, j])
+            tr = 0.0
+            tr_prev = 0.0
+            for i in range(c0, c1):
+                tr += P[i, i]
+                tr_prev += Pprev[i, i]
+            ref = abs(tr) if abs(tr) > floor else floor
+            quiet = change <= rtol * big and abs(tr - tr_prev) <= trace_rtol * ref
+            streak = streak + 1 if quiet else 0
+            if streak >= patience:
+                conv = t
+        is_last = main and (conv >= 0 or t >= k_end)
+        if is_last:
+            last = t
+        if use_smooth and ((main and t <= smooth_steps) or is_last):
+            s = t % slots
+            start[s] = t
+            for i in range(n):
+                for j in range(n):
+                    V[s, i, j] = U[i, j]
+                    G[s, i, j] = 0.0
+            if is_last:
+                steady = s
+        nw = 0
+        for s in range(slots):
+            if use_smooth and start[s] >= 0:
+                wins[nw] = s
+                nw += 1
+        rows = q + 2 * n + nw * n
+        _pre_array(sy, U, V, wins, nw, M)
+        c = _condition(M, q, rows, sy.scale, tol, v)
+        _gram(M, q + n, n, c, Pf, False)
+        if main and t <= steps:
+            out.pred[t] = _trace_diag(P, c0, c1, out.pred_diag, t)
+            out.filt[t] = _trace_diag(Pf, c0, c1, out.filt_diag, t)
+        if is_last:
+            for i in range(n):
+                for j in range(n):
+                    out.final_pred[i, j] = P[i, j]
+                    out.final_filt[i, j] = Pf[i, j]
+        for w in range(nw):
+            s = wins[w]
+            if t - start[s] != lag:
+                continue
+            base = q + 2 * n + w * n
+            for i in range(n):
+                for j in range(n):
+                    Ps[i, j] = G[s, i, j]
+            _gram(M, base, n, c, Ps, True)
+            kk = start[s]
+            if kk <= smooth_steps:
+                out.smooth[kk] = _trace_diag(Ps, c0, c1, out.smooth_diag, kk)
+            if s == steady:
+                for i in range(n):
+                    for j in range(n):
+                        out.final_smooth[i, j] = Ps[i, j]
+                steady = -2  # done
+            start[s] = -1
+        if last >= 0 and (not use_smooth or steady == -2):
+            break
+        # the next factor: triangularise the predictor rows in the columns left
+        base = q
+        for i in range(n):
+            col = c + i
+            if col >= cols:
+                break
+            _householder_row(M, base + i, col, base + i + 1, rows, v)
+        for i in range(n):
+            for j in range(n):
+                col = c + j
+                U[i, j] = M[base + i, col] if col < cols else 0.0
+        for w in range(nw):
+            s = wins[w]
+            if start[s] < 0:
+                continue
+            wb = q + 2 * n + w * n
+            for i in range(n):
+                for j in range(n):
+                    col = c + j
+                    V[s, i, j] = M[wb + i, col] if col < cols else 0.0
+            if c + n < cols:
+                _gram(M, wb, n, c + n, G[s], True)
+        for i in range(n):
+            for j in range(n):
+                Pprev[i, j] = P[i, j]
+        t += 1
+    nd = out.pred_diag.shape[0] > 0
+    for kk in range(last + 1, steps + 1):
+        out.pred[kk] = out.pred[last]
+        out.filt[kk] = out.filt[last]
+        if nd:
+            for i in range(c1 - c0):
+                out.pred_diag[kk, i] = out.pred_diag[last, i]
+                out.filt_diag[kk, i] = out.filt_diag[last, i]
+    if use_smooth:
+        for kk in range(last + 1, smooth_steps + 1):
+            out.smooth[kk] = out.smooth[last]
+            if out.smooth_diag.shape[0] > 0:
+                for i in range(c1 - c0):
+                    out.smooth_diag[kk, i] = out.smooth_diag[last, i]
+    return conv

@@ -218,11 +218,12 @@ def _condition(
 @numba.njit(cache=True, nogil=True, error_model="numpy")
 def tap_recursion(
     sy: TapSystem, rule: TapRule, U0: FloatArray, out: TapOutputs
-) -> int:  # pragma: no cover - compiled; tested against the numpy twin
+) -> tuple[int, int]:  # pragma: no cover - compiled; tested against the numpy twin
     """Predictor, filter and fixed-lag smoother covariances from ``P(0) = U0 U0^T``.
 
     See :func:`confaudit.maths.taprecursion.tap_recursion` for the contract. Returns the
-    first ``k`` from which ``P(k)`` is constant (``-1``: not within the horizon).
+    first ``k`` from which ``P(k)`` is constant (``-1``: not within the horizon) and the
+    last ``k`` written (``conv``, or the horizon); entries beyond it are not written.
     """
     c0, c1, steps, lag, smooth_steps, rtol, patience, tol, trace_rtol, floor = rule
     n = sy.A.shape[0]
@@ -353,18 +354,4 @@ def tap_recursion(
             for j in range(n):
                 Pprev[i, j] = P[i, j]
         t += 1
-    nd = out.pred_diag.shape[0] > 0
-    for kk in range(last + 1, steps + 1):
-        out.pred[kk] = out.pred[last]
-        out.filt[kk] = out.filt[last]
-        if nd:
-            for i in range(c1 - c0):
-                out.pred_diag[kk, i] = out.pred_diag[last, i]
-                out.filt_diag[kk, i] = out.filt_diag[last, i]
-    if use_smooth:
-        for kk in range(last + 1, smooth_steps + 1):
-            out.smooth[kk] = out.smooth[last]
-            if out.smooth_diag.shape[0] > 0:
-                for i in range(c1 - c0):
-                    out.smooth_diag[kk, i] = out.smooth_diag[last, i]
-    return conv
+    return conv, last

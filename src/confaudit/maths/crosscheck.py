@@ -26,9 +26,8 @@ import numpy as np
 import scipy.linalg
 
 from confaudit._validate import FloatArray
-from confaudit.maths.access import CrossCheck, Estimate, TapModel
+from confaudit.maths.access import CrossCheck, Estimate, TapModel, psd_sqrt
 from confaudit.maths.closedloop import relative_residual, spectral_radius
-from confaudit.maths.taprecursion import REFERENCE_PIVOT_TOL, ginverse_numpy
 
 #: Relative residual of the ARE solution above which it is not trusted.
 ARE_RTOL = 1e-8
@@ -36,13 +35,39 @@ ARE_RTOL = 1e-8
 CROSS_RTOL = 1e-6
 #: Largest stacked window (rows of ``m(0..L)``) conditioned on in one step.
 MAX_WINDOW_ROWS = 1024
+#: Singular values of a normalised measurement factor below this count as zero (a
+#: variance of 1e-12 of the row's, as the recursion's pivot tolerance).
+SV_RTOL = 1e-6
+#: Eigenvalues of a normalised innovation covariance below this count as zero.
+EIG_RTOL = 1e-12
 
 ARE_METHOD = "stabilizing ARE (scipy.linalg.solve_discrete_are)"
 BATCH_METHOD = "batch conditioning on the stacked window m(0..L)"
 
 
 def _ginv(Om: FloatArray) -> FloatArray:
-    return ginverse_numpy(Om, np.abs(np.diag(Om)), REFERENCE_PIVOT_TOL)
+    """A generalised inverse of the PSD ``Om``: eigen-decomposition of its correlation
+    matrix, eigenvalues below :data:`EIG_RTOL` dropped."""
+    q = Om.shape[0]
+    d = np.sqrt(np.clip(np.diag(Om), 0.0, None))
+    D = np.where(d > 0, 1.0 / np.where(d > 0, d, 1.0), 0.0)
+    w, V = np.linalg.eigh(D[:, None] * (0.5 * (Om + Om.T)) * D[None, :])
+    keep = w > EIG_RTOL * max(1.0, float(np.max(w))) if q else np.zeros(0, dtype=bool)
+    inv = (V[:, keep] / w[keep]) @ V[:, keep].T
+    return np.asarray(D[:, None] * inv * D[None, :], dtype=np.float64)
+
+
+def project_out(F: FloatArray, rows: FloatArray) -> FloatArray:
+    """``F (I - V V^T)``, ``V`` the row space of ``rows`` (normalised rows, singular values
+    below :data:`SV_RTOL` dropped): conditioning ``[a; m] = [F; rows] e`` on ``m`` leaves
+    ``a`` the factor ``F (I - V V^T)``."""
+    norms = np.linalg.norm(rows, axis=1)
+    keep = norms > 0
+    if rows.shape[0] == 0 or not np.any(keep):
+        return F
+    _, sv, Vt = np.linalg.svd(rows[keep] / norms[keep, None], full_matrices=False)
+    V = Vt[sv > SV_RTOL * sv[0]].T
+    return np.asarray(F - (F @ V) @ V.T, dtype=np.float64)
 
 
 def stabilizing_are(tm: TapModel) -> tuple[FloatArray | None, str]:
@@ -76,18 +101,16 @@ def stabilizing_are(tm: TapModel) -> tuple[FloatArray | None, str]:
 
 
 def filtered(tm: TapModel, X: FloatArray) -> FloatArray:
-    """``Cov(z(k) | m(0..k))`` from the predictor covariance ``X``."""
-    H = tm.H
-    if tm.n_m == 0:
-        return np.array(X)
-    Gi = _ginv(H @ X @ H.T + tm.R)
-    out = X - X @ H.T @ Gi @ H @ X
-    return np.asarray(0.5 * (out + out.T), dtype=np.float64)
+    """``Cov(z(k) | m(0..k))`` from the predictor covariance ``X`` (factor form)."""
+    Xh = psd_sqrt(X)
+    r = tm.L_v.shape[1]
+    F = project_out(np.hstack([Xh, np.zeros((tm.n_z, r))]), np.hstack([tm.H @ Xh, tm.L_v]))
+    return np.asarray(F @ F.T, dtype=np.float64)
 
 
 def window_smoothed(tm: TapModel, X: FloatArray, lag: int) -> FloatArray | None:
-    """``Cov(z(0) | past, m(0..lag))`` with ``Cov(z(0) | past) = X`` (batch conditioning);
-    ``None`` when the window exceeds :data:`MAX_WINDOW_ROWS` rows."""
+    """``Cov(z(0) | past, m(0..lag))`` with ``Cov(z(0) | past) = X`` (one conditioning,
+    factor form); ``None`` when the window exceeds :data:`MAX_WINDOW_ROWS` rows."""
     A, H, L_xi, L_v = tm.Az_prime, tm.H, tm.L_xi, tm.L_v
     q, n, r = tm.n_m, tm.n_z, L_xi.shape[1]
     rows = q * (lag + 1)
@@ -95,22 +118,23 @@ def window_smoothed(tm: TapModel, X: FloatArray, lag: int) -> FloatArray | None:
         return np.array(X)
     if rows > MAX_WINDOW_ROWS:
         return None
-    O = np.zeros((rows, n))
-    N = np.zeros((rows, r * (lag + 1)))
+    Xh = psd_sqrt(X)
+    # columns: [z(0) factor (n); eps(0..lag) (r each)]
+    M = np.zeros((rows, n + r * (lag + 1)))
     Apow = np.eye(n)
     for j in range(lag + 1):
-        O[j * q : (j + 1) * q] = H @ Apow
+        M[j * q : (j + 1) * q, :n] = H @ Apow @ Xh
         Apow = A @ Apow
-        N[j * q : (j + 1) * q, j * r : (j + 1) * r] = L_v
+        M[j * q : (j + 1) * q, n + j * r : n + (j + 1) * r] = L_v
         # z(j) = A^j z(0) + sum_{i<j} A^(j-1-i) xi(i)
         G = H
         for i in range(j - 1, -1, -1):
-            N[j * q : (j + 1) * q, i * r : (i + 1) * r] = G @ L_xi
+            M[j * q : (j + 1) * q, n + i * r : n + (i + 1) * r] = G @ L_xi
             G = G @ A
-    C = X @ O.T
-    Om = O @ X @ O.T + N @ N.T
-    out = X - C @ _ginv(Om) @ C.T
-    return np.asarray(0.5 * (out + out.T), dtype=np.float64)
+    target = np.zeros((n, M.shape[1]))
+    target[:, :n] = Xh
+    F = project_out(target, M)
+    return np.asarray(F @ F.T, dtype=np.float64)
 
 
 def cross_check(

@@ -66,9 +66,11 @@ class TapSequence:
     Attributes
     ----------
     predictor, filter
-        ``k = 0..steps``.
+        ``k = 0..last``: ``last`` is ``converged_at`` (every later value equals the last
+        one) or, when not converged, the horizon.
     smoother
-        ``k = 0..smooth_steps`` (``None`` if not computed); entry ``k`` uses ``m(0..k+lag)``.
+        ``k = 0..min(last, smooth_steps)`` (``None`` if not computed); entry ``k`` uses
+        ``m(0..k+lag)``.
     *_diag
         ``diag Sc(k)`` for the same ``k`` when requested.
     final_predictor, final_filter, final_smoother
@@ -181,15 +183,16 @@ def tap_recursion(
     )
     U0 = np.ascontiguousarray(psd_sqrt(np.array(tm.Sigma0)), dtype=np.float64)
     engine = kern.tap_recursion if backend == "numba" else tap_recursion_numpy
-    conv = engine(system, rule, U0, out)
+    conv, last = engine(system, rule, U0, out)
     smooth = ss >= 0
+    end, s_end = last + 1, min(last, ss) + 1
     return TapSequence(
-        predictor=frozen(out.pred),
-        filter=frozen(out.filt),
-        smoother=frozen(out.smooth) if smooth else None,
-        predictor_diag=frozen(out.pred_diag) if store_diag else None,
-        filter_diag=frozen(out.filt_diag) if store_diag else None,
-        smoother_diag=frozen(out.smooth_diag) if store_diag and smooth else None,
+        predictor=frozen(out.pred[:end]),
+        filter=frozen(out.filt[:end]),
+        smoother=frozen(out.smooth[:s_end]) if smooth else None,
+        predictor_diag=frozen(out.pred_diag[:end]) if store_diag else None,
+        filter_diag=frozen(out.filt_diag[:end]) if store_diag else None,
+        smoother_diag=frozen(out.smooth_diag[:s_end]) if store_diag and smooth else None,
         final_predictor=frozen(out.final_pred),
         final_filter=frozen(out.final_filt),
         final_smoother=frozen(out.final_smooth) if smooth else None,
@@ -201,126 +204,49 @@ def tap_recursion(
 
 # --- plain numpy reference ------------------------------------------------------------------
 
-#: The reference works on covariances, whose rounding is ``~eps`` of their scale: its
-#: pivots count as zero much earlier than the square-root kernel's.
-REFERENCE_PIVOT_TOL = 1e-12
 
-
-def ginverse_numpy(Om: FloatArray, ref: FloatArray, tol: float) -> FloatArray:
-    """Reference generalised inverse: eigen-decomposition of ``D Om D``, ``D =
-    diag(ref)^-1/2``, eigenvalues ``<= tol`` dropped (rows of zero ``ref`` dropped)."""
-    q = Om.shape[0]
-    if q == 0:
-        return np.zeros((0, 0))
-    keep = ref > 0.0
-    D = np.zeros(q)
-    D[keep] = 1.0 / np.sqrt(ref[keep])
-    Ms = D[:, None] * (0.5 * (Om + Om.T)) * D[None, :]
-    w, V = np.linalg.eigh(Ms)
-    big = w > tol
-    inv = (V[:, big] / w[big]) @ V[:, big].T
-    return np.asarray(D[:, None] * inv * D[None, :], dtype=np.float64)
-
-
-def _psd(M: FloatArray) -> FloatArray:
-    """Symmetric part of ``M`` with negative eigenvalues clipped to zero."""
-    w, V = np.linalg.eigh(0.5 * (M + M.T))
-    return np.asarray((V * np.clip(w, 0.0, None)) @ V.T, dtype=np.float64)
-
-
-def _parts(sy: kern.TapSystem, P: FloatArray, tol: float) -> tuple[FloatArray, FloatArray]:
-    """Covariance form: ``Pf(k)`` and ``P(k+1)`` from ``P(k)``."""
-    A, L_xi, H, L_v, scale = sy
-    R = L_v @ L_v.T
-    S = L_xi @ L_v.T
-    Om = H @ P @ H.T + R
-    Gi = ginverse_numpy(Om, np.maximum(np.diag(Om), scale), tol)
-    Kf = P @ H.T @ Gi
-    Pf = _psd(P - Kf @ H @ P)
-    M = A @ P @ H.T + S
-    Pn = _psd(A @ P @ A.T + L_xi @ L_xi.T - M @ Gi @ M.T)
-    return Pf, Pn
-
-
-def _augmented(sy: kern.TapSystem, lag: int) -> kern.TapSystem:
-    """The system of ``zeta(k) = [z(k); z(k-1); ...; z(k-lag)]`` (state augmentation)."""
-    A, L_xi, H, L_v, scale = sy
-    n = A.shape[0]
-    N = n * (lag + 1)
-    A_aug = np.zeros((N, N))
-    A_aug[:n, :n] = A
-    for j in range(lag):
-        A_aug[(j + 1) * n : (j + 2) * n, j * n : (j + 1) * n] = np.eye(n)
-    L_aug = np.zeros((N, L_xi.shape[1]))
-    L_aug[:n] = L_xi
-    H_aug = np.hstack([H, np.zeros((H.shape[0], N - n))])
-    return kern.TapSystem(A_aug, L_aug, H_aug, L_v, scale)
-
-
-def _smoother_numpy(
-    sy: kern.TapSystem, rule: kern.TapRule, P0: FloatArray, out: kern.TapOutputs, cap: int
-) -> None:
-    """The smoother by state augmentation: the last block of the augmented filter's
-    covariance at ``t`` is ``Cov(z(t - lag) | m(0..t))``."""
-    c0, c1, _, lag, smooth_steps, rtol, patience, *_ = rule
-    n = P0.shape[0]
-    aug = _augmented(sy, lag)
-    A = sy.A
-    N = n * (lag + 1)
-    # the stationary joint covariance of z(0), z(-1), ..., z(-lag): Cov(z(i), z(j)) = A^(i-j) S0
-    P = np.zeros((N, N))
-    powers = [np.eye(n)]
-    for _ in range(lag):
-        powers.append(A @ powers[-1])
-    for i in range(lag + 1):
-        for j in range(lag + 1):
-            blk = powers[j - i] @ P0 if j >= i else (powers[i - j] @ P0).T
-            P[i * n : (i + 1) * n, j * n : (j + 1) * n] = blk
-    P = _psd(P)
-    tail = slice(lag * n, (lag + 1) * n)
-    cblk = slice(lag * n + c0, lag * n + c1)
-    streak, t, Pf = 0, 0, P
-    done_at = -1
-    while True:
-        Pf, Pn = _parts(aug, P, REFERENCE_PIVOT_TOL)
-        k = t - lag
-        if 0 <= k <= smooth_steps:
-            out.smooth[k] = np.trace(Pf[cblk, cblk])
-            if out.smooth_diag.shape[0]:
-                out.smooth_diag[k] = np.diag(Pf)[cblk]
-        change = float(np.max(np.abs(Pn - P)))
-        streak = streak + 1 if change <= rtol * float(np.max(np.abs(Pn))) else 0
-        if streak >= patience and t >= lag and done_at < 0:
-            done_at = k
-        if (done_at >= 0 and k >= min(smooth_steps, done_at)) or t >= cap:
-            break
-        P = Pn
-        t += 1
-    last = t - lag
-    for kk in range(max(last + 1, 0), smooth_steps + 1):
-        out.smooth[kk] = out.smooth[last]
-        if out.smooth_diag.shape[0]:
-            out.smooth_diag[kk] = out.smooth_diag[last]
-    out.final_smooth[:] = Pf[tail, tail]
+def _reflect(M: FloatArray, i: int, c: int, first: int, rows: int) -> None:
+    """Householder from the right on columns ``c:``: row ``i`` keeps only column ``c``;
+    rows ``first:rows`` get the same reflection."""
+    x = M[i, c:].copy()
+    alpha = float(np.linalg.norm(x))
+    if alpha == 0.0:
+        return
+    s = -alpha if x[0] >= 0.0 else alpha
+    v = x
+    v[0] -= s
+    vv = float(v @ v)
+    if vv > 0.0:
+        block = M[first:rows, c:]
+        block -= np.outer(block @ v, v) * (2.0 / vv)
+    M[i, c] = s
+    M[i, c + 1 :] = 0.0
 
 
 def tap_recursion_numpy(
     sy: kern.TapSystem, rule: kern.TapRule, U0: FloatArray, out: kern.TapOutputs
-) -> int:
-    """Reference twin of :func:`confaudit.maths._tap_kernels.tap_recursion` (same contract),
-    in covariance form (clipped to PSD each step) with its own pivot tolerance
-    (:data:`REFERENCE_PIVOT_TOL`, replacing ``rule.pivot_tol``); the smoother by state
-    augmentation (dimension ``n (lag + 1)``: slow for long lags)."""
-    c0, c1, steps, lag, smooth_steps, rtol, patience, _, trace_rtol, floor = rule
-    tol = REFERENCE_PIVOT_TOL
+) -> tuple[int, int]:
+    """Reference twin of :func:`confaudit.maths._tap_kernels.tap_recursion` (same contract,
+    same algorithm: see that module), one sample per iteration with numpy's slicing."""
+    c0, c1, steps, lag, smooth_steps, rtol, patience, tol, trace_rtol, floor = rule
+    A, L_xi, H, L_v, scale = sy
+    n, q, r = A.shape[0], H.shape[0], L_xi.shape[1]
+    cols = n + r
     blk = slice(c0, c1)
-    P = U0 @ U0.T
-    streak, conv, k = 0, -1, 0
-    k_end = max(steps, smooth_steps + lag) if smooth_steps >= 0 else steps
-    Pprev = P
+    use_smooth = smooth_steps >= 0
+    slots = lag + 1 if use_smooth else 1
+    U = np.array(U0)
+    V = np.zeros((slots, n, n))
+    G = np.zeros((slots, n, n))
+    start = np.full(slots, -1)
+    k_end = max(steps, smooth_steps + lag) if use_smooth else steps
+    streak, conv, last, steady, t = 0, -1, -1, -1, 0
+    Pprev = U @ U.T
+    stored = out.pred_diag.shape[0] > 0
     while True:
-        Pf, Pn = _parts(sy, P, tol)
-        if k > 0:
+        main = last < 0
+        P = U @ U.T
+        if main and t > 0:
             change = float(np.max(np.abs(P - Pprev)))
             tr, tr_prev = float(np.trace(P[blk, blk])), float(np.trace(Pprev[blk, blk]))
             quiet = change <= rtol * float(np.max(np.abs(P))) and abs(tr - tr_prev) <= (
@@ -328,27 +254,71 @@ def tap_recursion_numpy(
             )
             streak = streak + 1 if quiet else 0
             if streak >= patience:
-                conv = k
-        if k <= steps:
-            out.pred[k] = np.trace(P[blk, blk])
-            out.filt[k] = np.trace(Pf[blk, blk])
-            if out.pred_diag.shape[0]:
-                out.pred_diag[k] = np.diag(P)[blk]
-                out.filt_diag[k] = np.diag(Pf)[blk]
-        if conv >= 0 or k >= k_end:
+                conv = t
+        is_last = main and (conv >= 0 or t >= k_end)
+        if is_last:
+            last = t
+        if use_smooth and ((main and t <= smooth_steps) or is_last):
+            s = t % slots
+            start[s], V[s], G[s] = t, U, 0.0
+            if is_last:
+                steady = s
+        wins = [s for s in range(slots) if use_smooth and start[s] >= 0]
+        rows = q + 2 * n + n * len(wins)
+        M = np.zeros((rows, cols))
+        M[:q, :n], M[:q, n:] = H @ U, L_v
+        M[q : q + n, :n], M[q : q + n, n:] = A @ U, L_xi
+        M[q + n : q + 2 * n, :n] = U
+        for w, s in enumerate(wins):
+            M[q + 2 * n + w * n : q + 2 * n + (w + 1) * n, :n] = V[s]
+        c = 0
+        for a in range(q):
+            if c >= cols:
+                break
+            resid = float(M[a, c:] @ M[a, c:])
+            ref = max(float(M[a] @ M[a]), float(scale[a]))
+            if resid == 0.0 or resid <= tol * ref:
+                continue
+            _reflect(M, a, c, a + 1, rows)
+            c += 1
+        Zf = M[q + n : q + 2 * n, c:]
+        Pf = Zf @ Zf.T
+        if main and t <= steps:
+            out.pred[t], out.filt[t] = np.trace(P[blk, blk]), np.trace(Pf[blk, blk])
+            if stored:
+                out.pred_diag[t], out.filt_diag[t] = np.diag(P)[blk], np.diag(Pf)[blk]
+        if is_last:
+            out.final_pred[:], out.final_filt[:] = P, Pf
+        for w, s in enumerate(wins):
+            if t - start[s] != lag:
+                continue
+            Zw = M[q + 2 * n + w * n : q + 2 * n + (w + 1) * n, c:]
+            Ps = G[s] + Zw @ Zw.T
+            kk = int(start[s])
+            if kk <= smooth_steps:
+                out.smooth[kk] = np.trace(Ps[blk, blk])
+                if out.smooth_diag.shape[0]:
+                    out.smooth_diag[kk] = np.diag(Ps)[blk]
+            if s == steady:
+                out.final_smooth[:] = Ps
+                steady = -2
+            start[s] = -1
+        if last >= 0 and (not use_smooth or steady == -2):
             break
-        Pprev, P = P, Pn
-        k += 1
-    last = k
-    for kk in range(last + 1, steps + 1):
-        out.pred[kk] = out.pred[last]
-        out.filt[kk] = out.filt[last]
-        if out.pred_diag.shape[0]:
-            out.pred_diag[kk] = out.pred_diag[last]
-            out.filt_diag[kk] = out.filt_diag[last]
-    out.final_pred[:] = P
-    out.final_filt[:] = Pf
-    if smooth_steps < 0:
-        return conv
-    _smoother_numpy(sy, rule, U0 @ U0.T, out, cap=k_end + 2 * lag + patience + 1)
-    return conv
+        for i in range(n):
+            if c + i >= cols:
+                break
+            _reflect(M, q + i, c + i, q + i + 1, rows)
+        width = min(n, cols - c)
+        U = np.zeros((n, n))
+        U[:, :width] = M[q : q + n, c : c + width]
+        for w, s in enumerate(wins):
+            if start[s] < 0:
+                continue
+            rows_w = M[q + 2 * n + w * n : q + 2 * n + (w + 1) * n]
+            V[s] = 0.0
+            V[s][:, :width] = rows_w[:, c : c + width]
+            G[s] += rows_w[:, c + n :] @ rows_w[:, c + n :].T
+        Pprev = P
+        t += 1
+    return conv, last

@@ -1,0 +1,261 @@
+"""Exposure of a loop: every tap set, the minimal leaking ones, what to protect (issue 12).
+
+For ``p`` sensor rows and ``m`` actuator rows there are ``2^(p+m)`` tap sets; each is
+judged by :class:`confaudit.maths.attackers.Attackers` (the converged recursion, no
+cross-check: that is ``check``'s job for a chosen tap set). Then, with *leaking* meaning
+the verdict ``leaks`` or ``leaks-slowly``:
+
+* a **minimal leaking** tap set leaks and no tap set with one channel fewer does;
+* a set ``P`` of channels is **enough to protect** when tapping every channel outside
+  ``P`` does not leak (more data never hurts the optimal attacker, so then no tap set
+  avoiding ``P`` leaks); a **minimal protect** set is enough and no set with one channel
+  fewer is.
+
+Both rely on monotonicity (a superset's error is never larger), which is proven for the
+exact covariances; :attr:`Exposure.monotonicity_violations` counts the pairs (tap set,
+one more channel) whose computed errors disagree with it beyond ``MONOTONE_RTOL``.
+
+Enumeration is refused beyond :data:`MAX_CHANNELS` channels (65,536 tap sets).
+"""
+
+from __future__ import annotations
+
+import itertools
+import os
+from collections.abc import Iterator
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass
+from typing import Any
+
+from confaudit.errors import ModelError
+from confaudit.maths.access import DEFAULT_LAG, Access, Estimate
+from confaudit.maths.attackers import Attackers
+from confaudit.maths.theory import TheoryOptions, TheoryResult, Verdict
+from confaudit.model.records import Model
+
+#: Most channels (sensor plus actuator rows) whose subsets are all enumerated.
+MAX_CHANNELS = 16
+#: Slack of the monotonicity check, relative to the prior trace.
+MONOTONE_RTOL = 1e-6
+
+LEAKING = (Verdict.LEAKS, Verdict.LEAKS_SLOWLY)
+
+TapSet = tuple[tuple[int, ...], tuple[int, ...]]
+
+
+@dataclass(frozen=True)
+class ExposureRow:
+    """One tap set's verdict (the JSON row of ``confaudit exposure``)."""
+
+    sensors: tuple[int, ...]
+    actuators: tuple[int, ...]
+    verdict: Verdict
+    attacker_error_trace: float | None
+    prior_trace: float | None
+    residual_ratio: float | None
+    leak_time: int | None
+    convergence: str
+
+    @property
+    def leaks(self) -> bool:
+        return self.verdict in LEAKING
+
+    @property
+    def key(self) -> TapSet:
+        return (self.sensors, self.actuators)
+
+    def to_json(self) -> dict[str, Any]:
+        return {
+            "sensors": list(self.sensors),
+            "actuators": list(self.actuators),
+            "verdict": str(self.verdict),
+            "attacker_error_trace": self.attacker_error_trace,
+            "prior_trace": self.prior_trace,
+            "residual_ratio": self.residual_ratio,
+            "leak_time": self.leak_time,
+            "convergence": self.convergence,
+        }
+
+
+@dataclass(frozen=True, eq=False)
+class Exposure:
+    """Every tap set of one model against one kind of attacker."""
+
+    model_name: str | None
+    estimate: Estimate
+    lag: int
+    n_sensors: int
+    n_actuators: int
+    rows: tuple[ExposureRow, ...]
+    minimal_leaking: tuple[TapSet, ...]
+    minimal_protect: tuple[TapSet, ...]
+    monotonicity_violations: int
+    sensor_names: tuple[str, ...] = ()
+    actuator_names: tuple[str, ...] = ()
+
+    def row(self, sensors: tuple[int, ...], actuators: tuple[int, ...]) -> ExposureRow:
+        for r in self.rows:
+            if r.sensors == tuple(sensors) and r.actuators == tuple(actuators):
+                return r
+        raise KeyError((sensors, actuators))
+
+    @property
+    def anything_leaks(self) -> bool:
+        return bool(self.minimal_leaking)
+
+    def to_json(self) -> dict[str, Any]:
+        """The JSON of ``confaudit exposure`` (keys of issue 12, then extras)."""
+        lag = self.lag if self.estimate is Estimate.SMOOTHER else None
+        return {
+            "model": self.model_name,
+            "access": {"estimate": str(self.estimate), "lag": lag},
+            "sensors": self.n_sensors,
+            "actuators": self.n_actuators,
+            "sensor_names": list(self.sensor_names),
+            "actuator_names": list(self.actuator_names),
+            "rows": [r.to_json() for r in self.rows],
+            "minimal_leaking": [_taps_json(t) for t in self.minimal_leaking],
+            "minimal_protect": [_taps_json(t) for t in self.minimal_protect],
+            "monotonicity_violations": self.monotonicity_violations,
+        }
+
+
+def _taps_json(t: TapSet) -> dict[str, list[int]]:
+    return {"sensors": list(t[0]), "actuators": list(t[1])}
+
+
+def subsets(n: int) -> list[tuple[int, ...]]:
+    """Every subset of ``range(n)``, by size, then lexicographically."""
+    return [c for k in range(n + 1) for c in itertools.combinations(range(n), k)]
+
+
+def channel_count(model: Model) -> tuple[int, int]:
+    """``(p, m)``: sensor rows, and actuator rows (0 without an actuator map)."""
+    c = model.controller
+    return c.n_y, (c.n_u or 0)
+
+
+def check_size(model: Model) -> None:
+    """Raise :class:`ModelError` when the model has more than :data:`MAX_CHANNELS`."""
+    p, m = channel_count(model)
+    if p + m > MAX_CHANNELS:
+        raise ModelError(
+            f"exposure: the model has {p} sensor and {m} actuator rows, {p + m} channels, "
+            f"so 2^{p + m} = {2 ** (p + m):,} tap sets; exposure enumerates every tap set "
+            f"only up to {MAX_CHANNELS} channels ({2**MAX_CHANNELS:,} sets). Judge particular "
+            "tap sets with `confaudit check --sensors ... --actuators ...`"
+        )
+
+
+def exposure(
+    model: Model,
+    estimate: Estimate = Estimate.PREDICTOR,
+    lag: int = DEFAULT_LAG,
+    options: TheoryOptions | None = None,
+    *,
+    workers: int | None = None,
+    sensor_names: tuple[str, ...] = (),
+    actuator_names: tuple[str, ...] = (),
+) -> Exposure:
+    """Judge every tap set of ``model`` for ``estimate`` (see module docstring).
+
+    ``workers`` threads share the tap sets (the numba kernel releases the GIL); the
+    default is the machine's core count.
+
+    Raises
+    ------
+    ModelError
+        More than :data:`MAX_CHANNELS` channels.
+    """
+    check_size(model)
+    p, m = channel_count(model)
+    judge = Attackers(model, options or TheoryOptions())
+    _ = judge.base  # computed once, before the threads share it
+    keys = [(s, a) for s in subsets(p) for a in subsets(m)]
+
+    def one(key: TapSet) -> ExposureRow:
+        r = judge.judge(Access(key[0], key[1], estimate, lag), cross=False)
+        return _row(key, r)
+
+    n_workers = max(1, min(workers or (os.cpu_count() or 1), len(keys)))
+    if n_workers > 1:
+        with ThreadPoolExecutor(max_workers=n_workers) as pool:
+            rows = tuple(pool.map(one, keys, chunksize=16))
+    else:
+        rows = tuple(one(k) for k in keys)
+    by_key = {r.key: r for r in rows}
+    return Exposure(
+        model_name=model.name,
+        estimate=Estimate(estimate),
+        lag=int(lag),
+        n_sensors=p,
+        n_actuators=m,
+        rows=rows,
+        minimal_leaking=tuple(_minimal_leaking(by_key)),
+        minimal_protect=tuple(_minimal_protect(by_key, p, m)),
+        monotonicity_violations=_violations(by_key, p, m),
+        sensor_names=sensor_names,
+        actuator_names=actuator_names,
+    )
+
+
+def _row(key: TapSet, r: TheoryResult) -> ExposureRow:
+    return ExposureRow(
+        sensors=key[0],
+        actuators=key[1],
+        verdict=r.verdict,
+        attacker_error_trace=r.attacker_error_trace,
+        prior_trace=r.prior_trace,
+        residual_ratio=r.residual_ratio,
+        leak_time=r.leak_time,
+        convergence=str(r.convergence),
+    )
+
+
+def _without_one(key: TapSet) -> Iterator[TapSet]:
+    s, a = key
+    for i in s:
+        yield (tuple(x for x in s if x != i), a)
+    for j in a:
+        yield (s, tuple(x for x in a if x != j))
+
+
+def _minimal_leaking(by_key: dict[TapSet, ExposureRow]) -> list[TapSet]:
+    return [
+        k
+        for k, r in by_key.items()
+        if r.leaks and not any(by_key[sub].leaks for sub in _without_one(k))
+    ]
+
+
+def _complement(key: TapSet, p: int, m: int) -> TapSet:
+    s, a = key
+    return (
+        tuple(i for i in range(p) if i not in s),
+        tuple(j for j in range(m) if j not in a),
+    )
+
+
+def _minimal_protect(by_key: dict[TapSet, ExposureRow], p: int, m: int) -> list[TapSet]:
+    """Minimal ``P`` with ``complement(P)`` not leaking (none if the empty set suffices)."""
+
+    def enough(prot: TapSet) -> bool:
+        return not by_key[_complement(prot, p, m)].leaks
+
+    if enough(((), ())):
+        return []
+    return [k for k in by_key if enough(k) and not any(enough(sub) for sub in _without_one(k))]
+
+
+def _violations(by_key: dict[TapSet, ExposureRow], p: int, m: int) -> int:
+    """Pairs (tap set, one more channel) whose computed errors break monotonicity."""
+    bad = 0
+    for k, r in by_key.items():
+        if r.attacker_error_trace is None or r.prior_trace is None:
+            continue
+        slack = MONOTONE_RTOL * r.prior_trace
+        for sub in _without_one(k):
+            e = by_key[sub].attacker_error_trace
+            if e is not None and r.attacker_error_trace > e + slack:
+                bad += 1
+    return bad

@@ -3,12 +3,15 @@
 from __future__ import annotations
 
 import argparse
-import json
+from pathlib import Path
 from typing import Any
 
+from confaudit.cli._channels import add_channel_options, selection
 from confaudit.cli.check import add_theory_options, theory_options
 
 EXIT_LEAK = 3
+#: The model does not fit the log (with ``--fail-on-mismatch``).
+EXIT_MISMATCH = 4
 ESTIMATORS = ("kalman", "observer", "replica")
 
 
@@ -16,26 +19,18 @@ def register(sub: Any) -> None:
     p = sub.add_parser("audit", help="audit a log: does a listener on the sensor channel learn xc?")
     p.add_argument("log", help="MCAP log (ours, or a foreign ROS 2 / protobuf / JSON one)")
     p.add_argument("--model", help="model file (default: the log's model.toml attachment)")
-    p.add_argument(
-        "--measurement",
-        action="append",
-        metavar="TOPIC[:FIELD]",
-        help="sensor channel (repeatable; concatenated in order; default /plant/y)",
-    )
-    p.add_argument(
-        "--controller-state",
-        metavar="TOPIC[:FIELD]",
-        help="logged controller state (default /controller/xc when present)",
-    )
-    p.add_argument(
-        "--actuator",
-        metavar="TOPIC[:FIELD]",
-        help="logged actuator signal (default /plant/u when present)",
-    )
-    p.add_argument("--start", type=float, help="audit from this time (s after the log's start)")
-    p.add_argument("--end", type=float, help="audit up to this time (s after the log's start)")
-    p.add_argument("--sample-time", type=float, help="override the sample period (s)")
+    add_channel_options(p, window=True)
     p.add_argument("--estimators", help=f"comma-separated subset of {','.join(ESTIMATORS)}")
+    p.add_argument(
+        "--cross-check",
+        nargs="?",
+        type=int,
+        const=10_000,
+        metavar="N",
+        help="also replay the first N samples (default 10000) through filterpy's KalmanFilter, "
+        "an independent implementation, and fail (exit 2) if the kalman estimate differs by "
+        "more than 1e-8 relative",
+    )
     p.add_argument("--json", metavar="OUT.json", help="write the audit JSON here")
     p.add_argument(
         "--report",
@@ -48,70 +43,45 @@ def register(sub: Any) -> None:
         action="store_true",
         help="exit 3 when the verdict is leaks or leaks-slowly",
     )
+    p.add_argument(
+        "--fail-on-mismatch",
+        action="store_true",
+        help="exit 4 when the model does not fit the log (the consistency test fails); "
+        "checked before --fail-on-leak",
+    )
     add_theory_options(p)
     p.set_defaults(func=run)
 
 
-def _estimators(text: str | None) -> tuple[Any, ...] | None:
-    from confaudit.errors import ModelError
-
-    if text is None:
-        return None
-    names = tuple(n.strip() for n in text.split(",") if n.strip())
-    for n in names:
-        if n not in ESTIMATORS:
-            raise ModelError(
-                f"--estimators: unknown estimator {n!r} (have {', '.join(ESTIMATORS)})"
-            )
-    return names
-
-
 def run(args: argparse.Namespace) -> int:
-    from pathlib import Path
-
-    from confaudit import _atomic
     from confaudit.audit.core import AuditOptions
-    from confaudit.logs.read import parse_topic_field
+    from confaudit.maths.estimators.replay import parse_estimators
     from confaudit.outputs.text import audit_summary
-    from confaudit.workflows.audit_file import Selection, audit_file, load_audit_model
+    from confaudit.workflows.audit_file import audit_file, load_audit_model
+    from confaudit.workflows.audit_outputs import AuditOutputs, write_audit_outputs
 
-    selection = Selection(
-        measurement=tuple(parse_topic_field(t) for t in args.measurement or ()) or None,
-        controller_state=parse_topic_field(args.controller_state)
-        if args.controller_state
-        else None,
-        actuator=parse_topic_field(args.actuator) if args.actuator else None,
-        start=args.start,
-        end=args.end,
-        sample_time=args.sample_time,
+    options = AuditOptions(
+        theory=theory_options(args),
+        estimators=parse_estimators(args.estimators),
+        cross_check=args.cross_check,
     )
-    options = AuditOptions(theory=theory_options(args), estimators=_estimators(args.estimators))
-    if args.report is not None:
-        from confaudit.outputs.report.document import report_format
-
-        report_format(args.report)
-    outputs = (args.json, args.report, args.rrd)
-    for out in outputs:  # fail before the work, not after it
-        if out is not None:
-            _atomic.check_writable(Path(out))
+    outputs = AuditOutputs(json=_path(args.json), report=_path(args.report), rrd=_path(args.rrd))
+    outputs.check()
     result = audit_file(
-        args.log, model=load_audit_model(args.model), selection=selection, options=options
+        args.log, model=load_audit_model(args.model), selection=selection(args), options=options
     )
-    if args.json:
-        _atomic.write_text(args.json, json.dumps(result.to_json(), indent=2) + "\n")
-    written = []
-    if args.report:
-        from confaudit.outputs.report.document import write_report
-
-        files = write_report(result, args.report)
-        extra = f" (and {len(files) - 1} PNG files beside it)" if len(files) > 1 else ""
-        written.append(f"report: {files[0]}{extra}")
-    if args.rrd:
-        from confaudit.outputs.rrd.write import write_rrd
-
-        write_rrd(result, args.rrd)
-        written.append(f"recording: {args.rrd} (open it with: confaudit view {args.rrd})")
+    written = write_audit_outputs(result, outputs)
     print(audit_summary(result))
-    for line in written:
-        print(line)
+    if written.report:
+        n = len(written.report) - 1
+        extra = f" (and {n} PNG files beside it)" if n else ""
+        print(f"report: {written.report[0]}{extra}")
+    if written.rrd is not None:
+        print(f"recording: {written.rrd} (open it with: confaudit view {written.rrd})")
+    if args.fail_on_mismatch and result.consistency.passed is False:
+        return EXIT_MISMATCH
     return EXIT_LEAK if args.fail_on_leak and result.leaks else 0
+
+
+def _path(arg: str | None) -> Path | None:
+    return None if arg is None else Path(arg)

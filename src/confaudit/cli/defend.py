@@ -21,9 +21,8 @@ from confaudit.maths.defence.design import (
 from confaudit.maths.defence.sdp import CVXPY_NAME, Objective
 from confaudit.model.file import (
     dumps_model,
-    load_model,
     loads_model,
-    resolve_model_path,
+    open_model,
     same_model,
     save_model,
 )
@@ -85,6 +84,8 @@ def register(sub: Any) -> None:
     )
     p.add_argument("--plot", metavar="OUT.png", help="with --sweep: draw the trade-off curve")
     p.add_argument("--force", action="store_true", help="overwrite existing output files")
+    # the library's ``existing`` choice is these two flags here
+    p.set_defaults(flag_names={"existing": "--replace or --add"})
     add_theory_options(p)
     p.set_defaults(func=run)
 
@@ -141,12 +142,11 @@ def run(args: argparse.Namespace) -> int:
         existing=existing,
         theory=theory_options(args),
     )
-    path = resolve_model_path(args.model)
+    model, path = open_model(args.model)
     if args.output is not None:
         _atomic.check_writable(Path(args.output), force=args.force)
     if args.plot is not None:
         _atomic.check_writable(Path(args.plot), force=args.force)
-    model = load_model(path)
 
     doc: dict[str, Any] = {"model": model.name, "model_file": str(path)}
     text: list[str] = []

@@ -1,4 +1,4 @@
-"""The verdict of DESIGN.md from the model alone (paper Sections 3 and 4).
+"""The verdict (docs/json.md) from the model alone (paper Sections 3 and 4).
 
 * Theorem 1 / Corollary 1: ``Sc(k) -> 0`` iff ``rho(Ac) <= 1`` (with ``Snu = 0``);
 * Proposition 2: exponentially iff ``rho(Ac) < 1``; Proposition 3 (the marginal case):
@@ -15,12 +15,13 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from enum import StrEnum
-from typing import Any, Literal
+from typing import Any, Literal, get_args
 
 import numpy as np
 import numpy.typing as npt
 
 from confaudit._validate import FloatArray, frozen
+from confaudit.errors import ModelError
 from confaudit.maths import riccati
 from confaudit.maths.access import Access, CrossCheck
 from confaudit.maths.assumptions import check_assumptions
@@ -66,10 +67,28 @@ class TheoryOptions:
     horizon: int = 10**6
     backend: riccati.Backend = "numba"
 
+    def __post_init__(self) -> None:
+        for key, lo, hi, closed in (
+            ("epsilon", 0.0, 1.0, False),
+            ("min_residual", 0.0, 1.0, False),
+            ("unit_circle_tol", 0.0, 0.5, True),
+        ):
+            v = getattr(self, key)
+            real = isinstance(v, int | float) and not isinstance(v, bool) and np.isfinite(v)
+            if not real or not ((lo <= v) if closed else (lo < v)) or not v < hi:
+                bounds = f"{'[' if closed else '('}{lo:g}, {hi:g})"
+                raise ModelError(f"must be in {bounds}, got {v!r}", parameter=key)
+            object.__setattr__(self, key, float(v))
+        h = self.horizon
+        if isinstance(h, bool) or not isinstance(h, int | np.integer) or h < 1:
+            raise ModelError(f"must be an integer >= 1, got {h!r}", parameter="horizon")
+        if self.backend not in get_args(riccati.Backend):
+            raise ModelError(f"expected numba or numpy, got {self.backend!r}", parameter="backend")
+
 
 @dataclass(frozen=True, eq=False)
 class TheoryResult:
-    """Everything the verdict table of DESIGN.md reports, plus the arrays behind it."""
+    """Everything the verdict keys of docs/json.md report, plus the arrays behind it."""
 
     verdict: Verdict
     perfectly_estimable: bool
@@ -95,7 +114,7 @@ class TheoryResult:
     cross_check: CrossCheck | None = None
 
     def to_json(self) -> dict[str, Any]:
-        """The DESIGN.md verdict keys (JSON-ready), then the options and extras."""
+        """The verdict keys of docs/json.md (JSON-ready), then the options and extras."""
         eig = self.controller_eigenvalues
         extra: dict[str, Any] = {}
         if self.access is not None:
@@ -177,7 +196,7 @@ class _Controller:
 def analyse(
     model: Model, options: TheoryOptions | None = None, *, store_diag: bool = False
 ) -> TheoryResult:
-    """The verdict of DESIGN.md for ``model``.
+    """The verdict (docs/json.md) for ``model``.
 
     Without a plant (or an actuator map) only the controller replica is judged; with an
     unstable closed loop no verdict is possible (Assumption 2 fails); otherwise the

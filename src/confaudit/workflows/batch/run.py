@@ -2,7 +2,7 @@
 
 :func:`discover` turns files, directories (``*.mcap`` below them) and glob patterns into
 :class:`LogInput` items with unique output names; :func:`run_batch` audits them and writes
-one JSON per log (``OUT/<name>.json``: the audit JSON of DESIGN.md plus ``error`` and a
+one JSON per log (``OUT/<name>.json``: the audit JSON of docs/json.md plus ``error`` and a
 ``batch`` record) and, when asked, the per-log report and ``.rrd``; the summary is then
 rebuilt from the per-log JSONs (:mod:`confaudit.workflows.batch.summary`).
 
@@ -202,11 +202,13 @@ def run_batch(
 
 def _make_dir(out: Path) -> None:
     if out.exists() and not out.is_dir():
-        raise OutputError(f"--out {out}: exists and is not a directory")
+        raise OutputError(f"{out}: exists and is not a directory", parameter="out")
     try:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
-        raise OutputError(f"--out {out}: cannot create the directory ({exc.strerror})") from None
+        raise OutputError(
+            f"{out}: cannot create the directory ({exc.strerror})", parameter="out"
+        ) from None
     _atomic.check_writable(out / "summary.json")
 
 

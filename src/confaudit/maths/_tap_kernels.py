@@ -15,14 +15,17 @@ condition on rounding. Covariances stay PSD by construction, and exactly-known d
 of an unstable controller stay known instead of amplifying rounding.
 
 The fixed-lag smoother carries, for each sample ``k`` still waiting for ``m(k+L)``, the
-rows ``[V_k, 0]`` of ``z(k)``'s error in the current factor's coordinates: each step's
-reflections act on them too (conditioning on the new rows of ``m`` removes the columns
-those rows take), and the columns that the next ``U`` does not use are independent of
-every later measurement, so their Gram matrix is added to ``G_k`` for good. When
-``m(k+L)`` has been processed, ``Ps(k) = V_k V_k^T + G_k``. No inverse appears anywhere.
+rows ``[V_k, 0]`` of ``xc(k)``'s error in the current factor's coordinates. A step maps
+them by the same reflections; since they are zero in the noise columns, only the image
+``Th_top = [I, 0] Th`` of the first ``n`` columns matters, which the step computes once as
+``n`` extra "probe" rows ``[I, 0]``: then ``[V_k, 0] Th = V_k Th_top``. Conditioning
+removes the columns the rows of ``m`` take; the columns beyond the next ``U``'s are
+independent of every later measurement, so their Gram matrix is added to ``G_k`` for
+good. When ``m(k+L)`` has been processed, ``Ssc(k) = V_k V_k^T + G_k`` (columns ``c:``).
+No inverse appears anywhere.
 
 Explicit loops, ``cache=True``, ``nogil=True``. :mod:`confaudit.maths.taprecursion` holds
-the covariance-form numpy twin the tests hold this kernel to.
+the numpy twin (the same algorithm) the tests hold this kernel to.
 """
 
 from __future__ import annotations
@@ -53,7 +56,8 @@ class TapRule(NamedTuple):
     """Controller block ``c0:c1``; horizon ``steps``; smoother ``lag`` and the last
     smoothed sample ``smooth_steps`` (``-1``: no smoother); convergence: ``P`` changes by
     at most ``rtol`` (relative) and ``tr Sc`` by at most ``trace_rtol`` of itself or of
-    ``trace_floor``, for ``patience`` steps; ``pivot_tol`` (see module docstring)."""
+    ``trace_floor``, for ``patience`` steps; ``pivot_tol`` (see module docstring); no
+    smoothing window is opened after the filter's trace falls to ``stop`` (``-1``: off)."""
 
     c0: int
     c1: int
@@ -65,11 +69,13 @@ class TapRule(NamedTuple):
     pivot_tol: float
     trace_rtol: float
     trace_floor: float
+    stop: float
 
 
 class TapOutputs(NamedTuple):
     """Traces (``steps+1``, ``steps+1``, ``smooth_steps+1``) and diagonals of ``Sc(k)``
-    (0 rows unless stored) for predictor, filter, smoother; final covariances."""
+    (0 rows unless stored) for predictor, filter, smoother; final covariances (the
+    smoother's: its controller block ``n_c x n_c``)."""
 
     pred: FloatArray
     filt: FloatArray
@@ -156,9 +162,9 @@ def _trace_diag(
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
 def _pre_array(
-    sy: TapSystem, U: FloatArray, V: FloatArray, wins: IntArray, nw: int, M: FloatArray
+    sy: TapSystem, U: FloatArray, probe: bool, M: FloatArray
 ) -> None:  # pragma: no cover
-    """Rows: ``[H U, L_v]``, ``[A U, L_xi]``, ``[U, 0]`` (filter), ``[V_s, 0]`` (windows)."""
+    """Rows: ``[H U, L_v]``, ``[A U, L_xi]``, ``[U, 0]`` (filter), ``[I, 0]`` (probe)."""
     A, L_xi, H, L_v, _ = sy
     n = A.shape[0]
     q = H.shape[0]
@@ -181,14 +187,10 @@ def _pre_array(
         for e in range(r):
             M[q + i, n + e] = L_xi[i, e]
             M[q + n + i, n + e] = 0.0
-    for w in range(nw):
-        s = wins[w]
-        base = q + 2 * n + w * n
+    if probe:
         for i in range(n):
-            for j in range(n):
-                M[base + i, j] = V[s, i, j]
-            for e in range(r):
-                M[base + i, n + e] = 0.0
+            for j in range(n + r):
+                M[q + 2 * n + i, j] = 1.0 if i == j else 0.0
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
@@ -216,32 +218,80 @@ def _condition(
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
+def _window_step(
+    V: FloatArray,
+    G: FloatArray,
+    M: FloatArray,
+    probe_row: int,
+    c: int,
+    close: bool,
+    Ps: FloatArray,
+    W: FloatArray,
+) -> None:  # pragma: no cover
+    """Map the window rows ``V`` (``n_c x n``) by the step (``W = V Th_top``); on ``close``
+    write ``Ps = G + W[:, c:] W[:, c:]^T``, else keep ``W[:, c:c+n]`` and add the Gram
+    matrix of ``W[:, c+n:]`` to ``G``."""
+    nc, n = V.shape
+    cols = M.shape[1]
+    for i in range(nc):
+        for j in range(c, cols):
+            acc = 0.0
+            for l in range(n):
+                acc += V[i, l] * M[probe_row + l, j]
+            W[i, j] = acc
+    if close:
+        for i in range(nc):
+            for j in range(i + 1):
+                acc = G[i, j]
+                for l in range(c, cols):
+                    acc += W[i, l] * W[j, l]
+                Ps[i, j] = acc
+                Ps[j, i] = acc
+        return
+    for i in range(nc):
+        for j in range(n):
+            col = c + j
+            V[i, j] = W[i, col] if col < cols else 0.0
+    if c + n < cols:
+        for i in range(nc):
+            for j in range(i + 1):
+                acc = 0.0
+                for l in range(c + n, cols):
+                    acc += W[i, l] * W[j, l]
+                G[i, j] += acc
+                if i != j:
+                    G[j, i] += acc
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
 def tap_recursion(
     sy: TapSystem, rule: TapRule, U0: FloatArray, out: TapOutputs
-) -> tuple[int, int]:  # pragma: no cover - compiled; tested against the numpy twin
+) -> tuple[int, int, int]:  # pragma: no cover - compiled; tested against the numpy twin
     """Predictor, filter and fixed-lag smoother covariances from ``P(0) = U0 U0^T``.
 
     See :func:`confaudit.maths.taprecursion.tap_recursion` for the contract. Returns the
-    first ``k`` from which ``P(k)`` is constant (``-1``: not within the horizon) and the
-    last ``k`` written (``conv``, or the horizon); entries beyond it are not written.
+    first ``k`` from which ``P(k)`` is constant (``-1``: not within the horizon), the
+    last ``k`` of the predictor and filter written (``conv``, or the horizon) and the
+    last smoothed ``k`` written (``-1``: none); later entries are not written.
     """
-    c0, c1, steps, lag, smooth_steps, rtol, patience, tol, trace_rtol, floor = rule
+    c0, c1, steps, lag, smooth_steps, rtol, patience, tol, trace_rtol, floor, stop = rule
     n = sy.A.shape[0]
     q = sy.H.shape[0]
+    nc = c1 - c0
     cols = n + sy.L_xi.shape[1]
     use_smooth = smooth_steps >= 0
     slots = lag + 1 if use_smooth else 1
-    M = np.zeros((q + 2 * n + slots * n, cols))
+    M = np.zeros((q + 3 * n, cols))
     v = np.zeros(cols)
     U = U0.copy()
     P = np.empty((n, n))
     Pprev = np.empty((n, n))
     Pf = np.empty((n, n))
-    Ps = np.empty((n, n))
-    V = np.zeros((slots, n, n))
-    G = np.zeros((slots, n, n))
+    Ps = np.zeros((nc, nc))
+    Wk = np.zeros((nc, cols))
+    V = np.zeros((slots, nc, n))
+    G = np.zeros((slots, nc, nc))
     start = np.full(slots, -1)
-    wins = np.zeros(slots, dtype=np.int64)
     k_end = steps
     if use_smooth and smooth_steps + lag > k_end:
         k_end = smooth_steps + lag
@@ -249,6 +299,9 @@ def tap_recursion(
     conv = -1
     last = -1
     steady = -1
+    opening = use_smooth
+    smoothed = -1
+    c = 0
     t = 0
     while True:
         main = last < 0
@@ -262,6 +315,8 @@ def tap_recursion(
         if main and t > 0:
             change = 0.0
             big = 0.0
+            tr = 0.0
+            tr_prev = 0.0
             for i in range(n):
                 for j in range(n):
                     d = abs(P[i, j] - Pprev[i, j])
@@ -269,8 +324,6 @@ def tap_recursion(
                         change = d
                     if abs(P[i, j]) > big:
                         big = abs(P[i, j])
-            tr = 0.0
-            tr_prev = 0.0
             for i in range(c0, c1):
                 tr += P[i, i]
                 tr_prev += Pprev[i, i]
@@ -282,76 +335,66 @@ def tap_recursion(
         is_last = main and (conv >= 0 or t >= k_end)
         if is_last:
             last = t
-        if use_smooth and ((main and t <= smooth_steps) or is_last):
+        if use_smooth and ((main and opening and t <= smooth_steps) or is_last):
             s = t % slots
             start[s] = t
-            for i in range(n):
+            for i in range(nc):
                 for j in range(n):
-                    V[s, i, j] = U[i, j]
+                    V[s, i, j] = U[c0 + i, j]
+                for j in range(nc):
                     G[s, i, j] = 0.0
             if is_last:
                 steady = s
-        nw = 0
-        for s in range(slots):
-            if use_smooth and start[s] >= 0:
-                wins[nw] = s
-                nw += 1
-        rows = q + 2 * n + nw * n
-        _pre_array(sy, U, V, wins, nw, M)
+        rows = q + 3 * n if use_smooth else q + 2 * n
+        _pre_array(sy, U, use_smooth, M)
         c = _condition(M, q, rows, sy.scale, tol, v)
         _gram(M, q + n, n, c, Pf, False)
         if main and t <= steps:
             out.pred[t] = _trace_diag(P, c0, c1, out.pred_diag, t)
             out.filt[t] = _trace_diag(Pf, c0, c1, out.filt_diag, t)
+            if stop >= 0.0 and out.filt[t] <= stop:
+                # the smoother's leak time is at most the filter's: no later window needed
+                opening = False
         if is_last:
             for i in range(n):
                 for j in range(n):
                     out.final_pred[i, j] = P[i, j]
                     out.final_filt[i, j] = Pf[i, j]
-        for w in range(nw):
-            s = wins[w]
-            if t - start[s] != lag:
-                continue
-            base = q + 2 * n + w * n
-            for i in range(n):
-                for j in range(n):
-                    Ps[i, j] = G[s, i, j]
-            _gram(M, base, n, c, Ps, True)
-            kk = start[s]
-            if kk <= smooth_steps:
-                out.smooth[kk] = _trace_diag(Ps, c0, c1, out.smooth_diag, kk)
-            if s == steady:
-                for i in range(n):
-                    for j in range(n):
-                        out.final_smooth[i, j] = Ps[i, j]
-                steady = -2  # done
-            start[s] = -1
-        if last >= 0 and (not use_smooth or steady == -2):
-            break
-        # the next factor: triangularise the predictor rows in the columns left
         base = q
         for i in range(n):
             col = c + i
             if col >= cols:
                 break
             _householder_row(M, base + i, col, base + i + 1, rows, v)
+        if use_smooth:
+            for s in range(slots):
+                if start[s] < 0:
+                    continue
+                close = t - start[s] == lag
+                _window_step(V[s], G[s], M, q + 2 * n, c, close, Ps, Wk)
+                if not close:
+                    continue
+                kk = start[s]
+                if kk <= smooth_steps and kk == smoothed + 1:
+                    tr = 0.0
+                    for i in range(nc):
+                        tr += Ps[i, i]
+                        if out.smooth_diag.shape[0] > 0:
+                            out.smooth_diag[kk, i] = Ps[i, i]
+                    out.smooth[kk] = tr
+                    smoothed = kk
+                if s == steady:
+                    for i in range(nc):
+                        for j in range(nc):
+                            out.final_smooth[i, j] = Ps[i, j]
+                    steady = -2
+                start[s] = -1
+        if last >= 0 and (not use_smooth or steady == -2):
+            break
         for i in range(n):
             for j in range(n):
                 col = c + j
-                U[i, j] = M[base + i, col] if col < cols else 0.0
-        for w in range(nw):
-            s = wins[w]
-            if start[s] < 0:
-                continue
-            wb = q + 2 * n + w * n
-            for i in range(n):
-                for j in range(n):
-                    col = c + j
-                    V[s, i, j] = M[wb + i, col] if col < cols else 0.0
-            if c + n < cols:
-                _gram(M, wb, n, c + n, G[s], True)
-        for i in range(n):
-            for j in range(n):
+                U[i, j] = M[q + i, col] if col < cols else 0.0
                 Pprev[i, j] = P[i, j]
         t += 1
-    return conv, last
+    return conv, last, smoothed

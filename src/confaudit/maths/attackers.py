@@ -103,9 +103,20 @@ class Attackers:
         return analyse(self.model, self.options)
 
     def judge(
-        self, access: Access, *, store_diag: bool = False, cross: bool = True
+        self,
+        access: Access,
+        *,
+        store_diag: bool = False,
+        cross: bool = True,
+        lean: bool = False,
     ) -> TheoryResult:
-        """The verdict for ``access`` (see :func:`analyse_access`)."""
+        """The verdict for ``access`` (see :func:`analyse_access`).
+
+        ``lean``: the smoother's ``Sc(k)`` is computed only as far as its leak time needs
+        (not at all when its limit stays above the threshold; else up to the filter's
+        leak time, which bounds it), its sequence truncated there; exposure judges
+        thousands of tap sets so.
+        """
         model, opt = self.model, self.options
         access.check(model)
         n_y = model.controller.n_y
@@ -137,12 +148,18 @@ class Attackers:
         horizon = opt.horizon
         if _proven_slow(model, access, opt):
             horizon = min(horizon, SLOW_HORIZON)
+        smooth_steps = min(horizon, SMOOTHER_STEPS) if smoother else None
+        lag = access.lag if smoother else 0
+        stop = None
+        if smoother and lean:
+            stop = opt.epsilon * tm.prior_trace
         seq = tap_recursion(
             tm,
             horizon,
-            lag=access.lag if smoother else 0,
-            smooth_steps=min(horizon, SMOOTHER_STEPS) if smoother else None,
+            lag=lag,
+            smooth_steps=smooth_steps,
             store_diag=store_diag,
+            stop_smoothing_at=stop,
         )
         return _verdict(
             model, access, opt, base, tm.prior_trace, seq, common, tm if cross else None

@@ -174,7 +174,7 @@ def exposure(
     keys = [(s, a) for s in subsets(p) for a in subsets(m)]
 
     def one(key: TapSet) -> ExposureRow:
-        r = judge.judge(Access(key[0], key[1], estimate, lag), cross=False)
+        r = judge.judge(Access(key[0], key[1], estimate, lag), cross=False, lean=True)
         return _row(key, r)
 
     n_workers = max(1, min(workers or (os.cpu_count() or 1), len(keys)))

@@ -75,7 +75,7 @@ class TapSequence:
         ``diag Sc(k)`` for the same ``k`` when requested.
     final_predictor, final_filter, final_smoother
         The covariances at convergence (or at the horizon when not converged); the
-        smoother's is the steady fixed-lag formula at that ``P``.
+        smoother's is its controller block only, the steady fixed-lag value from there.
     converged_at
         First ``k`` with ``P(k)`` constant, or ``None``.
     """
@@ -120,8 +120,10 @@ class TapSequence:
 
     def limit(self, estimate: Estimate) -> float:
         """``tr Sc`` of :meth:`final` (the limit when converged)."""
-        blk = self.controller_block
         M = self.final(estimate)
+        if estimate is Estimate.SMOOTHER:
+            return float(np.trace(M))
+        blk = self.controller_block
         return float(np.trace(M[blk, blk]))
 
 
@@ -135,6 +137,7 @@ def tap_recursion(
     rtol: float = TAP_RTOL,
     patience: int = DEFAULT_PATIENCE,
     pivot_tol: float = PIVOT_TOL,
+    stop_smoothing_at: float | None = None,
     backend: Backend = "numba",
 ) -> TapSequence:
     """Run the recursions of the module docstring for ``steps`` steps from ``Sigma0``.
@@ -142,6 +145,8 @@ def tap_recursion(
     ``smooth_steps=None`` skips the smoother; else its ``Sc(k)`` is computed for
     ``k = 0..smooth_steps`` (``<= steps``) with lag ``lag`` (the recursion then runs to
     ``smooth_steps + lag`` if it has not converged), and its steady value always.
+    ``stop_smoothing_at``: stop after the first ``k`` at which the filter's ``tr Sc`` falls
+    to this value (the smoother's is no larger there): enough for the smoother's leak time.
     """
     if steps < 0:
         raise ValueError("steps must be >= 0")
@@ -160,7 +165,7 @@ def tap_recursion(
         smooth_diag=d(max(ss + 1, 0)),
         final_pred=np.empty((n, n)),
         final_filt=np.empty((n, n)),
-        final_smooth=np.empty((n, n)),
+        final_smooth=np.empty((n_c, n_c)),
     )
     system = kern.TapSystem(
         A=np.ascontiguousarray(tm.Az_prime, dtype=np.float64),
@@ -180,12 +185,13 @@ def tap_recursion(
         float(pivot_tol),
         TRACE_RTOL,
         TRACE_FLOOR * tm.prior_trace,
+        -1.0 if stop_smoothing_at is None else float(stop_smoothing_at),
     )
     U0 = np.ascontiguousarray(psd_sqrt(np.array(tm.Sigma0)), dtype=np.float64)
     engine = kern.tap_recursion if backend == "numba" else tap_recursion_numpy
-    conv, last = engine(system, rule, U0, out)
+    conv, last, smoothed = engine(system, rule, U0, out)
     smooth = ss >= 0
-    end, s_end = last + 1, min(last, ss) + 1
+    end, s_end = last + 1, smoothed + 1
     return TapSequence(
         predictor=frozen(out.pred[:end]),
         filter=frozen(out.filt[:end]),
@@ -225,22 +231,23 @@ def _reflect(M: FloatArray, i: int, c: int, first: int, rows: int) -> None:
 
 def tap_recursion_numpy(
     sy: kern.TapSystem, rule: kern.TapRule, U0: FloatArray, out: kern.TapOutputs
-) -> tuple[int, int]:
+) -> tuple[int, int, int]:
     """Reference twin of :func:`confaudit.maths._tap_kernels.tap_recursion` (same contract,
     same algorithm: see that module), one sample per iteration with numpy's slicing."""
-    c0, c1, steps, lag, smooth_steps, rtol, patience, tol, trace_rtol, floor = rule
+    c0, c1, steps, lag, smooth_steps, rtol, patience, tol, trace_rtol, floor, stop = rule
     A, L_xi, H, L_v, scale = sy
     n, q, r = A.shape[0], H.shape[0], L_xi.shape[1]
-    cols = n + r
+    nc, cols = c1 - c0, n + r
     blk = slice(c0, c1)
     use_smooth = smooth_steps >= 0
     slots = lag + 1 if use_smooth else 1
     U = np.array(U0)
-    V = np.zeros((slots, n, n))
-    G = np.zeros((slots, n, n))
+    V = np.zeros((slots, nc, n))
+    G = np.zeros((slots, nc, nc))
     start = np.full(slots, -1)
     k_end = max(steps, smooth_steps + lag) if use_smooth else steps
-    streak, conv, last, steady, t = 0, -1, -1, -1, 0
+    streak, conv, last, steady, smoothed, t = 0, -1, -1, -1, -1, 0
+    opening = use_smooth
     Pprev = U @ U.T
     stored = out.pred_diag.shape[0] > 0
     while True:
@@ -258,19 +265,18 @@ def tap_recursion_numpy(
         is_last = main and (conv >= 0 or t >= k_end)
         if is_last:
             last = t
-        if use_smooth and ((main and t <= smooth_steps) or is_last):
+        if use_smooth and ((main and opening and t <= smooth_steps) or is_last):
             s = t % slots
-            start[s], V[s], G[s] = t, U, 0.0
+            start[s], V[s], G[s] = t, U[blk], 0.0
             if is_last:
                 steady = s
-        wins = [s for s in range(slots) if use_smooth and start[s] >= 0]
-        rows = q + 2 * n + n * len(wins)
+        rows = q + (3 if use_smooth else 2) * n
         M = np.zeros((rows, cols))
         M[:q, :n], M[:q, n:] = H @ U, L_v
         M[q : q + n, :n], M[q : q + n, n:] = A @ U, L_xi
         M[q + n : q + 2 * n, :n] = U
-        for w, s in enumerate(wins):
-            M[q + 2 * n + w * n : q + 2 * n + (w + 1) * n, :n] = V[s]
+        if use_smooth:
+            M[q + 2 * n :, :n] = np.eye(n)
         c = 0
         for a in range(q):
             if c >= cols:
@@ -287,38 +293,42 @@ def tap_recursion_numpy(
             out.pred[t], out.filt[t] = np.trace(P[blk, blk]), np.trace(Pf[blk, blk])
             if stored:
                 out.pred_diag[t], out.filt_diag[t] = np.diag(P)[blk], np.diag(Pf)[blk]
+            if stop >= 0.0 and out.filt[t] <= stop:
+                opening = False
         if is_last:
             out.final_pred[:], out.final_filt[:] = P, Pf
-        for w, s in enumerate(wins):
-            if t - start[s] != lag:
-                continue
-            Zw = M[q + 2 * n + w * n : q + 2 * n + (w + 1) * n, c:]
-            Ps = G[s] + Zw @ Zw.T
-            kk = int(start[s])
-            if kk <= smooth_steps:
-                out.smooth[kk] = np.trace(Ps[blk, blk])
-                if out.smooth_diag.shape[0]:
-                    out.smooth_diag[kk] = np.diag(Ps)[blk]
-            if s == steady:
-                out.final_smooth[:] = Ps
-                steady = -2
-            start[s] = -1
-        if last >= 0 and (not use_smooth or steady == -2):
-            break
         for i in range(n):
             if c + i >= cols:
                 break
             _reflect(M, q + i, c + i, q + i + 1, rows)
+        if use_smooth:
+            probe = M[q + 2 * n :]
+            for s in range(slots):
+                if start[s] < 0:
+                    continue
+                W = V[s] @ probe
+                if t - start[s] == lag:
+                    Ps = G[s] + W[:, c:] @ W[:, c:].T
+                    kk = int(start[s])
+                    if kk <= smooth_steps and kk == smoothed + 1:
+                        out.smooth[kk] = np.trace(Ps)
+                        if out.smooth_diag.shape[0]:
+                            out.smooth_diag[kk] = np.diag(Ps)
+                        smoothed = kk
+                    if s == steady:
+                        out.final_smooth[:] = Ps
+                        steady = -2
+                    start[s] = -1
+                    continue
+                width = min(n, cols - c)
+                V[s] = 0.0
+                V[s][:, :width] = W[:, c : c + width]
+                G[s] += W[:, c + n :] @ W[:, c + n :].T
+        if last >= 0 and (not use_smooth or steady == -2):
+            break
         width = min(n, cols - c)
         U = np.zeros((n, n))
         U[:, :width] = M[q : q + n, c : c + width]
-        for w, s in enumerate(wins):
-            if start[s] < 0:
-                continue
-            rows_w = M[q + 2 * n + w * n : q + 2 * n + (w + 1) * n]
-            V[s] = 0.0
-            V[s][:, :width] = rows_w[:, c : c + width]
-            G[s] += rows_w[:, c + n :] @ rows_w[:, c + n :].T
         Pprev = P
         t += 1
-    return conv, last
+    return conv, last, smoothed

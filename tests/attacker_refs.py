@@ -57,7 +57,9 @@ def measurement(model: Model, sensors, actuators) -> Meas:
     W, V, N = _sqrt(p.Sigma_w), _sqrt(p.Sigma_v), _sqrt(Snu)
     Lx = np.block([[W, B @ Dc @ V, np.zeros((nx, nc))], [np.zeros((nc, nx)), Bc @ V, N]])
     Es, Et = np.eye(ny)[list(sensors)], np.eye(nu)[list(actuators)]
-    H = np.vstack([np.hstack([Es @ C, np.zeros((len(sensors), nc))]), np.hstack([Et @ Dc @ C, Et @ Cc])])
+    H = np.vstack(
+        [np.hstack([Es @ C, np.zeros((len(sensors), nc))]), np.hstack([Et @ Dc @ C, Et @ Cc])]
+    )
     G = np.vstack([Es, Et @ Dc])
     Lv = np.hstack([np.zeros((H.shape[0], nx)), G @ V, np.zeros((H.shape[0], nc))])
     S0 = scipy.linalg.solve_discrete_lyapunov(Azp, Lx @ Lx.T)

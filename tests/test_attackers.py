@@ -195,11 +195,11 @@ def test_controller_only_model_with_actuator_taps(model_ku) -> None:
 
 
 def test_bad_taps_are_refused(model_ks) -> None:
-    with pytest.raises(ModelError, match="--sensors"):
+    with pytest.raises(ModelError, match="sensors"):
         analyse_access(model_ks, Access((0, 2)))
-    with pytest.raises(ModelError, match="--actuators"):
+    with pytest.raises(ModelError, match="actuators"):
         analyse_access(model_ks, Access((0,), (5,)))
-    with pytest.raises(ModelError, match="--lag"):
+    with pytest.raises(ModelError, match="lag"):
         Access((0,), (), Estimate.SMOOTHER, -1)
     c = model_ks.controller
     no_map = Model(1.0, Controller(c.A, c.B), model_ks.plant)

@@ -54,13 +54,17 @@ def test_noise_injection_against_taps_and_filters(defended) -> None:
     assert smooth.attacker_error_trace == pytest.approx(10.0, abs=0.1)  # "near 10"
 
 
-@pytest.mark.parametrize(("lag", "low", "high"), [(1, 0.33, 0.34), (5, 0.0125, 0.0135), (20, 3e-8, 3e-7)])
+@pytest.mark.parametrize(
+    ("lag", "low", "high"), [(1, 0.33, 0.34), (5, 0.0125, 0.0135), (20, 3e-8, 3e-7)]
+)
 def test_the_recording_reconstructs_the_unstable_controller(model_ku, lag, low, high) -> None:
     r = Attackers(model_ku).judge(Access(BOTH, (), Estimate.SMOOTHER, lag))
     assert low < r.attacker_error_trace < high
 
 
-def test_every_sensor_is_needed_for_a_predictor_leak(model_ks, model_ku, model_ki, defended) -> None:
+def test_every_sensor_is_needed_for_a_predictor_leak(
+    model_ks, model_ku, model_ki, defended
+) -> None:
     """True for the paper's predictor on all five models; not for the filter, which on
     K_S leaks from the two actuator rows alone (u(k) = Cc xc(k), no sensor)."""
     for model in (model_ks, model_ku, model_ki, *defended.values()):

@@ -160,6 +160,18 @@ def documents(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
     docs["audit-u"] = _write_json(
         ["audit", str(tmp / "yu.mcap"), "--json", str(tmp / "u.json"), *FAST], tmp / "u.json"
     )
+    docs["exposure"] = _write_json(
+        [
+            "exposure",
+            "three-tank-KU.toml",
+            "--estimate",
+            "all",
+            "--json",
+            str(tmp / "e.json"),
+            *FAST,
+        ],
+        tmp / "e.json",
+    )
     design = ["--gamma", "1", "-o", str(tmp / "d.toml")]
     sweep = ["--sweep", "1", "--plot", str(tmp / "sweep.png")]
     docs["defend"] = _run_json(["defend", "three-tank-KS.toml", *design, *sweep, "--json", *FAST])
@@ -218,7 +230,7 @@ def test_every_key_of_the_verdict_and_audit_json_is_documented(
     assert not missing, f"docs/json.md lacks {missing}"
 
 
-@pytest.mark.parametrize("which", ["defend", "identify", "summary"])
+@pytest.mark.parametrize("which", ["defend", "identify", "summary", "exposure"])
 def test_every_key_of_the_other_documents_is_documented(
     documents: dict[str, Any], which: str
 ) -> None:

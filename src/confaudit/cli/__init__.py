@@ -20,6 +20,7 @@ from confaudit.errors import ConfauditError
 #: Command name -> (module, one-line help); a command is offered when its module exists.
 COMMANDS = {
     "check": ("check", "the verdict from a model file alone (no log)"),
+    "exposure": ("exposure", "every set of tapped channels: which leak xc, which to protect"),
     "record": ("record", "simulate plant and controller and write an MCAP log"),
     "audit": ("audit", "audit a log: does a listener on the sensor channel learn xc?"),
     "defend": ("defend", "design the noise-injection defence (SDP of Proposition 5)"),

@@ -68,9 +68,9 @@ class Access:
         object.__setattr__(self, "actuators", _indices(self.actuators, "actuators"))
         object.__setattr__(self, "estimate", Estimate(self.estimate))
         if isinstance(self.lag, bool) or not isinstance(self.lag, int | np.integer):
-            raise ModelError(f"--lag: expected an integer, got {self.lag!r}")
+            raise ModelError(f"expected an integer, got {self.lag!r}", parameter="lag")
         if not 0 <= int(self.lag) <= MAX_LAG:
-            raise ModelError(f"--lag: must be between 0 and {MAX_LAG}, got {self.lag}")
+            raise ModelError(f"must be between 0 and {MAX_LAG}, got {self.lag}", parameter="lag")
         object.__setattr__(self, "lag", int(self.lag))
 
     @classmethod
@@ -142,7 +142,7 @@ def _indices(values: Iterable[int], what: str) -> tuple[int, ...]:
     out = set()
     for v in values:
         if isinstance(v, bool) or not isinstance(v, int | np.integer) or v < 0:
-            raise ModelError(f"--{what}: expected 0-based indices, got {v!r}")
+            raise ModelError(f"expected 0-based row indices, got {v!r}", parameter=what)
         out.add(int(v))
     return tuple(sorted(out))
 

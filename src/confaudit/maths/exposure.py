@@ -109,8 +109,8 @@ class Exposure:
         return {
             "model": self.model_name,
             "access": {"estimate": str(self.estimate), "lag": lag},
-            "sensors": self.n_sensors,
-            "actuators": self.n_actuators,
+            "n_sensors": self.n_sensors,
+            "n_actuators": self.n_actuators,
             "sensor_names": list(self.sensor_names),
             "actuator_names": list(self.actuator_names),
             "rows": [r.to_json() for r in self.rows],

@@ -24,7 +24,7 @@ from confaudit.errors import ModelError
 from confaudit.model.records import Controller, Model, Plant, observer_based_controller, zoh
 
 _TOP_KEYS = ("name", "sample_time", "plant", "controller")
-_PLANT_KEYS = ("A", "B", "C", "Sigma_w", "Sigma_v", "continuous")
+_PLANT_KEYS = ("A", "B", "C", "Sigma_w", "Sigma_v", "continuous", "outputs", "inputs")
 _CONTROLLER_KEYS = ("A", "B", "C", "D", "K", "L", "Sigma_nu", "y_offset")
 
 
@@ -84,6 +84,10 @@ def dumps_model(model: Model, header: str | None = None) -> str:
         lines += ["", "[plant]", "continuous = false"]
         for key in ("A", "B", "C", "Sigma_w", "Sigma_v"):
             lines.append(_matrix_toml(key, getattr(p, key)))
+        for key in ("outputs", "inputs"):
+            names = getattr(p, key)
+            if names is not None:
+                lines.append(tomli_w.dumps({key: list(names)}).strip())
     c = model.controller
     lines += ["", "[controller]"]
     for key in ("A", "B", "C", "D", "Sigma_nu"):
@@ -143,7 +147,13 @@ def _plant(table: Mapping[str, Any], sample_time: Any) -> Plant:
         # sample_time is validated by Model too; ZOH needs it before that.
         A, B = zoh(A, B, as_positive_float(sample_time, "sample_time"))
     return Plant(
-        A, B, C, _require(table, "Sigma_w", "plant."), _require(table, "Sigma_v", "plant.")
+        A,
+        B,
+        C,
+        _require(table, "Sigma_w", "plant."),
+        _require(table, "Sigma_v", "plant."),
+        table.get("outputs"),
+        table.get("inputs"),
     )
 
 
@@ -191,6 +201,8 @@ def same_model(a: Model, b: Model) -> bool:
         return False
     if a.plant is not None and b.plant is not None:
         pairs += [(getattr(a.plant, k), getattr(b.plant, k)) for k in _PLANT_KEYS[:5]]
+        if (a.plant.outputs, a.plant.inputs) != (b.plant.outputs, b.plant.inputs):
+            return False
     pairs += [
         (getattr(a.controller, k), getattr(b.controller, k))
         for k in ("A", "B", "C", "D", "Sigma_nu", "y_offset")

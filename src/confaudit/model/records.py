@@ -35,13 +35,19 @@ if TYPE_CHECKING:
 
 @dataclass(frozen=True, eq=False)
 class Plant:
-    """Discrete-time plant of eq. (1) with its noise covariances."""
+    """Discrete-time plant of eq. (1) with its noise covariances.
+
+    ``outputs`` and ``inputs`` optionally name the rows of ``y`` and of ``u`` (the
+    channels an attacker may tap, issue 12).
+    """
 
     A: FloatArray
     B: FloatArray
     C: FloatArray
     Sigma_w: FloatArray
     Sigma_v: FloatArray
+    outputs: tuple[str, ...] | None = None
+    inputs: tuple[str, ...] | None = None
 
     def __post_init__(self) -> None:
         A = as_matrix(self.A, "plant.A")
@@ -57,6 +63,8 @@ class Plant:
         object.__setattr__(
             self, "Sigma_v", as_covariance(self.Sigma_v, "plant.Sigma_v", C.shape[0], definite=True)
         )
+        object.__setattr__(self, "outputs", _names(self.outputs, "plant.outputs", C.shape[0]))
+        object.__setattr__(self, "inputs", _names(self.inputs, "plant.inputs", B.shape[1]))
 
     @property
     def n_x(self) -> int:
@@ -69,6 +77,28 @@ class Plant:
     @property
     def n_y(self) -> int:
         return int(self.C.shape[0])
+
+
+def _names(value: Any, key: str, count: int) -> tuple[str, ...] | None:
+    """``None``, or ``count`` distinct non-empty strings (channel names)."""
+    if value is None:
+        return None
+    if isinstance(value, str) or not isinstance(value, list | tuple):
+        raise ModelError(f"{key}: expected a list of {count} names, got {value!r}")
+    names = tuple(value)
+    if len(names) != count:
+        raise ModelError(f"{key}: expected {count} names (one per row), got {len(names)}")
+    for name in names:
+        if not isinstance(name, str) or not name.strip():
+            raise ModelError(f"{key}: every name must be a non-empty string, got {name!r}")
+        if name.strip().isdigit() or "," in name or name.strip().lower() in ("all", "none"):
+            raise ModelError(
+                f"{key}: {name!r} cannot name a channel (a number, a comma, all or none "
+                "would be read as an index list)"
+            )
+    if len(set(names)) != len(names):
+        raise ModelError(f"{key}: names must be distinct, got {list(names)}")
+    return names
 
 
 @dataclass(frozen=True, eq=False)

@@ -1,0 +1,98 @@
+"""``confaudit exposure``: a model file in, every tap set judged, JSON and report out."""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from confaudit import _atomic
+from confaudit.maths.access import DEFAULT_LAG, Estimate
+from confaudit.maths.exposure import Exposure, check_size, exposure
+from confaudit.maths.theory import TheoryOptions
+from confaudit.model.channels import channel_names
+from confaudit.model.file import open_model
+from confaudit.model.records import Model
+
+
+@dataclass(frozen=True, eq=False)
+class ExposureRun:
+    """One model's exposure to each kind of attacker asked for (the first one leads)."""
+
+    model: Model
+    model_file: Path
+    exposures: tuple[Exposure, ...]
+    elapsed_s: float
+
+    @property
+    def title(self) -> str:
+        return self.model.name or self.model_file.name
+
+    def to_json(self) -> dict[str, Any]:
+        """The first attacker's keys at the top level; ``attackers`` holds every one."""
+        docs = [e.to_json() for e in self.exposures]
+        return {**docs[0], "model_file": str(self.model_file), "attackers": docs}
+
+
+def run_exposure(
+    model: str | os.PathLike[str],
+    estimates: Sequence[Estimate] = (Estimate.PREDICTOR,),
+    lag: int = DEFAULT_LAG,
+    options: TheoryOptions | None = None,
+    *,
+    workers: int | None = None,
+) -> ExposureRun:
+    """Load ``model`` (a file or a bundled name) and judge every tap set for each estimate.
+
+    Raises
+    ------
+    ModelError
+        A malformed model, or more channels than exposure enumerates.
+    """
+    start = time.perf_counter()
+    m, path = open_model(model)
+    check_size(m)
+    sensors, actuators = channel_names(m)
+    done = tuple(
+        exposure(
+            m,
+            est,
+            lag,
+            options,
+            workers=workers,
+            sensor_names=sensors,
+            actuator_names=actuators,
+        )
+        for est in dict.fromkeys(estimates)
+    )
+    return ExposureRun(m, Path(path), done, time.perf_counter() - start)
+
+
+def check_outputs(json_path: Path | None, report: Path | None) -> None:
+    """Fail before the work: an unknown report format, an unwritable directory."""
+    if report is not None:
+        from confaudit.outputs.report.document import report_format
+
+        report_format(report)
+    for p in (json_path, report):
+        if p is not None:
+            _atomic.check_writable(p)
+
+
+def write_exposure_outputs(
+    run: ExposureRun, json_path: Path | None, report: Path | None
+) -> list[Path]:
+    """Write the JSON and the report; every file written (the report's PNGs included)."""
+    written: list[Path] = []
+    if json_path is not None:
+        _atomic.write_text(json_path, json.dumps(run.to_json(), indent=2) + "\n")
+        written.append(json_path)
+    if report is not None:
+        from confaudit.outputs.exposure_report import write_exposure_report
+
+        written += write_exposure_report(run.exposures, report, run.title)
+    return written

@@ -31,9 +31,10 @@ from confaudit.maths.estimators.replay import EstimatorName, parse_estimators
 from confaudit.maths.riccati import Backend
 from confaudit.maths.simulate import Block
 from confaudit.maths.simulate import simulate as _simulate
-from confaudit.maths.theory import TheoryOptions, TheoryResult, analyse
+from confaudit.maths.theory import TheoryOptions, TheoryResult
 from confaudit.model import file
 from confaudit.model.records import Model
+from confaudit.workflows.access import AccessRequest, check_model
 from confaudit.workflows.audit_file import Selection, audit_file
 from confaudit.workflows.record import record as _record
 
@@ -79,6 +80,10 @@ def load_model(path_or_name: str | os.PathLike[str]) -> Model:
 def check(
     model: ModelLike,
     *,
+    sensors: str | Sequence[int] | None = None,
+    actuators: str | Sequence[int] | None = None,
+    estimate: Literal["predictor", "filter", "smoother"] = "predictor",
+    lag: int = 50,
     epsilon: float = 1e-3,
     min_residual: float = 0.01,
     unit_circle_tol: float = 1e-9,
@@ -94,6 +99,11 @@ def check(
     ----------
     model
         A :class:`Model`, a model file or a bundled model's name.
+    sensors, actuators
+        The attacker's taps (docs/attackers.md): rows of ``y`` and of ``u`` as 0-based
+        indices, channel names, ``"all"`` or ``"none"``; default every sensor, no actuator.
+    estimate, lag
+        ``"predictor"`` (the paper's), ``"filter"`` or ``"smoother"`` with fixed lag ``lag``.
     epsilon
         ``leak_time`` is the first ``k`` with ``tr Sc(k) <= epsilon * prior_trace``; in (0, 1).
     min_residual
@@ -119,7 +129,15 @@ def check(
         A matrix equation could not be solved to the required accuracy.
     """
     options = _theory_options(epsilon, min_residual, unit_circle_tol, horizon, backend)
-    return analyse(_model(model)[0], options)
+    request = AccessRequest(
+        None if sensors is None else (sensors if isinstance(sensors, str) else tuple(sensors)),
+        None
+        if actuators is None
+        else (actuators if isinstance(actuators, str) else tuple(actuators)),
+        estimate,
+        lag,
+    )
+    return check_model(_model(model)[0], request, options).result
 
 
 def audit_log(

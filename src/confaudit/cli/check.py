@@ -52,28 +52,42 @@ def theory_options(args: argparse.Namespace) -> TheoryOptions:
     )
 
 
+EXIT_LEAK = 3
+
+
 def register(sub: Any) -> None:
+    from confaudit.cli._access import add_access_options
+
     p = sub.add_parser("check", help="the verdict from a model file alone (no log)")
     p.add_argument("model", help="model file (TOML), or a bundled name such as three-tank-KS.toml")
     p.add_argument("--json", action="store_true", help="print the verdict keys as JSON")
+    add_access_options(p)
+    p.add_argument(
+        "--fail-on-leak",
+        action="store_true",
+        help="exit 3 when the verdict is leaks or leaks-slowly (see --against)",
+    )
     add_theory_options(p)
     p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
-    from confaudit.maths.theory import analyse
-    from confaudit.model.file import open_model
+    from confaudit.cli._access import access_request
     from confaudit.outputs.text import text_summary
+    from confaudit.workflows.access import check_model
 
-    model, path = open_model(args.model)
-    result = analyse(model, theory_options(args))
+    done = check_model(args.model, access_request(args), theory_options(args))
+    model, path = done.model, done.model_file
     if args.json:
-        doc = {"model": model.name, "model_file": str(path), **result.to_json()}
-        print(json.dumps(doc, indent=2))
+        print(json.dumps(done.to_json(), indent=2))
     else:
+        assert path is not None
         print(
             text_summary(
-                result, title=f"{model.name or path.name} ({path})", sample_time=model.sample_time
+                done.result,
+                title=f"{model.name or path.name} ({path})",
+                sample_time=model.sample_time,
+                stronger=done.stronger,
             )
         )
-    return 0
+    return EXIT_LEAK if args.fail_on_leak and done.leaks(args.against) else 0

@@ -103,16 +103,21 @@ class Access:
         n_y = model.controller.n_y
         bad = [i for i in self.sensors if i >= n_y]
         if bad:
-            raise ModelError(f"--sensors: index {bad[0]} out of range (the model has {n_y})")
+            raise ModelError(
+                f"row {bad[0]} out of range (the model has {n_y})", parameter="sensors"
+            )
         if self.actuators:
             n_u = model.controller.n_u
             if n_u is None:
                 raise ModelError(
-                    "--actuators: the model has no actuator map (controller.C, controller.D)"
+                    "the model has no actuator map (controller.C, controller.D) to tap",
+                    parameter="actuators",
                 )
             bad = [i for i in self.actuators if i >= n_u]
             if bad:
-                raise ModelError(f"--actuators: index {bad[0]} out of range (the model has {n_u})")
+                raise ModelError(
+                    f"row {bad[0]} out of range (the model has {n_u})", parameter="actuators"
+                )
 
     def label(self, sensor_names: Iterable[str] = (), actuator_names: Iterable[str] = ()) -> str:
         """A short human label, e.g. ``filter on y[0,1] + u[1]``."""

@@ -142,8 +142,8 @@ def check_size(model: Model) -> None:
         raise ModelError(
             f"exposure: the model has {p} sensor and {m} actuator rows, {p + m} channels, "
             f"so 2^{p + m} = {2 ** (p + m):,} tap sets; exposure enumerates every tap set "
-            f"only up to {MAX_CHANNELS} channels ({2**MAX_CHANNELS:,} sets). Judge particular "
-            "tap sets with `confaudit check --sensors ... --actuators ...`"
+            f"only up to {MAX_CHANNELS} channels ({2**MAX_CHANNELS:,} sets); judge particular "
+            "tap sets one at a time instead"
         )
 
 

@@ -15,7 +15,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from enum import StrEnum
-from typing import Any, Literal, get_args
+from typing import Any, Literal, Protocol, get_args
 
 import numpy as np
 import numpy.typing as npt
@@ -27,6 +27,12 @@ from confaudit.maths.access import Access, CrossCheck
 from confaudit.maths.assumptions import check_assumptions
 from confaudit.maths.closedloop import ClosedLoop, closed_loop, lyapunov, spectral_radius
 from confaudit.model.records import Model
+
+
+class JsonDocument(Protocol):
+    """Anything with a JSON rendering."""
+
+    def to_json(self) -> dict[str, Any]: ...
 
 
 class Verdict(StrEnum):
@@ -112,6 +118,9 @@ class TheoryResult:
     #: ``theorem`` (the paper's results decide) or ``numerical`` (the recursion does).
     basis: Literal["theorem", "numerical"] | None = None
     cross_check: CrossCheck | None = None
+    #: The attackers one step stronger (a :class:`confaudit.maths.stronger.StrongerAttackers`,
+    #: set by ``confaudit check`` and the audits; typed by its JSON only, against a cycle).
+    stronger_attackers: JsonDocument | None = None
 
     def to_json(self) -> dict[str, Any]:
         """The verdict keys of docs/json.md (JSON-ready), then the options and extras."""
@@ -121,6 +130,8 @@ class TheoryResult:
             extra["access"] = self.access.to_json()
             extra["verdict_basis"] = self.basis
             extra["cross_check"] = None if self.cross_check is None else self.cross_check.to_json()
+        if self.stronger_attackers is not None:
+            extra["stronger_attackers"] = self.stronger_attackers.to_json()
         return {
             "verdict": str(self.verdict),
             "perfectly_estimable": self.perfectly_estimable,

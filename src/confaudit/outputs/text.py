@@ -11,20 +11,29 @@ from typing import TYPE_CHECKING
 
 from confaudit.maths.theory import TheoryResult, Verdict
 from confaudit.outputs._format import count, num
+from confaudit.outputs.attacker_text import attacker_line, stronger_lines
 
 if TYPE_CHECKING:
     from confaudit.audit.core import AuditResult
+    from confaudit.maths.stronger import StrongerAttackers
 
 
 def text_summary(
-    result: TheoryResult, title: str | None = None, sample_time: float | None = None
+    result: TheoryResult,
+    title: str | None = None,
+    sample_time: float | None = None,
+    stronger: StrongerAttackers | None = None,
 ) -> str:
-    """A short human summary: verdict, spectral radii, leak time, assumptions, advice."""
+    """A short human summary: verdict, spectral radii, leak time, assumptions, advice;
+    with ``stronger``, the attacker judged and the stronger attackers (their warning
+    right below the verdict: no false assurance)."""
     r = result
     lines = []
     if title:
         lines.append(title)
     lines.append(f"{verdict_label(r.verdict)}: {leak_sentence(r, sample_time)}")
+    if stronger is not None and stronger.warning:
+        lines.append(stronger.warning)
     lines.append(f"  controller spectral radius rho(Ac)   {r.controller_spectral_radius:.6g}")
     lines.append(
         f"  closed-loop spectral radius rho(Az') {num(r.closed_loop_spectral_radius, '.6g')}"
@@ -47,7 +56,8 @@ def text_summary(
         lines.append(f"    {name:<38} {mark}")
     lines.extend(f"  note: {n}" for n in r.notes)
     tol = r.options.unit_circle_tol
-    if r.controller_spectral_radius > 1.0 + tol:
+    hidden = r.verdict in (Verdict.CONFIDENTIAL, Verdict.PARTIAL)
+    if r.controller_spectral_radius > 1.0 + tol and hidden:
         lines += [
             "  The controller is unstable, and that is what keeps its state confidential",
             "  (Section 4.2). The price: a larger sensitivity integral (Bode) than a stable",
@@ -55,11 +65,22 @@ def text_summary(
             "  Prefer noise injection (confaudit defend) unless the plant needs an unstable",
             "  controller anyway.",
         ]
+        if stronger is not None and stronger.changing:
+            lines.append(
+                "  And it protects only against the attacker judged: see the stronger "
+                "attackers below (a recording, or one more tapped channel)."
+            )
     elif abs(r.controller_spectral_radius - 1.0) <= tol and r.perfectly_estimable:
         lines += [
             "  A controller mode on the unit circle only slows the listener down: the error",
             "  still tends to zero (Proposition 3). This is not a defence.",
         ]
+    if r.access is not None:
+        names = (stronger.sensor_names, stronger.actuator_names) if stronger else ((), ())
+        lines.append("  " + attacker_line(r, names))
+    if stronger is not None:
+        more = stronger_lines(stronger)
+        lines += more[:-1] if stronger.warning else more
     return "\n".join(lines)
 
 

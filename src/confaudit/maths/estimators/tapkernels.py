@@ -1,0 +1,284 @@
+"""numba kernel of the tapped attacker's replay (see :mod:`.tapreference` for the equations).
+
+The square-root array step of :mod:`confaudit.maths._tap_kernels` (same pre-array, same
+row acceptance) with the estimate carried along; ``cache=True``, ``nogil=True``. Tested
+against the numpy twin :func:`confaudit.maths.estimators.tapreference.tap_replay_numpy`.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numba
+import numpy as np
+
+from confaudit._validate import FloatArray
+from confaudit.maths._tap_kernels import IntArray, TapSystem, _householder_row, _pre_array
+from confaudit.maths.estimators.kernels import BoolArray
+
+#: ``TapReplayRule.kind``: what ``xc_hat`` holds.
+PREDICTOR, FILTER, SMOOTHER = 0, 1, 2
+
+
+class TapReplayRule(NamedTuple):
+    """Controller block ``c0:c1``; ``kind`` (:data:`PREDICTOR`, :data:`FILTER`,
+    :data:`SMOOTHER`) and the smoother's ``lag``; convergence flags by ``rtol`` over
+    ``patience`` steps; ``pivot_tol`` of the row acceptance; rows whose pivot is below
+    ``nis_floor`` of their scale are left out of the NIS (nearly known rows: their
+    normalised innovation is the estimate's rounding over the covariance's)."""
+
+    c0: int
+    c1: int
+    kind: int
+    lag: int
+    rtol: float
+    patience: int
+    pivot_tol: float
+    nis_floor: float
+
+
+class TapReplayOutputs(NamedTuple):
+    """Per sample: the estimate of the chosen kind and ``diag`` of its error covariance,
+    the predictor's plant estimate, the innovation, its covariance, NIS and degrees of
+    freedom (rows used), and whether the covariance had converged."""
+
+    xc_hat: FloatArray
+    x_hat: FloatArray
+    innovation: FloatArray
+    innovation_cov: FloatArray
+    nis: FloatArray
+    dof: FloatArray
+    diag: FloatArray
+    const: BoolArray
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _condition_rows(
+    M: FloatArray,
+    q: int,
+    rows: int,
+    scale: FloatArray,
+    tol: float,
+    v: FloatArray,
+    accepted: IntArray,
+    ratio: FloatArray,
+) -> int:  # pragma: no cover
+    """The row acceptance of :func:`confaudit.maths._tap_kernels._condition`, recording
+    which rows were used and each one's pivot over its scale."""
+    cols = M.shape[1]
+    c = 0
+    for a in range(q):
+        if c >= cols:
+            break
+        total = 0.0
+        for j in range(cols):
+            total += M[a, j] * M[a, j]
+        resid = 0.0
+        for j in range(c, cols):
+            resid += M[a, j] * M[a, j]
+        ref = total if total > scale[a] else scale[a]
+        if resid == 0.0 or resid <= tol * ref:
+            continue
+        _householder_row(M, a, c, a + 1, rows, v)
+        accepted[c] = a
+        ratio[c] = resid / ref
+        c += 1
+    return c
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def tap_replay(
+    sy: TapSystem,
+    rule: TapReplayRule,
+    U0: FloatArray,
+    m: FloatArray,
+    missing: BoolArray,
+    out: TapReplayOutputs,
+) -> tuple[FloatArray, FloatArray, int]:  # pragma: no cover - compiled; tested against numpy
+    """Replay the tapped measurements ``m`` (deviations, ``N x q``). Returns the final
+    predictor covariance, the last predictor gain (``n x q``, zero columns for rows not
+    used) and the first sample at which the covariance had converged (``-1``: never)."""
+    A, H = sy.A, sy.H
+    c0, c1, kind, lag, rtol, patience, tol, nis_floor = rule
+    n = A.shape[0]
+    q = H.shape[0]
+    nc = c1 - c0
+    cols = n + sy.L_xi.shape[1]
+    smooth = kind == SMOOTHER
+    N = m.shape[0]
+    slots = lag + 1 if smooth else 1
+    rows = q + 3 * n if smooth else q + 2 * n
+    M = np.zeros((q + 3 * n, cols))
+    v = np.zeros(cols)
+    U = U0.copy()
+    P = np.empty((n, n))
+    Pprev = np.empty((n, n))
+    zh = np.zeros(n)
+    zn = np.zeros(n)
+    e = np.zeros(q)
+    nu = np.zeros(max(q, 1))
+    accepted = np.zeros(max(q, 1), dtype=np.int64)
+    ratio = np.zeros(max(q, 1))
+    V = np.zeros((slots, nc, n))
+    G = np.zeros((slots, nc, nc))
+    est = np.zeros((slots, nc))
+    start = np.full(slots, -1)
+    W = np.zeros((nc, cols))
+    gain = np.zeros((n, q))
+    streak = 0
+    conv = -1
+    for t in range(N):
+        for i in range(n):
+            for j in range(i + 1):
+                acc = 0.0
+                for l in range(n):
+                    acc += U[i, l] * U[j, l]
+                P[i, j] = acc
+                P[j, i] = acc
+        if t > 0:
+            change = 0.0
+            big = 0.0
+            for i in range(n):
+                for j in range(n):
+                    d = abs(P[i, j] - Pprev[i, j])
+                    if d > change:
+                        change = d
+                    if abs(P[i, j]) > big:
+                        big = abs(P[i, j])
+            streak = streak + 1 if change <= rtol * big else 0
+            if streak >= patience and conv < 0:
+                conv = t
+        for i in range(c0):
+            out.x_hat[t, i] = zh[i]
+        out.const[t] = streak >= patience
+        if smooth:
+            s = t % slots
+            start[s] = t
+            for i in range(nc):
+                est[s, i] = zh[c0 + i]
+                for j in range(n):
+                    V[s, i, j] = U[c0 + i, j]
+                for j in range(nc):
+                    G[s, i, j] = 0.0
+        _pre_array(sy, U, smooth, M)
+        for a in range(q):
+            for b in range(q):
+                acc = 0.0
+                for j in range(cols):
+                    acc += M[a, j] * M[b, j]
+                out.innovation_cov[t, a, b] = acc
+        observed = not missing[t]
+        c = 0
+        if observed:
+            for a in range(q):
+                acc = m[t, a]
+                for l in range(n):
+                    acc -= H[a, l] * zh[l]
+                e[a] = acc
+                out.innovation[t, a] = acc
+            c = _condition_rows(M, q, rows, sy.scale, tol, v, accepted, ratio)
+            nis = 0.0
+            dof = 0
+            for b in range(c):
+                a = accepted[b]
+                acc = e[a]
+                for l in range(b):
+                    acc -= M[a, l] * nu[l]
+                nu[b] = acc / M[a, b]
+                if ratio[b] >= nis_floor:
+                    nis += nu[b] * nu[b]
+                    dof += 1
+            out.nis[t] = nis
+            out.dof[t] = dof
+        else:
+            for a in range(q):
+                out.innovation[t, a] = np.nan
+            out.nis[t] = np.nan
+            out.dof[t] = 0.0
+        if kind == PREDICTOR:
+            for i in range(nc):
+                out.xc_hat[t, i] = zh[c0 + i]
+                out.diag[t, i] = P[c0 + i, c0 + i]
+        elif kind == FILTER:
+            for i in range(nc):
+                acc = zh[c0 + i]
+                for b in range(c):
+                    acc += M[q + n + c0 + i, b] * nu[b]
+                out.xc_hat[t, i] = acc
+                d = 0.0
+                for l in range(c, cols):
+                    d += M[q + n + c0 + i, l] * M[q + n + c0 + i, l]
+                out.diag[t, i] = d
+        if c > 0:
+            # gain = Y_p X_A^-1 in the accepted rows' columns (X_A lower triangular)
+            for i in range(n):
+                for a in range(q):
+                    gain[i, a] = 0.0
+                for bb in range(c - 1, -1, -1):
+                    acc = M[q + i, bb]
+                    for l in range(bb + 1, c):
+                        acc -= gain[i, accepted[l]] * M[accepted[l], bb]
+                    gain[i, accepted[bb]] = acc / M[accepted[bb], bb]
+        for i in range(n):
+            acc = 0.0
+            for l in range(n):
+                acc += A[i, l] * zh[l]
+            for b in range(c):
+                acc += M[q + i, b] * nu[b]
+            zn[i] = acc
+        for i in range(n):
+            zh[i] = zn[i]
+        for i in range(n):
+            col = c + i
+            if col >= cols:
+                break
+            _householder_row(M, q + i, col, q + i + 1, rows, v)
+        if smooth:
+            for s in range(slots):
+                if start[s] < 0:
+                    continue
+                for i in range(nc):
+                    for j in range(cols):
+                        acc = 0.0
+                        for l in range(n):
+                            acc += V[s, i, l] * M[q + 2 * n + l, j]
+                        W[i, j] = acc
+                for i in range(nc):
+                    acc = 0.0
+                    for b in range(c):
+                        acc += W[i, b] * nu[b]
+                    est[s, i] += acc
+                if t - start[s] == lag:
+                    k = start[s]
+                    for i in range(nc):
+                        out.xc_hat[k, i] = est[s, i]
+                        d = G[s, i, i]
+                        for l in range(c, cols):
+                            d += W[i, l] * W[i, l]
+                        out.diag[k, i] = d
+                    start[s] = -1
+                    continue
+                for i in range(nc):
+                    for j in range(n):
+                        col = c + j
+                        V[s, i, j] = W[i, col] if col < cols else 0.0
+                    for j in range(i + 1):
+                        acc = 0.0
+                        for l in range(c + n, cols):
+                            acc += W[i, l] * W[j, l]
+                        G[s, i, j] += acc
+                        if i != j:
+                            G[s, j, i] += acc
+        for i in range(n):
+            for j in range(n):
+                col = c + j
+                U[i, j] = M[q + i, col] if col < cols else 0.0
+                Pprev[i, j] = P[i, j]
+    for i in range(n):
+        for j in range(i + 1):
+            acc = 0.0
+            for l in range(n):
+                acc += U[i, l] * U[j, l]
+            P[i, j] = acc
+            P[j, i] = acc
+    return P, gain, conv

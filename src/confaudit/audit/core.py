@@ -20,6 +20,7 @@ import numpy as np
 from confaudit._validate import FloatArray
 from confaudit.errors import ModelError
 from confaudit.logs.read import LogData
+from confaudit.maths.access import Access, AccessRequest
 from confaudit.maths.estimators.crosscheck import CrossCheck, cross_check
 from confaudit.maths.estimators.replay import (
     EstimatorName,
@@ -28,6 +29,7 @@ from confaudit.maths.estimators.replay import (
     applicable_estimators,
     run_estimators,
 )
+from confaudit.maths.estimators.tapped import TappedTrace, run_tapped
 from confaudit.maths.findings import (
     Consistency,
     ErrorSummary,
@@ -36,7 +38,8 @@ from confaudit.maths.findings import (
     error_summary,
     nis_consistency,
 )
-from confaudit.maths.theory import TheoryOptions, TheoryResult, Verdict, analyse
+from confaudit.maths.stronger import StrongerAttackers, judge_with_stronger
+from confaudit.maths.theory import TheoryOptions, TheoryResult, Verdict
 from confaudit.model.records import Model
 
 
@@ -49,6 +52,8 @@ class AuditOptions:
     tail_fraction: float = 0.1
     #: Replay the first this many samples through filterpy as well (``None``: do not).
     cross_check: int | None = None
+    #: The attacker (``None``: the paper's: every sensor, no actuator, predictor).
+    access: AccessRequest | None = None
 
 
 @dataclass(frozen=True, eq=False)
@@ -122,6 +127,21 @@ class AuditResult:
         """The verdict is one ``--fail-on-leak`` fails on."""
         return self.theory.verdict in (Verdict.LEAKS, Verdict.LEAKS_SLOWLY)
 
+    def leaks_against(self, against: str = "predictor") -> bool:
+        """``--fail-on-leak --against``: the attacker judged leaks (``predictor``), or it or
+        any of ``stronger_attackers`` does (``any``)."""
+        if self.leaks:
+            return True
+        stronger = self.theory.stronger_attackers
+        return against == "any" and isinstance(stronger, StrongerAttackers) and stronger.any_leaks
+
+    @property
+    def access(self) -> Access:
+        """The attacker of the verdict and of the ``kalman`` entry."""
+        if self.theory.access is not None:
+            return self.theory.access
+        return Access.paper(self.model.controller.n_y)
+
     def to_json(self) -> dict[str, Any]:
         """The audit JSON of docs/json.md: the verdict keys at the top level, then the log's findings."""
         log, dmg = self.log, self.log.damage
@@ -164,11 +184,25 @@ def audit(
     model_source: str = "<model>",
     theory: TheoryResult | None = None,
 ) -> AuditResult:
-    """Audit ``log`` against ``model`` (``theory`` may be passed in when already computed)."""
+    """Audit ``log`` against ``model`` (``theory`` may be passed in when already computed,
+    by :func:`audit_theory` for the same attacker).
+
+    Under an attacker other than the paper's (``options.access``), only the tapped
+    channels are replayed: the ``kalman`` entry is the optimal estimator of the chosen
+    kind on them (:func:`confaudit.maths.estimators.tapped.run_tapped`), and the
+    observer and replica, which need every sensor, run only when every sensor is tapped.
+    """
     opt = options or AuditOptions()
-    th = theory if theory is not None else analyse(model, opt.theory)
-    which = _which(model, opt.estimators, th)
-    traces = run_estimators(model, log.y, which, closed=th.closed)
+    th = theory if theory is not None else audit_theory(model, opt.theory, opt.access)
+    access = th.access or Access.paper(model.controller.n_y)
+    which = _which(model, opt.estimators, th, access)
+    if access.is_paper(model.controller.n_y) or "kalman" not in which:
+        traces = run_estimators(model, log.y, which, closed=th.closed)
+    else:
+        rest = tuple(w for w in which if w != "kalman")
+        traces = {"kalman": run_tapped(model, access, log.y, log.u, closed=th.closed)}
+        if rest:
+            traces.update(run_estimators(model, log.y, rest, closed=th.closed))
     findings = {name: _finding(name, trace, log, model, th, opt) for name, trace in traces.items()}
     return AuditResult(
         log_path=log_path,
@@ -182,10 +216,31 @@ def audit(
     )
 
 
+def audit_theory(
+    model: Model,
+    options: TheoryOptions | None = None,
+    access: AccessRequest | None = None,
+    *,
+    paper: TheoryResult | None = None,
+) -> TheoryResult:
+    """The model-only part of an audit: the verdict for the attacker ``access`` names
+    (default the paper's), with its ``stronger_attackers``; ``paper`` may pass the paper
+    attacker's :func:`confaudit.maths.theory.analyse` when already computed."""
+    chosen = (access or AccessRequest()).resolve(model)
+    result, _ = judge_with_stronger(model, chosen, options, paper)
+    return result
+
+
 def _which(
-    model: Model, requested: Collection[EstimatorName] | None, th: TheoryResult
+    model: Model,
+    requested: Collection[EstimatorName] | None,
+    th: TheoryResult,
+    access: Access,
 ) -> tuple[EstimatorName, ...]:
     possible = tuple(applicable_estimators(model, th.closed))
+    if not access.all_sensors(model.controller.n_y):
+        # the observer and the replica are the paper's attacker's: they need every sensor
+        possible = tuple(p for p in possible if p == "kalman")
     if requested is None:
         return possible
     for name in requested:
@@ -208,6 +263,12 @@ def _cross_check(
     if samples is None:
         return None
     kalman = traces.get("kalman")
+    if isinstance(kalman, TappedTrace):
+        raise ModelError(
+            "the filterpy cross-check replays the paper's attacker (every sensor, the "
+            "predictor); the tapped estimator is tested against filterpy in the test suite",
+            parameter="cross_check",
+        )
     if not isinstance(kalman, PredictorTrace) or th.closed is None:
         raise ModelError(
             "the cross-check replays the kalman estimator, which needs the plant model "
@@ -286,6 +347,8 @@ def _consistency(
     traces: dict[EstimatorName, EstimatorTrace], log: LogData, model: Model
 ) -> Consistency:
     kalman = traces.get("kalman")
+    if isinstance(kalman, TappedTrace) and kalman.nis_dof is not None:
+        return nis_consistency(kalman.nis, kalman.nis_dof)
     if isinstance(kalman, PredictorTrace):
         return nis_consistency(kalman.nis, model.controller.n_y)
     if log.xc is not None:

@@ -6,6 +6,7 @@ import argparse
 from pathlib import Path
 from typing import Any
 
+from confaudit.cli._access import access_request, add_access_options
 from confaudit.cli._channels import add_channel_options, selection
 from confaudit.cli.check import add_theory_options, theory_options
 
@@ -38,10 +39,11 @@ def register(sub: Any) -> None:
         help="write the report: Markdown with PNG plots beside it, or one self-contained HTML page",
     )
     p.add_argument("--rrd", metavar="OUT.rrd", help="write a Rerun recording of the traces")
+    add_access_options(p)
     p.add_argument(
         "--fail-on-leak",
         action="store_true",
-        help="exit 3 when the verdict is leaks or leaks-slowly",
+        help="exit 3 when the verdict is leaks or leaks-slowly (see --against)",
     )
     p.add_argument(
         "--fail-on-mismatch",
@@ -64,6 +66,7 @@ def run(args: argparse.Namespace) -> int:
         theory=theory_options(args),
         estimators=parse_estimators(args.estimators),
         cross_check=args.cross_check,
+        access=access_request(args),
     )
     outputs = AuditOutputs(json=_path(args.json), report=_path(args.report), rrd=_path(args.rrd))
     outputs.check()
@@ -80,7 +83,7 @@ def run(args: argparse.Namespace) -> int:
         print(f"recording: {written.rrd} (open it with: confaudit view {written.rrd})")
     if args.fail_on_mismatch and result.consistency.passed is False:
         return EXIT_MISMATCH
-    return EXIT_LEAK if args.fail_on_leak and result.leaks else 0
+    return EXIT_LEAK if args.fail_on_leak and result.leaks_against(args.against) else 0
 
 
 def _path(arg: str | None) -> Path | None:

@@ -8,6 +8,7 @@ import os
 from collections.abc import Callable, Iterator
 from typing import TYPE_CHECKING, Any
 
+from confaudit.cli._access import access_request, add_access_options
 from confaudit.cli._progress import progress_bar
 from confaudit.cli.check import add_theory_options, theory_options
 from confaudit.outputs._format import count
@@ -74,6 +75,7 @@ def register(sub: Any) -> None:
         help=f"exit {EXIT_FAILED_ROWS} when any log failed (for CI; by default failed logs "
         "are rows of the summary and the exit status is 0)",
     )
+    add_access_options(p, against=False)
     add_theory_options(p)
     p.set_defaults(func=run)
 
@@ -94,7 +96,7 @@ def run(args: argparse.Namespace) -> int:
     if args.scheduler is not None and args.jobs is not None:
         raise ConfauditError("--jobs and --scheduler exclude each other (the cluster decides)")
     options = BatchOptions(
-        audit=AuditOptions(theory=theory_options(args)),
+        audit=AuditOptions(theory=theory_options(args), access=access_request(args)),
         model=load_audit_model(args.model),
         report=args.report,
         rrd=args.rrd,

@@ -29,6 +29,7 @@ import numpy as np
 from confaudit._validate import FloatArray, frozen
 from confaudit.errors import ModelError
 from confaudit.maths.closedloop import ClosedLoop
+from confaudit.model.channels import channel_names, resolve_channels
 from confaudit.model.records import Model
 
 #: Fixed lag of the smoother when none is given (``--lag``).
@@ -156,6 +157,46 @@ def _channels(symbol: str, idx: tuple[int, ...], names: list[str]) -> str:
     if names and all(i < len(names) for i in idx):
         return ", ".join(names[i] for i in idx)
     return f"{symbol}[{','.join(str(i) for i in idx)}]"
+
+
+@dataclass(frozen=True)
+class AccessRequest:
+    """An attacker as the user writes it (strings or index lists; ``None``: default)."""
+
+    sensors: str | tuple[int, ...] | None = None
+    actuators: str | tuple[int, ...] | None = None
+    estimate: Estimate | str = Estimate.PREDICTOR
+    lag: int = DEFAULT_LAG
+
+    def resolve(self, model: Model) -> Access:
+        """The :class:`Access` this names in ``model``.
+
+        Raises
+        ------
+        ModelError
+            An unknown channel, a row out of range, actuator rows without an actuator map.
+        """
+        names_y, names_u = channel_names(model)
+        c = model.controller
+        sensors = resolve_channels(
+            self.sensors, c.n_y, names_y, parameter="sensors", default_all=True
+        )
+        wanted = self.actuators
+        if (
+            c.n_u is None
+            and wanted is not None
+            and str(wanted).strip().lower() not in ("none", "", "()")
+        ):
+            raise ModelError(
+                "the model has no actuator map (controller.C, controller.D) to tap",
+                parameter="actuators",
+            )
+        actuators = resolve_channels(
+            wanted, c.n_u or 0, names_u, parameter="actuators", default_all=False
+        )
+        access = Access(sensors, actuators, Estimate(self.estimate), self.lag)
+        access.check(model)
+        return access
 
 
 @dataclass(frozen=True, eq=False)

@@ -91,6 +91,8 @@ class Attackers:
 
     model: Model
     options: TheoryOptions = field(default_factory=TheoryOptions)
+    #: The paper's attacker's analysis, when the caller has it already.
+    paper_result: TheoryResult | None = None
 
     @cached_property
     def base(self) -> TheoryResult:
@@ -100,6 +102,8 @@ class Attackers:
     @cached_property
     def paper(self) -> TheoryResult:
         """The paper's attacker, by :func:`confaudit.maths.theory.analyse`."""
+        if self.paper_result is not None:
+            return self.paper_result
         return analyse(self.model, self.options)
 
     def judge(

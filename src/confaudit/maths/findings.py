@@ -93,14 +93,24 @@ def error_summary(
     return ErrorSummary(rms, rms / ref if ref > 0 else None, int(np.count_nonzero(ok)))
 
 
-def nis_consistency(nis: FloatArray, dof_per_sample: int, alpha: float = ALPHA) -> Consistency:
-    """Two-sided chi-square test of the summed NIS (NaN entries, i.e. gaps, are skipped)."""
+def nis_consistency(
+    nis: FloatArray, dof_per_sample: int | FloatArray, alpha: float = ALPHA
+) -> Consistency:
+    """Two-sided chi-square test of the summed NIS (NaN entries, i.e. gaps, are skipped).
+
+    ``dof_per_sample`` is a number, or one per sample (the tapped attacker's NIS sums
+    over the rows it did not already know)."""
     ok = np.isfinite(nis)
     n = int(np.count_nonzero(ok))
     if n == 0:
         return Consistency("nis-chi2", None, None, None, None, None, 0)
     total = float(np.sum(nis[ok]))
-    dof = n * dof_per_sample
+    if isinstance(dof_per_sample, int):
+        dof = n * dof_per_sample
+    else:
+        dof = round(float(np.sum(np.asarray(dof_per_sample)[ok])))
+    if dof <= 0:
+        return Consistency("nis-chi2", None, None, None, None, None, 0)
     # chi2(dof) cdf and survival function as regularised incomplete gamma functions
     cdf = float(scipy.special.gammainc(dof / 2.0, total / 2.0))
     sf = float(scipy.special.gammaincc(dof / 2.0, total / 2.0))

@@ -9,12 +9,14 @@ verdict says, the result carries a warning that the text output and reports prin
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
 from confaudit.maths.access import DEFAULT_LAG, Access, Estimate
 from confaudit.maths.attackers import Attackers
-from confaudit.maths.theory import TheoryResult, Verdict
+from confaudit.maths.theory import TheoryOptions, TheoryResult, Verdict
+from confaudit.model.channels import channel_names
+from confaudit.model.records import Model
 
 #: How much a verdict gives away, for "a stronger attacker changes the verdict".
 SEVERITY = {
@@ -143,3 +145,20 @@ def stronger_attackers(
             )
         )
     return StrongerAttackers(result.verdict, tuple(found), sensor_names, actuator_names)
+
+
+def judge_with_stronger(
+    model: Model,
+    access: Access,
+    options: TheoryOptions | None = None,
+    paper: TheoryResult | None = None,
+) -> tuple[TheoryResult, StrongerAttackers]:
+    """The verdict for ``access`` (with its cross-check and ``stronger_attackers``) and
+    the stronger attackers; ``paper`` may pass the paper attacker's analysis if known."""
+    judge = Attackers(model, options or TheoryOptions(), paper)
+    result = judge.judge(access)
+    names_y, names_u = channel_names(model)
+    stronger = stronger_attackers(
+        judge, result, access, sensor_names=names_y, actuator_names=names_u
+    )
+    return replace(result, stronger_attackers=stronger), stronger

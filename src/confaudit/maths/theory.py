@@ -129,7 +129,9 @@ class TheoryResult:
         if self.access is not None:
             extra["access"] = self.access.to_json()
             extra["verdict_basis"] = self.basis
-            extra["cross_check"] = None if self.cross_check is None else self.cross_check.to_json()
+            extra["limit_cross_check"] = (
+                None if self.cross_check is None else self.cross_check.to_json()
+            )
         if self.stronger_attackers is not None:
             extra["stronger_attackers"] = self.stronger_attackers.to_json()
         return {

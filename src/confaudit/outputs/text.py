@@ -7,15 +7,16 @@ a marginal one (the leak is slow but real, Proposition 3).
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
+from confaudit.maths.stronger import StrongerAttackers
 from confaudit.maths.theory import TheoryResult, Verdict
+from confaudit.model.channels import channel_names
 from confaudit.outputs._format import count, num
 from confaudit.outputs.attacker_text import attacker_line, stronger_lines
 
 if TYPE_CHECKING:
     from confaudit.audit.core import AuditResult
-    from confaudit.maths.stronger import StrongerAttackers
 
 
 def text_summary(
@@ -146,6 +147,10 @@ def audit_summary(result: AuditResult) -> str:
             f"  sample time: audited at the given {log.sample_time:g} s; the model was "
             f"discretised at {a.model.sample_time:g} s"
         )
+    lines.append("  " + attacker_line(th, channel_names(a.model)))
+    stronger = th.stronger_attackers
+    if isinstance(stronger, StrongerAttackers) and stronger.warning:
+        lines.append(stronger.warning)
     c = a.consistency
     if c.passed is None:
         lines.append(
@@ -156,7 +161,8 @@ def audit_summary(result: AuditResult) -> str:
     elif c.method == "nis-chi2":
         lines.append(
             f"  model vs log: {'consistent' if c.passed else 'INCONSISTENT'} "
-            f"(mean NIS {c.mean_nis:.4g} for {result.model.controller.n_y} expected, p = {c.p_value:.3g})"
+            f"(mean NIS {c.mean_nis:.4g} for {_expected(c, result.model.controller.n_y)} "
+            f"expected, p = {c.p_value:.3g})"
         )
     else:
         lines.append(
@@ -204,3 +210,10 @@ def audit_summary(result: AuditResult) -> str:
                 f"  {name:<9} ran (the log has no controller state or actuator to compare)"
             )
     return "\n".join(lines)
+
+
+def _expected(c: Any, n_y: int) -> str:
+    """The mean NIS a consistent model gives: its degrees of freedom per sample."""
+    if c.dof is not None and c.samples:
+        return format(c.dof / c.samples, ".4g")
+    return str(n_y)

@@ -1,67 +1,25 @@
-"""Which attacker a user asks for, and ``confaudit check`` for it (issue 12).
+"""``confaudit check`` for the attacker a user asks for (issue 12).
 
 The options ``--sensors``, ``--actuators`` (0-based rows, ``all``, ``none`` or the model's
-channel names), ``--estimate`` and ``--lag`` become an :class:`Access` for one model;
-:func:`check_model` judges it and the attackers one step stronger.
+channel names), ``--estimate`` and ``--lag`` make an
+:class:`~confaudit.maths.access.AccessRequest`; :func:`check_model` judges it and the
+attackers one step stronger.
 """
 
 from __future__ import annotations
 
 import os
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from confaudit.errors import ModelError
-from confaudit.maths.access import DEFAULT_LAG, Access, Estimate
-from confaudit.maths.attackers import Attackers
-from confaudit.maths.stronger import StrongerAttackers, stronger_attackers
+from confaudit.maths.access import Access, AccessRequest
+from confaudit.maths.stronger import StrongerAttackers, judge_with_stronger
 from confaudit.maths.theory import TheoryOptions, TheoryResult, Verdict
-from confaudit.model.channels import channel_names, resolve_channels
 from confaudit.model.file import open_model
 from confaudit.model.records import Model
 
 LEAKING = (Verdict.LEAKS, Verdict.LEAKS_SLOWLY)
-
-
-@dataclass(frozen=True)
-class AccessRequest:
-    """An attacker as the user writes it (strings or index lists; ``None``: default)."""
-
-    sensors: str | tuple[int, ...] | None = None
-    actuators: str | tuple[int, ...] | None = None
-    estimate: Estimate | str = Estimate.PREDICTOR
-    lag: int = DEFAULT_LAG
-
-    def resolve(self, model: Model) -> Access:
-        """The :class:`Access` this names in ``model``.
-
-        Raises
-        ------
-        ModelError
-            An unknown channel, a row out of range, actuator rows without an actuator map.
-        """
-        names_y, names_u = channel_names(model)
-        c = model.controller
-        sensors = resolve_channels(
-            self.sensors, c.n_y, names_y, parameter="sensors", default_all=True
-        )
-        wanted = self.actuators
-        if (
-            c.n_u is None
-            and wanted is not None
-            and str(wanted).strip().lower() not in ("none", "", "()")
-        ):
-            raise ModelError(
-                "the model has no actuator map (controller.C, controller.D) to tap",
-                parameter="actuators",
-            )
-        actuators = resolve_channels(
-            wanted, c.n_u or 0, names_u, parameter="actuators", default_all=False
-        )
-        access = Access(sensors, actuators, Estimate(self.estimate), self.lag)
-        access.check(model)
-        return access
 
 
 @dataclass(frozen=True, eq=False)
@@ -89,19 +47,6 @@ class CheckResult:
         }
 
 
-def judge_with_stronger(
-    model: Model, access: Access, options: TheoryOptions | None = None
-) -> tuple[TheoryResult, StrongerAttackers]:
-    """The verdict for ``access`` (with its cross-check) and the stronger attackers'."""
-    judge = Attackers(model, options or TheoryOptions())
-    result = judge.judge(access)
-    names_y, names_u = channel_names(model)
-    stronger = stronger_attackers(
-        judge, result, access, sensor_names=names_y, actuator_names=names_u
-    )
-    return replace(result, stronger_attackers=stronger), stronger
-
-
 def check_model(
     model: Model | str | os.PathLike[str],
     request: AccessRequest | None = None,
@@ -116,3 +61,6 @@ def check_model(
     access = (request or AccessRequest()).resolve(m)
     result, stronger = judge_with_stronger(m, access, options)
     return CheckResult(m, path, access, result, stronger)
+
+
+__all__ = ["AccessRequest", "CheckResult", "check_model"]

@@ -23,9 +23,12 @@ from confaudit.audit.core import AuditResult, EstimatorFinding
 from confaudit.errors import OutputError
 from confaudit.maths.estimators.replay import PredictorTrace
 from confaudit.maths.findings import ALPHA, CONTROLLER_RESIDUAL_TOL
+from confaudit.maths.stronger import StrongerAttackers
 from confaudit.maths.theory import Verdict
+from confaudit.model.channels import channel_names
 from confaudit.outputs._format import num
 from confaudit.outputs._series import ROUNDING
+from confaudit.outputs.attacker_text import attacker_line
 from confaudit.outputs.report.render import (
     Block,
     Bullets,
@@ -49,6 +52,10 @@ ASSUMPTION_TEXT = {
     "controller_minimal": "the controller (Ac, Bc, Cc, Dc) is a minimal realisation (Assumption 1.4)",
     "closed_loop_stable": "the closed loop is stable, ρ(Az') < 1 (Assumption 2): the stationary "
     "covariance Σ0 the attacker starts from exists",
+    "attacker_knowledge": "the attacker hears every sensor and no actuator (Assumption 4); "
+    "otherwise the paper's theorems do not cover it and the verdict is numerical",
+    "timely_estimate": "the attacker predicts, x̂c(k) from y(0..k−1) (Assumption 5); a filter "
+    "or a smoother holding the recording is not covered by the paper's theorems",
 }
 #: Missing-sample ranges listed one by one before the rest are counted.
 MAX_RANGES = 20
@@ -147,10 +154,39 @@ def _verdict(result: AuditResult) -> list[Block]:
                 "warning",
             )
         )
+    stronger = th.stronger_attackers
+    if isinstance(stronger, StrongerAttackers) and stronger.warning:
+        out.append(Para(stronger.warning, "warning"))
     out += [Para(n, "warning") for n in th.notes]
     seen = [_observed(result, f) for f in result.estimators.values()]
     if seen:
         out += [Para("What this log shows:"), Bullets(tuple(seen))]
+    return out + attacker_blocks(result)
+
+
+def attacker_blocks(result: AuditResult) -> list[Block]:
+    """Who was judged, and the stronger attackers' verdicts (their warning, if any, is
+    with the verdict's other warnings)."""
+    th = result.theory
+    names = channel_names(result.model)
+    line = attacker_line(th, names)
+    out: list[Block] = [Para(line[0].upper() + line[1:] + ".")]
+    stronger = th.stronger_attackers
+    if isinstance(stronger, StrongerAttackers):
+        rows = tuple(
+            (
+                a.access.label(*names),
+                a.why,
+                a.verdict.value,
+                _pct(a.residual_ratio) if a.residual_ratio is not None else "n/a",
+                "**yes**" if a.changes_verdict else "no",
+            )
+            for a in stronger.attackers
+        )
+        if rows:
+            out.append(
+                Table(("stronger attacker", "why", "verdict", "error / prior", "changes it"), rows)
+            )
     return out
 
 

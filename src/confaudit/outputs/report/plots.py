@@ -57,13 +57,21 @@ DESCRIPTION: dict[EstimatorName, str] = {
 }
 
 
+def describe(result: AuditResult, name: EstimatorName) -> str:
+    """What an estimator is; the ``kalman`` entry of a tapped attacker says which."""
+    a = result.access
+    if name == "kalman" and not a.is_paper(result.model.controller.n_y):
+        return f"optimal {a.label()} (docs/attackers.md)"
+    return DESCRIPTION[name]
+
+
 def estimator_png(result: AuditResult, name: EstimatorName) -> bytes:
     """The figure of one estimator (see module docstring)."""
     f = result.estimators[name]
     fig = _figure((8.6, 5.0) if f.diverged else (8.6, 7.4))
     gs = fig.add_gridspec(2, 2, height_ratios=(1.0, 0.22) if f.diverged else (1.15, 1.0))
     top = fig.add_subplot(gs[0, :])
-    fig.suptitle(f"{name}: {DESCRIPTION[name]}", fontsize=11)
+    fig.suptitle(f"{name}: {describe(result, name)}", fontsize=11)
     signal, what = _signal(f)
     _norm_panel(top, result, f, signal, what)
     if f.diverged:

@@ -45,6 +45,7 @@ from confaudit import _atomic
 from confaudit._version import __version__
 from confaudit.audit.core import AuditOptions
 from confaudit.errors import LogError, OutputError
+from confaudit.maths.access import AccessRequest
 from confaudit.maths.theory import TheoryOptions, TheoryResult, analyse
 from confaudit.model.records import Model
 from confaudit.workflows.batch.engines import Engine, dask_engine, default_jobs, local_engine
@@ -187,7 +188,9 @@ def run_batch(
                 on_outcome(o)
 
     models = _models(todo, options)
-    theories, computed = _theories(models, options.audit.theory, engine, analyse_fn)
+    theories, computed = _theories(
+        models, options.audit.theory, engine, analyse_fn, options.audit.access
+    )
     for outcome in _audits(todo, models, theories, out, options, options_key, engine):
         outcomes[outcome.input.name] = outcome
         _write_doc(out, outcome)
@@ -260,13 +263,15 @@ def _theories(
     options: TheoryOptions,
     engine: Engine,
     analyse_fn: AnalyseFn,
+    access: AccessRequest | None = None,
 ) -> tuple[dict[str, cf.Future[TheoryResult]], int]:
     """One theory task per distinct model (by canonical text), keyed by that text's hash."""
     distinct: dict[str, Model] = {}
     for m in models.values():
         distinct.setdefault(model_sha256(m), m)
     futures = {
-        h: engine.executor.submit(theory_task, analyse_fn, m, options) for h, m in distinct.items()
+        h: engine.executor.submit(theory_task, analyse_fn, m, options, access)
+        for h, m in distinct.items()
     }
     return futures, len(futures)
 

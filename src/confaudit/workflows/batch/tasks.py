@@ -15,8 +15,9 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal
 
-from confaudit.audit.core import AuditOptions
+from confaudit.audit.core import AuditOptions, audit_theory
 from confaudit.errors import ConfauditError
+from confaudit.maths.access import AccessRequest
 from confaudit.maths.theory import TheoryOptions, TheoryResult
 from confaudit.model.records import Model
 from confaudit.workflows.audit_outputs import AuditOutputs, write_audit_outputs
@@ -40,9 +41,16 @@ class AuditTask:
     rrd: bool
 
 
-def theory_task(analyse_fn: AnalyseFn, model: Model, options: TheoryOptions) -> TheoryResult:
-    """The model-only part of every audit of ``model`` (computed once per model)."""
-    return analyse_fn(model, options)
+def theory_task(
+    analyse_fn: AnalyseFn,
+    model: Model,
+    options: TheoryOptions,
+    access: AccessRequest | None = None,
+) -> TheoryResult:
+    """The model-only part of every audit of ``model`` (computed once per model): the
+    paper's analysis by ``analyse_fn``, then the attacker ``access`` names and the
+    stronger attackers (:func:`confaudit.audit.core.audit_theory`)."""
+    return audit_theory(model, options, access, paper=analyse_fn(model, options))
 
 
 def audit_task(task: AuditTask, theory: TheoryResult | None) -> dict[str, Any]:

@@ -68,6 +68,26 @@ def test_outputs_exist_and_the_end_says_where(demo: tuple[Path, str]) -> None:
     assert all(v[2] == "yes" for v in printed.values()), printed
 
 
+def test_beyond_the_paper_is_printed_and_holds(demo: tuple[Path, str]) -> None:
+    """Issue 12's facts, recomputed by the demo: printed, and every one holds."""
+    out, stdout = demo
+    assert "Beyond the paper" in stdout
+    facts = [ln for ln in stdout.splitlines() if ln.startswith(("  ok  ", "  NO  "))]
+    assert len(facts) >= 10 and all(ln.startswith("  ok  ") for ln in facts), facts
+    assert any("smoother on the sensors alone" in ln and "0.336" in ln for ln in facts)
+    md = (out / "demo.md").read_text()
+    assert "## Beyond the paper" in md and "figures/beyond-exposure.png" in md
+    assert (out / "figures" / "beyond-exposure.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    for name in ("ku-actuator-0", "ks-defended-10-filter-u1"):
+        doc = json.loads((out / "beyond" / f"{name}.json").read_text())
+        assert doc["verdict_basis"] == "numerical" and doc["access"]["actuators"]
+    exposure = json.loads((out / "beyond" / "exposure-KU.json").read_text())
+    assert exposure["predictor"]["minimal_leaking"] == [
+        {"sensors": [0, 1], "actuators": [0]},
+        {"sensors": [0, 1], "actuators": [1]},
+    ]
+
+
 def _independent_spectra() -> dict[str, np.ndarray]:
     """From the model files' raw K and L, discretised by scipy.signal (not confaudit's ZOH)."""
     out = {}

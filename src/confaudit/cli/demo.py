@@ -37,6 +37,7 @@ def register(sub: Any) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from confaudit.workflows.demo import DemoConfig, run_demo
+    from confaudit.workflows.demo.beyond import facts_text
     from confaudit.workflows.demo.table import markdown_table
 
     config = DemoConfig.quick() if args.quick else DemoConfig()
@@ -45,6 +46,11 @@ def run(args: argparse.Namespace) -> int:
     print("Umsonst & Sandberg, Section 5: the paper beside confaudit")
     print(markdown_table(result.rows))
     print()
+    if result.beyond is not None:
+        print("Beyond the paper: taps and estimates (docs/attackers.md)")
+        print(facts_text(result.beyond))
+        print(f"  figure: {result.beyond.figure}")
+        print()
     print(_where(result))
     return 0
 
@@ -53,7 +59,8 @@ def _where(r: DemoResult) -> str:
     verdict = "every number agrees with the paper" if r.agrees else "SOME NUMBERS DISAGREE (NO)"
     lines = [
         f"{verdict}; done in {r.elapsed_s:.0f} s. Results in {r.out_dir}/:",
-        f"  {r.index_html} (and {r.index.name}): the table, Figures 2-4 and links to the rest;",
+        f"  {r.index_html} (and {r.index.name}): the table, Figures 2-4, the section beyond "
+        "the paper and links to the rest;",
         f"    open it in a browser: xdg-open {r.index_html}",
         f"  figures: {', '.join(str(p) for p in r.figures)}",
         f"  {r.summary}: the verdict of every log",

@@ -95,6 +95,38 @@ def heatmap_png(exp: Exposure, title: str) -> bytes:
     return _png(fig)
 
 
+def exposure_panels_png(panels: list[tuple[str, Exposure]], ncols: int = 2) -> bytes:
+    """Several small exposure matrices side by side (same colour scale), one per
+    ``(title, exposure)``, row by row; leaking tap sets are marked with a cross."""
+    from matplotlib.colors import LogNorm
+
+    nrows = (len(panels) + ncols - 1) // ncols
+    fig = _figure((3.2 * ncols + 1.2, 2.6 * nrows))
+    axes = fig.subplots(nrows, ncols, squeeze=False)
+    img = None
+    for k, (title, exp) in enumerate(panels):
+        ax = axes[k // ncols][k % ncols]
+        ratio, leaks, ylab, xlab = exposure_grid(exp)
+        img = ax.imshow(
+            np.ma.masked_invalid(np.clip(ratio, FLOOR, 1.0)),
+            norm=LogNorm(vmin=FLOOR, vmax=1.0),
+            cmap="viridis",
+            aspect="auto",
+            interpolation="nearest",
+        )
+        for i, j in zip(*np.nonzero(leaks), strict=True):
+            ax.text(j, i, "×", ha="center", va="center", color="white", fontsize=10)
+        ax.set_yticks(range(len(ylab)), ylab, fontsize=6)
+        ax.set_xticks(range(len(xlab)), xlab, fontsize=6, rotation=90)
+        ax.set_title(title, fontsize=8)
+    for k in range(len(panels), nrows * ncols):
+        axes[k // ncols][k % ncols].set_visible(False)
+    if img is not None:
+        bar = fig.colorbar(img, ax=axes, shrink=0.6)
+        bar.set_label("limiting error / prior (× leaks)", fontsize=8)
+    return _png(fig)
+
+
 def _figure(size: tuple[float, float]) -> Figure:
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure

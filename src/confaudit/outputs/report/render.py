@@ -77,6 +77,16 @@ def to_markdown(blocks: Sequence[Block]) -> str:
 
 def to_html(blocks: Sequence[Block], title: str) -> str:
     """One HTML5 page, CSS inline and images as ``data:image/png;base64`` URIs."""
+    return (
+        '<!DOCTYPE html>\n<html lang="en">\n<head>\n<meta charset="utf-8">\n'
+        f"<title>{html.escape(title)}</title>\n<style>{_CSS}</style>\n</head>\n<body>\n"
+        + html_body(blocks)
+        + "\n</body>\n</html>\n"
+    )
+
+
+def html_body(blocks: Sequence[Block], *, embed: bool = True) -> str:
+    """The blocks as HTML elements; images embedded, or (``embed=False``) by file name."""
     body: list[str] = []
     for b in blocks:
         if isinstance(b, Heading):
@@ -94,17 +104,15 @@ def to_html(blocks: Sequence[Block], title: str) -> str:
         elif isinstance(b, Bullets):
             body.append("<ul>" + "".join(f"<li>{_inline(i)}</li>" for i in b.items) + "</ul>")
         else:
-            data = base64.b64encode(b.png).decode("ascii")
+            if embed:
+                src = "data:image/png;base64," + base64.b64encode(b.png).decode("ascii")
+            else:
+                src = html.escape(b.file_name)
             body.append(
-                f'<figure><img alt="{html.escape(b.alt)}" src="data:image/png;base64,{data}">'
+                f'<figure><img alt="{html.escape(b.alt)}" src="{src}">'
                 f"<figcaption>{_inline(b.caption)}</figcaption></figure>"
             )
-    return (
-        '<!DOCTYPE html>\n<html lang="en">\n<head>\n<meta charset="utf-8">\n'
-        f"<title>{html.escape(title)}</title>\n<style>{_CSS}</style>\n</head>\n<body>\n"
-        + "\n".join(body)
-        + "\n</body>\n</html>\n"
-    )
+    return "\n".join(body)
 
 
 _CSS = (

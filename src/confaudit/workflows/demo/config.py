@@ -8,6 +8,7 @@ from pathlib import Path
 from typing import Any
 
 from confaudit.maths.defence.expect import PAPER_GAMMAS
+from confaudit.workflows.demo.beyond import Beyond
 from confaudit.workflows.demo.table import Row
 
 
@@ -28,6 +29,8 @@ class DemoConfig:
     fig4_window: int = 300
     report: bool = True
     rrd: bool = True
+    #: The section beyond the paper (docs/attackers.md): exposures, facts, two audits.
+    beyond: bool = True
 
     @classmethod
     def quick(cls) -> DemoConfig:
@@ -50,8 +53,11 @@ class DemoResult:
     table: Path
     summary: Path
     elapsed_s: float
+    beyond: Beyond | None = None
 
     @property
     def agrees(self) -> bool:
-        """Every row that can be held against the paper agrees with it."""
-        return all(r.agrees is not False for r in self.rows)
+        """Every row that can be held against the paper agrees with it (and every fact
+        beyond the paper holds)."""
+        beyond_ok = self.beyond is None or self.beyond.holds
+        return all(r.agrees is not False for r in self.rows) and beyond_ok

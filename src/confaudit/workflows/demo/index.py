@@ -9,6 +9,8 @@ import html
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+from confaudit.outputs.report.render import html_body, to_markdown
+from confaudit.workflows.demo.beyond import beyond_blocks
 from confaudit.workflows.demo.table import FOOTNOTE, markdown_table
 
 if TYPE_CHECKING:
@@ -62,6 +64,13 @@ def index_markdown(r: DemoResult, cfg: DemoConfig) -> str:
     ]
     for png, caption in _captions(cfg):
         lines += [f"![{caption.split(':')[0]}]({png})", "", caption, ""]
+    if r.beyond is not None:
+        lines += [to_markdown(beyond_blocks(r.beyond, "figures/beyond-exposure.png")), ""]
+        lines += [
+            f"* stronger-attacker audit: [{_rel(p, root)}]({_rel(p, root)})"
+            for p in r.beyond.audits
+        ]
+        lines += [""]
     lines += [
         "## Per-log results",
         "",
@@ -97,6 +106,18 @@ def index_html(r: DemoResult, cfg: DemoConfig) -> str:
         if p.suffix == ".html"
     ]
     links += [f"<li>recording: <code>rerun {e(str(p))}</code></li>" for p in r.recordings]
+    beyond = ""
+    if r.beyond is not None:
+        beyond = html_body(beyond_blocks(r.beyond, "figures/beyond-exposure.png"), embed=False)
+        beyond += (
+            "<ul>"
+            + "".join(
+                f'<li>stronger-attacker audit: <a href="{e(_rel(p, root))}">{e(_rel(p, root))}</a></li>'
+                for p in r.beyond.audits
+                if p.suffix == ".html"
+            )
+            + "</ul>"
+        )
     return (
         '<!DOCTYPE html>\n<html lang="en"><head><meta charset="utf-8">'
         "<title>confaudit demo</title><style>body{font-family:system-ui,sans-serif;margin:2em;"
@@ -108,5 +129,6 @@ def index_html(r: DemoResult, cfg: DemoConfig) -> str:
         f"seed {cfg.seed}; {r.elapsed_s:.0f} s in all.</p>\n"
         "<h2>The paper's numbers beside ours</h2>\n<table><tr><th>quantity</th><th>paper</th>"
         f"<th>ours</th><th>agrees</th></tr>\n{rows}\n</table>\n<p>{e(FOOTNOTE)}</p>\n{figs}\n"
+        f"{beyond}\n"
         f"<h2>Per-log results</h2>\n<ul>{''.join(links)}</ul>\n</body></html>\n"
     )

@@ -41,6 +41,7 @@ from confaudit.model.records import Model
 from confaudit.workflows.audit_file import audit_file
 from confaudit.workflows.audit_outputs import AuditOutputs, write_audit_outputs
 from confaudit.workflows.batch.summary import build_summary, write_summary
+from confaudit.workflows.demo.beyond import run_beyond
 from confaudit.workflows.demo.config import DemoConfig, DemoResult
 from confaudit.workflows.demo.index import index_html, index_markdown
 from confaudit.workflows.demo.plots import DefendedTrace, ErrorTrace, figure2, figure3, figure4
@@ -118,6 +119,16 @@ def run_demo(
         + markdown_table(rows)
         + f"\n\n{FOOTNOTE}\n",
     )
+    beyond = None
+    if cfg.beyond:
+        say("beyond the paper: exposures and stronger attackers", 0, 1)
+        five = {log.key: log.model for log in logs}
+        beyond = run_beyond(
+            five,
+            {k: dirs["logs"] / f"{n}.mcap" for k, n in (("KU", "ku"), ("KS-10", "ks-defended-10"))},
+            out,
+        )
+        say("beyond the paper: exposures and stronger attackers", 1, 1)
     summary = build_summary([(f"logs/{g.name}.mcap", g.name, audits[g.key]) for g in logs])
     summary_files = write_summary(summary, dirs["audits"])
     result = DemoResult(
@@ -132,6 +143,7 @@ def run_demo(
         table=table_path,
         summary=summary_files[2],
         elapsed_s=time.perf_counter() - start,
+        beyond=beyond,
     )
     _atomic.write_text(result.index, index_markdown(result, cfg))
     _atomic.write_text(result.index_html, index_html(result, cfg))

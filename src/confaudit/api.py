@@ -151,6 +151,10 @@ def audit_log(
     end: float | None = None,
     sample_time: float | None = None,
     estimators: Sequence[EstimatorName] | str | None = None,
+    sensors: str | Sequence[int] | None = None,
+    actuators: str | Sequence[int] | None = None,
+    estimate: Literal["predictor", "filter", "smoother"] = "predictor",
+    lag: int = 50,
     epsilon: float = 1e-3,
     min_residual: float = 0.01,
     unit_circle_tol: float = 1e-9,
@@ -180,6 +184,9 @@ def audit_log(
     estimators
         A subset of ``"kalman"``, ``"observer"``, ``"replica"`` (a list, or one string
         ``"kalman,observer"``); default every one the model allows.
+    sensors, actuators, estimate, lag
+        The attacker, as for :func:`check`: only the tapped channels are replayed and
+        ``kalman`` is the optimal estimator of that kind.
     epsilon, min_residual, unit_circle_tol, horizon, backend
         As for :func:`check`.
 
@@ -207,6 +214,7 @@ def audit_log(
     options = AuditOptions(
         theory=_theory_options(epsilon, min_residual, unit_circle_tol, horizon, backend),
         estimators=_estimators(estimators),
+        access=_request(sensors, actuators, estimate, lag),
     )
     chosen = None if model is None else _model(model)
     return audit_file(path, model=chosen, selection=selection, options=options)
@@ -352,6 +360,18 @@ def _model(model: ModelLike) -> tuple[Model, str]:
         f"expected a Model, a model file or a bundled name, got {type(model).__name__}",
         parameter="model",
     )
+
+
+def _request(
+    sensors: str | Sequence[int] | None,
+    actuators: str | Sequence[int] | None,
+    estimate: str,
+    lag: int,
+) -> AccessRequest:
+    def taps(v: str | Sequence[int] | None) -> str | tuple[int, ...] | None:
+        return v if v is None or isinstance(v, str) else tuple(v)
+
+    return AccessRequest(taps(sensors), taps(actuators), estimate, lag)
 
 
 def _theory_options(

@@ -142,10 +142,13 @@ def test_names_of_channels(tmp_path: Path, model_ks) -> None:
         load_model(path), Estimate.PREDICTOR, workers=1, sensor_names=("level2", "level3")
     )
     assert "{level2}" in protect_sentence(exp)
-    with pytest.raises(ModelError, match="plant.outputs"):
-        Plant(p.A, p.B, p.C, p.Sigma_w, p.Sigma_v, ("a", "a"))
-    with pytest.raises(ModelError, match="plant.inputs"):
-        Plant(p.A, p.B, p.C, p.Sigma_w, p.Sigma_v, None, ("1", "x"))
+    # the names reach the attacker options
+    from confaudit.maths.access import AccessRequest
+
+    access = AccessRequest("level3", "pump1").resolve(load_model(path))
+    assert access.sensors == (1,) and access.actuators == (0,)
+    with pytest.raises(ModelError, match="no channel 'level9'"):
+        AccessRequest("level9").resolve(load_model(path))
 
 
 def test_too_many_channels_is_refused(tmp_path: Path, capsys) -> None:

@@ -1,7 +1,8 @@
 """Which rows of ``y`` and ``u`` a tap list names (``--sensors``, ``--actuators``; issue 12).
 
-A list is ``all``, ``none`` (or empty), or comma-separated items, each a 0-based row index
-or a channel name from the model file's ``[plant] outputs`` / ``inputs``.
+A list is ``all``, ``none`` (or empty), or comma-separated items, each a channel name from
+the model file's ``[plant] outputs`` / ``inputs`` (the first row of that name) or a 0-based
+row index.
 """
 
 from __future__ import annotations
@@ -44,15 +45,15 @@ def resolve_channels(
     out: list[int] = []
     known = list(names or ())
     for item in items:
-        if isinstance(item, int) or (isinstance(item, str) and item.isdigit()):
+        if isinstance(item, str) and item in known:
+            idx = known.index(item)  # a name first (a name may look like a number)
+        elif isinstance(item, int) or (isinstance(item, str) and item.isdigit()):
             idx = int(item)
             if not 0 <= idx < count:
                 raise ModelError(
                     f"row {idx} out of range (the model has {count}: 0..{count - 1})",
                     parameter=parameter,
                 )
-        elif item in known:
-            idx = known.index(item)
         else:
             hint = f" (names: {', '.join(known)})" if known else " (the model names no channels)"
             raise ModelError(f"no channel {item!r}{hint}", parameter=parameter)

@@ -87,7 +87,8 @@ def dumps_model(model: Model, header: str | None = None) -> str:
         for key in ("outputs", "inputs"):
             names = getattr(p, key)
             if names is not None:
-                lines.append(tomli_w.dumps({key: list(names)}).strip())
+                quoted = (tomli_w.dumps({"v": n})[4:].strip() for n in names)
+                lines.append(f"{key} = [{', '.join(quoted)}]")
     c = model.controller
     lines += ["", "[controller]"]
     for key in ("A", "B", "C", "D", "Sigma_nu"):
@@ -152,8 +153,8 @@ def _plant(table: Mapping[str, Any], sample_time: Any) -> Plant:
         C,
         _require(table, "Sigma_w", "plant."),
         _require(table, "Sigma_v", "plant."),
-        table.get("outputs"),
-        table.get("inputs"),
+        outputs=table.get("outputs"),
+        inputs=table.get("inputs"),
     )
 
 

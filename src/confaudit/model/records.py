@@ -37,8 +37,9 @@ if TYPE_CHECKING:
 class Plant:
     """Discrete-time plant of eq. (1) with its noise covariances.
 
-    ``outputs`` and ``inputs`` optionally name the rows of ``y`` and of ``u`` (the
-    channels an attacker may tap, issue 12).
+    ``outputs`` and ``inputs`` optionally name the components of ``y`` and ``u`` (the
+    model file's ``[plant] outputs``/``inputs``): labels for logs, reports and recordings;
+    a trailing ``[unit]`` in a name is its unit (``"h1 [cm]"``).
     """
 
     A: FloatArray
@@ -79,26 +80,27 @@ class Plant:
         return int(self.C.shape[0])
 
 
-def _names(value: Any, key: str, count: int) -> tuple[str, ...] | None:
-    """``None``, or ``count`` distinct non-empty strings (channel names)."""
+def _names(value: Any, where: str, n: int) -> tuple[str, ...] | None:
+    """``value`` as ``n`` component names (or ``None``)."""
     if value is None:
         return None
     if isinstance(value, str) or not isinstance(value, list | tuple):
-        raise ModelError(f"{key}: expected a list of {count} names, got {value!r}")
-    names = tuple(value)
-    if len(names) != count:
-        raise ModelError(f"{key}: expected {count} names (one per row), got {len(names)}")
-    for name in names:
-        if not isinstance(name, str) or not name.strip():
-            raise ModelError(f"{key}: every name must be a non-empty string, got {name!r}")
-        if name.strip().isdigit() or "," in name or name.strip().lower() in ("all", "none"):
-            raise ModelError(
-                f"{key}: {name!r} cannot name a channel (a number, a comma, all or none "
-                "would be read as an index list)"
-            )
-    if len(set(names)) != len(names):
-        raise ModelError(f"{key}: names must be distinct, got {list(names)}")
-    return names
+        raise ModelError(f"{where}: must be a list of {n} strings")
+    if not all(isinstance(v, str) and v.strip() for v in value):
+        raise ModelError(f"{where}: every name must be a non-empty string")
+    if len(value) != n:
+        raise ModelError(f"{where}: has {len(value)} names but there are {n} components")
+    return tuple(value)
+
+
+def split_unit(name: str) -> tuple[str, str]:
+    """``"h1 [cm]"`` -> ``("h1 [cm]", "cm")``: the name kept whole, the unit from its
+    trailing brackets (``""`` without, and for an index such as ``T[0]``)."""
+    text = name.rstrip()
+    if text.endswith("]") and "[" in text:
+        unit = text[text.rindex("[") + 1 : -1].strip()
+        return name, "" if unit.isdigit() else unit
+    return name, ""
 
 
 @dataclass(frozen=True, eq=False)

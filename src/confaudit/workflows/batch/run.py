@@ -48,6 +48,7 @@ from confaudit.errors import LogError, OutputError
 from confaudit.maths.access import AccessRequest
 from confaudit.maths.theory import TheoryOptions, TheoryResult, analyse
 from confaudit.model.records import Model
+from confaudit.workflows.audit_file import Selection
 from confaudit.workflows.batch.engines import Engine, dask_engine, default_jobs, local_engine
 from confaudit.workflows.batch.inputs import (
     LogInput,
@@ -95,6 +96,8 @@ class BatchOptions:
     report: ReportFormat | None = None
     rrd: bool = False
     force: bool = False
+    #: The channels of every log (``None``: the layout's defaults, ``/plant/y`` ...).
+    selection: Selection | None = None
 
 
 @dataclass(frozen=True)
@@ -162,7 +165,7 @@ def run_batch(
     _make_dir(out)
     outcomes: dict[str, LogOutcome] = {}
     todo: list[_Planned] = []
-    options_key = options_sha256(options.audit)
+    options_key = options_sha256(options.audit, options.selection)
     fixed_key = None if options.model is None else "sha256:" + model_sha256(options.model[0])
     for inp in inputs:
         try:
@@ -323,6 +326,7 @@ def _audits(
                 options=options.audit,
                 report=options.report,
                 rrd=options.rrd,
+                selection=options.selection,
             )
             for p in chunk
         )

@@ -8,8 +8,8 @@ import os
 from collections.abc import Callable, Iterator
 from typing import TYPE_CHECKING, Any
 
-from confaudit.cli._channels import add_channel_options, selection
 from confaudit.cli._access import access_request, add_access_options
+from confaudit.cli._channels import add_channel_options, selection
 from confaudit.cli._progress import progress_bar
 from confaudit.cli.check import add_theory_options, theory_options
 from confaudit.outputs._format import count

@@ -1,6 +1,8 @@
 """The attacker's estimators of the controller state replayed over measurements
 (Section 3): the optimal predictor, Theorem 2's observer and the controller replica, each
-with a numba engine (:mod:`.kernels`) and a plain numpy reference (:mod:`.reference`).
+with a numba engine (:mod:`.kernels`) and a plain numpy reference (:mod:`.reference`);
+and the tapped attacker's optimal predictor, filter or fixed-lag smoother (:mod:`.tapped`,
+engines :mod:`.tapkernels` and :mod:`.tapreference`).
 """
 
 from confaudit.maths.estimators.replay import (
@@ -19,6 +21,7 @@ from confaudit.maths.estimators.replay import (
     run_observer,
     run_replica,
 )
+from confaudit.maths.estimators.tapped import TappedTrace, run_tapped
 
 __all__ = [
     "ESTIMATORS",
@@ -29,10 +32,12 @@ __all__ = [
     "ObserverTrace",
     "PredictorTrace",
     "ReplicaTrace",
+    "TappedTrace",
     "applicable_estimators",
     "missing_samples",
     "run_estimators",
     "run_kalman",
     "run_observer",
     "run_replica",
+    "run_tapped",
 ]

@@ -6,6 +6,7 @@ from collections.abc import Sequence
 
 from confaudit.maths.access import Access, Estimate
 from confaudit.maths.exposure import Exposure, TapSet
+from confaudit.maths.theory import Verdict
 from confaudit.outputs._format import count, num
 
 
@@ -43,9 +44,17 @@ def protect_sentence(exp: Exposure) -> str:
     # smallest first; among equals, sensor sets before actuator sets
     options = sorted(exp.minimal_protect, key=lambda k: (len(k[0]) + len(k[1]), k[1], k[0]))
     sets = "; ".join("{" + taps_label(exp, k) + "}" for k in options)
+    unknown = any(r.verdict is Verdict.UNKNOWN for r in exp.rows)
+    caveat = (
+        " Tap sets the model cannot judge (verdict unknown: no plant model for an untapped "
+        "channel) count as not leaking here."
+        if unknown
+        else ""
+    )
     return (
         f"Against {who}, protect (encrypt, or keep off the network) every channel of at "
         f"least one of these sets: {sets}. Then tapping all other channels does not leak x_c."
+        + caveat
     )
 
 

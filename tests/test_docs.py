@@ -170,12 +170,28 @@ def documents(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
     save_model(replace(ks_model, controller=replace(c, A=c.A * 1.01)), tmp / "off.toml")
     other = ["--attacker-model", str(tmp / "off.toml")]
     docs["check-mismatch"] = _run_json(["check", "three-tank-KS.toml", "--json", *other, *FAST])
+    tapped = ["--sensors", "0", "--actuators", "1", "--estimate", "filter"]
+    docs["check-mismatch-tapped"] = _run_json(
+        ["check", "three-tank-KS.toml", "--json", *other, *tapped, *FAST]
+    )
     docs["audit-mismatch"] = _write_json(
         ["audit", ks, "--json", str(tmp / "m.json"), *other, *FAST], tmp / "m.json"
     )
     study = ["robustness", "three-tank-KS.toml", "--draws", "2", "--levels", "0.01,0.1"]
     docs["robustness"] = _write_json(
         [*study, "--identify", "100", "--json", str(tmp / "r.json"), *FAST], tmp / "r.json"
+    )
+    docs["exposure"] = _write_json(
+        [
+            "exposure",
+            "three-tank-KU.toml",
+            "--estimate",
+            "all",
+            "--json",
+            str(tmp / "e.json"),
+            *FAST,
+        ],
+        tmp / "e.json",
     )
     design = ["--gamma", "1", "-o", str(tmp / "d.toml")]
     sweep = ["--sweep", "1", "--plot", str(tmp / "sweep.png")]
@@ -223,6 +239,7 @@ _BY_NAME = ("assumptions.", "verdicts.", "rows.", "batch.outputs.", "attacker_mo
         "check",
         "check-replica",
         "check-mismatch",
+        "check-mismatch-tapped",
         "audit",
         "audit-u",
         "audit-mismatch",
@@ -247,7 +264,9 @@ def test_every_key_of_the_verdict_and_audit_json_is_documented(
     assert not missing, f"docs/json.md lacks {missing}"
 
 
-@pytest.mark.parametrize("which", ["defend", "identify", "identify-io", "robustness", "summary"])
+@pytest.mark.parametrize(
+    "which", ["defend", "identify", "identify-io", "robustness", "summary", "exposure"]
+)
 def test_every_key_of_the_other_documents_is_documented(
     documents: dict[str, Any], which: str
 ) -> None:

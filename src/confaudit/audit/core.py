@@ -12,16 +12,16 @@ and Rerun outputs all render. No files are touched here.
 from __future__ import annotations
 
 from collections.abc import Collection
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
 from confaudit._validate import FloatArray
-from confaudit.audit.mismatch import ComputedErrors, attacker_closed_loop, true_errors
+from confaudit.audit.mismatch import ComputedErrors
 from confaudit.errors import ModelError
 from confaudit.logs.read import LogData
-from confaudit.maths.closedloop import ClosedLoop
+from confaudit.maths.access import Access, AccessRequest
 from confaudit.maths.estimators.crosscheck import CrossCheck, cross_check
 from confaudit.maths.estimators.replay import (
     EstimatorName,
@@ -30,6 +30,7 @@ from confaudit.maths.estimators.replay import (
     applicable_estimators,
     run_estimators,
 )
+from confaudit.maths.estimators.tapped import TappedTrace, run_tapped
 from confaudit.maths.findings import (
     Consistency,
     ErrorSummary,
@@ -38,8 +39,8 @@ from confaudit.maths.findings import (
     error_summary,
     nis_consistency,
 )
-from confaudit.maths.mismatch_verdict import analyse_mismatch
-from confaudit.maths.theory import TheoryOptions, TheoryResult, Verdict, analyse
+from confaudit.maths.stronger import StrongerAttackers, judge_with_stronger
+from confaudit.maths.theory import TheoryOptions, TheoryResult, Verdict
 from confaudit.model.records import Model
 
 
@@ -52,9 +53,8 @@ class AuditOptions:
     tail_fraction: float = 0.1
     #: Replay the first this many samples through filterpy as well (``None``: do not).
     cross_check: int | None = None
-    #: The attacker's own model (``--attacker-model``): its estimators are replayed, the
-    #: verdict and the computed errors are those of :mod:`confaudit.maths.mismatch_verdict`.
-    attacker_model: Model | None = None
+    #: The attacker (``None``: the paper's: every sensor, no actuator, predictor).
+    access: AccessRequest | None = None
 
 
 @dataclass(frozen=True, eq=False)
@@ -126,6 +126,7 @@ class AuditResult:
     estimators: dict[EstimatorName, EstimatorFinding]
     consistency: Consistency
     cross_check: CrossCheck | None = None
+    #: ``--attacker-model``: where the attacker's own model came from.
     attacker_source: str | None = None
 
     @property
@@ -133,18 +134,31 @@ class AuditResult:
         """The verdict is one ``--fail-on-leak`` fails on."""
         return self.theory.verdict in (Verdict.LEAKS, Verdict.LEAKS_SLOWLY)
 
+    def leaks_against(self, against: str = "predictor") -> bool:
+        """``--fail-on-leak --against``: the attacker judged leaks (``predictor``), or it or
+        any of ``stronger_attackers`` does (``any``)."""
+        if self.leaks:
+            return True
+        stronger = self.theory.stronger_attackers
+        return against == "any" and isinstance(stronger, StrongerAttackers) and stronger.any_leaks
+
+    @property
+    def access(self) -> Access:
+        """The attacker of the verdict and of the ``kalman`` entry."""
+        if self.theory.access is not None:
+            return self.theory.access
+        return Access.paper(self.model.controller.n_y)
+
     def to_json(self) -> dict[str, Any]:
         """The audit JSON of docs/json.md: the verdict keys at the top level, then the log's findings."""
         log, dmg = self.log, self.log.damage
-        extra = (
-            {} if self.attacker_source is None else {"attacker_model_source": self.attacker_source}
-        )
+        src = self.attacker_source
         return {
             **self.theory.to_json(),
             "log": self.log_path,
             "model": self.model.name,
             "model_source": self.model_source,
-            **extra,
+            **({} if src is None else {"attacker_model_source": src}),
             "sample_time": log.sample_time,
             "sample_time_source": log.sample_time_source,
             "t0_ns": log.t0_ns,
@@ -180,33 +194,27 @@ def audit(
     log_path: str = "<log>",
     model_source: str = "<model>",
     theory: TheoryResult | None = None,
-    attacker_source: str | None = None,
 ) -> AuditResult:
-    """Audit ``log`` against ``model`` (``theory`` may be passed in when already computed).
+    """Audit ``log`` against ``model`` (``theory`` may be passed in when already computed,
+    by :func:`audit_theory` for the same attacker).
 
-    With ``options.attacker_model`` the estimators replayed are the attacker's (built from
-    its model), the verdict and each estimator's computed error are its true ones, and the
-    consistency test stays that of ``model`` (the truth) against the log.
+    Under an attacker other than the paper's (``options.access``), only the tapped
+    channels are replayed: the ``kalman`` entry is the optimal estimator of the chosen
+    kind on them (:func:`confaudit.maths.estimators.tapped.run_tapped`), and the
+    observer and replica, which need every sensor, run only when every sensor is tapped.
     """
     opt = options or AuditOptions()
-    attacker = opt.attacker_model
-    th = theory if theory is not None else _theory(model, attacker, opt)
-    est_model = model if attacker is None else attacker
-    est_closed = th.closed if attacker is None else attacker_closed_loop(attacker)
-    which = _which(est_model, opt.estimators, est_closed)
-    traces = run_estimators(est_model, log.y, which, closed=est_closed)
-    findings = {
-        name: _finding(name, trace, log, est_model, th, opt) for name, trace in traces.items()
-    }
-    if attacker is not None:
-        missing = {name: f.trace.missing for name, f in findings.items()}
-        found = true_errors(missing, model, th, attacker, est_closed, opt.tail_fraction)
-        for name, (computed, band) in found.items():
-            f = findings[name]
-            findings[name] = replace(f, computed=computed, band=f.band if band is None else band)
-        truth = _truth_traces(model, log, th)
+    th = theory if theory is not None else audit_theory(model, opt.theory, opt.access)
+    access = th.access or Access.paper(model.controller.n_y)
+    which = _which(model, opt.estimators, th, access)
+    if access.is_paper(model.controller.n_y) or "kalman" not in which:
+        traces = run_estimators(model, log.y, which, closed=th.closed)
     else:
-        truth = traces
+        rest = tuple(w for w in which if w != "kalman")
+        traces = {"kalman": run_tapped(model, access, log.y, log.u, closed=th.closed)}
+        if rest:
+            traces.update(run_estimators(model, log.y, rest, closed=th.closed))
+    findings = {name: _finding(name, trace, log, model, th, opt) for name, trace in traces.items()}
     return AuditResult(
         log_path=log_path,
         model=model,
@@ -214,32 +222,36 @@ def audit(
         theory=th,
         log=log,
         estimators=findings,
-        consistency=_consistency(truth, log, model),
-        cross_check=_cross_check(traces, log, est_model, est_closed, opt.cross_check),
-        attacker_source=attacker_source,
+        consistency=_consistency(traces, log, model),
+        cross_check=_cross_check(traces, log, model, th, opt.cross_check),
     )
 
 
-def _theory(model: Model, attacker: Model | None, opt: AuditOptions) -> TheoryResult:
-    if attacker is None:
-        return analyse(model, opt.theory)
-    return analyse_mismatch(model, attacker, opt.theory)
-
-
-def _truth_traces(
-    model: Model, log: LogData, th: TheoryResult
-) -> dict[EstimatorName, EstimatorTrace]:
-    """The true model's kalman, for the consistency test of the truth against the log."""
-    if "kalman" not in applicable_estimators(model, th.closed):
-        return {}
-    only: tuple[EstimatorName] = ("kalman",)
-    return run_estimators(model, log.y, only, closed=th.closed)
+def audit_theory(
+    model: Model,
+    options: TheoryOptions | None = None,
+    access: AccessRequest | None = None,
+    *,
+    paper: TheoryResult | None = None,
+) -> TheoryResult:
+    """The model-only part of an audit: the verdict for the attacker ``access`` names
+    (default the paper's), with its ``stronger_attackers``; ``paper`` may pass the paper
+    attacker's :func:`confaudit.maths.theory.analyse` when already computed."""
+    chosen = (access or AccessRequest()).resolve(model)
+    result, _ = judge_with_stronger(model, chosen, options, paper)
+    return result
 
 
 def _which(
-    model: Model, requested: Collection[EstimatorName] | None, closed: ClosedLoop | None
+    model: Model,
+    requested: Collection[EstimatorName] | None,
+    th: TheoryResult,
+    access: Access,
 ) -> tuple[EstimatorName, ...]:
-    possible = tuple(applicable_estimators(model, closed))
+    possible = tuple(applicable_estimators(model, th.closed))
+    if not access.all_sensors(model.controller.n_y):
+        # the observer and the replica are the paper's attacker's: they need every sensor
+        possible = tuple(p for p in possible if p == "kalman")
     if requested is None:
         return possible
     for name in requested:
@@ -255,14 +267,20 @@ def _cross_check(
     traces: dict[EstimatorName, EstimatorTrace],
     log: LogData,
     model: Model,
-    closed: ClosedLoop | None,
+    th: TheoryResult,
     samples: int | None,
 ) -> CrossCheck | None:
     """The kalman estimate of the first ``samples`` held to filterpy's (a second engine)."""
     if samples is None:
         return None
     kalman = traces.get("kalman")
-    if not isinstance(kalman, PredictorTrace) or closed is None:
+    if isinstance(kalman, TappedTrace):
+        raise ModelError(
+            "the filterpy cross-check replays the paper's attacker (every sensor, the "
+            "predictor); the tapped estimator is tested against filterpy in the test suite",
+            parameter="cross_check",
+        )
+    if not isinstance(kalman, PredictorTrace) or th.closed is None:
         raise ModelError(
             "the cross-check replays the kalman estimator, which needs the plant model "
             "and a stable closed loop",
@@ -274,7 +292,7 @@ def _cross_check(
     c = model.controller
     offset = np.zeros(c.n_y) if c.y_offset is None else np.array(c.y_offset)
     z_hat = np.hstack([kalman.x_hat[:n], kalman.xc_hat[:n]])
-    return cross_check(closed, np.asarray(log.y[:n]), offset, kalman.missing[:n], z_hat)
+    return cross_check(th.closed, np.asarray(log.y[:n]), offset, kalman.missing[:n], z_hat)
 
 
 def _finding(
@@ -342,6 +360,8 @@ def _consistency(
     traces: dict[EstimatorName, EstimatorTrace], log: LogData, model: Model
 ) -> Consistency:
     kalman = traces.get("kalman")
+    if isinstance(kalman, TappedTrace) and kalman.nis_dof is not None:
+        return nis_consistency(kalman.nis, kalman.nis_dof)
     if isinstance(kalman, PredictorTrace):
         return nis_consistency(kalman.nis, model.controller.n_y)
     if log.xc is not None and model.controller.state_basis == "model":

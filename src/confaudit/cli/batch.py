@@ -8,6 +8,7 @@ import os
 from collections.abc import Callable, Iterator
 from typing import TYPE_CHECKING, Any
 
+from confaudit.cli._access import access_request, add_access_options
 from confaudit.cli._channels import add_channel_options, selection
 from confaudit.cli._progress import progress_bar
 from confaudit.cli.check import add_theory_options, theory_options
@@ -82,6 +83,7 @@ def register(sub: Any) -> None:
         "are rows of the summary and the exit status is 0)",
     )
     add_channel_options(p, window=True)
+    add_access_options(p, against=False)
     add_theory_options(p)
     p.set_defaults(func=run)
 
@@ -102,7 +104,7 @@ def run(args: argparse.Namespace) -> int:
     if args.scheduler is not None and args.jobs is not None:
         raise ConfauditError("--jobs and --scheduler exclude each other (the cluster decides)")
     options = BatchOptions(
-        audit=AuditOptions(theory=theory_options(args)),
+        audit=AuditOptions(theory=theory_options(args), access=access_request(args)),
         model=load_audit_model(args.model),
         report=args.report,
         rrd=args.rrd,

@@ -45,7 +45,14 @@ import scipy.linalg
 from confaudit._validate import FloatArray, frozen
 from confaudit.errors import ModelError, TheoryError
 from confaudit.maths import _mismatch_kernels as kern
-from confaudit.maths.closedloop import ClosedLoop, lyapunov, plant_filter_are, spectral_radius
+from confaudit.maths.closedloop import (
+    RESIDUAL_RTOL,
+    ClosedLoop,
+    plant_filter_are,
+    relative_residual,
+    spectral_radius,
+    symmetrised,
+)
 from confaudit.maths.estimators.kernels import BoolArray
 from confaudit.model.records import Model
 
@@ -254,6 +261,20 @@ class Stationary:
     Pi: FloatArray | None
 
 
+def augmented_lyapunov(A: FloatArray, Q: FloatArray) -> FloatArray:
+    """``X = A X A^T + Q`` by the Kronecker form (scipy's ``direct`` method), residual-checked.
+
+    The augmented matrices are small (``n <= ~30``); scipy's default for ``n >= 10`` (a
+    bilinear transform) warns and perturbs when two eigenvalues multiply to ``-1`` or sit at
+    0 and ``+-1``, which deadbeat error dynamics (a tapped ``u = Cc xc``) produce.
+    """
+    X = symmetrised(np.asarray(scipy.linalg.solve_discrete_lyapunov(A, Q, method="direct")))
+    res = relative_residual(X, A @ X @ A.T + Q)
+    if not np.isfinite(res) or res > RESIDUAL_RTOL:
+        raise TheoryError(f"augmented error covariance: Lyapunov residual {res:.2e}")
+    return X
+
+
 def stationary(t: kern.Truth, a: kern.Attacker, r: Readouts) -> Stationary:
     """Discrete Lyapunov solution of the augmented system for the fixed ``F, G`` of ``a``."""
     A, E = kern.augmented(t, a.F, a.G, a.n_x)
@@ -261,7 +282,7 @@ def stationary(t: kern.Truth, a: kern.Attacker, r: Readouts) -> Stationary:
     if not rho < 1.0 - STABLE_MARGIN:
         return Stationary(rho, None, None)
     try:
-        Pi = lyapunov(A, E @ t.W @ E.T, "augmented error covariance")
+        Pi = augmented_lyapunov(A, E @ t.W @ E.T)
     except TheoryError:
         return Stationary(rho, None, None)
     vals = np.array([np.trace(M @ Pi @ M.T) for M in r.M]) + r.extra

@@ -97,7 +97,11 @@ class AttackerJudgement:
 
 
 def analyse_mismatch(
-    truth: Model, attacker: Model, options: TheoryOptions | None = None
+    truth: Model,
+    attacker: Model,
+    options: TheoryOptions | None = None,
+    *,
+    base: TheoryResult | None = None,
 ) -> TheoryResult:
     """The verdict for ``attacker``'s estimators on data from ``truth`` (module docstring).
 
@@ -109,7 +113,8 @@ def analyse_mismatch(
     """
     opt = options or TheoryOptions()
     mm.check_dimensions(truth, attacker)
-    base = analyse(truth, opt)
+    # the truth's own verdict (with issue 12's access fields when the caller has them)
+    base = base if base is not None else analyse(truth, opt)
     belief = analyse(attacker, opt)
     identified = attacker.controller.state_basis == "identified"
     measure: mm.ReadoutName = "free-response" if identified else "xc"
@@ -120,7 +125,7 @@ def analyse_mismatch(
             attacker, True, estimator, measure, belief,
             base.closed_loop_spectral_radius, None, base.attacker_error_trace is not None,
         )  # fmt: skip
-        return _with(base, j, exact=True)
+        return with_attacker(base, j, exact=True)
     if truth.plant is None or not truth.controller.has_actuator_map:
         raise ModelError(
             "judging an attacker's model needs a true model with a plant and the actuator "
@@ -131,12 +136,12 @@ def analyse_mismatch(
     assert cl is not None
     if cl.Sigma0 is None:
         j = AttackerJudgement(attacker, False, estimator, measure, belief, None, None, None)
-        return _with(base, j, exact=False)
+        return with_attacker(base, j, exact=False)
     acl = closed_loop(attacker) if full else None
     rho_att = None if acl is None else acl.closed_loop_spectral_radius
     if acl is not None and acl.Sigma0 is None:
         j = AttackerJudgement(attacker, False, estimator, measure, belief, rho_att, None, None)
-        return _unknown(base, j, opt)
+        return unknown(base, j)
     t = mm.truth_system(truth, cl)
     pred = mm.predictor(estimator, attacker, acl)
     ro = mm.readouts(truth, cl, attacker, pred.n_x)
@@ -202,9 +207,12 @@ def _stationary_table(
     return table, rhos
 
 
-def _with(base: TheoryResult, j: AttackerJudgement, *, exact: bool) -> TheoryResult:
+def with_attacker(base: TheoryResult, j: AttackerJudgement, *, exact: bool) -> TheoryResult:
     """``base`` with the attacker's view and assumptions added (its numbers unchanged)."""
     acl_ok = None if j.closed_loop_spectral_radius is None else j.closed_loop_spectral_radius < 1
+    if not exact and base.access is not None:
+        # the paper's theorems are about the exact attacker: this verdict is computed
+        base = replace(base, basis="numerical")
     return replace(
         base,
         assumptions={
@@ -217,7 +225,8 @@ def _with(base: TheoryResult, j: AttackerJudgement, *, exact: bool) -> TheoryRes
     )
 
 
-def _unknown(base: TheoryResult, j: AttackerJudgement, opt: TheoryOptions) -> TheoryResult:
+def unknown(base: TheoryResult, j: AttackerJudgement) -> TheoryResult:
+    """``base`` for an attacker whose own closed loop is unstable (no ``Sigma0^``)."""
     rho = j.closed_loop_spectral_radius
     note = (
         f"the attacker's own closed loop is unstable (rho(Az'^) = {rho:.6g} >= 1): its model "
@@ -236,7 +245,7 @@ def _unknown(base: TheoryResult, j: AttackerJudgement, opt: TheoryOptions) -> Th
         sequence=None,
         notes=(note,),
     )
-    return _with(out, j, exact=False)
+    return with_attacker(out, j, exact=False)
 
 
 def _from_sequence(
@@ -275,7 +284,7 @@ def _from_sequence(
             sequence=None,
             notes=tuple(notes),
         )
-        return _with(out, j, exact=False)
+        return with_attacker(out, j, exact=False)
     final = max(float(values[-1]), 0.0)
     ratio = final / prior if prior > 0 else None
     converged = seq.converged_at is not None
@@ -306,7 +315,7 @@ def _from_sequence(
         sequence=None,
         notes=tuple(notes),
     )
-    return _with(out, j, exact=False)
+    return with_attacker(out, j, exact=False)
 
 
 def _lasting(values: np.ndarray, threshold: float) -> int | None:

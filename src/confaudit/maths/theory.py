@@ -15,7 +15,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from enum import StrEnum
-from typing import Any, Protocol, get_args
+from typing import Any, Literal, Protocol, get_args
 
 import numpy as np
 import numpy.typing as npt
@@ -23,9 +23,16 @@ import numpy.typing as npt
 from confaudit._validate import FloatArray, frozen
 from confaudit.errors import ModelError
 from confaudit.maths import riccati
+from confaudit.maths.access import Access, CrossCheck
 from confaudit.maths.assumptions import check_assumptions
 from confaudit.maths.closedloop import ClosedLoop, closed_loop, lyapunov, spectral_radius
 from confaudit.model.records import Model
+
+
+class JsonDocument(Protocol):
+    """Anything with a JSON rendering."""
+
+    def to_json(self) -> dict[str, Any]: ...
 
 
 class Verdict(StrEnum):
@@ -128,6 +135,14 @@ class TheoryResult:
     sequence: riccati.RiccatiSequence | None = None
     closed: ClosedLoop | None = None
     notes: tuple[str, ...] = field(default=())
+    #: The attacker judged (set by :func:`confaudit.maths.attackers.analyse_access`).
+    access: Access | None = None
+    #: ``theorem`` (the paper's results decide) or ``numerical`` (the recursion does).
+    basis: Literal["theorem", "numerical"] | None = None
+    cross_check: CrossCheck | None = None
+    #: The attackers one step stronger (a :class:`confaudit.maths.stronger.StrongerAttackers`,
+    #: set by ``confaudit check`` and the audits; typed by its JSON only, against a cycle).
+    stronger_attackers: JsonDocument | None = None
     #: The attacker's own model when it is not the truth's (``--attacker-model``).
     attacker: AttackerView | None = None
 
@@ -135,6 +150,14 @@ class TheoryResult:
         """The verdict keys of docs/json.md (JSON-ready), then the options and extras."""
         eig = self.controller_eigenvalues
         extra: dict[str, Any] = {}
+        if self.access is not None:
+            extra["access"] = self.access.to_json()
+            extra["verdict_basis"] = self.basis
+            extra["limit_cross_check"] = (
+                None if self.cross_check is None else self.cross_check.to_json()
+            )
+        if self.stronger_attackers is not None:
+            extra["stronger_attackers"] = self.stronger_attackers.to_json()
         if self.attacker is not None:
             extra["attacker_belief_trace"] = self.attacker.belief_trace
             extra["attacker_model"] = self.attacker.to_json()

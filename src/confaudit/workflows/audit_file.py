@@ -15,6 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
+from confaudit.audit.attacker_audit import audit_with_attacker_model
 from confaudit.audit.core import AuditOptions, AuditResult, audit
 from confaudit.errors import LogError, ModelError
 from confaudit.logs.logdata import Clock
@@ -134,10 +135,9 @@ def audit_file(
     chosen = with_log_offset(chosen, log, p)
     if attacker is None:
         return audit(log, chosen, options, log_path=p, model_source=source, theory=theory)
-    opt = replace(options or AuditOptions(), attacker_model=with_log_offset(attacker[0], log, p))
-    return audit(
-        log, chosen, opt, log_path=p, model_source=source, theory=theory,
-        attacker_source=attacker[1],
+    return audit_with_attacker_model(
+        log, chosen, with_log_offset(attacker[0], log, p), options, log_path=p,
+        model_source=source, attacker_source=attacker[1], theory=theory,
     )  # fmt: skip
 
 

@@ -20,7 +20,7 @@ ATTACKER_ASSUMPTION_TEXT = {
 }
 
 
-def attacker_blocks(result: AuditResult) -> list[Block]:
+def attacker_model_blocks(result: AuditResult) -> list[Block]:
     """The section, or nothing for the paper's attacker."""
     j = result.theory.attacker
     if j is None:

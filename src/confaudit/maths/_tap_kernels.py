@@ -1,0 +1,400 @@
+"""numba kernel of the tapped attacker's covariance recursions (:mod:`.taprecursion`).
+
+Square-root (array) form: the covariance is carried as a factor ``U`` (``P = U U^T``) and
+each step is one orthogonal triangularisation of the pre-array::
+
+    [ H U     L_v  ]        [ X    0  ]   rows of m          X X^T = Om
+    [ U       0    ]  Th =  [ Yf   Zf ]   z(k)   | m(0..k)   Zf Zf^T = Pf(k)
+    [ Az' U   L_xi ]        [ Yp   Zp ]   z(k+1) | m(0..k)   Zp Zp^T = P(k+1)
+
+(Householder reflections from the right, one per row of ``m``, then a triangularisation
+of ``Zp`` into the next ``U``). A row of ``m`` whose
+residual variance is at most ``tol * max(Om_ii, scale_i)`` is skipped: it is (to that
+tolerance) a known combination of the rows before it, so conditioning on it would
+condition on rounding. Covariances stay PSD by construction, and exactly-known directions
+of an unstable controller stay known instead of amplifying rounding.
+
+The fixed-lag smoother carries, for each sample ``k`` still waiting for ``m(k+L)``, the
+rows ``[V_k, 0]`` of ``xc(k)``'s error in the current factor's coordinates. A step maps
+them by the same reflections; since they are zero in the noise columns, only the image
+``Th_top = [I, 0] Th`` of the first ``n`` columns matters, which the step computes once as
+``n`` extra "probe" rows ``[I, 0]``: then ``[V_k, 0] Th = V_k Th_top``. Conditioning
+removes the columns the rows of ``m`` take; the columns beyond the next ``U``'s are
+independent of every later measurement, so their Gram matrix is added to ``G_k`` for
+good. When ``m(k+L)`` has been processed, ``Ssc(k) = V_k V_k^T + G_k`` (columns ``c:``).
+No inverse appears anywhere.
+
+Explicit loops, ``cache=True``, ``nogil=True``. :mod:`confaudit.maths.taprecursion` holds
+the numpy twin (the same algorithm) the tests hold this kernel to.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numba
+import numpy as np
+import numpy.typing as npt
+
+from confaudit._validate import FloatArray
+
+IntArray = npt.NDArray[np.int64]
+
+
+class TapSystem(NamedTuple):
+    """``z+ = A z + L_xi eps``, ``m = H z + L_v eps`` (``eps ~ N(0, I)``); ``scale`` per
+    row of ``m``: its prior innovation variance."""
+
+    A: FloatArray
+    L_xi: FloatArray
+    H: FloatArray
+    L_v: FloatArray
+    scale: FloatArray
+
+
+class TapRule(NamedTuple):
+    """Controller block ``c0:c1``; horizon ``steps``; smoother ``lag`` and the last
+    smoothed sample ``smooth_steps`` (``-1``: no smoother); convergence: ``P`` changes by
+    at most ``rtol`` (relative) and ``tr Sc`` by at most ``trace_rtol`` of itself or of
+    ``trace_floor``, for ``patience`` steps; ``pivot_tol`` (see module docstring); no
+    smoothing window is opened after the filter's trace falls to ``stop`` (``-1``: off)."""
+
+    c0: int
+    c1: int
+    steps: int
+    lag: int
+    smooth_steps: int
+    rtol: float
+    patience: int
+    pivot_tol: float
+    trace_rtol: float
+    trace_floor: float
+    stop: float
+
+
+class TapOutputs(NamedTuple):
+    """Traces (``steps+1``, ``steps+1``, ``smooth_steps+1``) and diagonals of ``Sc(k)``
+    (0 rows unless stored) for predictor, filter, smoother; final covariances (the
+    smoother's: its controller block ``n_c x n_c``)."""
+
+    pred: FloatArray
+    filt: FloatArray
+    smooth: FloatArray
+    pred_diag: FloatArray
+    filt_diag: FloatArray
+    smooth_diag: FloatArray
+    final_pred: FloatArray
+    final_filt: FloatArray
+    final_smooth: FloatArray
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _householder_row(
+    M: FloatArray, i: int, c: int, first: int, last: int, v: FloatArray
+) -> float:  # pragma: no cover
+    """Reflect columns ``c:`` so that row ``i`` keeps only column ``c``; apply the same
+    reflection to rows ``first:last``. Returns the new ``M[i, c]`` (its norm, signed)."""
+    cols = M.shape[1]
+    alpha = 0.0
+    for j in range(c, cols):
+        alpha += M[i, j] * M[i, j]
+    alpha = np.sqrt(alpha)
+    if alpha == 0.0:
+        return 0.0  # pragma: no cover
+    x0 = M[i, c]
+    s = -alpha if x0 >= 0.0 else alpha
+    vv = 0.0
+    for j in range(c, cols):
+        v[j] = M[i, j]
+    v[c] = x0 - s
+    for j in range(c, cols):
+        vv += v[j] * v[j]
+    if vv == 0.0:
+        return float(s)
+    beta = 2.0 / vv
+    for row in range(first, last):
+        if row == i:
+            continue
+        dot = 0.0
+        for j in range(c, cols):
+            dot += M[row, j] * v[j]
+        dot *= beta
+        if dot != 0.0:
+            for j in range(c, cols):
+                M[row, j] -= dot * v[j]
+    M[i, c] = s
+    for j in range(c + 1, cols):
+        M[i, j] = 0.0
+    return float(s)
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _gram(
+    M: FloatArray, row: int, n: int, c: int, out: FloatArray, add: bool
+) -> None:  # pragma: no cover
+    """``out (+)= M[row:row+n, c:] M[row:row+n, c:]^T``."""
+    cols = M.shape[1]
+    for i in range(n):
+        for j in range(i + 1):
+            acc = 0.0
+            for l in range(c, cols):
+                acc += M[row + i, l] * M[row + j, l]
+            if add:
+                out[i, j] += acc
+                if i != j:
+                    out[j, i] += acc
+            else:
+                out[i, j] = acc
+                out[j, i] = acc
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _trace_diag(
+    P: FloatArray, c0: int, c1: int, diag: FloatArray, row: int
+) -> float:  # pragma: no cover
+    tr = 0.0
+    for i in range(c0, c1):
+        tr += P[i, i]
+        if diag.shape[0] > 0:
+            diag[row, i - c0] = P[i, i]
+    return tr
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _pre_array(
+    sy: TapSystem, U: FloatArray, probe: bool, M: FloatArray
+) -> None:  # pragma: no cover
+    """Rows: ``[H U, L_v]``, ``[A U, L_xi]``, ``[U, 0]`` (filter), ``[I, 0]`` (probe)."""
+    A, L_xi, H, L_v, _ = sy
+    n = A.shape[0]
+    q = H.shape[0]
+    r = L_xi.shape[1]
+    for a in range(q):
+        for j in range(n):
+            acc = 0.0
+            for l in range(n):
+                acc += H[a, l] * U[l, j]
+            M[a, j] = acc
+        for e in range(r):
+            M[a, n + e] = L_v[a, e]
+    for i in range(n):
+        for j in range(n):
+            acc = 0.0
+            for l in range(n):
+                acc += A[i, l] * U[l, j]
+            M[q + i, j] = acc
+            M[q + n + i, j] = U[i, j]
+        for e in range(r):
+            M[q + i, n + e] = L_xi[i, e]
+            M[q + n + i, n + e] = 0.0
+    if probe:
+        for i in range(n):
+            for j in range(n + r):
+                M[q + 2 * n + i, j] = 1.0 if i == j else 0.0
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _condition(
+    M: FloatArray, q: int, rows: int, scale: FloatArray, tol: float, v: FloatArray
+) -> int:  # pragma: no cover
+    """Triangularise the ``q`` rows of ``m`` (skipping known rows); returns the columns used."""
+    cols = M.shape[1]
+    c = 0
+    for a in range(q):
+        if c >= cols:
+            break
+        total = 0.0
+        for j in range(cols):
+            total += M[a, j] * M[a, j]
+        resid = 0.0
+        for j in range(c, cols):
+            resid += M[a, j] * M[a, j]
+        ref = total if total > scale[a] else scale[a]
+        if resid == 0.0 or resid <= tol * ref:
+            continue
+        _householder_row(M, a, c, a + 1, rows, v)
+        c += 1
+    return c
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _window_step(
+    V: FloatArray,
+    G: FloatArray,
+    M: FloatArray,
+    probe_row: int,
+    c: int,
+    close: bool,
+    Ps: FloatArray,
+    W: FloatArray,
+) -> None:  # pragma: no cover
+    """Map the window rows ``V`` (``n_c x n``) by the step (``W = V Th_top``); on ``close``
+    write ``Ps = G + W[:, c:] W[:, c:]^T``, else keep ``W[:, c:c+n]`` and add the Gram
+    matrix of ``W[:, c+n:]`` to ``G``."""
+    nc, n = V.shape
+    cols = M.shape[1]
+    for i in range(nc):
+        for j in range(c, cols):
+            acc = 0.0
+            for l in range(n):
+                acc += V[i, l] * M[probe_row + l, j]
+            W[i, j] = acc
+    if close:
+        for i in range(nc):
+            for j in range(i + 1):
+                acc = G[i, j]
+                for l in range(c, cols):
+                    acc += W[i, l] * W[j, l]
+                Ps[i, j] = acc
+                Ps[j, i] = acc
+        return
+    for i in range(nc):
+        for j in range(n):
+            col = c + j
+            V[i, j] = W[i, col] if col < cols else 0.0
+    if c + n < cols:
+        for i in range(nc):
+            for j in range(i + 1):
+                acc = 0.0
+                for l in range(c + n, cols):
+                    acc += W[i, l] * W[j, l]
+                G[i, j] += acc
+                if i != j:
+                    G[j, i] += acc
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def tap_recursion(
+    sy: TapSystem, rule: TapRule, U0: FloatArray, out: TapOutputs
+) -> tuple[int, int, int]:  # pragma: no cover - compiled; tested against the numpy twin
+    """Predictor, filter and fixed-lag smoother covariances from ``P(0) = U0 U0^T``.
+
+    See :func:`confaudit.maths.taprecursion.tap_recursion` for the contract. Returns the
+    first ``k`` from which ``P(k)`` is constant (``-1``: not within the horizon), the
+    last ``k`` of the predictor and filter written (``conv``, or the horizon) and the
+    last smoothed ``k`` written (``-1``: none); later entries are not written.
+    """
+    c0, c1, steps, lag, smooth_steps, rtol, patience, tol, trace_rtol, floor, stop = rule
+    n = sy.A.shape[0]
+    q = sy.H.shape[0]
+    nc = c1 - c0
+    cols = n + sy.L_xi.shape[1]
+    use_smooth = smooth_steps >= 0
+    slots = lag + 1 if use_smooth else 1
+    M = np.zeros((q + 3 * n, cols))
+    v = np.zeros(cols)
+    U = U0.copy()
+    P = np.empty((n, n))
+    Pprev = np.empty((n, n))
+    Pf = np.empty((n, n))
+    Ps = np.zeros((nc, nc))
+    Wk = np.zeros((nc, cols))
+    V = np.zeros((slots, nc, n))
+    G = np.zeros((slots, nc, nc))
+    start = np.full(slots, -1)
+    k_end = steps
+    if use_smooth and smooth_steps + lag > k_end:
+        k_end = smooth_steps + lag
+    streak = 0
+    conv = -1
+    last = -1
+    steady = -1
+    opening = use_smooth
+    smoothed = -1
+    c = 0
+    t = 0
+    while True:
+        main = last < 0
+        for i in range(n):
+            for j in range(i + 1):
+                acc = 0.0
+                for l in range(n):
+                    acc += U[i, l] * U[j, l]
+                P[i, j] = acc
+                P[j, i] = acc
+        if main and t > 0:
+            change = 0.0
+            big = 0.0
+            tr = 0.0
+            tr_prev = 0.0
+            for i in range(n):
+                for j in range(n):
+                    d = abs(P[i, j] - Pprev[i, j])
+                    if d > change:
+                        change = d
+                    if abs(P[i, j]) > big:
+                        big = abs(P[i, j])
+            for i in range(c0, c1):
+                tr += P[i, i]
+                tr_prev += Pprev[i, i]
+            ref = abs(tr) if abs(tr) > floor else floor
+            quiet = change <= rtol * big and abs(tr - tr_prev) <= trace_rtol * ref
+            streak = streak + 1 if quiet else 0
+            if streak >= patience:
+                conv = t
+        is_last = main and (conv >= 0 or t >= k_end)
+        if is_last:
+            last = t
+        if use_smooth and ((main and opening and t <= smooth_steps) or is_last):
+            s = t % slots
+            start[s] = t
+            for i in range(nc):
+                for j in range(n):
+                    V[s, i, j] = U[c0 + i, j]
+                for j in range(nc):
+                    G[s, i, j] = 0.0
+            if is_last:
+                steady = s
+        rows = q + 3 * n if use_smooth else q + 2 * n
+        _pre_array(sy, U, use_smooth, M)
+        c = _condition(M, q, rows, sy.scale, tol, v)
+        _gram(M, q + n, n, c, Pf, False)
+        if main and t <= steps:
+            out.pred[t] = _trace_diag(P, c0, c1, out.pred_diag, t)
+            out.filt[t] = _trace_diag(Pf, c0, c1, out.filt_diag, t)
+            if stop >= 0.0 and out.filt[t] <= stop:
+                # the smoother's leak time is at most the filter's: no later window needed
+                opening = False
+        if is_last:
+            for i in range(n):
+                for j in range(n):
+                    out.final_pred[i, j] = P[i, j]
+                    out.final_filt[i, j] = Pf[i, j]
+        base = q
+        for i in range(n):
+            col = c + i
+            if col >= cols:
+                break
+            _householder_row(M, base + i, col, base + i + 1, rows, v)
+        if use_smooth:
+            for s in range(slots):
+                if start[s] < 0:
+                    continue
+                close = t - start[s] == lag
+                _window_step(V[s], G[s], M, q + 2 * n, c, close, Ps, Wk)
+                if not close:
+                    continue
+                kk = start[s]
+                if kk <= smooth_steps and kk == smoothed + 1:
+                    tr = 0.0
+                    for i in range(nc):
+                        tr += Ps[i, i]
+                        if out.smooth_diag.shape[0] > 0:
+                            out.smooth_diag[kk, i] = Ps[i, i]
+                    out.smooth[kk] = tr
+                    smoothed = kk
+                if s == steady:
+                    for i in range(nc):
+                        for j in range(nc):
+                            out.final_smooth[i, j] = Ps[i, j]
+                    steady = -2
+                start[s] = -1
+        if last >= 0 and (not use_smooth or steady == -2):
+            break
+        for i in range(n):
+            for j in range(n):
+                col = c + j
+                U[i, j] = M[q + i, col] if col < cols else 0.0
+                Pprev[i, j] = P[i, j]
+        t += 1
+    return conv, last, smoothed

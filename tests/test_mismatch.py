@@ -362,3 +362,28 @@ def test_a_log_audited_with_an_unstable_attacker_reports_it(
     assert doc["estimators"]["replica"]["error_bounded"] is False
     assert doc["estimators"]["replica"]["computed_final_error_rms"] is None
     assert "## The attacker's own model" in rep.read_text()
+
+
+def test_an_audit_with_an_identical_attacker_model_is_todays(
+    model_ks: Model, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from pathlib import Path as _P
+
+    log = _P(__file__).resolve().parents[1] / "sample_logs" / "three-tank-KS.mcap"
+    copy = tmp_path / "copy.toml"
+    save_model(replace(model_ks, name="a copy"), copy)
+    base = ["audit", str(log), "--horizon", "20000", "--json"]
+    assert main([*base, str(tmp_path / "a.json")]) == 0
+    assert main([*base, str(tmp_path / "b.json"), "--attacker-model", str(copy)]) == 0
+    capsys.readouterr()
+    today = json.loads((tmp_path / "a.json").read_text())
+    doc = json.loads((tmp_path / "b.json").read_text())
+    for key, value in today.items():
+        if key == "assumptions":
+            assert {k: doc[key][k] for k in value} == value
+        elif key == "estimators":
+            for name, e in value.items():
+                assert {k: doc[key][name][k] for k in e} == e, name
+        else:
+            assert doc[key] == value, key
+    assert doc["attacker_model"]["identical"] is True

@@ -194,11 +194,24 @@ def _pre_array(
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
-def _condition(
-    M: FloatArray, q: int, rows: int, scale: FloatArray, tol: float, v: FloatArray
+def condition_rows(
+    M: FloatArray,
+    q: int,
+    rows: int,
+    scale: FloatArray,
+    tol: float,
+    v: FloatArray,
+    accepted: IntArray,
+    ratio: FloatArray,
 ) -> int:  # pragma: no cover
-    """Triangularise the ``q`` rows of ``m`` (skipping known rows); returns the columns used."""
+    """Triangularise the ``q`` rows of ``m`` (skipping known rows); returns the columns used.
+
+    When ``accepted`` has room, row ``a`` of the ``c``-th column used is recorded there and
+    its pivot over its scale in ``ratio`` (the replay estimators need both); the
+    covariance recursions pass empty arrays.
+    """
     cols = M.shape[1]
+    record = accepted.shape[0] > 0
     c = 0
     for a in range(q):
         if c >= cols:
@@ -213,6 +226,9 @@ def _condition(
         if resid == 0.0 or resid <= tol * ref:
             continue
         _householder_row(M, a, c, a + 1, rows, v)
+        if record:
+            accepted[c] = a
+            ratio[c] = resid / ref
         c += 1
     return c
 
@@ -283,6 +299,8 @@ def tap_recursion(
     slots = lag + 1 if use_smooth else 1
     M = np.zeros((q + 3 * n, cols))
     v = np.zeros(cols)
+    no_rows = np.empty(0, np.int64)  # condition_rows records nothing here
+    no_ratio = np.empty(0)
     U = U0.copy()
     P = np.empty((n, n))
     Pprev = np.empty((n, n))
@@ -347,7 +365,7 @@ def tap_recursion(
                 steady = s
         rows = q + 3 * n if use_smooth else q + 2 * n
         _pre_array(sy, U, use_smooth, M)
-        c = _condition(M, q, rows, sy.scale, tol, v)
+        c = condition_rows(M, q, rows, sy.scale, tol, v, no_rows, no_ratio)
         _gram(M, q + n, n, c, Pf, False)
         if main and t <= steps:
             out.pred[t] = _trace_diag(P, c0, c1, out.pred_diag, t)

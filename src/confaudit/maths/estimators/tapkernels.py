@@ -13,7 +13,12 @@ import numba
 import numpy as np
 
 from confaudit._validate import FloatArray
-from confaudit.maths._tap_kernels import IntArray, TapSystem, _householder_row, _pre_array
+from confaudit.maths._tap_kernels import (
+    TapSystem,
+    _householder_row,
+    _pre_array,
+    condition_rows,
+)
 from confaudit.maths.estimators.kernels import BoolArray
 
 #: ``TapReplayRule.kind``: what ``xc_hat`` holds.
@@ -50,40 +55,6 @@ class TapReplayOutputs(NamedTuple):
     dof: FloatArray
     diag: FloatArray
     const: BoolArray
-
-
-@numba.njit(cache=True, nogil=True, error_model="numpy")
-def _condition_rows(
-    M: FloatArray,
-    q: int,
-    rows: int,
-    scale: FloatArray,
-    tol: float,
-    v: FloatArray,
-    accepted: IntArray,
-    ratio: FloatArray,
-) -> int:  # pragma: no cover
-    """The row acceptance of :func:`confaudit.maths._tap_kernels._condition`, recording
-    which rows were used and each one's pivot over its scale."""
-    cols = M.shape[1]
-    c = 0
-    for a in range(q):
-        if c >= cols:
-            break
-        total = 0.0
-        for j in range(cols):
-            total += M[a, j] * M[a, j]
-        resid = 0.0
-        for j in range(c, cols):
-            resid += M[a, j] * M[a, j]
-        ref = total if total > scale[a] else scale[a]
-        if resid == 0.0 or resid <= tol * ref:
-            continue
-        _householder_row(M, a, c, a + 1, rows, v)
-        accepted[c] = a
-        ratio[c] = resid / ref
-        c += 1
-    return c
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
@@ -176,7 +147,7 @@ def tap_replay(
                     acc -= H[a, l] * zh[l]
                 e[a] = acc
                 out.innovation[t, a] = acc
-            c = _condition_rows(M, q, rows, sy.scale, tol, v, accepted, ratio)
+            c = condition_rows(M, q, rows, sy.scale, tol, v, accepted, ratio)
             nis = 0.0
             dof = 0
             for b in range(c):

@@ -32,8 +32,12 @@ def _wall(args: list[str]) -> float:
 def main() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         _wall(["robustness", MODELS[0], "--draws", "1", "--levels", "0.1"])  # numba caches
-        runs = [_wall(["robustness", *MODELS, "--json", str(Path(tmp) / "r.json")]) for _ in range(3)]
-        print(f"robustness, 3 bundled models, default levels and draws: {statistics.median(runs):.1f} s (median of 3)")
+        runs = [
+            _wall(["robustness", *MODELS, "--json", str(Path(tmp) / "r.json")]) for _ in range(3)
+        ]
+        print(
+            f"robustness, 3 bundled models, default levels and draws: {statistics.median(runs):.1f} s (median of 3)"
+        )
         other = Path(tmp) / "ki-off.toml"
         # the attacker's plant off by 1 %, its controller exact: its own Riccati converges
         # only polynomially (rho(Ac) = 1), so every step is computed
@@ -41,7 +45,9 @@ def main() -> None:
         assert ki.plant is not None
         save_model(replace(ki, plant=replace(ki.plant, A=ki.plant.A * 1.01)), other)
         runs = [_wall(["check", MODELS[2], "--attacker-model", str(other)]) for _ in range(3)]
-        print(f"check K_I --attacker-model (10^6 steps): {statistics.median(runs):.1f} s (median of 3)")
+        print(
+            f"check K_I --attacker-model (10^6 steps): {statistics.median(runs):.1f} s (median of 3)"
+        )
 
 
 if __name__ == "__main__":

@@ -17,8 +17,8 @@ from confaudit._validate import frozen
 from confaudit.audit.core import (
     AuditOptions,
     AuditResult,
-    _consistency,
-    _finding,
+    consistency_of,
+    estimator_finding,
 )
 from confaudit.audit.mismatch import ComputedErrors, attacker_closed_loop, true_errors
 from confaudit.errors import ModelError
@@ -66,7 +66,9 @@ def audit_with_attacker_model(
                 parameter="estimators",
             )
     traces = run_estimators(attacker, log.y, which, closed=acl)
-    findings = {name: _finding(name, t, log, attacker, th, opt) for name, t in traces.items()}
+    findings = {
+        name: estimator_finding(name, t, log, attacker, th, opt) for name, t in traces.items()
+    }
     missing = {name: f.trace.missing for name, f in findings.items()}
     for name, (computed, band) in true_errors(
         missing, model, th, attacker, acl, opt.tail_fraction
@@ -80,7 +82,7 @@ def audit_with_attacker_model(
         theory=th,
         log=log,
         estimators=findings,
-        consistency=_consistency(_truth_traces(model, log, th), log, model),
+        consistency=consistency_of(_truth_traces(model, log, th), log, model),
         cross_check=_cross_check(traces, log, attacker, opt.cross_check),
         attacker_source=attacker_source,
     )
@@ -148,7 +150,7 @@ def _tapped(
             parameter="attacker_model",
         )
     trace = run_tapped(attacker, access, log.y, log.u, closed=acl)
-    f = _finding("kalman", trace, log, attacker, th, opt)
+    f = estimator_finding("kalman", trace, log, attacker, th, opt)
     j = th.attacker
     bounded = bool(j is not None and th.attacker_error_trace is not None)
     value = th.attacker_error_trace if attacker.controller.state_basis == "model" else None
@@ -162,7 +164,7 @@ def _tapped(
         theory=th,
         log=log,
         estimators={"kalman": f},
-        consistency=_consistency(_truth_traces(model, log, th), log, model),
+        consistency=consistency_of(_truth_traces(model, log, th), log, model),
         cross_check=None,
         attacker_source=attacker_source,
     )

@@ -214,7 +214,9 @@ def audit(
         traces = {"kalman": run_tapped(model, access, log.y, log.u, closed=th.closed)}
         if rest:
             traces.update(run_estimators(model, log.y, rest, closed=th.closed))
-    findings = {name: _finding(name, trace, log, model, th, opt) for name, trace in traces.items()}
+    findings = {
+        name: estimator_finding(name, trace, log, model, th, opt) for name, trace in traces.items()
+    }
     return AuditResult(
         log_path=log_path,
         model=model,
@@ -222,7 +224,7 @@ def audit(
         theory=th,
         log=log,
         estimators=findings,
-        consistency=_consistency(traces, log, model),
+        consistency=consistency_of(traces, log, model),
         cross_check=_cross_check(traces, log, model, th, opt.cross_check),
     )
 
@@ -295,7 +297,7 @@ def _cross_check(
     return cross_check(th.closed, np.asarray(log.y[:n]), offset, kalman.missing[:n], z_hat)
 
 
-def _finding(
+def estimator_finding(
     name: EstimatorName,
     trace: EstimatorTrace,
     log: LogData,
@@ -303,6 +305,7 @@ def _finding(
     th: TheoryResult,
     opt: AuditOptions,
 ) -> EstimatorFinding:
+    """One estimator's trace beside the log: its error, band, summaries and leak time."""
     xc_hat = trace.xc_hat
     if trace.diverged_at is not None:
         # past the overflow the estimate is meaningless: its error is infinite, not unknown
@@ -356,9 +359,11 @@ def _observed_leak_time(error: FloatArray, threshold: float) -> int | None:
     return last + 1 + int(after[0]) if after.size else None
 
 
-def _consistency(
+def consistency_of(
     traces: dict[EstimatorName, EstimatorTrace], log: LogData, model: Model
 ) -> Consistency:
+    """The consistency test of model against log: the optimal predictor's NIS when it ran,
+    else the controller equation on the logged ``xc``, else none."""
     kalman = traces.get("kalman")
     if isinstance(kalman, TappedTrace) and kalman.nis_dof is not None:
         return nis_consistency(kalman.nis, kalman.nis_dof)

@@ -160,10 +160,45 @@ def documents(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
     docs["audit-u"] = _write_json(
         ["audit", str(tmp / "yu.mcap"), "--json", str(tmp / "u.json"), *FAST], tmp / "u.json"
     )
+    # the attacker's own model: a copy of K_S with its controller off by 1 %
+    from dataclasses import replace
+
+    from confaudit.model.file import open_model, save_model
+
+    ks_model, _ = open_model("three-tank-KS.toml")
+    c = ks_model.controller
+    save_model(replace(ks_model, controller=replace(c, A=c.A * 1.01)), tmp / "off.toml")
+    other = ["--attacker-model", str(tmp / "off.toml")]
+    docs["check-mismatch"] = _run_json(["check", "three-tank-KS.toml", "--json", *other, *FAST])
+    tapped = ["--sensors", "0", "--actuators", "1", "--estimate", "filter"]
+    docs["check-mismatch-tapped"] = _run_json(
+        ["check", "three-tank-KS.toml", "--json", *other, *tapped, *FAST]
+    )
+    docs["audit-mismatch"] = _write_json(
+        ["audit", ks, "--json", str(tmp / "m.json"), *other, *FAST], tmp / "m.json"
+    )
+    study = ["robustness", "three-tank-KS.toml", "--draws", "2", "--levels", "0.01,0.1"]
+    docs["robustness"] = _write_json(
+        [*study, "--identify", "100", "--json", str(tmp / "r.json"), *FAST], tmp / "r.json"
+    )
+    docs["exposure"] = _write_json(
+        [
+            "exposure",
+            "three-tank-KU.toml",
+            "--estimate",
+            "all",
+            "--json",
+            str(tmp / "e.json"),
+            *FAST,
+        ],
+        tmp / "e.json",
+    )
     design = ["--gamma", "1", "-o", str(tmp / "d.toml")]
     sweep = ["--sweep", "1", "--plot", str(tmp / "sweep.png")]
     docs["defend"] = _run_json(["defend", "three-tank-KS.toml", *design, *sweep, "--json", *FAST])
     docs["identify"] = _run_json(["identify", ks, "-o", str(tmp / "id.toml"), "--json"])
+    io = ["identify", ks, "--from-io", "-o", str(tmp / "io.toml"), "--json"]
+    docs["identify-io"] = _run_json(io)
     with _stdout():
         out = tmp / "batch"
         (tmp / "junk.mcap").write_bytes(b"not a log")  # a failed row
@@ -195,11 +230,22 @@ def _components(ticked: set[str]) -> set[str]:
 
 #: Children named by data, not by the contract: verdict counts and the assumption names
 #: (documented in prose); and the lists of summary rows, documented as columns.
-_BY_NAME = ("assumptions.", "verdicts.", "rows.", "batch.outputs.")
+_BY_NAME = ("assumptions.", "verdicts.", "rows.", "batch.outputs.", "attacker_model.stationary.")
 
 
 @pytest.mark.parametrize(
-    "which", ["check", "check-replica", "audit", "audit-u", "batch-log", "batch-failed"]
+    "which",
+    [
+        "check",
+        "check-replica",
+        "check-mismatch",
+        "check-mismatch-tapped",
+        "audit",
+        "audit-u",
+        "audit-mismatch",
+        "batch-log",
+        "batch-failed",
+    ],
 )
 def test_every_key_of_the_verdict_and_audit_json_is_documented(
     documents: dict[str, Any], which: str
@@ -218,7 +264,9 @@ def test_every_key_of_the_verdict_and_audit_json_is_documented(
     assert not missing, f"docs/json.md lacks {missing}"
 
 
-@pytest.mark.parametrize("which", ["defend", "identify", "summary"])
+@pytest.mark.parametrize(
+    "which", ["defend", "identify", "identify-io", "robustness", "summary", "exposure"]
+)
 def test_every_key_of_the_other_documents_is_documented(
     documents: dict[str, Any], which: str
 ) -> None:

@@ -8,7 +8,7 @@ import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from confaudit.maths import exactsum as es
+from confaudit import _exactsum as es
 
 finite = st.floats(allow_nan=False, allow_infinity=False, width=64)
 

@@ -30,6 +30,7 @@ from confaudit.logs.write import (
     CHUNK_LIMIT,
     LIBRARY,
     TOPICS,
+    channel_metadata,
     sample_times,
     write_arrays,
     write_log,
@@ -52,6 +53,7 @@ def library_log(
     model_toml: bytes | None,
     metadata: dict[str, str],
     block: int = 1000,
+    model: Any = None,
 ) -> bytes:
     """The pinned layout written with ``mcap.writer.Writer.add_message``, one message at a time."""
     enc = channel_encoding(encoding)
@@ -69,7 +71,12 @@ def library_log(
     )
     writer.start(profile=enc.profile, library=LIBRARY)
     sid = writer.register_schema(enc.schema_name, enc.schema_encoding, enc.schema_data)
-    channels = [writer.register_channel(t, enc.message_encoding, sid) for t, _ in present]
+    channels = [
+        writer.register_channel(
+            t, enc.message_encoding, sid, channel_metadata(a, signals[a].shape[1], model)
+        )
+        for t, a in present
+    ]
     if model_toml is not None:
         writer.add_attachment(T0, T0, ATTACHMENT_NAME, ATTACHMENT_MEDIA_TYPE, model_toml)
     n = signals["y"].shape[0]
@@ -149,6 +156,7 @@ def test_recorded_log_is_the_library_writers_log(
         sample_time=model.sample_time,
         model_toml=dumps_model(model).encode(),
         metadata=_metadata(ours.getvalue()),
+        model=model,
         block=700,  # another block size than ours: chunks do not depend on it
     )
     got, want = content(ours.getvalue()), content(ref)
@@ -182,6 +190,7 @@ def test_interrupted_and_empty_recordings_are_the_library_writers(library_level:
             sample_time=model.sample_time,
             model_toml=dumps_model(model).encode(),
             metadata=_metadata(ours.getvalue()),
+            model=model,
         )
         assert content(ours.getvalue()) == content(ref)
         assert ours.getvalue() == ref

@@ -20,7 +20,7 @@ from __future__ import annotations
 import os
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numba
@@ -28,6 +28,7 @@ import numpy as np
 
 from confaudit._validate import FloatArray
 from confaudit.errors import ModelError
+from confaudit.maths.access import Access
 from confaudit.maths.blockstats import (
     ControllerResidual,
     ErrorSummary,
@@ -61,6 +62,7 @@ from confaudit.maths.estimators.steppers import (
     Stepper,
     controller_offset,
 )
+from confaudit.maths.estimators.tapped import TappedStepper, tapped_trace
 from confaudit.maths.findings import (
     Consistency,
     controller_consistency,
@@ -83,6 +85,8 @@ class AnalysisOptions:
     estimators: tuple[EstimatorName, ...]
     tail_fraction: float = 0.1
     cross_check: int | None = None
+    #: The attacker of the ``kalman`` entry (``None``: the paper's).
+    access: Access | None = None
 
 
 @dataclass(frozen=True, eq=False)
@@ -135,6 +139,8 @@ class Analysis:
     cross_check: CrossCheck | None
     series: AuditSeries
     xc_mean_square: float | None = None
+    #: The estimates were compared with the logged ``xc`` (same state basis).
+    compared_xc: bool = False
 
 
 @numba.njit(cache=True, nogil=True)
@@ -167,6 +173,53 @@ def _workers(jobs: int) -> int:
     except AttributeError:  # no sched_getaffinity on this platform
         cores = os.cpu_count() or 1
     return max(1, min(jobs, cores))
+
+
+def _steppers(
+    model: Model, theory: TheoryResult, options: AnalysisOptions
+) -> dict[EstimatorName, Stepper]:
+    """The steppers of the estimators; under an attacker other than the paper's, the
+    ``kalman`` entry is its optimal estimator on the tapped channels."""
+    a = options.access
+    names = options.estimators
+    if a is None or a.is_paper(model.controller.n_y) or "kalman" not in names:
+        return make_steppers(model, names, closed=theory.closed)
+    out: dict[EstimatorName, Stepper] = {"kalman": TappedStepper(model, a, closed=theory.closed)}
+    rest = tuple(n for n in names if n != "kalman")
+    if rest:
+        out.update(make_steppers(model, rest, closed=theory.closed))
+    return out
+
+
+def _finite_dof(nis: FloatArray, dof: FloatArray) -> int:
+    """Degrees of freedom of the finite NIS values (whole numbers: the sum is exact)."""
+    return round(float(np.sum(dof[np.isfinite(nis)])))
+
+
+class _Carry:
+    """The input rows a delayed stepper's outputs still need (at most its delay)."""
+
+    def __init__(self) -> None:
+        self.start = 0
+        self.parts: tuple[Any, ...] | None = None
+
+    def align(self, out_k0: int, n: int, k0: int, *rows: Any) -> tuple[Any, ...]:
+        """The rows ``out_k0 .. out_k0 + n - 1`` of each input (``None`` stays ``None``),
+        given the block's rows from ``k0``; keeps those the next outputs need."""
+        if self.parts is None:
+            joined, start = rows, k0
+        else:
+            joined = tuple(
+                None if r is None else np.concatenate([c, r])
+                for c, r in zip(self.parts, rows, strict=True)
+            )
+            start = self.start
+        lo = out_k0 - start
+        aligned = tuple(None if r is None else r[lo : lo + n] for r in joined)
+        keep = out_k0 + n - start
+        self.parts = tuple(None if r is None else r[keep:].copy() for r in joined)
+        self.start = out_k0 + n
+        return aligned
 
 
 class _Traces:
@@ -214,6 +267,10 @@ class _Estimator:
     actuator_tail: TailSummary | None
     nis: MeanOf | None
     diverged_at: int | None = None
+    #: Degrees of freedom of the finite NIS so far (a stepper whose rows per NIS vary).
+    dof: int = 0
+    #: The last input rows of a delayed stepper, for the outputs still to come.
+    carry: _Carry | None = None
     kept: list[BlockOutputs] = field(default_factory=list)
     kept_error: list[FloatArray] = field(default_factory=list)
     kept_actuator: list[FloatArray] = field(default_factory=list)
@@ -262,27 +319,30 @@ class Analyser:
         self.y0 = controller_offset(c)
         self.edges = linear_edges(samples)
         self.log_edges = log_edges(samples, LOG_BINS)
-        self.steppers = make_steppers(model, options.estimators, closed=theory.closed)
+        self.steppers = _steppers(model, theory, options)
+        # an identified realization's state is the logged xc only up to a change of basis
+        self.compare = has_xc and c.state_basis == "model"
         tail_start = tail_slice(samples, options.tail_fraction).start
         prior = theory.prior_trace
         threshold = None if prior is None else theory.options.epsilon * prior
-        self.actuator = not has_xc and has_u and c.C is not None and c.D is not None
+        self.actuator = not self.compare and has_u and c.C is not None and c.D is not None
         self.per: dict[EstimatorName, _Estimator] = {}
         for name, stepper in self.steppers.items():
             self.per[name] = _Estimator(
                 stepper=stepper,
                 traces=_Traces(name, self.edges, self.log_edges, tap, decimate),
-                tail=TailSummary(tail_start) if has_xc else None,
-                leak=LeakTime(threshold) if has_xc else None,
+                tail=TailSummary(tail_start) if self.compare else None,
+                leak=LeakTime(threshold) if self.compare else None,
                 actuator_tail=TailSummary(tail_start) if self.actuator else None,
                 nis=MeanOf() if stepper.predictor else None,
+                carry=_Carry() if stepper.delay else None,
             )
         self.log_traces = _Traces("log", self.edges, self.log_edges, tap, decimate)
         self.xc_square = MeanSquare() if has_xc else None
         kalman = "kalman" in self.steppers
         self.controller = (
             ControllerResidual(np.array(c.A), np.array(c.B), self.y0)
-            if not kalman and has_xc
+            if not kalman and self.compare
             else None
         )
         self.nis_at = (
@@ -305,6 +365,12 @@ class Analyser:
         self.pool = ThreadPoolExecutor(max_workers=_workers(len(self.per)))
 
     def _check_cross_check(self, samples: int) -> None:
+        if isinstance(self.steppers.get("kalman"), TappedStepper):
+            raise ModelError(
+                "the filterpy cross-check replays the paper's attacker (every sensor, the "
+                "predictor); the tapped estimator is tested against filterpy in the test suite",
+                parameter="cross_check",
+            )
         if (
             not isinstance(self.steppers.get("kalman"), PredictorStepper)
             or self.theory.closed is None
@@ -344,10 +410,19 @@ class Analyser:
         if u is not None:
             u = np.ascontiguousarray(u, dtype=np.float64)
         reuse = not self.keep_traces
+        last = k0 + b == self.samples
+        xc_ = xc if self.compare else None
 
         def one(name: EstimatorName, est: _Estimator) -> None:
-            out = est.stepper.step(y, miss, reuse=reuse)
-            self._estimator(name, est, out, y, xc, u, miss)
+            out = est.stepper.step(y, miss, reuse=reuse, u=u, last=last)
+            if est.carry is None:
+                self._estimator(name, est, out, y, xc_, u, miss)
+                return
+            # a delayed stepper's outputs begin before this block: their rows of the inputs
+            yy, xx, uu, mm = est.carry.align(out.k0, out.rows, k0, y, xc_, u, miss)
+            if out.rows:
+                assert yy is not None and mm is not None
+                self._estimator(name, est, out, yy, xx, uu, mm)
 
         # the estimators are independent: side by side (their kernels release the GIL)
         jobs = [self.pool.submit(one, name, est) for name, est in self.per.items()]
@@ -402,6 +477,8 @@ class Analyser:
             assert est.nis is not None and out.sigma_c_diag is not None
             assert out.innovation is not None and out.z is not None
             est.nis.add(out.nis)
+            if out.dof is not None:
+                est.dof += _finite_dof(out.nis, out.dof)
             if tr.wanted:
                 band, band_norm = np.empty(out.sigma_c_diag.shape), np.empty(b)
                 band_rows(np.ascontiguousarray(out.sigma_c_diag), band, band_norm)
@@ -453,20 +530,26 @@ class Analyser:
                 xc_mean_square=xc_ms,
             ),
             xc_mean_square=xc_ms,
+            compared_xc=self.compare,
         )
 
     def _finding(
         self, name: EstimatorName, est: _Estimator, prior: float | None
     ) -> EstimatorAnalysis:
         s = est.stepper
-        predictor = isinstance(s, PredictorStepper)
+        predictor = s.predictor
+        stepped = s if isinstance(s, PredictorStepper | TappedStepper) else None
         observed = None
         if est.leak is not None and prior is not None:
             observed = est.leak.result(self.theory.options.epsilon * prior)
-        trace = error = act = band = None
+        trace: EstimatorTrace | None = None
+        error = act = band = None
         if self.keep_traces and est.kept:
             (o,) = est.kept  # one block
-            trace = trace_of(s, o, self.kept_miss)
+            if isinstance(s, TappedStepper):
+                trace = tapped_trace(s, o)
+            else:
+                trace = trace_of(s, o, self.kept_miss)
             error = est.kept_error[0] if est.kept_error else None
             act = est.kept_actuator[0] if est.kept_actuator else None
             if o.sigma_c_diag is not None:
@@ -480,11 +563,9 @@ class Analyser:
             actuator_summary=None if est.actuator_tail is None else est.actuator_tail.result(),
             observed_leak_time=observed,
             diverged_at=est.diverged_at,
-            converged_at=s.converged_at if isinstance(s, PredictorStepper) else None,
+            converged_at=None if stepped is None else stepped.converged_at,
             mean_nis=None if est.nis is None else est.nis.mean(),
-            final_covariance=np.array(s.final_covariance)
-            if isinstance(s, PredictorStepper)
-            else None,
+            final_covariance=None if stepped is None else np.array(stepped.final_covariance),
             series=est.traces.result(),
             trace=trace,
             error=error,
@@ -495,7 +576,10 @@ class Analyser:
     def _consistency(self) -> Consistency:
         kalman = self.per.get("kalman")
         if kalman is not None and kalman.nis is not None:
-            return nis_test(kalman.nis.total, kalman.nis.count, self.model.controller.n_y)
+            n = kalman.nis.count
+            tapped = isinstance(kalman.stepper, TappedStepper)
+            dof = kalman.dof if tapped else n * self.model.controller.n_y
+            return nis_test(kalman.nis.total, n, dof)
         if self.controller is not None:
             return controller_consistency(self.controller.result())
         return Consistency("none", None, None, None, None, None, 0)
@@ -511,3 +595,28 @@ class Analyser:
             np.concatenate(self.check_miss),
             np.concatenate(self.check_z),
         )
+
+
+def with_band(analysis: Analysis, name: EstimatorName, band: FloatArray) -> Analysis:
+    """``analysis`` with estimator ``name``'s band ``sqrt(diag Cov)`` (``N x n_c``, e.g.
+    a mismatched attacker's true one instead of its belief) and its decimated traces
+    replaced."""
+    b = np.ascontiguousarray(band, dtype=np.float64)
+    n = b.shape[0]
+    est = analysis.estimators[name]
+    series = dict(est.series)
+    if "band" in series:  # the decimated traces were kept: draw the band given
+        norm = np.empty(n)
+        norm_rows(b, norm)
+        traces = _Traces(name, linear_edges(n), log_edges(n, LOG_BINS), None)
+        traces.add("band", b, 0)
+        traces.add("band_norm", norm, 0, log_axis=True)
+        series.update(traces.result())
+    new = replace(est, series=series, band=None if est.band is None else b)
+    ests = {**analysis.estimators, name: new}
+    s = analysis.series
+    return replace(
+        analysis,
+        estimators=ests,
+        series=replace(s, estimators={**s.estimators, name: series}),
+    )

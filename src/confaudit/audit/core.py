@@ -1,12 +1,15 @@
 """The audit of one log: theory beside what the log shows (issue 4, "Findings").
 
 :func:`audit` combines, for a log already on its sample grid (:class:`LogData`) and a
-model: the verdict of :mod:`confaudit.maths.theory`; each applicable estimator of
-:mod:`confaudit.maths.estimators.replay` replayed over the log's measurements; its error against the
-logged controller state (or seen through the actuator channel); the theoretical band
-``+-sqrt(diag Sc(k))``; and the consistency test of model against log
-(:mod:`confaudit.maths.findings`). The result is one object that the JSON, Markdown/HTML
-and Rerun outputs all render. No files are touched here.
+model: the verdict of :mod:`confaudit.maths.theory` (for the attacker that
+``AuditOptions.access`` names, with its ``stronger_attackers``); each applicable
+estimator of :mod:`confaudit.maths.estimators.replay` replayed over the log's
+measurements (under an attacker other than the paper's, the ``kalman`` entry is its
+optimal estimator on the tapped channels, :mod:`confaudit.maths.estimators.tapped`);
+its error against the logged controller state (or seen through the actuator channel);
+the theoretical band ``+-sqrt(diag Sc(k))``; and the consistency test of model against
+log (:mod:`confaudit.maths.findings`). The result is one object that the JSON,
+Markdown/HTML and Rerun outputs all render. No files are touched here.
 """
 
 from __future__ import annotations
@@ -19,8 +22,10 @@ import numpy as np
 
 from confaudit._validate import FloatArray
 from confaudit.audit.analyse import Analyser, Analysis, AnalysisOptions, AuditSeries, Tap
+from confaudit.audit.mismatch import ComputedErrors
 from confaudit.errors import ModelError
 from confaudit.logs.logdata import LogData, LogInfo
+from confaudit.maths.access import Access, AccessRequest
 from confaudit.maths.estimators.crosscheck import CrossCheck
 from confaudit.maths.estimators.replay import (
     EstimatorName,
@@ -28,7 +33,8 @@ from confaudit.maths.estimators.replay import (
     applicable_estimators,
 )
 from confaudit.maths.findings import Consistency, ErrorSummary
-from confaudit.maths.theory import TheoryOptions, TheoryResult, Verdict, analyse
+from confaudit.maths.stronger import StrongerAttackers, judge_with_stronger
+from confaudit.maths.theory import TheoryOptions, TheoryResult, Verdict
 from confaudit.model.records import Model
 
 
@@ -41,6 +47,8 @@ class AuditOptions:
     tail_fraction: float = 0.1
     #: Replay the first this many samples through filterpy as well (``None``: do not).
     cross_check: int | None = None
+    #: The attacker (``None``: the paper's: every sensor, no actuator, predictor).
+    access: AccessRequest | None = None
 
 
 @dataclass(frozen=True, eq=False)
@@ -86,6 +94,8 @@ class EstimatorFinding:
     error: FloatArray | None = None
     actuator_error: FloatArray | None = None
     band: FloatArray | None = None
+    #: The true errors of a mismatched attacker (``None`` for the paper's attacker).
+    computed: ComputedErrors | None = None
 
     @property
     def diverged(self) -> bool:
@@ -112,6 +122,8 @@ class EstimatorFinding:
             a = self.actuator_summary
             doc["final_actuator_error_rms"] = _finite_or_none(a.final_error_rms)
             doc["relative_final_actuator_error"] = _finite_or_none(a.relative_final_error)
+        if self.computed is not None:
+            doc.update(self.computed.to_json())
         return doc
 
 
@@ -133,20 +145,39 @@ class AuditResult:
     consistency: Consistency
     series: AuditSeries
     cross_check: CrossCheck | None = None
+    #: ``--attacker-model``: where the attacker's own model came from.
+    attacker_source: str | None = None
 
     @property
     def leaks(self) -> bool:
         """The verdict is one ``--fail-on-leak`` fails on."""
         return self.theory.verdict in (Verdict.LEAKS, Verdict.LEAKS_SLOWLY)
 
+    def leaks_against(self, against: str = "predictor") -> bool:
+        """``--fail-on-leak --against``: the attacker judged leaks (``predictor``), or it or
+        any of ``stronger_attackers`` does (``any``)."""
+        if self.leaks:
+            return True
+        stronger = self.theory.stronger_attackers
+        return against == "any" and isinstance(stronger, StrongerAttackers) and stronger.any_leaks
+
+    @property
+    def access(self) -> Access:
+        """The attacker of the verdict and of the ``kalman`` entry."""
+        if self.theory.access is not None:
+            return self.theory.access
+        return Access.paper(self.model.controller.n_y)
+
     def to_json(self) -> dict[str, Any]:
         """The audit JSON of docs/json.md: the verdict keys at the top level, then the log's findings."""
         log, dmg = self.log, self.log.damage
+        src = self.attacker_source
         return {
             **self.theory.to_json(),
             "log": self.log_path,
             "model": self.model.name,
             "model_source": self.model_source,
+            **({} if src is None else {"attacker_model_source": src}),
             "sample_time": log.sample_time,
             "sample_time_source": log.sample_time_source,
             "t0_ns": log.t0_ns,
@@ -163,6 +194,8 @@ class AuditResult:
                 "nonfinite_samples": dmg.nonfinite_samples,
                 "notes": list(dmg.notes),
             },
+            "time_jitter": None if log.time_jitter is None else log.time_jitter.to_json(),
+            "sources": [s.to_json() for s in log.sources],
             "model_matches_log": self.consistency.passed,
             "consistency": self.consistency.to_json(),
             "has_controller_state": log.has_xc,
@@ -175,8 +208,11 @@ class AuditResult:
 def chosen_estimators(
     model: Model, requested: Collection[EstimatorName] | None, th: TheoryResult
 ) -> tuple[EstimatorName, ...]:
-    """The estimators an audit runs: ``requested`` (each must be possible), else all."""
+    """The estimators an audit runs: ``requested`` (each must be possible), else all.
+    The observer and the replica are the paper's attacker's: they need every sensor."""
     possible = tuple(applicable_estimators(model, th.closed))
+    if not _access(model, th).all_sensors(model.controller.n_y):
+        possible = tuple(p for p in possible if p == "kalman")
     if requested is None:
         return possible
     for name in requested:
@@ -208,6 +244,7 @@ def analyser(
             estimators=chosen_estimators(model, options.estimators, theory),
             tail_fraction=options.tail_fraction,
             cross_check=options.cross_check,
+            access=_access(model, theory),
         ),
         samples=samples,
         has_xc=has_xc,
@@ -226,6 +263,7 @@ def audit_result(
     *,
     log_path: str,
     model_source: str,
+    attacker_source: str | None = None,
 ) -> AuditResult:
     """The :class:`AuditResult` of a finished analysis of ``log``."""
     findings = {
@@ -239,7 +277,7 @@ def audit_result(
             converged_at=a.converged_at,
             mean_nis=a.mean_nis,
             final_covariance=a.final_covariance,
-            has_error=log.has_xc,
+            has_error=analysis.compared_xc,
             has_actuator_error=a.actuator_summary is not None,
             trace=a.trace,
             error=a.error,
@@ -258,6 +296,7 @@ def audit_result(
         consistency=analysis.consistency,
         series=analysis.series,
         cross_check=analysis.cross_check,
+        attacker_source=attacker_source,
     )
 
 
@@ -273,11 +312,17 @@ def audit(
 ) -> AuditResult:
     """Audit ``log`` against ``model`` in memory, keeping every per-sample trace.
 
-    ``theory`` may be passed in when already computed. The numbers are those of the
-    streaming audit of the same log (:mod:`confaudit.audit.analyse`: one block here).
+    ``theory`` may be passed in when already computed (by :func:`audit_theory` for the
+    same attacker). The numbers are those of the streaming audit of the same log
+    (:mod:`confaudit.audit.analyse`: one block here).
+
+    Under an attacker other than the paper's (``options.access``), only the tapped
+    channels are replayed: the ``kalman`` entry is the optimal estimator of the chosen
+    kind on them (:class:`confaudit.maths.estimators.tapped.TappedStepper`), and the
+    observer and replica, which need every sensor, run only when every sensor is tapped.
     """
     opt = options or AuditOptions()
-    th = theory if theory is not None else analyse(model, opt.theory)
+    th = theory if theory is not None else audit_theory(model, opt.theory, opt.access)
     an = analyser(
         model,
         th,
@@ -290,6 +335,25 @@ def audit(
     )
     an.add(log.y, log.xc, log.u)
     return audit_result(an.finish(), log, model, th, log_path=log_path, model_source=model_source)
+
+
+def audit_theory(
+    model: Model,
+    options: TheoryOptions | None = None,
+    access: AccessRequest | None = None,
+    *,
+    paper: TheoryResult | None = None,
+) -> TheoryResult:
+    """The model-only part of an audit: the verdict for the attacker ``access`` names
+    (default the paper's), with its ``stronger_attackers``; ``paper`` may pass the paper
+    attacker's :func:`confaudit.maths.theory.analyse` when already computed."""
+    chosen = (access or AccessRequest()).resolve(model)
+    result, _ = judge_with_stronger(model, chosen, options, paper)
+    return result
+
+
+def _access(model: Model, th: TheoryResult) -> Access:
+    return th.access if th.access is not None else Access.paper(model.controller.n_y)
 
 
 def _finite_or_none(x: float | None) -> float | None:

@@ -6,9 +6,10 @@ import argparse
 from pathlib import Path
 from typing import Any
 
+from confaudit.cli._access import access_request, add_access_options
 from confaudit.cli._channels import add_channel_options, selection
 from confaudit.cli._progress import progress_bar
-from confaudit.cli.check import add_theory_options, theory_options
+from confaudit.cli.check import add_attacker_model_option, add_theory_options, theory_options
 
 EXIT_LEAK = 3
 #: The model does not fit the log (with ``--fail-on-mismatch``).
@@ -18,8 +19,13 @@ ESTIMATORS = ("kalman", "observer", "replica")
 
 def register(sub: Any) -> None:
     p = sub.add_parser("audit", help="audit a log: does a listener on the sensor channel learn xc?")
-    p.add_argument("log", help="MCAP log (ours, or a foreign ROS 2 / protobuf / JSON one)")
+    p.add_argument(
+        "log",
+        help="MCAP log (ours, or a foreign ROS 2 / protobuf / JSON one), or a ROS bag (a ROS 2 "
+        "bag directory or .db3, a ROS 1 .bag)",
+    )
     p.add_argument("--model", help="model file (default: the log's model.toml attachment)")
+    add_attacker_model_option(p)
     add_channel_options(p, window=True)
     p.add_argument("--estimators", help=f"comma-separated subset of {','.join(ESTIMATORS)}")
     p.add_argument(
@@ -39,6 +45,19 @@ def register(sub: Any) -> None:
         help="write the report: Markdown with PNG plots beside it, or one self-contained HTML page",
     )
     p.add_argument("--rrd", metavar="OUT.rrd", help="write a Rerun recording of the traces")
+    add_access_options(p)
+    p.add_argument(
+        "--mcap-out",
+        metavar="AUDIT.mcap",
+        help="write the traces, the replayed channels and the verdict as an MCAP file "
+        "(JSON messages with JSON Schemas, on the log's clock) for Foxglove",
+    )
+    p.add_argument(
+        "--foxglove-layout",
+        metavar="OUT.json",
+        help="write a Foxglove layout with the plots of the .rrd's blueprint, on the "
+        "topics of --mcap-out",
+    )
     p.add_argument(
         "--rrd-detail",
         choices=("lean", "full"),
@@ -50,7 +69,7 @@ def register(sub: Any) -> None:
     p.add_argument(
         "--fail-on-leak",
         action="store_true",
-        help="exit 3 when the verdict is leaks or leaks-slowly",
+        help="exit 3 when the verdict is leaks or leaks-slowly (see --against)",
     )
     p.add_argument(
         "--fail-on-mismatch",
@@ -73,14 +92,17 @@ def run(args: argparse.Namespace) -> int:
         theory=theory_options(args),
         estimators=parse_estimators(args.estimators),
         cross_check=args.cross_check,
+        access=access_request(args),
     )
     outputs = AuditOutputs(
         json=_path(args.json),
         report=_path(args.report),
         rrd=_path(args.rrd),
         rrd_detail=args.rrd_detail,
+        mcap=_path(args.mcap_out),
+        foxglove_layout=_path(args.foxglove_layout),
     )
-    outputs.check()
+    outputs.check(inputs=tuple(p for p in (args.log, args.model) if p is not None))
     stream = outputs.rrd_stream()
     try:
         with progress_bar("auditing", "bar", "percent", "remaining") as bar:
@@ -95,8 +117,11 @@ def run(args: argparse.Namespace) -> int:
                 model=load_audit_model(args.model),
                 selection=selection(args),
                 options=options,
+                attacker=load_audit_model(args.attacker_model),
                 tap=stream,
                 progress=advance if bar is not None else None,
+                # the audit MCAP holds every sample of every trace
+                keep_traces=outputs.mcap is not None,
                 # the JSON alone needs no traces: only a report or a lean .rrd draws them
                 traces=outputs.report is not None or (outputs.rrd is not None and stream is None),
             )
@@ -112,9 +137,13 @@ def run(args: argparse.Namespace) -> int:
         print(f"report: {written.report[0]}{extra}")
     if written.rrd is not None:
         print(f"recording: {written.rrd} (open it with: confaudit view {written.rrd})")
+    if written.mcap is not None:
+        print(f"audit MCAP: {written.mcap} (open it in Foxglove, alone or beside the log)")
+    if written.foxglove_layout is not None:
+        print(f"Foxglove layout: {written.foxglove_layout}")
     if args.fail_on_mismatch and result.consistency.passed is False:
         return EXIT_MISMATCH
-    return EXIT_LEAK if args.fail_on_leak and result.leaks else 0
+    return EXIT_LEAK if args.fail_on_leak and result.leaks_against(args.against) else 0
 
 
 def _path(arg: str | None) -> Path | None:

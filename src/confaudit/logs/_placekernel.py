@@ -19,6 +19,7 @@ import numba
 import numpy as np
 import numpy.typing as npt
 
+from confaudit import _exactsum as es
 from confaudit.logs.fastpath import _u32
 
 I64Array = npt.NDArray[np.int64]
@@ -157,12 +158,17 @@ def place_block(
     sp_values: I64Array,
     sp_counts: I64Array,
     sp_state: I64Array,
+    n_meas: int,
+    jitter_sum: I64Array,
+    jitter_max: F64Array,
 ) -> tuple[int, int]:  # pragma: no cover - compiled; tested against the general path
     """Decode and place the block's messages (module docstring); ``(status, detail)``:
     for :data:`EMIT` the first row that must stay pending. ``role_of[channel]``: the
     topic of a channel (``-1``: not read, ``-2``: read by the general path only); topic
     ``j`` holds columns ``cols[j] .. cols[j] + widths[j] - 1`` of ``values`` (whose bytes
-    ``raw`` views) and column ``j`` of ``filled`` and ``bad``."""
+    ``raw`` views) and column ``j`` of ``filled`` and ``bad``; the first ``n_meas`` topics
+    are the measurement's, whose placed messages' squared deviations from their grid
+    points (seconds) are added to ``jitter_sum`` exactly, the largest to ``jitter_max``."""
     n = chan.shape[0]
     n_roles = widths.shape[0]
     last = np.empty(n_roles, np.int64)
@@ -218,6 +224,12 @@ def place_block(
             state[j, DUPLICATES] += 1
             continue
         state[j, LAST_K] = k
+        if j < n_meas:
+            # the time jitter: a measurement message's deviation from its grid point
+            d = residual / 1e9
+            es.add(jitter_sum, d * d)
+            if abs(d) > jitter_max[0]:
+                jitter_max[0] = abs(d)
         row = k - base
         c0 = cols[j]
         p = starts[i]

@@ -146,13 +146,19 @@ class ChunkedWriter:
         self._append(_record(schema.write))
         return schema.id
 
-    def register_channel(self, topic: str, message_encoding: str, schema_id: int) -> int:
+    def register_channel(
+        self,
+        topic: str,
+        message_encoding: str,
+        schema_id: int,
+        metadata: dict[str, str] | None = None,
+    ) -> int:
         channel = Channel(
             id=len(self._channels) + 1,
             topic=topic,
             message_encoding=message_encoding,
             schema_id=schema_id,
-            metadata={},
+            metadata=dict(metadata or {}),
         )
         self._channels.append(channel)
         self._append(_record(channel.write))

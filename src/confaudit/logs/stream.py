@@ -53,6 +53,7 @@ from confaudit.logs.assemble import (
     one_line,
     window,
 )
+from confaudit.logs.decode import component_names, topic_channels
 from confaudit.logs.fastpath import F64Array, I64Array
 from confaudit.logs.logdata import (
     ChannelInfo,
@@ -62,6 +63,7 @@ from confaudit.logs.logdata import (
     Role,
     SampleTimeSource,
     SourceInfo,
+    TimeJitter,
     TopicField,
 )
 from confaudit.logs.salvage import Block, LostSpan, Scan, Walker, scan_stream
@@ -664,6 +666,13 @@ class LogStream:
             for text in _placement_notes(r.tf.topic, p):
                 helper.notes.append(text)
             extra_rows[r.role] = p.messages
+            labels, units = component_names(
+                topic_channels(scan, r.tf.topic),
+                r.tf.topic,
+                r.decoder.plan_name,
+                int(r.decoder.width or 0),
+                sorted(r.decoder.schemas),
+            )
             sources.append(
                 SourceInfo(
                     role=r.role,
@@ -674,6 +683,9 @@ class LogStream:
                     fast=r.decoder.fast,
                     undecodable=r.decoder.undecodable,
                     duplicates=p.duplicates,
+                    field_inferred=r.tf.field is None,
+                    labels=labels,
+                    units=units,
                 )
             )
         lo, hi = window(o.get("start"), o.get("end"), ts, samples)
@@ -714,6 +726,7 @@ class LogStream:
             n_y=int(sum(r.decoder.width or 0 for r in meas)),
             n_xc=xc_w if has_xc else None,
             n_u=u_w if has_u else None,
+            time_jitter=TimeJitter("log", *asm.jitter()),
         )
         return StreamEnd(info, None)
 

@@ -16,12 +16,14 @@ that raises :class:`NotStreamable`, and the caller reads it into memory instead.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
+from confaudit import _exactsum as es
 from confaudit.logs import _placekernel as pk
 from confaudit.logs import grid
 from confaudit.logs.fastpath import F64Array, I64Array
@@ -189,6 +191,11 @@ class RowAssembler:
         self.base = 0  # rows below are handed on
         self.used = 0  # rows base .. base + used - 1 may hold something
         self.spacing = Spacing(stated)
+        # the measurement topics' deviations from their grid points: exact sum of squares
+        # and largest (the time jitter, as :meth:`.assemble.Assembler.run` reports it)
+        self.n_meas = sum(1 for r in roles if r == "measurement")
+        self.jitter_sum = es.new_sum()
+        self.jitter_max = np.zeros(1)
         self.matrix: F64Array | None = None
         if all(w is not None for w in self.widths):
             # every width known: one matrix for all topics, which the kernel fills
@@ -243,19 +250,23 @@ class RowAssembler:
         s[pk.OFF_GRID] += int(np.count_nonzero(np.abs(residual) > self.ts_ns / 4))
         keep = (k >= 0) & (k < self.samples)
         s[pk.OUTSIDE] += int(n - np.count_nonzero(keep))
-        k, values = k[keep], values[keep]
+        k, values, residual = k[keep], values[keep], residual[keep]
         if not k.size:
             return
         first = np.ones(k.size, bool)
         first[1:] = k[1:] != k[:-1]
         first[0] = k[0] != s[pk.LAST_K]
         s[pk.DUPLICATES] += int(k.size - np.count_nonzero(first))
-        k, values = k[first], values[first]
+        k, values, residual = k[first], values[first], residual[first]
         if not k.size:
             return
         s[pk.LAST_K] = k[-1]
         if k[0] < self.base:
             raise NotStreamable(f"{self.roles[j]} fills grid points already handed on")
+        if j < self.n_meas:
+            d = residual / 1e9
+            es.add_array(self.jitter_sum, np.ascontiguousarray(d * d))
+            self.jitter_max[0] = max(self.jitter_max[0], float(np.max(np.abs(d))))
         role = self._role(j, int(values.shape[1]))
         top = int(k[-1]) - self.base
         if top >= self.cap:
@@ -310,6 +321,9 @@ class RowAssembler:
                 self.spacing.values,
                 self.spacing.counts,
                 self.spacing.state,
+                self.n_meas,
+                self.jitter_sum,
+                self.jitter_max,
             )
             if status == pk.OK:
                 top = int(self.state[:, pk.FRONTIER].max()) - self.base
@@ -322,6 +336,18 @@ class RowAssembler:
                 continue
             what = "go back in file order" if status == pk.BACK else "fill handed-on grid points"
             raise NotStreamable(f"the messages of {self.roles[detail]} {what}")
+
+    def jitter(self) -> tuple[float, float]:
+        """``(rms, max)`` in seconds of the placed measurement messages' deviations from
+        their grid points (``0, 0`` without any)."""
+        n = sum(self._placed_count(j) for j in range(self.n_meas))
+        if n == 0:
+            return 0.0, 0.0
+        return math.sqrt(es.value(self.jitter_sum) / n), float(self.jitter_max[0])
+
+    def _placed_count(self, j: int) -> int:
+        s = self.state[j]
+        return int(s[pk.MESSAGES] - s[pk.DUPLICATES] - s[pk.OUTSIDE])
 
     def settle(self) -> None:
         """Hand on the rows no topic can add to any more, if there are a batch of them."""

@@ -2,7 +2,7 @@
 
 Each accumulator takes the rows of a log in order, in blocks of any size, and gives at
 the end exactly what the whole-log formula gives: sums are exact
-(:mod:`confaudit.maths.exactsum`, rounded once), everything per row is computed by the
+(:mod:`confaudit._exactsum`, rounded once), everything per row is computed by the
 numba kernels below in a fixed order, and what depends on the future (the observed
 leak time, whose threshold may be known only at the end) keeps the few rows that can
 still matter. Nothing here grows with the log but that leak-time stack, which holds the
@@ -22,8 +22,8 @@ from dataclasses import dataclass
 import numba
 import numpy as np
 
-from confaudit.maths import exactsum as es
-from confaudit.maths.exactsum import F64Array, I64Array
+from confaudit import _exactsum as es
+from confaudit._exactsum import F64Array, I64Array
 
 
 @dataclass(frozen=True)

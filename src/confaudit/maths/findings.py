@@ -97,7 +97,7 @@ def error_summary(
 
     Over the tail (:func:`tail_slice`), the rows with a known error (no NaN; an infinite
     error, a diverged estimate, counts as infinity) and a finite reference; the means are
-    of exact sums (:mod:`confaudit.maths.exactsum`), as the streaming audit takes them.
+    of exact sums (:mod:`confaudit._exactsum`), as the streaming audit takes them.
     """
     tail = tail_slice(error.shape[0], fraction)
     acc = TailSummary(tail.start)
@@ -105,11 +105,11 @@ def error_summary(
     return acc.result()
 
 
-def nis_test(total: float, n: int, dof_per_sample: int, alpha: float = ALPHA) -> Consistency:
-    """The two-sided chi-square test of a NIS sum ``total`` over ``n`` samples."""
-    if n == 0:
+def nis_test(total: float, n: int, dof: int, alpha: float = ALPHA) -> Consistency:
+    """The two-sided chi-square test of a NIS sum ``total`` over ``n`` samples with ``dof``
+    degrees of freedom in all (``n n_y`` for the paper's attacker)."""
+    if n == 0 or dof <= 0:
         return Consistency("nis-chi2", None, None, None, None, None, 0)
-    dof = n * dof_per_sample
     # chi2(dof) cdf and survival function as regularised incomplete gamma functions
     cdf = float(scipy.special.gammainc(dof / 2.0, total / 2.0))
     sf = float(scipy.special.gammaincc(dof / 2.0, total / 2.0))
@@ -117,12 +117,20 @@ def nis_test(total: float, n: int, dof_per_sample: int, alpha: float = ALPHA) ->
     return Consistency("nis-chi2", p >= alpha, total, dof, p, total / n, n)
 
 
-def nis_consistency(nis: FloatArray, dof_per_sample: int, alpha: float = ALPHA) -> Consistency:
+def nis_consistency(
+    nis: FloatArray, dof_per_sample: int | FloatArray, alpha: float = ALPHA
+) -> Consistency:
     """Two-sided chi-square test of the summed NIS (NaN entries, i.e. gaps, are skipped;
-    the sum is exact)."""
+    the sum is exact). ``dof_per_sample`` is a number, or one per sample (the tapped
+    attacker's NIS sums over the rows it did not already know)."""
     acc = MeanOf()
     acc.add(nis)
-    return nis_test(acc.total, acc.count, dof_per_sample, alpha)
+    if isinstance(dof_per_sample, int):
+        dof = acc.count * dof_per_sample
+    else:
+        ok = np.isfinite(nis)
+        dof = round(float(np.sum(np.asarray(dof_per_sample)[ok])))
+    return nis_test(acc.total, acc.count, dof, alpha)
 
 
 def controller_consistency(result: tuple[float, int] | None) -> Consistency:

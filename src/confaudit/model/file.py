@@ -24,8 +24,8 @@ from confaudit.errors import ModelError
 from confaudit.model.records import Controller, Model, Plant, observer_based_controller, zoh
 
 _TOP_KEYS = ("name", "sample_time", "plant", "controller")
-_PLANT_KEYS = ("A", "B", "C", "Sigma_w", "Sigma_v", "continuous")
-_CONTROLLER_KEYS = ("A", "B", "C", "D", "K", "L", "Sigma_nu", "y_offset")
+_PLANT_KEYS = ("A", "B", "C", "Sigma_w", "Sigma_v", "continuous", "outputs", "inputs")
+_CONTROLLER_KEYS = ("A", "B", "C", "D", "K", "L", "Sigma_nu", "y_offset", "state_basis")
 
 
 def load_model(path: str | os.PathLike[str]) -> Model:
@@ -84,6 +84,11 @@ def dumps_model(model: Model, header: str | None = None) -> str:
         lines += ["", "[plant]", "continuous = false"]
         for key in ("A", "B", "C", "Sigma_w", "Sigma_v"):
             lines.append(_matrix_toml(key, getattr(p, key)))
+        for key in ("outputs", "inputs"):
+            names = getattr(p, key)
+            if names is not None:
+                quoted = (tomli_w.dumps({"v": n})[4:].strip() for n in names)
+                lines.append(f"{key} = [{', '.join(quoted)}]")
     c = model.controller
     lines += ["", "[controller]"]
     for key in ("A", "B", "C", "D", "Sigma_nu"):
@@ -92,6 +97,8 @@ def dumps_model(model: Model, header: str | None = None) -> str:
             lines.append(_matrix_toml(key, value))
     if c.y_offset is not None:
         lines.append(f"y_offset = [{', '.join(repr(float(v)) for v in c.y_offset)}]")
+    if c.state_basis != "model":
+        lines.append(f'state_basis = "{c.state_basis}"')
     return "\n".join(lines) + "\n"
 
 
@@ -143,7 +150,13 @@ def _plant(table: Mapping[str, Any], sample_time: Any) -> Plant:
         # sample_time is validated by Model too; ZOH needs it before that.
         A, B = zoh(A, B, as_positive_float(sample_time, "sample_time"))
     return Plant(
-        A, B, C, _require(table, "Sigma_w", "plant."), _require(table, "Sigma_v", "plant.")
+        A,
+        B,
+        C,
+        _require(table, "Sigma_w", "plant."),
+        _require(table, "Sigma_v", "plant."),
+        outputs=table.get("outputs"),
+        inputs=table.get("inputs"),
     )
 
 
@@ -153,6 +166,7 @@ def _controller(table: Mapping[str, Any], plant: Plant | None) -> Controller:
     explicit = [k for k in ("A", "B", "C", "D") if k in table]
     sigma_nu = table.get("Sigma_nu")
     y_offset = table.get("y_offset")
+    basis = table.get("state_basis", "model")
     if shorthand:
         if explicit:
             raise ModelError(
@@ -165,7 +179,7 @@ def _controller(table: Mapping[str, Any], plant: Plant | None) -> Controller:
         if plant is None:
             raise ModelError("controller.K: the observer-based form (K, L) needs a [plant] table")
         Ac, Bc, Cc, Dc = observer_based_controller(plant, table["K"], table["L"])
-        return Controller(Ac, Bc, Cc, Dc, sigma_nu, y_offset)
+        return Controller(Ac, Bc, Cc, Dc, sigma_nu, y_offset, basis)
     Ac = as_matrix(_require(table, "A", "controller."), "controller.A")
     n_y = plant.n_y if plant is not None else None
     Bc = as_matrix(_require(table, "B", "controller."), "controller.B", Ac.shape[0], n_y)
@@ -179,18 +193,22 @@ def _controller(table: Mapping[str, Any], plant: Plant | None) -> Controller:
         if "D" not in table:
             raise ModelError("controller.D: missing (give both C and D, or neither)")
         Dc_ = as_matrix(table["D"], "controller.D", Cc_.shape[0], Bc.shape[1])
-    return Controller(Ac, Bc, Cc_, Dc_, sigma_nu, y_offset)
+    return Controller(Ac, Bc, Cc_, Dc_, sigma_nu, y_offset, basis)
 
 
 def same_model(a: Model, b: Model) -> bool:
     """True when two models have bit-identical matrices, sample time and name."""
     if a.sample_time != b.sample_time or a.name != b.name:
         return False
+    if a.controller.state_basis != b.controller.state_basis:
+        return False
     pairs: list[tuple[Any, Any]] = []
     if (a.plant is None) != (b.plant is None):
         return False
     if a.plant is not None and b.plant is not None:
         pairs += [(getattr(a.plant, k), getattr(b.plant, k)) for k in _PLANT_KEYS[:5]]
+        if (a.plant.outputs, a.plant.inputs) != (b.plant.outputs, b.plant.inputs):
+            return False
     pairs += [
         (getattr(a.controller, k), getattr(b.controller, k))
         for k in ("A", "B", "C", "D", "Sigma_nu", "y_offset")

@@ -18,12 +18,22 @@ from typing import Any, Protocol
 import numpy as np
 
 from confaudit.audit.analyse import Tap
-from confaudit.audit.core import AuditOptions, AuditResult, analyser, audit, audit_result
+from confaudit.audit.attacker_audit import audit_with_attacker_model
+from confaudit.audit.core import (
+    AuditOptions,
+    AuditResult,
+    analyser,
+    audit,
+    audit_result,
+    audit_theory,
+)
 from confaudit.errors import LogError, ModelError
 from confaudit.logs.importmeta import parse_y_offset_text
+from confaudit.logs.logdata import Clock
 from confaudit.logs.read import LogData, ReadOptions, TopicField, read_log
+from confaudit.logs.rosbag import bag_target
 from confaudit.logs.stream import GridPlan, LogStream, NotStreamable
-from confaudit.maths.theory import TheoryResult, analyse
+from confaudit.maths.theory import TheoryResult
 from confaudit.model.file import loads_model, open_model
 from confaudit.model.records import Model
 
@@ -41,6 +51,8 @@ class Selection:
     start: float | None = None
     end: float | None = None
     sample_time: float | None = None
+    #: Which time of each message places it on the grid (``log``, ``publish``, ``header``).
+    clock: Clock = "log"
 
 
 #: Told ``(samples audited, samples in all)`` as a streaming audit goes.
@@ -127,6 +139,7 @@ def read_options(model: Model | None, sel: Selection) -> ReadOptions:
         model_sample_time=None if model is None else model.sample_time,
         start=sel.start,
         end=sel.end,
+        clock=sel.clock,
         expected_dims=None if c is None else c.n_y,
         expected_xc_dims=None if c is None else c.n_c,
         expected_u_dims=None if c is None else c.n_u,
@@ -162,6 +175,7 @@ def audit_file(
     tap: Tap | None = None,
     progress: Progress | None = None,
     traces: bool = True,
+    attacker: tuple[Model, str] | None = None,
 ) -> AuditResult:
     """Read and audit the log at ``path``.
 
@@ -173,30 +187,51 @@ def audit_file(
     :class:`~confaudit.audit.analyse.Analyser`); ``progress`` is told the samples audited
     and their number as the streaming audit goes. ``traces=False`` keeps no decimated
     traces (an audit for its JSON alone: no report or ``.rrd`` can be drawn from it).
+    ``attacker`` is the attacker's own model (``--attacker-model``), given the log's
+    operating point like the true model; its audit is read into memory (the true errors
+    are a recursion over the log's whole sample pattern), as are ROS bags and logs placed
+    on their publish or header times (the streaming reader places MCAP log times).
     """
     sel = selection or Selection()
-    if not keep_traces:
+    opt = options or AuditOptions()
+    target = _stream_target(path, sel) if not keep_traces and attacker is None else None
+    if target is not None:
         try:
             return _streaming(
-                path, model, sel, options or AuditOptions(), theory, tap, progress, traces
+                target, model, sel, opt, theory, tap, progress, traces, str(Path(path))
             )
         except NotStreamable:
             pass  # a log that cannot be read in order: read it into memory
-    return _in_memory(path, model, sel, options, theory, tap)
+    return _in_memory(path, model, sel, opt, theory, tap, attacker, keep_traces, traces)
+
+
+def _stream_target(path: str | os.PathLike[str], sel: Selection) -> Path | None:
+    """The MCAP file a streaming pass reads for ``path``, or ``None`` when it cannot."""
+    if sel.clock != "log":
+        return None
+    target = bag_target(path)
+    if target is None:
+        return Path(path)
+    return Path(target[1]) if target[0] == "mcap" else None
 
 
 def _in_memory(
     path: str | os.PathLike[str],
     model: tuple[Model, str] | None,
     sel: Selection,
-    options: AuditOptions | None,
+    opt: AuditOptions,
     theory: TheoryResult | None,
     tap: Tap | None = None,
+    attacker: tuple[Model, str] | None = None,
+    keep_traces: bool = True,
+    traces: bool = True,
 ) -> AuditResult:
+    """The audit of a log read into memory (``keep_traces``: with every per-sample trace;
+    else its result holds what a streaming audit's does)."""
     p = str(Path(path))
     if model is None:
         # the attachment is needed before the dimensions can be checked: read twice only
-        # in the rare case that the first read's defaults disagree with the model
+        # when the attached model disagrees with the default topics' widths
         log = read_for_model(path, None, sel)
         chosen, source = model_from_log(log, p)
         log = _recheck(path, log, chosen, sel)
@@ -205,7 +240,27 @@ def _in_memory(
         log = read_for_model(path, chosen, sel)
     chosen = with_log_offset(chosen, log, p)
     _begin(tap, log.sample_time)
-    return audit(log, chosen, options, log_path=p, model_source=source, theory=theory, tap=tap)
+    if attacker is not None:
+        return audit_with_attacker_model(
+            log, chosen, with_log_offset(attacker[0], log, p), opt, log_path=p,
+            model_source=source, attacker_source=attacker[1], theory=theory,
+            keep_traces=keep_traces, traces=traces, tap=tap,
+        )  # fmt: skip
+    if keep_traces:
+        return audit(log, chosen, opt, log_path=p, model_source=source, theory=theory, tap=tap)
+    th = theory if theory is not None else audit_theory(chosen, opt.theory, opt.access)
+    an = analyser(
+        chosen,
+        th,
+        opt,
+        samples=log.samples,
+        has_xc=log.xc is not None,
+        has_u=log.u is not None,
+        tap=tap,
+        decimate=traces,
+    )
+    an.add(log.y, log.xc, log.u)
+    return audit_result(an.finish(), log.info, chosen, th, log_path=p, model_source=source)
 
 
 def _streaming(
@@ -217,9 +272,11 @@ def _streaming(
     tap: Tap | None,
     progress: Progress | None = None,
     traces: bool = True,
+    log_path: str | None = None,
 ) -> AuditResult:
-    """One pass over the file (two when the grid it planned did not hold, :mod:`.logs.stream`)."""
-    p = str(Path(path))
+    """One pass over the file (two when the grid it planned did not hold, :mod:`.logs.stream`);
+    ``log_path``: the path the user named (a ROS 2 bag directory holding the file)."""
+    p = log_path if log_path is not None else str(Path(path))
     plan: GridPlan | None = None
     th = theory
     for _ in range(2):
@@ -237,7 +294,7 @@ def _streaming(
             planned = _Planned(header.plan, chosen.controller.n_y)
             fits = sample_times_agree(planned, chosen) or planned.sample_time_source == "argument"
             chosen = with_log_offset(chosen, planned, p)
-            th = th if th is not None else analyse(chosen, opt.theory)
+            th = th if th is not None else audit_theory(chosen, opt.theory, opt.access)
             _begin(tap, header.plan.sample_time)
             an = analyser(
                 chosen,

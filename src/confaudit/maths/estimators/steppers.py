@@ -34,6 +34,9 @@ class BlockOutputs:
     ``xc_hat`` always (``b x n_c``); a predictor also ``z`` (``b x n_z``, whose
     controller block ``xc_hat`` is a view of), the innovation, its covariance, the NIS,
     ``diag Sc(k)``, whether the gain was constant, and the covariances when stored.
+    A stepper whose missing samples are not ``y``'s (the tapped attacker's: a tapped value
+    not finite) gives its own ``missing``; its NIS's degrees of freedom per sample, when
+    they vary, are ``dof``.
     """
 
     k0: int
@@ -45,6 +48,12 @@ class BlockOutputs:
     sigma_c_diag: FloatArray | None = None
     gain_constant: BoolArray | None = None
     covariance: FloatArray | None = None
+    missing: BoolArray | None = None
+    dof: FloatArray | None = None
+
+    @property
+    def rows(self) -> int:
+        return int(self.xc_hat.shape[0])
 
 
 class Stepper(Protocol):
@@ -56,9 +65,22 @@ class Stepper(Protocol):
     @property
     def predictor(self) -> bool: ...
 
-    def step(self, y: FloatArray, missing: BoolArray, *, reuse: bool = False) -> BlockOutputs:
+    #: Samples by which the outputs may lag the block (the fixed-lag smoother's ``L``).
+    delay: int
+
+    def step(
+        self,
+        y: FloatArray,
+        missing: BoolArray,
+        *,
+        reuse: bool = False,
+        u: FloatArray | None = None,
+        last: bool = False,
+    ) -> BlockOutputs:
         """The block's outputs; with ``reuse`` in arrays the next step overwrites (and
-        without a predictor's innovation covariance and frozen flags)."""
+        without a predictor's innovation covariance and frozen flags). ``u``: the block's
+        actuator rows, for a stepper that reads them; ``last``: the log ends with this
+        block (a delayed stepper hands on every output it still holds)."""
         ...
 
 
@@ -80,6 +102,7 @@ class ReplicaStepper:
 
     name = "replica"
     predictor = False
+    delay = 0
 
     def __init__(self, ctrl: Controller, backend: Backend = "numba") -> None:
         self.Ac, self.Bc = np.array(ctrl.A), np.array(ctrl.B)
@@ -89,7 +112,15 @@ class ReplicaStepper:
         self.k = 0
         self.buffers: dict[str, np.ndarray] = {}
 
-    def step(self, y: FloatArray, missing: BoolArray, *, reuse: bool = False) -> BlockOutputs:
+    def step(
+        self,
+        y: FloatArray,
+        missing: BoolArray,
+        *,
+        reuse: bool = False,
+        u: FloatArray | None = None,
+        last: bool = False,
+    ) -> BlockOutputs:
         shape = (y.shape[0], self.Ac.shape[0])
         out = _buffer(self.buffers, "xc", shape, np.float64) if reuse else np.empty(shape)
         self.engine(self.Ac, self.Bc, y, self.offset, missing, out, self.state)
@@ -115,6 +146,7 @@ class PredictorStepper:
         assert cl.Sigma0 is not None
         self.name = name
         self.predictor = True
+        self.delay = 0
         optimal = name == "kalman"
         if optimal:
             gain = np.zeros((cl.n_z, cl.n_y))
@@ -145,7 +177,15 @@ class PredictorStepper:
         self.engine = kernels.predictor if backend == "numba" else predictor_numpy
         self.buffers: dict[str, np.ndarray] = {}
 
-    def step(self, y: FloatArray, missing: BoolArray, *, reuse: bool = False) -> BlockOutputs:
+    def step(
+        self,
+        y: FloatArray,
+        missing: BoolArray,
+        *,
+        reuse: bool = False,
+        u: FloatArray | None = None,
+        last: bool = False,
+    ) -> BlockOutputs:
         cl, b = self.cl, y.shape[0]
         n, m = cl.n_z, cl.n_y
         store = self.buffers

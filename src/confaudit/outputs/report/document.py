@@ -15,16 +15,22 @@ Markdown that refers to them.
 from __future__ import annotations
 
 import os
+import re
 from pathlib import Path
 from typing import Literal
 
 from confaudit import _atomic
 from confaudit.audit.core import AuditResult, EstimatorFinding
 from confaudit.errors import OutputError
+from confaudit.logs.logdata import SourceInfo
 from confaudit.maths.findings import ALPHA, CONTROLLER_RESIDUAL_TOL
+from confaudit.maths.stronger import StrongerAttackers
 from confaudit.maths.theory import Verdict
+from confaudit.model.channels import channel_names
 from confaudit.outputs._format import num
 from confaudit.outputs._series import ROUNDING
+from confaudit.outputs.attacker_text import attacker_line
+from confaudit.outputs.report.attacker import ATTACKER_ASSUMPTION_TEXT, attacker_model_blocks
 from confaudit.outputs.report.render import (
     Block,
     Bullets,
@@ -48,6 +54,10 @@ ASSUMPTION_TEXT = {
     "controller_minimal": "the controller (Ac, Bc, Cc, Dc) is a minimal realisation (Assumption 1.4)",
     "closed_loop_stable": "the closed loop is stable, ρ(Az') < 1 (Assumption 2): the stationary "
     "covariance Σ0 the attacker starts from exists",
+    "attacker_knowledge": "the attacker hears every sensor and no actuator (Assumption 4); "
+    "otherwise the paper's theorems do not cover it and the verdict is numerical",
+    "timely_estimate": "the attacker predicts, x̂c(k) from y(0..k−1) (Assumption 5); a filter "
+    "or a smoother holding the recording is not covered by the paper's theorems",
 }
 #: Missing-sample ranges listed one by one before the rest are counted.
 MAX_RANGES = 20
@@ -102,6 +112,7 @@ def report_blocks(result: AuditResult, images: list[Image] | None) -> list[Block
     blocks: list[Block] = [Heading(1, _title(result))]
     blocks += _verdict(result)
     blocks += _numbers(result)
+    blocks += attacker_model_blocks(result)
     blocks += _assumptions(result)
     blocks += _consistency(result, images)
     blocks += _damage(result)
@@ -146,10 +157,39 @@ def _verdict(result: AuditResult) -> list[Block]:
                 "warning",
             )
         )
+    stronger = th.stronger_attackers
+    if isinstance(stronger, StrongerAttackers) and stronger.warning:
+        out.append(Para(stronger.warning, "warning"))
     out += [Para(n, "warning") for n in th.notes]
     seen = [_observed(result, f) for f in result.estimators.values()]
     if seen:
         out += [Para("What this log shows:"), Bullets(tuple(seen))]
+    return out + attacker_blocks(result)
+
+
+def attacker_blocks(result: AuditResult) -> list[Block]:
+    """Who was judged, and the stronger attackers' verdicts (their warning, if any, is
+    with the verdict's other warnings)."""
+    th = result.theory
+    names = channel_names(result.model)
+    line = attacker_line(th, names)
+    out: list[Block] = [Para(line[0].upper() + line[1:] + ".")]
+    stronger = th.stronger_attackers
+    if isinstance(stronger, StrongerAttackers):
+        rows = tuple(
+            (
+                a.access.label(*names),
+                a.why,
+                a.verdict.value,
+                _pct(a.residual_ratio) if a.residual_ratio is not None else "n/a",
+                "**yes**" if a.changes_verdict else "no",
+            )
+            for a in stronger.attackers
+        )
+        if rows:
+            out.append(
+                Table(("stronger attacker", "why", "verdict", "error / prior", "changes it"), rows)
+            )
     return out
 
 
@@ -274,7 +314,8 @@ def _assumptions(result: AuditResult) -> list[Block]:
     rows = []
     for name, ok in result.theory.assumptions.items():
         mark = "n/a (not in the model)" if ok is None else ("holds" if ok else "**VIOLATED**")
-        rows.append((f"`{name}`", mark, ASSUMPTION_TEXT.get(name, "")))
+        text = ASSUMPTION_TEXT.get(name, ATTACKER_ASSUMPTION_TEXT.get(name, ""))
+        rows.append((f"`{name}`", mark, text))
     out: list[Block] = [
         Heading(2, "Assumptions"),
         Table(("assumption", "", "meaning"), tuple(rows)),
@@ -395,11 +436,35 @@ def _about(result: AuditResult) -> list[Block]:
     rows += [
         (
             s.role.replace("_", " "),
-            f"`{s.topic}:{s.field}` ({s.width} values, {s.messages} messages)",
+            f"`{s.topic}:{s.field}` ({s.width} values, {s.messages} messages"
+            + (
+                ", the field chosen from its schema"
+                if s.field_inferred and s.field != "data"
+                else ""
+            )
+            + ")"
+            + _components(s),
         )
         for s in log.sources
     ]
+    if log.time_jitter is not None and log.time_jitter.clock != "log":
+        j = log.time_jitter
+        rows.append(
+            ("clock", f"{j.clock} time; jitter {j.rms_s:.3g} s rms, {j.max_s:.3g} s at most")
+        )
     return [Heading(2, "About this audit"), Table(("item", "value"), tuple(rows))]
+
+
+def _components(s: SourceInfo) -> str:
+    """``: h1 [cm], h3 [cm]`` when the source's components have names of their own."""
+    if len(s.labels) != s.width or all(re.fullmatch(r"\w+\[\d+\]", n) for n in s.labels):
+        return ""
+    units = s.units if len(s.units) == s.width else ("",) * s.width
+    named = [
+        f"{n} [{u}]" if u and not n.endswith("]") else n
+        for n, u in zip(s.labels, units, strict=True)
+    ]
+    return ": " + ", ".join(named)
 
 
 def _figures(result: AuditResult) -> list[tuple[str, str, str, bytes]]:

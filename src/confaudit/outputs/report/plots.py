@@ -28,6 +28,7 @@ from confaudit._validate import FloatArray
 from confaudit.maths.decimate import HEAD, Decimated
 from confaudit.maths.estimators.replay import EstimatorName
 from confaudit.maths.findings import ALPHA
+from confaudit.outputs._labels import component_labels
 from confaudit.outputs._series import ROUNDING, state_scale
 
 if TYPE_CHECKING:
@@ -53,13 +54,21 @@ DESCRIPTION: dict[EstimatorName, str] = {
 }
 
 
+def describe(result: AuditResult, name: EstimatorName) -> str:
+    """What an estimator is; the ``kalman`` entry of a tapped attacker says which."""
+    a = result.access
+    if name == "kalman" and not a.is_paper(result.model.controller.n_y):
+        return f"optimal {a.label()} (docs/attackers.md)"
+    return DESCRIPTION[name]
+
+
 def estimator_png(result: AuditResult, name: EstimatorName) -> bytes:
     """The figure of one estimator (see module docstring)."""
     f = result.estimators[name]
     fig = _figure((8.6, 5.0) if f.diverged else (8.6, 7.4))
     gs = fig.add_gridspec(2, 2, height_ratios=(1.0, 0.22) if f.diverged else (1.15, 1.0))
     top = fig.add_subplot(gs[0, :])
-    fig.suptitle(f"{name}: {DESCRIPTION[name]}", fontsize=11)
+    fig.suptitle(f"{name}: {describe(result, name)}", fontsize=11)
     signal, what = _signal(result, f)
     _norm_panel(top, result, f, signal, what)
     if f.diverged:
@@ -78,7 +87,7 @@ def measurements_png(result: AuditResult) -> bytes:
     early, full = fig.subplots(1, 2, sharey=True)
     fig.suptitle("measurements y (the sensor channel the listener hears)", fontsize=11)
     y = result.series.log["y"]
-    names = [f"y{j + 1}" for j in range(y.m)]
+    names = component_labels(log, "measurement") or [f"y{j + 1}" for j in range(y.m)]
     _lines(early, full, y, None, None, names, log.samples, later=False)
     _shade_missing(early, result, 0, min(log.samples, EARLY))
     _shade_missing(full, result, 0, log.samples)

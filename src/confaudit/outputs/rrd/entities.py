@@ -16,6 +16,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from confaudit._validate import FloatArray
+from confaudit.outputs._labels import component_labels
 
 if TYPE_CHECKING:
     from confaudit.audit.core import AuditResult, EstimatorFinding
@@ -89,7 +90,9 @@ def estimator_entities(finding: EstimatorFinding) -> list[Entity]:
 
 def entities(result: AuditResult) -> list[Entity]:
     """Every time-series entity of ``result``'s recording, in order."""
-    out = [Entity("/log/y", "log", "y", _same, names("y"))]
+    y_names = component_labels(result.log, "measurement")
+    y_labels = names("y") if y_names is None else (lambda m: list(y_names))
+    out = [Entity("/log/y", "log", "y", _same, y_labels)]
     if result.log.has_xc:
         out.append(Entity("/log/xc", "log", "xc", _same, names("xc")))
     for f in result.estimators.values():

@@ -15,10 +15,12 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal
 
-from confaudit.audit.core import AuditOptions
+from confaudit.audit.core import AuditOptions, audit_theory
 from confaudit.errors import ConfauditError
+from confaudit.maths.access import AccessRequest
 from confaudit.maths.theory import TheoryOptions, TheoryResult
 from confaudit.model.records import Model
+from confaudit.workflows.audit_file import Selection
 from confaudit.workflows.audit_outputs import AuditOutputs, write_audit_outputs
 from confaudit.workflows.batch.inputs import model_sha256
 
@@ -38,11 +40,19 @@ class AuditTask:
     options: AuditOptions
     report: ReportFormat | None
     rrd: bool
+    selection: Selection | None = None
 
 
-def theory_task(analyse_fn: AnalyseFn, model: Model, options: TheoryOptions) -> TheoryResult:
-    """The model-only part of every audit of ``model`` (computed once per model)."""
-    return analyse_fn(model, options)
+def theory_task(
+    analyse_fn: AnalyseFn,
+    model: Model,
+    options: TheoryOptions,
+    access: AccessRequest | None = None,
+) -> TheoryResult:
+    """The model-only part of every audit of ``model`` (computed once per model): the
+    paper's analysis by ``analyse_fn``, then the attacker ``access`` names and the
+    stronger attackers (:func:`confaudit.audit.core.audit_theory`)."""
+    return audit_theory(model, options, access, paper=analyse_fn(model, options))
 
 
 def audit_task(task: AuditTask, theory: TheoryResult | None) -> dict[str, Any]:
@@ -58,7 +68,13 @@ def audit_task(task: AuditTask, theory: TheoryResult | None) -> dict[str, Any]:
     used: str | None = None
     doc: dict[str, Any]
     try:
-        result = audit_file(task.source, model=task.model, options=task.options, theory=theory)
+        result = audit_file(
+            task.source,
+            model=task.model,
+            selection=task.selection,
+            options=task.options,
+            theory=theory,
+        )
     except Exception as exc:
         doc = {"log": task.source, "verdict": None, "error": message(exc)}
         doc["error_type"] = type(exc).__name__

@@ -8,6 +8,7 @@ from pathlib import Path
 from typing import Any
 
 from confaudit.maths.defence.expect import PAPER_GAMMAS
+from confaudit.workflows.demo.beyond import Beyond
 from confaudit.workflows.demo.table import Row
 
 
@@ -28,11 +29,16 @@ class DemoConfig:
     fig4_window: int = 300
     report: bool = True
     rrd: bool = True
+    #: The section beyond the paper (docs/attackers.md): exposures, facts, two audits.
+    beyond: bool = True
+    #: ``robustness`` stage: draws per level and per N, and the N of ``--identify``.
+    robustness_draws: int = 20
+    identify_samples: tuple[int, ...] = (50, 100, 200, 1000)
 
     @classmethod
     def quick(cls) -> DemoConfig:
         """Short logs (K_I 20,000 samples): the same outputs in a few seconds."""
-        return cls(steps=2_000, ki_steps=20_000)
+        return cls(steps=2_000, ki_steps=20_000, robustness_draws=4, identify_samples=(50, 200))
 
 
 @dataclass(frozen=True)
@@ -50,8 +56,13 @@ class DemoResult:
     table: Path
     summary: Path
     elapsed_s: float
+    beyond: Beyond | None = None
+    #: The ``robustness`` stage's JSON document and the files it wrote (``None``: not run).
+    robustness: Any = None
 
     @property
     def agrees(self) -> bool:
-        """Every row that can be held against the paper agrees with it."""
-        return all(r.agrees is not False for r in self.rows)
+        """Every row that can be held against the paper agrees with it (and every fact
+        beyond the paper holds)."""
+        beyond_ok = self.beyond is None or self.beyond.holds
+        return all(r.agrees is not False for r in self.rows) and beyond_ok

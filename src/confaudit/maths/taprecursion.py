@@ -1,0 +1,334 @@
+"""Error covariances of the tapped attacker: predictor, filter, fixed-lag smoother.
+
+For the measurement model of :mod:`confaudit.maths.access` (``z+ = Az' z + xi``,
+``m = H z + G v``, ``xi`` correlated with ``G v``), from ``P(0) = Sigma0`` (Assumption 3)::
+
+    Om(k)  = H P(k) H^T + Rm                      innovation covariance (may be singular)
+    Kf(k)  = P H^T Om^-                           filter gain
+    Pf(k)  = (I - Kf H) P (I - Kf H)^T + Kf Rm Kf^T          Cov(z(k) | m(0..k))
+    K(k)   = (Az' P H^T + Sm) Om^-                predictor gain (correlated form)
+    P(k+1) = F P F^T + (L_xi - K L_v)(L_xi - K L_v)^T,   F = Az' - K H
+                                                         Cov(z(k+1) | m(0..k))
+
+and, with the innovations ``e(j) = m(j) - H z^(j)`` white and ``Cov(z(k), e(k+j)) =
+P(k) Phi(k+j, k)^T H^T`` (``Phi`` the product of the ``F``), the fixed-lag smoother::
+
+    Ps(k) = P(k) - P(k) [sum_{j=0..L} Phi_j^T H^T Om(k+j)^- H Phi_j] P(k)
+                                                         Cov(z(k) | m(0..k+L))
+
+``Om^-`` is a symmetric generalised inverse (pivoted Cholesky, :func:`ginverse`): a
+row of ``m`` whose conditional variance falls below ``pivot_tol`` times its prior
+innovation variance is treated as already known. Because ``Cov(m, .)`` lies in the range
+of ``Om``, any generalised inverse gives the same update in exact arithmetic; ``Rm`` is
+never inverted. Both covariances are in Joseph form, the covariance of the error of an
+estimator with that gain: PSD by construction, and an upper bound on the optimum
+whenever a pivot is dropped (the information ignored is below ``pivot_tol``).
+
+Convergence as in :mod:`confaudit.maths.riccati`: relative change ``<= rtol`` for
+``patience`` steps; then ``P`` is constant and so are the filter and the smoother.
+Since the process is stationary and conditioning on more data never increases a
+covariance, every trace is non-increasing in ``k`` (in exact arithmetic).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+
+from confaudit._validate import FloatArray, frozen
+from confaudit.maths import _tap_kernels as kern
+from confaudit.maths.access import Estimate, TapModel, psd_sqrt
+from confaudit.maths.riccati import DEFAULT_PATIENCE
+
+Backend = Literal["numba", "numpy"]
+
+#: A row of ``m`` whose residual variance is below this fraction of its prior (or
+#: current) innovation variance is skipped as already known. The residual of such a row
+#: carries rounding of relative size ``eps / sqrt(PIVOT_TOL)`` (1e-10) in its direction, the
+#: most a kept row can misplace; a skipped, exactly known direction that an unstable
+#: error dynamics amplifies is re-measured once it exceeds the tolerance.
+PIVOT_TOL = 1e-12
+#: Convergence of the recursion: relative change per step (the skipped rows' re-measurement
+#: moves ``P`` by up to ``~PIVOT_TOL`` of the rows' scale, well below this).
+TAP_RTOL = 1e-11
+#: ... and ``tr Sc`` by at most this fraction of itself (or of ``TRACE_FLOOR * prior``):
+#: a slowly (polynomially) falling error never counts as converged.
+TRACE_RTOL = 1e-9
+TRACE_FLOOR = 1e-12
+
+
+@dataclass(frozen=True, eq=False)
+class TapSequence:
+    """The three attackers' ``tr Sc(k)`` from one recursion.
+
+    Attributes
+    ----------
+    predictor, filter
+        ``k = 0..last``: ``last`` is ``converged_at`` (every later value equals the last
+        one) or, when not converged, the horizon.
+    smoother
+        ``k = 0..min(last, smooth_steps)`` (``None`` if not computed); entry ``k`` uses
+        ``m(0..k+lag)``.
+    *_diag
+        ``diag Sc(k)`` for the same ``k`` when requested.
+    final_predictor, final_filter, final_smoother
+        The covariances at convergence (or at the horizon when not converged); the
+        smoother's is its controller block only, the steady fixed-lag value from there.
+    converged_at
+        First ``k`` with ``P(k)`` constant, or ``None``.
+    """
+
+    predictor: FloatArray
+    filter: FloatArray
+    smoother: FloatArray | None
+    predictor_diag: FloatArray | None
+    filter_diag: FloatArray | None
+    smoother_diag: FloatArray | None
+    final_predictor: FloatArray
+    final_filter: FloatArray
+    final_smoother: FloatArray | None
+    converged_at: int | None
+    lag: int
+    controller_block: slice
+
+    def trace(self, estimate: Estimate) -> FloatArray:
+        if estimate is Estimate.PREDICTOR:
+            return self.predictor
+        if estimate is Estimate.FILTER:
+            return self.filter
+        if self.smoother is None:
+            raise ValueError("the smoother was not computed")
+        return self.smoother
+
+    def diag(self, estimate: Estimate) -> FloatArray | None:
+        if estimate is Estimate.PREDICTOR:
+            return self.predictor_diag
+        if estimate is Estimate.FILTER:
+            return self.filter_diag
+        return self.smoother_diag
+
+    def final(self, estimate: Estimate) -> FloatArray:
+        if estimate is Estimate.PREDICTOR:
+            return self.final_predictor
+        if estimate is Estimate.FILTER:
+            return self.final_filter
+        if self.final_smoother is None:
+            raise ValueError("the smoother was not computed")
+        return self.final_smoother
+
+    def limit(self, estimate: Estimate) -> float:
+        """``tr Sc`` of :meth:`final` (the limit when converged)."""
+        M = self.final(estimate)
+        if estimate is Estimate.SMOOTHER:
+            return float(np.trace(M))
+        blk = self.controller_block
+        return float(np.trace(M[blk, blk]))
+
+
+def tap_recursion(
+    tm: TapModel,
+    steps: int,
+    *,
+    lag: int = 0,
+    smooth_steps: int | None = None,
+    store_diag: bool = False,
+    rtol: float = TAP_RTOL,
+    patience: int = DEFAULT_PATIENCE,
+    pivot_tol: float = PIVOT_TOL,
+    stop_smoothing_at: float | None = None,
+    backend: Backend = "numba",
+) -> TapSequence:
+    """Run the recursions of the module docstring for ``steps`` steps from ``Sigma0``.
+
+    ``smooth_steps=None`` skips the smoother; else its ``Sc(k)`` is computed for
+    ``k = 0..smooth_steps`` (``<= steps``) with lag ``lag`` (the recursion then runs to
+    ``smooth_steps + lag`` if it has not converged), and its steady value always.
+    ``stop_smoothing_at``: stop after the first ``k`` at which the filter's ``tr Sc`` falls
+    to this value (the smoother's is no larger there): enough for the smoother's leak time.
+    """
+    if steps < 0:
+        raise ValueError("steps must be >= 0")
+    ss = -1 if smooth_steps is None else int(smooth_steps)
+    if ss > steps:
+        raise ValueError("smooth_steps must be <= steps")
+    n, n_c = tm.n_z, tm.n_c
+    blk = tm.controller_block
+    d = (lambda rows: np.empty((rows, n_c))) if store_diag else (lambda rows: np.empty((0, n_c)))
+    out = kern.TapOutputs(
+        pred=np.empty(steps + 1),
+        filt=np.empty(steps + 1),
+        smooth=np.empty(max(ss + 1, 0)),
+        pred_diag=d(steps + 1),
+        filt_diag=d(steps + 1),
+        smooth_diag=d(max(ss + 1, 0)),
+        final_pred=np.empty((n, n)),
+        final_filt=np.empty((n, n)),
+        final_smooth=np.empty((n_c, n_c)),
+    )
+    system = kern.TapSystem(
+        A=np.ascontiguousarray(tm.Az_prime, dtype=np.float64),
+        L_xi=np.ascontiguousarray(tm.L_xi, dtype=np.float64),
+        H=np.ascontiguousarray(tm.H, dtype=np.float64),
+        L_v=np.ascontiguousarray(tm.L_v, dtype=np.float64),
+        scale=np.ascontiguousarray(tm.scale, dtype=np.float64),
+    )
+    rule = kern.TapRule(
+        int(blk.start),
+        int(blk.stop),
+        int(steps),
+        int(lag),
+        ss,
+        float(rtol),
+        int(patience),
+        float(pivot_tol),
+        TRACE_RTOL,
+        TRACE_FLOOR * tm.prior_trace,
+        -1.0 if stop_smoothing_at is None else float(stop_smoothing_at),
+    )
+    U0 = np.ascontiguousarray(psd_sqrt(np.array(tm.Sigma0)), dtype=np.float64)
+    engine = kern.tap_recursion if backend == "numba" else tap_recursion_numpy
+    conv, last, smoothed = engine(system, rule, U0, out)
+    smooth = ss >= 0
+    end, s_end = last + 1, smoothed + 1
+    return TapSequence(
+        predictor=frozen(out.pred[:end]),
+        filter=frozen(out.filt[:end]),
+        smoother=frozen(out.smooth[:s_end]) if smooth else None,
+        predictor_diag=frozen(out.pred_diag[:end]) if store_diag else None,
+        filter_diag=frozen(out.filt_diag[:end]) if store_diag else None,
+        smoother_diag=frozen(out.smooth_diag[:s_end]) if store_diag and smooth else None,
+        final_predictor=frozen(out.final_pred),
+        final_filter=frozen(out.final_filt),
+        final_smoother=frozen(out.final_smooth) if smooth else None,
+        converged_at=None if conv < 0 else int(conv),
+        lag=int(lag),
+        controller_block=blk,
+    )
+
+
+# --- plain numpy reference ------------------------------------------------------------------
+
+
+def _reflect(M: FloatArray, i: int, c: int, first: int, rows: int) -> None:
+    """Householder from the right on columns ``c:``: row ``i`` keeps only column ``c``;
+    rows ``first:rows`` get the same reflection."""
+    x = M[i, c:].copy()
+    alpha = float(np.linalg.norm(x))
+    if alpha == 0.0:
+        return
+    s = -alpha if x[0] >= 0.0 else alpha
+    v = x
+    v[0] -= s
+    vv = float(v @ v)
+    if vv > 0.0:
+        block = M[first:rows, c:]
+        block -= np.outer(block @ v, v) * (2.0 / vv)
+    M[i, c] = s
+    M[i, c + 1 :] = 0.0
+
+
+def tap_recursion_numpy(
+    sy: kern.TapSystem, rule: kern.TapRule, U0: FloatArray, out: kern.TapOutputs
+) -> tuple[int, int, int]:
+    """Reference twin of :func:`confaudit.maths._tap_kernels.tap_recursion` (same contract,
+    same algorithm: see that module), one sample per iteration with numpy's slicing."""
+    c0, c1, steps, lag, smooth_steps, rtol, patience, tol, trace_rtol, floor, stop = rule
+    A, L_xi, H, L_v, scale = sy
+    n, q, r = A.shape[0], H.shape[0], L_xi.shape[1]
+    nc, cols = c1 - c0, n + r
+    blk = slice(c0, c1)
+    use_smooth = smooth_steps >= 0
+    slots = lag + 1 if use_smooth else 1
+    U = np.array(U0)
+    V = np.zeros((slots, nc, n))
+    G = np.zeros((slots, nc, nc))
+    start = np.full(slots, -1)
+    k_end = max(steps, smooth_steps + lag) if use_smooth else steps
+    streak, conv, last, steady, smoothed, t = 0, -1, -1, -1, -1, 0
+    opening = use_smooth
+    Pprev = U @ U.T
+    stored = out.pred_diag.shape[0] > 0
+    while True:
+        main = last < 0
+        P = U @ U.T
+        if main and t > 0:
+            change = float(np.max(np.abs(P - Pprev)))
+            tr, tr_prev = float(np.trace(P[blk, blk])), float(np.trace(Pprev[blk, blk]))
+            quiet = change <= rtol * float(np.max(np.abs(P))) and abs(tr - tr_prev) <= (
+                trace_rtol * max(abs(tr), floor)
+            )
+            streak = streak + 1 if quiet else 0
+            if streak >= patience:
+                conv = t
+        is_last = main and (conv >= 0 or t >= k_end)
+        if is_last:
+            last = t
+        if use_smooth and ((main and opening and t <= smooth_steps) or is_last):
+            s = t % slots
+            start[s], V[s], G[s] = t, U[blk], 0.0
+            if is_last:
+                steady = s
+        rows = q + (3 if use_smooth else 2) * n
+        M = np.zeros((rows, cols))
+        M[:q, :n], M[:q, n:] = H @ U, L_v
+        M[q : q + n, :n], M[q : q + n, n:] = A @ U, L_xi
+        M[q + n : q + 2 * n, :n] = U
+        if use_smooth:
+            M[q + 2 * n :, :n] = np.eye(n)
+        c = 0
+        for a in range(q):
+            if c >= cols:
+                break
+            resid = float(M[a, c:] @ M[a, c:])
+            ref = max(float(M[a] @ M[a]), float(scale[a]))
+            if resid == 0.0 or resid <= tol * ref:
+                continue
+            _reflect(M, a, c, a + 1, rows)
+            c += 1
+        Zf = M[q + n : q + 2 * n, c:]
+        Pf = Zf @ Zf.T
+        if main and t <= steps:
+            out.pred[t], out.filt[t] = np.trace(P[blk, blk]), np.trace(Pf[blk, blk])
+            if stored:
+                out.pred_diag[t], out.filt_diag[t] = np.diag(P)[blk], np.diag(Pf)[blk]
+            if stop >= 0.0 and out.filt[t] <= stop:
+                opening = False
+        if is_last:
+            out.final_pred[:], out.final_filt[:] = P, Pf
+        for i in range(n):
+            if c + i >= cols:
+                break
+            _reflect(M, q + i, c + i, q + i + 1, rows)
+        if use_smooth:
+            probe = M[q + 2 * n :]
+            for s in range(slots):
+                if start[s] < 0:
+                    continue
+                W = V[s] @ probe
+                if t - start[s] == lag:
+                    Ps = G[s] + W[:, c:] @ W[:, c:].T
+                    kk = int(start[s])
+                    if kk <= smooth_steps and kk == smoothed + 1:
+                        out.smooth[kk] = np.trace(Ps)
+                        if out.smooth_diag.shape[0]:
+                            out.smooth_diag[kk] = np.diag(Ps)
+                        smoothed = kk
+                    if s == steady:
+                        out.final_smooth[:] = Ps
+                        steady = -2
+                    start[s] = -1
+                    continue
+                width = min(n, cols - c)
+                V[s] = 0.0
+                V[s][:, :width] = W[:, c : c + width]
+                G[s] += W[:, c + n :] @ W[:, c + n :].T
+        if last >= 0 and (not use_smooth or steady == -2):
+            break
+        width = min(n, cols - c)
+        U = np.zeros((n, n))
+        U[:, :width] = M[q : q + n, c : c + width]
+        Pprev = P
+        t += 1
+    return conv, last, smoothed

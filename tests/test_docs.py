@@ -113,7 +113,7 @@ def test_exit_statuses_are_documented() -> None:
         if name.startswith("EXIT_") and isinstance(value, int)
     }
     assert {EXIT_BAD_INPUT, EXIT_LEAK} <= defined
-    assert codes == {0, 130, 143} | defined
+    assert codes == {0, 130, 141, 143} | defined  # signals and SIGPIPE: cli/__init__.py
 
 
 # --- json.md ---------------------------------------------------------------------------

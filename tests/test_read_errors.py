@@ -88,7 +88,10 @@ def test_dimension_mismatch() -> None:
 
 
 @pytest.mark.parametrize("allow_fast", [True, False])
-def test_vectors_of_different_length_in_one_topic(allow_fast: bool) -> None:
+@pytest.mark.parametrize("odd", [[1.0, 1.0, 1.0], []])
+def test_a_vector_of_another_length_is_a_missing_sample(allow_fast: bool, odd: list[float]) -> None:
+    """Issue 15, item 14: a message of the wrong width (or an empty vector) among good ones
+    is damage, one missing sample, not a reason to refuse the whole log."""
     cls = proto_class()
     buf = io.BytesIO()
     w = Writer(buf)
@@ -100,15 +103,14 @@ def test_vectors_of_different_length_in_one_topic(allow_fast: bool) -> None:
     )
     cid = w.register_channel("/plant/y", "protobuf", sid)
     for k in range(5):
-        w.add_message(cid, T0_NS + k, cls(data=[1.0] * (2 if k != 3 else 3)).SerializeToString(), 0)
+        data = [1.0 + k, 2.0] if k != 3 else odd
+        w.add_message(cid, T0_NS + k * 10**6, cls(data=data).SerializeToString(), 0)
     w.finish()
-    with pytest.raises(
-        LogError,
-        match=r"/plant/y field data: messages hold vectors of different lengths "
-        r"(\(2, 3\)|\(2 and 3\))",
-    ) as exc:
-        read_log_bytes(buf.getvalue(), allow_fast=allow_fast)
-    _one_line(exc)
+    d = read_log_bytes(buf.getvalue(), allow_fast=allow_fast)
+    assert d.samples == 5 and d.missing_samples == 1
+    assert d.y.shape == (5, 2) and np.isnan(d.y[3]).all()
+    assert d.y[:3, 0].tolist() == [1.0, 2.0, 3.0] and d.y[4].tolist() == [5.0, 2.0]
+    assert d.damage.undecodable_messages == 1 and d.damage.dropped_json()["total"] == 1
 
 
 def test_all_measurements_nonfinite() -> None:
@@ -191,7 +193,7 @@ def test_random_schemas_and_payloads_only_log_error(
     }[kind]
     raw = _raw_log(encoding, schema_encoding, schema, payload)
     try:
-        d = read_log_bytes(raw, measurement=[TopicField("/plant/y", field)], sample_time=1e-9)
+        d = read_log_bytes(raw, measurement=[TopicField("/plant/y", field)], sample_time=1e-8)
     except LogError as exc:
         assert "\n" not in str(exc)  # noqa: PT017 (any input; only the error type is fixed)
         return

@@ -12,6 +12,7 @@ import numpy as np
 import numpy.typing as npt
 
 from confaudit.errors import ModelError
+from confaudit.limits import check_dimension, check_entry_size
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -118,34 +119,48 @@ def as_positive_float(value: Any, key: str) -> float:
     """A finite number > 0 (booleans are not numbers here)."""
     if isinstance(value, bool) or not isinstance(value, int | float):
         raise ModelError(f"{key}: expected a number, got {_kind(value)}")
-    out = float(value)
+    try:
+        out = float(value)
+    except OverflowError:
+        raise ModelError(f"{key}: must be a finite number > 0, got an integer too large") from None
     if not np.isfinite(out) or out <= 0.0:
         raise ModelError(f"{key}: must be a finite number > 0, got {value!r}")
     return out
 
 
 def _numeric_array(value: Any, key: str) -> FloatArray:
-    _check_entries(value, key)
+    _check_entries(value, key, 0)
     try:
         arr = np.array(value, dtype=np.float64)
     except ValueError:
         raise ModelError(f"{key}: rows have different lengths") from None
+    except OverflowError:
+        raise ModelError(f"{key}: an integer entry is too large for a float") from None
     if not np.all(np.isfinite(arr)):
         raise ModelError(f"{key}: contains NaN or infinity")
+    if arr.size:
+        check_entry_size(float(np.max(np.abs(arr))), key)
     return arr
 
 
-def _check_entries(value: Any, key: str) -> None:
+def _check_entries(value: Any, key: str, depth: int) -> None:
+    """Entries are numbers, nested at most two deep, at most MAX_DIMENSION per level
+    (judged before any array is allocated)."""
     if isinstance(value, list):
         if not value:
             raise ModelError(f"{key}: the list is empty")
+        if depth >= 2:
+            raise ModelError(f"{key}: expected a matrix (a list of rows), got deeper nesting")
+        check_dimension(len(value), key)
         for item in value:
-            _check_entries(item, key)
+            _check_entries(item, key, depth + 1)
     elif isinstance(value, np.ndarray):
         if not np.issubdtype(value.dtype, np.number) or np.issubdtype(
             value.dtype, np.complexfloating
         ):
             raise ModelError(f"{key}: entries must be real numbers")
+        for n in value.shape:
+            check_dimension(n, key)
     elif isinstance(value, bool) or not isinstance(value, int | float | np.floating | np.integer):
         raise ModelError(f"{key}: entries must be numbers, found {_kind(value)}")
 

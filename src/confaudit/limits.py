@@ -1,22 +1,59 @@
 """Bounds on the sizes the tools accept, checked before anything is allocated.
 
-The numbers here are part of the contract (``docs/``): a request beyond them is bad input
-(:class:`~confaudit.errors.RecordError`), never an attempt that runs out of memory or disk.
+The numbers here are part of the contract (docs/commands.md, docs/model-file.md,
+docs/log-layout.md): a request beyond them is bad input (a
+:class:`~confaudit.errors.ConfauditError` naming the bound), never an attempt that runs out
+of memory, of disk or of time. Each bound has one checker; the checkers raise the error
+class of the caller's domain (``error``), so that a model file's bound is a
+:class:`~confaudit.errors.ModelError` and a recording's a
+:class:`~confaudit.errors.RecordError`.
 """
 
 from __future__ import annotations
 
+import math
+import os
+from typing import Any
+
 import numpy as np
 
-from confaudit.errors import RecordError
+from confaudit.errors import ConfauditError, ModelError, OutputError, RecordError
 
 #: Most samples one simulation may produce (also bounds a log's sample count).
 MAX_STEPS = 1 << 32
+#: Most steps of the attacker's Riccati recursion (``--horizon``); it keeps one float per
+#: step, so the bound is 0.8 GB of memory (the paper ran 10**6).
+MAX_HORIZON = 10**8
+#: Most states, inputs or outputs of a plant or a controller. The PBH rank tests of
+#: Assumption 1 take one SVD per eigenvalue and the Riccati kernel ``(n_x + n_c)**3`` per
+#: step: at the bound ``check`` takes seconds (bench/bench_limits.py measures it).
+MAX_DIMENSION = 100
+#: Sample times, in seconds. Log times are whole nanoseconds in an unsigned 64-bit
+#: integer: at least 10 ns per sample keeps the rounding to whole nanoseconds within 5 %
+#: of a period (the reader places messages within a quarter period of their grid point),
+#: and at most 10**9 s (31.7 years) leaves room for 18 samples below 2**64 ns.
+MIN_SAMPLE_TIME = 1e-8
+MAX_SAMPLE_TIME = 1e9
+#: Largest model file (and ``model.toml`` attachment) read, in bytes: a model at
+#: :data:`MAX_DIMENSION` written by ``dumps_model`` takes well under 2 MB.
+MAX_MODEL_BYTES = 16 << 20
+#: Largest magnitude of a model entry: products of a few such numbers stay finite in
+#: float64 (1e308), so the Lyapunov, Riccati and simulation arithmetic cannot overflow on
+#: the model alone.
+MAX_ENTRY = 1e100
+#: Largest per-log result JSON a batch reads back when it resumes, in bytes.
+MAX_RESULT_BYTES = 64 << 20
+#: Free space left on the target's filesystem after a recording, in bytes.
+DISK_RESERVE = 64 << 20
+
+
+def _integer(value: Any) -> bool:
+    return not isinstance(value, bool) and isinstance(value, int | np.integer)
 
 
 def check_steps(steps: int) -> None:
     """Raise :class:`RecordError` unless ``1 <= steps <= 2**32``."""
-    if isinstance(steps, bool) or not isinstance(steps, int | np.integer):
+    if not _integer(steps):
         raise RecordError(f"steps: expected an integer, got {type(steps).__name__}")
     if not 1 <= steps <= MAX_STEPS:
         raise RecordError(f"steps: must be between 1 and {MAX_STEPS}, got {steps}")
@@ -24,5 +61,105 @@ def check_steps(steps: int) -> None:
 
 def check_seed(seed: int) -> None:
     """Raise :class:`RecordError` unless ``seed`` is a non-negative integer."""
-    if isinstance(seed, bool) or not isinstance(seed, int | np.integer) or seed < 0:
+    if not _integer(seed) or seed < 0:
         raise RecordError(f"seed: must be an integer >= 0, got {seed!r}")
+
+
+def check_horizon(horizon: int, error: type[ConfauditError] = ModelError) -> None:
+    """Raise ``error`` unless ``1 <= horizon <= MAX_HORIZON``."""
+    if not _integer(horizon) or not 1 <= horizon <= MAX_HORIZON:
+        raise error(
+            f"must be an integer between 1 and {MAX_HORIZON:.0e}, got {horizon!r}",
+            parameter="horizon",
+        )
+
+
+def check_dimension(n: int, key: str, error: type[ConfauditError] = ModelError) -> None:
+    """Raise ``error`` (naming ``key``) unless ``n <= MAX_DIMENSION``."""
+    if n > MAX_DIMENSION:
+        raise error(f"{key}: {n} rows or columns, more than the {MAX_DIMENSION} supported")
+
+
+def check_sample_time(
+    value: Any,
+    key: str = "sample_time",
+    error: type[ConfauditError] = ModelError,
+    *,
+    parameter: str | None = None,
+) -> float:
+    """``value`` as a float when it is a number of seconds on the nanosecond grid.
+
+    Raises ``error`` unless ``MIN_SAMPLE_TIME <= value <= MAX_SAMPLE_TIME`` (booleans,
+    strings, NaN and integers beyond a float are refused too). The message starts with
+    ``key``, or names ``parameter`` as the error's parameter instead (a library argument).
+    """
+
+    def fail(text: str) -> ConfauditError:
+        if parameter is not None:
+            return error(text, parameter=parameter)
+        return error(f"{key}: {text}")
+
+    if isinstance(value, bool) or not isinstance(value, int | float | np.integer | np.floating):
+        raise fail(f"expected a number of seconds, got {type(value).__name__}")
+    try:
+        out = float(value)
+    except OverflowError:
+        raise fail(f"{_short(value)} is too large for a number of seconds") from None
+    if not math.isfinite(out) or out <= 0.0:
+        raise fail(f"must be a finite number of seconds > 0, got {_short(value)}")
+    if not MIN_SAMPLE_TIME <= out <= MAX_SAMPLE_TIME:
+        raise fail(
+            f"{out:g} s does not fit the log's nanosecond clock (a sample time must be "
+            f"between {MIN_SAMPLE_TIME:g} s and {MAX_SAMPLE_TIME:g} s)"
+        )
+    return out
+
+
+def check_model_bytes(size: int, source: str) -> None:
+    """Raise :class:`ModelError` when a model text of ``size`` bytes is beyond the bound."""
+    if size > MAX_MODEL_BYTES:
+        raise ModelError(
+            f"{source}: {size} bytes, more than the {MAX_MODEL_BYTES >> 20} MiB a model file "
+            "may have"
+        )
+
+
+def check_entry_size(largest: float, key: str) -> None:
+    """Raise :class:`ModelError` when a matrix entry's magnitude exceeds :data:`MAX_ENTRY`."""
+    if largest > MAX_ENTRY:
+        raise ModelError(
+            f"{key}: an entry of magnitude {largest:.3g} is beyond the {MAX_ENTRY:g} supported "
+            "(rescale the units)"
+        )
+
+
+def check_disk_space(directory: str | os.PathLike[str], needed: int, what: str) -> None:
+    """Raise :class:`OutputError` when ``directory``'s filesystem lacks ``needed`` bytes
+    (plus :data:`DISK_RESERVE`) for ``what``; the message gives both figures."""
+    try:
+        st = os.statvfs(directory)
+    except (OSError, AttributeError):
+        return  # no statvfs (or the directory is checked elsewhere): the write tells
+    free = st.f_bavail * st.f_frsize
+    if needed + DISK_RESERVE > free:
+        raise OutputError(
+            f"{what} needs about {_bytes(needed)} but {os.fspath(directory) or '.'} has "
+            f"{_bytes(free)} free"
+        )
+
+
+def _bytes(n: int) -> str:
+    """``n`` bytes for people: ``512 B``, ``75.3 GB`` (decimal units, as ``df -H``)."""
+    if n < 1000:
+        return f"{n} B"
+    x = float(n)
+    for unit in ("kB", "MB", "GB", "TB"):
+        x /= 1000.0
+        if x < 1000.0 or unit == "TB":
+            break
+    return f"{x:.1f} {unit}"
+
+
+def _short(value: Any) -> str:
+    text = repr(value)
+    return text if len(text) <= 40 else f"{text[:20]}...({len(text)} characters)"

@@ -145,6 +145,8 @@ class AuditResult:
                 "missing_ranges": [list(r) for r in dmg.missing_ranges],
                 "nonfinite_samples": dmg.nonfinite_samples,
                 "notes": list(dmg.notes),
+                "dropped_messages": dmg.dropped_json(),
+                "off_grid_messages": dmg.off_grid_messages,
             },
             "model_matches_log": self.consistency.passed,
             "consistency": self.consistency.to_json(),

@@ -10,6 +10,8 @@ from __future__ import annotations
 import argparse
 import importlib
 import importlib.util
+import io
+import os
 import sys
 from collections.abc import Sequence
 from typing import NoReturn
@@ -32,6 +34,8 @@ COMMANDS = {
 
 EXIT_OK = 0
 EXIT_BAD_INPUT = 2
+#: stdout was closed early (``confaudit check M | head``): 128 + SIGPIPE, as a shell says.
+EXIT_BROKEN_PIPE = 141
 
 
 class _Parser(argparse.ArgumentParser):
@@ -70,21 +74,65 @@ def _command(argv: Sequence[str]) -> str:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """Entry point of the ``confaudit`` script; returns the exit status."""
+    """Entry point of the ``confaudit`` script; returns the exit status.
+
+    The command runs under :mod:`confaudit.cli._guard`: its output escaped, stop signals
+    turned into a clean line and 130/143, numerical warnings kept off the terminal.
+    """
+    from confaudit.cli._guard import StopSignals, numeric_warnings, safe_stdout
+
     argv = list(sys.argv[1:] if argv is None else argv)
     parser = build_parser(_command(argv))
     args = parser.parse_args(argv)
-    try:
-        status: int = args.func(args)
-    except ConfauditError as exc:
-        flags = {**_flags(parser, args.command), **getattr(args, "flag_names", {})}
-        text = exc.render(lambda p: flags.get(p, p), "use")
-        print(f"confaudit {args.command}: {_one_line(text)}", file=sys.stderr)
-        return EXIT_BAD_INPUT
-    except KeyboardInterrupt:
-        print(f"confaudit {args.command}: interrupted", file=sys.stderr)
-        return 130
+    stop = StopSignals()
+    status = EXIT_BAD_INPUT
+    with numeric_warnings() as warned:
+        try:
+            with stop, safe_stdout():
+                status = int(args.func(args))
+        except ConfauditError as exc:
+            if stop.signum is not None:
+                return _stopped(args.command, stop.name, stop.status)
+            flags = {**_flags(parser, args.command), **getattr(args, "flag_names", {})}
+            text = exc.render(lambda p: flags.get(p, p), "use")
+            _say(args.command, text)
+            return EXIT_BAD_INPUT
+        except KeyboardInterrupt:
+            return _stopped(args.command, stop.name, stop.status)
+        except BrokenPipeError:
+            # the reader of stdout went away (``| head``): nothing more to say to anyone
+            _silence_stdout()
+            return EXIT_BROKEN_PIPE
+        except BaseException:
+            # a stop met inside a library call can surface as another exception
+            # (numba: SystemError "returned a result with an exception set")
+            if stop.signum is not None:
+                return _stopped(args.command, stop.name, stop.status)
+            raise
+    if warned:
+        more = f" (and {len(warned) - 1} more)" if len(warned) > 1 else ""
+        _say(args.command, f"warning: floating-point trouble in the numerics: {warned[0]}{more}")
     return status
+
+
+def _silence_stdout() -> None:
+    try:
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+    except (OSError, ValueError, io.UnsupportedOperation):
+        pass
+
+
+def _stopped(command: str, name: str, status: int) -> int:
+    _say(command, f"interrupted by {name}: stopped")
+    return status
+
+
+def _say(command: str, text: str) -> None:
+    """One clean line on stderr (untrusted text escaped, whitespace folded)."""
+    from confaudit.cli._guard import terminal_safe
+
+    print(f"confaudit {command}: {terminal_safe(_one_line(text))}", file=sys.stderr)
 
 
 def _flags(parser: argparse.ArgumentParser, command: str) -> dict[str, str]:

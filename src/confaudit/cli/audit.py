@@ -39,6 +39,12 @@ def register(sub: Any) -> None:
     )
     p.add_argument("--rrd", metavar="OUT.rrd", help="write a Rerun recording of the traces")
     p.add_argument(
+        "--force",
+        action="store_true",
+        help="overwrite the --json, --report (and its PNG files) and --rrd files if they "
+        "exist (never the log or the model read)",
+    )
+    p.add_argument(
         "--fail-on-leak",
         action="store_true",
         help="exit 3 when the verdict is leaks or leaks-slowly",
@@ -66,10 +72,10 @@ def run(args: argparse.Namespace) -> int:
         cross_check=args.cross_check,
     )
     outputs = AuditOutputs(json=_path(args.json), report=_path(args.report), rrd=_path(args.rrd))
-    outputs.check()
-    result = audit_file(
-        args.log, model=load_audit_model(args.model), selection=selection(args), options=options
-    )
+    model = load_audit_model(args.model)
+    inputs = [args.log] + ([model[1]] if model is not None else [])
+    outputs.check(force=args.force, inputs=inputs)
+    result = audit_file(args.log, model=model, selection=selection(args), options=options)
     written = write_audit_outputs(result, outputs)
     print(audit_summary(result))
     if written.report:

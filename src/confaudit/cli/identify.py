@@ -51,9 +51,11 @@ def run(args: argparse.Namespace) -> int:
     from pathlib import Path
 
     from confaudit import _atomic
+    from confaudit._files import check_not_inputs
     from confaudit.workflows.identify_log import identify_log
     from confaudit.workflows.import_ import parse_values
 
+    check_not_inputs([("output", args.output)], [args.log, *([args.plant] if args.plant else [])])
     _atomic.check_writable(Path(args.output), force=args.force)  # fail before the work
     chosen = selection(args)
     found = identify_log(

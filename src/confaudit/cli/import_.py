@@ -67,11 +67,14 @@ def _names(text: str | None) -> tuple[str, ...]:
 
 
 def run(args: argparse.Namespace) -> int:
+    from confaudit._files import check_not_inputs
     from confaudit.logs.schemas import Encoding
     from confaudit.model.file import open_model
     from confaudit.workflows.import_ import import_file, parse_start_time, parse_values
 
-    model = open_model(args.model)[0] if args.model else None
+    opened = open_model(args.model) if args.model else None
+    model = opened[0] if opened else None
+    check_not_inputs([("output", args.output)], [args.file, *([opened[1]] if opened else [])])
     report = import_file(
         args.file,
         args.output,

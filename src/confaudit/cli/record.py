@@ -19,6 +19,7 @@ from collections.abc import Callable, Iterator
 from types import FrameType
 from typing import Any
 
+from confaudit._files import check_not_inputs
 from confaudit.cli._progress import progress_bar
 from confaudit.logs.schemas import Encoding
 from confaudit.logs.write import WriteResult
@@ -61,7 +62,8 @@ def register(sub: Any) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    model, _ = open_model(args.model)
+    model, model_path = open_model(args.model)
+    check_not_inputs([("output", args.output)], [model_path])
     stop = _StopRequest()
     with _progress(args.steps) as on_block, _catch_stop_signals(stop):
         result = record(

@@ -33,6 +33,7 @@ from typing import Any, Literal
 import numpy as np
 import numpy.typing as npt
 
+from confaudit._files import read_regular
 from confaudit.errors import ImportDataError
 from confaudit.logs import _matworker
 
@@ -103,10 +104,7 @@ def read_array_file(path: str | os.PathLike[str]) -> ArrayFile:
         known = ", ".join(EXTENSIONS)
         shown = repr(p.suffix) if p.suffix else "no extension"
         raise ImportDataError(f"{p.name}: unknown file type ({shown}); confaudit reads {known}")
-    try:
-        data = p.read_bytes()
-    except OSError as exc:
-        raise ImportDataError(f"{p}: cannot read ({exc.strerror or exc})") from None
+    data = read_regular(p, "array file", ImportDataError)
     return parse_array_bytes(data, kind, p.name)
 
 

@@ -16,6 +16,7 @@ from typing import Any, TypedDict
 import numpy as np
 
 from confaudit.errors import LogError
+from confaudit.limits import MAX_SAMPLE_TIME, MIN_SAMPLE_TIME, check_sample_time
 from confaudit.logs import grid
 from confaudit.logs.decode import Series, decode_topic, topic_channels
 from confaudit.logs.fastpath import F64Array
@@ -87,6 +88,7 @@ class Assembler:
         self.allow_fast = allow_fast
         self.notes: list[str] = list(scan.notes)
         self.topics = sorted({c.topic for c in scan.channels.values()})
+        self.model_toml_problem: str | None = None
 
     def _missing_topic(self, role: str, topic: str) -> LogError:
         if not self.topics:
@@ -180,10 +182,11 @@ class Assembler:
             metadata=metadata,
             channels=self._channels(),
             sources=tuple(sources),
-            damage=self._damage(usable, int(present_bad[lo:hi].sum())),
+            damage=self._damage(usable, int(present_bad[lo:hi].sum()), sources),
             missing_samples=int((~usable).sum()),
             used_fast_path=all(s.fast for s in (*meas, xc, u) if s is not None),
             profile=self.scan.profile,
+            model_toml_problem=self.model_toml_problem,
         )
 
     # -- steps -----------------------------------------------------------------------------
@@ -244,8 +247,14 @@ class Assembler:
         sources.append(self._source(role, series, p))
         return grid.fill(samples, series.values, p)
 
-    def _damage(self, usable: grid.BoolArray, nonfinite: int) -> DamageReport:
+    def _damage(
+        self, usable: grid.BoolArray, nonfinite: int, sources: list[SourceInfo]
+    ) -> DamageReport:
         return DamageReport(
+            duplicate_messages=sum(s.duplicates for s in sources),
+            outside_messages=sum(s.outside for s in sources),
+            undecodable_messages=sum(s.undecodable for s in sources),
+            off_grid_messages=sum(s.off_grid for s in sources),
             damaged=self.scan.damaged,
             chunks_total=self.scan.chunks_total,
             chunks_lost=self.scan.chunks_lost,
@@ -269,6 +278,8 @@ class Assembler:
             fast=s.fast,
             undecodable=s.undecodable,
             duplicates=p.duplicates,
+            outside=p.outside,
+            off_grid=p.off_grid,
         )
 
     def _placement_notes(self, s: Series, p: grid.Placement) -> None:
@@ -289,9 +300,11 @@ class Assembler:
             if att.name == MODEL_ATTACHMENT:
                 try:
                     return att.data.decode("utf-8")
-                except UnicodeDecodeError:
+                except UnicodeDecodeError as exc:
+                    self.model_toml_problem = f"it is not UTF-8 text (byte {exc.start})"
                     self.notes.append("model.toml attachment is not UTF-8: ignored")
                     return None
+        self.model_toml_problem = self.scan.bad_attachments.get(MODEL_ATTACHMENT)
         return None
 
     def _metadata(self) -> Mapping[str, Mapping[str, str]]:
@@ -312,12 +325,8 @@ class Assembler:
         model_ts: float | None,
     ) -> tuple[float, SampleTimeSource]:
         if given is not None:
-            if not (math.isfinite(given) and given > 0):
-                raise LogError(
-                    f"must be a positive number of seconds, not {given}", parameter="sample_time"
-                )
-            return float(given), "argument"
-        steps = np.diff(np.sort(first.times))
+            return check_sample_time(given, error=LogError, parameter="sample_time"), "argument"
+        steps = np.diff(np.sort(grid.unsigned(first.times)))
         steps = steps[steps > 0]
         spacing = float(np.median(steps)) / 1e9 if steps.size else None
         stated: list[tuple[SampleTimeSource, Any]] = [
@@ -335,6 +344,10 @@ class Assembler:
                 continue
             if not (math.isfinite(value) and value > 0):
                 self.notes.append(f"sample_time in {source} is not positive: ignored")
+            elif not MIN_SAMPLE_TIME <= value <= MAX_SAMPLE_TIME:
+                self.notes.append(
+                    f"sample_time {value:g} in {source} does not fit the nanosecond clock: ignored"
+                )
             elif spacing is not None and abs(value - spacing) > SAMPLE_TIME_RTOL * value:
                 self.notes.append(
                     f"sample_time {value} in {source} disagrees with the message spacing "
@@ -347,10 +360,16 @@ class Assembler:
                 f"cannot tell the sample time from {first.topic} (fewer than two distinct "
                 "log times): give it"
             )
+        if not MIN_SAMPLE_TIME <= spacing <= MAX_SAMPLE_TIME:
+            raise LogError(
+                f"the messages on {first.topic} are {spacing:g} s apart, which is no sample "
+                f"time (between {MIN_SAMPLE_TIME:g} s and {MAX_SAMPLE_TIME:g} s): give it",
+                fix="sample_time",
+            )
         return spacing, "message spacing"
 
     def _t0(self, first: Series, ts_ns: float, metadata: Mapping[str, Mapping[str, str]]) -> int:
-        t_first = int(first.times.min())
+        t_first = int(grid.unsigned(first.times).min())
         ids = {c.id for c in topic_channels(self.scan, first.topic)}
         earlier = [
             span.start_time
@@ -378,7 +397,9 @@ class Assembler:
         ids = {c.id for c in topic_channels(self.scan, meas[0].topic)}
         for span in self.scan.lost_spans:
             if not span.channels or span.channels & ids:
-                last = max(last, int(grid.grid_index(np.array([span.end_time]), t0, ts_ns)[0]))
+                last = max(
+                    last, int(grid.grid_index(np.array([span.end_time], np.uint64), t0, ts_ns)[0])
+                )
         samples = last + 1
         messages = sum(s.values.shape[0] for s in meas)
         if samples < 1 or samples > 10 * messages + 1_000_000:

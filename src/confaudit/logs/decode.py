@@ -11,6 +11,7 @@ are counted and left out (they become missing samples).
 
 from __future__ import annotations
 
+import collections
 import contextlib
 import io
 import json
@@ -112,13 +113,14 @@ def decode_topic(scan: Scan, topic: str, field: str | None, *, allow_fast: bool 
         keys.append(key)
         times.append(t)
         values.append(got)
-    widths = sorted({v.shape[1] for v in values if v.shape[0]})
-    if len(widths) > 1:
-        raise LogError(
-            f"topic {topic} field {plan_name}: messages hold vectors of different lengths "
-            f"({', '.join(map(str, widths))})"
-        )
-    width = widths[0] if widths else 0
+    per_message = [w for v in values for w in [v.shape[1]] * v.shape[0]]
+    width = majority_width(per_message)
+    for i, v in enumerate(values):
+        if v.shape[0] and v.shape[1] != width:
+            # a whole channel of the topic with another length: its messages are missing
+            undecodable += int(v.shape[0])
+            values[i] = np.zeros((0, width))
+            keys[i], times[i] = keys[i][:0], times[i][:0]
     all_values = np.concatenate([v.reshape(v.shape[0], width) for v in values])
     all_times = np.concatenate(times)
     if len(channels) > 1:  # one channel is in file order already
@@ -241,26 +243,24 @@ def _library(
     decoder: Decoder,
     topic: str,
 ) -> tuple[F64Array, np.ndarray]:
-    rows: list[list[float]] = []
-    bad: list[bool] = []
-    width: int | None = None
+    decoded: list[list[float] | None] = []
     for piece in pieces:
         for j in range(piece.index.shape[0]):
             try:
                 got = fields.extract(decoder(_payload(scan, piece, j)), plan, kind)
             except fields.DECODE_ERRORS:
                 got = None
-            if got is None:
-                bad.append(True)
-                continue
-            if width is None:
-                width = len(got)
-            elif len(got) != width:
-                raise LogError(
-                    f"topic {topic} field {plan.name}: messages hold vectors of different "
-                    f"lengths ({width} and {len(got)})"
-                )
-            bad.append(False)
-            rows.append(got)
-    values = np.array(rows, dtype=np.float64).reshape(len(rows), width or 0)
+            decoded.append(got)
+    # A message whose vector is empty or of another length than most is damaged, not a
+    # reason to refuse the log: it becomes a missing sample like an undecodable one.
+    width = majority_width([len(g) for g in decoded if g is not None])
+    bad = [g is None or len(g) != width for g in decoded]
+    rows = [g for g, b in zip(decoded, bad, strict=True) if not b]
+    values = np.array(rows, dtype=np.float64).reshape(len(rows), width)
     return values, np.array(bad, dtype=bool)
+
+
+def majority_width(widths: list[int]) -> int:
+    """The most common non-zero vector length (the first such on a tie; 0 when none)."""
+    counts = collections.Counter(w for w in widths if w)
+    return counts.most_common(1)[0][0] if counts else (0 if not widths else widths[0])

@@ -39,15 +39,30 @@ class Placement:
     off_grid: int
 
 
+def relative(times: npt.NDArray[np.int64] | npt.NDArray[np.uint64], t0: int) -> I64Array:
+    """``t - t0`` in nanoseconds, exact for any uint64 log times.
+
+    Log times are unsigned 64-bit on disk and held as int64 bit patterns; the difference is
+    taken modulo 2**64 and read as signed, which is exact whenever ``|t - t0| < 2**63``
+    (292 years), also for a timeline that crosses 2**63 ns.
+    """
+    return (times.view(np.uint64) - np.uint64(t0)).view(np.int64)
+
+
+def unsigned(times: npt.NDArray[np.int64] | npt.NDArray[np.uint64]) -> npt.NDArray[np.uint64]:
+    """The log times as the unsigned values they are on disk."""
+    return times.view(np.uint64)
+
+
 def grid_index(times: I64Array, t0: int, ts_ns: float) -> I64Array:
     """``round((t - t0) / Ts)`` for nanosecond times (half-way cases to even)."""
-    return np.rint((times - t0) / ts_ns).astype(np.int64)
+    return np.rint(relative(times, t0) / ts_ns).astype(np.int64)
 
 
 def place(times: I64Array, t0: int, ts_ns: float, samples: int | None) -> Placement:
     """Grid points of ``times``; keep the first message per point, in file order."""
     k = grid_index(times, t0, ts_ns)
-    residual = (times - t0) - k * ts_ns
+    residual = relative(times, t0) - k * ts_ns
     off_grid = int(np.count_nonzero(np.abs(residual) > ts_ns / 4))
     keep = k >= 0
     if samples is not None:

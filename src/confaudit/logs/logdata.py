@@ -64,6 +64,10 @@ class DamageReport:
     section could be walked, and ``chunks_lost`` counts the lost chunks that could still
     be recognised as chunks (a lower bound; the notes name unreadable byte ranges). A lost
     head or tail of the log is in ``missing_ranges`` only when the summary says it existed.
+    Messages of the topics read that were recovered but not used are counted by reason:
+    ``duplicate_messages`` (a grid point already had one), ``outside_messages`` (before
+    ``t0`` or past the grid) and ``undecodable_messages``; ``off_grid_messages`` were used
+    but lay more than a quarter sample from their grid point.
     """
 
     damaged: bool
@@ -75,6 +79,24 @@ class DamageReport:
     missing_ranges: tuple[tuple[int, int], ...]
     nonfinite_samples: int
     notes: tuple[str, ...]
+    duplicate_messages: int = 0
+    outside_messages: int = 0
+    undecodable_messages: int = 0
+    off_grid_messages: int = 0
+
+    @property
+    def dropped_messages(self) -> int:
+        """Recovered messages of the topics read that did not become a sample."""
+        return self.duplicate_messages + self.outside_messages + self.undecodable_messages
+
+    def dropped_json(self) -> dict[str, int]:
+        """``damage.dropped_messages`` of docs/json.md: the count per reason and the total."""
+        return {
+            "duplicate": self.duplicate_messages,
+            "outside_grid": self.outside_messages,
+            "undecodable": self.undecodable_messages,
+            "total": self.dropped_messages,
+        }
 
     def to_json(self) -> dict[str, Any]:
         """Plain JSON types, for the audit report beside ``damaged``."""
@@ -88,6 +110,8 @@ class DamageReport:
             "missing_ranges": [list(r) for r in self.missing_ranges],
             "nonfinite_samples": self.nonfinite_samples,
             "notes": list(self.notes),
+            "dropped_messages": self.dropped_json(),
+            "off_grid_messages": self.off_grid_messages,
         }
 
 
@@ -115,6 +139,8 @@ class SourceInfo:
     fast: bool
     undecodable: int
     duplicates: int
+    outside: int = 0
+    off_grid: int = 0
 
 
 @dataclass(frozen=True, eq=False)
@@ -146,6 +172,9 @@ class LogData:
     missing_samples: int
     used_fast_path: bool
     profile: str
+    #: Why a ``model.toml`` attachment the log has could not be used (not UTF-8, CRC
+    #: mismatch), or None.
+    model_toml_problem: str | None = None
 
     @property
     def usable(self) -> BoolArray:

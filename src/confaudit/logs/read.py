@@ -15,6 +15,7 @@ from __future__ import annotations
 import os
 from typing import Unpack
 
+from confaudit._files import open_regular
 from confaudit.errors import LogError
 from confaudit.logs.assemble import Assembler, ReadOptions, one_line
 from confaudit.logs.logdata import (
@@ -49,11 +50,11 @@ def read_log(path: str | os.PathLike[str], **options: Unpack[ReadOptions]) -> Lo
         Unreadable, empty or non-MCAP file, unknown topic, no usable measurement, a
         field that is missing/ambiguous/not numeric, or a width that disagrees.
     """
-    try:
-        with open(path, "rb") as fh:
+    with open_regular(path, "log", LogError) as fh:
+        try:
             data = fh.read()
-    except OSError as exc:
-        raise LogError(f"cannot read log {os.fspath(path)}: {exc.strerror or exc}") from None
+        except OSError as exc:
+            raise LogError(f"cannot read log {os.fspath(path)}: {exc.strerror or exc}") from None
     return read_log_bytes(data, **options)
 
 

@@ -78,6 +78,8 @@ class Scan:
     truncated: bool = False
     damaged: bool = False
     notes: list[str] = field(default_factory=list)
+    #: Attachments found but not usable, by name: why.
+    bad_attachments: dict[str, str] = field(default_factory=dict)
 
 
 def scan_file(data: bytes) -> Scan:
@@ -86,17 +88,34 @@ def scan_file(data: bytes) -> Scan:
     Raises
     ------
     LogError
-        Only when ``data`` is empty or does not start with the MCAP magic; damage is
-        reported in the returned :class:`Scan`.
+        Only when ``data`` is empty or does not start with the MCAP magic (a magic with a
+        byte or two damaged, followed by a Header record or matched by the closing magic,
+        is read on, and reported as damage); other damage is reported in the returned
+        :class:`Scan`.
     """
     if not data:
         raise LogError("empty file: not an MCAP log")
-    if not data.startswith(rec.MAGIC):
+    bad_magic = not data.startswith(rec.MAGIC)
+    if bad_magic:
         if rec.MAGIC.startswith(data):
             raise LogError(f"MCAP file cut after {len(data)} bytes: no records")
-        raise LogError("not an MCAP file (the MCAP magic bytes are missing)")
+        if not _damaged_magic(data):
+            raise LogError("not an MCAP file (the MCAP magic bytes are missing)")
     with ThreadPoolExecutor(max_workers=_workers()) as pool:
-        return _Walker(data, pool).run()
+        scan = _Walker(data, pool).run()
+    if bad_magic:
+        scan.damaged = True
+        scan.notes.insert(0, "the leading MCAP magic is damaged: the records after it were read")
+    return scan
+
+
+def _damaged_magic(data: bytes) -> bool:
+    """A leading magic hit by a flip or two, in a file that is MCAP otherwise."""
+    n = len(rec.MAGIC)
+    if len(data) < n + 9:
+        return False
+    wrong = sum(a != b for a, b in zip(data[:n], rec.MAGIC, strict=True))
+    return wrong <= 2 and (data[n] == rec.OP_HEADER or data.endswith(rec.MAGIC))
 
 
 def _workers() -> int:
@@ -415,6 +434,7 @@ class _Walker:
             self.out.crc_failures += 1
             self.out.damaged = True
             self.out.notes.append(f"attachment {att.name!r} CRC mismatch: ignored")
+            self.out.bad_attachments.setdefault(att.name, "its CRC does not match (corrupt)")
 
     # -- recovery ----------------------------------------------------------------------------
 

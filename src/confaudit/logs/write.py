@@ -34,7 +34,7 @@ from mcap.writer import LIBRARY_IDENTIFIER, CompressionType, Writer
 from confaudit._validate import FloatArray
 from confaudit._version import __version__
 from confaudit.errors import ModelError, RecordError
-from confaudit.limits import check_steps
+from confaudit.limits import check_sample_time, check_steps
 from confaudit.logs.importmeta import check_import_metadata
 from confaudit.logs.schemas import ChannelEncoding, Encoding, channel_encoding
 from confaudit.model.file import dumps_model
@@ -113,11 +113,26 @@ def sample_times(start: int, count: int, sample_time: float, t0_ns: int) -> npt.
     return offsets + np.uint64(t0_ns)
 
 
+def bytes_bound(samples: int, widths: Iterable[int], encoding: Encoding) -> int:
+    """About the most bytes a log of ``samples`` samples of topics ``widths`` wide takes:
+    per message its record (31 bytes), its index entry (16) and its largest payload, plus a
+    megabyte for the header, schemas, attachment and summary (compression only helps)."""
+    enc = channel_encoding(Encoding(encoding))
+    per_sample = sum(31 + 16 + enc.max_payload(w) for w in widths)
+    return samples * per_sample + (1 << 20)
+
+
 def check_t0(t0_ns: int, steps: int, sample_time: float) -> None:
     """Raise :class:`RecordError` unless every log time fits a uint64."""
     if isinstance(t0_ns, bool) or not isinstance(t0_ns, int | np.integer) or t0_ns < 0:
         raise RecordError(f"t0_ns: must be an integer >= 0, got {t0_ns!r}")
-    last = int(t0_ns) + round((steps - 1) * sample_time * 1e9)
+    span = (steps - 1) * float(sample_time) * 1e9
+    if not math.isfinite(span) or span > _MAX_TIME:
+        raise RecordError(
+            f"sample_time: {steps} samples of {sample_time:g} s do not fit an unsigned 64-bit "
+            "nanosecond clock"
+        )
+    last = int(t0_ns) + round(span)
     if last > _MAX_TIME:
         raise RecordError(
             f"t0_ns: the last sample's log time ({last} ns) does not fit an unsigned 64-bit time"
@@ -258,11 +273,7 @@ def write_arrays(
     if any(a.shape[0] != samples for a in arrays):
         raise RecordError("the signals have different numbers of samples")
     check_steps(samples)
-    if isinstance(sample_time, bool) or not (
-        isinstance(sample_time, int | float) and math.isfinite(sample_time) and sample_time > 0
-    ):
-        raise RecordError(f"sample_time: must be a positive number of seconds, got {sample_time!r}")
-    ts = float(sample_time)
+    ts = check_sample_time(sample_time, error=RecordError)
     check_t0(t0_ns, samples, ts)
     enc = channel_encoding(Encoding(encoding))
     if enc.encoding is Encoding.JSON and not all(np.isfinite(a).all() for a in arrays):

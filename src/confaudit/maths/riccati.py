@@ -19,6 +19,7 @@ and a plain numpy loop that serves as the reference and the fallback.
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass
 from typing import Literal
 
@@ -34,6 +35,10 @@ Backend = Literal["numba", "numpy"]
 DEFAULT_RTOL = 4.0 * float(np.finfo(np.float64).eps)
 #: Consecutive steps the change must stay below ``rtol``.
 DEFAULT_PATIENCE = 3
+#: Wall time of one block of the kernel: the longest wait for a stop signal.
+BLOCK_SECONDS = 0.1
+#: Steps of the first block (later blocks are sized from its time).
+FIRST_BLOCK = 256
 
 
 @dataclass(frozen=True, eq=False)
@@ -79,37 +84,45 @@ def recursion(
     patience: int = DEFAULT_PATIENCE,
     backend: Backend = "numba",
 ) -> RiccatiSequence:
-    """Run eq. (6) for ``steps`` steps from ``Sigma0`` (see module docstring)."""
+    """Run eq. (6) for ``steps`` steps from ``Sigma0`` (see module docstring).
+
+    The kernel runs in blocks of about :data:`BLOCK_SECONDS` each, so that a stop signal
+    (Ctrl-C, SIGTERM) is handled between two blocks, never waits for the whole horizon.
+    """
     if steps < 0:
         raise ValueError("steps must be >= 0")
     c0, c1 = controller_block.start or 0, controller_block.stop
     n_c = c1 - c0
     trace = np.empty(steps + 1)
     diag = np.empty((steps + 1, n_c)) if store_diag else np.empty((0, n_c))
-    args = (
+    S = np.array(Sigma0, dtype=np.float64)
+    trace[0] = float(np.trace(S[c0:c1, c0:c1]))
+    if store_diag:
+        diag[0] = np.diag(S)[c0:c1]
+    fixed = (
         np.ascontiguousarray(Az, dtype=np.float64),
         np.ascontiguousarray(Cz, dtype=np.float64),
         np.ascontiguousarray(Q, dtype=np.float64),
         np.ascontiguousarray(R, dtype=np.float64),
-        np.array(Sigma0, dtype=np.float64),
-        steps,
-        c0,
-        c1,
-        float(rtol),
-        int(patience),
-        trace,
-        diag,
     )
-    if backend == "numba":
-        final, conv = _kernel_numba(*args)
-    else:
-        final, conv = _kernel_numpy(*args)
+    kernel = _kernel_numba if backend == "numba" else _kernel_numpy
+    conv, streak, k0, size = -1, 0, 0, FIRST_BLOCK
+    while k0 < steps and conv < 0:
+        k1 = min(steps, k0 + size)
+        began = time.perf_counter()
+        S, conv, streak = kernel(
+            *fixed, S, k0, k1, c0, c1, float(rtol), int(patience), streak, trace, diag
+        )
+        # the next block takes about BLOCK_SECONDS, whatever the size of the system
+        took = max(time.perf_counter() - began, 1e-6)
+        size = int(min(max(size * BLOCK_SECONDS / took, FIRST_BLOCK), 4 * size))
+        k0 = k1
     return RiccatiSequence(
         trace_c=frozen(trace),
         diag_c=frozen(diag) if store_diag else None,
-        final=frozen(final),
+        final=frozen(S),
         converged_at=None if conv < 0 else int(conv),
-        gain=frozen(predictor_gain(final, Az, Cz, R)),
+        gain=frozen(predictor_gain(S, Az, Cz, R)),
     )
 
 
@@ -125,20 +138,19 @@ def _kernel_numpy(
     Q: FloatArray,
     R: FloatArray,
     S: FloatArray,
-    steps: int,
+    k0: int,
+    k1: int,
     c0: int,
     c1: int,
     rtol: float,
     patience: int,
+    streak: int,
     trace: FloatArray,
     diag: FloatArray,
-) -> tuple[FloatArray, int]:
+) -> tuple[FloatArray, int, int]:
+    """Steps ``k0 .. k1 - 1`` from ``S = Sz(k0)``: ``(Sz(k1), converged_at or -1, streak)``."""
     store = diag.shape[0] > 0
-    trace[0] = np.trace(S[c0:c1, c0:c1])
-    if store:
-        diag[0] = np.diag(S)[c0:c1]
-    streak = 0
-    for k in range(steps):
+    for k in range(k0, k1):
         K = predictor_gain(S, Az, Cz, R)
         F = Az - K @ Cz
         new = F @ S @ F.T + Q + K @ R @ K.T
@@ -154,8 +166,8 @@ def _kernel_numpy(
             trace[k + 2 :] = trace[k + 1]
             if store:
                 diag[k + 2 :] = diag[k + 1]
-            return S, k + 1
-    return S, -1
+            return S, k + 1, streak
+    return S, -1, streak
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
@@ -165,26 +177,22 @@ def _kernel_numba(
     Q: FloatArray,
     R: FloatArray,
     S: FloatArray,
-    steps: int,
+    k0: int,
+    k1: int,
     c0: int,
     c1: int,
     rtol: float,
     patience: int,
+    streak: int,
     trace: FloatArray,
     diag: FloatArray,
-) -> tuple[FloatArray, int]:  # pragma: no cover - compiled; tested against _kernel_numpy
+) -> tuple[FloatArray, int, int]:  # pragma: no cover - compiled; tested against _kernel_numpy
     n = Az.shape[0]
     m = Cz.shape[0]
+    steps = trace.shape[0] - 1
     store = diag.shape[0] > 0
     AS, CS, Sy, Lc, K, F, FS, KR, new = kern.workspace(n, m)
-    tr = 0.0
-    for i in range(c0, c1):
-        tr += S[i, i]
-        if store:
-            diag[0, i - c0] = S[i, i]
-    trace[0] = tr
-    streak = 0
-    for k in range(steps):
+    for k in range(k0, k1):
         kern.matmul(Az, S, AS)
         kern.innovation_covariance(Cz, S, R, CS, Sy)
         kern.cholesky(Sy, Lc)
@@ -207,5 +215,5 @@ def _kernel_numba(
                 if store:
                     for i in range(c0, c1):
                         diag[kk, i - c0] = S[i, i]
-            return S, k + 1
-    return S, -1
+            return S, k + 1, streak
+    return S, -1, streak

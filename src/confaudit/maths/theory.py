@@ -22,6 +22,7 @@ import numpy.typing as npt
 
 from confaudit._validate import FloatArray, frozen
 from confaudit.errors import ModelError
+from confaudit.limits import check_horizon
 from confaudit.maths import riccati
 from confaudit.maths.assumptions import check_assumptions
 from confaudit.maths.closedloop import ClosedLoop, closed_loop, lyapunov, spectral_radius
@@ -55,7 +56,8 @@ class TheoryOptions:
     unit_circle_tol
         ``|rho(Ac) - 1| <= unit_circle_tol`` counts as a mode on the unit circle.
     horizon
-        Steps of the Riccati recursion (the paper ran ``10**6``).
+        Steps of the Riccati recursion (the paper ran ``10**6``; at most
+        :data:`~confaudit.limits.MAX_HORIZON`).
     backend
         Engine of the recursion.
     """
@@ -78,9 +80,7 @@ class TheoryOptions:
                 bounds = f"{'[' if closed else '('}{lo:g}, {hi:g})"
                 raise ModelError(f"must be in {bounds}, got {v!r}", parameter=key)
             object.__setattr__(self, key, float(v))
-        h = self.horizon
-        if isinstance(h, bool) or not isinstance(h, int | np.integer) or h < 1:
-            raise ModelError(f"must be an integer >= 1, got {h!r}", parameter="horizon")
+        check_horizon(self.horizon)
         if self.backend not in get_args(riccati.Backend):
             raise ModelError(f"expected numba or numpy, got {self.backend!r}", parameter="backend")
 

@@ -19,8 +19,10 @@ import numpy as np
 import tomli_w
 
 from confaudit import _atomic
-from confaudit._validate import FloatArray, as_matrix, as_positive_float
+from confaudit._files import read_regular
+from confaudit._validate import FloatArray, as_matrix
 from confaudit.errors import ModelError
+from confaudit.limits import MAX_MODEL_BYTES, check_model_bytes, check_sample_time
 from confaudit.model.records import Controller, Model, Plant, observer_based_controller, zoh
 
 _TOP_KEYS = ("name", "sample_time", "plant", "controller")
@@ -31,12 +33,9 @@ _CONTROLLER_KEYS = ("A", "B", "C", "D", "K", "L", "Sigma_nu", "y_offset")
 def load_model(path: str | os.PathLike[str]) -> Model:
     """Read and validate the model file at ``path``."""
     p = Path(path)
-    try:
-        raw = p.read_bytes()
-    except FileNotFoundError:
-        raise ModelError(f"{p}: model file not found") from None
-    except OSError as exc:
-        raise ModelError(f"{p}: cannot read model file ({exc.strerror})") from None
+    if not os.path.lexists(p):
+        raise ModelError(f"{p}: model file not found")
+    raw = read_regular(p, "model file", ModelError, max_bytes=MAX_MODEL_BYTES)
     try:
         text = raw.decode("utf-8")
     except UnicodeDecodeError:
@@ -46,10 +45,14 @@ def load_model(path: str | os.PathLike[str]) -> Model:
 
 def loads_model(text: str, source: str = "<model>") -> Model:
     """Parse and validate model-file ``text``; ``source`` prefixes syntax errors."""
+    check_model_bytes(len(text), source)
     try:
         doc = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ModelError(f"{source}: invalid TOML ({exc})") from None
+    except RecursionError:
+        # tomllib parses arrays and inline tables recursively: a hostile file nests deep
+        raise ModelError(f"{source}: invalid TOML (arrays or tables nested too deep)") from None
     return model_from_mapping(doc)
 
 
@@ -141,7 +144,7 @@ def _plant(table: Mapping[str, Any], sample_time: Any) -> Plant:
     C = as_matrix(_require(table, "C", "plant."), "plant.C", None, n)
     if continuous:
         # sample_time is validated by Model too; ZOH needs it before that.
-        A, B = zoh(A, B, as_positive_float(sample_time, "sample_time"))
+        A, B = zoh(A, B, check_sample_time(sample_time))
     return Plant(
         A, B, C, _require(table, "Sigma_w", "plant."), _require(table, "Sigma_v", "plant.")
     )

@@ -24,10 +24,10 @@ from confaudit._validate import (
     FloatArray,
     as_covariance,
     as_matrix,
-    as_positive_float,
     as_vector,
 )
 from confaudit.errors import ModelError
+from confaudit.limits import check_sample_time
 
 if TYPE_CHECKING:
     from confaudit.model.statespace import SystemLike
@@ -142,7 +142,7 @@ class Model:
     name: str | None = field(default=None)
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "sample_time", as_positive_float(self.sample_time, "sample_time"))
+        object.__setattr__(self, "sample_time", check_sample_time(self.sample_time))
         p, c = self.plant, self.controller
         if p is None:
             return

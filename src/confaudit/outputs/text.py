@@ -156,6 +156,20 @@ def audit_summary(result: AuditResult) -> str:
             f"  damage: {lost}{', truncated' if d.truncated else ''}; "
             f"{log.missing_samples} samples missing in {len(d.missing_ranges)} range(s)"
         )
+    if d.dropped_messages or d.off_grid_messages:
+        why = [
+            f"{n} {what}"
+            for n, what in (
+                (d.duplicate_messages, "on a grid point already taken"),
+                (d.outside_messages, "outside the sample grid"),
+                (d.undecodable_messages, "undecodable"),
+            )
+            if n
+        ]
+        dropped = f"{count(d.dropped_messages, 'message')} dropped ({', '.join(why)})"
+        off = f"{count(d.off_grid_messages, 'message')} more than Ts/4 off their grid point"
+        parts = ([dropped] if d.dropped_messages else []) + ([off] if d.off_grid_messages else [])
+        lines.append(f"  messages: {'; '.join(parts)}")
     for name, f in a.estimators.items():
         s = f.summary
         if f.diverged:

@@ -49,11 +49,18 @@ def load_audit_model(model_path: str | os.PathLike[str] | None) -> tuple[Model, 
 def model_from_log(log: LogData, log_path: str) -> tuple[Model, str]:
     """The model attached to the log as ``model.toml``."""
     if log.model_toml is None:
+        if log.model_toml_problem is not None:
+            raise LogError(
+                f"{log_path}: its model.toml attachment is unreadable: {log.model_toml_problem}",
+                fix="model",
+            )
         raise LogError(f"{log_path}: the log has no model.toml attachment", fix="model")
     try:
         return loads_model(log.model_toml, source=f"{log_path}:model.toml"), "attachment model.toml"
     except ModelError as exc:
-        raise LogError(f"{log_path}: its model.toml attachment is unusable ({exc})") from None
+        raise LogError(
+            f"{log_path}: its model.toml attachment is unusable ({exc})", fix="model"
+        ) from None
 
 
 def read_for_model(path: str | os.PathLike[str], model: Model | None, sel: Selection) -> LogData:

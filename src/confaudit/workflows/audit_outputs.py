@@ -10,11 +10,18 @@ from __future__ import annotations
 
 import json
 import os
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
-from confaudit import _atomic
+from confaudit import _atomic, _files
 from confaudit.audit.core import AuditResult
+from confaudit.errors import OutputError
+from confaudit.maths.estimators.replay import ESTIMATORS
+
+#: The figures of a Markdown report (``STEM-<tag>.png``): one per estimator, the
+#: measurements and the consistency test.
+FIGURE_TAGS = (*ESTIMATORS, "measurements", "consistency")
 
 
 @dataclass(frozen=True)
@@ -47,15 +54,40 @@ class AuditOutputs:
     def paths(self) -> tuple[Path, ...]:
         return tuple(p for p in (self.json, self.report, self.rrd) if p is not None)
 
-    def check(self, *, force: bool = True) -> None:
+    def named(self) -> tuple[tuple[str, Path], ...]:
+        """``(parameter, path)`` of every file these outputs may write: a Markdown report's
+        PNG plots (``STEM-<figure>.png`` beside it) count as the report's."""
+        out = [(k, p) for k, p in (("json", self.json), ("report", self.report)) if p is not None]
+        if self.report is not None and self.report.suffix.lower() == ".md":
+            stem = self.report.stem
+            out += [("report", self.report.with_name(f"{stem}-{t}.png")) for t in FIGURE_TAGS]
+        if self.rrd is not None:
+            out.append(("rrd", self.rrd))
+        return tuple(out)
+
+    def check(self, *, force: bool = True, inputs: Sequence[str | os.PathLike[str]] = ()) -> None:
         """Fail before the work, not after it: an unknown report format, a missing or
-        unwritable directory (and, without ``force``, an existing file)."""
+        unwritable directory, two outputs in one file, an output that is one of ``inputs``
+        (whatever ``force`` says) and, without ``force``, an existing file."""
         if self.report is not None:
             from confaudit.outputs.report.document import report_format
 
             report_format(self.report)
-        for p in self.paths():
-            _atomic.check_writable(p, force=force)
+        named = self.named()
+        _files.check_not_inputs(named, inputs)
+        seen: dict[str, str] = {}
+        for key, p in named:
+            where = os.path.realpath(p)
+            if where in seen and seen[where] != key:
+                raise OutputError(f"{p}: the same file is asked for twice", parameter=key)
+            seen[where] = key
+        for key, p in named:
+            if key == "report" and p != self.report and not p.exists():
+                continue  # a figure the report may not draw
+            try:
+                _atomic.check_writable(p, force=force)
+            except OutputError as exc:
+                raise OutputError(exc.detail, parameter=key, fix=exc.fix) from None
 
 
 @dataclass(frozen=True)

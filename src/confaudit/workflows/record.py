@@ -10,11 +10,11 @@ import os
 from collections.abc import Callable
 from pathlib import Path
 
-from confaudit._atomic import atomic_path
+from confaudit._atomic import atomic_path, check_writable
 from confaudit.errors import ConfauditError, OutputError
-from confaudit.limits import check_seed, check_steps
+from confaudit.limits import check_disk_space, check_seed, check_steps
 from confaudit.logs.schemas import Encoding
-from confaudit.logs.write import WriteResult, check_t0, write_log
+from confaudit.logs.write import WriteResult, bytes_bound, check_t0, write_log
 from confaudit.maths.simulate import DEFAULT_BLOCK_SIZE, Backend, loop_matrices, simulate_blocks
 from confaudit.model.records import Model
 
@@ -47,12 +47,22 @@ def record(
         ``steps``, ``seed`` or ``t0_ns`` out of range.
     OutputError
         ``target`` exists (without ``force``), its directory is missing or not writable,
-        or writing failed (e.g. the disk is full).
+        its filesystem has less free space than the log will need
+        (:func:`~confaudit.logs.write.bytes_bound`), or writing failed.
     """
     check_steps(steps)
     check_seed(seed)
     check_t0(t0_ns, steps, model.sample_time)
     matrices = loop_matrices(model)
+    check_writable(Path(target), force=force)
+    c, p = model.controller, model.plant
+    widths = (p.n_y, p.n_u, p.n_x, c.n_c) if p is not None else (c.n_y, c.n_c)
+    parent = Path(target).parent if str(Path(target).parent) else Path(".")
+    check_disk_space(
+        parent,
+        bytes_bound(steps, widths, encoding),
+        f"{target}: a log of {steps} samples ({encoding.value})",
+    )
     try:
         with atomic_path(Path(target), force=force) as tmp, open(tmp, "wb") as fh:
             result = write_log(

@@ -61,7 +61,7 @@ import numpy.typing as npt
 
 from confaudit._validate import FloatArray, frozen
 from confaudit.errors import LogError, ModelError
-from confaudit.maths import riccati
+from confaudit.maths import _interruptible, riccati
 from confaudit.maths.closedloop import ClosedLoop, closed_loop
 from confaudit.maths.estimators import kernels
 from confaudit.maths.estimators.kernels import BoolArray
@@ -391,7 +391,7 @@ def _replica(ctrl: Controller, y: FloatArray, miss: BoolArray, backend: Backend)
     out = np.empty((y.shape[0], ctrl.n_c))
     args = (np.array(ctrl.A), np.array(ctrl.B), y, _offset(ctrl), miss, out)
     if backend == "numba":
-        kernels.replica(*args)
+        _interruptible.call(kernels.replica, *args)
     else:
         _replica_numpy(*args)
     return ReplicaTrace(xc_hat=_ro(out), missing=miss, diverged_at=_first_nonfinite(out))
@@ -441,7 +441,9 @@ def _predictor(
         int(blk.start), int(blk.stop), float(opt.rtol), int(opt.patience), SINGULAR_PIVOT
     )
     engine = kernels.predictor if backend == "numba" else _predictor_numpy
-    final, last_gain, conv = engine(system, rule, np.array(cl.Sigma0), y, _offset(ctrl), miss, out)
+    final, last_gain, conv = _interruptible.call(
+        engine, system, rule, np.array(cl.Sigma0), y, _offset(ctrl), miss, out
+    )
     cls = KalmanTrace if optimal else ObserverTrace
     return cls(
         xc_hat=_ro_view(out.z[:, blk]),

@@ -126,6 +126,11 @@ def dask_engine(address: str, *, timeout: float = 10.0) -> Engine:
             "pip install 'confaudit[dask]'",
             parameter="scheduler",
         ) from None
+    _check_address(distributed, address)
+    if not (isinstance(timeout, int | float) and 0 < timeout < 1e6):
+        raise ClusterError(
+            f"must be a number of seconds in (0, 1e6), got {timeout!r}", parameter="connect_timeout"
+        )
     try:
         client = distributed.Client(address, timeout=timeout, set_as_default=False)
     except (OSError, TimeoutError, ValueError) as exc:
@@ -146,3 +151,20 @@ def dask_engine(address: str, *, timeout: float = 10.0) -> Engine:
         share=share,
         on_close=client.close,
     )
+
+
+def _check_address(distributed: Any, address: str) -> None:
+    """Refuse a malformed address before a ``Client`` exists: a client whose start failed
+    prints a traceback from its finaliser at exit (``Client.__del__``)."""
+    try:
+        scheme, location = distributed.comm.parse_address(address)
+        host, port = distributed.comm.parse_host_port(location) if scheme != "inproc" else ("", 0)
+    except (ValueError, TypeError) as exc:
+        raise ClusterError(
+            f"{address}: not a scheduler address such as tcp://HOST:8786 ({exc})",
+            parameter="scheduler",
+        ) from None
+    if scheme != "inproc" and (not host or any(c.isspace() for c in host) or not 0 < port < 65536):
+        raise ClusterError(
+            f"{address}: not a scheduler address such as tcp://HOST:8786", parameter="scheduler"
+        )

@@ -19,6 +19,7 @@ from dataclasses import asdict, dataclass
 from glob import glob
 from pathlib import Path
 
+from confaudit._files import is_regular, open_regular
 from confaudit.audit.core import AuditOptions
 from confaudit.errors import ConfauditError, LogError
 from confaudit.model.file import dumps_model, loads_model
@@ -117,10 +118,19 @@ def _names(items: Sequence[tuple[Path, str]]) -> list[str]:
     return names
 
 
-def file_sha256(path: Path) -> str:
-    """SHA-256 of the file's bytes (read in blocks)."""
-    with open(path, "rb") as fh:
-        return hashlib.file_digest(fh, "sha256").hexdigest()
+def file_sha256(path: Path, shown: str | None = None) -> str:
+    """SHA-256 of the file's bytes (read in blocks).
+
+    Raises
+    ------
+    LogError
+        Not a regular file (a FIFO would block the read forever), or unreadable.
+    """
+    with open_regular(path, "log", LogError) as fh:
+        try:
+            return hashlib.file_digest(fh, "sha256").hexdigest()
+        except OSError as exc:
+            raise LogError(f"cannot read log {shown or path}: {exc.strerror or exc}") from None
 
 
 def model_sha256(model: Model) -> str:
@@ -147,6 +157,8 @@ def attached_model(path: Path) -> Model | None:
     from mcap.stream_reader import StreamReader
 
     data: bytes | None = None
+    if not is_regular(path):
+        return None  # the audit says why
     # damage shows in many exception types: any of them means "look further"
     with contextlib.suppress(Exception), open(path, "rb") as fh:
         for att in make_reader(fh).iter_attachments():
@@ -167,5 +179,5 @@ def attached_model(path: Path) -> Model | None:
         return None
     try:
         return loads_model(data.decode("utf-8"))
-    except (UnicodeDecodeError, ConfauditError):
-        return None
+    except (UnicodeDecodeError, ConfauditError, RecursionError, OverflowError, MemoryError):
+        return None  # the audit reads the attachment again and says why it is unusable

@@ -42,11 +42,14 @@ from pathlib import Path
 from typing import Any, Literal
 
 from confaudit import _atomic
+from confaudit._files import check_not_inputs, read_regular
 from confaudit._version import __version__
 from confaudit.audit.core import AuditOptions
 from confaudit.errors import LogError, OutputError
+from confaudit.limits import MAX_RESULT_BYTES
 from confaudit.maths.theory import TheoryOptions, TheoryResult, analyse
 from confaudit.model.records import Model
+from confaudit.workflows.audit_outputs import AuditOutputs
 from confaudit.workflows.batch.engines import Engine, dask_engine, default_jobs, local_engine
 from confaudit.workflows.batch.inputs import (
     LogInput,
@@ -56,7 +59,13 @@ from confaudit.workflows.batch.inputs import (
     model_sha256,
     options_sha256,
 )
-from confaudit.workflows.batch.summary import Summary, build_summary, write_summary
+from confaudit.workflows.batch.summary import (
+    SUMMARY_FORMATS,
+    SUMMARY_STEM,
+    Summary,
+    build_summary,
+    write_summary,
+)
 from confaudit.workflows.batch.tasks import (
     AnalyseFn,
     AuditTask,
@@ -158,17 +167,16 @@ def run_batch(
     the work is known, ``on_outcome`` after each log that is not skipped.
     """
     out = Path(out_dir)
-    _make_dir(out)
+    _make_dir(out, inputs, options)
     outcomes: dict[str, LogOutcome] = {}
     todo: list[_Planned] = []
     options_key = options_sha256(options.audit)
     fixed_key = None if options.model is None else "sha256:" + model_sha256(options.model[0])
     for inp in inputs:
         try:
-            digest = file_sha256(inp.path)
-        except OSError as exc:
-            reason = "no such file" if isinstance(exc, FileNotFoundError) else exc.strerror
-            doc = _failure(inp, LogError(f"cannot read log {inp.display}: {reason or exc}"))
+            digest = file_sha256(inp.path, inp.display)
+        except LogError as exc:  # gone, unreadable, or not a regular file
+            doc = _failure(inp, LogError(exc.detail.replace(str(inp.path), inp.display)))
             outcomes[inp.name] = LogOutcome(inp, "failed", _stamp(doc, None, None, options_key))
             continue
         key = fixed_key or ATTACHMENT_KEY
@@ -200,9 +208,39 @@ def run_batch(
     return BatchResult(out, ordered, summary, tuple(files), computed)
 
 
-def _make_dir(out: Path) -> None:
+#: The file that marks a directory as a batch's own (its files may be replaced on resume).
+MARKER = ".confaudit-batch"
+
+
+def planned_files(out: Path, inputs: Sequence[LogInput], options: BatchOptions) -> list[Path]:
+    """Every file a batch of ``inputs`` may write into ``out``."""
+    files = [out / f"{SUMMARY_STEM}.{ext}" for ext in SUMMARY_FORMATS]
+    for inp in inputs:
+        planned = AuditOutputs.beside(
+            out / inp.name, json=True, report=options.report, rrd=options.rrd
+        )
+        files += [p for _, p in planned.named()]
+    return files
+
+
+def _make_dir(out: Path, inputs: Sequence[LogInput], options: BatchOptions) -> None:
+    """Create ``out`` or check it: never a file an input is, and (without ``force``) no
+    existing file replaced unless ``out`` is a batch's own (it holds :data:`MARKER` or an
+    earlier ``summary.json``)."""
     if out.exists() and not out.is_dir():
         raise OutputError(f"{out}: exists and is not a directory", parameter="out")
+    files = planned_files(out, inputs, options)
+    check_not_inputs([("out", p) for p in files], [i.path for i in inputs])
+    own = (out / MARKER).is_file() or (out / "summary.json").is_file()
+    if out.is_dir() and not own and not options.force:
+        taken = [p.name for p in files if os.path.lexists(p)]
+        if taken:
+            shown = ", ".join(taken[:3]) + (f" and {len(taken) - 3} more" if len(taken) > 3 else "")
+            raise OutputError(
+                f"{out}: holds files a batch did not write that it would replace ({shown})",
+                parameter="out",
+                fix="force",
+            )
     try:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
@@ -210,6 +248,8 @@ def _make_dir(out: Path) -> None:
             f"{out}: cannot create the directory ({exc.strerror})", parameter="out"
         ) from None
     _atomic.check_writable(out / "summary.json")
+    if not (out / MARKER).is_file():
+        _atomic.write_text(out / MARKER, "a confaudit batch writes its results here\n")
 
 
 def _previous(
@@ -217,7 +257,10 @@ def _previous(
 ) -> dict[str, Any] | None:
     """The earlier result for this log when it is still valid, else ``None``."""
     try:
-        doc = json.loads((out / f"{inp.name}.json").read_text(encoding="utf-8"))
+        raw = read_regular(
+            out / f"{inp.name}.json", "result", OutputError, max_bytes=MAX_RESULT_BYTES
+        )
+        doc = json.loads(raw.decode("utf-8"))
         b = doc["batch"]
         valid = (
             doc.get("error") is None
@@ -226,8 +269,8 @@ def _previous(
             and b["options_sha256"] == options_key
         )
         outputs = b.get("outputs", {})
-    except (OSError, ValueError, KeyError, TypeError):
-        return None
+    except (OutputError, ValueError, KeyError, TypeError, AttributeError, RecursionError):
+        return None  # no usable earlier result (missing, not ours, malformed, nested deep)
     if not valid:
         return None
     wanted = []

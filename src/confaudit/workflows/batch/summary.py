@@ -293,6 +293,10 @@ def to_html(summary: Summary) -> str:
     return "\n".join(parts) + "\n"
 
 
+#: The formats of the summary written beside the per-log results.
+SUMMARY_FORMATS = ("json", "csv", "md", "html")
+
+
 def write_summary(summary: Summary, out_dir: str | os.PathLike[str]) -> list[Path]:
     """Write ``summary.json``, ``.csv``, ``.md`` and ``.html`` into ``out_dir`` (atomically)."""
     out = Path(out_dir)

@@ -116,8 +116,10 @@ def write_log(
     metadata: bool = True,
     crcs: bool = True,
     chunked: bool = True,
+    attachment: bytes | None = None,
 ) -> None:
-    """Write ``data`` as LOG_LAYOUT.md pins it (all topics of sample k before k+1)."""
+    """Write ``data`` as LOG_LAYOUT.md pins it (all topics of sample k before k+1);
+    ``attachment`` replaces the bytes of the ``model.toml`` attachment."""
     out = open(target, "wb") if isinstance(target, (str, Path)) else target  # noqa: SIM115
     w = Writer(
         out,
@@ -159,7 +161,8 @@ def write_log(
         menc = "json"
     ids = {t: w.register_channel(t, menc, sid) for t in data}
     if attach_model:
-        w.add_attachment(0, t0_ns, "model.toml", "application/toml", model_toml().encode())
+        data_bytes = model_toml().encode() if attachment is None else attachment
+        w.add_attachment(0, t0_ns, "model.toml", "application/toml", data_bytes)
     n = next(iter(data.values())).shape[0]
     for k in range(n):
         t = t0_ns + round(k * ts * 1e9)

@@ -6,6 +6,8 @@ needs (no plant, no actuator map). A violated assumption is reported, never rais
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import numpy as np
 
 from confaudit._validate import FloatArray
@@ -24,12 +26,20 @@ ASSUMPTION_NAMES = (
 )
 
 
-def _pbh_uncontrollable(A: FloatArray, B: FloatArray) -> list[complex]:
-    """Eigenvalues ``lam`` of ``A`` with ``rank [lam I - A, B] < n`` (Popov-Belevitch-Hautus)."""
+def _pbh_uncontrollable(
+    A: FloatArray, B: FloatArray, relevant: Callable[[complex], bool] | None = None
+) -> list[complex]:
+    """Eigenvalues ``lam`` of ``A`` with ``rank [lam I - A, B] < n`` (Popov-Belevitch-Hautus).
+
+    Only those for which ``relevant(lam)`` holds are tested (all by default): one SVD per
+    eigenvalue tested, so a stabilisability test of a large stable system stays cheap.
+    """
     n = A.shape[0]
     scale = max(float(np.linalg.norm(A, 2)), float(np.linalg.norm(B, 2)), 1.0)
     bad = []
     for lam in np.linalg.eigvals(A):
+        if relevant is not None and not relevant(complex(lam)):
+            continue
         M = np.hstack([lam * np.eye(n) - A, B.astype(complex)])
         sv = np.linalg.svd(M, compute_uv=False)
         if sv[n - 1] <= RANK_RTOL * scale:
@@ -39,7 +49,7 @@ def _pbh_uncontrollable(A: FloatArray, B: FloatArray) -> list[complex]:
 
 def stabilizable(A: FloatArray, B: FloatArray) -> bool:
     """No uncontrollable eigenvalue with ``|lam| >= 1``."""
-    return all(abs(lam) < 1.0 for lam in _pbh_uncontrollable(A, B))
+    return not _pbh_uncontrollable(A, B, lambda lam: abs(lam) >= 1.0)
 
 
 def detectable(C: FloatArray, A: FloatArray) -> bool:
@@ -49,7 +59,7 @@ def detectable(C: FloatArray, A: FloatArray) -> bool:
 
 def no_uncontrollable_unit_circle_modes(A: FloatArray, G: FloatArray, tol: float) -> bool:
     """``(A, G)`` has no uncontrollable eigenvalue within ``tol`` of the unit circle."""
-    return all(abs(abs(lam) - 1.0) > tol for lam in _pbh_uncontrollable(A, G))
+    return not _pbh_uncontrollable(A, G, lambda lam: abs(abs(lam) - 1.0) <= tol)
 
 
 def minimal(A: FloatArray, B: FloatArray, C: FloatArray) -> bool:

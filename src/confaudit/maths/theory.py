@@ -21,7 +21,7 @@ import numpy as np
 import numpy.typing as npt
 
 from confaudit._validate import FloatArray, frozen
-from confaudit.errors import ModelError
+from confaudit.errors import ModelError, TheoryError
 from confaudit.limits import check_horizon
 from confaudit.maths import riccati
 from confaudit.maths.assumptions import check_assumptions
@@ -189,8 +189,19 @@ def analyse(
     Without a plant (or an actuator map) only the controller replica is judged; with an
     unstable closed loop no verdict is possible (Assumption 2 fails); otherwise the
     Riccati recursion from ``Sigma0`` decides (Theorem 1, Propositions 2-4).
+
+    Raises
+    ------
+    TheoryError
+        A matrix equation of the model cannot be solved in floating point (LAPACK gives up).
     """
-    opt = options or TheoryOptions()
+    try:
+        return _analyse(model, options or TheoryOptions(), store_diag)
+    except np.linalg.LinAlgError as exc:
+        raise TheoryError(f"the model's matrices defeat the linear algebra ({exc})") from None
+
+
+def _analyse(model: Model, opt: TheoryOptions, store_diag: bool) -> TheoryResult:
     c = model.controller
     eig = np.linalg.eigvals(c.A).astype(np.complex128)
     rho_c = float(np.max(np.abs(eig)))

@@ -10,8 +10,10 @@ import os
 from collections.abc import Callable
 from pathlib import Path
 
+import numpy as np
+
 from confaudit._atomic import atomic_path, check_writable
-from confaudit.errors import ConfauditError, OutputError
+from confaudit.errors import ConfauditError, ModelError, OutputError
 from confaudit.limits import check_disk_space, check_seed, check_steps
 from confaudit.logs.schemas import Encoding
 from confaudit.logs.write import WriteResult, bytes_bound, check_t0, write_log
@@ -53,7 +55,10 @@ def record(
     check_steps(steps)
     check_seed(seed)
     check_t0(t0_ns, steps, model.sample_time)
-    matrices = loop_matrices(model)
+    try:
+        matrices = loop_matrices(model)
+    except np.linalg.LinAlgError as exc:
+        raise ModelError(f"the model cannot be simulated ({exc})") from None
     check_writable(Path(target), force=force)
     c, p = model.controller, model.plant
     widths = (p.n_y, p.n_u, p.n_x, c.n_c) if p is not None else (c.n_y, c.n_c)
@@ -80,6 +85,8 @@ def record(
             os.fsync(fh.fileno())
     except ConfauditError:
         raise
+    except np.linalg.LinAlgError as exc:
+        raise ModelError(f"the model cannot be simulated ({exc})") from None
     except OSError as exc:
         # The directory refused the temporary file, or the disk filled up: the
         # temporary file is gone and the target untouched.

@@ -223,6 +223,16 @@ def planned_files(out: Path, inputs: Sequence[LogInput], options: BatchOptions) 
     return files
 
 
+def _earlier_summary(out: Path) -> bool:
+    """``out`` holds the ``summary.json`` of a batch (from before the mark existed)."""
+    try:
+        raw = read_regular(out / "summary.json", "summary", OutputError, max_bytes=MAX_RESULT_BYTES)
+        doc = json.loads(raw.decode("utf-8"))
+    except (OutputError, ValueError, RecursionError):
+        return False
+    return isinstance(doc, dict) and {"logs", "failed", "rows"} <= doc.keys()
+
+
 def _make_dir(out: Path, inputs: Sequence[LogInput], options: BatchOptions) -> None:
     """Create ``out`` or check it: never a file an input is, and (without ``force``) no
     existing file replaced unless ``out`` is a batch's own (it holds :data:`MARKER` or an
@@ -231,7 +241,7 @@ def _make_dir(out: Path, inputs: Sequence[LogInput], options: BatchOptions) -> N
         raise OutputError(f"{out}: exists and is not a directory", parameter="out")
     files = planned_files(out, inputs, options)
     check_not_inputs([("out", p) for p in files], [i.path for i in inputs])
-    own = (out / MARKER).is_file() or (out / "summary.json").is_file()
+    own = (out / MARKER).is_file() or _earlier_summary(out)
     if out.is_dir() and not own and not options.force:
         taken = [p.name for p in files if os.path.lexists(p)]
         if taken:

@@ -167,7 +167,7 @@ def model_text(**replace: str) -> str:
     text = KS_TEXT
     for old, new in replace.items():
         pattern = re.compile(rf"^{re.escape(old)} = .*$", re.M)
-        text, n = pattern.subn(lambda _: new, text, count=1)
+        text, n = pattern.subn(lambda _, new=new: new, text, count=1)
         assert n == 1, old
     return text
 

@@ -343,7 +343,7 @@ def test_a_long_check_stops_on_a_signal_with_one_line(sig: signal.Signals, statu
     time.sleep(4.0)  # imports, the model, and well into the recursion
     assert proc.poll() is None
     proc.send_signal(sig)
-    out, err = proc.communicate(timeout=30)
+    _, err = proc.communicate(timeout=30)
     assert proc.returncode == status, err
     assert err.count("\n") == 1 and "interrupted" in err and "Traceback" not in err, err
 
@@ -514,3 +514,28 @@ def test_a_flipped_leading_magic_byte_is_salvaged(tmp_path: Path) -> None:
     assert (doc["samples"], doc["missing_samples"], doc["damaged"]) == (300, 0, True)
     assert doc["damage"]["chunks_lost"] == 0 and "magic" in doc["damage"]["notes"][0]
     assert np.array_equal(read_log(flipped).y, read_log(log).y)
+
+
+def test_numerical_warnings_never_join_the_error_line(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The mechanism behind item 14: a command whose numerics warn and then fail prints its
+    one line only; one that warns and succeeds says so on one line."""
+    from confaudit.errors import TheoryError
+    from confaudit.maths import theory
+
+    real = theory.analyse
+
+    def overflowing(*args: object, **kw: object) -> object:
+        np.array([1e308]) * 10.0  # RuntimeWarning: overflow encountered in multiply
+        if kw.pop("fail", True):
+            raise TheoryError("the recursion overflowed")
+        return real(*args, **kw)  # type: ignore[arg-type]
+
+    monkeypatch.setattr(theory, "analyse", overflowing)
+    ran = run_cli(["check", KS])
+    assert ran.status == 2 and ran.err == "confaudit check: the recursion overflowed\n"
+    monkeypatch.setattr(theory, "analyse", lambda *a, **k: overflowing(*a, fail=False, **k))
+    ran = run_cli(["check", KS], ok=(0,))
+    assert ran.err == (
+        "confaudit check: warning: floating-point trouble in the numerics: "
+        "overflow encountered in multiply\n"
+    )

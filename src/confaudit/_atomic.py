@@ -17,6 +17,16 @@ from confaudit.errors import OutputError
 
 def check_writable(target: Path, *, force: bool = True) -> None:
     """Raise :class:`OutputError` if ``target`` cannot be created (or exists, unless ``force``)."""
+    try:
+        _check_writable(target, force)
+    except OutputError:
+        raise
+    except (OSError, ValueError) as exc:  # a name too long, a NUL byte, a loop of links
+        why = exc.strerror if isinstance(exc, OSError) and exc.strerror else str(exc)
+        raise OutputError(f"{target}: cannot write there ({why})") from None
+
+
+def _check_writable(target: Path, force: bool) -> None:
     parent = target.parent if str(target.parent) else Path(".")
     if not parent.is_dir():
         raise OutputError(f"{target}: directory {parent} does not exist")

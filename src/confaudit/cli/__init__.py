@@ -42,7 +42,9 @@ class _Parser(argparse.ArgumentParser):
     """argparse with one-line errors (exit 2), as for every other bad input."""
 
     def error(self, message: str) -> NoReturn:
-        self.exit(EXIT_BAD_INPUT, f"{self.prog}: error: {message}\n")
+        from confaudit.cli._guard import terminal_safe
+
+        self.exit(EXIT_BAD_INPUT, f"{self.prog}: error: {terminal_safe(_one_line(message))}\n")
 
 
 def build_parser(command: str | None = None) -> argparse.ArgumentParser:

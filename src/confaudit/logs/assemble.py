@@ -89,6 +89,7 @@ class Assembler:
         self.notes: list[str] = list(scan.notes)
         self.topics = sorted({c.topic for c in scan.channels.values()})
         self.model_toml_problem: str | None = None
+        self.line = grid.Timeline(0, 0, 0, 0)  # the first measurement topic's, once known
 
     def _missing_topic(self, role: str, topic: str) -> LogError:
         if not self.topics:
@@ -369,12 +370,21 @@ class Assembler:
         return spacing, "message spacing"
 
     def _t0(self, first: Series, ts_ns: float, metadata: Mapping[str, Mapping[str, str]]) -> int:
-        t_first = int(grid.unsigned(first.times).min())
+        line = grid.timeline(first.times, ts_ns)
+        self.line = line
+        if line.outliers:
+            self.notes.append(
+                f"{line.outliers} messages on {first.topic} lie more than "
+                f"{grid.MAX_GAP_SAMPLES} samples away from the others: outside the grid"
+            )
+        t_first = line.t0
+        reach = grid.MAX_GAP_SAMPLES * ts_ns
         ids = {c.id for c in topic_channels(self.scan, first.topic)}
         earlier = [
             span.start_time
             for span in self.scan.lost_spans
-            if span.start_time < t_first and (not span.channels or span.channels & ids)
+            if t_first - reach <= span.start_time < t_first
+            and (not span.channels or span.channels & ids)
         ]
         t0 = t_first
         if earlier:
@@ -393,13 +403,21 @@ class Assembler:
         return t0
 
     def _samples(self, meas: list[Series], t0: int, ts_ns: float) -> int:
-        last = max(int(grid.grid_index(s.times, t0, ts_ns).max()) for s in meas)
+        # the grid ends with the first topic's timeline, or a little later where another
+        # measurement topic (or a lost chunk) goes on; never at a log time far beyond
+        end = round(int(grid.relative(np.array([self.line.last], np.uint64), t0)[0]) / ts_ns)
+        reach = end + grid.MAX_GAP_SAMPLES
+        last = end
+        for s in meas[1:]:
+            k = grid.grid_index(s.times, t0, ts_ns)
+            k = k[k <= reach]
+            last = max(last, int(k.max()) if k.size else last)
         ids = {c.id for c in topic_channels(self.scan, meas[0].topic)}
         for span in self.scan.lost_spans:
             if not span.channels or span.channels & ids:
-                last = max(
-                    last, int(grid.grid_index(np.array([span.end_time], np.uint64), t0, ts_ns)[0])
-                )
+                k_end = int(grid.grid_index(np.array([span.end_time], np.uint64), t0, ts_ns)[0])
+                if k_end <= reach:
+                    last = max(last, k_end)
         samples = last + 1
         messages = sum(s.values.shape[0] for s in meas)
         if samples < 1 or samples > 10 * messages + 1_000_000:

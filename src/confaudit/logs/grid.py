@@ -54,6 +54,44 @@ def unsigned(times: npt.NDArray[np.int64] | npt.NDArray[np.uint64]) -> npt.NDArr
     return times.view(np.uint64)
 
 
+#: A gap of more than this many sample times between two messages of a topic separates two
+#: timelines: the one with the most messages is the log's, the others fall outside its grid
+#: (a forged or corrupted log time must not stretch the grid over centuries).
+MAX_GAP_SAMPLES = 1_000_000
+
+
+@dataclass(frozen=True)
+class Timeline:
+    """Where the bulk of a topic's messages lie: first and last log time of the longest
+    run without a gap beyond :data:`MAX_GAP_SAMPLES`, the grid phase of its messages, and
+    how many messages lie outside it."""
+
+    first: int
+    last: int
+    t0: int
+    outliers: int
+
+
+def timeline(times: I64Array, ts_ns: float) -> Timeline:
+    """The :class:`Timeline` of ``times`` (log times of one topic, any order).
+
+    ``t0`` is ``first`` moved by the median offset of the run's messages from their grid
+    points, so that one message off the phase (a forged time first in the log) cannot put
+    every other message half a sample off the grid.
+    """
+    t = np.sort(unsigned(times))
+    cut = np.flatnonzero(np.diff(t) > MAX_GAP_SAMPLES * ts_ns) + 1
+    starts = np.concatenate(([0], cut))
+    ends = np.concatenate((cut, [t.size]))
+    best = int(np.argmax(ends - starts))
+    run = t[starts[best] : ends[best]]
+    first, last = int(run[0]), int(run[-1])
+    rel = relative(run, first).astype(np.float64)
+    offset = float(np.median(rel - np.rint(rel / ts_ns) * ts_ns))
+    t0 = first + round(offset) if first + round(offset) >= 0 else first
+    return Timeline(first, last, t0, int(t.size - run.size))
+
+
 def grid_index(times: I64Array, t0: int, ts_ns: float) -> I64Array:
     """``round((t - t0) / Ts)`` for nanosecond times (half-way cases to even)."""
     return np.rint(relative(times, t0) / ts_ns).astype(np.int64)

@@ -27,7 +27,7 @@ from confaudit._validate import (
     as_vector,
 )
 from confaudit.errors import ModelError
-from confaudit.limits import check_sample_time
+from confaudit.limits import MAX_ENTRY, check_sample_time
 
 if TYPE_CHECKING:
     from confaudit.model.statespace import SystemLike
@@ -280,5 +280,11 @@ def zoh(A: npt.ArrayLike, B: npt.ArrayLike, sample_time: float) -> tuple[FloatAr
     M = np.zeros((n + m, n + m))
     M[:n, :n] = A_
     M[:n, n:] = B_
-    E = scipy.linalg.expm(M * sample_time)
+    with np.errstate(all="ignore"):  # an overflow is judged below, not printed
+        E = scipy.linalg.expm(M * sample_time)
+    if not np.all(np.isfinite(E)) or np.max(np.abs(E)) > MAX_ENTRY:
+        raise ModelError(
+            f"plant.A: the continuous plant's exp(A Ts) overflows at sample_time {sample_time:g} s "
+            "(the discretised plant has entries beyond 1e+100)"
+        )
     return np.array(E[:n, :n]), np.array(E[:n, n:])

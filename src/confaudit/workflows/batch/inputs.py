@@ -60,15 +60,16 @@ def discover(specs: Sequence[str | os.PathLike[str]]) -> list[LogInput]:
     for spec in specs:
         text = os.fspath(spec)
         before = len(found)
-        if Path(text).is_dir():
+        # os.path's tests answer False for names the OS refuses (too long, a NUL byte)
+        if os.path.isdir(text):
             found += _below(Path(text))
-        elif Path(text).exists() or not (_GLOB_MAGIC & set(text)):
-            if Path(text).exists():
+        elif os.path.lexists(text) or not (_GLOB_MAGIC & set(text)):
+            if os.path.lexists(text):
                 found.append((Path(text), text))
         else:
             for m in sorted(glob(text, recursive=True)):
                 p = Path(m)
-                found += _below(p) if p.is_dir() else [(p, m)]
+                found += _below(p) if os.path.isdir(p) else [(p, m)]
         if len(found) == before:
             empty.append(_why_empty(text))
     if empty:
@@ -76,7 +77,7 @@ def discover(specs: Sequence[str | os.PathLike[str]]) -> list[LogInput]:
     seen: set[Path] = set()
     unique: list[tuple[Path, str]] = []
     for p, shown in found:
-        resolved = p.resolve()
+        resolved = Path(os.path.realpath(p))  # a loop of links stays as named
         if resolved not in seen:
             seen.add(resolved)
             unique.append((resolved, shown))
@@ -90,7 +91,7 @@ def _below(folder: Path) -> list[tuple[Path, str]]:
 
 
 def _why_empty(text: str) -> str:
-    if Path(text).is_dir():
+    if os.path.isdir(text):
         return f"{text}: a directory without *.mcap files"
     if _GLOB_MAGIC & set(text):
         return f"{text}: the pattern matches nothing"

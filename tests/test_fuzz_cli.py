@@ -235,7 +235,7 @@ def test_random_argument_vectors_never_trace_back() -> None:
     options = {
         name: [s for a in p._actions for s in a.option_strings if s not in ("-h", "--help")]
         for name, p in sub.choices.items()  # type: ignore[attr-defined]
-        if name not in ("demo", "view", "defend")
+        if name not in ("demo", "view", "defend", "exposure")
     }
     g = rng(8)
     words = [*FLOATS, *SMALL_INTS, *TOPICS, KS, "--", "-", "-x"]
@@ -243,7 +243,8 @@ def test_random_argument_vectors_never_trace_back() -> None:
         name = str(g.choice(sorted(options)))
         argv = [name]
         for _ in range(int(g.integers(0, 6))):
-            argv.append(str(g.choice(options[name])) if g.random() < 0.5 else str(g.choice(words)))
+            flag = options[name] and g.random() < 0.5
+            argv.append(str(g.choice(options[name])) if flag else str(g.choice(words)))
         run_cli(argv, [Path(KS)], ok=(0, 2, 3, 4, 5))
 
 

@@ -205,7 +205,7 @@ def test_audit_outputs_never_replace_the_log(tmp_path: Path) -> None:
     ):
         for force in ([], ["--force"]):
             ran = run_cli(["audit", log, flag, target, *force], [log])
-            assert ran.status == 2 and "never replaces an input" in ran.line, ran.line
+            assert ran.status == 2 and "never overwrites an input" in ran.line, ran.line
             assert ran.line.startswith(f"confaudit audit: {flag}:")
 
 
@@ -235,7 +235,7 @@ def test_other_commands_never_write_over_their_inputs(tmp_path: Path) -> None:
         (["defend", model, "--gamma", "1", "-o", model, "--force"], [model]),
     ):
         ran = run_cli(args, inputs)
-        assert ran.status == 2 and "never replaces an input" in ran.line, ran.line
+        assert ran.status == 2 and "never overwrites an input" in ran.line, ran.line
 
 
 def test_batch_out_never_replaces_a_log_and_keeps_foreign_files(tmp_path: Path) -> None:
@@ -243,7 +243,7 @@ def test_batch_out_never_replaces_a_log_and_keeps_foreign_files(tmp_path: Path) 
     logs.mkdir()
     named = _log(logs / "summary.json")  # a log whose name is the summary's
     ran = run_cli(["batch", named, "--out", logs, "--jobs", "1", "--force"], [named])
-    assert ran.status == 2 and "never replaces an input" in ran.line
+    assert ran.status == 2 and "never overwrites an input" in ran.line
     good = _log(logs / "a.mcap")
     (logs / "a.json").write_text("my own notes\n")
     ran = run_cli(["batch", good, "--out", logs, "--jobs", "1"], [good, logs / "a.json"])
@@ -518,22 +518,23 @@ def test_a_flipped_leading_magic_byte_is_salvaged(tmp_path: Path) -> None:
 
 def test_numerical_warnings_never_join_the_error_line(monkeypatch: pytest.MonkeyPatch) -> None:
     """The mechanism behind item 14: a command whose numerics warn and then fail prints its
-    one line only; one that warns and succeeds says so on one line."""
+    one line only; one that warns and succeeds says so on one line. (The command itself is
+    replaced: what is tested is what main() does around any command.)"""
+    from confaudit.cli import check
     from confaudit.errors import TheoryError
-    from confaudit.maths import theory
 
-    real = theory.analyse
+    real = check.run
 
-    def overflowing(*args: object, **kw: object) -> object:
+    def overflowing(args: object, fail: bool = True) -> int:
         np.array([1e308]) * 10.0  # RuntimeWarning: overflow encountered in multiply
-        if kw.pop("fail", True):
+        if fail:
             raise TheoryError("the recursion overflowed")
-        return real(*args, **kw)  # type: ignore[arg-type]
+        return real(args)  # type: ignore[arg-type]
 
-    monkeypatch.setattr(theory, "analyse", overflowing)
+    monkeypatch.setattr(check, "run", overflowing)
     ran = run_cli(["check", KS])
     assert ran.status == 2 and ran.err == "confaudit check: the recursion overflowed\n"
-    monkeypatch.setattr(theory, "analyse", lambda *a, **k: overflowing(*a, fail=False, **k))
+    monkeypatch.setattr(check, "run", lambda args: overflowing(args, fail=False))
     ran = run_cli(["check", KS], ok=(0,))
     assert ran.err == (
         "confaudit check: warning: floating-point trouble in the numerics: "

@@ -117,14 +117,21 @@ def check_not_inputs(
     """Raise :class:`OutputError` when an output would write over an input.
 
     ``outputs`` are ``(parameter, path)`` pairs (the parameter is named in the error);
-    ``inputs`` the files the work reads. Paths compare resolved, files by device and inode.
+    ``inputs`` the files the work reads (a directory, such as a ROS 2 bag, with everything
+    inside it). Paths compare resolved, files by device and inode.
     """
-    ins = [(Path(p), *_identity(Path(p))) for p in inputs]
+    ins = [(Path(p), *_identity(Path(p)), os.path.isdir(p)) for p in inputs]
     for parameter, out in outputs:
         o_path, o_id = _identity(Path(out))
-        for shown, i_path, i_id in ins:
+        for shown, i_path, i_id, folder in ins:
             if o_path == i_path or (o_id is not None and o_id == i_id):
                 raise OutputError(
-                    f"{os.fspath(out)} is the input {shown}: an output never replaces an input",
+                    f"{os.fspath(out)} is the input {shown}: an output never overwrites an input",
+                    parameter=parameter,
+                )
+            if folder and o_path.startswith(i_path.rstrip(os.sep) + os.sep):
+                raise OutputError(
+                    f"{os.fspath(out)} is inside the input {shown}: an output never overwrites "
+                    "an input",
                     parameter=parameter,
                 )

@@ -6,6 +6,7 @@ import argparse
 from pathlib import Path
 from typing import Any
 
+from confaudit.cli._access import access_request, add_access_options
 from confaudit.cli._channels import add_channel_options, selection
 from confaudit.cli.check import add_theory_options, theory_options
 
@@ -17,7 +18,11 @@ ESTIMATORS = ("kalman", "observer", "replica")
 
 def register(sub: Any) -> None:
     p = sub.add_parser("audit", help="audit a log: does a listener on the sensor channel learn xc?")
-    p.add_argument("log", help="MCAP log (ours, or a foreign ROS 2 / protobuf / JSON one)")
+    p.add_argument(
+        "log",
+        help="MCAP log (ours, or a foreign ROS 2 / protobuf / JSON one), or a ROS bag (a ROS 2 "
+        "bag directory or .db3, a ROS 1 .bag)",
+    )
     p.add_argument("--model", help="model file (default: the log's model.toml attachment)")
     add_channel_options(p, window=True)
     p.add_argument("--estimators", help=f"comma-separated subset of {','.join(ESTIMATORS)}")
@@ -38,16 +43,29 @@ def register(sub: Any) -> None:
         help="write the report: Markdown with PNG plots beside it, or one self-contained HTML page",
     )
     p.add_argument("--rrd", metavar="OUT.rrd", help="write a Rerun recording of the traces")
+    add_access_options(p)
+    p.add_argument(
+        "--mcap-out",
+        metavar="AUDIT.mcap",
+        help="write the traces, the replayed channels and the verdict as an MCAP file "
+        "(JSON messages with JSON Schemas, on the log's clock) for Foxglove",
+    )
+    p.add_argument(
+        "--foxglove-layout",
+        metavar="OUT.json",
+        help="write a Foxglove layout with the plots of the .rrd's blueprint, on the "
+        "topics of --mcap-out",
+    )
     p.add_argument(
         "--force",
         action="store_true",
-        help="overwrite the --json, --report (and its PNG files) and --rrd files if they "
-        "exist (never the log or the model read)",
+        help="overwrite the output files (--json, --report and its PNG files, --rrd, "
+        "--mcap-out, --foxglove-layout) if they exist; never the log or the model read",
     )
     p.add_argument(
         "--fail-on-leak",
         action="store_true",
-        help="exit 3 when the verdict is leaks or leaks-slowly",
+        help="exit 3 when the verdict is leaks or leaks-slowly (see --against)",
     )
     p.add_argument(
         "--fail-on-mismatch",
@@ -70,8 +88,15 @@ def run(args: argparse.Namespace) -> int:
         theory=theory_options(args),
         estimators=parse_estimators(args.estimators),
         cross_check=args.cross_check,
+        access=access_request(args),
     )
-    outputs = AuditOutputs(json=_path(args.json), report=_path(args.report), rrd=_path(args.rrd))
+    outputs = AuditOutputs(
+        json=_path(args.json),
+        report=_path(args.report),
+        rrd=_path(args.rrd),
+        mcap=_path(args.mcap_out),
+        foxglove_layout=_path(args.foxglove_layout),
+    )
     model = load_audit_model(args.model)
     inputs = [args.log] + ([model[1]] if model is not None else [])
     outputs.check(force=args.force, inputs=inputs)
@@ -84,9 +109,13 @@ def run(args: argparse.Namespace) -> int:
         print(f"report: {written.report[0]}{extra}")
     if written.rrd is not None:
         print(f"recording: {written.rrd} (open it with: confaudit view {written.rrd})")
+    if written.mcap is not None:
+        print(f"audit MCAP: {written.mcap} (open it in Foxglove, alone or beside the log)")
+    if written.foxglove_layout is not None:
+        print(f"Foxglove layout: {written.foxglove_layout}")
     if args.fail_on_mismatch and result.consistency.passed is False:
         return EXIT_MISMATCH
-    return EXIT_LEAK if args.fail_on_leak and result.leaks else 0
+    return EXIT_LEAK if args.fail_on_leak and result.leaks_against(args.against) else 0
 
 
 def _path(arg: str | None) -> Path | None:

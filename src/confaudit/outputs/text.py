@@ -7,24 +7,34 @@ a marginal one (the leak is slow but real, Proposition 3).
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
+from confaudit.maths.stronger import StrongerAttackers
 from confaudit.maths.theory import TheoryResult, Verdict
+from confaudit.model.channels import channel_names
 from confaudit.outputs._format import count, num
+from confaudit.outputs.attacker_text import attacker_line, stronger_lines
 
 if TYPE_CHECKING:
     from confaudit.audit.core import AuditResult
 
 
 def text_summary(
-    result: TheoryResult, title: str | None = None, sample_time: float | None = None
+    result: TheoryResult,
+    title: str | None = None,
+    sample_time: float | None = None,
+    stronger: StrongerAttackers | None = None,
 ) -> str:
-    """A short human summary: verdict, spectral radii, leak time, assumptions, advice."""
+    """A short human summary: verdict, spectral radii, leak time, assumptions, advice;
+    with ``stronger``, the attacker judged and the stronger attackers (their warning
+    right below the verdict: no false assurance)."""
     r = result
     lines = []
     if title:
         lines.append(title)
     lines.append(f"{verdict_label(r.verdict)}: {leak_sentence(r, sample_time)}")
+    if stronger is not None and stronger.warning:
+        lines.append(stronger.warning)
     lines.append(f"  controller spectral radius rho(Ac)   {r.controller_spectral_radius:.6g}")
     lines.append(
         f"  closed-loop spectral radius rho(Az') {num(r.closed_loop_spectral_radius, '.6g')}"
@@ -47,7 +57,8 @@ def text_summary(
         lines.append(f"    {name:<38} {mark}")
     lines.extend(f"  note: {n}" for n in r.notes)
     tol = r.options.unit_circle_tol
-    if r.controller_spectral_radius > 1.0 + tol:
+    hidden = r.verdict in (Verdict.CONFIDENTIAL, Verdict.PARTIAL)
+    if r.controller_spectral_radius > 1.0 + tol and hidden:
         lines += [
             "  The controller is unstable, and that is what keeps its state confidential",
             "  (Section 4.2). The price: a larger sensitivity integral (Bode) than a stable",
@@ -55,11 +66,22 @@ def text_summary(
             "  Prefer noise injection (confaudit defend) unless the plant needs an unstable",
             "  controller anyway.",
         ]
+        if stronger is not None and stronger.changing:
+            lines.append(
+                "  And it protects only against the attacker judged: see the stronger "
+                "attackers below (a recording, or one more tapped channel)."
+            )
     elif abs(r.controller_spectral_radius - 1.0) <= tol and r.perfectly_estimable:
         lines += [
             "  A controller mode on the unit circle only slows the listener down: the error",
             "  still tends to zero (Proposition 3). This is not a defence.",
         ]
+    if r.access is not None:
+        names = (stronger.sensor_names, stronger.actuator_names) if stronger else ((), ())
+        lines.append("  " + attacker_line(r, names))
+    if stronger is not None:
+        more = stronger_lines(stronger)
+        lines += more[:-1] if stronger.warning else more
     return "\n".join(lines)
 
 
@@ -125,6 +147,10 @@ def audit_summary(result: AuditResult) -> str:
             f"  sample time: audited at the given {log.sample_time:g} s; the model was "
             f"discretised at {a.model.sample_time:g} s"
         )
+    lines.append("  " + attacker_line(th, channel_names(a.model)))
+    stronger = th.stronger_attackers
+    if isinstance(stronger, StrongerAttackers) and stronger.warning:
+        lines.append(stronger.warning)
     c = a.consistency
     if c.passed is None:
         lines.append(
@@ -135,7 +161,8 @@ def audit_summary(result: AuditResult) -> str:
     elif c.method == "nis-chi2":
         lines.append(
             f"  model vs log: {'consistent' if c.passed else 'INCONSISTENT'} "
-            f"(mean NIS {c.mean_nis:.4g} for {result.model.controller.n_y} expected, p = {c.p_value:.3g})"
+            f"(mean NIS {c.mean_nis:.4g} for {_expected(c, result.model.controller.n_y)} "
+            f"expected, p = {c.p_value:.3g})"
         )
     else:
         lines.append(
@@ -148,6 +175,17 @@ def audit_summary(result: AuditResult) -> str:
             f"  cross-check: kalman agrees with {x.implementation} over the first "
             f"{count(x.samples, 'sample')} (largest deviation {x.max_relative_deviation:.2g} "
             f"relative, tolerance {x.tolerance:g})"
+        )
+    for src in log.sources:
+        if src.field_inferred and src.role == "measurement" and src.field != "data":
+            lines.append(
+                f"  {src.role}: {src.topic}:{src.field} (no field named: the one float field its schema offers)"
+            )
+    j = log.time_jitter
+    if j is not None and (j.clock != "log" or j.max_s > log.sample_time / 100):
+        lines.append(
+            f"  clock: {j.clock} time; jitter against the grid {j.rms_s:.3g} s rms, "
+            f"{j.max_s:.3g} s at most"
         )
     d = log.damage
     if d.damaged or log.missing_samples:
@@ -197,3 +235,10 @@ def audit_summary(result: AuditResult) -> str:
                 f"  {name:<9} ran (the log has no controller state or actuator to compare)"
             )
     return "\n".join(lines)
+
+
+def _expected(c: Any, n_y: int) -> str:
+    """The mean NIS a consistent model gives: its degrees of freedom per sample."""
+    if c.dof is not None and c.samples:
+        return format(c.dof / c.samples, ".4g")
+    return str(n_y)

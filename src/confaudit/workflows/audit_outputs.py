@@ -1,4 +1,5 @@
-"""What an audit leaves behind: its JSON, its report and its Rerun recording.
+"""What an audit leaves behind: its JSON, its report, its Rerun recording, its MCAP file
+and Foxglove layout.
 
 The one place that writes them (``confaudit audit``, each log of a batch, the demo), so
 that every caller names its files the same way and checks them before the work. The
@@ -34,6 +35,8 @@ class AuditOutputs:
     json: Path | None = None
     report: Path | None = None
     rrd: Path | None = None
+    mcap: Path | None = None
+    foxglove_layout: Path | None = None
 
     @classmethod
     def beside(
@@ -52,7 +55,8 @@ class AuditOutputs:
         )
 
     def paths(self) -> tuple[Path, ...]:
-        return tuple(p for p in (self.json, self.report, self.rrd) if p is not None)
+        every = (self.json, self.report, self.rrd, self.mcap, self.foxglove_layout)
+        return tuple(p for p in every if p is not None)
 
     def named(self) -> tuple[tuple[str, Path], ...]:
         """``(parameter, path)`` of every file these outputs may write: a Markdown report's
@@ -61,14 +65,20 @@ class AuditOutputs:
         if self.report is not None and self.report.suffix.lower() == ".md":
             stem = self.report.stem
             out += [("report", self.report.with_name(f"{stem}-{t}.png")) for t in FIGURE_TAGS]
-        if self.rrd is not None:
-            out.append(("rrd", self.rrd))
+        for key, p in (
+            ("rrd", self.rrd),
+            ("mcap_out", self.mcap),
+            ("foxglove_layout", self.foxglove_layout),
+        ):
+            if p is not None:
+                out.append((key, p))
         return tuple(out)
 
     def check(self, *, force: bool = True, inputs: Sequence[str | os.PathLike[str]] = ()) -> None:
         """Fail before the work, not after it: an unknown report format, a missing or
         unwritable directory, two outputs in one file, an output that is one of ``inputs``
-        (whatever ``force`` says) and, without ``force``, an existing file."""
+        or inside an input directory (a ROS 2 bag), whatever ``force`` says, and, without
+        ``force``, an existing file."""
         if self.report is not None:
             from confaudit.outputs.report.document import report_format
 
@@ -97,6 +107,8 @@ class WrittenOutputs:
     json: Path | None
     report: tuple[Path, ...]
     rrd: Path | None
+    mcap: Path | None = None
+    foxglove_layout: Path | None = None
 
 
 def write_audit_outputs(result: AuditResult, outputs: AuditOutputs) -> WrittenOutputs:
@@ -112,4 +124,12 @@ def write_audit_outputs(result: AuditResult, outputs: AuditOutputs) -> WrittenOu
         from confaudit.outputs.rrd.write import write_rrd
 
         write_rrd(result, outputs.rrd)
-    return WrittenOutputs(outputs.json, report, outputs.rrd)
+    if outputs.mcap is not None:
+        from confaudit.outputs.foxglove import write_audit_mcap
+
+        write_audit_mcap(result, outputs.mcap)
+    if outputs.foxglove_layout is not None:
+        from confaudit.outputs.foxglove import write_foxglove_layout
+
+        write_foxglove_layout(result, outputs.foxglove_layout)
+    return WrittenOutputs(outputs.json, report, outputs.rrd, outputs.mcap, outputs.foxglove_layout)

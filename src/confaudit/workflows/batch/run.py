@@ -47,8 +47,10 @@ from confaudit._version import __version__
 from confaudit.audit.core import AuditOptions
 from confaudit.errors import LogError, OutputError
 from confaudit.limits import MAX_RESULT_BYTES
+from confaudit.maths.access import AccessRequest
 from confaudit.maths.theory import TheoryOptions, TheoryResult, analyse
 from confaudit.model.records import Model
+from confaudit.workflows.audit_file import Selection
 from confaudit.workflows.audit_outputs import AuditOutputs
 from confaudit.workflows.batch.engines import Engine, dask_engine, default_jobs, local_engine
 from confaudit.workflows.batch.inputs import (
@@ -103,6 +105,8 @@ class BatchOptions:
     report: ReportFormat | None = None
     rrd: bool = False
     force: bool = False
+    #: The channels of every log (``None``: the layout's defaults, ``/plant/y`` ...).
+    selection: Selection | None = None
 
 
 @dataclass(frozen=True)
@@ -170,7 +174,7 @@ def run_batch(
     _make_dir(out, inputs, options)
     outcomes: dict[str, LogOutcome] = {}
     todo: list[_Planned] = []
-    options_key = options_sha256(options.audit)
+    options_key = options_sha256(options.audit, options.selection)
     fixed_key = None if options.model is None else "sha256:" + model_sha256(options.model[0])
     for inp in inputs:
         try:
@@ -195,7 +199,9 @@ def run_batch(
                 on_outcome(o)
 
     models = _models(todo, options)
-    theories, computed = _theories(models, options.audit.theory, engine, analyse_fn)
+    theories, computed = _theories(
+        models, options.audit.theory, engine, analyse_fn, options.audit.access
+    )
     for outcome in _audits(todo, models, theories, out, options, options_key, engine):
         outcomes[outcome.input.name] = outcome
         _write_doc(out, outcome)
@@ -313,13 +319,15 @@ def _theories(
     options: TheoryOptions,
     engine: Engine,
     analyse_fn: AnalyseFn,
+    access: AccessRequest | None = None,
 ) -> tuple[dict[str, cf.Future[TheoryResult]], int]:
     """One theory task per distinct model (by canonical text), keyed by that text's hash."""
     distinct: dict[str, Model] = {}
     for m in models.values():
         distinct.setdefault(model_sha256(m), m)
     futures = {
-        h: engine.executor.submit(theory_task, analyse_fn, m, options) for h, m in distinct.items()
+        h: engine.executor.submit(theory_task, analyse_fn, m, options, access)
+        for h, m in distinct.items()
     }
     return futures, len(futures)
 
@@ -371,6 +379,7 @@ def _audits(
                 options=options.audit,
                 report=options.report,
                 rrd=options.rrd,
+                selection=options.selection,
             )
             for p in chunk
         )

@@ -19,19 +19,22 @@ import os
 import re
 import signal
 import time
-from collections.abc import Iterator, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
 import numpy as np
-from hypothesis import HealthCheck, settings
+from hypothesis import HealthCheck, seed, settings
 
 from confaudit.cli import main
 from confaudit.model.file import bundled_model_path
 
+F = TypeVar("F", bound=Callable[..., Any])
 BUDGET = float(os.environ.get("CONFAUDIT_FUZZ_BUDGET", "1"))
-SEED = int(os.environ.get("CONFAUDIT_FUZZ_SEED", "0" if BUDGET <= 1 else str(time.time_ns())))
+SEED = int(
+    os.environ.get("CONFAUDIT_FUZZ_SEED", "0" if BUDGET <= 1 else str(time.time_ns() % 2**32))
+)
 #: Seconds one case may take before it counts as a hang (generous: a loaded machine).
 CASE_SECONDS = 60.0
 
@@ -42,13 +45,12 @@ KS_TEXT = Path(KS).read_text()
 RAW_CONTROL = re.compile(r"[\x00-\x08\x0b-\x1f\x7f-\x9f]")
 
 
-def fuzz_settings(examples: int, **kw: Any) -> Any:
-    """Hypothesis settings of one fuzz test: ``examples`` scaled by :data:`BUDGET`;
-    derandomised in the default run (CI sees the same cases every time)."""
-    return settings(
+def fuzz_settings(examples: int, **kw: Any) -> Callable[[F], F]:
+    """Hypothesis settings of one fuzz test: ``examples`` scaled by :data:`BUDGET`, seeded
+    with :data:`SEED` (fixed in the default run: CI sees the same cases every time)."""
+    chosen = settings(
         max_examples=max(1, round(examples * BUDGET)),
         deadline=None,
-        derandomize=BUDGET <= 1,
         database=None,
         suppress_health_check=[
             HealthCheck.too_slow,
@@ -58,6 +60,11 @@ def fuzz_settings(examples: int, **kw: Any) -> Any:
         ],
         **kw,
     )
+
+    def apply(test: F) -> F:
+        return seed(SEED)(chosen(test))  # type: ignore[no-any-return]
+
+    return apply
 
 
 def rng(salt: int) -> np.random.Generator:

@@ -111,7 +111,7 @@ def test_pickles_are_never_unpickled(tmp_path: Path) -> None:
 def test_cut_and_flipped_array_files(kind: FileKind) -> None:
     g = rng({"npz": 5, "csv": 6, "mat": 7}[kind])
     valid = VALID[kind]
-    n = cases(40 if kind == "mat" else 150)  # a .mat is read by a child process
+    n = cases(30 if kind == "mat" else 300)  # a .mat is read by a child process
     for _ in range(n):
         buf = bytearray(valid)
         if g.random() < 0.5:
@@ -131,7 +131,7 @@ cells = st.one_of(
 )
 
 
-@fuzz_settings(200)
+@fuzz_settings(400)
 @given(
     st.lists(st.lists(cells, min_size=1, max_size=5), min_size=1, max_size=12),
     st.sampled_from([",", ";", "\t"]),

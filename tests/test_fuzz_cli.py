@@ -87,6 +87,18 @@ def _output(draw: st.DrawFn, reads: list[str], root: Path, suffix: str) -> str:
     )
 
 
+def _attacker(draw: st.DrawFn) -> list[str]:
+    out: list[str] = []
+    for flag in ("--sensors", "--actuators"):
+        if draw(st.integers(0, 3)) == 0:
+            out += [flag, draw(st.sampled_from(["all", "none", "0", "1,0", "7", "-1", "x", ""]))]
+    if draw(st.integers(0, 3)) == 0:
+        out += ["--estimate", draw(st.sampled_from(["predictor", "filter", "smoother", "x"]))]
+    if draw(st.integers(0, 3)) == 0:
+        out += ["--lag", draw(st.sampled_from(["0", "-1", "3", "10001", "1000000000", "x"]))]
+    return out
+
+
 def _theory(draw: st.DrawFn) -> list[str]:
     out: list[str] = []
     for flag in ("--epsilon", "--min-residual", "--unit-circle-tol"):
@@ -104,14 +116,28 @@ def _theory(draw: st.DrawFn) -> list[str]:
 def command(draw: st.DrawFn, root: Path) -> tuple[list[str], list[Path], tuple[int, ...]]:
     f = files(root)
     which = draw(
-        st.sampled_from(["check", "audit", "audit", "record", "import", "identify", "batch"])
+        st.sampled_from(
+            ["check", "audit", "audit", "record", "import", "identify", "batch", "exposure"]
+        )
     )
     ok: tuple[int, ...] = (0, 2)
     model = str(
         draw(st.sampled_from([KS, f["evil"], f["csv"], root / "none.toml", "three-tank-KI"]))
     )
     if which == "check":
-        args = ["check", model, *_theory(draw)] + (["--json"] if draw(st.booleans()) else [])
+        args = ["check", model, *_attacker(draw), *_theory(draw)]
+        args += ["--json"] if draw(st.booleans()) else []
+    elif which == "exposure":
+        args = ["exposure", model, "--workers", draw(st.sampled_from(["1", "0", "-3", "64"]))]
+        if draw(st.booleans()):
+            args += ["--estimate", draw(st.sampled_from(["predictor", "all", "smoother"]))]
+        if draw(st.booleans()):
+            args += ["--lag", draw(st.sampled_from(["0", "-1", "3", "10001", "x"]))]
+        if draw(st.booleans()):
+            args += ["--json", _output(draw, [model], root, "json")]
+        if draw(st.booleans()):
+            args.append("--force")
+        args += _theory(draw)
     elif which == "audit":
         log = str(f[draw(st.sampled_from(["good", "damaged", "csv"]))])
         args = ["audit", log]
@@ -130,6 +156,9 @@ def command(draw: st.DrawFn, root: Path) -> tuple[list[str], list[Path], tuple[i
             ]
         if draw(st.integers(0, 3)) == 0:
             args += ["--cross-check", draw(st.sampled_from(["-1", "0", "5", "100000000000"]))]
+        if draw(st.integers(0, 3)) == 0:
+            args += ["--time", draw(st.sampled_from(["log", "publish", "header", "x"]))]
+        args += _attacker(draw)
         for flag, suffix in (("--json", "json"), ("--report", "md"), ("--rrd", "rrd")):
             if draw(st.integers(0, 3 if flag == "--json" else 8)) == 0:
                 reads = [log] + ([model] if "--model" in args else [])
@@ -216,7 +245,7 @@ def command(draw: st.DrawFn, root: Path) -> tuple[list[str], list[Path], tuple[i
     return args, inputs, ok
 
 
-@fuzz_settings(120)
+@fuzz_settings(300)
 @given(st.data())
 def test_hostile_command_lines_keep_the_contract(
     tmp_path_factory: pytest.TempPathFactory, data: st.DataObject
@@ -239,7 +268,7 @@ def test_random_argument_vectors_never_trace_back() -> None:
     }
     g = rng(8)
     words = [*FLOATS, *SMALL_INTS, *TOPICS, KS, "--", "-", "-x"]
-    for _ in range(cases(150)):
+    for _ in range(cases(300)):
         name = str(g.choice(sorted(options)))
         argv = [name]
         for _ in range(int(g.integers(0, 6))):

@@ -288,7 +288,7 @@ def _check_one(compression: str, g: np.random.Generator) -> None:
 @pytest.mark.parametrize("compression", ["zstd", "none"])
 def test_record_level_mutations_of_real_chunks(compression: str) -> None:
     g = rng(1 if compression == "zstd" else 2)
-    for _ in range(cases(150)):
+    for _ in range(cases(400)):
         _check_one(compression, g)
 
 

@@ -106,7 +106,7 @@ def _toml(doc: dict[str, Any]) -> str | None:
         return None  # tomli_w cannot write it (e.g. an empty key in a table): no case
 
 
-@fuzz_settings(250)
+@fuzz_settings(500)
 @given(documents)
 def test_generated_documents_give_a_model_or_one_model_error(doc: dict[str, Any]) -> None:
     text = _toml(doc)
@@ -117,7 +117,7 @@ def test_generated_documents_give_a_model_or_one_model_error(doc: dict[str, Any]
         check_model(model)
 
 
-@fuzz_settings(150)
+@fuzz_settings(300)
 @given(st.data())
 def test_mutations_of_the_bundled_model(data: st.DataObject) -> None:
     lines = KS_TEXT.splitlines()
@@ -191,7 +191,7 @@ def _random_model(g: np.random.Generator) -> dict[str, Any]:
 
 def test_random_well_formed_models_give_a_verdict_or_a_clean_error() -> None:
     g = rng(3)
-    for _ in range(cases(120)):
+    for _ in range(cases(200)):
         text = _toml(_random_model(g))
         assert text is not None
         model = parse(text)

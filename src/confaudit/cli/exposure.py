@@ -31,6 +31,9 @@ def register(sub: Any) -> None:
         help="write the report with one heat map per attacker (Markdown with PNGs, or HTML)",
     )
     p.add_argument("--workers", type=int, help="threads sharing the tap sets (default: cores)")
+    p.add_argument(
+        "--force", action="store_true", help="overwrite --json and --report if they exist"
+    )
     add_theory_options(p)
     p.set_defaults(func=run)
 
@@ -50,7 +53,7 @@ def run(args: argparse.Namespace) -> int:
 
     json_path = None if args.json is None else Path(args.json)
     report = None if args.report is None else Path(args.report)
-    check_outputs(json_path, report)
+    check_outputs(json_path, report, force=args.force, model=args.model)
     result = run_exposure(
         args.model,
         estimates(args.estimate),

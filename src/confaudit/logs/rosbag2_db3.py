@@ -119,16 +119,19 @@ class _Db:
         image[28:32] = self.pages_in_file.to_bytes(4, "big")
         image[18:20] = b"\x01\x01"  # rollback journal: a WAL header would ask for the -wal file
         self.con = sqlite3.connect(":memory:")
+        # a damaged page can hold any bytes in a TEXT column (names sqlite3 still decodes
+        # strictly: hence UnicodeDecodeError beside DatabaseError below)
+        self.con.text_factory = lambda raw: raw.decode("utf-8", "replace")
         try:
             self.con.deserialize(bytes(image))
             self.con.execute("PRAGMA query_only = 1")
-        except sqlite3.DatabaseError as exc:
+        except (sqlite3.DatabaseError, UnicodeDecodeError) as exc:
             raise LogError(f"{name}: SQLite cannot open it ({exc})") from None
 
     def columns(self, table: str) -> list[str]:
         try:
             return [str(r[1]) for r in self.con.execute(f"PRAGMA table_info({table})")]
-        except sqlite3.DatabaseError:
+        except (sqlite3.DatabaseError, UnicodeDecodeError):
             return []
 
 
@@ -203,7 +206,7 @@ def _topics(db: _Db, name: str, bag: BagRead, ids: dict[str, int]) -> dict[int, 
         raise LogError(f"{name}: its topics table is unreadable or not rosbag2's")
     try:
         rows = db.con.execute("SELECT id, name, type, serialization_format FROM topics").fetchall()
-    except sqlite3.DatabaseError as exc:
+    except (sqlite3.DatabaseError, UnicodeDecodeError) as exc:
         raise LogError(f"{name}: its topics table is unreadable ({exc})") from None
     local: dict[int, int] = {}
     for tid, topic, msgtype, fmt in rows:
@@ -230,7 +233,7 @@ def _definitions(db: _Db) -> dict[str, tuple[str, DefinitionFormat]]:
         rows = db.con.execute(
             "SELECT topic_type, encoding, encoded_message_definition FROM message_definitions"
         ).fetchall()
-    except sqlite3.DatabaseError:
+    except (sqlite3.DatabaseError, UnicodeDecodeError):
         return {}
     out: dict[str, tuple[str, DefinitionFormat]] = {}
     for typ, enc, text in rows:
@@ -249,7 +252,7 @@ def _rows_from(db: _Db, last: int) -> tuple[list[tuple[Any, ...]], str | None]:
         )
         for row in cur:
             rows.append(row)
-    except sqlite3.DatabaseError as exc:
+    except (sqlite3.DatabaseError, UnicodeDecodeError) as exc:
         return rows, str(exc)
     return rows, None
 
@@ -262,7 +265,7 @@ def _probe(db: _Db, last: int) -> int | None:
             row = db.con.execute(
                 "SELECT id FROM messages WHERE id >= ? ORDER BY id LIMIT 1", (last + step,)
             ).fetchone()
-        except sqlite3.DatabaseError:
+        except (sqlite3.DatabaseError, UnicodeDecodeError):
             step *= 2
             continue
         return None if row is None else int(row[0])

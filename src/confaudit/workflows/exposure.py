@@ -11,11 +11,12 @@ from pathlib import Path
 from typing import Any
 
 from confaudit import _atomic
+from confaudit._files import check_not_inputs
 from confaudit.maths.access import DEFAULT_LAG, Estimate
 from confaudit.maths.exposure import Exposure, check_size, exposure
 from confaudit.maths.theory import TheoryOptions
 from confaudit.model.channels import channel_names
-from confaudit.model.file import open_model
+from confaudit.model.file import open_model, resolve_model_path
 from confaudit.model.records import Model
 
 
@@ -72,15 +73,24 @@ def run_exposure(
     return ExposureRun(m, Path(path), done, time.perf_counter() - start)
 
 
-def check_outputs(json_path: Path | None, report: Path | None) -> None:
-    """Fail before the work: an unknown report format, an unwritable directory."""
+def check_outputs(
+    json_path: Path | None,
+    report: Path | None,
+    *,
+    force: bool = True,
+    model: str | os.PathLike[str] | None = None,
+) -> None:
+    """Fail before the work: an unknown report format, an unwritable directory, an output
+    that is the model file (whatever ``force`` says) or, without ``force``, one that exists."""
     if report is not None:
         from confaudit.outputs.report.document import report_format
 
         report_format(report)
-    for p in (json_path, report):
-        if p is not None:
-            _atomic.check_writable(p)
+    named = [(k, p) for k, p in (("json", json_path), ("report", report)) if p is not None]
+    if model is not None:
+        check_not_inputs(named, [resolve_model_path(model)])
+    for _, p in named:
+        _atomic.check_writable(p, force=force)
 
 
 def write_exposure_outputs(

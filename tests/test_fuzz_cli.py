@@ -11,6 +11,7 @@ A few cases run as real subprocesses, where a finaliser's traceback at exit woul
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import os
 import subprocess
@@ -252,11 +253,15 @@ def test_hostile_command_lines_keep_the_contract(
 ) -> None:
     root = Path(tmp_path_factory.getbasetemp()) / "fuzz-cli"
     args, inputs, ok = data.draw(command(root))
-    run_cli(args, inputs, ok=ok)
+    with contextlib.chdir(root):  # a relative output lands in the scratch folder
+        run_cli(args, inputs, ok=ok)
 
 
-def test_random_argument_vectors_never_trace_back() -> None:
-    """Arguments drawn from every option of every command, in any order."""
+def test_random_argument_vectors_never_trace_back(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Arguments drawn from every option of every command, in any order (run in a scratch
+    folder: a word taken as an output path is written there)."""
     from confaudit.cli import build_parser
 
     parser = build_parser()
@@ -266,6 +271,7 @@ def test_random_argument_vectors_never_trace_back() -> None:
         for name, p in sub.choices.items()  # type: ignore[attr-defined]
         if name not in ("demo", "view", "defend", "exposure")
     }
+    monkeypatch.chdir(tmp_path)
     g = rng(8)
     words = [*FLOATS, *SMALL_INTS, *TOPICS, KS, "--", "-", "-x"]
     for _ in range(cases(300)):

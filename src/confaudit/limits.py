@@ -34,6 +34,13 @@ MAX_DIMENSION = 100
 #: and at most 10**9 s (31.7 years) leaves room for 18 samples below 2**64 ns.
 MIN_SAMPLE_TIME = 1e-8
 MAX_SAMPLE_TIME = 1e9
+#: Longest fixed lag of the smoother attacker (``--lag``).
+MAX_LAG = 10_000
+#: Most channels (sensors and actuators) whose every tap set ``exposure`` judges (2**16).
+MAX_CHANNELS = 16
+#: Most local worker processes of a batch (``--jobs``): each is a Python with numba and
+#: the audit's arrays, about 200 MB.
+MAX_JOBS = 1024
 #: Largest model file (and ``model.toml`` attachment) read, in bytes: a model at
 #: :data:`MAX_DIMENSION` written by ``dumps_model`` takes well under 2 MB.
 MAX_MODEL_BYTES = 16 << 20
@@ -72,6 +79,12 @@ def check_horizon(horizon: int, error: type[ConfauditError] = ModelError) -> Non
             f"must be an integer between 1 and {MAX_HORIZON:.0e}, got {horizon!r}",
             parameter="horizon",
         )
+
+
+def check_jobs(jobs: int) -> None:
+    """Raise :class:`ConfauditError` unless ``1 <= jobs <= MAX_JOBS``."""
+    if not _integer(jobs) or not 1 <= jobs <= MAX_JOBS:
+        raise ConfauditError(f"must be between 1 and {MAX_JOBS}, got {jobs!r}", parameter="jobs")
 
 
 def check_dimension(n: int, key: str, error: type[ConfauditError] = ModelError) -> None:

@@ -11,6 +11,7 @@ choice gets a "did you mean" (difflib; argparse has ``suggest_on_error`` only fr
 from __future__ import annotations
 
 import argparse
+import contextlib
 import difflib
 import importlib
 import importlib.metadata
@@ -133,6 +134,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     """
     from confaudit.cli._guard import StopSignals, numeric_warnings, safe_stdout
 
+    script = argv is None  # run as the confaudit script, not called by a program
     argv = list(sys.argv[1:] if argv is None else argv)
     if "_ARGCOMPLETE" in os.environ:  # the shell asks for completions: it needs every command
         import argcomplete
@@ -151,22 +153,30 @@ def main(argv: Sequence[str] | None = None) -> int:
                 status = int(args.func(args))
         except ConfauditError as exc:
             if stop.signum is not None:
-                return _stopped(args.command, stop.name, stop.status)
+                return _stopped(args.command, stop.name, stop.status, leave=script)
             flags = {**_flags(parser, args.command), **getattr(args, "flag_names", {})}
             text = exc.render(lambda p: flags.get(p, p), "use")
             _say(args.command, text)
             return EXIT_BAD_INPUT
         except KeyboardInterrupt:
-            return _stopped(args.command, stop.name, stop.status)
+            return _stopped(args.command, stop.name, stop.status, leave=script)
         except BrokenPipeError:
             # the reader of stdout went away (``| head``): nothing more to say to anyone
             _silence_stdout()
             return EXIT_BROKEN_PIPE
+        except OSError as exc:
+            if stop.signum is not None:
+                return _stopped(args.command, stop.name, stop.status, leave=script)
+            # the operating system refused a file the command was given (a name too long,
+            # a device gone): bad input, said on one line like every other
+            where = f"{exc.filename}: " if exc.filename else ""
+            _say(args.command, f"{where}{exc.strerror or exc}")
+            return EXIT_BAD_INPUT
         except BaseException:
             # a stop met inside a library call can surface as another exception
             # (numba: SystemError "returned a result with an exception set")
             if stop.signum is not None:
-                return _stopped(args.command, stop.name, stop.status)
+                return _stopped(args.command, stop.name, stop.status, leave=script)
             raise
     if warned:
         more = f" (and {len(warned) - 1} more)" if len(warned) > 1 else ""
@@ -182,8 +192,15 @@ def _silence_stdout() -> None:
         pass
 
 
-def _stopped(command: str, name: str, status: int) -> int:
+def _stopped(command: str, name: str, status: int, *, leave: bool = False) -> int:
+    """The line of a stopped command; with ``leave`` (the ``confaudit`` script itself), the
+    process ends here: a kernel still running in a worker thread must not hold its exit."""
     _say(command, f"interrupted by {name}: stopped")
+    if leave:
+        with contextlib.suppress(Exception):
+            sys.stdout.flush()
+            sys.stderr.flush()
+        os._exit(status)
     return status
 
 

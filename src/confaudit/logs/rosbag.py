@@ -131,9 +131,10 @@ def _collect(kind: BagKind, connections: Any, messages: Any) -> BagRead:
         serialization = getattr(c.ext, "serialization_format", "cdr")
         bag.connections[ids[c.id]] = BagConnection(
             id=ids[c.id],
-            topic=c.topic,
-            msgtype=c.msgtype,
-            definition=text if text else "",
+            # a damaged database row reads as NULL: names are strings here, whatever it held
+            topic=str(c.topic or ""),
+            msgtype=str(c.msgtype or ""),
+            definition=text if isinstance(text, str) and text else "",
             definition_format=definition_format if text else "",
             serialization=serialization,
         )

@@ -26,6 +26,7 @@ from typing import Any
 
 import numpy as np
 
+from confaudit import limits
 from confaudit._validate import FloatArray, frozen
 from confaudit.errors import ModelError
 from confaudit.maths.closedloop import ClosedLoop
@@ -34,8 +35,9 @@ from confaudit.model.records import Model
 
 #: Fixed lag of the smoother when none is given (``--lag``).
 DEFAULT_LAG = 50
-#: Longest lag accepted (the smoother's cost grows linearly with it).
-MAX_LAG = 10_000
+#: Longest lag accepted (the smoother's cost grows linearly with it): the bound of
+#: :mod:`confaudit.limits`.
+MAX_LAG = limits.MAX_LAG
 
 
 class Estimate(StrEnum):

@@ -27,14 +27,16 @@ from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from typing import Any
 
+from confaudit import limits
 from confaudit.errors import ModelError
 from confaudit.maths.access import DEFAULT_LAG, Access, Estimate
 from confaudit.maths.attackers import Attackers
 from confaudit.maths.theory import TheoryOptions, TheoryResult, Verdict
 from confaudit.model.records import Model
 
-#: Most channels (sensor plus actuator rows) whose subsets are all enumerated.
-MAX_CHANNELS = 16
+#: Most channels (sensor plus actuator rows) whose subsets are all enumerated: the bound
+#: of :mod:`confaudit.limits`.
+MAX_CHANNELS = limits.MAX_CHANNELS
 #: Slack of the monotonicity check, relative to the prior trace.
 MONOTONE_RTOL = 1e-6
 
@@ -179,8 +181,14 @@ def exposure(
 
     n_workers = max(1, min(workers or (os.cpu_count() or 1), len(keys)))
     if n_workers > 1:
-        with ThreadPoolExecutor(max_workers=n_workers) as pool:
+        pool = ThreadPoolExecutor(max_workers=n_workers)
+        try:
             rows = tuple(pool.map(one, keys, chunksize=16))
+        except BaseException:
+            # a stop signal: drop the tap sets not begun, do not wait for those running
+            pool.shutdown(wait=False, cancel_futures=True)
+            raise
+        pool.shutdown()
     else:
         rows = tuple(one(k) for k in keys)
     by_key = {r.key: r for r in rows}

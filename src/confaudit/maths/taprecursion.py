@@ -38,6 +38,7 @@ from typing import Literal
 import numpy as np
 
 from confaudit._validate import FloatArray, frozen
+from confaudit.maths import _interruptible
 from confaudit.maths import _tap_kernels as kern
 from confaudit.maths.access import Estimate, TapModel, psd_sqrt
 from confaudit.maths.riccati import DEFAULT_PATIENCE
@@ -189,7 +190,9 @@ def tap_recursion(
     )
     U0 = np.ascontiguousarray(psd_sqrt(np.array(tm.Sigma0)), dtype=np.float64)
     engine = kern.tap_recursion if backend == "numba" else tap_recursion_numpy
-    conv, last, smoothed = engine(system, rule, U0, out)
+    # the kernel runs the whole horizon: in a worker thread, so that a stop signal is
+    # handled within a fraction of a second (confaudit.maths._interruptible)
+    conv, last, smoothed = _interruptible.call(engine, system, rule, U0, out)
     smooth = ss >= 0
     end, s_end = last + 1, smoothed + 1
     return TapSequence(

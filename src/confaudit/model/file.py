@@ -233,7 +233,10 @@ def bundled_model_path(name: str) -> Path:
 def resolve_model_path(arg: str | os.PathLike[str]) -> Path:
     """``arg`` itself when it exists, else the bundled model of that name."""
     p = Path(arg)
-    if p.exists() or (p.name not in BUNDLED_MODELS and f"{p.name}.toml" not in BUNDLED_MODELS):
+    # os.path.lexists, not Path.exists: it answers False for a name the OS refuses
+    if os.path.lexists(p) or (
+        p.name not in BUNDLED_MODELS and f"{p.name}.toml" not in BUNDLED_MODELS
+    ):
         return p
     return bundled_model_path(p.name)
 

@@ -18,7 +18,8 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any, TypeVar
 
-from confaudit.errors import ClusterError, ConfauditError
+from confaudit.errors import ClusterError
+from confaudit.limits import check_jobs
 from confaudit.workflows.batch.inputs import LogInput
 
 T = TypeVar("T")
@@ -65,20 +66,34 @@ class Engine:
             return 1
         return max(1, min(MAX_CHUNK, -(-logs // (4 * self.workers))))
 
-    def close(self) -> None:
+    def close(self, *, interrupted: bool = False) -> None:
+        """Shut the executor down; after an interrupt (a stop signal), without waiting: the
+        workers of a process pool are terminated, so that the command stops within a
+        second rather than after the audits in flight (a resumed batch redoes them)."""
         if isinstance(self.executor, cf.ProcessPoolExecutor):
-            # after an interrupt, queued audits are dropped rather than run to the end
-            self.executor.shutdown(wait=True, cancel_futures=True)
+            # queued audits are dropped rather than run to the end
+            if interrupted:
+                workers = list(getattr(self.executor, "_processes", {}).values())
+                self.executor.shutdown(wait=False, cancel_futures=True)
+                for proc in workers:
+                    with contextlib.suppress(Exception):
+                        proc.terminate()
+                for proc in workers:
+                    with contextlib.suppress(Exception):
+                        proc.join(1.0)
+            else:
+                self.executor.shutdown(wait=True, cancel_futures=True)
         else:
-            self.executor.shutdown(wait=True)
+            self.executor.shutdown(wait=not interrupted)
         if self.on_close is not None:
             self.on_close()
 
     def __enter__(self) -> Engine:
         return self
 
-    def __exit__(self, *exc: object) -> None:
-        self.close()
+    def __exit__(self, kind: type[BaseException] | None, *exc: object) -> None:
+        stopped = kind is not None and not issubclass(kind, Exception)
+        self.close(interrupted=stopped)
 
 
 def default_jobs(inputs: Sequence[LogInput]) -> int:
@@ -99,8 +114,7 @@ def local_engine(jobs: int, *, pool: bool | None = None) -> Engine:
     Workers are started by ``spawn``: the parent may hold threads (a progress bar), and
     forking a threaded process can deadlock.
     """
-    if jobs < 1:
-        raise ConfauditError(f"must be >= 1, got {jobs}", parameter="jobs")
+    check_jobs(jobs)
     if not (pool if pool is not None else jobs > 1):
         return Engine(InlineExecutor(), 1, "in-process")
     ctx = multiprocessing.get_context("spawn")

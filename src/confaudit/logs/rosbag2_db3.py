@@ -167,10 +167,10 @@ def read_db3(
     while True:
         rows, error = _rows_from(db, last)
         for rowid, topic_id, stamp, payload in rows:
-            last = rowid
+            last = rowid if isinstance(rowid, int) else last
             conn = local.get(topic_id)
-            if conn is None:
-                continue
+            if conn is None or not isinstance(stamp, int) or not 0 <= stamp < 1 << 64:
+                continue  # a damaged row: its stamp is no time (SQLite stores any type)
             blob = bytes(payload) if isinstance(payload, bytes | memoryview) else b""
             if message_zstd:
                 blob = _unzstd(blob)
@@ -210,6 +210,8 @@ def _topics(db: _Db, name: str, bag: BagRead, ids: dict[str, int]) -> dict[int, 
         raise LogError(f"{name}: its topics table is unreadable ({exc})") from None
     local: dict[int, int] = {}
     for tid, topic, msgtype, fmt in rows:
+        if not isinstance(tid, int):
+            continue  # a damaged row of the topics table
         topic, msgtype = str(topic), str(msgtype)
         if topic not in ids:
             ids[topic] = len(ids) + 1

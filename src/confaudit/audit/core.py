@@ -18,6 +18,7 @@ from typing import Any
 import numpy as np
 
 from confaudit._validate import FloatArray
+from confaudit.audit.mismatch import ComputedErrors
 from confaudit.errors import ModelError
 from confaudit.logs.read import LogData
 from confaudit.maths.access import Access, AccessRequest
@@ -84,6 +85,8 @@ class EstimatorFinding:
     summary: ErrorSummary
     actuator_summary: ErrorSummary | None
     observed_leak_time: int | None
+    #: The true errors of a mismatched attacker (``None`` for the paper's attacker).
+    computed: ComputedErrors | None = None
 
     @property
     def diverged(self) -> bool:
@@ -106,6 +109,8 @@ class EstimatorFinding:
             a = self.actuator_summary
             doc["final_actuator_error_rms"] = _finite_or_none(a.final_error_rms)
             doc["relative_final_actuator_error"] = _finite_or_none(a.relative_final_error)
+        if self.computed is not None:
+            doc.update(self.computed.to_json())
         return doc
 
 
@@ -121,6 +126,8 @@ class AuditResult:
     estimators: dict[EstimatorName, EstimatorFinding]
     consistency: Consistency
     cross_check: CrossCheck | None = None
+    #: ``--attacker-model``: where the attacker's own model came from.
+    attacker_source: str | None = None
 
     @property
     def leaks(self) -> bool:
@@ -145,11 +152,13 @@ class AuditResult:
     def to_json(self) -> dict[str, Any]:
         """The audit JSON of docs/json.md: the verdict keys at the top level, then the log's findings."""
         log, dmg = self.log, self.log.damage
+        src = self.attacker_source
         return {
             **self.theory.to_json(),
             "log": self.log_path,
             "model": self.model.name,
             "model_source": self.model_source,
+            **({} if src is None else {"attacker_model_source": src}),
             "sample_time": log.sample_time,
             "sample_time_source": log.sample_time_source,
             "t0_ns": log.t0_ns,
@@ -207,7 +216,9 @@ def audit(
         traces = {"kalman": run_tapped(model, access, log.y, log.u, closed=th.closed)}
         if rest:
             traces.update(run_estimators(model, log.y, rest, closed=th.closed))
-    findings = {name: _finding(name, trace, log, model, th, opt) for name, trace in traces.items()}
+    findings = {
+        name: estimator_finding(name, trace, log, model, th, opt) for name, trace in traces.items()
+    }
     return AuditResult(
         log_path=log_path,
         model=model,
@@ -215,7 +226,7 @@ def audit(
         theory=th,
         log=log,
         estimators=findings,
-        consistency=_consistency(traces, log, model),
+        consistency=consistency_of(traces, log, model),
         cross_check=_cross_check(traces, log, model, th, opt.cross_check),
     )
 
@@ -288,7 +299,7 @@ def _cross_check(
     return cross_check(th.closed, np.asarray(log.y[:n]), offset, kalman.missing[:n], z_hat)
 
 
-def _finding(
+def estimator_finding(
     name: EstimatorName,
     trace: EstimatorTrace,
     log: LogData,
@@ -296,21 +307,24 @@ def _finding(
     th: TheoryResult,
     opt: AuditOptions,
 ) -> EstimatorFinding:
+    """One estimator's trace beside the log: its error, band, summaries and leak time."""
     xc_hat = trace.xc_hat
     if trace.diverged_at is not None:
         # past the overflow the estimate is meaningless: its error is infinite, not unknown
         xc_hat = np.array(xc_hat)
         xc_hat[trace.diverged_at :] = np.inf
-    error = None if log.xc is None else np.asarray(log.xc - xc_hat)
+    c = model.controller
+    # an identified realization's state is the logged xc only up to a change of basis
+    xc = None if c.state_basis == "identified" else log.xc
+    error = None if xc is None else np.asarray(xc - xc_hat)
     summary = (
-        error_summary(error, log.xc, opt.tail_fraction)
-        if error is not None and log.xc is not None
+        error_summary(error, xc, opt.tail_fraction)
+        if error is not None and xc is not None
         else ErrorSummary(None, None, 0)
     )
     act = act_summary = None
-    c = model.controller
-    if log.xc is None and log.u is not None and c.C is not None:
-        # without the logged state, the actuator channel is what shows the estimate's error
+    if xc is None and log.u is not None and c.C is not None:
+        # without a comparable state, the actuator channel is what shows the estimate's error
         act = actuator_error(c, log.y, log.u, xc_hat)
         act_summary = error_summary(act, log.u, opt.tail_fraction)
     band = (
@@ -319,7 +333,7 @@ def _finding(
         else None
     )
     observed = None
-    prior = th.prior_trace if th.prior_trace is not None else _empirical_prior(log.xc)
+    prior = th.prior_trace if th.prior_trace is not None else _empirical_prior(xc)
     if error is not None and prior is not None:
         observed = _observed_leak_time(error, th.options.epsilon * prior)
     return EstimatorFinding(name, trace, error, act, band, summary, act_summary, observed)
@@ -347,15 +361,17 @@ def _observed_leak_time(error: FloatArray, threshold: float) -> int | None:
     return last + 1 + int(after[0]) if after.size else None
 
 
-def _consistency(
+def consistency_of(
     traces: dict[EstimatorName, EstimatorTrace], log: LogData, model: Model
 ) -> Consistency:
+    """The consistency test of model against log: the optimal predictor's NIS when it ran,
+    else the controller equation on the logged ``xc``, else none."""
     kalman = traces.get("kalman")
     if isinstance(kalman, TappedTrace) and kalman.nis_dof is not None:
         return nis_consistency(kalman.nis, kalman.nis_dof)
     if isinstance(kalman, PredictorTrace):
         return nis_consistency(kalman.nis, model.controller.n_y)
-    if log.xc is not None:
+    if log.xc is not None and model.controller.state_basis == "model":
         return controller_equation_consistency(model.controller, log.y, log.xc)
     return Consistency("none", None, None, None, None, None, 0)
 

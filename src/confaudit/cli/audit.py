@@ -8,7 +8,7 @@ from typing import Any
 
 from confaudit.cli._access import access_request, add_access_options
 from confaudit.cli._channels import add_channel_options, selection
-from confaudit.cli.check import add_theory_options, theory_options
+from confaudit.cli.check import add_attacker_model_option, add_theory_options, theory_options
 
 EXIT_LEAK = 3
 #: The model does not fit the log (with ``--fail-on-mismatch``).
@@ -24,6 +24,7 @@ def register(sub: Any) -> None:
         "bag directory or .db3, a ROS 1 .bag)",
     )
     p.add_argument("--model", help="model file (default: the log's model.toml attachment)")
+    add_attacker_model_option(p)
     add_channel_options(p, window=True)
     p.add_argument("--estimators", help=f"comma-separated subset of {','.join(ESTIMATORS)}")
     p.add_argument(
@@ -98,9 +99,16 @@ def run(args: argparse.Namespace) -> int:
         foxglove_layout=_path(args.foxglove_layout),
     )
     model = load_audit_model(args.model)
-    inputs = [args.log] + ([model[1]] if model is not None else [])
+    attacker = load_audit_model(args.attacker_model)
+    inputs = [args.log] + [m[1] for m in (model, attacker) if m is not None]
     outputs.check(force=args.force, inputs=inputs)
-    result = audit_file(args.log, model=model, selection=selection(args), options=options)
+    result = audit_file(
+        args.log,
+        model=model,
+        selection=selection(args),
+        options=options,
+        attacker=attacker,
+    )
     written = write_audit_outputs(result, outputs)
     print(audit_summary(result))
     if written.report:

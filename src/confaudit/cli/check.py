@@ -8,6 +8,8 @@ from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:
     from confaudit.maths.theory import TheoryOptions
+    from confaudit.workflows.access import CheckResult
+    from confaudit.workflows.attacker_check import AttackerCheck
 
 # Heavy modules (numba, scipy) are imported inside run(): building the parser for
 # `confaudit --help` or another command must stay fast.
@@ -67,8 +69,19 @@ def register(sub: Any) -> None:
         action="store_true",
         help="exit 3 when the verdict is leaks or leaks-slowly (see --against)",
     )
+    add_attacker_model_option(p)
     add_theory_options(p)
     p.set_defaults(func=run)
+
+
+def add_attacker_model_option(p: argparse.ArgumentParser) -> None:
+    """``--attacker-model``, shared by ``check`` and ``audit``."""
+    p.add_argument(
+        "--attacker-model",
+        metavar="OTHER.toml",
+        help="the attacker's own model: its estimators are built from it, the data come "
+        "from the true model; the verdict is for the attacker as it really is",
+    )
 
 
 def run(args: argparse.Namespace) -> int:
@@ -76,7 +89,15 @@ def run(args: argparse.Namespace) -> int:
     from confaudit.outputs.text import text_summary
     from confaudit.workflows.access import check_model
 
-    done = check_model(args.model, access_request(args), theory_options(args))
+    done: CheckResult | AttackerCheck
+    if args.attacker_model:
+        from confaudit.workflows.attacker_check import check_attacker_model
+
+        done = check_attacker_model(
+            args.model, args.attacker_model, access_request(args), theory_options(args)
+        )
+    else:
+        done = check_model(args.model, access_request(args), theory_options(args))
     model, path = done.model, done.model_file
     if args.json:
         print(json.dumps(done.to_json(), indent=2))

@@ -92,6 +92,28 @@ class TheoryOptions:
             raise ModelError(f"expected numba or numpy, got {self.backend!r}", parameter="backend")
 
 
+class AttackerView(Protocol):
+    """What a verdict for an attacker with its own model carries
+    (:class:`confaudit.maths.mismatch_verdict.AttackerJudgement`)."""
+
+    @property
+    def identical(self) -> bool: ...
+
+    @property
+    def measure(self) -> str: ...
+
+    @property
+    def model_name(self) -> str | None: ...
+
+    @property
+    def belief_verdict(self) -> Verdict: ...
+
+    @property
+    def belief_trace(self) -> float | None: ...
+
+    def to_json(self) -> dict[str, Any]: ...
+
+
 @dataclass(frozen=True, eq=False)
 class TheoryResult:
     """Everything the verdict keys of docs/json.md report, plus the arrays behind it."""
@@ -121,6 +143,8 @@ class TheoryResult:
     #: The attackers one step stronger (a :class:`confaudit.maths.stronger.StrongerAttackers`,
     #: set by ``confaudit check`` and the audits; typed by its JSON only, against a cycle).
     stronger_attackers: JsonDocument | None = None
+    #: The attacker's own model when it is not the truth's (``--attacker-model``).
+    attacker: AttackerView | None = None
 
     def to_json(self) -> dict[str, Any]:
         """The verdict keys of docs/json.md (JSON-ready), then the options and extras."""
@@ -134,6 +158,9 @@ class TheoryResult:
             )
         if self.stronger_attackers is not None:
             extra["stronger_attackers"] = self.stronger_attackers.to_json()
+        if self.attacker is not None:
+            extra["attacker_belief_trace"] = self.attacker.belief_trace
+            extra["attacker_model"] = self.attacker.to_json()
         return {
             "verdict": str(self.verdict),
             "perfectly_estimable": self.perfectly_estimable,

@@ -15,6 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
+from confaudit.audit.attacker_audit import audit_with_attacker_model
 from confaudit.audit.core import AuditOptions, AuditResult, audit
 from confaudit.errors import LogError, ModelError
 from confaudit.logs.logdata import Clock
@@ -118,11 +119,14 @@ def audit_file(
     selection: Selection | None = None,
     options: AuditOptions | None = None,
     theory: TheoryResult | None = None,
+    attacker: tuple[Model, str] | None = None,
 ) -> AuditResult:
     """Read and audit the log at ``path``.
 
     ``model`` is ``(Model, source)`` from :func:`load_audit_model`, or ``None`` to use the
     log's attachment; ``theory`` may carry a verdict already computed for that model.
+    ``attacker`` is the attacker's own model (``--attacker-model``), given the log's
+    operating point like the true model.
     """
     sel = selection or Selection()
     p = str(Path(path))
@@ -136,7 +140,12 @@ def audit_file(
         chosen, source = model
         log = read_for_model(path, chosen, sel)
     chosen = with_log_offset(chosen, log, p)
-    return audit(log, chosen, options, log_path=p, model_source=source, theory=theory)
+    if attacker is None:
+        return audit(log, chosen, options, log_path=p, model_source=source, theory=theory)
+    return audit_with_attacker_model(
+        log, chosen, with_log_offset(attacker[0], log, p), options, log_path=p,
+        model_source=source, attacker_source=attacker[1], theory=theory,
+    )  # fmt: skip
 
 
 def with_log_offset(model: Model, log: LogData, log_path: str) -> Model:

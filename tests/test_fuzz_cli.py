@@ -116,11 +116,8 @@ def _theory(draw: st.DrawFn) -> list[str]:
 @st.composite
 def command(draw: st.DrawFn, root: Path) -> tuple[list[str], list[Path], tuple[int, ...]]:
     f = files(root)
-    which = draw(
-        st.sampled_from(
-            ["check", "audit", "audit", "record", "import", "identify", "batch", "exposure"]
-        )
-    )
+    commands = ["check", "audit", "audit", "record", "import", "identify", "batch"]
+    which = draw(st.sampled_from([*commands, "exposure", "robustness"]))
     ok: tuple[int, ...] = (0, 2)
     model = str(
         draw(st.sampled_from([KS, f["evil"], f["csv"], root / "none.toml", "three-tank-KI"]))
@@ -128,6 +125,17 @@ def command(draw: st.DrawFn, root: Path) -> tuple[list[str], list[Path], tuple[i
     if which == "check":
         args = ["check", model, *_attacker(draw), *_theory(draw)]
         args += ["--json"] if draw(st.booleans()) else []
+    elif which == "robustness":
+        draws = draw(st.sampled_from(["1", "2", "0", "-1", "10001", "x"]))
+        args = ["robustness", model, "--draws", draws]
+        if draw(st.booleans()):
+            args += ["--levels", draw(st.sampled_from(["0.1", "0", "2", "nan", "1e-3,0.3", "x"]))]
+        if draw(st.integers(0, 3)) == 0:
+            args += ["--identify", draw(st.sampled_from(["20", "0", "1e300", "10000001", "x"]))]
+        if draw(st.booleans()):
+            args += ["--json", _output(draw, [model], root, "json")]
+        if draw(st.booleans()):
+            args.append("--force")
     elif which == "exposure":
         args = ["exposure", model, "--workers", draw(st.sampled_from(["1", "0", "-3", "64"]))]
         if draw(st.booleans()):
@@ -212,6 +220,10 @@ def command(draw: st.DrawFn, root: Path) -> tuple[list[str], list[Path], tuple[i
     elif which == "identify":
         log = str(f[draw(st.sampled_from(["good", "damaged"]))])
         args = ["identify", log, "-o", _output(draw, [log], root, "toml")]
+        if draw(st.integers(0, 2)) == 0:
+            args += ["--from-io"]
+        if draw(st.integers(0, 2)) == 0:
+            args += ["--order", draw(st.sampled_from(["0", "1", "3", "101", "-2", "x"]))]
         if draw(st.booleans()):
             args += ["--y-offset", draw(st.sampled_from(["0,0", "nan,1", "1", "x"]))]
         if draw(st.booleans()):

@@ -38,6 +38,11 @@ MAX_SAMPLE_TIME = 1e9
 MAX_LAG = 10_000
 #: Most channels (sensors and actuators) whose every tap set ``exposure`` judges (2**16).
 MAX_CHANNELS = 16
+#: Most perturbed or identifying attackers per level of ``robustness --draws``.
+MAX_DRAWS = 10_000
+#: Most samples an identifying attacker taps in ``robustness --identify`` (simulated and
+#: held in memory: about 1 GB for a small loop at the bound).
+MAX_IDENTIFY_SAMPLES = 10**7
 #: Most local worker processes of a batch (``--jobs``): each is a Python with numba and
 #: the audit's arrays, about 200 MB.
 MAX_JOBS = 1024
@@ -85,6 +90,24 @@ def check_jobs(jobs: int) -> None:
     """Raise :class:`ConfauditError` unless ``1 <= jobs <= MAX_JOBS``."""
     if not _integer(jobs) or not 1 <= jobs <= MAX_JOBS:
         raise ConfauditError(f"must be between 1 and {MAX_JOBS}, got {jobs!r}", parameter="jobs")
+
+
+def check_draws(draws: int) -> None:
+    """Raise :class:`ModelError` unless ``1 <= draws <= MAX_DRAWS``."""
+    if not _integer(draws) or not 1 <= draws <= MAX_DRAWS:
+        raise ModelError(
+            f"must be at least 1 and at most {MAX_DRAWS}, got {draws!r}", parameter="draws"
+        )
+
+
+def check_identify_samples(samples: tuple[int, ...]) -> None:
+    """Raise :class:`ModelError` unless every count is in ``1 .. MAX_IDENTIFY_SAMPLES``."""
+    bad = [n for n in samples if not _integer(n) or not 1 <= n <= MAX_IDENTIFY_SAMPLES]
+    if bad:
+        raise ModelError(
+            f"sample counts must be between 1 and {MAX_IDENTIFY_SAMPLES:.0e}, got {bad[0]!r}",
+            parameter="identify",
+        )
 
 
 def check_dimension(n: int, key: str, error: type[ConfauditError] = ModelError) -> None:

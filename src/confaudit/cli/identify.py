@@ -70,11 +70,19 @@ def run(args: argparse.Namespace) -> int:
 
     from confaudit import _atomic
     from confaudit._files import check_not_inputs
+    from confaudit.limits import MAX_DIMENSION
     from confaudit.workflows.identify_log import identify_log
     from confaudit.workflows.import_ import parse_values
 
     check_not_inputs([("output", args.output)], [args.log, *([args.plant] if args.plant else [])])
     _atomic.check_writable(Path(args.output), force=args.force)  # fail before the work
+    if args.order is not None and not 1 <= args.order <= MAX_DIMENSION:
+        from confaudit.errors import IdentificationError
+
+        raise IdentificationError(
+            f"must be between 1 and {MAX_DIMENSION} (the model dimension bound), got {args.order}",
+            parameter="order",
+        )
     if args.from_io:
         return _run_from_io(args)
     if args.order is not None:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 from pathlib import Path
 from typing import Any
 
@@ -46,6 +47,9 @@ def register(sub: Any) -> None:
     )
     p.add_argument("--json", metavar="OUT.json", help="write the study as JSON")
     p.add_argument("--report", metavar="OUT.md|OUT.html", help="write the report with plots")
+    p.add_argument(
+        "--force", action="store_true", help="overwrite --json and --report if they exist"
+    )
     add_theory_options(p)
     p.set_defaults(func=run)
 
@@ -53,29 +57,34 @@ def register(sub: Any) -> None:
 def run(args: argparse.Namespace) -> int:
     single_threaded_blas()
     from confaudit import _atomic
+    from confaudit._files import check_not_inputs
     from confaudit.errors import ModelError
+    from confaudit.limits import check_draws, check_identify_samples
     from confaudit.maths.robustness import LEVELS
-    from confaudit.model.file import open_model
+    from confaudit.model.file import open_model, resolve_model_path
     from confaudit.outputs.report.document import report_format
     from confaudit.outputs.robustness import robustness_summary, write_robustness_report
     from confaudit.workflows.import_ import parse_values
     from confaudit.workflows.robustness import run_robustness
 
+    outputs = [(k, Path(v)) for k, v in (("json", args.json), ("report", args.report)) if v]
+    check_not_inputs(outputs, [resolve_model_path(name) for name in args.models])
     if args.report:
         report_format(args.report)
-        _atomic.check_writable(Path(args.report))
-    if args.json:
-        _atomic.check_writable(Path(args.json))
+    for _, path in outputs:
+        _atomic.check_writable(path, force=args.force)
+    check_draws(args.draws)
     levels = LEVELS if args.levels is None else parse_values(args.levels, "--levels")
     identify = None
     if args.identify is not None:
         values = parse_values(args.identify, "--identify")
-        if any(v != int(v) or v < 1 for v in values):
+        if any(not math.isfinite(v) or v != int(v) or v < 1 for v in values):
             raise ModelError(
                 f"sample counts must be whole numbers >= 1, got {args.identify}",
                 parameter="identify",
             )
         identify = tuple(int(v) for v in values)
+        check_identify_samples(identify)
     if args.seed < 0:
         raise ModelError(f"must be >= 0, got {args.seed}", parameter="seed")
     models = [(m, str(path)) for m, path in (open_model(name) for name in args.models)]

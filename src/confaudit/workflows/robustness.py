@@ -13,6 +13,7 @@ from typing import Any
 
 import numpy as np
 
+from confaudit import limits
 from confaudit._validate import FloatArray
 from confaudit.maths import listening, robustness
 from confaudit.maths.robustness import Perturb, Sweep
@@ -113,6 +114,9 @@ def run_robustness(
     options: TheoryOptions | None = None,
 ) -> RobustnessStudy:
     """Run the studies for each ``(model, source)`` (see the module docstring)."""
+    limits.check_draws(draws)
+    if identify is not None:
+        limits.check_identify_samples(identify)
     out = []
     for model, source in models:
         t0 = time.perf_counter()

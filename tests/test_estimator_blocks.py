@@ -97,3 +97,68 @@ def test_one_sample_blocks_after_convergence(backend: str) -> None:
     for est, stepper in steps.items():
         parts = [stepper.step(y[a:b], miss[a:b]) for a, b in itertools.pairwise(edges)]
         assert _same(np.concatenate([p.xc_hat for p in parts]), whole[est].xc_hat)
+
+
+#: Tap sets and kinds of the tapped attacker (issue 12): sensors only, an actuator row
+#: beside them, every kind, the smoother at lags shorter and longer than a block.
+TAPS = [
+    ((0, 1), (), "predictor", 0),
+    ((0,), (1,), "filter", 0),
+    ((0, 1), (0,), "smoother", 5),
+    ((1,), (), "smoother", 40),
+]
+
+
+@settings(max_examples=16, deadline=None)
+@given(
+    name=st.sampled_from(["KS", "KU"]),
+    backend=st.sampled_from(["numba", "numpy"]),
+    tap=st.sampled_from(TAPS),
+    cuts=st.lists(st.integers(1, N - 1), min_size=1, max_size=8, unique=True),
+    gap=st.integers(0, N - 40),
+)
+def test_tapped_blocks_equal_the_whole_log(
+    name: str, backend: str, tap: tuple[tuple[int, ...], tuple[int, ...], str, int],
+    cuts: list[int], gap: int,
+) -> None:  # fmt: skip
+    """The tapped predictor, filter and fixed-lag smoother stepped in blocks: every output
+    of every sample bitwise that of one block, whatever the cuts (the smoother's outputs
+    lag ``L`` samples behind its blocks and the last block hands on the rest)."""
+    from confaudit.maths.access import Access, Estimate
+    from confaudit.maths.estimators.tapped import TappedStepper, run_tapped
+
+    sensors, actuators, kind, lag = tap
+    cuts = sorted(cuts)
+    model = load_model(bundled_model_path(f"three-tank-{name}"))
+    run = simulate(model, N, 7)
+    y, u = np.array(run.y), np.array(run.u)
+    y[gap : gap + 7] = np.nan
+    u[cuts[0] : cuts[0] + 3] = np.nan
+    access = Access(sensors, actuators, Estimate(kind), lag)
+    whole = run_tapped(model, access, y, u, backend=backend)  # type: ignore[arg-type]
+    stepper = TappedStepper(model, access, backend)  # type: ignore[arg-type]
+    miss = missing_samples(y)
+    edges = [0, *cuts, N]
+    parts = [
+        stepper.step(y[a:b], miss[a:b], u=u[a:b], last=b == N) for a, b in itertools.pairwise(edges)
+    ]
+    assert sum(p.rows for p in parts) == N
+    assert [p.k0 for p in parts] == list(itertools.accumulate([0] + [p.rows for p in parts[:-1]]))
+    for field, attr in (
+        ("xc_hat", "xc_hat"),
+        ("z", "x_hat"),
+        ("innovation", "innovation"),
+        ("innovation_cov", "innovation_cov"),
+        ("nis", "nis"),
+        ("dof", "nis_dof"),
+        ("sigma_c_diag", "sigma_c_diag"),
+        ("gain_constant", "gain_constant"),
+        ("missing", "missing"),
+    ):
+        got = np.concatenate([getattr(p, field) for p in parts])
+        assert _same(got, getattr(whole, attr)), field
+    if kind == "smoother":
+        assert np.isnan(whole.xc_hat[N - lag :]).all() and np.isfinite(whole.xc_hat[N // 2]).all()
+    assert _same(stepper.final_covariance, whole.final_covariance)
+    assert _same(stepper.gain, whole.gain)
+    assert stepper.converged_at == whole.converged_at

@@ -193,6 +193,8 @@ class AuditResult:
                 "missing_ranges": [list(r) for r in dmg.missing_ranges],
                 "nonfinite_samples": dmg.nonfinite_samples,
                 "notes": list(dmg.notes),
+                "dropped_messages": dmg.dropped_json(),
+                "off_grid_messages": dmg.off_grid_messages,
             },
             "time_jitter": None if log.time_jitter is None else log.time_jitter.to_json(),
             "sources": [s.to_json() for s in log.sources],

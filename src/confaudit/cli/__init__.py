@@ -11,10 +11,12 @@ choice gets a "did you mean" (difflib; argparse has ``suggest_on_error`` only fr
 from __future__ import annotations
 
 import argparse
+import contextlib
 import difflib
 import importlib
 import importlib.metadata
 import importlib.util
+import io
 import os
 import re
 import sys
@@ -44,6 +46,8 @@ VERSIONED = ("mcap", "numpy", "scipy", "rerun-sdk", "rosbags", "cvxpy", "numba")
 
 EXIT_OK = 0
 EXIT_BAD_INPUT = 2
+#: stdout was closed early (``confaudit check M | head``): 128 + SIGPIPE, as a shell says.
+EXIT_BROKEN_PIPE = 141
 
 
 class _Parser(argparse.ArgumentParser):
@@ -51,7 +55,10 @@ class _Parser(argparse.ArgumentParser):
     "did you mean" for a mistyped command, option or choice."""
 
     def error(self, message: str) -> NoReturn:
-        self.exit(EXIT_BAD_INPUT, f"{self.prog}: error: {message}{_suggestion(self, message)}\n")
+        from confaudit.cli._guard import terminal_safe
+
+        text = f"{_one_line(message)}{_suggestion(self, message)}"
+        self.exit(EXIT_BAD_INPUT, f"{self.prog}: error: {terminal_safe(text)}\n")
 
 
 def _suggestion(parser: argparse.ArgumentParser, message: str) -> str:
@@ -121,7 +128,14 @@ def _command(argv: Sequence[str]) -> str:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """Entry point of the ``confaudit`` script; returns the exit status."""
+    """Entry point of the ``confaudit`` script; returns the exit status.
+
+    The command runs under :mod:`confaudit.cli._guard`: its output escaped, stop signals
+    turned into a clean line and 130/143, numerical warnings kept off the terminal.
+    """
+    from confaudit.cli._guard import StopSignals, numeric_warnings, safe_stdout
+
+    script = argv is None  # run as the confaudit script, not called by a program
     argv = list(sys.argv[1:] if argv is None else argv)
     if "_ARGCOMPLETE" in os.environ:  # the shell asks for completions: it needs every command
         import argcomplete
@@ -132,17 +146,70 @@ def main(argv: Sequence[str] | None = None) -> int:
     if extra:
         _unrecognised(parser, args.command, extra)
     args = parser.parse_args(argv)
-    try:
-        status: int = args.func(args)
-    except ConfauditError as exc:
-        flags = {**_flags(parser, args.command), **getattr(args, "flag_names", {})}
-        text = exc.render(lambda p: flags.get(p, p), "use")
-        print(f"confaudit {args.command}: {_one_line(text)}", file=sys.stderr)
-        return EXIT_BAD_INPUT
-    except KeyboardInterrupt:
-        print(f"confaudit {args.command}: interrupted", file=sys.stderr)
-        return 130
+    stop = StopSignals()
+    status = EXIT_BAD_INPUT
+    with numeric_warnings() as warned:
+        try:
+            with stop, safe_stdout():
+                status = int(args.func(args))
+        except ConfauditError as exc:
+            if stop.signum is not None:
+                return _stopped(args.command, stop.name, stop.status, leave=script)
+            flags = {**_flags(parser, args.command), **getattr(args, "flag_names", {})}
+            text = exc.render(lambda p: flags.get(p, p), "use")
+            _say(args.command, text)
+            return EXIT_BAD_INPUT
+        except KeyboardInterrupt:
+            return _stopped(args.command, stop.name, stop.status, leave=script)
+        except BrokenPipeError:
+            # the reader of stdout went away (``| head``): nothing more to say to anyone
+            _silence_stdout()
+            return EXIT_BROKEN_PIPE
+        except OSError as exc:
+            if stop.signum is not None:
+                return _stopped(args.command, stop.name, stop.status, leave=script)
+            # the operating system refused a file the command was given (a name too long,
+            # a device gone): bad input, said on one line like every other
+            where = f"{exc.filename}: " if exc.filename else ""
+            _say(args.command, f"{where}{exc.strerror or exc}")
+            return EXIT_BAD_INPUT
+        except BaseException:
+            # a stop met inside a library call can surface as another exception
+            # (numba: SystemError "returned a result with an exception set")
+            if stop.signum is not None:
+                return _stopped(args.command, stop.name, stop.status, leave=script)
+            raise
+    if warned:
+        more = f" (and {len(warned) - 1} more)" if len(warned) > 1 else ""
+        _say(args.command, f"warning: floating-point trouble in the numerics: {warned[0]}{more}")
     return status
+
+
+def _silence_stdout() -> None:
+    try:
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+    except (OSError, ValueError, io.UnsupportedOperation):
+        pass
+
+
+def _stopped(command: str, name: str, status: int, *, leave: bool = False) -> int:
+    """The line of a stopped command; with ``leave`` (the ``confaudit`` script itself), the
+    process ends here: a kernel still running in a worker thread must not hold its exit."""
+    _say(command, f"interrupted by {name}: stopped")
+    if leave:
+        with contextlib.suppress(Exception):
+            sys.stdout.flush()
+            sys.stderr.flush()
+        os._exit(status)
+    return status
+
+
+def _say(command: str, text: str) -> None:
+    """One clean line on stderr (untrusted text escaped, whitespace folded)."""
+    from confaudit.cli._guard import terminal_safe
+
+    print(f"confaudit {command}: {terminal_safe(_one_line(text))}", file=sys.stderr)
 
 
 def _unrecognised(parser: argparse.ArgumentParser, command: str, extra: list[str]) -> NoReturn:

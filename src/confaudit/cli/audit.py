@@ -67,6 +67,12 @@ def register(sub: Any) -> None:
         "full: every sample of every trace (about 400 bytes a sample)",
     )
     p.add_argument(
+        "--force",
+        action="store_true",
+        help="overwrite the output files (--json, --report and its PNG files, --rrd, "
+        "--mcap-out, --foxglove-layout) if they exist; never the log or the model read",
+    )
+    p.add_argument(
         "--fail-on-leak",
         action="store_true",
         help="exit 3 when the verdict is leaks or leaks-slowly (see --against)",
@@ -102,7 +108,10 @@ def run(args: argparse.Namespace) -> int:
         mcap=_path(args.mcap_out),
         foxglove_layout=_path(args.foxglove_layout),
     )
-    outputs.check(inputs=tuple(p for p in (args.log, args.model) if p is not None))
+    model = load_audit_model(args.model)
+    attacker = load_audit_model(args.attacker_model)
+    inputs = [args.log] + [m[1] for m in (model, attacker) if m is not None]
+    outputs.check(force=args.force, inputs=inputs)
     stream = outputs.rrd_stream()
     try:
         with progress_bar("auditing", "bar", "percent", "remaining") as bar:
@@ -114,10 +123,10 @@ def run(args: argparse.Namespace) -> int:
 
             result = audit_file(
                 args.log,
-                model=load_audit_model(args.model),
+                model=model,
                 selection=selection(args),
                 options=options,
-                attacker=load_audit_model(args.attacker_model),
+                attacker=attacker,
                 tap=stream,
                 progress=advance if bar is not None else None,
                 # the audit MCAP holds every sample of every trace

@@ -17,6 +17,7 @@ import numpy as np
 
 from confaudit import _exactsum as es
 from confaudit.errors import LogError
+from confaudit.limits import MAX_SAMPLE_TIME, MIN_SAMPLE_TIME, check_sample_time
 from confaudit.logs import grid
 from confaudit.logs.decode import Series, decode_topic, topic_channels
 from confaudit.logs.fastpath import F64Array
@@ -95,6 +96,8 @@ class Assembler:
         self.clock = clock
         self.notes: list[str] = list(scan.notes)
         self.topics = sorted({c.topic for c in scan.channels.values()})
+        self.model_toml_problem: str | None = None
+        self.line = grid.Timeline(0, 0, 0, 0)  # the first measurement topic's, once known
 
     def _missing_topic(self, role: str, topic: str) -> LogError:
         if not self.topics:
@@ -196,10 +199,11 @@ class Assembler:
             metadata=metadata,
             channels=self._channels(),
             sources=tuple(sources),
-            damage=self._damage(usable, int(present_bad[lo:hi].sum())),
+            damage=self._damage(usable, int(present_bad[lo:hi].sum()), sources),
             missing_samples=int((~usable).sum()),
             used_fast_path=all(s.fast for s in (*meas, xc, u) if s is not None),
             profile=self.scan.profile,
+            model_toml_problem=self.model_toml_problem,
             time_jitter=jitter,
         )
 
@@ -233,7 +237,7 @@ class Assembler:
         deviation: list[F64Array] = []
         for s in meas:
             p = grid.place(s.times, t0, ts_ns, samples)
-            deviation.append(((s.times[p.rows] - t0) - p.k * ts_ns) / 1e9)
+            deviation.append((grid.relative(s.times[p.rows], t0) - p.k * ts_ns) / 1e9)
             w = s.values.shape[1]
             block = s.values[p.rows]
             y[p.k, col : col + w] = block
@@ -271,8 +275,14 @@ class Assembler:
         sources.append(self._source(role, series, p))
         return grid.fill(samples, series.values, p)
 
-    def _damage(self, usable: grid.BoolArray, nonfinite: int) -> DamageReport:
+    def _damage(
+        self, usable: grid.BoolArray, nonfinite: int, sources: list[SourceInfo]
+    ) -> DamageReport:
         return DamageReport(
+            duplicate_messages=sum(s.duplicates for s in sources),
+            outside_messages=sum(s.outside for s in sources),
+            undecodable_messages=sum(s.undecodable for s in sources),
+            off_grid_messages=sum(s.off_grid for s in sources),
             damaged=self.scan.damaged,
             chunks_total=self.scan.chunks_total,
             chunks_lost=self.scan.chunks_lost,
@@ -296,6 +306,8 @@ class Assembler:
             fast=s.fast,
             undecodable=s.undecodable,
             duplicates=p.duplicates,
+            outside=p.outside,
+            off_grid=p.off_grid,
             field_inferred=s.field_inferred,
             labels=s.labels,
             units=s.units,
@@ -319,9 +331,11 @@ class Assembler:
             if att.name == MODEL_ATTACHMENT:
                 try:
                     return att.data.decode("utf-8")
-                except UnicodeDecodeError:
+                except UnicodeDecodeError as exc:
+                    self.model_toml_problem = f"it is not UTF-8 text (byte {exc.start})"
                     self.notes.append("model.toml attachment is not UTF-8: ignored")
                     return None
+        self.model_toml_problem = self.scan.bad_attachments.get(MODEL_ATTACHMENT)
         return None
 
     def _metadata(self) -> Mapping[str, Mapping[str, str]]:
@@ -343,7 +357,7 @@ class Assembler:
     ) -> tuple[float, SampleTimeSource]:
         if given is not None:
             return choose_sample_time(given, None, first.topic, metadata, model_toml, model_ts, [])
-        steps = np.diff(np.sort(first.times))
+        steps = np.diff(np.sort(grid.unsigned(first.times)))
         steps = steps[steps > 0]
         spacing = float(np.median(steps)) / 1e9 if steps.size else None
         return choose_sample_time(
@@ -351,15 +365,29 @@ class Assembler:
         )
 
     def _t0(self, first: Series, ts_ns: float, metadata: Mapping[str, Mapping[str, str]]) -> int:
+        line = grid.timeline(first.times, ts_ns)
+        self.line = line
+        if line.outliers:
+            self.notes.append(
+                f"{line.outliers} messages on {first.topic} lie more than "
+                f"{grid.MAX_GAP_SAMPLES} samples away from the others: outside the grid"
+            )
         ids = {c.id for c in topic_channels(self.scan, first.topic)}
-        return choose_t0(
-            int(first.times.min()), ts_ns, metadata, self.scan.lost_spans, ids, self.notes
-        )
+        return choose_t0(line.t0, ts_ns, metadata, self.scan.lost_spans, ids, self.notes)
 
     def _samples(self, meas: list[Series], t0: int, ts_ns: float) -> int:
+        end = int(grid.grid_index(np.array([self.line.last], np.uint64), t0, ts_ns)[0])
+        reach = end + grid.MAX_GAP_SAMPLES
+        others = []
+        for s in meas[1:]:
+            k = grid.grid_index(s.times, t0, ts_ns)
+            k = k[k <= reach]
+            if k.size:
+                others.append(int(k.max()))
         ids = {c.id for c in topic_channels(self.scan, meas[0].topic)}
         return grid_samples(
-            [int(s.times.max()) for s in meas],
+            end,
+            others,
             sum(s.values.shape[0] for s in meas),
             t0,
             ts_ns,
@@ -402,14 +430,12 @@ def choose_sample_time(
     notes: list[str],
 ) -> tuple[float, SampleTimeSource]:
     """The sample time and where it came from (:class:`ReadOptions`): ``given``, else the
-    first stated value that agrees with ``spacing`` (the median positive spacing of the
-    first measurement topic's log times, seconds), else ``spacing`` itself."""
+    first stated value that fits the nanosecond clock (:data:`~confaudit.limits.MIN_SAMPLE_TIME`
+    to :data:`~confaudit.limits.MAX_SAMPLE_TIME`) and agrees with ``spacing`` (the median
+    positive spacing of the first measurement topic's log times, seconds), else
+    ``spacing`` itself, which must fit the clock too."""
     if given is not None:
-        if not (math.isfinite(given) and given > 0):
-            raise LogError(
-                f"must be a positive number of seconds, not {given}", parameter="sample_time"
-            )
-        return float(given), "argument"
+        return check_sample_time(given, error=LogError, parameter="sample_time"), "argument"
     stated: list[tuple[SampleTimeSource, Any]] = [
         ("metadata", metadata.get(METADATA_NAME, {}).get("sample_time")),
         ("model.toml", _toml_sample_time(model_toml)),
@@ -420,11 +446,15 @@ def choose_sample_time(
             continue
         try:
             value = float(raw)
-        except (TypeError, ValueError):
+        except (TypeError, ValueError, OverflowError):
             notes.append(f"sample_time in {source} is not a number: ignored")
             continue
         if not (math.isfinite(value) and value > 0):
             notes.append(f"sample_time in {source} is not positive: ignored")
+        elif not MIN_SAMPLE_TIME <= value <= MAX_SAMPLE_TIME:
+            notes.append(
+                f"sample_time {value:g} in {source} does not fit the nanosecond clock: ignored"
+            )
         elif spacing is not None and abs(value - spacing) > SAMPLE_TIME_RTOL * value:
             notes.append(
                 f"sample_time {value} in {source} disagrees with the message spacing "
@@ -435,6 +465,12 @@ def choose_sample_time(
     if spacing is None or spacing <= 0:
         raise LogError(
             f"cannot tell the sample time from {topic} (fewer than two distinct log times): give it"
+        )
+    if not MIN_SAMPLE_TIME <= spacing <= MAX_SAMPLE_TIME:
+        raise LogError(
+            f"the messages on {topic} are {spacing:g} s apart, which is no sample "
+            f"time (between {MIN_SAMPLE_TIME:g} s and {MAX_SAMPLE_TIME:g} s): give it",
+            fix="sample_time",
         )
     return spacing, "message spacing"
 
@@ -447,12 +483,16 @@ def choose_t0(
     ids: set[int],
     notes: list[str],
 ) -> int:
-    """Log time of grid point 0: the first recovered measurement, moved back by the
-    whole samples a lost chunk held before it, or the recorder's exact ``t0_ns``."""
+    """Log time of grid point 0: ``t_first`` (the phase of the first measurement topic's
+    timeline, :func:`.grid.timeline`), moved back by the whole samples a lost chunk held
+    before it (one within :data:`.grid.MAX_GAP_SAMPLES` samples), or the recorder's exact
+    ``t0_ns``."""
+    reach = grid.MAX_GAP_SAMPLES * ts_ns
     earlier = [
         span.start_time
         for span in lost_spans
-        if span.start_time < t_first and (not span.channels or span.channels & ids)
+        if t_first - reach <= span.start_time < t_first
+        and (not span.channels or span.channels & ids)
     ]
     t0 = t_first
     if earlier:
@@ -468,18 +508,25 @@ def choose_t0(
 
 
 def grid_samples(
-    last_times: Sequence[int],
+    end: int,
+    others: Sequence[int],
     messages: int,
     t0: int,
     ts_ns: float,
     lost_spans: Sequence[LostSpan],
     ids: set[int],
 ) -> int:
-    """Grid points up to the last measurement (or the end of a lost chunk that held one)."""
-    last = max(int(grid.grid_index(np.array([t]), t0, ts_ns)[0]) for t in last_times)
+    """Grid points up to ``end`` (the last grid point of the first measurement topic's
+    timeline), or a little later where another measurement topic (``others``: the last
+    grid point of each that lies within :data:`.grid.MAX_GAP_SAMPLES` of ``end``) or a
+    lost chunk that held measurements goes on; never to a log time far beyond."""
+    reach = end + grid.MAX_GAP_SAMPLES
+    last = max([end, *(k for k in others if k <= reach)])
     for span in lost_spans:
         if not span.channels or span.channels & ids:
-            last = max(last, int(grid.grid_index(np.array([span.end_time]), t0, ts_ns)[0]))
+            k_end = int(grid.grid_index(np.array([span.end_time], np.uint64), t0, ts_ns)[0])
+            if k_end <= reach:
+                last = max(last, k_end)
     samples = last + 1
     if samples < 1 or samples > 10 * messages + 1_000_000:
         raise LogError(

@@ -13,8 +13,10 @@ never raised; only an unusable log raises :class:`~confaudit.errors.LogError`.
 from __future__ import annotations
 
 import os
+from pathlib import Path
 from typing import Unpack
 
+from confaudit._files import open_regular
 from confaudit.errors import LogError
 from confaudit.logs.assemble import Assembler, ReadOptions, one_line
 from confaudit.logs.logdata import (
@@ -55,7 +57,12 @@ def read_log(path: str | os.PathLike[str], **options: Unpack[ReadOptions]) -> Lo
         Unreadable, empty or non-MCAP file, unknown topic, no usable measurement, a
         field that is missing/ambiguous/not numeric, or a width that disagrees.
     """
-    target = bag_target(path)
+    try:
+        target = bag_target(path)
+    except (OSError, ValueError) as exc:  # a name the OS refuses (too long, a NUL byte)
+        raise LogError(f"cannot read log {os.fspath(path)!r}: {exc}") from None
+    if target is not None:
+        _check_regular_parts(target[1])
     if target is not None and target[0] != "mcap":
         try:
             scan = read_bag(target[0], target[1])
@@ -64,12 +71,24 @@ def read_log(path: str | os.PathLike[str], **options: Unpack[ReadOptions]) -> Lo
             raise LogError(one_line(exc.detail), parameter=exc.parameter, fix=exc.fix) from None
     if target is not None:
         path = target[1]
-    try:
-        with open(path, "rb") as fh:
+    with open_regular(path, "log", LogError) as fh:
+        try:
             data = fh.read()
-    except OSError as exc:
-        raise LogError(f"cannot read log {os.fspath(path)}: {exc.strerror or exc}") from None
+        except OSError as exc:
+            raise LogError(f"cannot read log {os.fspath(path)}: {exc.strerror or exc}") from None
     return read_log_bytes(data, **options)
+
+
+def _check_regular_parts(path: Path) -> None:
+    """A bag file, or the files of a bag directory that a reader opens, must be regular
+    files: a FIFO among them would block the read forever."""
+    if path.is_dir():
+        parts = [p for p in sorted(path.iterdir()) if p.suffix in (".db3", ".mcap", ".yaml")]
+    else:
+        parts = [path]
+    for part in parts:
+        with open_regular(part, "log", LogError):
+            pass
 
 
 def read_log_bytes(data: bytes, **options: Unpack[ReadOptions]) -> LogData:

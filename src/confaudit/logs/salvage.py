@@ -102,20 +102,27 @@ class Scan:
     truncated: bool = False
     damaged: bool = False
     notes: list[str] = field(default_factory=list)
+    #: Attachments found but not usable, by name: why.
+    bad_attachments: dict[str, str] = field(default_factory=dict)
 
 
 #: Receives a recovered block with the schemas and channels known at that point.
 BlockSink = Callable[[Block, dict[int, rec.SchemaRecord], dict[int, rec.ChannelRecord]], None]
 
 
-def _check_magic(data: bytes | mmap.mmap) -> None:
+def _check_magic(data: bytes | mmap.mmap) -> bool:
+    """Whether the leading magic is damaged (a flip or two in a file that is MCAP
+    otherwise); raises :class:`LogError` for an empty, cut or non-MCAP file."""
     if not len(data):
         raise LogError("empty file: not an MCAP log")
     head = bytes(data[: len(rec.MAGIC)])
-    if head != rec.MAGIC:
-        if rec.MAGIC.startswith(head):
-            raise LogError(f"MCAP file cut after {len(data)} bytes: no records")
+    if head == rec.MAGIC:
+        return False
+    if rec.MAGIC.startswith(head) and len(data) <= len(rec.MAGIC):
+        raise LogError(f"MCAP file cut after {len(data)} bytes: no records")
+    if not _damaged_magic(data):
         raise LogError("not an MCAP file (the MCAP magic bytes are missing)")
+    return True
 
 
 def scan_file(data: bytes) -> Scan:
@@ -124,12 +131,14 @@ def scan_file(data: bytes) -> Scan:
     Raises
     ------
     LogError
-        Only when ``data`` is empty or does not start with the MCAP magic; damage is
-        reported in the returned :class:`Scan`.
+        Only when ``data`` is empty or does not start with the MCAP magic (a magic with a
+        byte or two damaged, followed by a Header record or matched by the closing magic,
+        is read on, and reported as damage); other damage is reported in the returned
+        :class:`Scan`.
     """
-    _check_magic(data)
+    bad_magic = _check_magic(data)
     with ThreadPoolExecutor(max_workers=_workers()) as pool:
-        return Walker(data, pool).run()
+        return _mark_magic(Walker(data, pool).run(), bad_magic)
 
 
 def scan_stream(
@@ -139,11 +148,28 @@ def scan_stream(
     order recovered: file order, but for chunks that only the summary's index finds
     after the walk) instead of kept; the returned :class:`Scan` has no blocks.
     ``on_summary`` is called with the walker once the summary is read, before the walk."""
-    _check_magic(data)
+    bad_magic = _check_magic(data)
     with ThreadPoolExecutor(max_workers=_workers()) as pool:
         walker = Walker(data, pool, sink)
         walker.on_summary = on_summary
-        return walker.run()
+        return _mark_magic(walker.run(), bad_magic)
+
+
+def _mark_magic(scan: Scan, bad_magic: bool) -> Scan:
+    if bad_magic:
+        scan.damaged = True
+        scan.notes.insert(0, "the leading MCAP magic is damaged: the records after it were read")
+    return scan
+
+
+def _damaged_magic(data: bytes | mmap.mmap) -> bool:
+    """A leading magic hit by a flip or two, in a file that is MCAP otherwise."""
+    n = len(rec.MAGIC)
+    if len(data) < n + 9:
+        return False
+    head = bytes(data[:n])
+    wrong = sum(a != b for a, b in zip(head, rec.MAGIC, strict=True))
+    return wrong <= 2 and (data[n] == rec.OP_HEADER or bytes(data[-n:]) == rec.MAGIC)
 
 
 def _workers() -> int:
@@ -487,6 +513,7 @@ class Walker:
             self.out.crc_failures += 1
             self.out.damaged = True
             self.out.notes.append(f"attachment {att.name!r} CRC mismatch: ignored")
+            self.out.bad_attachments.setdefault(att.name, "its CRC does not match (corrupt)")
 
     # -- recovery ----------------------------------------------------------------------------
 

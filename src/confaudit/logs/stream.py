@@ -37,7 +37,9 @@ from typing import Any
 
 import numpy as np
 
+from confaudit._files import open_regular
 from confaudit.errors import LogError
+from confaudit.limits import MAX_SAMPLE_TIME, MIN_SAMPLE_TIME
 from confaudit.logs import _placekernel as _pk
 from confaudit.logs import grid
 from confaudit.logs import records as rec
@@ -97,6 +99,8 @@ class GridPlan:
     has_u: bool
     metadata: Mapping[str, Mapping[str, str]]
     model_toml: str | None
+    #: Why a ``model.toml`` attachment could not be used (:attr:`.LogInfo.model_toml_problem`).
+    model_toml_problem: str | None = None
 
 
 @dataclass(frozen=True)
@@ -142,10 +146,12 @@ class LogStream:
         self.path = os.fspath(path)
         self.options = options
         self.known = plan
+        # a regular file only: a FIFO would block the walk forever (closed by close())
+        self.fh = open_regular(self.path, "log", LogError)
         try:
-            self.fh = open(self.path, "rb")  # noqa: SIM115 (closed by close())
             size = os.fstat(self.fh.fileno()).st_size
         except OSError as exc:
+            self.fh.close()
             raise LogError(f"cannot read log {self.path}: {exc.strerror or exc}") from None
         if size == 0:
             self.fh.close()
@@ -375,7 +381,7 @@ class LogStream:
             return self.known
         o = self.options
         metadata = self._stated_metadata()
-        model_toml = self._stated_model()
+        model_toml, problem = self._stated_model()
         times = np.concatenate(first_times) if first_times else np.zeros(0, np.int64)
         steps = np.diff(times)
         steps = steps[steps > 0]
@@ -394,13 +400,17 @@ class LogStream:
             ts, source = 1.0, "message spacing"  # a guess the end of the pass corrects
         ts_ns = ts * 1e9
         t_first = int(times[0]) if times.size else 0
+        if t_first < 0:
+            raise NotStreamable("log times beyond 2^63 ns")  # the in-memory reader's
         ids = {c.id for c in self.channels.values() if c.topic == topic}
         t0 = choose_t0(t_first, ts_ns, metadata, self.lost_before, ids, [])
         samples = self._samples_guess(t0, ts_ns, times)
         lo, hi = window(o.get("start"), o.get("end"), ts, samples)
         has_xc = any(r.role == "controller_state" for r in self.roles)
         has_u = any(r.role == "actuator" for r in self.roles)
-        return GridPlan(ts, source, t0, samples, lo, hi, has_xc, has_u, metadata, model_toml)
+        return GridPlan(
+            ts, source, t0, samples, lo, hi, has_xc, has_u, metadata, model_toml, problem
+        )
 
     def _samples_guess(self, t0: int, ts_ns: float, times: I64Array) -> int:
         meas = {r.tf.topic for r in self.roles if r.role == "measurement"}
@@ -427,8 +437,10 @@ class LogStream:
             out.setdefault(name, MappingProxyType(dict(record)))
         return MappingProxyType(out)
 
-    def _stated_model(self) -> str | None:
+    def _stated_model(self) -> tuple[str | None, str | None]:
+        """The ``model.toml`` attachment's text, or why it cannot be used."""
         assert self.summary is not None
+        problem = self.walker.out.bad_attachments.get(MODEL_ATTACHMENT)
         atts = list(self.walker.out.attachments)
         for offset in self.summary["attachments"]:
             got = _indexed(self.mm, offset, rec.OP_ATTACHMENT)
@@ -440,13 +452,15 @@ class LogStream:
                 continue
             if ok:
                 atts.append(att)
+            elif att.name == MODEL_ATTACHMENT:
+                problem = problem or "its CRC does not match (corrupt)"
         for att in atts:
             if att.name == MODEL_ATTACHMENT:
                 try:
-                    return att.data.decode("utf-8")
-                except UnicodeDecodeError:
-                    return None
-        return None
+                    return att.data.decode("utf-8"), None
+                except UnicodeDecodeError as exc:
+                    return None, f"it is not UTF-8 text (byte {exc.start})"
+        return None, problem
 
     # -- the rows -------------------------------------------------------------------------------
 
@@ -642,13 +656,31 @@ class LogStream:
                 )
         ts_ns = ts * 1e9
         ids0 = {c.id for c in scan.channels.values() if c.topic == meas[0].tf.topic}
-        assert first.first_time is not None
-        t0 = choose_t0(first.first_time, ts_ns, metadata, scan.lost_spans, ids0, helper.notes)
-        last = [
-            asm.placed(j).last_time for j, r in enumerate(self.roles) if r.role == "measurement"
-        ]
+        assert first.first_time is not None and first.last_time is not None
+        # grid.timeline's phase: known in one pass for the plan's sample time only (a
+        # final one that differs reads the log again, with this t0 to check)
+        t_first = (
+            asm.spacing.timeline_first(ts_ns)
+            if ts_ns == plan.sample_time * 1e9
+            else first.first_time
+        )
+        if t_first < 0:
+            raise NotStreamable("log times beyond 2^63 ns")
+        t0 = choose_t0(t_first, ts_ns, metadata, scan.lost_spans, ids0, helper.notes)
+        end = int(grid.grid_index(np.array([first.last_time]), t0, ts_ns)[0])
+        others = []
+        for j, r in enumerate(self.roles[1:], start=1):
+            last_time = asm.placed(j).last_time
+            if r.role == "measurement" and last_time is not None:
+                k = int(grid.grid_index(np.array([last_time]), t0, ts_ns)[0])
+                if k > end + grid.MAX_GAP_SAMPLES:
+                    # the in-memory reader would end the grid at that topic's last message
+                    # within reach, which one pass does not keep
+                    raise NotStreamable(f"{r.tf.topic} goes on far beyond the first topic")
+                others.append(k)
         samples = grid_samples(
-            [t for t in last if t is not None],
+            end,
+            others,
             sum(rows[id(r)] for r in meas),
             t0,
             ts_ns,
@@ -683,6 +715,8 @@ class LogStream:
                     fast=r.decoder.fast,
                     undecodable=r.decoder.undecodable,
                     duplicates=p.duplicates,
+                    outside=p.outside,
+                    off_grid=p.off_grid,
                     field_inferred=r.tf.field is None,
                     labels=labels,
                     units=units,
@@ -691,7 +725,19 @@ class LogStream:
         lo, hi = window(o.get("start"), o.get("end"), ts, samples)
         has_xc = "controller_state" in extra_rows
         has_u = "actuator" in extra_rows
-        final = GridPlan(ts, source, t0, samples, lo, hi, has_xc, has_u, metadata, model_toml)
+        final = GridPlan(
+            ts,
+            source,
+            t0,
+            samples,
+            lo,
+            hi,
+            has_xc,
+            has_u,
+            metadata,
+            model_toml,
+            helper.model_toml_problem,
+        )
         if _differs(final, plan):
             return StreamEnd(None, final)
         if asm.missing == hi - lo:
@@ -706,6 +752,7 @@ class LogStream:
             sample_time_source=source,
             samples=hi - lo,
             model_toml=model_toml,
+            model_toml_problem=helper.model_toml_problem,
             metadata=metadata,
             channels=self._channel_info(scan),
             sources=tuple(sources),
@@ -719,6 +766,10 @@ class LogStream:
                 missing_ranges=tuple(asm.ranges),
                 nonfinite_samples=asm.nonfinite,
                 notes=tuple(one_line(n) for n in helper.notes),
+                duplicate_messages=sum(x.duplicates for x in sources),
+                outside_messages=sum(x.outside for x in sources),
+                undecodable_messages=sum(x.undecodable for x in sources),
+                off_grid_messages=sum(x.off_grid for x in sources),
             ),
             missing_samples=asm.missing,
             used_fast_path=all(r.decoder.fast for r in self.roles),
@@ -791,9 +842,9 @@ def _stated(
     for v in raw:
         try:
             x = float(v)  # type: ignore[arg-type]
-        except (TypeError, ValueError):
+        except (TypeError, ValueError, OverflowError):
             continue
-        if np.isfinite(x) and x > 0:
+        if MIN_SAMPLE_TIME <= x <= MAX_SAMPLE_TIME:
             return True
     return False
 

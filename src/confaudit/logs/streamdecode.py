@@ -14,12 +14,12 @@ from __future__ import annotations
 
 import numpy as np
 
-from confaudit.errors import LogError
 from confaudit.logs import decode as dec
 from confaudit.logs import fields
 from confaudit.logs.fastpath import F64Array, I64Array
 from confaudit.logs.records import ChannelRecord, SchemaRecord
 from confaudit.logs.salvage import Block, Scan
+from confaudit.logs.streamgrid import NotStreamable
 
 
 class BlockDecoder:
@@ -95,7 +95,11 @@ class BlockDecoder:
         if self.allow_fast and plan.fast is not None:
             got = dec._fast(scan, pieces, plan)
         if got is None:
-            got, bad = dec._library(scan, pieces, plan, kind, decoder, self.topic)
+            seen: set[int] = set()
+            got, bad = dec._library(scan, pieces, plan, kind, decoder, self.topic, seen)
+            if len(seen) > 1:
+                # which width is the log's (the majority) is known only at its end
+                raise NotStreamable(f"messages on {self.topic} hold vectors of different widths")
             self.fast = False
             if bad.any():
                 self.undecodable += int(bad.sum())
@@ -105,10 +109,7 @@ class BlockDecoder:
             if self.width is None:
                 self.width = w
             elif w != self.width:
-                raise LogError(
-                    f"topic {self.topic} field {plan.name}: messages hold vectors of different "
-                    f"lengths ({self.width} and {w})"
-                )
+                raise NotStreamable(f"messages on {self.topic} hold vectors of different widths")
         return index, got
 
     def finish(self, channels: dict[int, ChannelRecord], schemas: dict[int, SchemaRecord]) -> None:

@@ -21,7 +21,8 @@ import numpy as np
 import numpy.typing as npt
 
 from confaudit._validate import FloatArray, frozen
-from confaudit.errors import ModelError
+from confaudit.errors import ModelError, TheoryError
+from confaudit.limits import check_horizon
 from confaudit.maths import riccati
 from confaudit.maths.access import Access, CrossCheck
 from confaudit.maths.assumptions import check_assumptions
@@ -62,7 +63,8 @@ class TheoryOptions:
     unit_circle_tol
         ``|rho(Ac) - 1| <= unit_circle_tol`` counts as a mode on the unit circle.
     horizon
-        Steps of the Riccati recursion (the paper ran ``10**6``).
+        Steps of the Riccati recursion (the paper ran ``10**6``; at most
+        :data:`~confaudit.limits.MAX_HORIZON`).
     backend
         Engine of the recursion.
     """
@@ -85,9 +87,7 @@ class TheoryOptions:
                 bounds = f"{'[' if closed else '('}{lo:g}, {hi:g})"
                 raise ModelError(f"must be in {bounds}, got {v!r}", parameter=key)
             object.__setattr__(self, key, float(v))
-        h = self.horizon
-        if isinstance(h, bool) or not isinstance(h, int | np.integer) or h < 1:
-            raise ModelError(f"must be an integer >= 1, got {h!r}", parameter="horizon")
+        check_horizon(self.horizon)
         if self.backend not in get_args(riccati.Backend):
             raise ModelError(f"expected numba or numpy, got {self.backend!r}", parameter="backend")
 
@@ -241,8 +241,19 @@ def analyse(
     Without a plant (or an actuator map) only the controller replica is judged; with an
     unstable closed loop no verdict is possible (Assumption 2 fails); otherwise the
     Riccati recursion from ``Sigma0`` decides (Theorem 1, Propositions 2-4).
+
+    Raises
+    ------
+    TheoryError
+        A matrix equation of the model cannot be solved in floating point (LAPACK gives up).
     """
-    opt = options or TheoryOptions()
+    try:
+        return _analyse(model, options or TheoryOptions(), store_diag)
+    except np.linalg.LinAlgError as exc:
+        raise TheoryError(f"the model's matrices defeat the linear algebra ({exc})") from None
+
+
+def _analyse(model: Model, opt: TheoryOptions, store_diag: bool) -> TheoryResult:
     c = model.controller
     eig = np.linalg.eigvals(c.A).astype(np.complex128)
     rho_c = float(np.max(np.abs(eig)))

@@ -24,10 +24,10 @@ from confaudit._validate import (
     FloatArray,
     as_covariance,
     as_matrix,
-    as_positive_float,
     as_vector,
 )
 from confaudit.errors import ModelError
+from confaudit.limits import MAX_ENTRY, check_sample_time
 
 if TYPE_CHECKING:
     from confaudit.model.statespace import SystemLike
@@ -184,7 +184,7 @@ class Model:
     name: str | None = field(default=None)
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "sample_time", as_positive_float(self.sample_time, "sample_time"))
+        object.__setattr__(self, "sample_time", check_sample_time(self.sample_time))
         p, c = self.plant, self.controller
         if p is None:
             return
@@ -322,5 +322,11 @@ def zoh(A: npt.ArrayLike, B: npt.ArrayLike, sample_time: float) -> tuple[FloatAr
     M = np.zeros((n + m, n + m))
     M[:n, :n] = A_
     M[:n, n:] = B_
-    E = scipy.linalg.expm(M * sample_time)
+    with np.errstate(all="ignore"):  # an overflow is judged below, not printed
+        E = scipy.linalg.expm(M * sample_time)
+    if not np.all(np.isfinite(E)) or np.max(np.abs(E)) > MAX_ENTRY:
+        raise ModelError(
+            f"plant.A: the continuous plant's exp(A Ts) overflows at sample_time {sample_time:g} s "
+            "(the discretised plant has entries beyond 1e+100)"
+        )
     return np.array(E[:n, :n]), np.array(E[:n, n:])

@@ -65,6 +65,8 @@ class StatedLog(Protocol):
     @property
     def model_toml(self) -> str | None: ...
     @property
+    def model_toml_problem(self) -> str | None: ...
+    @property
     def sample_time(self) -> float: ...
     @property
     def sample_time_source(self) -> str: ...
@@ -82,6 +84,10 @@ class _Planned:
     @property
     def model_toml(self) -> str | None:
         return self.plan.model_toml
+
+    @property
+    def model_toml_problem(self) -> str | None:
+        return self.plan.model_toml_problem
 
     @property
     def sample_time(self) -> float:
@@ -108,11 +114,18 @@ def load_audit_model(model_path: str | os.PathLike[str] | None) -> tuple[Model, 
 def model_from_log(log: StatedLog, log_path: str) -> tuple[Model, str]:
     """The model attached to the log as ``model.toml``."""
     if log.model_toml is None:
+        if log.model_toml_problem is not None:
+            raise LogError(
+                f"{log_path}: its model.toml attachment is unreadable: {log.model_toml_problem}",
+                fix="model",
+            )
         raise LogError(f"{log_path}: the log has no model.toml attachment", fix="model")
     try:
         return loads_model(log.model_toml, source=f"{log_path}:model.toml"), "attachment model.toml"
     except ModelError as exc:
-        raise LogError(f"{log_path}: its model.toml attachment is unusable ({exc})") from None
+        raise LogError(
+            f"{log_path}: its model.toml attachment is unusable ({exc})", fix="model"
+        ) from None
 
 
 def read_for_model(path: str | os.PathLike[str], model: Model | None, sel: Selection) -> LogData:
@@ -209,7 +222,10 @@ def _stream_target(path: str | os.PathLike[str], sel: Selection) -> Path | None:
     """The MCAP file a streaming pass reads for ``path``, or ``None`` when it cannot."""
     if sel.clock != "log":
         return None
-    target = bag_target(path)
+    try:
+        target = bag_target(path)
+    except (OSError, ValueError):  # a name the OS refuses: the reader says so
+        return None
     if target is None:
         return Path(path)
     return Path(target[1]) if target[0] == "mcap" else None

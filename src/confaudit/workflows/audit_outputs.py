@@ -11,13 +11,19 @@ from __future__ import annotations
 
 import json
 import os
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Literal
 
-from confaudit import _atomic
+from confaudit import _atomic, _files
 from confaudit.audit.core import AuditResult
 from confaudit.errors import OutputError
+from confaudit.maths.estimators.replay import ESTIMATORS
+
+#: The figures of a Markdown report (``STEM-<tag>.png``): one per estimator, the
+#: measurements and the consistency test.
+FIGURE_TAGS = (*ESTIMATORS, "measurements", "consistency")
 
 if TYPE_CHECKING:
     from confaudit.outputs.rrd.write import RrdStream
@@ -70,26 +76,46 @@ class AuditOutputs:
         every = (self.json, self.report, self.rrd, self.mcap, self.foxglove_layout)
         return tuple(p for p in every if p is not None)
 
-    def check(self, *, force: bool = True, inputs: tuple[str | os.PathLike[str], ...] = ()) -> None:
+    def named(self) -> tuple[tuple[str, Path], ...]:
+        """``(parameter, path)`` of every file these outputs may write: a Markdown report's
+        PNG plots (``STEM-<figure>.png`` beside it) count as the report's."""
+        out = [(k, p) for k, p in (("json", self.json), ("report", self.report)) if p is not None]
+        if self.report is not None and self.report.suffix.lower() == ".md":
+            stem = self.report.stem
+            out += [("report", self.report.with_name(f"{stem}-{t}.png")) for t in FIGURE_TAGS]
+        for key, p in (
+            ("rrd", self.rrd),
+            ("mcap_out", self.mcap),
+            ("foxglove_layout", self.foxglove_layout),
+        ):
+            if p is not None:
+                out.append((key, p))
+        return tuple(out)
+
+    def check(self, *, force: bool = True, inputs: Sequence[str | os.PathLike[str]] = ()) -> None:
         """Fail before the work, not after it: an unknown report format, a missing or
-        unwritable directory (and, without ``force``, an existing file), two outputs on one
-        file, or an output that is one of the ``inputs`` (or inside an input directory,
-        a ROS 2 bag)."""
+        unwritable directory, two outputs in one file, an output that is one of ``inputs``
+        or inside an input directory (a ROS 2 bag), whatever ``force`` says, and, without
+        ``force``, an existing file."""
         if self.report is not None:
             from confaudit.outputs.report.document import report_format
 
             report_format(self.report)
-        seen: set[Path] = set()
-        for p in self.paths():
-            _atomic.check_writable(p, force=force)
-            where = p.resolve()
-            for given in inputs:
-                source = Path(given).resolve()
-                if where == source or source in where.parents:
-                    raise OutputError(f"{p}: is the input {given}; an output never overwrites it")
-            if where in seen:
-                raise OutputError(f"{p}: named for two outputs")
-            seen.add(where)
+        named = self.named()
+        _files.check_not_inputs(named, inputs)
+        seen: dict[str, str] = {}
+        for key, p in named:
+            where = os.path.realpath(p)
+            if where in seen and seen[where] != key:
+                raise OutputError(f"{p}: the same file is asked for twice", parameter=key)
+            seen[where] = key
+        for key, p in named:
+            if key == "report" and p != self.report and not p.exists():
+                continue  # a figure the report may not draw
+            try:
+                _atomic.check_writable(p, force=force)
+            except OutputError as exc:
+                raise OutputError(exc.detail, parameter=key, fix=exc.fix) from None
 
 
 @dataclass(frozen=True)

@@ -18,6 +18,7 @@ from typing import Any, Protocol
 import numpy as np
 
 from confaudit._validate import FloatArray
+from confaudit.maths import _interruptible
 from confaudit.maths.closedloop import ClosedLoop
 from confaudit.maths.estimators import kernels
 from confaudit.maths.estimators.kernels import BoolArray
@@ -123,7 +124,7 @@ class ReplicaStepper:
     ) -> BlockOutputs:
         shape = (y.shape[0], self.Ac.shape[0])
         out = _buffer(self.buffers, "xc", shape, np.float64) if reuse else np.empty(shape)
-        self.engine(self.Ac, self.Bc, y, self.offset, missing, out, self.state)
+        _interruptible.call(self.engine, self.Ac, self.Bc, y, self.offset, missing, out, self.state)
         k0, self.k = self.k, self.k + y.shape[0]
         return BlockOutputs(k0, out)
 
@@ -206,7 +207,10 @@ class PredictorStepper:
             cov=new("cov", (b if self.store_covariance else 0, n, n)),
         )
         k0 = int(self.state.flags[kernels.K0])
-        self.engine(self.system, self.rule, self.state, y, self.offset, missing, out)
+        # a long block (a whole log in memory) must not hold off a stop signal
+        _interruptible.call(
+            self.engine, self.system, self.rule, self.state, y, self.offset, missing, out
+        )
         return BlockOutputs(
             k0,
             out.z[:, self.block],

@@ -22,6 +22,7 @@ import numpy.typing as npt
 
 from confaudit._validate import FloatArray, frozen
 from confaudit.errors import LogError
+from confaudit.maths import _interruptible
 from confaudit.maths import _tap_kernels as tk
 from confaudit.maths.access import Access, Estimate, psd_sqrt, tap_model
 from confaudit.maths.closedloop import ClosedLoop, closed_loop
@@ -193,7 +194,7 @@ class TappedStepper:
             for mine, old in zip(out, self.pending[0], strict=True):
                 mine[:held] = old
             flags[:held] = self.pending[1]
-        self.engine(self.system, self.rule, self.state, m, miss, out, T - held)
+        _interruptible.call(self.engine, self.system, self.rule, self.state, m, miss, out, T - held)
         done = total if last else max(0, total - self.delay)
         self.pending = (
             None if done == total else (_rows(out, slice(done, None), copy=True), flags[done:])

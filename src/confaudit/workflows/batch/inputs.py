@@ -20,6 +20,7 @@ from dataclasses import asdict, dataclass
 from glob import glob
 from pathlib import Path
 
+from confaudit._files import is_regular, open_regular
 from confaudit.audit.core import AuditOptions
 from confaudit.errors import ConfauditError, LogError
 from confaudit.logs.rosbag import BAG_SUFFIXES, bag_target, is_bag_dir
@@ -65,15 +66,16 @@ def discover(specs: Sequence[str | os.PathLike[str]]) -> list[LogInput]:
     for spec in specs:
         text = os.fspath(spec)
         before = len(found)
-        if Path(text).is_dir():
+        # os.path's tests answer False for names the OS refuses (too long, a NUL byte)
+        if os.path.isdir(text):
             found += _below(Path(text))
-        elif Path(text).exists() or not (_GLOB_MAGIC & set(text)):
-            if Path(text).exists():
+        elif os.path.lexists(text) or not (_GLOB_MAGIC & set(text)):
+            if os.path.lexists(text):
                 found.append((Path(text), text))
         else:
             for m in sorted(glob(text, recursive=True)):
                 p = Path(m)
-                found += _below(p) if p.is_dir() else [(p, m)]
+                found += _below(p) if os.path.isdir(p) else [(p, m)]
         if len(found) == before:
             empty.append(_why_empty(text))
     if empty:
@@ -81,7 +83,7 @@ def discover(specs: Sequence[str | os.PathLike[str]]) -> list[LogInput]:
     seen: set[Path] = set()
     unique: list[tuple[Path, str]] = []
     for p, shown in found:
-        resolved = p.resolve()
+        resolved = Path(os.path.realpath(p))  # a loop of links stays as named
         if resolved not in seen:
             seen.add(resolved)
             unique.append((resolved, shown))
@@ -107,7 +109,7 @@ def _below(folder: Path) -> list[tuple[Path, str]]:
 
 
 def _why_empty(text: str) -> str:
-    if Path(text).is_dir():
+    if os.path.isdir(text):
         return f"{text}: a directory without *.mcap files (nor ROS bags)"
     if _GLOB_MAGIC & set(text):
         return f"{text}: the pattern matches nothing"
@@ -138,9 +140,15 @@ def _names(items: Sequence[tuple[Path, str]]) -> list[str]:
     return names
 
 
-def file_sha256(path: Path) -> str:
+def file_sha256(path: Path, shown: str | None = None) -> str:
     """SHA-256 of the file's bytes (read in blocks); of a bag directory, of the names and
-    SHA-256s of its files."""
+    SHA-256s of its files.
+
+    Raises
+    ------
+    LogError
+        Not a regular file (a FIFO would block the read forever), or unreadable.
+    """
     if path.is_dir():
         parts = [
             f"{p.relative_to(path).as_posix()}\0{file_sha256(p)}\n"
@@ -148,8 +156,11 @@ def file_sha256(path: Path) -> str:
             if p.is_file()
         ]
         return hashlib.sha256("".join(parts).encode()).hexdigest()
-    with open(path, "rb") as fh:
-        return hashlib.file_digest(fh, "sha256").hexdigest()
+    with open_regular(path, "log", LogError) as fh:
+        try:
+            return hashlib.file_digest(fh, "sha256").hexdigest()
+        except OSError as exc:
+            raise LogError(f"cannot read log {shown or path}: {exc.strerror or exc}") from None
 
 
 def model_sha256(model: Model) -> str:
@@ -185,6 +196,8 @@ def attached_model(path: Path) -> Model | None:
         if target is not None:
             path = target[1]
     data: bytes | None = None
+    if not is_regular(path):
+        return None  # the audit says why
     # damage shows in many exception types: any of them means "look further"
     with contextlib.suppress(Exception), open(path, "rb") as fh:
         for att in make_reader(fh).iter_attachments():
@@ -205,5 +218,5 @@ def attached_model(path: Path) -> Model | None:
         return None
     try:
         return loads_model(data.decode("utf-8"))
-    except (UnicodeDecodeError, ConfauditError):
-        return None
+    except (UnicodeDecodeError, ConfauditError, RecursionError, OverflowError, MemoryError):
+        return None  # the audit reads the attachment again and says why it is unusable

@@ -87,31 +87,23 @@ def _f64(buf: U8Array, p: int) -> float:  # pragma: no cover - compiled
 #: Slots of the spacing state: distinct spacings kept, overflow, whether a time was seen,
 #: the slot hit last; the bounds ``[lo, hi]`` (ns) of the spacings that agree with the
 #: stated sample time (``lo < 0``: none stated), how many spacings fell below and above
-#: them, and how many positive spacings there were; the first time, the largest spacing,
-#: and how many times lie before, on and after the grid phase of the first time
-#: (:func:`.grid.timeline`'s offsets, the sample time being ``ts_ns``).
+#: them, and how many positive spacings there were; the largest spacing, and how many
+#: times were seen (the first of them are kept in ``head``: :func:`.grid.phase_t0`).
 SP_DISTINCT, SP_OVERFLOW, SP_SEEN, SP_HIT, SP_LO, SP_HI, SP_BELOW, SP_ABOVE, SP_TOTAL = range(9)
-SP_FIRST, SP_MAX, SP_NEG, SP_ZERO, SP_POS = range(9, 14)
-SP_STATE = 14
+SP_MAX, SP_N = 9, 10
+SP_STATE = 11
 
 
 @numba.njit(cache=True, nogil=True)
 def spacing_add(
-    t: int, prev: I64Array, values: I64Array, counts: I64Array, state: I64Array, ts_ns: float
+    t: int, prev: I64Array, values: I64Array, counts: I64Array, state: I64Array, head: I64Array
 ) -> None:  # pragma: no cover - compiled
     """Count the spacing ``t - prev[0]`` (if positive), exactly while few are distinct,
-    and against the stated sample time's bounds, and the side of the first time's grid
-    phase that ``t`` lies on (the slots above)."""
-    if not state[SP_SEEN]:
-        state[SP_FIRST] = t
-    r = np.float64(t - state[SP_FIRST])
-    off = r - np.rint(r / ts_ns) * ts_ns
-    if off < 0:
-        state[SP_NEG] += 1
-    elif off > 0:
-        state[SP_POS] += 1
-    else:
-        state[SP_ZERO] += 1
+    and against the stated sample time's bounds, and keep ``t`` in ``head`` while it is
+    among the first (the slots above)."""
+    if state[SP_N] < head.shape[0]:
+        head[state[SP_N]] = t
+    state[SP_N] += 1
     if state[SP_SEEN]:
         d = t - prev[0]
         if d > 0:
@@ -174,6 +166,7 @@ def place_block(
     sp_values: I64Array,
     sp_counts: I64Array,
     sp_state: I64Array,
+    sp_head: I64Array,
     n_meas: int,
     jitter_sum: I64Array,
     jitter_max: F64Array,
@@ -262,7 +255,7 @@ def place_block(
             state[j, FRONTIER] = k
     for i in range(n):
         if role_of[chan[i]] == 0:
-            spacing_add(logt[i], sp_prev, sp_values, sp_counts, sp_state, ts_ns)
+            spacing_add(logt[i], sp_prev, sp_values, sp_counts, sp_state, sp_head)
     return OK, 0
 
 
@@ -273,8 +266,8 @@ def spacing_times(
     values: I64Array,
     counts: I64Array,
     state: I64Array,
-    ts_ns: float,
+    head: I64Array,
 ) -> None:  # pragma: no cover - compiled
     """:func:`spacing_add` for every time of ``times``, in order."""
     for t in times:
-        spacing_add(t, prev, values, counts, state, ts_ns)
+        spacing_add(t, prev, values, counts, state, head)

@@ -72,13 +72,12 @@ class Timeline:
     outliers: int
 
 
-def timeline(times: I64Array, ts_ns: float) -> Timeline:
-    """The :class:`Timeline` of ``times`` (log times of one topic, any order).
+#: The first messages of a timeline whose median offset from the grid sets its phase.
+PHASE_MESSAGES = 1001
 
-    ``t0`` is ``first`` moved by the median offset of the run's messages from their grid
-    points, so that one message off the phase (a forged time first in the log) cannot put
-    every other message half a sample off the grid.
-    """
+
+def timeline(times: I64Array, ts_ns: float) -> Timeline:
+    """The :class:`Timeline` of ``times`` (log times of one topic, any order)."""
     t = np.sort(unsigned(times))
     cut = np.flatnonzero(np.diff(t) > MAX_GAP_SAMPLES * ts_ns) + 1
     starts = np.concatenate(([0], cut))
@@ -86,10 +85,19 @@ def timeline(times: I64Array, ts_ns: float) -> Timeline:
     best = int(np.argmax(ends - starts))
     run = t[starts[best] : ends[best]]
     first, last = int(run[0]), int(run[-1])
-    rel = relative(run, first).astype(np.float64)
+    return Timeline(first, last, phase_t0(run[:PHASE_MESSAGES], ts_ns), int(t.size - run.size))
+
+
+def phase_t0(head: npt.NDArray[np.int64] | npt.NDArray[np.uint64], ts_ns: float) -> int:
+    """Grid point 0 of a timeline whose first :data:`PHASE_MESSAGES` log times (sorted) are
+    ``head``: its first time moved by the median offset of ``head`` from the grid points,
+    so that one message off the phase (a forged time first in the log) cannot put every
+    other message half a sample off the grid, while a streaming pass can tell it from
+    the start of the log alone."""
+    first = int(unsigned(head)[0])
+    rel = relative(head, first).astype(np.float64)
     offset = float(np.median(rel - np.rint(rel / ts_ns) * ts_ns))
-    t0 = first + round(offset) if first + round(offset) >= 0 else first
-    return Timeline(first, last, t0, int(t.size - run.size))
+    return first + round(offset) if first + round(offset) >= 0 else first
 
 
 def grid_index(times: I64Array, t0: int, ts_ns: float) -> I64Array:

@@ -262,7 +262,10 @@ class LogStream:
         if not done and meas[0].topic in topics and not self.roles:
             self._choose_roles(topics)
         first_times = [d[0][0] for d in self.decoded if d] if self.roles else []
-        if not done and not (self.roles and sum(t.size for t in first_times) >= 2):
+        # enough first measurements to set the grid's phase as the end will (grid.phase_t0)
+        if not done and not (
+            self.roles and sum(t.size for t in first_times) >= grid.PHASE_MESSAGES
+        ):
             return
         if not self.roles:
             self._choose_roles(topics)
@@ -399,8 +402,8 @@ class LogStream:
         else:
             ts, source = 1.0, "message spacing"  # a guess the end of the pass corrects
         ts_ns = ts * 1e9
-        t_first = int(times[0]) if times.size else 0
-        if t_first < 0:
+        t_first = grid.phase_t0(times[: grid.PHASE_MESSAGES], ts_ns) if times.size else 0
+        if times.size and times[0] < 0:
             raise NotStreamable("log times beyond 2^63 ns")  # the in-memory reader's
         ids = {c.id for c in self.channels.values() if c.topic == topic}
         t0 = choose_t0(t_first, ts_ns, metadata, self.lost_before, ids, [])
@@ -657,13 +660,7 @@ class LogStream:
         ts_ns = ts * 1e9
         ids0 = {c.id for c in scan.channels.values() if c.topic == meas[0].tf.topic}
         assert first.first_time is not None and first.last_time is not None
-        # grid.timeline's phase: known in one pass for the plan's sample time only (a
-        # final one that differs reads the log again, with this t0 to check)
-        t_first = (
-            asm.spacing.timeline_first(ts_ns)
-            if ts_ns == plan.sample_time * 1e9
-            else first.first_time
-        )
+        t_first = asm.spacing.timeline_t0(ts_ns)  # grid.timeline's
         if t_first < 0:
             raise NotStreamable("log times beyond 2^63 ns")
         t0 = choose_t0(t_first, ts_ns, metadata, scan.lost_spans, ids0, helper.notes)

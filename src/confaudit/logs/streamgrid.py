@@ -46,8 +46,8 @@ class Spacing:
     placement kernel counts into), and, for a log whose times jitter more than that,
     against the bounds of the spacings that agree with a stated sample time."""
 
-    def __init__(self, ts_ns: float, stated: float | None = None) -> None:
-        self.ts_ns = ts_ns
+    def __init__(self, stated: float | None = None) -> None:
+        self.head = np.zeros(grid.PHASE_MESSAGES, np.int64)
         self.prev = np.zeros(1, np.int64)
         self.values = np.zeros(pk.SPACINGS, np.int64)
         self.counts = np.zeros(pk.SPACINGS, np.int64)
@@ -58,7 +58,7 @@ class Spacing:
             self.state[pk.SP_LO], self.state[pk.SP_HI] = agreeing_spacings(stated)
 
     def add(self, times: I64Array) -> None:
-        pk.spacing_times(times, self.prev, self.values, self.counts, self.state, self.ts_ns)
+        pk.spacing_times(times, self.prev, self.values, self.counts, self.state, self.head)
 
     @property
     def exact(self) -> bool:
@@ -102,27 +102,18 @@ class Spacing:
             return False  # both middle spacings below (or above) the bounds
         raise NotStreamable("the median spacing is at the edge of the stated sample time")
 
-    def timeline_first(self, ts_ns: float) -> int:
+    def timeline_t0(self, ts_ns: float) -> int:
         """:attr:`.grid.Timeline.t0` of the times counted, for the sample time ``ts_ns``.
 
-        One pass can tell it where the times form one run (no spacing beyond
-        :data:`.grid.MAX_GAP_SAMPLES` samples) whose median offset from the first time's
-        grid phase is zero (every log written on a clock, and most others): then it is the
-        first time. Raises :class:`NotStreamable` otherwise (or for another ``ts_ns`` than
-        the one counted with)."""
+        One pass tells it where the times form one run (no spacing beyond
+        :data:`.grid.MAX_GAP_SAMPLES` samples): it is the phase of the first times. Raises
+        :class:`NotStreamable` otherwise (which run is the longest is known at the end)."""
         s = self.state
         if not s[pk.SP_SEEN]:
             raise NotStreamable("no measurement time was seen")
-        if ts_ns != self.ts_ns:
-            raise NotStreamable("the phase was counted for another sample time")
         if float(s[pk.SP_MAX]) > grid.MAX_GAP_SAMPLES * ts_ns:
             raise NotStreamable("the measurement times form more than one timeline")
-        neg, zero = int(s[pk.SP_NEG]), int(s[pk.SP_ZERO])
-        n = neg + zero + int(s[pk.SP_POS])
-        middle = (n // 2,) if n % 2 else (n // 2 - 1, n // 2)
-        if not all(neg <= i < neg + zero for i in middle):
-            raise NotStreamable("the measurement times lie off the phase of the first")
-        return int(s[pk.SP_FIRST])
+        return grid.phase_t0(self.head[: min(int(s[pk.SP_N]), self.head.size)], ts_ns)
 
 
 def agreeing_spacings(stated: float) -> tuple[int, int]:
@@ -213,7 +204,7 @@ class RowAssembler:
         self.state[:, pk.FRONTIER] = -1
         self.base = 0  # rows below are handed on
         self.used = 0  # rows base .. base + used - 1 may hold something
-        self.spacing = Spacing(ts_ns, stated)
+        self.spacing = Spacing(stated)
         # the measurement topics' deviations from their grid points: exact sum of squares
         # and largest (the time jitter, as :meth:`.assemble.Assembler.run` reports it)
         self.n_meas = sum(1 for r in roles if r == "measurement")
@@ -344,6 +335,7 @@ class RowAssembler:
                 self.spacing.values,
                 self.spacing.counts,
                 self.spacing.state,
+                self.spacing.head,
                 self.n_meas,
                 self.jitter_sum,
                 self.jitter_max,

@@ -340,3 +340,103 @@ def test_agreeing_spacings_are_the_readers() -> None:
         for d in (lo - 1, lo, (lo + hi) // 2, hi, hi + 1):
             agrees = not abs(ts - d / 1e9) > SAMPLE_TIME_RTOL * ts
             assert agrees == (lo <= d <= hi), (ts, d)
+
+
+# --- hostile timelines (issue 15) against the one pass -------------------------------------------
+
+
+def _rewritten(src: Path, dst: Path, change: Any) -> Path:
+    """``src`` written again by the ``mcap`` library with every message's log time and
+    payload passed through ``change(i, topic, log_time, data) -> (log_time, data) | None``
+    (``None`` drops it); metadata and attachments kept."""
+    from mcap.reader import make_reader
+    from mcap.writer import Writer
+
+    with open(src, "rb") as fh:
+        reader = make_reader(fh)
+        summary = reader.get_summary()
+        assert summary is not None
+        msgs = [(ch, m) for _, ch, m in reader.iter_messages(log_time_order=False)]
+        metadata = [(m.name, dict(m.metadata)) for m in reader.iter_metadata()]
+        attachments = [(a.name, a.media_type, a.data) for a in reader.iter_attachments()]
+    with open(dst, "wb") as out:
+        w = Writer(out, chunk_size=4096)
+        w.start()
+        sids = {
+            sid: w.register_schema(s.name, s.encoding, s.data) for sid, s in summary.schemas.items()
+        }
+        ids = {
+            c.id: w.register_channel(c.topic, c.message_encoding, sids[c.schema_id])
+            for c in summary.channels.values()
+        }
+        for i, (ch, m) in enumerate(msgs):
+            got = change(i, ch.topic, m.log_time, m.data)
+            if got is not None:
+                w.add_message(ids[ch.id], got[0], got[1], got[0], m.sequence)
+        for name, data in metadata:
+            w.add_metadata(name, data)
+        for name, media, data in attachments:
+            w.add_attachment(0, 0, name, media, data)
+        w.finish()
+    return dst
+
+
+@functools.cache
+def _hostile_base(t0: int = 1_700_000_000_000_000_000) -> bytes:
+    import tempfile
+
+    from confaudit.workflows.record import record
+
+    with tempfile.TemporaryDirectory() as tmp:
+        p = Path(tmp) / "base.mcap"
+        record(load_model(bundled_model_path("three-tank-KS")), p, steps=3000, t0_ns=t0)
+        return p.read_bytes()
+
+
+def _case(tmp_path: Path, name: str) -> Path:
+    base = tmp_path / "base.mcap"
+    if name == "across 2^63":
+        t0 = (1 << 63) - 1000 * 500_000_000
+        base.write_bytes(_hostile_base(t0))
+        return base
+    base.write_bytes(_hostile_base())
+    step = 500_000_000  # three-tank-KS: Ts = 0.5 s
+    t0 = 1_700_000_000_000_000_000
+
+    def y_at(topic: str, t: int, *ks: int) -> bool:
+        return topic == "/plant/y" and (t - t0) // step in ks and (t - t0) % step == 0
+
+    def forged_far(i: int, topic: str, t: int, data: bytes) -> tuple[int, bytes]:
+        # one measurement 10^7 samples late: a second timeline, outside the grid
+        return (t + 10**7 * step if y_at(topic, t, 1000) else t), data
+
+    def forged_phase(i: int, topic: str, t: int, data: bytes) -> tuple[int, bytes] | None:
+        # the first measurement 0.45 samples early: the others' phase wins
+        return (t - int(0.45 * step) if y_at(topic, t, 0) else t), data
+
+    def wrong_width(i: int, topic: str, t: int, data: bytes) -> tuple[int, bytes]:
+        # three measurements of another width: missing samples, by the majority width
+        return t, (three if y_at(topic, t, 200, 400, 600) else data)
+
+    from confaudit.logs.schemas import Encoding, channel_encoding
+
+    (three,) = channel_encoding(Encoding.PROTOBUF).encode(np.array([[1.0, 2.0, 3.0]]))
+
+    change = {"far": forged_far, "phase": forged_phase, "width": wrong_width}[name]
+    return _rewritten(base, tmp_path / f"{name}.mcap", change)
+
+
+@pytest.mark.parametrize("name", ["across 2^63", "far", "phase", "width"])
+def test_hostile_timelines_give_the_in_memory_result(tmp_path: Path, name: str) -> None:
+    """Whatever one pass cannot place as the in-memory reader does, it leaves to it: the
+    audit is the same either way; a log whose first message is off the phase still
+    streams (the phase is the median of the first messages')."""
+    path = _case(tmp_path, name)
+    both(path, may_refuse=name != "phase")
+    got = audits_agree(path, streams=name == "phase", options=FAST)
+    assert got["samples"] == 3000
+    if name == "far":
+        assert got["damage"]["dropped_messages"]["outside_grid"] == 1
+    if name == "width":
+        assert got["damage"]["dropped_messages"]["undecodable"] == 3
+        assert got["missing_samples"] == 3

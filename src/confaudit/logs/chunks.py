@@ -8,7 +8,6 @@ can be prepared on worker threads.
 
 from __future__ import annotations
 
-import zlib
 from collections.abc import Iterator
 from dataclasses import dataclass
 
@@ -17,6 +16,7 @@ import numpy as np
 import zstandard
 
 from confaudit.logs import records as rec
+from confaudit.logs._crc import crc32
 from confaudit.logs.fastpath import SCAN_OK, RecordTable, U8Array, scan_records
 
 #: Largest decompressed chunk accepted (a corrupt size field must not allocate more).
@@ -62,7 +62,7 @@ def prepare_chunk(data: bytes, h: rec.ChunkHeader) -> Prepared:
         return Prepared(reason=f"decompression failed ({type(exc).__name__})")
     if len(raw) != size:
         return Prepared(reason="decompressed size disagrees with the chunk header")
-    if h.uncompressed_crc != 0 and zlib.crc32(raw) != h.uncompressed_crc:
+    if h.uncompressed_crc != 0 and crc32(raw) != h.uncompressed_crc:
         return Prepared(reason="CRC mismatch", crc_mismatch=True)
     buf = np.frombuffer(raw, np.uint8)
     table = scan_records(buf)

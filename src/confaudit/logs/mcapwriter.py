@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import struct
 import threading
-import zlib
 from collections import deque
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass
@@ -44,6 +43,7 @@ from mcap.records import (
     SummaryOffset,
 )
 
+from confaudit.logs._crc import crc32
 from confaudit.logs._writekernels import (
     I64Array,
     U8Array,
@@ -269,8 +269,7 @@ class ChunkedWriter:
         if comp is None:
             comp = self._local.zstd = zstandard.ZstdCompressor(level=self._level)
         return [
-            _Ready(comp.compress(c.data), zlib.crc32(c.data), _message_indexes(c.parts))
-            for c in batch
+            _Ready(comp.compress(c.data), crc32(c.data), _message_indexes(c.parts)) for c in batch
         ]
 
     def _drain(self, keep: int) -> None:
@@ -308,7 +307,7 @@ class ChunkedWriter:
 
     def _write(self, data: bytes | memoryview) -> None:
         self._out.write(data)
-        self._crc = zlib.crc32(data, self._crc)
+        self._crc = crc32(data, self._crc)
         self._pos += len(data)
 
     # -- end -------------------------------------------------------------------------------
@@ -357,7 +356,7 @@ class ChunkedWriter:
             o.write(builder)
         summary = bytes(builder.end())  # type: ignore[no-untyped-call]
         footer_head = struct.pack("<BQQQ", Opcode.FOOTER, 20, summary_start, offset_start)
-        crc = zlib.crc32(footer_head, zlib.crc32(summary))
+        crc = crc32(footer_head, crc32(summary))
         self._out.write(summary)
         self._out.write(
             _record(

@@ -8,9 +8,10 @@ else from here. Layouts follow the MCAP specification, section "Records".
 from __future__ import annotations
 
 import struct
-import zlib
 from collections.abc import Mapping
 from dataclasses import dataclass
+
+from confaudit.logs._crc import crc32
 
 MAGIC = b"\x89MCAP0\r\n"
 
@@ -250,7 +251,7 @@ def read_attachment(buf: bytes, pos: int, end: int) -> tuple[AttachmentRecord, b
     data = c.raw(c.u64())
     crc_end = c.pos
     crc = c.u32()
-    ok = crc == 0 or zlib.crc32(memoryview(buf)[pos:crc_end]) == crc
+    ok = crc == 0 or crc32(memoryview(buf)[pos:crc_end]) == crc
     return AttachmentRecord(name, media_type, data), ok
 
 

@@ -21,7 +21,6 @@ from __future__ import annotations
 
 import mmap
 import os
-import zlib
 from collections import deque
 from collections.abc import Callable
 from concurrent.futures import Future, ThreadPoolExecutor
@@ -32,6 +31,7 @@ import numpy as np
 
 from confaudit.errors import LogError
 from confaudit.logs import records as rec
+from confaudit.logs._crc import crc32
 from confaudit.logs.chunks import Prepared, chunk_candidates, prepare_chunk
 from confaudit.logs.fastpath import SCAN_OK, RecordTable, U8Array, scan_records
 
@@ -227,7 +227,7 @@ class Walker:
             out.notes.append("footer points outside the file: summary ignored")
             return footer.offset
         if footer.summary_crc != 0:
-            crc = zlib.crc32(memoryview(data)[start : footer.offset + 25])
+            crc = crc32(memoryview(data)[start : footer.offset + 25])
             if crc != footer.summary_crc:
                 out.crc_failures += 1
                 out.damaged = True
@@ -663,7 +663,7 @@ class _RunningCrc:
         self.jobs: deque[Future[None]] = deque()
 
     def _run(self, a: int, b: int) -> None:
-        self.crc = zlib.crc32(memoryview(self.data)[a:b], self.crc)
+        self.crc = crc32(memoryview(self.data)[a:b], self.crc)
         self.done = b
 
     def feed(self, pos: int, *, step: int = _CRC_STEP) -> None:

@@ -12,6 +12,9 @@ $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install -qq --upgrade pip
 	$(BIN)/python -m pip install -qq -e '.[dev,dask,control]'
+	@# an editable install leaves src uncompiled, and with PYTHONDONTWRITEBYTECODE set every
+	@# start would compile it again (a tenth of a second of each command's start-up)
+	$(BIN)/python -m compileall -q src
 	touch $(STAMP)
 
 demo: $(STAMP)

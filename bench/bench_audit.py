@@ -104,7 +104,7 @@ def baseline(path: Path, samples: int) -> float:
 
 
 def audit(log: Path, runs: int) -> tuple[list[float], int]:
-    exe = [sys.executable, "-m", "confaudit", "audit", str(log), "--json", str(log) + ".json"]
+    exe = [sys.executable, "-m", "confaudit", "audit", str(log), "--json", f"{log}.json", "--force"]
     run_child(exe)  # warm-up: numba caches, the page cache
     times, peak = [], 0
     for _ in range(runs):

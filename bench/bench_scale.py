@@ -6,7 +6,7 @@ with the child's own peak RSS (``os.wait4``). ``--huge`` adds 10^8 samples (a 17
 check the free space of ``--dir`` first). The table shows time, samples/s, peak RSS, and
 the growth factors from one size to the next.
 
-    .venv/bin/python bench/bench_scale.py [--huge] [--runs R] [--dir DIR] [--keep]
+    .venv/bin/python bench/bench_scale.py [--huge] [--sizes N ...] [--runs R] [--dir DIR] [--keep]
 """
 
 from __future__ import annotations
@@ -26,18 +26,30 @@ from bench_audit import ks_log
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--huge", action="store_true", help="also 10^8 samples (a 17 GB log)")
+    ap.add_argument(
+        "--sizes", type=int, nargs="+", default=[10**5, 10**6, 10**7], help="log lengths"
+    )
     ap.add_argument("--runs", type=int, default=1)
     ap.add_argument("--dir", type=Path, default=None, help="where the logs go")
     ap.add_argument("--keep", action="store_true", help="keep the logs")
     args = ap.parse_args()
-    sizes = [10**5, 10**6, 10**7] + ([10**8] if args.huge else [])
+    sizes = list(args.sizes) + ([10**8] if args.huge else [])
     tmp = tempfile.TemporaryDirectory(dir=args.dir)
     folder = Path(tmp.name)
     rows = []
     try:
         for n in sizes:
             log = ks_log(n, folder)
-            exe = [sys.executable, "-m", "confaudit", "audit", str(log), "--json", f"{log}.json"]
+            exe = [
+                sys.executable,
+                "-m",
+                "confaudit",
+                "audit",
+                str(log),
+                "--json",
+                f"{log}.json",
+                "--force",
+            ]
             run_child(exe)  # warm-up
             runs = [run_child(exe) for _ in range(args.runs)]
             t = statistics.median(r.seconds for r in runs)

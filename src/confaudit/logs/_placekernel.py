@@ -95,49 +95,85 @@ SP_STATE = 11
 
 
 @numba.njit(cache=True, nogil=True)
-def spacing_add(
-    t: int, prev: I64Array, values: I64Array, counts: I64Array, state: I64Array, head: I64Array
+def spacing_block(
+    chan: I64Array,
+    logt: I64Array,
+    role_of: I64Array,
+    prev: I64Array,
+    values: I64Array,
+    counts: I64Array,
+    state: I64Array,
+    head: I64Array,
 ) -> None:  # pragma: no cover - compiled
-    """Count the spacing ``t - prev[0]`` (if positive), exactly while few are distinct,
-    and against the stated sample time's bounds, and keep ``t`` in ``head`` while it is
-    among the first (the slots above)."""
-    if state[SP_N] < head.shape[0]:
-        head[state[SP_N]] = t
-    state[SP_N] += 1
-    if state[SP_SEEN]:
-        d = t - prev[0]
-        if d > 0:
-            state[SP_TOTAL] += 1
-            if d > state[SP_MAX]:
-                state[SP_MAX] = d
-            if state[SP_LO] >= 0:
-                if d < state[SP_LO]:
-                    state[SP_BELOW] += 1
-                elif d > state[SP_HI]:
-                    state[SP_ABOVE] += 1
-            if state[SP_OVERFLOW] == 0:
-                found = False
-                h = state[SP_HIT]
-                if h < state[SP_DISTINCT] and values[h] == d:
-                    counts[h] += 1
-                    found = True
-                else:
-                    for i in range(state[SP_DISTINCT]):
-                        if values[i] == d:
-                            counts[i] += 1
-                            state[SP_HIT] = i
-                            found = True
-                            break
-                if not found:
-                    if state[SP_DISTINCT] >= values.shape[0]:
-                        state[SP_OVERFLOW] = 1
+    """Count the spacings of the log times ``logt[i]`` of topic 0's messages
+    (``role_of[chan[i]] == 0``), in order (the slots above): each positive spacing
+    ``t - prev[0]`` exactly while few are distinct, against the stated sample time's
+    bounds, and the largest; the first times kept in ``head``. The state is held in
+    locals over the loop (through the arrays it would be a chain of stores and loads that
+    makes the count cost as much as the placement itself)."""
+    nn = state[SP_N]
+    seen = state[SP_SEEN]
+    p = prev[0]
+    total = state[SP_TOTAL]
+    lo = state[SP_LO]
+    hi = state[SP_HI]
+    below = state[SP_BELOW]
+    above = state[SP_ABOVE]
+    mx = state[SP_MAX]
+    overflow = state[SP_OVERFLOW]
+    hit = state[SP_HIT]
+    distinct = state[SP_DISTINCT]
+    cap = head.shape[0]
+    vcap = values.shape[0]
+    for i in range(chan.shape[0]):
+        if role_of[chan[i]] != 0:
+            continue
+        t = logt[i]
+        if nn < cap:
+            head[nn] = t
+        nn += 1
+        if seen:
+            d = t - p
+            if d > 0:
+                total += 1
+                if lo >= 0:
+                    if d < lo:
+                        below += 1
+                    elif d > hi:
+                        above += 1
+                if d > mx:
+                    mx = d
+                if overflow == 0:
+                    if hit < distinct and values[hit] == d:
+                        counts[hit] += 1
                     else:
-                        values[state[SP_DISTINCT]] = d
-                        counts[state[SP_DISTINCT]] = 1
-                        state[SP_HIT] = state[SP_DISTINCT]
-                        state[SP_DISTINCT] += 1
-    prev[0] = t
-    state[SP_SEEN] = 1
+                        found = False
+                        for k in range(distinct):
+                            if values[k] == d:
+                                counts[k] += 1
+                                hit = k
+                                found = True
+                                break
+                        if not found:
+                            if distinct >= vcap:
+                                overflow = 1
+                            else:
+                                values[distinct] = d
+                                counts[distinct] = 1
+                                hit = distinct
+                                distinct += 1
+        p = t
+        seen = 1
+    state[SP_N] = nn
+    state[SP_SEEN] = seen
+    prev[0] = p
+    state[SP_TOTAL] = total
+    state[SP_BELOW] = below
+    state[SP_ABOVE] = above
+    state[SP_MAX] = mx
+    state[SP_OVERFLOW] = overflow
+    state[SP_HIT] = hit
+    state[SP_DISTINCT] = distinct
 
 
 @numba.njit(cache=True, nogil=True)
@@ -253,9 +289,7 @@ def place_block(
         bad[row, j] = nonfinite
         if k > state[j, FRONTIER]:
             state[j, FRONTIER] = k
-    for i in range(n):
-        if role_of[chan[i]] == 0:
-            spacing_add(logt[i], sp_prev, sp_values, sp_counts, sp_state, sp_head)
+    spacing_block(chan, logt, role_of, sp_prev, sp_values, sp_counts, sp_state, sp_head)
     return OK, 0
 
 
@@ -268,6 +302,6 @@ def spacing_times(
     state: I64Array,
     head: I64Array,
 ) -> None:  # pragma: no cover - compiled
-    """:func:`spacing_add` for every time of ``times``, in order."""
-    for t in times:
-        spacing_add(t, prev, values, counts, state, head)
+    """:func:`spacing_block` for every time of ``times``, in order (the general path)."""
+    every = np.zeros(times.shape[0], np.int64)
+    spacing_block(every, times, np.zeros(1, np.int64), prev, values, counts, state, head)

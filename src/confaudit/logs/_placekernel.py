@@ -203,13 +203,16 @@ def place_block(
     sp_counts: I64Array,
     sp_state: I64Array,
     sp_head: I64Array,
+    chan_counts: I64Array,
     n_meas: int,
     jitter_sum: I64Array,
     jitter_max: F64Array,
 ) -> tuple[int, int]:  # pragma: no cover - compiled; tested against the general path
     """Decode and place the block's messages (module docstring); ``(status, detail)``:
     for :data:`EMIT` the first row that must stay pending. ``role_of[channel]``: the
-    topic of a channel (``-1``: not read, ``-2``: read by the general path only); topic
+    topic of a channel (``-1``: not read, ``-2``: read by the general path only, ``-3``: not
+    defined, which only the general path accounts for); every message placed is counted
+    per channel into ``chan_counts``; topic
     ``j`` holds columns ``cols[j] .. cols[j] + widths[j] - 1`` of ``values`` (whose bytes
     ``raw`` views) and column ``j`` of ``filled`` and ``bad``; the first ``n_meas`` topics
     are the measurement's, whose placed messages' squared deviations from their grid
@@ -250,6 +253,7 @@ def place_block(
         return EMIT, int(top - cap + 1)
     for i in range(n):
         j = role_of[chan[i]]
+        chan_counts[chan[i]] += 1
         if j < 0:
             continue
         t = logt[i]

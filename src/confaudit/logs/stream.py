@@ -238,11 +238,13 @@ class LogStream:
         asm = self.asm
         if asm is not None:
             fast = self._fast_roles(asm, channels)
-            if fast is not None and asm.place(block, *fast):
+            if fast is not None and asm.place(block, *fast, self.counts):
                 asm.settle()
             else:
+                self._count(block, channels)
                 self._feed(asm, self._decode(block, schemas, channels))
             return
+        self._count(block, channels)
         if self.walker.index is not None:
             # chunks before this one that the walk lost
             self.lost_before = [
@@ -359,10 +361,15 @@ class LogStream:
         schemas: dict[int, rec.SchemaRecord],
         channels: dict[int, rec.ChannelRecord],
     ) -> None:
+        """The block's place in the file, and the records known when it came."""
         if block.offset < self.last_offset:
             raise NotStreamable("a chunk was recovered out of file order")
         self.last_offset = block.offset
         self.schemas, self.channels = schemas, channels
+
+    def _count(self, block: Block, channels: dict[int, rec.ChannelRecord]) -> None:
+        """The block's messages per channel, and the channels not defined before them
+        (the placement kernel counts the blocks it places itself)."""
         ids = block.table.channel
         if ids.size:
             counts = np.bincount(ids)
@@ -512,7 +519,9 @@ class LogStream:
         self._fast = None
         if sys.byteorder != "little" or not self.options.get("allow_fast", True):
             return None
-        role_of = np.full(1 << 16, -1, np.int64)
+        # -3: a channel not defined (yet), which the general path accounts for
+        role_of = np.full(1 << 16, -3, np.int64)
+        role_of[list(channels)] = -1
         kinds = np.zeros(len(self.roles), np.int64)
         tags = np.zeros(len(self.roles), np.int64)
         any_fast = False

@@ -303,9 +303,12 @@ class RowAssembler:
             role = self.pending[j] = _Role(width, self.cap)
         return role
 
-    def place(self, block: Any, role_of: I64Array, kinds: I64Array, tags: I64Array) -> bool:
-        """The fixed-layout path for a whole block (:func:`._placekernel.place_block`);
-        false when the block needs the general path."""
+    def place(
+        self, block: Any, role_of: I64Array, kinds: I64Array, tags: I64Array, counts: I64Array
+    ) -> bool:
+        """The fixed-layout path for a whole block (:func:`._placekernel.place_block`),
+        its messages counted per channel into ``counts``; false (nothing counted or
+        placed) when the block needs the general path."""
         if self.matrix is None:
             return False
         t = block.table
@@ -336,6 +339,7 @@ class RowAssembler:
                 self.spacing.counts,
                 self.spacing.state,
                 self.spacing.head,
+                counts,
                 self.n_meas,
                 self.jitter_sum,
                 self.jitter_max,

@@ -400,14 +400,7 @@ class RowAssembler:
 
     def _rows(self, b: int) -> None:
         base = self.base
-        meas = [j for j, r in enumerate(self.roles) if r == "measurement"]
-        y = np.hstack([self._take(j, b) for j in meas])
-        bad = np.zeros(b, bool)
-        for j in meas:
-            role = self.pending.get(j)
-            if role is not None:
-                bad |= role.bad[:b]
-        extra = {r: self._take(j, b) for j, r in enumerate(self.roles) if r != "measurement"}
+        y, bad, extra = self._columns(b)
         a0, a1 = max(self.lo, base), min(self.hi, base + b)
         if a0 < a1:
             s = slice(a0 - base, a1 - base)
@@ -420,6 +413,30 @@ class RowAssembler:
             self.sink(yw, None if xc is None else xc[s], None if u is None else u[s])
         self._shift(b)
 
+    def _columns(self, b: int) -> tuple[F64Array, np.ndarray, dict[str, F64Array]]:
+        """Copies of the first ``b`` pending rows: ``y`` (the measurement topics side by
+        side), whether a measurement message there was not finite, and the other roles'."""
+        meas = [j for j, r in enumerate(self.roles) if r == "measurement"]
+        if self.matrix is not None:
+            # every topic in one matrix, the measurements' columns first: one copy
+            rows = self.matrix[:b].copy()
+            n_y = int(sum(int(self.kernel_widths[j]) for j in meas))
+            bad = np.asarray(self.bad[:b, : len(meas)].any(axis=1))
+            extra = {
+                r: rows[:, int(self.cols[j]) : int(self.cols[j] + self.kernel_widths[j])]
+                for j, r in enumerate(self.roles)
+                if r != "measurement"
+            }
+            return rows[:, :n_y], bad, extra
+        y = np.hstack([self._take(j, b) for j in meas])
+        bad = np.zeros(b, bool)
+        for j in meas:
+            role = self.pending.get(j)
+            if role is not None:
+                bad |= role.bad[:b]
+        extra = {r: self._take(j, b) for j, r in enumerate(self.roles) if r != "measurement"}
+        return y, bad, extra
+
     def _take(self, j: int, b: int) -> F64Array:
         role = self.pending.get(j)
         if role is None:
@@ -428,15 +445,16 @@ class RowAssembler:
 
     def _shift(self, b: int) -> None:
         live = max(self.used - b, 0)
-        for role in self.pending.values():
+        stop = max(self.used, live)
+        if self.matrix is not None:
+            # the topics' pending rows are views of one matrix: move it at once
+            arrays: list[np.ndarray] = [self.matrix, self.filled, self.bad]
+        else:
+            arrays = [a for r in self.pending.values() for a in (r.values, r.filled, r.bad)]
+        for a in arrays:
             if live:
-                role.values[:live] = role.values[b : b + live]
-                role.filled[:live] = role.filled[b : b + live]
-                role.bad[:live] = role.bad[b : b + live]
-            stop = max(self.used, live)
-            role.values[live:stop] = np.nan
-            role.filled[live:stop] = False
-            role.bad[live:stop] = False
+                a[:live] = a[b : b + live]
+            a[live:stop] = np.nan if a.dtype == np.float64 else False
         self.base += b
         self.used = live
 

@@ -35,8 +35,11 @@ from confaudit.logs._crc import crc32
 from confaudit.logs.chunks import Prepared, chunk_candidates, prepare_chunk
 from confaudit.logs.fastpath import SCAN_OK, RecordTable, U8Array, scan_records
 
-#: Chunks decompressed ahead of the one the walk hands on (bounds the memory they hold).
-AHEAD = 8
+#: Chunks decompressed ahead of the one the walk hands on (bounds the memory they hold:
+#: 32 chunks of at most 256 KiB of our logs, some 10 MB). Fewer leave the walk waiting for
+#: the workers whenever the other threads of an audit hold both cores for a while (at 8,
+#: a tenth of a 10^7-sample audit's time).
+AHEAD = 32
 #: Bytes of the data section checksummed per job.
 _CRC_STEP = 1 << 23
 #: Bytes of the file kept mapped behind the walk before they are given back.

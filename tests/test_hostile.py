@@ -348,6 +348,30 @@ def test_a_long_check_stops_on_a_signal_with_one_line(sig: signal.Signals, statu
     assert err.count("\n") == 1 and "interrupted" in err and "Traceback" not in err, err
 
 
+@pytest.mark.slow
+def test_a_streaming_audit_stops_on_a_signal_and_writes_nothing(tmp_path: Path) -> None:
+    """The audit's threads (walk, decompression, estimators) stop with the command: one
+    line, exit 130, within a second or two, and no output file half written."""
+    log = tmp_path / "long.mcap"
+    record(load_model(KS), log, steps=3_000_000)
+    out = tmp_path / "long.json"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "confaudit", "audit", str(log), "--json", str(out)],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    time.sleep(1.5)  # imports done, well into the log
+    assert proc.poll() is None
+    sent = time.monotonic()
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=30)
+    assert time.monotonic() - sent < 2.0
+    assert proc.returncode == 130, err
+    assert err.count("\n") == 1 and "interrupted" in err and "Traceback" not in err, err
+    assert not out.exists() and list(tmp_path.iterdir()) == [log]
+
+
 def test_an_interrupt_inside_a_command_is_130_and_one_line(monkeypatch: pytest.MonkeyPatch) -> None:
     from confaudit.maths import riccati
 

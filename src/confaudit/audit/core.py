@@ -311,8 +311,12 @@ def audit(
     model_source: str = "<model>",
     theory: TheoryResult | None = None,
     tap: Tap | None = None,
+    keep_traces: bool = True,
+    decimate: bool = True,
 ) -> AuditResult:
-    """Audit ``log`` against ``model`` in memory, keeping every per-sample trace.
+    """Audit ``log`` against ``model`` in memory, keeping every per-sample trace (or, with
+    ``keep_traces=False``, what a streaming audit keeps: decimated traces if
+    ``decimate``, and the log's description without its arrays).
 
     ``theory`` may be passed in when already computed (by :func:`audit_theory` for the
     same attacker). The numbers are those of the streaming audit of the same log
@@ -332,11 +336,15 @@ def audit(
         samples=log.samples,
         has_xc=log.xc is not None,
         has_u=log.u is not None,
-        keep_traces=True,
+        keep_traces=keep_traces,
         tap=tap,
+        decimate=decimate,
     )
     an.add(log.y, log.xc, log.u)
-    return audit_result(an.finish(), log, model, th, log_path=log_path, model_source=model_source)
+    described = log if keep_traces else log.info
+    return audit_result(
+        an.finish(), described, model, th, log_path=log_path, model_source=model_source
+    )
 
 
 def audit_theory(

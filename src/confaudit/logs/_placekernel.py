@@ -20,7 +20,7 @@ import numpy as np
 import numpy.typing as npt
 
 from confaudit import _exactsum as es
-from confaudit.logs.fastpath import _u32
+from confaudit.logs.fastpath import _u32, protobuf_doubles
 
 I64Array = npt.NDArray[np.int64]
 U8Array = npt.NDArray[np.uint8]
@@ -45,24 +45,7 @@ def _layout(buf: U8Array, p: int, m: int, kind: int, tag: int) -> tuple[int, int
     if kind == PROTOBUF:
         if m == 0:
             return p, 0
-        if buf[p] != tag:
-            return -1, -1
-        size = np.int64(0)
-        shift = 0
-        q = p + 1
-        end = p + m
-        done = False
-        while q < end and shift < 35:
-            b = np.int64(buf[q])
-            size |= (b & 0x7F) << shift
-            q += 1
-            shift += 7
-            if b < 0x80:
-                done = True
-                break
-        if not done or size % 8 != 0 or q + size != end:
-            return -1, -1
-        return q, int(size // 8)
+        return protobuf_doubles(buf, p, m, tag)
     if m < 16 or buf[p] != 0 or buf[p + 1] != 1:
         return -1, -1
     if _u32(buf, p + 4) != 0:

@@ -404,20 +404,25 @@ class Assembler:
         counts = np.zeros(1 << 16, np.int64)
         for block in self.scan.blocks:
             counts += np.bincount(block.table.channel, minlength=1 << 16)
-        out = []
-        for c in sorted(self.scan.channels.values(), key=lambda c: c.id):
-            schema = self.scan.schemas.get(c.schema_id)
-            out.append(
-                ChannelInfo(
-                    id=c.id,
-                    topic=c.topic,
-                    message_encoding=c.message_encoding,
-                    schema_name=schema.name if schema else "",
-                    schema_encoding=schema.encoding if schema else "",
-                    messages=int(counts[c.id]),
-                )
+        return channel_infos(self.scan, counts)
+
+
+def channel_infos(scan: Scan, counts: np.ndarray) -> tuple[ChannelInfo, ...]:
+    """Every channel of ``scan``, by id, with its schema and ``counts[id]`` messages."""
+    out = []
+    for c in sorted(scan.channels.values(), key=lambda c: c.id):
+        schema = scan.schemas.get(c.schema_id)
+        out.append(
+            ChannelInfo(
+                id=c.id,
+                topic=c.topic,
+                message_encoding=c.message_encoding,
+                schema_name=schema.name if schema else "",
+                schema_encoding=schema.encoding if schema else "",
+                messages=int(counts[c.id]),
             )
-        return tuple(out)
+        )
+    return tuple(out)
 
 
 def choose_sample_time(

@@ -176,6 +176,30 @@ def _rows(buf: U8Array, start: I64Array, n: int) -> F64Array:
     return raw.view("<f8").astype(np.float64, copy=False).reshape(start.shape[0], n)
 
 
+@numba.njit(cache=True, nogil=True, inline="always")
+def protobuf_doubles(buf: U8Array, p: int, m: int, tag: int) -> tuple[int, int]:
+    """``(start of the doubles, n)`` of the ``m``-byte payload ``tag varint(8n) doubles``
+    at ``buf[p]`` (``m > 0``), or ``(-1, -1)`` if it deviates from that layout."""
+    if buf[p] != tag:
+        return -1, -1
+    size = np.int64(0)
+    shift = 0
+    q = p + 1
+    end = p + m
+    done = False
+    while q < end and shift < 35:
+        b = np.int64(buf[q])
+        size |= (b & 0x7F) << shift
+        q += 1
+        shift += 7
+        if b < 0x80:
+            done = True
+            break
+    if not done or size % 8 != 0 or q + size != end:
+        return -1, -1
+    return q, int(size // 8)
+
+
 @numba.njit(cache=True, nogil=True)
 def _protobuf_starts(
     buf: U8Array, poff: I64Array, plen: I64Array, tag: int, start: I64Array
@@ -189,24 +213,9 @@ def _protobuf_starts(
             n = 0
             start[i] = p
         else:
-            if buf[p] != tag:
+            q, n = protobuf_doubles(buf, p, m, tag)
+            if q < 0:
                 return -1
-            size = np.int64(0)
-            shift = 0
-            q = p + 1
-            end = p + m
-            done = False
-            while q < end and shift < 35:
-                b = np.int64(buf[q])
-                size |= (b & 0x7F) << shift
-                q += 1
-                shift += 7
-                if b < 0x80:
-                    done = True
-                    break
-            if not done or size % 8 != 0 or q + size != end:
-                return -1
-            n = int(size // 8)
             start[i] = q
         if n_common == -1:
             n_common = n

@@ -49,6 +49,7 @@ from confaudit.logs.assemble import (
     DEFAULT_MEASUREMENT,
     MODEL_ATTACHMENT,
     ReadOptions,
+    channel_infos,
     choose_sample_time,
     choose_t0,
     grid_samples,
@@ -58,7 +59,6 @@ from confaudit.logs.assemble import (
 from confaudit.logs.decode import component_names, topic_channels
 from confaudit.logs.fastpath import F64Array, I64Array
 from confaudit.logs.logdata import (
-    ChannelInfo,
     DamageReport,
     LogData,
     LogInfo,
@@ -760,7 +760,7 @@ class LogStream:
             model_toml=model_toml,
             model_toml_problem=helper.model_toml_problem,
             metadata=metadata,
-            channels=self._channel_info(scan),
+            channels=channel_infos(scan, self.counts),
             sources=tuple(sources),
             damage=DamageReport(
                 damaged=scan.damaged,
@@ -786,22 +786,6 @@ class LogStream:
             time_jitter=TimeJitter("log", *asm.jitter()),
         )
         return StreamEnd(info, None)
-
-    def _channel_info(self, scan: Scan) -> tuple[ChannelInfo, ...]:
-        out = []
-        for c in sorted(scan.channels.values(), key=lambda c: c.id):
-            schema = scan.schemas.get(c.schema_id)
-            out.append(
-                ChannelInfo(
-                    id=c.id,
-                    topic=c.topic,
-                    message_encoding=c.message_encoding,
-                    schema_name=schema.name if schema else "",
-                    schema_encoding=schema.encoding if schema else "",
-                    messages=int(self.counts[c.id]),
-                )
-            )
-        return tuple(out)
 
 
 def _placement_notes(topic: str, p: Any) -> list[str]:

@@ -262,21 +262,17 @@ def _in_memory(
             model_source=source, attacker_source=attacker[1], theory=theory,
             keep_traces=keep_traces, traces=traces, tap=tap,
         )  # fmt: skip
-    if keep_traces:
-        return audit(log, chosen, opt, log_path=p, model_source=source, theory=theory, tap=tap)
-    th = theory if theory is not None else audit_theory(chosen, opt.theory, opt.access)
-    an = analyser(
+    return audit(
+        log,
         chosen,
-        th,
         opt,
-        samples=log.samples,
-        has_xc=log.xc is not None,
-        has_u=log.u is not None,
+        log_path=p,
+        model_source=source,
+        theory=theory,
         tap=tap,
+        keep_traces=keep_traces,
         decimate=traces,
     )
-    an.add(log.y, log.xc, log.u)
-    return audit_result(an.finish(), log.info, chosen, th, log_path=p, model_source=source)
 
 
 def _streaming(

@@ -440,3 +440,48 @@ def test_hostile_timelines_give_the_in_memory_result(tmp_path: Path, name: str) 
     if name == "width":
         assert got["damage"]["dropped_messages"]["undecodable"] == 3
         assert got["missing_samples"] == 3
+
+
+def test_a_sparse_measurement_topic_beside_a_dense_one_streams(tmp_path: Path) -> None:
+    """Fewer first measurements than the phase is taken from, among many chunks of another
+    topic: the grid is planned after a bounded number of chunks, not at the end of the
+    file, and the result is the in-memory reader's."""
+    from mcap.writer import Writer
+
+    from confaudit.logs.schemas import Encoding, channel_encoding
+
+    rng = np.random.default_rng(3)
+    enc = channel_encoding(Encoding.PROTOBUF)
+    step, n = 500_000_000, 300
+    path = tmp_path / "sparse.mcap"
+    with open(path, "wb") as fh:
+        w = Writer(fh, chunk_size=2048)
+        w.start()
+        sid = w.register_schema(enc.schema_name, enc.schema_encoding, enc.schema_data)
+        y = w.register_channel("/plant/y", enc.message_encoding, sid)
+        imu = w.register_channel("/imu", enc.message_encoding, sid)
+        noise = enc.encode(rng.standard_normal((50, 3)))
+        for k, payload in enumerate(enc.encode(rng.standard_normal((n, 2)))):
+            t = 1_000_000_000 + k * step
+            w.add_message(y, t, payload, t, 0)
+            for i, other in enumerate(noise):
+                w.add_message(imu, t + i * 1000, other, t + i * 1000, 0)
+        w.add_metadata("confaudit", {"sample_time": "0.5"})
+        w.finish()
+    want = read_log(path)
+    assert want.samples == n and want.damage.chunks_total > 100
+    import confaudit.logs.stream as stream_module
+
+    held: list[int] = []
+    announce = stream_module.LogStream._announce
+
+    def watched(self: Any, *, done: bool) -> None:
+        held.append(len(self.buffered))
+        announce(self, done=done)
+
+    stream_module.LogStream._announce = watched  # type: ignore[method-assign]
+    try:
+        same_log(read_streamed(path), want)
+    finally:
+        stream_module.LogStream._announce = announce  # type: ignore[method-assign]
+    assert max(held) <= stream_module._PLAN_BLOCKS  # never the whole file held

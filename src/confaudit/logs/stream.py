@@ -83,6 +83,8 @@ __all__ = [
 
 #: Batches of rows queued between the walk and the consumer.
 _QUEUE = 4
+#: Chunks held at most while the grid waits for its first measurements.
+_PLAN_BLOCKS = 64
 
 
 @dataclass(frozen=True)
@@ -264,10 +266,11 @@ class LogStream:
         if not done and meas[0].topic in topics and not self.roles:
             self._choose_roles(topics)
         first_times = [d[0][0] for d in self.decoded if d] if self.roles else []
-        # enough first measurements to set the grid's phase as the end will (grid.phase_t0)
-        if not done and not (
-            self.roles and sum(t.size for t in first_times) >= grid.PHASE_MESSAGES
-        ):
+        # enough first measurements to set the grid's phase as the end will (grid.phase_t0),
+        # or as many chunks held as the memory allows (a sparse measurement topic: the end
+        # then checks the phase, and a second pass follows if it moved)
+        enough = sum(t.size for t in first_times) >= grid.PHASE_MESSAGES
+        if not done and not (self.roles and (enough or len(self.buffered) >= _PLAN_BLOCKS)):
             return
         if not self.roles:
             self._choose_roles(topics)

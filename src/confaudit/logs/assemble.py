@@ -441,12 +441,7 @@ def choose_sample_time(
     ``spacing`` itself, which must fit the clock too."""
     if given is not None:
         return check_sample_time(given, error=LogError, parameter="sample_time"), "argument"
-    stated: list[tuple[SampleTimeSource, Any]] = [
-        ("metadata", metadata.get(METADATA_NAME, {}).get("sample_time")),
-        ("model.toml", _toml_sample_time(model_toml)),
-        ("model", model_ts),
-    ]
-    for source, raw in stated:
+    for source, raw in stated_sample_times(metadata, model_toml, model_ts):
         if raw is None:
             continue
         try:
@@ -554,6 +549,33 @@ def window(start: float | None, end: float | None, ts: float, samples: int) -> t
             f"{(samples - 1) * ts:g} s)"
         )
     return lo, hi
+
+
+def stated_sample_times(
+    metadata: Mapping[str, Mapping[str, str]], model_toml: str | None, model_ts: float | None
+) -> list[tuple[SampleTimeSource, Any]]:
+    """The sample times the log's metadata, its ``model.toml`` attachment and the model
+    state, in the order :func:`choose_sample_time` tries them (raw: ``None`` when absent)."""
+    return [
+        ("metadata", metadata.get(METADATA_NAME, {}).get("sample_time")),
+        ("model.toml", _toml_sample_time(model_toml)),
+        ("model", model_ts),
+    ]
+
+
+def states_a_sample_time(
+    metadata: Mapping[str, Mapping[str, str]], model_toml: str | None, model_ts: float | None
+) -> bool:
+    """Whether one of :func:`stated_sample_times` is a number that fits the clock (one
+    :func:`choose_sample_time` may take, if the spacing bears it out)."""
+    for _, raw in stated_sample_times(metadata, model_toml, model_ts):
+        try:
+            value = float(raw)
+        except (TypeError, ValueError, OverflowError):
+            continue
+        if MIN_SAMPLE_TIME <= value <= MAX_SAMPLE_TIME:
+            return True
+    return False
 
 
 def _toml_sample_time(text: str | None) -> Any:

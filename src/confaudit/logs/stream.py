@@ -29,7 +29,6 @@ import os
 import queue
 import sys
 import threading
-import tomllib
 from collections.abc import Mapping
 from dataclasses import dataclass
 from types import MappingProxyType
@@ -39,7 +38,6 @@ import numpy as np
 
 from confaudit._files import open_regular
 from confaudit.errors import LogError
-from confaudit.limits import MAX_SAMPLE_TIME, MIN_SAMPLE_TIME
 from confaudit.logs import _placekernel as _pk
 from confaudit.logs import grid
 from confaudit.logs import records as rec
@@ -54,6 +52,7 @@ from confaudit.logs.assemble import (
     choose_t0,
     grid_samples,
     one_line,
+    states_a_sample_time,
     window,
 )
 from confaudit.logs.decode import component_names, topic_channels
@@ -404,7 +403,7 @@ class LogStream:
         topic = self.roles[0].tf.topic
         ts: float
         source: SampleTimeSource
-        if given is not None or _stated(metadata, model_toml, model_ts):
+        if given is not None or states_a_sample_time(metadata, model_toml, model_ts):
             # the first stated value; the end of the pass checks it against the spacing
             ts, source = choose_sample_time(given, None, topic, metadata, model_toml, model_ts, [])
         elif spacing is not None and spacing > 0:
@@ -822,24 +821,6 @@ def _differs(a: GridPlan, b: GridPlan) -> bool:
 
 class _Stopped(Exception):
     """The consumer stopped the walk."""
-
-
-def _stated(
-    metadata: Mapping[str, Mapping[str, str]], model_toml: str | None, model_ts: float | None
-) -> bool:
-    """Whether the log or the model states a usable sample time."""
-    raw = [metadata.get("confaudit", {}).get("sample_time"), model_ts]
-    if model_toml is not None:
-        with contextlib.suppress(tomllib.TOMLDecodeError, RecursionError):
-            raw.append(tomllib.loads(model_toml).get("sample_time"))
-    for v in raw:
-        try:
-            x = float(v)  # type: ignore[arg-type]
-        except (TypeError, ValueError, OverflowError):
-            continue
-        if MIN_SAMPLE_TIME <= x <= MAX_SAMPLE_TIME:
-            return True
-    return False
 
 
 def _indexed(mm: mmap.mmap, offset: int, op: int) -> tuple[int, int] | None:

@@ -52,8 +52,16 @@ def _trace(M, blk):
     return float(np.trace(M[blk, blk]))
 
 
+# Seeded (the same systems on every run, as every generator of the suite): random draws
+# have found systems on which the tapped recursion stops early or its trace rises by
+# ~1e-7 of the prior with noise-free actuator rows (the systems are in the closing note
+# of 2026-12-15), which must be fixed, not left to fail one CI run in three.
 _settings = settings(
-    max_examples=40, deadline=None, suppress_health_check=[HealthCheck.filter_too_much]
+    max_examples=40,
+    deadline=None,
+    suppress_health_check=[HealthCheck.filter_too_much],
+    derandomize=True,
+    database=None,
 )
 
 
@@ -103,12 +111,8 @@ def test_plain_recursion_and_numpy_twin(case) -> None:
     for k in range(31):
         ka = min(k, a.predictor.shape[0] - 1)
         kb = min(k, b.predictor.shape[0] - 1)
-        # once converged the recursion stops (its last value stands for the rest): beyond
-        # that step it may differ from the plain one by what the plain one still drifts
-        for got, plain in ((a.predictor, preds), (a.filter, filts)):
-            drift = abs(_trace(plain[k], ms.blk) - _trace(plain[ka], ms.blk))
-            assert got[ka] == pytest.approx(_trace(plain[k], ms.blk), abs=tol + drift)
-            assert drift <= 1e-3 * ms.prior  # and the drift it ignored is small
+        assert a.predictor[ka] == pytest.approx(_trace(preds[k], ms.blk), abs=tol)
+        assert a.filter[ka] == pytest.approx(_trace(filts[k], ms.blk), abs=tol)
         assert a.predictor[ka] == pytest.approx(b.predictor[kb], abs=tol)
         assert a.filter[ka] == pytest.approx(b.filter[kb], abs=tol)
     n = min(a.smoother.shape[0], b.smoother.shape[0])

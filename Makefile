@@ -5,6 +5,10 @@ PYTHON ?= python3
 VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
+# the kernels compiled ahead of time (confaudit._aotbuild): rebuilt when a source changes,
+# since an edit retires them (the JIT runs instead, with numba's start-up cost)
+AOT    := src/confaudit/_aot.json
+SOURCES := $(shell find src/confaudit -name '*.py')
 
 .PHONY: demo check test lint typecheck bench clean
 
@@ -17,10 +21,13 @@ $(STAMP): pyproject.toml
 	$(BIN)/python -m compileall -q src
 	touch $(STAMP)
 
-demo: $(STAMP)
+$(AOT): $(STAMP) $(SOURCES)
+	$(BIN)/python -m confaudit._aotbuild
+
+demo: $(STAMP) $(AOT)
 	$(BIN)/confaudit demo --out demo-out
 
-test: $(STAMP)
+test: $(STAMP) $(AOT)
 	$(BIN)/python -m pytest
 
 lint: $(STAMP)
@@ -32,3 +39,4 @@ typecheck: $(STAMP)
 
 clean:
 	rm -rf $(VENV) build dist src/*.egg-info .pytest_cache .mypy_cache .ruff_cache
+	rm -f src/confaudit/_aot.json src/confaudit/_aot_*.so

@@ -19,7 +19,7 @@ with :func:`add`); :func:`exact_sum` sums an array at once.
 
 from __future__ import annotations
 
-import numba
+from confaudit._jit import kernel
 import numpy as np
 import numpy.typing as npt
 
@@ -41,7 +41,7 @@ def new_sum() -> I64Array:
     return np.zeros(SIZE, np.int64)
 
 
-@numba.njit(cache=True, nogil=True)
+@kernel()
 def normalise(acc: I64Array) -> None:  # pragma: no cover - compiled; tested against fsum
     """Propagate the carries: every limb but the last back into ``[0, 2**32)``."""
     carry = np.int64(0)
@@ -53,7 +53,7 @@ def normalise(acc: I64Array) -> None:  # pragma: no cover - compiled; tested aga
     acc[_COUNT] = 0
 
 
-@numba.njit(cache=True, nogil=True)
+@kernel()
 def add(acc: I64Array, x: float) -> None:  # pragma: no cover - compiled; tested against fsum
     """``acc += x`` exactly."""
     bits = np.float64(x).view(np.uint64)
@@ -91,14 +91,14 @@ def add(acc: I64Array, x: float) -> None:  # pragma: no cover - compiled; tested
         normalise(acc)
 
 
-@numba.njit(cache=True, nogil=True)
+@kernel()
 def add_array(acc: I64Array, values: F64Array) -> None:  # pragma: no cover - compiled
     """``acc += sum(values)`` exactly (any shape)."""
     for x in values.ravel():
         add(acc, x)
 
 
-@numba.njit(cache=True, nogil=True)
+@kernel()
 def merge(acc: I64Array, other: I64Array) -> None:  # pragma: no cover - compiled
     """``acc += other`` (both accumulators)."""
     normalise(acc)

@@ -23,7 +23,7 @@ from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field, replace
 from typing import Any
 
-import numba
+from confaudit._jit import kernel
 import numpy as np
 
 from confaudit._validate import FloatArray
@@ -143,7 +143,7 @@ class Analysis:
     compared_xc: bool = False
 
 
-@numba.njit(cache=True, nogil=True)
+@kernel()
 def _running_nis(
     nis: FloatArray, k0: int, at: Any, out_sum: FloatArray, out_n: Any, state: FloatArray
 ) -> None:  # pragma: no cover - compiled

@@ -15,7 +15,7 @@ another width, a topic whose width is not known yet) or cannot be read in order
 
 from __future__ import annotations
 
-import numba
+from confaudit._jit import kernel
 import numpy as np
 import numpy.typing as npt
 
@@ -39,7 +39,7 @@ PROTOBUF, CDR = 0, 1
 SPACINGS = 1 << 12
 
 
-@numba.njit(cache=True, nogil=True)
+@kernel()
 def _layout(buf: U8Array, p: int, m: int, kind: int, tag: int) -> tuple[int, int]:
     """``(start of the doubles, n)`` of one payload, or ``(-1, -1)`` if it deviates."""
     if kind == PROTOBUF:
@@ -58,7 +58,7 @@ def _layout(buf: U8Array, p: int, m: int, kind: int, tag: int) -> tuple[int, int
     return p + 20, n
 
 
-@numba.njit(cache=True, nogil=True, inline="always")
+@kernel(inline="always")
 def _f64(buf: U8Array, p: int) -> float:  # pragma: no cover - compiled
     """The little-endian double at ``buf[p]`` (any alignment)."""
     acc = np.uint64(0)
@@ -77,7 +77,7 @@ SP_MAX, SP_N = 9, 10
 SP_STATE = 11
 
 
-@numba.njit(cache=True, nogil=True)
+@kernel()
 def spacing_block(
     chan: I64Array,
     logt: I64Array,
@@ -159,7 +159,7 @@ def spacing_block(
     state[SP_DISTINCT] = distinct
 
 
-@numba.njit(cache=True, nogil=True)
+@kernel()
 def place_block(
     buf: U8Array,
     chan: I64Array,
@@ -280,7 +280,7 @@ def place_block(
     return OK, 0
 
 
-@numba.njit(cache=True, nogil=True)
+@kernel()
 def spacing_times(
     times: I64Array,
     prev: I64Array,

@@ -13,7 +13,7 @@ the library's, record for record.
 
 from __future__ import annotations
 
-import numba
+from confaudit._jit import kernel
 import numpy as np
 import numpy.typing as npt
 
@@ -26,14 +26,14 @@ F64Array = npt.NDArray[np.float64]
 MESSAGE_HEAD = 9 + 22
 
 
-@numba.njit(cache=True, nogil=True)
+@kernel()
 def _put(out: U8Array, pos: int, value: np.uint64, width: int) -> None:
     """``value`` as ``width`` little-endian bytes at ``out[pos]``."""
     for j in range(width):
         out[pos + j] = np.uint8((value >> np.uint64(8 * j)) & np.uint64(0xFF))
 
 
-@numba.njit(cache=True, nogil=True)
+@kernel()
 def _head(
     out: U8Array, pos: int, payload: int, channel: int, seq: np.uint64, time: np.uint64
 ) -> None:
@@ -49,7 +49,7 @@ def _head(
 SLACK = 16
 
 
-@numba.njit(cache=True, nogil=True)
+@kernel()
 def fixed_records(
     values: U64Array,
     columns: I64Array,
@@ -120,7 +120,7 @@ def fixed_template(prefixes: list[bytes], widths: list[int], channels: list[int]
     return out
 
 
-@numba.njit(cache=True, nogil=True)
+@kernel()
 def payload_records(
     payloads: U8Array,
     payload_end: I64Array,
@@ -146,7 +146,7 @@ def payload_records(
     return pos
 
 
-@numba.njit(cache=True, nogil=True)
+@kernel()
 def chunk_ends(sizes: I64Array, count: int, chunk_size: int) -> I64Array:
     """Indices ``m`` after which a chunk closes, for records of ``sizes`` appended to a
     chunk already holding ``count`` bytes: ``mcap.writer.Writer`` closes it as soon as
@@ -164,7 +164,7 @@ def chunk_ends(sizes: I64Array, count: int, chunk_size: int) -> I64Array:
     return ends[: n + 1]
 
 
-@numba.njit(cache=True, nogil=True)
+@kernel()
 def message_indexes(
     channels: I64Array, times: U64Array, offsets: I64Array, out: U8Array
 ) -> tuple[I64Array, I64Array]:  # pragma: no cover - compiled; tested against the mcap writer

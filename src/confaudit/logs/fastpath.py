@@ -26,7 +26,7 @@ import warnings
 from dataclasses import dataclass
 from typing import Any
 
-import numba
+from confaudit._jit import kernel
 import numpy as np
 import numpy.typing as npt
 
@@ -49,7 +49,7 @@ _OP_CHANNEL = 4
 _MESSAGE_FIXED = 22
 
 
-@numba.njit(cache=True, nogil=True)
+@kernel()
 def _u32(b: U8Array, i: int) -> Any:
     return (
         np.int64(b[i])
@@ -59,7 +59,7 @@ def _u32(b: U8Array, i: int) -> Any:
     )
 
 
-@numba.njit(cache=True, nogil=True)
+@kernel()
 def _u64(b: U8Array, i: int) -> np.uint64:
     v = np.uint64(0)
     for j in range(8):
@@ -67,7 +67,7 @@ def _u64(b: U8Array, i: int) -> np.uint64:
     return v
 
 
-@numba.njit(cache=True, nogil=True)
+@kernel()
 def _frame(buf: U8Array) -> tuple[int, int, int]:
     """Count messages and schema/channel records; return ``(status, n_msg, n_other)``."""
     n = buf.shape[0]
@@ -91,7 +91,7 @@ def _frame(buf: U8Array) -> tuple[int, int, int]:
     return SCAN_OK, n_msg, n_other
 
 
-@numba.njit(cache=True, nogil=True)
+@kernel()
 def _fill(
     buf: U8Array,
     chan: I64Array,
@@ -162,7 +162,7 @@ def scan_records(buf: U8Array) -> RecordTable:
     return RecordTable(status, chan, logt, poff, plen, other)
 
 
-@numba.njit(cache=True, nogil=True)
+@kernel()
 def _copy_rows(buf: U8Array, start: I64Array, nbytes: int, out: U8Array) -> None:
     for i in range(start.shape[0]):
         s = start[i]
@@ -176,7 +176,7 @@ def _rows(buf: U8Array, start: I64Array, n: int) -> F64Array:
     return raw.view("<f8").astype(np.float64, copy=False).reshape(start.shape[0], n)
 
 
-@numba.njit(cache=True, nogil=True, inline="always")
+@kernel(inline="always")
 def protobuf_doubles(buf: U8Array, p: int, m: int, tag: int) -> tuple[int, int]:
     """``(start of the doubles, n)`` of the ``m``-byte payload ``tag varint(8n) doubles``
     at ``buf[p]`` (``m > 0``), or ``(-1, -1)`` if it deviates from that layout."""
@@ -200,7 +200,7 @@ def protobuf_doubles(buf: U8Array, p: int, m: int, tag: int) -> tuple[int, int]:
     return q, int(size // 8)
 
 
-@numba.njit(cache=True, nogil=True)
+@kernel()
 def _protobuf_starts(
     buf: U8Array, poff: I64Array, plen: I64Array, tag: int, start: I64Array
 ) -> int:
@@ -240,7 +240,7 @@ def decode_protobuf_packed(
     return _rows(buf, start, n)
 
 
-@numba.njit(cache=True, nogil=True)
+@kernel()
 def _cdr_starts(buf: U8Array, poff: I64Array, plen: I64Array, start: I64Array) -> int:
     n_common = -1
     for i in range(poff.shape[0]):
@@ -277,26 +277,26 @@ def decode_cdr_float64_multiarray(
     return _rows(buf, start, n)
 
 
-@numba.njit(cache=True, nogil=True)
+@kernel()
 def _is_ws(c: int) -> bool:
     return c == 32 or c == 9 or c == 10 or c == 13
 
 
-@numba.njit(cache=True, nogil=True)
+@kernel()
 def _skip_ws(buf: U8Array, q: int, end: int) -> int:
     while q < end and _is_ws(buf[q]):
         q += 1
     return q
 
 
-@numba.njit(cache=True, nogil=True)
+@kernel()
 def _digits(buf: U8Array, q: int, end: int) -> int:
     while q < end and 48 <= buf[q] <= 57:
         q += 1
     return q
 
 
-@numba.njit(cache=True, nogil=True)
+@kernel()
 def _literal(buf: U8Array, q: int, end: int, word: U8Array) -> bool:
     if q + word.shape[0] > end:
         return False
@@ -306,7 +306,7 @@ def _literal(buf: U8Array, q: int, end: int, word: U8Array) -> bool:
     return True
 
 
-@numba.njit(cache=True, nogil=True)
+@kernel()
 def _number_end(buf: U8Array, q: int, end: int, nan: U8Array, inf: U8Array) -> Any:
     """End of the number token at ``q`` in Python-json's grammar, or -1.
 
@@ -352,7 +352,7 @@ def _number_end(buf: U8Array, q: int, end: int, nan: U8Array, inf: U8Array) -> A
     return q
 
 
-@numba.njit(cache=True, nogil=True)
+@kernel()
 def _json_tokens(
     buf: U8Array,
     poff: I64Array,

@@ -15,7 +15,7 @@ from __future__ import annotations
 
 from typing import NamedTuple
 
-import numba
+from confaudit._jit import kernel
 import numpy as np
 
 from confaudit._validate import FloatArray
@@ -64,7 +64,7 @@ class Rule(NamedTuple):
     stop_unstable: bool
 
 
-@numba.njit(cache=True, nogil=True)
+@kernel()
 def augmented(
     t: Truth, F: FloatArray, G: FloatArray, n_x: int
 ) -> tuple[FloatArray, FloatArray]:  # pragma: no cover - compiled; its py_func is tested
@@ -100,7 +100,7 @@ def augmented(
     return A, E
 
 
-@numba.njit(cache=True, nogil=True)
+@kernel()
 def _gain(
     Az: FloatArray, Cz: FloatArray, R: FloatArray, S: FloatArray
 ) -> FloatArray:  # pragma: no cover
@@ -109,12 +109,12 @@ def _gain(
     return out
 
 
-@numba.njit(cache=True, nogil=True)
+@kernel()
 def _change(new: FloatArray, old: FloatArray) -> tuple[float, float]:  # pragma: no cover
     return np.max(np.abs(new - old)), np.max(np.abs(new))
 
 
-@numba.njit(cache=True, nogil=True)
+@kernel()
 def _record(
     k: int,
     Pi: FloatArray,
@@ -138,7 +138,7 @@ def _record(
             diag[k, i] = Pi[n - nc + i, n - nc + i]
 
 
-@numba.njit(cache=True, nogil=True)
+@kernel()
 def joint(
     t: Truth,
     a: Attacker,

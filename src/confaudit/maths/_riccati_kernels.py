@@ -14,13 +14,13 @@ One step, in Joseph form (``K`` the gain of eq. 5)::
 
 from __future__ import annotations
 
-import numba
+from confaudit._jit import kernel
 import numpy as np
 
 from confaudit._validate import FloatArray
 
 
-@numba.njit(cache=True, nogil=True, error_model="numpy")
+@kernel(error_model="numpy")
 def workspace(
     n: int, m: int
 ) -> tuple[
@@ -48,7 +48,7 @@ def workspace(
     )
 
 
-@numba.njit(cache=True, nogil=True, error_model="numpy")
+@kernel(error_model="numpy")
 def matmul(A: FloatArray, B: FloatArray, out: FloatArray) -> None:  # pragma: no cover
     """``out = A B``."""
     for i in range(A.shape[0]):
@@ -59,7 +59,7 @@ def matmul(A: FloatArray, B: FloatArray, out: FloatArray) -> None:  # pragma: no
             out[i, j] = acc
 
 
-@numba.njit(cache=True, nogil=True, error_model="numpy")
+@kernel(error_model="numpy")
 def innovation_covariance(
     Cz: FloatArray, S: FloatArray, R: FloatArray, CS: FloatArray, Sy: FloatArray
 ) -> None:  # pragma: no cover
@@ -75,7 +75,7 @@ def innovation_covariance(
             Sy[i, j] = acc
 
 
-@numba.njit(cache=True, nogil=True, error_model="numpy")
+@kernel(error_model="numpy")
 def cholesky(M: FloatArray, Lc: FloatArray) -> None:  # pragma: no cover
     """Lower Cholesky factor of the symmetric part of ``M`` (PD: ``M >= R > 0`` here)."""
     m = M.shape[0]
@@ -92,7 +92,7 @@ def cholesky(M: FloatArray, Lc: FloatArray) -> None:  # pragma: no cover
             Lc[i, j] = 0.0
 
 
-@numba.njit(cache=True, nogil=True, error_model="numpy")
+@kernel(error_model="numpy")
 def gain(AS: FloatArray, Cz: FloatArray, Lc: FloatArray, K: FloatArray) -> None:  # pragma: no cover
     """``K = (Az S) Cz^T Sy^-1``, row by row through the Cholesky factor ``Lc`` of ``Sy``."""
     n = AS.shape[0]
@@ -112,7 +112,7 @@ def gain(AS: FloatArray, Cz: FloatArray, Lc: FloatArray, K: FloatArray) -> None:
             K[row, i] = acc / Lc[i, i]
 
 
-@numba.njit(cache=True, nogil=True, error_model="numpy")
+@kernel(error_model="numpy")
 def joseph_factors(
     Az: FloatArray,
     Cz: FloatArray,
@@ -143,7 +143,7 @@ def joseph_factors(
             KR[i, a] = acc
 
 
-@numba.njit(cache=True, nogil=True, error_model="numpy")
+@kernel(error_model="numpy")
 def joseph_update(
     Q: FloatArray,
     F: FloatArray,

@@ -32,7 +32,7 @@ from __future__ import annotations
 
 from typing import NamedTuple
 
-import numba
+from confaudit._jit import kernel
 import numpy as np
 import numpy.typing as npt
 
@@ -88,7 +88,7 @@ class TapOutputs(NamedTuple):
     final_smooth: FloatArray
 
 
-@numba.njit(cache=True, nogil=True, error_model="numpy")
+@kernel(error_model="numpy")
 def _householder_row(
     M: FloatArray, i: int, c: int, first: int, last: int, v: FloatArray
 ) -> float:  # pragma: no cover
@@ -128,7 +128,7 @@ def _householder_row(
     return float(s)
 
 
-@numba.njit(cache=True, nogil=True, error_model="numpy")
+@kernel(error_model="numpy")
 def _gram(
     M: FloatArray, row: int, n: int, c: int, out: FloatArray, add: bool
 ) -> None:  # pragma: no cover
@@ -148,7 +148,7 @@ def _gram(
                 out[j, i] = acc
 
 
-@numba.njit(cache=True, nogil=True, error_model="numpy")
+@kernel(error_model="numpy")
 def _trace_diag(
     P: FloatArray, c0: int, c1: int, diag: FloatArray, row: int
 ) -> float:  # pragma: no cover
@@ -160,7 +160,7 @@ def _trace_diag(
     return tr
 
 
-@numba.njit(cache=True, nogil=True, error_model="numpy")
+@kernel(error_model="numpy")
 def _pre_array(
     sy: TapSystem, U: FloatArray, probe: bool, M: FloatArray
 ) -> None:  # pragma: no cover
@@ -193,7 +193,7 @@ def _pre_array(
                 M[q + 2 * n + i, j] = 1.0 if i == j else 0.0
 
 
-@numba.njit(cache=True, nogil=True, error_model="numpy")
+@kernel(error_model="numpy")
 def condition_rows(
     M: FloatArray,
     q: int,
@@ -233,7 +233,7 @@ def condition_rows(
     return c
 
 
-@numba.njit(cache=True, nogil=True, error_model="numpy")
+@kernel(error_model="numpy")
 def _window_step(
     V: FloatArray,
     G: FloatArray,
@@ -279,7 +279,7 @@ def _window_step(
                     G[j, i] += acc
 
 
-@numba.njit(cache=True, nogil=True, error_model="numpy")
+@kernel(error_model="numpy")
 def tap_recursion(
     sy: TapSystem, rule: TapRule, U0: FloatArray, out: TapOutputs
 ) -> tuple[int, int, int]:  # pragma: no cover - compiled; tested against the numpy twin

@@ -19,7 +19,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-import numba
+from confaudit._jit import kernel
 import numpy as np
 
 from confaudit import _exactsum as es
@@ -36,7 +36,7 @@ class ErrorSummary:
     tail_samples: int
 
 
-@numba.njit(cache=True, nogil=True)
+@kernel()
 def row_squares(a: F64Array, out: F64Array) -> None:  # pragma: no cover - compiled
     """``out[k] = a[k, 0]**2 + a[k, 1]**2 + ...`` in that order (overflow gives inf)."""
     for k in range(a.shape[0]):
@@ -46,7 +46,7 @@ def row_squares(a: F64Array, out: F64Array) -> None:  # pragma: no cover - compi
         out[k] = acc
 
 
-@numba.njit(cache=True, nogil=True)
+@kernel()
 def _tail(
     e: F64Array, x: F64Array, k0: int, tail_start: int, acc_e: I64Array, acc_x: I64Array
 ) -> int:  # pragma: no cover - compiled
@@ -92,7 +92,7 @@ class TailSummary:
         return ErrorSummary(rms, rms / ref if ref > 0 else None, self.count)
 
 
-@numba.njit(cache=True, nogil=True)
+@kernel()
 def _leak_known(sq: F64Array, k0: int, threshold: float, state: I64Array) -> None:
     """``state``: first known row, last row above the threshold, first known row after it."""
     for r in range(sq.shape[0]):
@@ -109,7 +109,7 @@ def _leak_known(sq: F64Array, k0: int, threshold: float, state: I64Array) -> Non
             state[2] = k
 
 
-@numba.njit(cache=True, nogil=True)
+@kernel()
 def _leak_stack(
     sq: F64Array,
     k0: int,
@@ -193,7 +193,7 @@ class LeakTime:
         return after if after >= 0 else None
 
 
-@numba.njit(cache=True, nogil=True)
+@kernel()
 def _finite_sum(v: F64Array, acc: I64Array) -> int:  # pragma: no cover - compiled
     n = 0
     for x in v:
@@ -221,7 +221,7 @@ class MeanOf:
         return self.total / self.count if self.count else None
 
 
-@numba.njit(cache=True, nogil=True)
+@kernel()
 def _finite_rows_squares(x: F64Array, acc: I64Array) -> int:  # pragma: no cover - compiled
     n = 0
     for k in range(x.shape[0]):
@@ -251,7 +251,7 @@ class MeanSquare:
         return es.value(self.acc) / self.count if self.count else None
 
 
-@numba.njit(cache=True, nogil=True)
+@kernel()
 def _controller(
     A: F64Array,
     B: F64Array,
@@ -333,7 +333,7 @@ class ControllerResidual:
         return res, self.count
 
 
-@numba.njit(cache=True, nogil=True)
+@kernel()
 def actuator_rows(
     C: F64Array,
     D: F64Array,
@@ -354,7 +354,7 @@ def actuator_rows(
             out[k, i] = u[k, i] - acc
 
 
-@numba.njit(cache=True, nogil=True)
+@kernel()
 def _row_norm(a: F64Array, k: int, s: float) -> float:  # pragma: no cover - compiled
     """``||a[k]||`` given its sum of squares ``s``: NaN with a NaN entry, by ``hypot``
     where the squares overflow (a diverging estimate reaches 1e308 before inf)."""
@@ -369,7 +369,7 @@ def _row_norm(a: F64Array, k: int, s: float) -> float:  # pragma: no cover - com
     return h
 
 
-@numba.njit(cache=True, nogil=True)
+@kernel()
 def error_rows(
     xc: F64Array, xc_hat: F64Array, inf_from: int, e: F64Array, sq: F64Array, norm: F64Array
 ) -> None:  # pragma: no cover - compiled
@@ -386,7 +386,7 @@ def error_rows(
         norm[k] = _row_norm(e, k, s)
 
 
-@numba.njit(cache=True, nogil=True)
+@kernel()
 def norm_rows(a: F64Array, norm: F64Array) -> None:  # pragma: no cover - compiled
     """``norm = ||a(k)||`` per row (as :func:`error_rows`)."""
     for k in range(a.shape[0]):
@@ -396,7 +396,7 @@ def norm_rows(a: F64Array, norm: F64Array) -> None:  # pragma: no cover - compil
         norm[k] = _row_norm(a, k, s)
 
 
-@numba.njit(cache=True, nogil=True)
+@kernel()
 def band_rows(diag: F64Array, band: F64Array, norm: F64Array) -> None:  # pragma: no cover
     """``band = sqrt(max(diag Sc, 0))`` (NaN stays NaN) and its row norm ``sqrt(tr)``."""
     for k in range(diag.shape[0]):
@@ -409,7 +409,7 @@ def band_rows(diag: F64Array, band: F64Array, norm: F64Array) -> None:  # pragma
         norm[k] = _row_norm(band, k, s)
 
 
-@numba.njit(cache=True, nogil=True)
+@kernel()
 def first_nonfinite_row(a: F64Array) -> int:  # pragma: no cover - compiled
     """The first row of ``a`` with a non-finite entry (``-1``: none)."""
     for k in range(a.shape[0]):

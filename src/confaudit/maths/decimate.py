@@ -16,7 +16,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-import numba
+from confaudit._jit import kernel
 import numpy as np
 import numpy.typing as npt
 
@@ -104,7 +104,7 @@ class Decimated:
         return int(self.lo.shape[1])
 
 
-@numba.njit(cache=True, nogil=True)
+@kernel()
 def _buckets(
     values: F64Array,
     k0: int,
@@ -164,7 +164,7 @@ def _buckets(
     state[0] = b
 
 
-@numba.njit(cache=True, nogil=True)
+@kernel()
 def _changes(
     values: F64Array,
     k0: int,

@@ -23,7 +23,7 @@ import time
 from dataclasses import dataclass
 from typing import Literal
 
-import numba
+from confaudit._jit import kernel
 import numpy as np
 
 from confaudit._validate import FloatArray, frozen
@@ -105,12 +105,12 @@ def recursion(
         np.ascontiguousarray(Q, dtype=np.float64),
         np.ascontiguousarray(R, dtype=np.float64),
     )
-    kernel = _kernel_numba if backend == "numba" else _kernel_numpy
+    run_block = _kernel_numba if backend == "numba" else _kernel_numpy
     conv, streak, k0, size = -1, 0, 0, FIRST_BLOCK
     while k0 < steps and conv < 0:
         k1 = min(steps, k0 + size)
         began = time.perf_counter()
-        S, conv, streak = kernel(
+        S, conv, streak = run_block(
             *fixed, S, k0, k1, c0, c1, float(rtol), int(patience), streak, trace, diag
         )
         # the next block takes about BLOCK_SECONDS, whatever the size of the system
@@ -170,7 +170,7 @@ def _kernel_numpy(
     return S, -1, streak
 
 
-@numba.njit(cache=True, nogil=True, error_model="numpy")
+@kernel(error_model="numpy")
 def _kernel_numba(
     Az: FloatArray,
     Cz: FloatArray,

@@ -31,7 +31,7 @@ from collections.abc import Iterator
 from dataclasses import dataclass
 from typing import Literal
 
-import numba
+from confaudit._jit import kernel
 import numpy as np
 
 from confaudit._validate import FloatArray, frozen
@@ -232,7 +232,7 @@ def simulate(
     )
 
 
-@numba.njit(cache=True, nogil=True)
+@kernel()
 def _matvec_add(M: FloatArray, v: FloatArray, out: FloatArray) -> None:  # pragma: no cover
     for i in range(M.shape[0]):
         s = out[i]
@@ -241,7 +241,7 @@ def _matvec_add(M: FloatArray, v: FloatArray, out: FloatArray) -> None:  # pragm
         out[i] = s
 
 
-@numba.njit(cache=True, nogil=True)
+@kernel()
 def _run_block_numba(
     A: FloatArray,
     B: FloatArray,

@@ -17,7 +17,7 @@ from __future__ import annotations
 
 from typing import NamedTuple
 
-import numba
+from confaudit._jit import kernel
 import numpy as np
 import numpy.typing as npt
 
@@ -120,7 +120,7 @@ class PredictorOutputs(NamedTuple):
     cov: FloatArray
 
 
-@numba.njit(cache=True, nogil=True, error_model="numpy")
+@kernel(error_model="numpy")
 def predictor(
     system: PredictorSystem,
     rule: PredictorRule,
@@ -316,7 +316,7 @@ def predictor(
     flags[K0] = k0 + N
 
 
-@numba.njit(cache=True, nogil=True, error_model="numpy")
+@kernel(error_model="numpy")
 def replica(
     Ac: FloatArray,
     Bc: FloatArray,

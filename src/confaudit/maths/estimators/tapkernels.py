@@ -17,7 +17,7 @@ from __future__ import annotations
 
 from typing import NamedTuple
 
-import numba
+from confaudit._jit import kernel
 import numpy as np
 
 from confaudit._validate import FloatArray
@@ -105,7 +105,7 @@ def tap_state(U0: FloatArray, q: int, nc: int, slots: int) -> TapState:
     )
 
 
-@numba.njit(cache=True, nogil=True, error_model="numpy")
+@kernel(error_model="numpy")
 def tap_step(
     sy: TapSystem,
     rule: TapReplayRule,
@@ -304,7 +304,7 @@ def tap_step(
     st.flags[CONV] = conv
 
 
-@numba.njit(cache=True, nogil=True)
+@kernel()
 def covariance_of(U: FloatArray) -> FloatArray:  # pragma: no cover - compiled
     """``P = U U^T`` (symmetric by construction)."""
     n = U.shape[0]

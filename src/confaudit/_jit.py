@@ -1,0 +1,182 @@
+"""Compiled kernels: one decorator, two ways to run them.
+
+Every numba kernel of the package is declared with :func:`kernel` instead of
+``numba.njit``. A call to it runs
+
+* the same function compiled **ahead of time** (numba's ``pycc``, by
+  :mod:`confaudit._aotbuild`, which ``make`` runs after installing) when the arguments
+  have the types it was compiled for, so that a command starts without importing numba,
+  setting up LLVM and loading cached kernels (about 0.4 s of every start, most of the
+  start-up of ``confaudit audit`` on a small log);
+* otherwise numba's JIT of the function (``cache=True``, ``nogil=True``), numba being
+  imported on the first such call: an install without the compiled module, arguments of
+  other types, or sources changed since the build (the build records a hash of every file
+  that holds a kernel; one that differs retires the whole compiled module, since a kernel
+  inlines the kernels it calls).
+
+Both run the one source, so they give the same bits (``tests/test_jit.py`` holds them
+to it). ``CONFAUDIT_KERNELS=jit`` in the environment turns the compiled module off.
+"""
+
+from __future__ import annotations
+
+import functools
+import hashlib
+import importlib
+import json
+import os
+from collections.abc import Callable, Mapping
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+#: The index the build writes beside the package: modules, exports, file hashes.
+INDEX = Path(__file__).with_name("_aot.json")
+#: The environment variable that turns the ahead-of-time module off (value ``jit``).
+ENV = "CONFAUDIT_KERNELS"
+
+Key = tuple[object, ...]
+
+
+def value_key(value: object) -> object:
+    """The numba type a value is typed as at a call, in a form comparable without numba.
+
+    Follows ``numba.typeof``: an array by dtype, dimensions, layout (``C`` if
+    C-contiguous, else ``F`` if Fortran-contiguous, else ``A``) and whether it is
+    read-only; a Python ``int`` as ``int64`` (``uint64`` from 2**63); a tuple by its class
+    (a named tuple's, the kernels' way of passing a system) and its members; ``None`` for
+    anything else, which leaves the call to the JIT.
+    """
+    if isinstance(value, tuple):
+        members = tuple(value_key(m) for m in value)
+        if None in members:
+            return None
+        cls = type(value)
+        return ("tuple", "" if cls is tuple else f"{cls.__module__}.{cls.__qualname__}", members)
+    if isinstance(value, np.ndarray):
+        flags = value.flags
+        layout = "C" if flags.c_contiguous else "F" if flags.f_contiguous else "A"
+        return (value.dtype.str, value.ndim, layout, not flags.writeable)
+    if isinstance(value, bool):
+        return "bool"
+    if isinstance(value, int):
+        if -(2**63) <= value < 2**63:
+            return "int64"
+        return "uint64" if 0 <= value < 2**64 else None
+    if isinstance(value, float):
+        return "float64"
+    if isinstance(value, np.generic) and not isinstance(value, np.void):
+        return value.dtype.name
+    return None
+
+
+def signature_key(args: tuple[object, ...]) -> Key | None:
+    """:func:`value_key` of each argument, or ``None`` if one has no key."""
+    keys = tuple(value_key(a) for a in args)
+    return None if None in keys else keys
+
+
+class Kernel:
+    """A kernel: its Python function, its numba options, and how a call is run.
+
+    Parameters
+    ----------
+    py_func
+        The function, in numba's subset of Python.
+    options
+        Options of ``numba.njit`` beyond ``cache`` and ``nogil`` (``error_model``,
+        ``inline``).
+    """
+
+    def __init__(self, py_func: Callable[..., Any], options: Mapping[str, str]) -> None:
+        self.py_func = py_func
+        self.options = dict(options)
+        self.name = f"{py_func.__module__}.{py_func.__qualname__}"
+        self.__doc__ = py_func.__doc__
+        self.__name__ = py_func.__name__
+        self.__wrapped__ = py_func
+        self._exports: dict[Key, Callable[..., Any]] | None = None
+        self._dispatcher: Any = None
+
+    def __repr__(self) -> str:
+        return f"Kernel({self.name})"
+
+    def __call__(self, *args: Any) -> Any:
+        exports = self._exports
+        if exports is None:
+            exports = self._exports = compiled_exports().get(self.name, {})
+        if exports:
+            key = signature_key(args)
+            if key is not None:
+                compiled = exports.get(key)
+                if compiled is not None:
+                    return compiled(*args)
+        return self.dispatcher()(*args)
+
+    def dispatcher(self) -> Any:
+        """numba's JIT dispatcher of the function (imports numba on first use)."""
+        if self._dispatcher is None:
+            import numba
+
+            _teach_numba()
+            self._dispatcher = numba.njit(cache=True, nogil=True, **self.options)(self.py_func)
+        return self._dispatcher
+
+
+def kernel(**options: str) -> Callable[[Callable[..., Any]], Kernel]:
+    """Declare a numba kernel (``@kernel()`` where one would write ``@numba.njit(...)``)."""
+
+    def wrap(func: Callable[..., Any]) -> Kernel:
+        return Kernel(func, options)
+
+    return wrap
+
+
+@functools.cache
+def _teach_numba() -> None:
+    """Let numba type a :class:`Kernel` called inside a kernel as its JIT dispatcher."""
+    from numba.core import types
+    from numba.extending import typeof_impl
+
+    @typeof_impl.register(Kernel)  # type: ignore[untyped-decorator]
+    def _typeof_kernel(val: Kernel, c: object) -> object:
+        return types.Dispatcher(val.dispatcher())
+
+
+def file_digest(path: Path) -> str:
+    """SHA-256 of a file, as the build records it."""
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+def _as_tuple(value: object) -> object:
+    """A key read back from JSON: its lists as tuples again."""
+    if isinstance(value, list):
+        return tuple(_as_tuple(v) for v in value)
+    return value
+
+
+@functools.cache
+def compiled_exports() -> dict[str, dict[Key, Callable[..., Any]]]:
+    """The ahead-of-time exports by kernel name and :func:`signature_key`.
+
+    Empty (every call goes to the JIT) when there is no build, ``CONFAUDIT_KERNELS=jit``
+    is set, the build is of other sources, or its modules do not load.
+    """
+    if os.environ.get(ENV, "") == "jit" or not INDEX.is_file():
+        return {}
+    try:
+        index = json.loads(INDEX.read_text())
+        root = INDEX.parent
+        for rel, digest in index["sources"].items():
+            if file_digest(root / rel) != digest:
+                return {}
+        modules = {name: importlib.import_module(f"confaudit.{name}") for name in index["modules"]}
+        table: dict[str, dict[Key, Callable[..., Any]]] = {}
+        for entry in index["exports"]:
+            key = _as_tuple(entry["key"])
+            fn = getattr(modules[entry["module"]], entry["symbol"])
+            table.setdefault(entry["kernel"], {})[key] = fn
+    except (OSError, ValueError, KeyError, TypeError, ImportError, AttributeError):
+        return {}
+    return table

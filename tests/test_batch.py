@@ -22,6 +22,7 @@ from confaudit.maths.theory import TheoryOptions, TheoryResult, analyse
 from confaudit.model.file import bundled_model_path, load_model
 from confaudit.model.records import Model
 from confaudit.workflows.audit_file import audit_file
+from confaudit.workflows.batch.inputs import attached_model
 from confaudit.workflows.batch.run import (
     BatchOptions,
     discover,
@@ -355,10 +356,11 @@ def test_theory_is_computed_once_per_distinct_model(tmp_path: Path) -> None:
             inputs, tmp_path / "out", BatchOptions(), engine, analyse_fn=_count_calls(calls)
         )
     assert result.count("audited") == 12
-    ks, ku, ki = (
-        load_model(bundled_model_path(f"three-tank-{w}.toml")) for w in ("KS", "KU", "KI")
-    )
-    assert sorted(calls) == sorted(model_sha256(m) for m in (ks, ku, ki))
+    # the models the sample logs carry (discretised when they were recorded: the bundled
+    # files, discretised again here, may differ from them in the last bits of the ZOH)
+    attached = (attached_model(SAMPLE_LOGS / f"three-tank-{w}.mcap") for w in ("KS", "KU", "KI"))
+    assert sorted(calls) == sorted(model_sha256(m) for m in attached if m is not None)
+    ks = load_model(bundled_model_path("three-tank-KS.toml"))
     assert result.theories_computed == 3
     # the shared theory changes nothing: each result is what a lone audit gives
     for o in result.outcomes:

@@ -214,6 +214,16 @@ def _finite_prefix(*traces: Any) -> int:
     return min(ends) - 5 if ends else len(traces[0].xc_hat)
 
 
+def _lasting_toggles(frozen: np.ndarray, shortest: int = 20) -> np.ndarray:
+    """Where ``frozen`` changes, freezes shorter than ``shortest`` samples left out."""
+    f = np.asarray(frozen, dtype=bool).copy()
+    edges = np.flatnonzero(np.diff(np.concatenate([[False], f, [False]]).astype(np.int8)))
+    for start, stop in zip(edges[::2], edges[1::2], strict=True):
+        if stop - start < shortest and stop < f.size:  # a brief freeze, ended within the run
+            f[start:stop] = False
+    return np.flatnonzero(np.diff(f))
+
+
 @pytest.mark.parametrize("name", MODELS)
 def test_numba_matches_numpy(sims: dict[str, Sim], name: str) -> None:
     s = sims[name]
@@ -246,8 +256,10 @@ def test_numba_matches_numpy(sims: dict[str, Sim], name: str) -> None:
             for field in ("x_hat", "innovation", "innovation_cov", "nis", "sigma_c_diag"):
                 assert_rel(getattr(a, field)[:end], getattr(b, field)[:end])
             # the freeze happens inside a one-ulp cycle: its step depends on rounding, so the
-            # two engines may freeze a few samples apart (the values agree regardless)
-            ta, tb = (np.flatnonzero(np.diff(t.gain_constant[:end])) for t in (a, b))
+            # two engines may freeze a few samples apart, and one may freeze for a few
+            # samples where the other does not (the values agree regardless): compare the
+            # freezes that last, each to within 10 samples
+            ta, tb = (_lasting_toggles(t.gain_constant[:end]) for t in (a, b))
             assert ta.size == tb.size, (ta, tb)
             assert np.all(np.abs(ta - tb) <= 10), (ta, tb)
             assert (a.converged_at is None) == (b.converged_at is None)

@@ -369,9 +369,15 @@ def test_an_audit_with_an_identical_attacker_model_is_todays(
 ) -> None:
     from pathlib import Path as _P
 
+    from confaudit.workflows.batch.inputs import attached_model
+
     log = _P(__file__).resolve().parents[1] / "sample_logs" / "three-tank-KS.mcap"
+    # the model the log carries (the bundled file, discretised again here, can differ from
+    # it in the last bits of the ZOH on another machine: then it is not the same model)
+    carried = attached_model(log)
+    assert carried is not None and carried.name == model_ks.name
     copy = tmp_path / "copy.toml"
-    save_model(replace(model_ks, name="a copy"), copy)
+    save_model(replace(carried, name="a copy"), copy)
     base = ["audit", str(log), "--horizon", "20000", "--json"]
     assert main([*base, str(tmp_path / "a.json")]) == 0
     assert main([*base, str(tmp_path / "b.json"), "--attacker-model", str(copy)]) == 0

@@ -28,6 +28,7 @@ from mcap_ros2.decoder import DecoderFactory as Ros2DecoderFactory
 
 from confaudit.cli import main
 from confaudit.errors import OutputError, RecordError
+from confaudit.logs.read import read_log as read_log_data
 from confaudit.logs import write as write_module
 from confaudit.logs.schemas import JSON_SCHEMA, ROS2_SCHEMA_TEXT, Encoding
 from confaudit.logs.write import CHUNK_LIMIT, TOPICS, write_log
@@ -396,10 +397,55 @@ def _content(path: Path) -> tuple[list[Any], list[Any], list[Any]]:
     return msgs, atts, meta
 
 
+def _same_sample_log(got: Path, want: Path) -> None:
+    """The same log but for the last bits of its numbers.
+
+    Records, times, sequences, metadata and (binary) payload sizes exactly; the values to
+    ``rel=1e-9`` of their scale, the model attachment to ``rel=1e-12``: a bundled model is
+    discretised (ZOH, ``scipy.linalg.expm``) when it is loaded, and another machine's BLAS
+    gives other last bits, which the closed loop carries on (the same machine gives the same
+    bytes: ``test_same_seed_gives_identical_bytes``).
+    """
+    (gm, ga, gmeta), (wm, wa, wmeta) = _content(got), _content(want)
+
+    def without_model_hash(meta: list[Any]) -> list[Any]:
+        return [(n, {k: v for k, v in md.items() if k != "model_sha256"}) for n, md in meta]
+
+    assert without_model_hash(gmeta) == without_model_hash(wmeta)
+    for meta, atts in ((gmeta, ga), (wmeta, wa)):  # the hash is the attachment's own
+        model_text = next(d for n, _, d in atts if n == "model.toml")
+        assert dict(meta)["confaudit"]["model_sha256"] == hashlib.sha256(model_text).hexdigest()
+    # a JSON payload's length depends on the digits of its numbers
+    binary = dict(wmeta)["confaudit"]["encoding"] != "json"
+    assert [(t, s, lt, pt, binary and len(d)) for t, s, lt, pt, d in gm] == [
+        (t, s, lt, pt, binary and len(d)) for t, s, lt, pt, d in wm
+    ]
+    assert [(n, mt) for n, mt, _ in ga] == [(n, mt) for n, mt, _ in wa]
+    for (name, _, gd), (_, _, wd) in zip(ga, wa, strict=True):
+        if name != "model.toml":
+            assert gd == wd, name
+            continue
+        gmod, wmod = loads_model(gd.decode()), loads_model(wd.decode())
+        assert (gmod.name, gmod.sample_time) == (wmod.name, wmod.sample_time)
+        for part in ("plant", "controller"):
+            for key, value in vars(getattr(wmod, part)).items():
+                if isinstance(value, np.ndarray):
+                    other = getattr(getattr(gmod, part), key)
+                    np.testing.assert_allclose(other, value, rtol=1e-12, atol=1e-15, err_msg=key)
+    gl, wl = read_log_data(got), read_log_data(want)
+    for key in ("y", "u", "xc"):
+        a, b = getattr(gl, key), getattr(wl, key)
+        assert (a is None) == (b is None), key
+        if b is not None:
+            scale = float(np.max(np.abs(b)))
+            np.testing.assert_allclose(a, b, rtol=1e-9, atol=1e-9 * scale, err_msg=key)
+
+
 def test_sample_logs_are_reproduced_exactly(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
 ) -> None:
-    """Each committed sample log holds what its README command writes (pins determinism)."""
+    """Each committed sample log holds what its README command writes (pins determinism, to
+    the last bits of the numbers: :func:`_same_sample_log`)."""
     commands = _readme_commands()
     names = sorted(p.name for p in SAMPLE_LOGS.glob("*.mcap"))
     assert sorted(Path(c[c.index("-o") + 1]).name for c in commands) == names
@@ -409,7 +455,7 @@ def test_sample_logs_are_reproduced_exactly(
         out = tmp_path / Path(args[args.index("-o") + 1]).name
         args[args.index("-o") + 1] = str(out)
         assert main(args) == 0
-        assert _content(out) == _content(SAMPLE_LOGS / out.name), out.name
+        _same_sample_log(out, SAMPLE_LOGS / out.name)
     assert capsys.readouterr().err == ""
 
 

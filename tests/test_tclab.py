@@ -131,7 +131,10 @@ def test_identified_controller_is_stable_and_exact(
     np.testing.assert_allclose(committed.controller.A, fresh.controller.A, rtol=1e-10, atol=1e-13)
     np.testing.assert_allclose(committed.controller.B, fresh.controller.B, rtol=1e-10, atol=1e-13)
     header = (SAMPLES / "tclab-controller.toml").read_text().splitlines()[:5]
-    assert header == (made["dir"] / "tclab-controller.toml").read_text().splitlines()[:5]
+    fresh_header = (made["dir"] / "tclab-controller.toml").read_text().splitlines()[:5]
+    assert len(header) == len(fresh_header)
+    for committed_line, fresh_line in zip(header, fresh_header, strict=True):
+        _same_numbers_in_text(fresh_line, committed_line)
     # independent check: the committed controller replays the logged state from xc(0) = 0
     c = committed.controller
     xh = np.zeros(4)
@@ -140,6 +143,35 @@ def test_identified_controller_is_stable_and_exact(
         xh = c.A @ xh + c.B @ (source["y"][k] - 40.0)
         worst = max(worst, float(np.max(np.abs(xh - source["xc"][k + 1]))))
     assert worst < 1e-11 * np.max(np.abs(source["xc"]))
+
+
+#: Below this a number is rounding noise: its digits depend on the machine's BLAS/libm.
+ROUNDING_LEVEL = 1e-12
+
+
+_NUMBER = re.compile(r"-?\d+\.\d+(?:e[-+]?\d+)?")
+
+
+def _same_numbers_in_text(got: str, want: str) -> None:
+    """The same text, its decimal numbers to ``rel=1e-9`` (the last digits of a full-precision
+    number are the machine's BLAS's) or both at rounding level."""
+    assert _NUMBER.sub("#", got) == _NUMBER.sub("#", want), (got, want)
+    for g, w in zip(_NUMBER.findall(got), _NUMBER.findall(want), strict=True):
+        if abs(float(w)) < ROUNDING_LEVEL:
+            assert abs(float(g)) < ROUNDING_LEVEL, (got, want)
+        else:
+            assert float(g) == pytest.approx(float(w), rel=1e-9), (got, want)
+
+
+def _quotes_rounding_level(text: str, before: str, value: float) -> None:
+    """``text`` quotes, after ``before``, a number at rounding level, as ``value`` is:
+    within a factor of 3 of it (the digits of such a number are the machine's, not the
+    method's: another BLAS gives others)."""
+    m = re.search(re.escape(before) + r" (\d\.\de-\d\d)", text)
+    assert m is not None, f"the README quotes no number after {before!r}"
+    quoted = float(m.group(1))
+    assert quoted < ROUNDING_LEVEL and value < ROUNDING_LEVEL, (before, quoted, value)
+    assert quoted / 3 <= value <= quoted * 3, (before, quoted, value)
 
 
 def _same_json(got: Any, want: Any, path: str = "") -> None:
@@ -152,7 +184,10 @@ def _same_json(got: Any, want: Any, path: str = "") -> None:
         for i, (g, w) in enumerate(zip(got, want, strict=True)):
             _same_json(g, w, f"{path}[{i}]")
     elif isinstance(want, float) and not isinstance(want, bool):
-        assert got == pytest.approx(want, rel=1e-6, abs=1e-15), path
+        if abs(want) < ROUNDING_LEVEL:  # rounding noise: at rounding level too, any digits
+            assert abs(got) < ROUNDING_LEVEL, path
+        else:
+            assert got == pytest.approx(want, rel=1e-6, abs=1e-15), path
     else:
         assert got == want, path
 
@@ -220,8 +255,10 @@ def test_listener_from_the_start_is_exact(made: dict[str, Path]) -> None:
     rel = np.linalg.norm(err[1:], axis=1) / np.linalg.norm(xc[1:], axis=1)
     assert rel.max() < 1e-12
     text = README.read_text()
-    assert f"largest relative error over the 15,380 later samples is {rel.max():.1e}" in text
-    assert f"median {np.median(rel):.1e}" in text
+    _quotes_rounding_level(
+        text, "largest relative error over the 15,380 later samples is", float(rel.max())
+    )
+    _quotes_rounding_level(text, "median", float(np.median(rel)))
 
 
 def _table_rows(made: dict[str, Path]) -> list[str]:
@@ -272,7 +309,7 @@ def test_the_other_numbers_of_the_readme(made: dict[str, Path], source: dict[str
 
     text = " ".join(README.read_text().split())
     ident = identify_controller(source["y"], source["xc"], y_offset=np.full(2, 40.0))
-    assert f"relative residual of {ident.residual_state:.1e}" in text
+    _quotes_rounding_level(text, "relative residual of", ident.residual_state)
     assert f"condition number of the regression is {ident.condition_number:.0f}" in text
     eig = sorted(np.abs(np.linalg.eigvals(ident.Ac)), reverse=True)
     assert np.all(np.isreal(np.linalg.eigvals(ident.Ac)))
@@ -285,15 +322,13 @@ def test_the_other_numbers_of_the_readme(made: dict[str, Path], source: dict[str
     assert f"gives {slow} and {np.log(THRESHOLDS[2]) / np.log(eig[0]):.0f}" in text
     assert f"ln 7 / ln(1/0.948) ≈ {np.log(7) / -np.log(0.948):.0f}" in text
     doc = json.loads((made["dir"] / "tclab-audit.json").read_text())
-    assert (
-        f"last 10 % of the log is {doc['estimators']['replica']['relative_final_error']:.1e}"
-        in text
+    _quotes_rounding_level(
+        text, "last 10 % of the log is", doc["estimators"]["replica"]["relative_final_error"]
     )
-    assert f"holds to {doc['consistency']['statistic']:.1e}" in text
+    _quotes_rounding_level(text, "holds to", doc["consistency"]["statistic"])
     assert f"`leak_time` of {doc['leak_time']} samples" in text
     mid = json.loads((made["dir"] / "tclab-audit-start-5000.json").read_text())
-    assert (
-        f"final relative error of {mid['estimators']['replica']['relative_final_error']:.1e}"
-        in text
+    _quotes_rounding_level(
+        text, "final relative error of", mid["estimators"]["replica"]["relative_final_error"]
     )
     assert hashlib.sha256(made["mat"].read_bytes()).hexdigest() in text

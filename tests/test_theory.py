@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import re
+
 import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
@@ -78,11 +80,22 @@ def test_paper_spectra_to_printed_digits(model_ks, model_ku, model_ki) -> None:
     assert _sorted_real(p.A - p.B @ K_S) == [0.4, 0.5, 0.6]
 
 
+_NUMBER = re.compile(r"-?\d+\.\d+(?:e[-+]?\d+)?")
+
+
 def test_bundled_files_are_the_documented_derivation(tmp_path) -> None:
+    """The files are what ``python -m confaudit.model.threetank`` writes: the same text, its
+    numbers to 1e-6. The derivation fits gains to printed spectra by least squares from
+    scipy's ``place_poles`` (K_S: the least-norm correction on a manifold of solutions), so
+    another machine's LAPACK moves the last bits of the start and the fit by up to ~1e-7;
+    the spectra the gains must have are checked exactly above."""
     threetank.write_models(tmp_path)
     for which in ("KS", "KU", "KI"):
         name = f"three-tank-{which}.toml"
-        assert (tmp_path / name).read_text() == bundled_model_path(name).read_text()
+        got, want = (tmp_path / name).read_text(), bundled_model_path(name).read_text()
+        assert _NUMBER.sub("#", got) == _NUMBER.sub("#", want), name
+        for g, w in zip(_NUMBER.findall(got), _NUMBER.findall(want), strict=True):
+            assert abs(float(g) - float(w)) <= 1e-6 * max(1.0, abs(float(w))), (name, g, w)
 
 
 def test_ki_correction_is_within_printed_rounding() -> None:

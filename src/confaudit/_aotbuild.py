@@ -14,6 +14,7 @@ until this runs again. Kernel calls at other types still go to the JIT.
 from __future__ import annotations
 
 import contextlib
+import importlib
 import io
 import json
 import os
@@ -49,7 +50,16 @@ def _workload(folder: Path) -> None:
         logs.append(log)
     for encoding in ("ros2", "json"):
         log = folder / f"ks-{encoding}.mcap"
-        run("record", "three-tank-KS.toml", "-o", str(log), "--steps", "3000", "--encoding", encoding)
+        run(
+            "record",
+            "three-tank-KS.toml",
+            "-o",
+            str(log),
+            "--steps",
+            "3000",
+            "--encoding",
+            encoding,
+        )
         logs.append(log)
     for i, log in enumerate(logs):
         out = folder / f"a{i}"
@@ -57,14 +67,23 @@ def _workload(folder: Path) -> None:
             "audit", str(log), "--json", f"{out}.json", "--report", f"{out}.md",
             "--rrd", f"{out}.rrd",
         )  # fmt: skip
-    run("audit", str(logs[0]), "--json", str(folder / "tap.json"), "--sensors", "0", "--actuators", "all")
+    run(
+        "audit",
+        str(logs[0]),
+        "--json",
+        str(folder / "tap.json"),
+        "--sensors",
+        "0",
+        "--actuators",
+        "all",
+    )
     for est in ("filter", "smoother"):
         run("audit", str(logs[1]), "--json", str(folder / f"{est}.json"), "--estimate", est)
     for name in ("three-tank-KS.toml", "three-tank-KU.toml", "three-tank-KI.toml"):
         run("check", name)
 
 
-def _kernels() -> Iterator[_jit.Kernel]:
+def _kernels() -> Iterator[_jit.Kernel[..., Any]]:
     seen: set[int] = set()
     for name, module in list(sys.modules.items()):
         if not name.startswith("confaudit"):
@@ -78,8 +97,7 @@ def _kernels() -> Iterator[_jit.Kernel]:
 @contextlib.contextmanager
 def _export_flags(error_model: str) -> Iterator[None]:
     """pycc compiles every export with one ``Flags()``: make it the JIT's (nogil, error model)."""
-    from numba.pycc import compiler
-
+    compiler: Any = importlib.import_module("numba.pycc.compiler")  # pycc is untyped
     original = compiler.Flags
 
     class Flags(original):  # type: ignore[misc, valid-type]
@@ -105,7 +123,8 @@ def _type_key(t: Any) -> object:
     if isinstance(t, types.BaseTuple):
         cls = getattr(t, "instance_class", tuple)
         name = "" if cls is tuple else f"{cls.__module__}.{cls.__qualname__}"
-        return ("tuple", name, tuple(_type_key(m) for m in t.types))
+        members: tuple[Any, ...] = t.types  # type: ignore[attr-defined]  # (every tuple type has them)
+        return ("tuple", name, tuple(_type_key(m) for m in members))
     if isinstance(t, types.Boolean):
         return "bool"
     if isinstance(t, types.Integer | types.Float):
@@ -115,15 +134,12 @@ def _type_key(t: Any) -> object:
 
 def sources() -> dict[str, str]:
     """SHA-256 of every source file of the package, by path relative to it."""
-    return {
-        str(p.relative_to(PACKAGE)): _jit.file_digest(p) for p in sorted(PACKAGE.rglob("*.py"))
-    }
+    return {str(p.relative_to(PACKAGE)): _jit.file_digest(p) for p in sorted(PACKAGE.rglob("*.py"))}
 
 
 def build() -> dict[str, Any]:
     """Run the workload, compile its kernel signatures, write the modules and the index."""
-    from numba.pycc import CC
-
+    pycc: Any = importlib.import_module("numba.pycc")  # untyped
     _jit.INDEX.unlink(missing_ok=True)
     os.environ[_jit.ENV] = "jit"
     with tempfile.TemporaryDirectory() as tmp:
@@ -137,7 +153,7 @@ def build() -> dict[str, Any]:
         model = k.options.get("error_model", "python")
         cc = ccs.get(model)
         if cc is None:
-            cc = ccs[model] = CC(MODULES[model])
+            cc = ccs[model] = pycc.CC(MODULES[model])
             cc.output_dir = str(PACKAGE)
             cc.target_cpu = "host"
         for args in d.signatures:
@@ -147,7 +163,9 @@ def build() -> dict[str, Any]:
                 continue  # an argument the call-time key does not describe: JIT only
             symbol = f"k{len(exports)}"
             cc.export(symbol, d.overloads[args].signature)(k.py_func)
-            exports.append({"kernel": k.name, "key": key, "module": MODULES[model], "symbol": symbol})
+            exports.append(
+                {"kernel": k.name, "key": key, "module": MODULES[model], "symbol": symbol}
+            )
     for model, cc in ccs.items():
         with _export_flags(model), contextlib.redirect_stdout(io.StringIO()):
             cc.compile()

@@ -19,9 +19,10 @@ with :func:`add`); :func:`exact_sum` sums an array at once.
 
 from __future__ import annotations
 
-from confaudit._jit import kernel
 import numpy as np
 import numpy.typing as npt
+
+from confaudit._jit import kernel
 
 I64Array = npt.NDArray[np.int64]
 F64Array = npt.NDArray[np.float64]

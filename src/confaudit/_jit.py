@@ -27,7 +27,7 @@ import json
 import os
 from collections.abc import Callable, Mapping
 from pathlib import Path
-from typing import Any
+from typing import Any, Generic, ParamSpec, TypeVar
 
 import numpy as np
 
@@ -37,6 +37,8 @@ INDEX = Path(__file__).with_name("_aot.json")
 ENV = "CONFAUDIT_KERNELS"
 
 Key = tuple[object, ...]
+P = ParamSpec("P")
+R = TypeVar("R")
 
 
 def value_key(value: object) -> object:
@@ -77,7 +79,7 @@ def signature_key(args: tuple[object, ...]) -> Key | None:
     return None if None in keys else keys
 
 
-class Kernel:
+class Kernel(Generic[P, R]):
     """A kernel: its Python function, its numba options, and how a call is run.
 
     Parameters
@@ -89,7 +91,7 @@ class Kernel:
         ``inline``).
     """
 
-    def __init__(self, py_func: Callable[..., Any], options: Mapping[str, str]) -> None:
+    def __init__(self, py_func: Callable[P, R], options: Mapping[str, str]) -> None:
         self.py_func = py_func
         self.options = dict(options)
         self.name = f"{py_func.__module__}.{py_func.__qualname__}"
@@ -102,17 +104,19 @@ class Kernel:
     def __repr__(self) -> str:
         return f"Kernel({self.name})"
 
-    def __call__(self, *args: Any) -> Any:
+    def __call__(self, *args: P.args, **kwargs: P.kwargs) -> R:
         exports = self._exports
         if exports is None:
             exports = self._exports = compiled_exports().get(self.name, {})
-        if exports:
+        if exports and not kwargs:
             key = signature_key(args)
             if key is not None:
                 compiled = exports.get(key)
                 if compiled is not None:
-                    return compiled(*args)
-        return self.dispatcher()(*args)
+                    result: R = compiled(*args)
+                    return result
+        jitted: R = self.dispatcher()(*args, **kwargs)
+        return jitted
 
     def dispatcher(self) -> Any:
         """numba's JIT dispatcher of the function (imports numba on first use)."""
@@ -120,14 +124,15 @@ class Kernel:
             import numba
 
             _teach_numba()
-            self._dispatcher = numba.njit(cache=True, nogil=True, **self.options)(self.py_func)
+            njit: Any = numba.njit
+            self._dispatcher = njit(cache=True, nogil=True, **self.options)(self.py_func)
         return self._dispatcher
 
 
-def kernel(**options: str) -> Callable[[Callable[..., Any]], Kernel]:
+def kernel(**options: str) -> Callable[[Callable[P, R]], Kernel[P, R]]:
     """Declare a numba kernel (``@kernel()`` where one would write ``@numba.njit(...)``)."""
 
-    def wrap(func: Callable[..., Any]) -> Kernel:
+    def wrap(func: Callable[P, R]) -> Kernel[P, R]:
         return Kernel(func, options)
 
     return wrap
@@ -139,9 +144,10 @@ def _teach_numba() -> None:
     from numba.core import types
     from numba.extending import typeof_impl
 
-    @typeof_impl.register(Kernel)  # type: ignore[untyped-decorator]
-    def _typeof_kernel(val: Kernel, c: object) -> object:
+    def _typeof_kernel(val: Kernel[..., Any], c: object) -> object:
         return types.Dispatcher(val.dispatcher())
+
+    typeof_impl.register(Kernel)(_typeof_kernel)
 
 
 def file_digest(path: Path) -> str:
@@ -176,7 +182,8 @@ def compiled_exports() -> dict[str, dict[Key, Callable[..., Any]]]:
         for entry in index["exports"]:
             key = _as_tuple(entry["key"])
             fn = getattr(modules[entry["module"]], entry["symbol"])
-            table.setdefault(entry["kernel"], {})[key] = fn
+            if isinstance(key, tuple):
+                table.setdefault(entry["kernel"], {})[key] = fn
     except (OSError, ValueError, KeyError, TypeError, ImportError, AttributeError):
         return {}
     return table

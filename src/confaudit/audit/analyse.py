@@ -23,9 +23,9 @@ from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field, replace
 from typing import Any
 
-from confaudit._jit import kernel
 import numpy as np
 
+from confaudit._jit import kernel
 from confaudit._validate import FloatArray
 from confaudit.errors import ModelError
 from confaudit.maths.access import Access

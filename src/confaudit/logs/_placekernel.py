@@ -15,11 +15,11 @@ another width, a topic whose width is not known yet) or cannot be read in order
 
 from __future__ import annotations
 
-from confaudit._jit import kernel
 import numpy as np
 import numpy.typing as npt
 
 from confaudit import _exactsum as es
+from confaudit._jit import kernel
 from confaudit.logs.fastpath import _u32, protobuf_doubles
 
 I64Array = npt.NDArray[np.int64]

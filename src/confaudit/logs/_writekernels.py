@@ -13,9 +13,10 @@ the library's, record for record.
 
 from __future__ import annotations
 
-from confaudit._jit import kernel
 import numpy as np
 import numpy.typing as npt
+
+from confaudit._jit import kernel
 
 U8Array = npt.NDArray[np.uint8]
 I64Array = npt.NDArray[np.int64]

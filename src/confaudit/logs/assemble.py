@@ -359,7 +359,7 @@ class Assembler:
             return choose_sample_time(given, None, first.topic, metadata, model_toml, model_ts, [])
         steps = np.diff(np.sort(grid.unsigned(first.times)))
         steps = steps[steps > 0]
-        spacing = float(np.median(steps)) / 1e9 if steps.size else None
+        spacing = float(np.asarray(np.median(steps))) / 1e9 if steps.size else None
         return choose_sample_time(
             given, spacing, first.topic, metadata, model_toml, model_ts, self.notes
         )

@@ -87,4 +87,5 @@ def chunk_candidates(arr: U8Array, start: int, limit: int) -> Iterator[int]:
 def _gather(arr: U8Array, pos: np.ndarray, width: int) -> np.ndarray:
     """Little-endian unsigned integers of ``width`` bytes at each of ``pos``."""
     raw = arr[pos[:, None] + np.arange(width)]
-    return raw.view(f"<u{width}").ravel().astype(np.uint64)
+    values: np.ndarray = raw.view(f"<u{width}").ravel().astype(np.uint64)
+    return values

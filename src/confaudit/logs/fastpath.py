@@ -26,9 +26,10 @@ import warnings
 from dataclasses import dataclass
 from typing import Any
 
-from confaudit._jit import kernel
 import numpy as np
 import numpy.typing as npt
+
+from confaudit._jit import kernel
 
 U8Array = npt.NDArray[np.uint8]
 I64Array = npt.NDArray[np.int64]

@@ -15,9 +15,9 @@ from __future__ import annotations
 
 from typing import NamedTuple
 
-from confaudit._jit import kernel
 import numpy as np
 
+from confaudit._jit import kernel
 from confaudit._validate import FloatArray
 from confaudit.maths.estimators.kernels import BoolArray
 

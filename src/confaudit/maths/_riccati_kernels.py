@@ -14,9 +14,9 @@ One step, in Joseph form (``K`` the gain of eq. 5)::
 
 from __future__ import annotations
 
-from confaudit._jit import kernel
 import numpy as np
 
+from confaudit._jit import kernel
 from confaudit._validate import FloatArray
 
 

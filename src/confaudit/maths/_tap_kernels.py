@@ -32,10 +32,10 @@ from __future__ import annotations
 
 from typing import NamedTuple
 
-from confaudit._jit import kernel
 import numpy as np
 import numpy.typing as npt
 
+from confaudit._jit import kernel
 from confaudit._validate import FloatArray
 
 IntArray = npt.NDArray[np.int64]

@@ -19,11 +19,11 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from confaudit._jit import kernel
 import numpy as np
 
 from confaudit import _exactsum as es
 from confaudit._exactsum import F64Array, I64Array
+from confaudit._jit import kernel
 
 
 @dataclass(frozen=True)

@@ -16,9 +16,10 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from confaudit._jit import kernel
 import numpy as np
 import numpy.typing as npt
+
+from confaudit._jit import kernel
 
 F64Array = npt.NDArray[np.float64]
 I64Array = npt.NDArray[np.int64]

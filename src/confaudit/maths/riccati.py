@@ -23,9 +23,9 @@ import time
 from dataclasses import dataclass
 from typing import Literal
 
-from confaudit._jit import kernel
 import numpy as np
 
+from confaudit._jit import kernel
 from confaudit._validate import FloatArray, frozen
 from confaudit.maths import _riccati_kernels as kern
 

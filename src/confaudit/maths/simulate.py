@@ -31,9 +31,9 @@ from collections.abc import Iterator
 from dataclasses import dataclass
 from typing import Literal
 
-from confaudit._jit import kernel
 import numpy as np
 
+from confaudit._jit import kernel
 from confaudit._validate import FloatArray, frozen
 from confaudit.errors import ModelError, RecordError
 from confaudit.limits import check_seed, check_steps

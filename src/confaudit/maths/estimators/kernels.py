@@ -17,10 +17,10 @@ from __future__ import annotations
 
 from typing import NamedTuple
 
-from confaudit._jit import kernel
 import numpy as np
 import numpy.typing as npt
 
+from confaudit._jit import kernel
 from confaudit._validate import FloatArray
 from confaudit.maths import _riccati_kernels as kern
 

@@ -151,7 +151,9 @@ def test_an_audit_runs_without_numba_and_gives_the_jits_bits(tmp_path: Path) -> 
     assert aot == jit
 
 
-def test_a_build_of_other_sources_is_retired(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+def test_a_build_of_other_sources_is_retired(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
     if not _jit.INDEX.is_file():
         pytest.skip("no build to retire")
     index = json.loads(_jit.INDEX.read_text())

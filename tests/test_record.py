@@ -28,8 +28,8 @@ from mcap_ros2.decoder import DecoderFactory as Ros2DecoderFactory
 
 from confaudit.cli import main
 from confaudit.errors import OutputError, RecordError
-from confaudit.logs.read import read_log as read_log_data
 from confaudit.logs import write as write_module
+from confaudit.logs.read import read_log as read_log_data
 from confaudit.logs.schemas import JSON_SCHEMA, ROS2_SCHEMA_TEXT, Encoding
 from confaudit.logs.write import CHUNK_LIMIT, TOPICS, write_log
 from confaudit.maths.simulate import Block, simulate, simulate_blocks

@@ -25,6 +25,8 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from confaudit import _jit
 
 PACKAGE = Path(__file__).resolve().parent
@@ -119,7 +121,7 @@ def _type_key(t: Any) -> object:
     from numba.np import numpy_support
 
     if isinstance(t, types.Array):
-        return (numpy_support.as_dtype(t.dtype).str, t.ndim, t.layout, not t.mutable)
+        return (numpy_support.as_dtype(t.dtype), t.ndim, t.layout, not t.mutable)
     if isinstance(t, types.BaseTuple):
         cls = getattr(t, "instance_class", tuple)
         name = "" if cls is tuple else f"{cls.__module__}.{cls.__qualname__}"
@@ -130,6 +132,13 @@ def _type_key(t: Any) -> object:
     if isinstance(t, types.Integer | types.Float):
         return str(t)
     raise TypeError(t)
+
+
+def _json_key(key: object) -> object:
+    """A key as JSON holds it: tuples as lists, a dtype by its ``str``."""
+    if isinstance(key, tuple):
+        return [_json_key(k) for k in key]
+    return key.str if isinstance(key, np.dtype) else key
 
 
 def sources() -> dict[str, str]:
@@ -158,7 +167,7 @@ def build() -> dict[str, Any]:
             cc.target_cpu = "host"
         for args in d.signatures:
             try:
-                key = [_type_key(a) for a in args]
+                key = _json_key(tuple(_type_key(a) for a in args))
             except TypeError:
                 continue  # an argument the call-time key does not describe: JIT only
             symbol = f"k{len(exports)}"

@@ -37,6 +37,8 @@ INDEX = Path(__file__).with_name("_aot.json")
 ENV = "CONFAUDIT_KERNELS"
 
 Key = tuple[object, ...]
+#: numpy's array flag bits (``ndarray.flags.num``): NPY_ARRAY_C_CONTIGUOUS, ...
+_C_CONTIGUOUS, _F_CONTIGUOUS, _WRITEABLE = 0x1, 0x2, 0x400
 P = ParamSpec("P")
 R = TypeVar("R")
 
@@ -57,9 +59,10 @@ def value_key(value: object) -> object:
         cls = type(value)
         return ("tuple", "" if cls is tuple else f"{cls.__module__}.{cls.__qualname__}", members)
     if isinstance(value, np.ndarray):
-        flags = value.flags
-        layout = "C" if flags.c_contiguous else "F" if flags.f_contiguous else "A"
-        return (value.dtype.str, value.ndim, layout, not flags.writeable)
+        # the flags' bits: one object fewer than their attributes (called per block)
+        bits = value.flags.num
+        layout = "C" if bits & _C_CONTIGUOUS else "F" if bits & _F_CONTIGUOUS else "A"
+        return (value.dtype, value.ndim, layout, not bits & _WRITEABLE)
     if isinstance(value, bool):
         return "bool"
     if isinstance(value, int):
@@ -75,8 +78,8 @@ def value_key(value: object) -> object:
 
 def signature_key(args: tuple[object, ...]) -> Key | None:
     """:func:`value_key` of each argument, or ``None`` if one has no key."""
-    keys = tuple(value_key(a) for a in args)
-    return None if None in keys else keys
+    keys = tuple([value_key(a) for a in args])
+    return None if any(k is None for k in keys) else keys
 
 
 class Kernel(Generic[P, R]):
@@ -155,10 +158,12 @@ def file_digest(path: Path) -> str:
     return hashlib.sha256(path.read_bytes()).hexdigest()
 
 
-def _as_tuple(value: object) -> object:
-    """A key read back from JSON: its lists as tuples again."""
+def _as_key(value: object) -> object:
+    """A key read back from JSON: its lists as tuples again, an array's dtype a dtype."""
     if isinstance(value, list):
-        return tuple(_as_tuple(v) for v in value)
+        if len(value) == 4 and isinstance(value[0], str) and isinstance(value[1], int):
+            return (np.dtype(value[0]), value[1], value[2], value[3])
+        return tuple(_as_key(v) for v in value)
     return value
 
 
@@ -180,7 +185,7 @@ def compiled_exports() -> dict[str, dict[Key, Callable[..., Any]]]:
         modules = {name: importlib.import_module(f"confaudit.{name}") for name in index["modules"]}
         table: dict[str, dict[Key, Callable[..., Any]]] = {}
         for entry in index["exports"]:
-            key = _as_tuple(entry["key"])
+            key = _as_key(entry["key"])
             fn = getattr(modules[entry["module"]], entry["symbol"])
             if isinstance(key, tuple):
                 table.setdefault(entry["kernel"], {})[key] = fn

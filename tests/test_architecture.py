@@ -4,7 +4,8 @@ The import graph is read with :mod:`ast` (every ``import`` and ``from ... import
 module, also those inside functions and ``TYPE_CHECKING`` blocks: a lazy import is still a
 dependency). Layers, lowest first::
 
-    base      confaudit._version, errors, limits, _validate, _atomic, _exactsum, _files, _jit
+    base      confaudit._version, errors, limits, _validate, _atomic, _exactsum, _files, _jit,
+              _aotindex
     model     confaudit.model
     maths     confaudit.maths        logs   confaudit.logs      (never each other)
     audit     confaudit.audit        (where a log meets the theory)
@@ -24,7 +25,9 @@ import pytest
 import confaudit
 
 SRC = Path(confaudit.__file__).parent
-BASE = {"_version", "errors", "limits", "_validate", "_atomic", "_exactsum", "_files", "_jit"}
+BASE = {
+    "_version", "errors", "limits", "_validate", "_atomic", "_exactsum", "_files", "_jit", "_aotindex",
+}  # fmt: skip
 RANK = {"model": 1, "maths": 2, "logs": 2, "audit": 3, "outputs": 4, "workflows": 5}
 TOP = 6
 SIBLINGS_APART = {frozenset({"maths", "logs"})}

@@ -30,6 +30,17 @@ from confaudit.maths import blockstats
 AOT_OFF = os.environ.get(_jit.ENV) == "jit"
 
 
+def _unavailable() -> str | None:
+    """Why the build compiled nothing (a machine without a C compiler), if it said so."""
+    if not _jit.INDEX.is_file():
+        return None
+    reason: str | None = json.loads(_jit.INDEX.read_text()).get("unavailable")
+    return reason
+
+
+UNAVAILABLE = _unavailable()
+
+
 class Pair(NamedTuple):
     a: Any
     b: Any
@@ -114,6 +125,7 @@ def test_other_types_go_to_the_jit_with_the_same_answer() -> None:
 
 
 @pytest.mark.skipif(AOT_OFF, reason="CONFAUDIT_KERNELS=jit: the compiled kernels are off")
+@pytest.mark.skipif(UNAVAILABLE is not None, reason=f"the build compiled nothing: {UNAVAILABLE}")
 def test_the_build_is_current_and_used() -> None:
     table = _jit.compiled_exports()
     assert table, "no kernels compiled ahead of time for these sources: run make"
@@ -122,6 +134,7 @@ def test_the_build_is_current_and_used() -> None:
 
 
 @pytest.mark.skipif(AOT_OFF, reason="CONFAUDIT_KERNELS=jit: the compiled kernels are off")
+@pytest.mark.skipif(UNAVAILABLE is not None, reason=f"the build compiled nothing: {UNAVAILABLE}")
 def test_an_audit_runs_without_numba_and_gives_the_jits_bits(tmp_path: Path) -> None:
     log = tmp_path / "ks.mcap"
     script = (

@@ -175,10 +175,14 @@ def build() -> dict[str, Any]:
             exports.append(
                 {"kernel": k.name, "key": key, "module": MODULES[model], "symbol": symbol}
             )
-    for model, cc in ccs.items():
-        with _export_flags(model), contextlib.redirect_stdout(io.StringIO()):
-            cc.compile()
-    index = {"modules": sorted(MODULES[m] for m in ccs), "exports": exports, "sources": sources()}
+    index: dict[str, Any] = {"modules": sorted(MODULES[m] for m in ccs), "exports": exports}
+    try:
+        for model, cc in ccs.items():
+            with _export_flags(model), contextlib.redirect_stdout(io.StringIO()):
+                cc.compile()
+    except Exception as exc:  # no C compiler, say: the JIT runs every kernel, as before
+        index = {"modules": [], "exports": [], "unavailable": f"{type(exc).__name__}: {exc}"}
+    index["sources"] = sources()
     tmp_index = _jit.INDEX.with_suffix(".json.tmp")
     tmp_index.write_text(json.dumps(index, indent=1))
     tmp_index.replace(_jit.INDEX)
@@ -188,6 +192,12 @@ def build() -> dict[str, Any]:
 def main() -> None:
     began = time.perf_counter()
     index = build()
+    if "unavailable" in index:
+        print(
+            f"kernels not compiled ahead of time ({index['unavailable']}): numba's JIT runs "
+            "them, which costs about 0.4 s of every command's start-up"
+        )
+        return
     kernels = len({e["kernel"] for e in index["exports"]})
     print(
         f"compiled {len(index['exports'])} signatures of {kernels} kernels ahead of time "

@@ -21,20 +21,16 @@ to it). ``CONFAUDIT_KERNELS=jit`` in the environment turns the compiled module o
 from __future__ import annotations
 
 import functools
-import hashlib
 import importlib
-import json
-import os
 from collections.abc import Callable, Mapping
-from pathlib import Path
 from typing import Any, Generic, ParamSpec, TypeVar
 
 import numpy as np
 
-#: The index the build writes beside the package: modules, exports, file hashes.
-INDEX = Path(__file__).with_name("_aot.json")
-#: The environment variable that turns the ahead-of-time module off (value ``jit``).
-ENV = "CONFAUDIT_KERNELS"
+from confaudit import _aotindex
+from confaudit._aotindex import ENV, INDEX, file_digest
+
+__all__ = ["ENV", "INDEX", "Kernel", "compiled_exports", "file_digest", "kernel", "signature_key"]
 
 Key = tuple[object, ...]
 #: numpy's array flag bits (``ndarray.flags.num``): NPY_ARRAY_C_CONTIGUOUS, ...
@@ -153,11 +149,6 @@ def _teach_numba() -> None:
     typeof_impl.register(Kernel)(_typeof_kernel)
 
 
-def file_digest(path: Path) -> str:
-    """SHA-256 of a file, as the build records it."""
-    return hashlib.sha256(path.read_bytes()).hexdigest()
-
-
 def _as_key(value: object) -> object:
     """A key read back from JSON: its lists as tuples again, an array's dtype a dtype."""
     if isinstance(value, list):
@@ -174,14 +165,10 @@ def compiled_exports() -> dict[str, dict[Key, Callable[..., Any]]]:
     Empty (every call goes to the JIT) when there is no build, ``CONFAUDIT_KERNELS=jit``
     is set, the build is of other sources, or its modules do not load.
     """
-    if os.environ.get(ENV, "") == "jit" or not INDEX.is_file():
+    index, _ = _aotindex.read_index(INDEX)
+    if index is None:
         return {}
     try:
-        index = json.loads(INDEX.read_text())
-        root = INDEX.parent
-        for rel, digest in index["sources"].items():
-            if file_digest(root / rel) != digest:
-                return {}
         modules = {name: importlib.import_module(f"confaudit.{name}") for name in index["modules"]}
         table: dict[str, dict[Key, Callable[..., Any]]] = {}
         for entry in index["exports"]:
@@ -189,6 +176,6 @@ def compiled_exports() -> dict[str, dict[Key, Callable[..., Any]]]:
             fn = getattr(modules[entry["module"]], entry["symbol"])
             if isinstance(key, tuple):
                 table.setdefault(entry["kernel"], {})[key] = fn
-    except (OSError, ValueError, KeyError, TypeError, ImportError, AttributeError):
+    except (ValueError, KeyError, TypeError, ImportError, AttributeError):
         return {}
     return table

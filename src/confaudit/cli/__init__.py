@@ -14,7 +14,6 @@ import argparse
 import contextlib
 import difflib
 import importlib
-import importlib.metadata
 import importlib.util
 import io
 import os
@@ -89,13 +88,19 @@ class _Version(argparse.Action):
 
 
 def version_text() -> str:
-    """``confaudit X`` and one ``name Y`` line per :data:`VERSIONED` distribution."""
+    """``confaudit X``, one ``name Y`` line per :data:`VERSIONED` distribution, and how the
+    kernels run (compiled ahead of time, or numba's JIT and why)."""
+    import importlib.metadata  # here: it costs every other command's start-up 40 ms
+
+    from confaudit._aotindex import status
+
     lines = [f"confaudit {__version__}", f"python {sys.version.split()[0]}"]
     for name in VERSIONED:
         try:
             lines.append(f"{name} {importlib.metadata.version(name)}")
         except importlib.metadata.PackageNotFoundError:
             lines.append(f"{name} not installed")
+    lines.append(f"kernels {status()}")
     return "\n".join(lines)
 
 

@@ -15,11 +15,33 @@ from confaudit.errors import ModelError
 from confaudit.limits import check_dimension, check_entry_size
 
 FloatArray = npt.NDArray[np.float64]
+BoolArray = npt.NDArray[np.bool_]
 
 #: Asymmetry tolerated in a covariance, relative to its largest entry.
 SYMMETRY_RTOL = 1e-9
 #: Negative eigenvalues tolerated in a PSD covariance, relative to its largest eigenvalue.
 PSD_RTOL = 1e-10
+
+
+def finite_rows(a: npt.NDArray[Any]) -> BoolArray:
+    """``np.isfinite(a).all(axis=1)`` of a 2-D array, one column at a time.
+
+    The audit asks this of every block, and numpy's reduction along a short last axis
+    costs about fifteen times the column-wise ``&`` (0.19 s against 0.012 s for 10^7 rows of
+    two columns).
+    """
+    ok = np.ones(a.shape[0], dtype=np.bool_)
+    for j in range(a.shape[1]):
+        ok &= np.isfinite(a[:, j])
+    return ok
+
+
+def any_rows(a: npt.NDArray[np.bool_]) -> BoolArray:
+    """``a.any(axis=1)`` of a 2-D boolean array, one column at a time (:func:`finite_rows`)."""
+    out = np.zeros(a.shape[0], dtype=np.bool_)
+    for j in range(a.shape[1]):
+        out |= a[:, j]
+    return out
 
 
 def frozen(array: npt.ArrayLike) -> FloatArray:

@@ -26,7 +26,7 @@ from typing import Any
 import numpy as np
 
 from confaudit._jit import kernel
-from confaudit._validate import FloatArray
+from confaudit._validate import FloatArray, finite_rows
 from confaudit.errors import ModelError
 from confaudit.maths.access import Access
 from confaudit.maths.blockstats import (
@@ -394,7 +394,7 @@ class Analyser:
         if k0 + b > self.samples:
             raise ValueError(f"rows {k0}..{k0 + b - 1} beyond the {self.samples} announced")
         y = np.array(y, dtype=np.float64, order="C")  # writable and contiguous: one numba type
-        miss: BoolArray = np.asarray(~np.isfinite(y).all(axis=1), dtype=np.bool_)
+        miss: BoolArray = ~finite_rows(y)
         if self.keep_traces:
             if k0:
                 raise ValueError("an audit that keeps its traces comes in one block")

@@ -24,6 +24,7 @@ from typing import Any
 import numpy as np
 
 from confaudit import _exactsum as es
+from confaudit._validate import any_rows, finite_rows
 from confaudit.logs import _placekernel as pk
 from confaudit.logs import grid
 from confaudit.logs.fastpath import F64Array, I64Array
@@ -405,7 +406,7 @@ class RowAssembler:
         if a0 < a1:
             s = slice(a0 - base, a1 - base)
             yw = y[s]
-            usable: np.ndarray = np.asarray(np.isfinite(yw).all(axis=1))
+            usable = finite_rows(yw)
             yw[~usable] = np.nan
             self._window_stats(usable, bad[s], a0)
             xc = extra.get("controller_state")
@@ -421,7 +422,7 @@ class RowAssembler:
             # every topic in one matrix, the measurements' columns first: one copy
             rows = self.matrix[:b].copy()
             n_y = int(sum(int(self.kernel_widths[j]) for j in meas))
-            bad = np.asarray(self.bad[:b, : len(meas)].any(axis=1))
+            bad = any_rows(self.bad[:b, : len(meas)])
             extra = {
                 r: rows[:, int(self.cols[j]) : int(self.cols[j] + self.kernel_widths[j])]
                 for j, r in enumerate(self.roles)

@@ -59,7 +59,7 @@ from typing import ClassVar, Literal, TypeVar, get_args
 import numpy as np
 import numpy.typing as npt
 
-from confaudit._validate import FloatArray, frozen
+from confaudit._validate import FloatArray, finite_rows, frozen
 from confaudit.errors import LogError, ModelError
 from confaudit.maths import riccati
 from confaudit.maths.closedloop import ClosedLoop, closed_loop
@@ -201,7 +201,7 @@ EstimatorTrace = KalmanTrace | ObserverTrace | ReplicaTrace
 
 def missing_samples(y: FloatArray) -> BoolArray:
     """Rows of ``y`` with any NaN or infinite entry (a partial row counts as missing)."""
-    return np.asarray(~np.isfinite(y).all(axis=1), dtype=np.bool_)
+    return ~finite_rows(y)
 
 
 def applicable_estimators(

@@ -69,59 +69,49 @@ def _u64(b: U8Array, i: int) -> np.uint64:
 
 
 @kernel()
-def _frame(buf: U8Array) -> tuple[int, int, int]:
-    """Count messages and schema/channel records; return ``(status, n_msg, n_other)``."""
-    n = buf.shape[0]
-    pos = 0
-    n_msg = 0
-    n_other = 0
-    while pos < n:
-        if n - pos < 9:
-            return SCAN_CUT_HEADER, n_msg, n_other
-        length = _u64(buf, pos + 1)
-        if length > np.uint64(n - pos - 9):
-            return SCAN_BAD_LENGTH, n_msg, n_other
-        op = buf[pos]
-        if op == _OP_MESSAGE:
-            if length < np.uint64(_MESSAGE_FIXED):
-                return SCAN_SHORT_MESSAGE, n_msg, n_other
-            n_msg += 1
-        elif op == _OP_SCHEMA or op == _OP_CHANNEL:  # noqa: SIM109 (numba)
-            n_other += 1
-        pos += 9 + int(length)
-    return SCAN_OK, n_msg, n_other
-
-
-@kernel()
-def _fill(
+def _scan(
     buf: U8Array,
     chan: I64Array,
     logt: I64Array,
     poff: I64Array,
     plen: I64Array,
     other: I64Array,
-) -> None:
+) -> tuple[int, int, int]:
+    """Frame the records and index them in one pass; ``(status, n_msg, n_other)``.
+
+    The tables have room for every record the buffer can hold (a Message record takes at
+    least 9 + 22 bytes, any record 9), so one walk along the chain of lengths does: the
+    walk is latency-bound, each position waiting for the length read before it. On the
+    first framing error the status says which, and what was filled is not to be used.
+    """
     n = buf.shape[0]
     pos = 0
     i = 0
     j = 0
     while pos < n:
-        length = int(_u64(buf, pos + 1))
+        if n - pos < 9:
+            return SCAN_CUT_HEADER, i, j
+        length = _u64(buf, pos + 1)
+        if length > np.uint64(n - pos - 9):
+            return SCAN_BAD_LENGTH, i, j
         op = buf[pos]
         body = pos + 9
         if op == _OP_MESSAGE:
+            if length < np.uint64(_MESSAGE_FIXED):
+                return SCAN_SHORT_MESSAGE, i, j
             chan[i] = np.int64(buf[body]) | (np.int64(buf[body + 1]) << 8)
             # log_time is u64 on disk; ns since the epoch fit int64 until 2262.
             logt[i] = np.int64(_u64(buf, body + 6))
             poff[i] = body + _MESSAGE_FIXED
-            plen[i] = length - _MESSAGE_FIXED
+            plen[i] = int(length) - _MESSAGE_FIXED
             i += 1
         elif op == _OP_SCHEMA or op == _OP_CHANNEL:  # noqa: SIM109 (numba)
             other[j, 0] = op
             other[j, 1] = body
-            other[j, 2] = length
+            other[j, 2] = int(length)
             j += 1
-        pos = body + length
+        pos = body + int(length)
+    return SCAN_OK, i, j
 
 
 @dataclass(frozen=True, eq=False)
@@ -150,17 +140,19 @@ class RecordTable:
 
 def scan_records(buf: U8Array) -> RecordTable:
     """Frame the records of ``buf`` (a decompressed chunk) and index its messages."""
-    status, n_msg, n_other = _frame(buf)
+    n = buf.shape[0]
+    # room for every record the buffer can hold; pages never written are never touched
+    chan = np.empty(n // (9 + _MESSAGE_FIXED), np.int64)
+    logt = np.empty_like(chan)
+    poff = np.empty_like(chan)
+    plen = np.empty_like(chan)
+    other = np.empty((n // 9, 3), np.int64)
+    status, n_msg, n_other = _scan(buf, chan, logt, poff, plen, other)
     if status != SCAN_OK:
         n_msg = n_other = 0
-    chan = np.empty(n_msg, np.int64)
-    logt = np.empty(n_msg, np.int64)
-    poff = np.empty(n_msg, np.int64)
-    plen = np.empty(n_msg, np.int64)
-    other = np.empty((n_other, 3), np.int64)
-    if status == SCAN_OK:
-        _fill(buf, chan, logt, poff, plen, other)
-    return RecordTable(status, chan, logt, poff, plen, other)
+    return RecordTable(
+        status, chan[:n_msg], logt[:n_msg], poff[:n_msg], plen[:n_msg], other[:n_other]
+    )
 
 
 @kernel()

@@ -198,3 +198,62 @@ def test_scan_records_frames_and_rejects() -> None:
         (record(5, b"short"), fastpath.SCAN_SHORT_MESSAGE),
     ):
         assert fastpath.scan_records(np.frombuffer(bad, np.uint8)).status == status
+
+
+def _reference_scan(buf: bytes) -> tuple[int, list[tuple[int, int, int, int]], list[list[int]]]:
+    """A plain Python framing of MCAP records: ``(status, messages, other)``."""
+    pos, msgs, other = 0, [], []
+    while pos < len(buf):
+        if len(buf) - pos < 9:
+            return fastpath.SCAN_CUT_HEADER, [], []
+        op, length = buf[pos], int.from_bytes(buf[pos + 1 : pos + 9], "little")
+        body = pos + 9
+        if length > len(buf) - body:
+            return fastpath.SCAN_BAD_LENGTH, [], []
+        if op == 5:
+            if length < 22:
+                return fastpath.SCAN_SHORT_MESSAGE, [], []
+            chan = int.from_bytes(buf[body : body + 2], "little")
+            logt = int.from_bytes(buf[body + 6 : body + 14], "little")
+            msgs.append((chan, logt, body + 22, length - 22))
+        elif op in (3, 4):
+            other.append([op, body, length])
+        pos = body + length
+    return fastpath.SCAN_OK, msgs, other
+
+
+_RECORD = st.one_of(
+    st.tuples(st.just(5), st.integers(0, 2**16 - 1), st.integers(0, 2**62), st.binary(max_size=40)),
+    st.tuples(st.sampled_from([3, 4, 6, 0x80]), st.just(0), st.just(0), st.binary(max_size=12)),
+)
+
+
+@settings(max_examples=150, derandomize=True, database=None, deadline=None)
+@given(st.lists(_RECORD, max_size=200), st.integers(0, 60))
+def test_scan_records_is_a_plain_framing(
+    records: list[tuple[int, int, int, bytes]], cut: int
+) -> None:
+    """One pass with room for every message, and for more Schema/Channel records than its
+    first guess (64) when a chunk holds them: the same table as a plain framing, also of a
+    buffer cut short."""
+    buf = b""
+    for op, chan, logt, body in records:
+        if op == 5:
+            body = (
+                chan.to_bytes(2, "little") + bytes(4) + logt.to_bytes(8, "little") + bytes(8) + body
+            )
+        buf += bytes([op]) + len(body).to_bytes(8, "little") + body
+    for data in (buf, buf[: max(0, len(buf) - cut)]):
+        status, msgs, other = _reference_scan(data)
+        table = fastpath.scan_records(np.frombuffer(data, np.uint8))
+        assert table.status == status
+        got = list(zip(table.channel, table.log_time, table.offset, table.length, strict=True))
+        assert [tuple(int(v) for v in m) for m in got] == msgs
+        assert table.other.tolist() == other
+
+
+def test_scan_records_with_many_schema_and_channel_records() -> None:
+    buf = b"".join(bytes([4]) + (3).to_bytes(8, "little") + b"abc" for _ in range(500))
+    table = fastpath.scan_records(np.frombuffer(buf, np.uint8))
+    assert table.status == fastpath.SCAN_OK and table.other.shape == (500, 3)
+    assert table.other[-1].tolist() == [4, 499 * 12 + 9, 3]

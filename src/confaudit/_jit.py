@@ -9,10 +9,10 @@ Every numba kernel of the package is declared with :func:`kernel` instead of
   setting up LLVM and loading cached kernels (about 0.4 s of every start, most of the
   start-up of ``confaudit audit`` on a small log);
 * otherwise numba's JIT of the function (``cache=True``, ``nogil=True``), numba being
-  imported on the first such call: an install without the compiled module, arguments of
-  other types, or sources changed since the build (the build records a hash of every file
-  that holds a kernel; one that differs retires the whole compiled module, since a kernel
-  inlines the kernels it calls).
+  imported on the first such call: an install without the compiled modules, arguments of
+  other types, or sources changed since the build (the build records a hash of every
+  source file of the package; one that differs retires the whole build, since a kernel
+  inlines the kernels it calls and the constants it reads).
 
 Both run the one source, so they give the same bits (``tests/test_jit.py`` holds them
 to it). ``CONFAUDIT_KERNELS=jit`` in the environment turns the compiled module off.
@@ -50,7 +50,7 @@ def value_key(value: object) -> object:
     """
     if isinstance(value, tuple):
         members = tuple(value_key(m) for m in value)
-        if None in members:
+        if any(m is None for m in members):
             return None
         cls = type(value)
         return ("tuple", "" if cls is tuple else f"{cls.__module__}.{cls.__qualname__}", members)

@@ -43,6 +43,10 @@ SCAN_CUT_HEADER = 1
 SCAN_BAD_LENGTH = 2
 #: A Message record is shorter than its 22-byte fixed part.
 SCAN_SHORT_MESSAGE = 3
+#: (internal) more Schema/Channel records than the table had room for: scanned again.
+_SCAN_MORE_OTHER = -1
+#: Room for Schema and Channel records in a first scan (a chunk rarely holds any).
+_OTHER_ROOM = 64
 
 _OP_MESSAGE = 5
 _OP_SCHEMA = 3
@@ -79,10 +83,11 @@ def _scan(
 ) -> tuple[int, int, int]:
     """Frame the records and index them in one pass; ``(status, n_msg, n_other)``.
 
-    The tables have room for every record the buffer can hold (a Message record takes at
-    least 9 + 22 bytes, any record 9), so one walk along the chain of lengths does: the
-    walk is latency-bound, each position waiting for the length read before it. On the
-    first framing error the status says which, and what was filled is not to be used.
+    The message tables have room for every Message record the buffer can hold (at least
+    9 + 22 bytes each), so one walk along the chain of lengths does: the walk is
+    latency-bound, each position waiting for the length read before it. On the first
+    framing error the status says which, and what was filled is not to be used;
+    ``_SCAN_MORE_OTHER`` says that ``other`` was too short.
     """
     n = buf.shape[0]
     pos = 0
@@ -106,6 +111,8 @@ def _scan(
             plen[i] = int(length) - _MESSAGE_FIXED
             i += 1
         elif op == _OP_SCHEMA or op == _OP_CHANNEL:  # noqa: SIM109 (numba)
+            if j == other.shape[0]:
+                return _SCAN_MORE_OTHER, i, j
             other[j, 0] = op
             other[j, 1] = body
             other[j, 2] = int(length)
@@ -141,13 +148,16 @@ class RecordTable:
 def scan_records(buf: U8Array) -> RecordTable:
     """Frame the records of ``buf`` (a decompressed chunk) and index its messages."""
     n = buf.shape[0]
-    # room for every record the buffer can hold; pages never written are never touched
+    # room for every message the buffer can hold: one pass (_scan)
     chan = np.empty(n // (9 + _MESSAGE_FIXED), np.int64)
     logt = np.empty_like(chan)
     poff = np.empty_like(chan)
     plen = np.empty_like(chan)
-    other = np.empty((n // 9, 3), np.int64)
+    other = np.empty((min(n // 9, _OTHER_ROOM), 3), np.int64)
     status, n_msg, n_other = _scan(buf, chan, logt, poff, plen, other)
+    if status == _SCAN_MORE_OTHER:  # room for every record then (9 bytes at least)
+        other = np.empty((n // 9, 3), np.int64)
+        status, n_msg, n_other = _scan(buf, chan, logt, poff, plen, other)
     if status != SCAN_OK:
         n_msg = n_other = 0
     return RecordTable(

@@ -164,7 +164,7 @@ def test_an_audit_runs_without_numba_and_gives_the_jits_bits(tmp_path: Path) -> 
     assert aot == jit
 
 
-def test_a_build_of_other_sources_is_retired(
+def test_a_build_of_other_sources_or_for_another_cpu_is_retired(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     if not _jit.INDEX.is_file():
@@ -178,6 +178,9 @@ def test_a_build_of_other_sources_is_retired(
     monkeypatch.setattr(_jit, "INDEX", copy)
     monkeypatch.delenv(_jit.ENV, raising=False)
     assert _jit.compiled_exports.__wrapped__()  # same sources: the build is used
+    copy.write_text(json.dumps({**index, "cpu": "another"}))
+    assert _jit.compiled_exports.__wrapped__() == {}  # another processor's build is not
+    copy.write_text(json.dumps(index))
     source.write_text("x = 2\n")
     assert _jit.compiled_exports.__wrapped__() == {}  # an edit retires it
     monkeypatch.setenv(_jit.ENV, "jit")

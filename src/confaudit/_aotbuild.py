@@ -8,7 +8,9 @@ into two extension modules beside the package (one per numba error model), each
 releasing the GIL like the JIT's ``nogil``. ``_aot.json`` indexes them: which export is
 which kernel at which argument types, and the SHA-256 of every source file of the
 package, so that an edit retires the build (:func:`confaudit._jit.compiled_exports`)
-until this runs again. Kernel calls at other types still go to the JIT.
+until this runs again, and the processor's (the code is for the host CPU: a copy of the
+environment on another processor runs the JIT). Kernel calls at other types still go to
+the JIT.
 """
 
 from __future__ import annotations
@@ -27,7 +29,7 @@ from typing import Any
 
 import numpy as np
 
-from confaudit import _jit
+from confaudit import _aotindex, _jit
 
 PACKAGE = Path(__file__).resolve().parent
 #: Extension module per numba error model ("python": division by zero raises).
@@ -183,6 +185,7 @@ def build() -> dict[str, Any]:
     except Exception as exc:  # no C compiler, say: the JIT runs every kernel, as before
         index = {"modules": [], "exports": [], "unavailable": f"{type(exc).__name__}: {exc}"}
     index["sources"] = sources()
+    index["cpu"] = _aotindex.cpu_signature()
     tmp_index = _jit.INDEX.with_suffix(".json.tmp")
     tmp_index.write_text(json.dumps(index, indent=1))
     tmp_index.replace(_jit.INDEX)

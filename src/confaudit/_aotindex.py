@@ -25,6 +25,20 @@ def file_digest(path: Path) -> str:
     return hashlib.sha256(path.read_bytes()).hexdigest()
 
 
+def cpu_signature() -> str:
+    """The processor the kernels are compiled for: its architecture and (Linux) the
+    instruction-set flags the kernel reports, hashed. The build targets the host CPU, so a
+    build moved to another processor (a copied environment) must not run there."""
+    flags = ""
+    try:
+        with open("/proc/cpuinfo", encoding="utf-8", errors="replace") as fh:
+            flags = next((line for line in fh if line.startswith(("flags", "Features"))), "")
+    except OSError:
+        pass
+    text = f"{os.uname().machine} {' '.join(sorted(flags.partition(':')[2].split()))}"
+    return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+
 def read_index(index: Path) -> tuple[dict[str, Any] | None, str]:
     """The index if it may be used, else ``None``; and why, in a few words."""
     if os.environ.get(ENV, "") == "jit":
@@ -35,6 +49,8 @@ def read_index(index: Path) -> tuple[dict[str, Any] | None, str]:
         doc = json.loads(index.read_text())
         if "unavailable" in doc:
             return None, f"the build compiled nothing: {doc['unavailable']}"
+        if doc.get("cpu") != cpu_signature():
+            return None, "built for another processor"
         for rel, digest in doc["sources"].items():
             if file_digest(index.parent / rel) != digest:
                 return None, f"built from other sources ({rel} has changed since)"

@@ -24,17 +24,17 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from confaudit import _aotbuild, _exactsum, _jit
+from confaudit import _aotbuild, _aotindex, _exactsum, _jit
 from confaudit.maths import blockstats
 
-AOT_OFF = os.environ.get(_jit.ENV) == "jit"
+AOT_OFF = os.environ.get(_aotindex.ENV) == "jit"
 
 
 def _unavailable() -> str | None:
     """Why the build compiled nothing (a machine without a C compiler), if it said so."""
-    if not _jit.INDEX.is_file():
+    if not _aotindex.INDEX.is_file():
         return None
-    reason: str | None = json.loads(_jit.INDEX.read_text()).get("unavailable")
+    reason: str | None = json.loads(_aotindex.INDEX.read_text()).get("unavailable")
     return reason
 
 
@@ -154,7 +154,7 @@ def test_an_audit_runs_without_numba_and_gives_the_jits_bits(tmp_path: Path) -> 
         return result
 
     assert run({}, "record", "three-tank-KU.toml", "-o", str(log), "--steps", "3000") == [False, 0]
-    for mode, env in (("aot", {}), ("jit", {_jit.ENV: "jit"})):
+    for mode, env in (("aot", {}), ("jit", {_aotindex.ENV: "jit"})):
         numba_loaded, status = run(env, "audit", str(log), "--json", str(tmp_path / f"{mode}.json"))
         assert status == 0
         assert numba_loaded is (mode == "jit")
@@ -172,17 +172,17 @@ def test_a_build_of_other_sources_or_for_another_cpu_is_retired(
     index = json.loads(_jit.INDEX.read_text())
     source = tmp_path / "kernel_source.py"
     source.write_text("x = 1\n")
-    index["sources"] = {"kernel_source.py": _jit.file_digest(source)}
+    index["sources"] = {"kernel_source.py": _aotindex.file_digest(source)}
     copy = tmp_path / "_aot.json"
     copy.write_text(json.dumps(index))
     monkeypatch.setattr(_jit, "INDEX", copy)
-    monkeypatch.delenv(_jit.ENV, raising=False)
+    monkeypatch.delenv(_aotindex.ENV, raising=False)
     assert _jit.compiled_exports.__wrapped__()  # same sources: the build is used
     copy.write_text(json.dumps({**index, "cpu": "another"}))
     assert _jit.compiled_exports.__wrapped__() == {}  # another processor's build is not
     copy.write_text(json.dumps(index))
     source.write_text("x = 2\n")
     assert _jit.compiled_exports.__wrapped__() == {}  # an edit retires it
-    monkeypatch.setenv(_jit.ENV, "jit")
+    monkeypatch.setenv(_aotindex.ENV, "jit")
     source.write_text("x = 1\n")
     assert _jit.compiled_exports.__wrapped__() == {}  # and the switch turns it off

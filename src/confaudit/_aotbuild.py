@@ -30,6 +30,7 @@ from typing import Any
 import numpy as np
 
 from confaudit import _aotindex, _jit
+from confaudit._atomic import write_text
 
 PACKAGE = Path(__file__).resolve().parent
 #: Extension module per numba error model ("python": division by zero raises).
@@ -145,14 +146,16 @@ def _json_key(key: object) -> object:
 
 def sources() -> dict[str, str]:
     """SHA-256 of every source file of the package, by path relative to it."""
-    return {str(p.relative_to(PACKAGE)): _jit.file_digest(p) for p in sorted(PACKAGE.rglob("*.py"))}
+    return {
+        str(p.relative_to(PACKAGE)): _aotindex.file_digest(p) for p in sorted(PACKAGE.rglob("*.py"))
+    }
 
 
 def build() -> dict[str, Any]:
     """Run the workload, compile its kernel signatures, write the modules and the index."""
     pycc: Any = importlib.import_module("numba.pycc")  # untyped
-    _jit.INDEX.unlink(missing_ok=True)
-    os.environ[_jit.ENV] = "jit"
+    _aotindex.INDEX.unlink(missing_ok=True)
+    os.environ[_aotindex.ENV] = "jit"
     with tempfile.TemporaryDirectory() as tmp:
         _workload(Path(tmp))
     exports: list[dict[str, Any]] = []
@@ -186,9 +189,7 @@ def build() -> dict[str, Any]:
         index = {"modules": [], "exports": [], "unavailable": f"{type(exc).__name__}: {exc}"}
     index["sources"] = sources()
     index["cpu"] = _aotindex.cpu_signature()
-    tmp_index = _jit.INDEX.with_suffix(".json.tmp")
-    tmp_index.write_text(json.dumps(index, indent=1))
-    tmp_index.replace(_jit.INDEX)
+    write_text(_aotindex.INDEX, json.dumps(index, indent=1))
     return index
 
 

@@ -28,9 +28,7 @@ from typing import Any, Generic, ParamSpec, TypeVar
 import numpy as np
 
 from confaudit import _aotindex
-from confaudit._aotindex import ENV, INDEX, file_digest
-
-__all__ = ["ENV", "INDEX", "Kernel", "compiled_exports", "file_digest", "kernel", "signature_key"]
+from confaudit._aotindex import INDEX
 
 Key = tuple[object, ...]
 #: numpy's array flag bits (``ndarray.flags.num``): NPY_ARRAY_C_CONTIGUOUS, ...

@@ -6,6 +6,15 @@ process each, with :mod:`tracemalloc` tracking every allocation (numpy's array b
 included). One float per sample more would be 16 MB more at the peak; the peaks must
 agree within a few MB (the per-chunk index of the walk grows by a few hundred bytes per
 chunk). The in-memory audit of the longer log, for scale, peaks beyond a gigabyte.
+
+The pipeline between the walk and the estimators holds a fixed number of chunks and
+blocks, but how many of them are alive at the moment of the peak depends on how the
+threads happen to run (up to 5 MB more or less from run to run, and a longer log has
+more chances of a full pipeline). The growth is therefore measured with the pipeline at
+its shallowest (two chunks ahead, one block queued), where the peak is the same to
+0.1 MB in most runs and about one batch of rows (3.4 MB) higher in one run of ten or
+so (measured: 2 of 30 runs): each peak is the lower of two runs, and the bound is a third of a whole-log column. The peak at the shipped depths is
+bounded separately.
 """
 
 from __future__ import annotations
@@ -25,6 +34,11 @@ pytestmark = pytest.mark.slow
 
 _CHILD = """
 import json, sys, tracemalloc
+import confaudit.logs.salvage, confaudit.logs.stream
+if sys.argv[3] == "shallow":
+    assert confaudit.logs.salvage.AHEAD > 2 and confaudit.logs.stream._QUEUE > 1
+    confaudit.logs.salvage.AHEAD = 2
+    confaudit.logs.stream._QUEUE = 1
 from confaudit.workflows.audit_file import audit_file
 audit_file(sys.argv[2])  # numba caches, imports: not part of the measure
 tracemalloc.start()
@@ -34,9 +48,9 @@ print(json.dumps({"peak": peak, "samples": result.log.samples}))
 """
 
 
-def _peak(log: Path, small: Path) -> tuple[int, int]:
+def _peak(log: Path, small: Path, pipeline: str = "shallow") -> tuple[int, int]:
     out = subprocess.run(
-        [sys.executable, "-c", _CHILD, str(log), str(small)],
+        [sys.executable, "-c", _CHILD, str(log), str(small), pipeline],
         capture_output=True,
         text=True,
         check=True,
@@ -53,10 +67,11 @@ def test_peak_memory_does_not_grow_with_the_log(tmp_path: Path) -> None:
     for n in (1000, short, long_):
         paths[n] = tmp_path / f"ks-{n}.mcap"
         record(model, paths[n], steps=n, seed=4)
-    p_short, n1 = _peak(paths[short], paths[1000])
-    p_long, n2 = _peak(paths[long_], paths[1000])
+    p_short, n1 = min(_peak(paths[short], paths[1000]) for _ in range(2))
+    p_long, n2 = min(_peak(paths[long_], paths[1000]) for _ in range(2))
     assert (n1, n2) == (short, long_)
     extra = long_ - short  # samples
-    # a single whole-log float64 column would add 8 * extra bytes (16 MB)
-    assert p_long - p_short < 8 * extra / 4, (p_short, p_long)
-    assert p_long < 300 * 2**20  # the old in-memory audit needed ~760 bytes a sample
+    # a single whole-log float64 column would add 8 * extra bytes (16.8 MB)
+    assert p_long - p_short < 8 * extra / 3, (p_short, p_long)
+    p_shipped, _ = _peak(paths[long_], paths[1000], "shipped")
+    assert p_shipped < 300 * 2**20  # the old in-memory audit needed ~760 bytes a sample

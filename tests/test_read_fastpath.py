@@ -16,6 +16,7 @@ from mcap.records import Schema
 from mcap_ros2._dynamic import serialize_dynamic
 from mcap_ros2.decoder import DecoderFactory
 
+from confaudit.logs import _placekernel as pk
 from confaudit.logs import fastpath
 from confaudit.logs.fields import DECODE_ERRORS
 from readlog_fixtures import FLOAT64_MULTIARRAY, proto_class
@@ -257,3 +258,121 @@ def test_scan_records_with_many_schema_and_channel_records() -> None:
     table = fastpath.scan_records(np.frombuffer(buf, np.uint8))
     assert table.status == fastpath.SCAN_OK and table.other.shape == (500, 3)
     assert table.other[-1].tolist() == [4, 499 * 12 + 9, 3]
+
+
+def _varint(value: int, extra: int = 0) -> bytes:
+    """``value`` as a protobuf varint, padded with ``extra`` redundant bytes (which
+    protobuf parsers accept: a length need not be minimally encoded)."""
+    out = bytearray()
+    while True:
+        b, value = value & 0x7F, value >> 7
+        if value == 0 and extra == 0:
+            out.append(b)
+            return bytes(out)
+        out.append(b | 0x80)
+        if value == 0:
+            extra -= 1
+
+
+def _protobuf_doubles_reference(payload: bytes, tag: int) -> tuple[int, int]:
+    """fastpath.protobuf_doubles as plain Python: ``(start, n)`` relative to the payload."""
+    if not payload or payload[0] != tag:
+        return -1, -1
+    size, shift, q, done = 0, 0, 1, False
+    while q < len(payload) and shift < 35:
+        b = payload[q]
+        size |= (b & 0x7F) << shift
+        q += 1
+        shift += 7
+        if b < 0x80:
+            done = True
+            break
+    if not done or size % 8 != 0 or q + size != len(payload):
+        return -1, -1
+    return q, size // 8
+
+
+@settings(max_examples=400, deadline=None)
+@given(
+    st.sampled_from([10, 10, 10, 18]),
+    st.integers(0, 40),
+    st.integers(0, 2),
+    st.integers(-9, 9),
+    st.binary(max_size=3),
+)
+def test_protobuf_doubles_is_the_plain_parse(
+    tag: int, size: int, extra: int, slack: int, tail: bytes
+) -> None:
+    """The one-byte-length shortcut gives the varint loop's answer, canonical or not."""
+    body = bytes(max(0, size + slack))
+    payload = b"\x0a" + _varint(size, extra) + body + tail
+    buf = np.frombuffer(b"pad" + payload, np.uint8)
+    got = fastpath.protobuf_doubles(buf, 3, len(payload), tag)
+    ref = _protobuf_doubles_reference(payload, tag)
+    assert got == ((ref[0] + 3, ref[1]) if ref[0] >= 0 else ref)
+
+
+def _place(payloads: list[tuple[int, bytes]], widths: list[int]) -> tuple[object, ...]:
+    """place_block on one block of ``(channel, payload)`` messages, one per 1 ms; what it
+    returns and every array it writes."""
+    buf, off, length = _pack([p for _, p in payloads])
+    n = len(payloads)
+    chan = np.array([c for c, _ in payloads], np.int64)
+    logt = np.arange(n, dtype=np.int64) * 1_000_000
+    role_of = np.full(1 << 16, -3, np.int64)
+    role_of[[1, 2, 3]] = [0, 1, -1]
+    r = len(widths)
+    cap = samples = n + 1
+    values = np.full((cap, sum(widths)), np.nan)
+    state = np.zeros((r, pk.STATE_COLUMNS), np.int64)
+    state[:, pk.LAST_K] = state[:, pk.FRONTIER] = -1
+    sp_state = np.zeros(pk.SP_STATE, np.int64)
+    sp_state[pk.SP_LO] = sp_state[pk.SP_HI] = -1
+    out = {
+        "values": values,
+        "filled": np.zeros((cap, r), bool),
+        "bad": np.zeros((cap, r), bool),
+        "state": state,
+        "sp_prev": np.zeros(1, np.int64),
+        "sp_values": np.zeros(pk.SPACINGS, np.int64),
+        "sp_counts": np.zeros(pk.SPACINGS, np.int64),
+        "sp_state": sp_state,
+        "sp_head": np.zeros(64, np.int64),
+        "chan_counts": np.zeros(1 << 16, np.int64),
+        "jitter_sum": np.zeros(72, np.int64),
+        "jitter_max": np.zeros(1),
+    }
+    status = pk.place_block(
+        buf, chan, logt, off, length, role_of,
+        np.array([pk.PROTOBUF] * r, np.int64), np.array([10] * r, np.int64),
+        np.array(widths, np.int64), np.concatenate(([0], np.cumsum(widths)[:-1])).astype(np.int64),
+        0, 1e6, samples, 0, cap,
+        values, values.view(np.uint8).reshape(cap, -1), out["filled"], out["bad"], state,
+        out["sp_prev"], out["sp_values"], out["sp_counts"], sp_state, out["sp_head"],
+        out["chan_counts"], 1, out["jitter_sum"], out["jitter_max"],
+    )  # fmt: skip
+    return (status, *(np.array(v).tobytes() for v in out.values()))
+
+
+@settings(max_examples=150, deadline=None)
+@given(
+    st.lists(
+        st.tuples(st.sampled_from([1, 2, 3]), st.booleans(), st.lists(floats, min_size=3)),
+        min_size=1,
+        max_size=30,
+    )
+)
+def test_place_block_shortcut_and_general_layout_agree(
+    messages: list[tuple[int, bool, list[float]]],
+) -> None:
+    """A block placed through the one-byte-length shortcut equals the same block with
+    every length padded (each payload parsed by the general layout check), to the bit;
+    wrong widths decline either way."""
+    widths = [2, 3]
+    canonical, padded = [], []
+    for channel, wide, row in messages:
+        w = widths[channel - 1] if channel < 3 else 1
+        data = np.array(row[: w + 1 if wide else w], np.float64).tobytes()
+        canonical.append((channel, b"\x0a" + _varint(len(data)) + data))
+        padded.append((channel, b"\x0a" + _varint(len(data), 1) + data))
+    assert _place(canonical, widths) == _place(padded, widths)

@@ -60,10 +60,11 @@ def _layout(buf: U8Array, p: int, m: int, kind: int, tag: int) -> tuple[int, int
 
 @kernel(inline="always")
 def _f64(buf: U8Array, p: int) -> float:  # pragma: no cover - compiled
-    """The little-endian double at ``buf[p]`` (any alignment)."""
+    """The little-endian double at ``buf[p]`` (any alignment; ``p >= 0``)."""
+    q = np.uint64(p)  # unsigned: no wrap-around branch per byte, so one 8-byte load
     acc = np.uint64(0)
     for b in range(8):
-        acc |= np.uint64(buf[p + b]) << np.uint64(8 * b)
+        acc |= np.uint64(buf[q + np.uint64(b)]) << np.uint64(8 * b)
     return np.uint64(acc).view(np.float64)
 
 
@@ -206,9 +207,15 @@ def place_block(
     seen = np.empty(n_roles, np.int64)
     starts = np.empty(n, np.int64)
     ks = np.empty(n, np.int64)
+    # the payload length byte of a protobuf topic's ``tag varint(8 w) doubles`` when
+    # 8 w < 128, for the check that decides most payloads without _layout (whose answer
+    # it is: start p + 2, width w)
+    quick = np.full(n_roles, -1, np.int64)
     for j in range(n_roles):
         last[j] = state[j, LAST_TIME]
         seen[j] = state[j, SEEN]
+        if kinds[j] == PROTOBUF and 0 < widths[j] <= 15 and 0 <= tags[j] < 0x80:
+            quick[j] = 8 * widths[j]
     top = np.int64(-1)
     for i in range(n):
         j = role_of[chan[i]]
@@ -216,9 +223,14 @@ def place_block(
             continue
         if j < 0:
             return SLOW, 0
-        start, w = _layout(buf, off[i], length[i], kinds[j], tags[j])
-        if start < 0 or w != widths[j]:
-            return SLOW, 0
+        p = off[i]
+        b1 = quick[j]
+        if b1 >= 0 and length[i] == b1 + 2 and buf[p] == tags[j] and buf[p + 1] == b1:
+            start = p + 2
+        else:
+            start, w = _layout(buf, p, length[i], kinds[j], tags[j])
+            if start < 0 or w != widths[j]:
+                return SLOW, 0
         starts[i] = start
         t = logt[i]
         if seen[j] and t < last[j]:

@@ -185,6 +185,11 @@ def protobuf_doubles(buf: U8Array, p: int, m: int, tag: int) -> tuple[int, int]:
     at ``buf[p]`` (``m > 0``), or ``(-1, -1)`` if it deviates from that layout."""
     if buf[p] != tag:
         return -1, -1
+    if m >= 2:
+        # the usual one-byte length, decided without the varint loop (the same answer)
+        b1 = np.int64(buf[p + 1])
+        if b1 < 0x80 and (b1 & 7) == 0 and m == b1 + 2:
+            return p + 2, int(b1 >> 3)
     size = np.int64(0)
     shift = 0
     q = p + 1

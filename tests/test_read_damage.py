@@ -16,9 +16,12 @@ import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
+from mcap.data_stream import RecordBuilder
 from mcap.reader import make_reader
+from mcap.records import ChunkIndex
 
 from confaudit.errors import LogError
+from confaudit.logs import records as rec
 from confaudit.logs.read import LogData, read_log_bytes
 from confaudit.logs.records import MAGIC
 from readlog_fixtures import T0_NS, TS, chunk_samples, log_bytes, signals
@@ -281,3 +284,64 @@ def test_cut_unchunked_file_keeps_every_complete_message() -> None:
         if cut < len(raw):
             assert d.damage.truncated
     assert last >= 55
+
+
+_U64S = st.integers(0, 2**64 - 1)
+
+
+@settings(max_examples=200, deadline=None)
+@given(_U64S, _U64S, _U64S, _U64S, st.dictionaries(st.integers(0, 2**16 - 1), _U64S, max_size=6))
+def test_chunk_index_as_the_library_writes_it(
+    start: int, end: int, offset: int, length: int, offsets: dict[int, int]
+) -> None:
+    """A Chunk Index record written by ``mcap`` reads back field for field."""
+    builder = RecordBuilder()
+    ChunkIndex(
+        message_start_time=start, message_end_time=end, chunk_start_offset=offset,
+        chunk_length=length, message_index_offsets=offsets, message_index_length=0,
+        compression="zstd", compressed_size=0, uncompressed_size=0,
+    ).write(builder)  # fmt: skip
+    data = b"xy" + builder.end()
+    op, body_length = rec.record_header(data, 2)
+    assert op == rec.OP_CHUNK_INDEX
+    got = rec.read_chunk_index(data, 2 + 9, 2 + 9 + body_length)
+    assert got == rec.ChunkIndexRecord(start, end, offset, length, frozenset(offsets))
+
+
+def _chunk_index_by_cursor(buf: bytes, pos: int, end: int) -> rec.ChunkIndexRecord:
+    """The record read field by field through the bounds-checked cursor."""
+    c = rec.Cursor(buf, pos, end)
+    head = [c.u64() for _ in range(4)]
+    size = c.u32()
+    if size % 10:
+        raise rec.BadRecord
+    channels = set()
+    for _ in range(size // 10):
+        channels.add(c.u16())
+        c.u64()
+    return rec.ChunkIndexRecord(*head, frozenset(channels))
+
+
+@settings(max_examples=400, deadline=None)
+@given(
+    st.binary(min_size=32, max_size=32),
+    st.one_of(st.integers(0, 9).map(lambda k: 10 * k), st.integers(0, 2**32 - 1)),
+    st.binary(max_size=100),
+    st.integers(0, 8),
+    st.integers(0, 150),
+)
+def test_chunk_index_of_any_bytes(head: bytes, size: int, rest: bytes, pos: int, end: int) -> None:
+    """Any bytes and bounds: the same record, or BadRecord, as the cursor's reading."""
+    blob = bytes(pos) + head + size.to_bytes(4, "little") + rest
+    if end % 3 == 0:
+        end = len(blob)  # the bytes end with the record
+    end = min(end, len(blob))
+    try:
+        ref: rec.ChunkIndexRecord | None = _chunk_index_by_cursor(blob, pos, end)
+    except rec.BadRecord:
+        ref = None
+    try:
+        got: rec.ChunkIndexRecord | None = rec.read_chunk_index(blob, pos, end)
+    except rec.BadRecord:
+        got = None
+    assert got == ref

@@ -50,6 +50,10 @@ FOOTER_SIZE = 1 + 8 + 20
 _U16 = struct.Struct("<H")
 _U32 = struct.Struct("<I")
 _U64 = struct.Struct("<Q")
+#: A Chunk Index record's start: start and end time, chunk offset and length, map size.
+_CHUNK_INDEX_HEAD = struct.Struct("<QQQQI")
+#: One entry of its message index offsets map: channel id, offset.
+_CHANNEL_OFFSET = struct.Struct("<HQ")
 
 
 class BadRecord(Exception):
@@ -226,19 +230,18 @@ def read_chunk_header(buf: bytes, record: int, end: int) -> ChunkHeader:
 
 
 def read_chunk_index(buf: bytes, pos: int, end: int) -> ChunkIndexRecord:
-    c = Cursor(buf, pos, end)
-    start_time = c.u64()
-    end_time = c.u64()
-    offset = c.u64()
-    length = c.u64()
-    size = c.u32()
-    if size % 10:
+    # one unpack for the fixed fields and one pass over the map, not a Cursor read per
+    # field: a summary holds a Chunk Index per chunk (81,000 in a 10^8-sample log), and
+    # the walk reads all of them before the first rows
+    head = _CHUNK_INDEX_HEAD.size
+    if pos < 0 or end - pos < head:
         raise BadRecord
-    channels = set()
-    for _ in range(size // 10):
-        channels.add(c.u16())
-        c.u64()
-    return ChunkIndexRecord(start_time, end_time, offset, length, frozenset(channels))
+    start_time, end_time, offset, length, size = _CHUNK_INDEX_HEAD.unpack_from(buf, pos)
+    p = pos + head
+    if size % 10 or size > end - p:
+        raise BadRecord
+    channels = frozenset(ch for ch, _ in _CHANNEL_OFFSET.iter_unpack(buf[p : p + size]))
+    return ChunkIndexRecord(start_time, end_time, offset, length, channels)
 
 
 def read_attachment(buf: bytes, pos: int, end: int) -> tuple[AttachmentRecord, bool]:

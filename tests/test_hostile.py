@@ -353,7 +353,9 @@ def test_a_streaming_audit_stops_on_a_signal_and_writes_nothing(tmp_path: Path) 
     """The audit's threads (walk, decompression, estimators) stop with the command: one
     line, exit 130, within a second or two, and no output file half written."""
     log = tmp_path / "long.mcap"
-    record(load_model(KS), log, steps=3_000_000)
+    # long enough that the audit is still running at the signal on a fast machine too
+    # (3 * 10^6 samples take about 2 s here, start-up included: too close to the 1.5 s)
+    record(load_model(KS), log, steps=6_000_000)
     out = tmp_path / "long.json"
     proc = subprocess.Popen(
         [sys.executable, "-m", "confaudit", "audit", str(log), "--json", str(out)],

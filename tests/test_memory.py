@@ -11,10 +11,10 @@ The pipeline between the walk and the estimators holds a fixed number of chunks 
 blocks, but how many of them are alive at the moment of the peak depends on how the
 threads happen to run (up to 5 MB more or less from run to run, and a longer log has
 more chances of a full pipeline). The growth is therefore measured with the pipeline at
-its shallowest (two chunks ahead, one block queued), where the peak is the same to
-0.1 MB in most runs and about one batch of rows (3.4 MB) higher in one run of ten or
-so (measured: 2 of 30 runs): each peak is the lower of two runs, and the bound is a third of a whole-log column. The peak at the shipped depths is
-bounded separately.
+its shallowest (two chunks ahead, one block queued), where the peaks of the two logs
+differ by 1.1 MB in most runs and by about one batch of rows (3.4 MB) more in a few
+(3 of some 50 runs measured): each peak is the lower of two runs, and the bound is a
+third of a whole-log column. The peak at the shipped depths is bounded separately.
 """
 
 from __future__ import annotations

@@ -53,9 +53,9 @@ def _trace(M, blk):
 
 
 # Seeded (the same systems on every run, as every generator of the suite): random draws
-# have found systems on which the tapped recursion stops early or its trace rises by
-# ~1e-7 of the prior with noise-free actuator rows (the systems are in the closing note
-# of 2026-12-15), which must be fixed, not left to fail one CI run in three.
+# have found systems on which the tapped recursion's traces saw-tooth below the optimum
+# or rise by ~1e-7 of the prior with noise-free actuator rows (docs/attackers.md, "Known
+# limitation"), which must be fixed, not left to fail one CI run in three.
 _settings = settings(
     max_examples=40,
     deadline=None,

@@ -11,8 +11,10 @@ each step is one orthogonal triangularisation of the pre-array::
 of ``Zp`` into the next ``U``). A row of ``m`` whose
 residual variance is at most ``tol * max(Om_ii, scale_i)`` is skipped: it is (to that
 tolerance) a known combination of the rows before it, so conditioning on it would
-condition on rounding. Covariances stay PSD by construction, and exactly-known directions
-of an unstable controller stay known instead of amplifying rounding.
+condition on rounding. Covariances stay PSD by construction. An exactly known direction of
+an unstable controller is skipped while its rounding residual is below the tolerance and
+measured again once the dynamics have amplified it past (what that costs:
+:mod:`.taprecursion`, "Known limitation").
 
 The fixed-lag smoother carries, for each sample ``k`` still waiting for ``m(k+L)``, the
 rows ``[V_k, 0]`` of ``xc(k)``'s error in the current factor's coordinates. A step maps

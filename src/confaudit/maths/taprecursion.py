@@ -24,6 +24,14 @@ never inverted. Both covariances are in Joseph form, the covariance of the error
 estimator with that gain: PSD by construction, and an upper bound on the optimum
 whenever a pivot is dropped (the information ignored is below ``pivot_tol``).
 
+Known limitation: a row known exactly only in exact arithmetic (a noise-free actuator
+row that an unstable controller makes predictable) keeps a rounding residual in the
+other rows, which the error dynamics amplify until the row passes ``pivot_tol`` and is
+measured again; conditioning on that amplified rounding removes real variance, so the
+traces then dip *below* the optimum (found: 0.3 % of it, recovering over the next steps,
+a saw-tooth; docs/attackers.md, "Known limitation", has the system and the repair
+considered).
+
 Convergence as in :mod:`confaudit.maths.riccati`: relative change ``<= rtol`` for
 ``patience`` steps; then ``P`` is constant and so are the filter and the smoother.
 Since the process is stationary and conditioning on more data never increases a

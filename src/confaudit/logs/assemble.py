@@ -16,6 +16,7 @@ from typing import Any, TypedDict
 import numpy as np
 
 from confaudit import _exactsum as es
+from confaudit._validate import finite_rows
 from confaudit.errors import LogError
 from confaudit.limits import MAX_SAMPLE_TIME, MIN_SAMPLE_TIME, check_sample_time
 from confaudit.logs import grid
@@ -175,7 +176,7 @@ class Assembler:
         }
         lo, hi = self._window(options.get("start"), options.get("end"), ts, samples)
         y = y[lo:hi]
-        usable: grid.BoolArray = np.asarray(np.isfinite(y).all(axis=1))
+        usable: grid.BoolArray = finite_rows(y)
         y[~usable] = np.nan
         if not usable.any():
             raise LogError(
@@ -241,7 +242,7 @@ class Assembler:
             w = s.values.shape[1]
             block = s.values[p.rows]
             y[p.k, col : col + w] = block
-            present_bad[p.k[~np.isfinite(block).all(axis=1)]] = True
+            present_bad[p.k[~finite_rows(block)]] = True
             col += w
             self._placement_notes(s, p)
             sources.append(self._source("measurement", s, p))

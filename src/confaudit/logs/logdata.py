@@ -16,6 +16,7 @@ from typing import Any, Literal
 import numpy as np
 import numpy.typing as npt
 
+from confaudit._validate import finite_rows
 from confaudit.errors import ArrayError, LogError
 from confaudit.logs.fastpath import F64Array
 from confaudit.logs.grid import BoolArray, missing_ranges
@@ -267,7 +268,7 @@ class LogData(LogInfo):
     @property
     def usable(self) -> BoolArray:
         """Grid points with a finite measurement from every measurement topic."""
-        return np.asarray(np.isfinite(self.y).all(axis=1))
+        return finite_rows(self.y)
 
     @property
     def info(self) -> LogInfo:
@@ -332,7 +333,7 @@ class LogData(LogInfo):
             if arr is not None and arr.shape[0] != samples:
                 raise ArrayError(f"{key} has {arr.shape[0]} rows but y has {samples}")
             others[key] = arr
-        usable: BoolArray = np.asarray(np.isfinite(Y).all(axis=1))
+        usable: BoolArray = finite_rows(Y)
         if not usable.any():
             raise ArrayError("no usable measurement: every row of y holds NaN or infinity")
         Y[~usable] = np.nan

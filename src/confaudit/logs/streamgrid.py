@@ -290,7 +290,7 @@ class RowAssembler:
         at = k - self.base
         role.values[at] = values
         role.filled[at] = True
-        role.bad[at] = ~np.isfinite(values).all(axis=1)
+        role.bad[at] = ~finite_rows(values)
         self.used = max(self.used, top + 1)
         s[pk.FRONTIER] = max(int(s[pk.FRONTIER]), int(k[-1]))
 

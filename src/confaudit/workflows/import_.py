@@ -28,7 +28,7 @@ from typing import Literal
 import numpy as np
 
 from confaudit._atomic import atomic_path
-from confaudit._validate import FloatArray
+from confaudit._validate import FloatArray, finite_rows
 from confaudit.errors import ConfauditError, ImportDataError, OutputError, RecordError
 from confaudit.logs.arrayfiles import ArrayFile, RawArray, read_array_file
 from confaudit.logs.importmeta import y_offset_text
@@ -141,7 +141,7 @@ def select_signals(source: ArrayFile, selection: Mapping[Role, Sequence[str]]) -
             parts.append(Part(name, tuple(a.shape), orientation, int(block.shape[1])))
             blocks.append(block)
         values = np.hstack(blocks).astype(np.float64)
-        bad = ~np.isfinite(values).all(axis=1)
+        bad = ~finite_rows(values)
         values[bad] = np.nan  # a gap is a whole row: the reader treats it so anyway
         signals[role] = Signal(role, tuple(parts), values, int(bad.sum()))
     return ImportedData(source, samples, signals, tuple(notes))

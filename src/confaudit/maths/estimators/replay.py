@@ -444,7 +444,7 @@ def _why_not(model: Model, cl: ClosedLoop | None, name: EstimatorName) -> str:
 
 
 def _first_nonfinite(a: FloatArray) -> int | None:
-    bad = np.flatnonzero(~np.isfinite(a).all(axis=1))
+    bad = np.flatnonzero(~finite_rows(a))
     return int(bad[0]) if bad.size else None
 
 

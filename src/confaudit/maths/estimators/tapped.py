@@ -20,7 +20,7 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-from confaudit._validate import FloatArray, frozen
+from confaudit._validate import FloatArray, finite_rows, frozen
 from confaudit.errors import LogError
 from confaudit.maths import _interruptible
 from confaudit.maths import _tap_kernels as tk
@@ -236,7 +236,7 @@ def tapped_trace(stepper: TappedStepper, o: BlockOutputs) -> TappedTrace:
     assert o.z is not None and o.innovation is not None and o.innovation_cov is not None
     assert o.nis is not None and o.sigma_c_diag is not None and o.gain_constant is not None
     assert o.missing is not None and o.dof is not None
-    bad = np.flatnonzero(~np.isfinite(o.z).all(axis=1))
+    bad = np.flatnonzero(~finite_rows(o.z))
     return TappedTrace(
         xc_hat=frozen(o.xc_hat),
         x_hat=frozen(o.z),

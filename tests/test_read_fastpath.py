@@ -274,24 +274,6 @@ def _varint(value: int, extra: int = 0) -> bytes:
             extra -= 1
 
 
-def _protobuf_doubles_reference(payload: bytes, tag: int) -> tuple[int, int]:
-    """fastpath.protobuf_doubles as plain Python: ``(start, n)`` relative to the payload."""
-    if not payload or payload[0] != tag:
-        return -1, -1
-    size, shift, q, done = 0, 0, 1, False
-    while q < len(payload) and shift < 35:
-        b = payload[q]
-        size |= (b & 0x7F) << shift
-        q += 1
-        shift += 7
-        if b < 0x80:
-            done = True
-            break
-    if not done or size % 8 != 0 or q + size != len(payload):
-        return -1, -1
-    return q, size // 8
-
-
 @settings(max_examples=400, deadline=None)
 @given(
     st.sampled_from([10, 10, 10, 18]),
@@ -303,13 +285,16 @@ def _protobuf_doubles_reference(payload: bytes, tag: int) -> tuple[int, int]:
 def test_protobuf_doubles_is_the_plain_parse(
     tag: int, size: int, extra: int, slack: int, tail: bytes
 ) -> None:
-    """The one-byte-length shortcut gives the varint loop's answer, canonical or not."""
-    body = bytes(max(0, size + slack))
-    payload = b"\x0a" + _varint(size, extra) + body + tail
+    """The one-byte-length shortcut gives the varint loop's answer, canonical or not: the
+    answer known from how the payload was built (the tag asked for, a length of at most
+    five varint bytes that is a whole number of doubles and the rest of the payload)."""
+    length = _varint(size, extra)
+    rest = bytes(max(0, size + slack)) + tail
+    payload = b"\x0a" + length + rest
     buf = np.frombuffer(b"pad" + payload, np.uint8)
     got = fastpath.protobuf_doubles(buf, 3, len(payload), tag)
-    ref = _protobuf_doubles_reference(payload, tag)
-    assert got == ((ref[0] + 3, ref[1]) if ref[0] >= 0 else ref)
+    valid = tag == 0x0A and len(length) <= 5 and size % 8 == 0 and len(rest) == size
+    assert got == ((3 + 1 + len(length), size // 8) if valid else (-1, -1))
 
 
 def _place(payloads: list[tuple[int, bytes]], widths: list[int]) -> tuple[object, ...]:

@@ -12,7 +12,7 @@ Measured in the same run, so that the load of the shared machine weighs on all a
   paper's predictor: read the prior, ``update(y)``, ``predict(u=y)``), timed on the first
   ``BASELINE_SAMPLES`` samples and extrapolated linearly.
 
-Targets (issue 14): at 10^7 samples >= 2 M samples/s end to end on an idle machine, and,
+Targets: at 10^7 samples >= 2 M samples/s end to end on an idle machine, and,
 as a ratio that holds under load, within 3x of ``read``; peak RSS <= 400 MB and flat
 within 20 % from 10^6 to 10^7; at 10^6 >= 50x the baseline.
 

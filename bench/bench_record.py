@@ -17,7 +17,7 @@ Three figures, measured in the same run:
 The three are timed in turn within each run, so a change of load on the shared machine
 affects all of them alike; the script prints medians, every run, and the ratios.
 
-Targets (issue 14): the recorder at >= 500 000 samples/s for 10^7 samples, and >= 5x the
+Targets: the recorder at >= 500 000 samples/s for 10^7 samples, and >= 5x the
 ceiling of the library's own writer measured in the same run.
 
 Run: ``.venv/bin/python bench/bench_record.py [--steps N] [--runs R] [--dir DIR]`` (a 10^7

@@ -1,4 +1,4 @@
-"""Independent references for the tapped attacker (issue 12), written for the tests only.
+"""Independent references for the tapped attacker, written for the tests only.
 
 Nothing here imports the recursions under test: the measurement model is rebuilt from the
 model's matrices, and each covariance is computed another way.
@@ -48,7 +48,7 @@ def _sqrt(M: np.ndarray) -> np.ndarray:
 
 
 def measurement(model: Model, sensors, actuators) -> Meas:
-    """The tapped measurement model, from the paper's Section 2 and issue 12's H, G."""
+    """The tapped measurement model, from the paper's Section 2 and the taps' H, G."""
     p, c = model.plant, model.controller
     A, B, C, Ac, Bc, Cc, Dc = p.A, p.B, p.C, c.A, c.B, c.C, c.D
     nx, nc, ny, nu = A.shape[0], Ac.shape[0], C.shape[0], B.shape[1]

@@ -1,4 +1,4 @@
-"""Shared by the hostile-input tests (issue 15) and the fuzz suite (``test_fuzz_*.py``).
+"""Shared by the hostile-input tests and the fuzz suite (``test_fuzz_*.py``).
 
 * :func:`run_cli` runs ``confaudit`` in-process and holds the outcome to the contract of
   docs/commands.md: exit 0 (or 3/4/5 when asked for), or exit 2 with exactly one clean line

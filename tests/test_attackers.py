@@ -1,4 +1,4 @@
-"""The tapped attacker's covariances (issue 12) against independent computations.
+"""The tapped attacker's covariances against independent computations.
 
 References (tests/attacker_refs.py): one batch Gaussian conditioning on the stacked
 measurements, a plain covariance-form recursion with ``pinv``, the state-augmented

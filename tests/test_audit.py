@@ -297,7 +297,7 @@ def _ks_at_one_second(tmp_path: Path) -> Path:
 
 
 def test_model_with_another_sample_time_is_refused(tmp_path, capsys) -> None:
-    """Regression: a model at Ts = 1 s audited a 0.5 s log as "2001 samples", exit 0."""
+    """A model at Ts = 1 s does not audit a 0.5 s log (as "2001 samples", exit 0): exit 2."""
     model = _ks_at_one_second(tmp_path)
     log = str(SAMPLES / "three-tank-KS.mcap")
     assert main(["audit", log, "--model", str(model), "--horizon", "2000"]) == 2
@@ -320,7 +320,7 @@ def test_model_with_another_sample_time_is_refused(tmp_path, capsys) -> None:
 
 
 def test_sample_time_source_is_the_logs_own(tmp_path) -> None:
-    """Regression: with a model given, the source read "argument" whatever the log said."""
+    """With a model given, the sample time's source is the log's (``argument`` only if given)."""
     model = load_audit_model("three-tank-KS.toml")
     result = audit_file(SAMPLES / "three-tank-KS.mcap", model=model, options=FAST)
     assert result.log.sample_time_source == "metadata"

@@ -303,7 +303,7 @@ def test_discovery_globs_directories_and_duplicates(tmp_path: Path) -> None:
 def test_an_argument_that_matches_nothing_is_a_bad_command(
     fleet: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
-    """Regression: a path that did not exist was a failed row and the batch exited 0."""
+    """A path that does not exist is a mistake in the command (exit 2), not a failed row."""
     (tmp_path / "empty").mkdir()
     given = [str(fleet / "nowhere.mcap"), str(tmp_path / "z*"), str(tmp_path / "empty")]
     with pytest.raises(LogError) as info:

@@ -1,6 +1,7 @@
-"""The facts of issue 12 about the bundled three-tank models, recomputed (not pasted).
+"""The facts of the tapped attacker about the bundled three-tank models, recomputed (not
+pasted).
 
-"Actuator 2" of the issue is index 1 (0-based); the smoother's lag ``L`` means data
+"Actuator 2" is index 1 (0-based); the smoother's lag ``L`` means data
 ``m(0..k+L)`` (``L = 0`` is the filter). The defended K_S is designed by
 :func:`confaudit.maths.defence.design.design` as the demo does.
 """
@@ -41,7 +42,7 @@ def test_noise_injection_against_taps_and_filters(defended) -> None:
     assert none.attacker_error_trace == pytest.approx(10.0, abs=0.02)
     for taps in ((0,), (1,), BOTH):
         r = judge.judge(Access(BOTH, taps))
-        # the issue's "between 9.6 and 10": 9.585 with actuator 2 tapped (9.6 to 2 digits)
+        # expected "between 9.6 and 10": 9.585 with actuator 2 tapped (9.6 to 2 digits)
         assert 9.55 < r.attacker_error_trace < 10.05, (taps, r.attacker_error_trace)
         assert r.verdict is Verdict.CONFIDENTIAL
     filt2 = judge.judge(Access(BOTH, (1,), Estimate.FILTER))

@@ -27,7 +27,7 @@ FAST = TheoryOptions(horizon=2000)
 
 
 def test_runtime_code_imports_filterpy() -> None:
-    """Regression: filterpy was a runtime dependency that no runtime code imported."""
+    """filterpy is a runtime dependency, so runtime code imports it (the cross-check)."""
     users = []
     for path in Path(confaudit.__file__).parent.rglob("*.py"):
         for node in ast.walk(ast.parse(path.read_text())):

@@ -89,7 +89,8 @@ def test_the_robustness_stage(demo: tuple[Path, str]) -> None:
 
 
 def test_beyond_the_paper_is_printed_and_holds(demo: tuple[Path, str]) -> None:
-    """Issue 12's facts, recomputed by the demo: printed, and every one holds."""
+    """The facts beyond the paper (taps, estimates), recomputed by the demo: printed, and
+    every one holds."""
     out, stdout = demo
     assert "Beyond the paper" in stdout
     facts = [ln for ln in stdout.splitlines() if ln.startswith(("  ok  ", "  NO  "))]

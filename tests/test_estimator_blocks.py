@@ -99,7 +99,7 @@ def test_one_sample_blocks_after_convergence(backend: str) -> None:
         assert _same(np.concatenate([p.xc_hat for p in parts]), whole[est].xc_hat)
 
 
-#: Tap sets and kinds of the tapped attacker (issue 12): sensors only, an actuator row
+#: Tap sets and kinds of the tapped attacker: sensors only, an actuator row
 #: beside them, every kind, the smoother at lags shorter and longer than a block.
 TAPS = [
     ((0, 1), (), "predictor", 0),

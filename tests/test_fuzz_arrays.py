@@ -1,4 +1,4 @@
-"""Fuzz: the array importers (.mat, .npz, .csv) behind ``confaudit import`` (issue 15).
+"""Fuzz: the array importers (.mat, .npz, .csv) behind ``confaudit import``.
 
 Valid files cut and bit-flipped, CSV text built by hypothesis (any characters, quotes,
 huge and non-finite numbers, ragged rows, BOMs, NUL bytes), and files that carry pickles:

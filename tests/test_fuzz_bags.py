@@ -1,5 +1,4 @@
-"""Fuzz: the ROS bag readers (a ROS 1 ``.bag``, a ROS 2 ``.db3``) against cuts and flips
-(issue 15).
+"""Fuzz: the ROS bag readers (a ROS 1 ``.bag``, a ROS 2 ``.db3``) against cuts and flips.
 
 Real bags written by ``rosbags`` (several chunks, several database pages) are cut anywhere
 and have bytes flipped anywhere. The contract is the MCAP reader's: a result or one one-line

@@ -1,4 +1,4 @@
-"""Fuzz: the command line with hostile option values and files (issue 15).
+"""Fuzz: the command line with hostile option values and files.
 
 Hypothesis picks a command and fills its options from values an attacker (or a typo) would
 give: NaN, infinities, numbers beyond every bound, negative counts, unknown names, escape

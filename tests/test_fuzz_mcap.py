@@ -1,4 +1,4 @@
-"""Fuzz: the MCAP reader against record-level mutations of real chunks (issue 15).
+"""Fuzz: the MCAP reader against record-level mutations of real chunks.
 
 A real log (written by the ``mcap`` library, small chunks) is taken apart: one chunk is
 decompressed, its records (schemas, channels, messages) are mutated the way a hostile or

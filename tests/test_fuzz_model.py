@@ -1,4 +1,4 @@
-"""Fuzz: the model parser and the theory behind ``check`` (issue 15).
+"""Fuzz: the model parser and the theory behind ``check``.
 
 Three generators: whole TOML documents built by hypothesis (the real keys and junk ones,
 values of every TOML type nested at any depth, numbers at and beyond float64's range,

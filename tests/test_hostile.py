@@ -1,7 +1,7 @@
-"""Issue 15: hostile inputs, each numbered item of the issue reproduced and held.
+"""Hostile inputs, each reproduced and held to the contract.
 
-Every test here failed before the fix (a traceback, a hang, a wrong result or an
-overwritten input); the invariant is the contract of docs/commands.md, checked by
+Each test is an input that could end in a traceback, a hang, a wrong result or an
+overwritten input; the invariant is the contract of docs/commands.md, checked by
 :func:`hostile_fixtures.run_cli`: exit 0 with damage reported, or exit 2 with one clean
 line; never a traceback, a hang, a lost sample or a write to an input.
 """
@@ -543,9 +543,10 @@ def test_a_flipped_leading_magic_byte_is_salvaged(tmp_path: Path) -> None:
 
 
 def test_numerical_warnings_never_join_the_error_line(monkeypatch: pytest.MonkeyPatch) -> None:
-    """The mechanism behind item 14: a command whose numerics warn and then fail prints its
-    one line only; one that warns and succeeds says so on one line. (The command itself is
-    replaced: what is tested is what main() does around any command.)"""
+    """The mechanism of the numerical-warnings test above: a command whose numerics warn
+    and then fail prints its one line only; one that warns and succeeds says so on one
+    line. (The command itself is replaced: what is tested is what main() does around any
+    command.)"""
     from confaudit.cli import check
     from confaudit.errors import TheoryError
 

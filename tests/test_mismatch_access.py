@@ -1,4 +1,4 @@
-"""A mismatched attacker with issue 12's taps and estimates (predictor, filter).
+"""A mismatched attacker with taps and estimates of its own (predictor, filter).
 
 References: the paper's attacker through both routes (the time-varying recursion's limit
 and the tapped route's Lyapunov solution), the exact attacker (today's verdict for the

@@ -90,7 +90,7 @@ def test_dimension_mismatch() -> None:
 @pytest.mark.parametrize("allow_fast", [True, False])
 @pytest.mark.parametrize("odd", [[1.0, 1.0, 1.0], []])
 def test_a_vector_of_another_length_is_a_missing_sample(allow_fast: bool, odd: list[float]) -> None:
-    """Issue 15, item 14: a message of the wrong width (or an empty vector) among good ones
+    """A message of the wrong width (or an empty vector) among good ones
     is damage, one missing sample, not a reason to refuse the whole log."""
     cls = proto_class()
     buf = io.BytesIO()

@@ -234,7 +234,7 @@ def test_controller_only_model_report(tmp_path) -> None:
 
 
 def test_error_legends_name_the_signal_once(ks) -> None:
-    """Regression: the legend read ``xc1 − x̂xc1``; it is ``xc1 − x̂c1`` (and ``u1 − û1``)."""
+    """The legend reads ``xc1 − x̂c1`` (and ``u1 − û1``), never ``xc1 − x̂xc1``."""
     import matplotlib.figure
 
     from confaudit.outputs.report import plots
@@ -252,7 +252,7 @@ def test_error_legends_name_the_signal_once(ks) -> None:
 
 
 def test_about_table_has_a_header(ks) -> None:
-    """Regression: "About this audit" began with an empty header row (``| | |``)."""
+    """The "About this audit" table begins with a header row, not an empty one (``| | |``)."""
     md = verdict_markdown(ks)
     about = md[md.index("## About this audit") :]
     first_row = next(line for line in about.splitlines() if line.startswith("|"))

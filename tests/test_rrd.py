@@ -425,7 +425,7 @@ def test_lean_detail_of_a_long_log_is_the_bucket_envelope(tmp_path) -> None:
 
 @pytest.mark.slow
 def test_lean_recording_of_a_million_samples_is_small(tmp_path, monkeypatch) -> None:
-    """A 10^6-sample audit's .rrd stays under 60 MB by default (it was ~400 MB)."""
+    """A 10^6-sample audit's .rrd stays under 60 MB by default (the lean recording)."""
     _rerun_home(tmp_path, monkeypatch)
     from confaudit.model.file import bundled_model_path, load_model
     from confaudit.workflows.record import record

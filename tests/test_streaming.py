@@ -342,7 +342,7 @@ def test_agreeing_spacings_are_the_readers() -> None:
             assert agrees == (lo <= d <= hi), (ts, d)
 
 
-# --- hostile timelines (issue 15) against the one pass -------------------------------------------
+# --- hostile timelines against the one pass -------------------------------------------------------
 
 
 def _rewritten(src: Path, dst: Path, change: Any) -> Path:

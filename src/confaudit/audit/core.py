@@ -1,4 +1,4 @@
-"""The audit of one log: theory beside what the log shows (issue 4, "Findings").
+"""The audit of one log: theory beside what the log shows.
 
 :func:`audit` combines, for a log already on its sample grid (:class:`LogData`) and a
 model: the verdict of :mod:`confaudit.maths.theory` (for the attacker that

@@ -1,4 +1,4 @@
-"""The attacker options of ``check``, ``audit`` and ``batch`` (issue 12; docs/attackers.md).
+"""The attacker options of ``check``, ``audit`` and ``batch`` (docs/attackers.md).
 
 ``--sensors``, ``--actuators``, ``--estimate``, ``--lag``, and ``--against`` for
 ``--fail-on-leak``. Defaults: the paper's attacker, failing on its verdict alone.

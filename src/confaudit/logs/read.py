@@ -6,7 +6,7 @@ several measurement topics concatenated column-wise in the order given), the con
 state and actuator channels on the same grid when present, the ``model.toml`` attachment,
 the metadata records, and a :class:`DamageReport`. A grid point is usable only if every
 measurement topic has a finite value there; elsewhere the whole row of ``y`` is NaN, so
-the filters treat it as a prediction-only step (Issue 4, item 2). Damage is reported,
+the filters treat it as a prediction-only step. Damage is reported,
 never raised; only an unusable log raises :class:`~confaudit.errors.LogError`.
 """
 

@@ -1,4 +1,4 @@
-"""Which channels the attacker taps, and what it sees (issue 12; paper Sections 2.1, 3).
+"""Which channels the attacker taps, and what it sees (paper Sections 2.1, 3).
 
 The paper's attacker hears every sensor row of ``y`` and no actuator row of ``u``
 (Assumption 4) and predicts (Assumption 5). A general attacker taps a subset ``S`` of the

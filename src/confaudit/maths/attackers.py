@@ -1,4 +1,4 @@
-"""The verdict (docs/json.md) for any attacker: tap set and estimate (issue 12).
+"""The verdict (docs/json.md) for any attacker: tap set and estimate.
 
 The paper's attacker (every sensor, no actuator, one-step predictor) is judged by
 :func:`confaudit.maths.theory.analyse` unchanged: its theorems decide. Any other attacker

@@ -1,4 +1,4 @@
-"""A second method for a tapped attacker's limiting error (issue 12).
+"""A second method for a tapped attacker's limiting error.
 
 The recursion of :mod:`confaudit.maths.taprecursion` decides the verdict; this module
 recomputes its limit independently:

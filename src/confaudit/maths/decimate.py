@@ -26,7 +26,7 @@ I64Array = npt.NDArray[np.int64]
 
 #: Rows kept exactly at the start of every trace (the report's "first samples" panels).
 HEAD = 100
-#: Buckets of a trace over the whole log: <= 10^5 (issue 14); 2^15 keep the .rrd lean.
+#: Buckets of a trace over the whole log: at most 10^5 by design; 2^15 keep the .rrd lean.
 BUCKETS = 1 << 15
 #: Change rows kept at most: a series that changes more often is kept as its buckets.
 CHANGES = 1 << 14

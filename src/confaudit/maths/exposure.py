@@ -1,4 +1,4 @@
-"""Exposure of a loop: every tap set, the minimal leaking ones, what to protect (issue 12).
+"""Exposure of a loop: every tap set, the minimal leaking ones, what to protect.
 
 For ``p`` sensor rows and ``m`` actuator rows there are ``2^(p+m)`` tap sets; each is
 judged by :class:`confaudit.maths.attackers.Attackers` (the converged recursion, no
@@ -106,7 +106,7 @@ class Exposure:
         return bool(self.minimal_leaking)
 
     def to_json(self) -> dict[str, Any]:
-        """The JSON of ``confaudit exposure`` (keys of issue 12, then extras)."""
+        """The JSON of ``confaudit exposure`` (the keys of docs/json.md, then extras)."""
         lag = self.lag if self.estimate is Estimate.SMOOTHER else None
         return {
             "model": self.model_name,

@@ -1,4 +1,4 @@
-"""What a log shows, beside what the theory predicts (issue 4, "Findings").
+"""What a log shows, beside what the theory predicts.
 
 Pure functions on arrays: error statistics of an estimate against the logged
 controller state, the error seen through the actuator channel, and the consistency

@@ -1,8 +1,8 @@
-"""A mismatched attacker that taps other channels or filters (issues 12 and 13 together).
+"""A mismatched attacker that taps other channels or filters, with a model of its own.
 
 The attacker of :mod:`confaudit.maths.access` (tapped sensor rows ``S``, actuator rows
 ``T``, estimate ``predictor`` or ``filter``) builds its estimator from its own model. Both
-measurement models are issue 12's (:func:`confaudit.maths.access.tap_model`), and the
+measurement models are those of the tapped attacker (:func:`confaudit.maths.access.tap_model`), and the
 attacker's own covariance recursion is its engine (:func:`confaudit.maths.taprecursion.tap_recursion`,
 square-root, no inverse of a singular ``Rm``). From the attacker's limiting covariance
 ``P^`` its limiting gains (correlated form, generalised inverse ``Om^-``)::
@@ -52,7 +52,7 @@ from confaudit.model.records import Model
 
 def ginverse(Om: FloatArray, scale: FloatArray) -> FloatArray:
     """A generalised inverse of the PSD ``Om``: in the units of the prior innovation
-    variances ``scale`` (as issue 12's recursion judges its pivots), eigenvalues below
+    variances ``scale`` (as the tapped recursion judges its pivots), eigenvalues below
     :data:`confaudit.maths.taprecursion.PIVOT_TOL` are a direction already known, dropped."""
     d = np.sqrt(np.clip(scale, 0.0, None))
     D = np.where(d > 0, 1.0 / np.where(d > 0, d, 1.0), 0.0)

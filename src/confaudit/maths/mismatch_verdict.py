@@ -113,7 +113,7 @@ def analyse_mismatch(
     """
     opt = options or TheoryOptions()
     mm.check_dimensions(truth, attacker)
-    # the truth's own verdict (with issue 12's access fields when the caller has them)
+    # the truth's own verdict (with the tapped attacker's access fields when the caller has them)
     base = base if base is not None else analyse(truth, opt)
     belief = analyse(attacker, opt)
     identified = attacker.controller.state_basis == "identified"

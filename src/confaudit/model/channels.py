@@ -1,4 +1,4 @@
-"""Which rows of ``y`` and ``u`` a tap list names (``--sensors``, ``--actuators``; issue 12).
+"""Which rows of ``y`` and ``u`` a tap list names (``--sensors``, ``--actuators``).
 
 A list is ``all``, ``none`` (or empty), or comma-separated items, each a channel name from
 the model file's ``[plant] outputs`` / ``inputs`` (the first row of that name) or a 0-based

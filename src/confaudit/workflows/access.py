@@ -1,4 +1,4 @@
-"""``confaudit check`` for the attacker a user asks for (issue 12).
+"""``confaudit check`` for the attacker a user asks for.
 
 The options ``--sensors``, ``--actuators`` (0-based rows, ``all``, ``none`` or the model's
 channel names), ``--estimate`` and ``--lag`` make an

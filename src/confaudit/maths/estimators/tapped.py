@@ -1,4 +1,4 @@
-"""The tapped attacker's optimal estimator replayed over a log (issue 12).
+"""The tapped attacker's optimal estimator replayed over a log.
 
 The attacker of :mod:`confaudit.maths.access` sees ``m = [S (y - y_offset); T u]``; its
 optimal estimator of the chosen kind — predictor (``x̂c(k)`` from ``m(0..k-1)``), filter

@@ -1,4 +1,4 @@
-"""Batch audits of many logs on a :class:`concurrent.futures.Executor` (issue 8).
+"""Batch audits of many logs on a :class:`concurrent.futures.Executor`.
 
 :func:`discover` turns files, directories (``*.mcap`` below them) and glob patterns into
 :class:`LogInput` items with unique output names; :func:`run_batch` audits them and writes

@@ -1,4 +1,4 @@
-"""The demo's section beyond the paper (issue 12): which channels, which estimate.
+"""The demo's section beyond the paper: which channels, which estimate.
 
 The paper judges one attacker: every sensor, no actuator, the one-step predictor. Here:
 the exposure of K_S, K_U, K_I and the two defended K_S to a predictor and to a filter
@@ -28,13 +28,13 @@ from confaudit.workflows.audit_file import audit_file
 from confaudit.workflows.audit_outputs import AuditOutputs, write_audit_outputs
 
 BOTH = (0, 1)
-#: The smoother's lags of the headline (the issue's 0.34, 0.013 and ~1e-7).
+#: The smoother's lags of the headline (expected: about 0.34, 0.013 and 1e-7).
 LAGS = (1, 5, 20)
 
 
 @dataclass(frozen=True)
 class Fact:
-    """One line of the table: what the issue states, what confaudit computes."""
+    """One line of the table: the stated expectation, what confaudit computes."""
 
     what: str
     claim: str

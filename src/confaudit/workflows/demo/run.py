@@ -1,4 +1,4 @@
-"""``confaudit demo``: the paper's Section 5 reproduced end to end (issue 8).
+"""``confaudit demo``: the paper's Section 5 reproduced end to end.
 
 From the bundled three-tank models: design the noise-injection defence of K_S at
 ``gamma_p = 0.1`` and ``10`` (:func:`confaudit.maths.defence.design.design`); record a log for K_S,

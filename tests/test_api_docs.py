@@ -1,5 +1,5 @@
 """docs/api.md cannot rot: its ``python`` blocks run here, in order, in an empty directory,
-and the README points to the page."""
+and the README points to the page (its own short example runs too)."""
 
 from __future__ import annotations
 
@@ -40,3 +40,12 @@ def test_the_api_page_runs(tmp_path, monkeypatch, capsys) -> None:
 def test_the_readme_points_to_the_page() -> None:
     readme = (REPO / "README.md").read_text()
     assert "## Python API" in readme and "docs/api.md" in readme
+
+
+def test_the_readme_example_runs(tmp_path, monkeypatch, capsys) -> None:
+    """The README's few lines of Python run, and print what their comments say."""
+    monkeypatch.chdir(tmp_path)
+    (code,) = python_blocks((REPO / "README.md").read_text())
+    exec(compile(code, "README.md, python block", "exec"), {"__name__": "__readme__"})
+    printed = capsys.readouterr().out.split()
+    assert printed == re.findall(r"# (\w[\w-]*)$", code, re.M) == ["leaks", "leaks"]

@@ -1,4 +1,4 @@
-"""The benchmarks run: each ``bench/`` script the README quotes, at a toy size.
+"""The benchmarks run: ``bench/`` scripts of docs/performance.md, at a toy size.
 
 The figures themselves are the benchmarks' business (never timed here); this only holds
 the scripts to the command line they drive, so that a change of the contract (a new

@@ -298,19 +298,122 @@ def test_the_model_file_keys_are_documented() -> None:
         assert f"`{name}`" in text, name
 
 
-def test_the_readme_synopsis_is_the_contracts() -> None:
-    """Regression: the README's synopsis of ``audit`` had lost --sample-time, --estimators
-    and the theory options; it is now the contract's, and stays so."""
-    readme = (REPO / "README.md").read_text()
-    contract = (DOCS / "commands.md").read_text()
+# --- README.md, performance.md, develop.md: held to the code where they name it ----------
 
-    def synopsis(text: str) -> str:
-        m = re.search(r"^```\n(confaudit check.*?)```$", text, re.S | re.M)
-        assert m is not None
-        return m.group(1)
+README = REPO / "README.md"
+#: The pages for users and developers whose names of files and commands are checked.
+NAMING_PAGES = (README, DOCS / "performance.md", DOCS / "develop.md")
+#: Subpackages a page may name a module of without the ``src/confaudit/`` prefix.
+SUBPACKAGES = ("cli", "workflows", "outputs", "audit", "maths", "logs", "model")
+#: Spelt in pieces so that this file does not contain what it forbids.
+HISTORY = re.compile(r"\biss" + r"ues?\s+\d", re.I)
 
-    assert synopsis(readme) == synopsis(contract)
-    audit = synopsis(readme).split("confaudit audit", 1)[1].split("confaudit view", 1)[0]
-    for option in ("--sample-time", "--estimators", "THEORY OPTIONS", "--cross-check"):
-        assert option in audit
-    assert "--epsilon" in synopsis(readme)
+
+def _named_paths(text: str) -> set[str]:
+    """Repository paths a page names: ``src/...``, ``tests/...``, ``bench/...``,
+    ``docs/...`` anywhere in it, and ``<subpackage>/<module>.py`` (under src/confaudit).
+    A pattern with a placeholder (``tests/test_<topic>.py``) names no file."""
+    found = set()
+    for m in re.finditer(r"(?<![\w./-])((?:src|tests|bench|docs)/[\w./-]*+)(?!<)", text):
+        found.add(m.group(1).rstrip(".,"))
+    for m in re.finditer(rf"(?<![\w./-])((?:{'|'.join(SUBPACKAGES)})/[\w/]+\.py)\b", text):
+        found.add(f"src/confaudit/{m.group(1)}")
+    return found
+
+
+def _named_commands(text: str) -> set[str]:
+    """``confaudit WORD`` where a page shows a command: in a code span, or at the start of
+    a line of a fenced block (after an optional ``$`` prompt)."""
+    spans = re.findall(r"`+\s*confaudit ([a-z][\w-]*)", text)
+    blocks = re.findall(r"^```[^\n]*\n(.*?)^```", text, re.M | re.S)
+    lines = [ln for b in blocks for ln in b.splitlines()]
+    starts = [m.group(1) for ln in lines if (m := re.match(r"(?:\$ )?confaudit ([a-z][\w-]*)", ln))]
+    return {*spans, *starts}
+
+
+def test_the_path_and_command_finders_find_them() -> None:
+    text = (
+        "see `bench/bench_x.py`, src/confaudit/cli/, `cli/view.py` and docs/a.md.\n"
+        "named `tests/test_<topic>.py`\n"
+        "run `confaudit audit LOG` or `` `confaudit view` ``, not confaudit prose\n"
+        "```sh\n$ confaudit check M\nconfaudit record M -o L\n.venv/bin/confaudit --help\n```\n"
+    )
+    assert _named_paths(text) == {
+        "bench/bench_x.py",
+        "src/confaudit/cli/",
+        "src/confaudit/cli/view.py",
+        "docs/a.md",
+    }
+    assert _named_commands(text) == {"audit", "view", "check", "record"}
+
+
+@pytest.mark.parametrize("page", NAMING_PAGES, ids=lambda p: p.name)
+def test_every_path_a_page_names_exists(page: Path) -> None:
+    missing = sorted(p for p in _named_paths(page.read_text()) if not (REPO / p).exists())
+    assert not missing, f"{page.relative_to(REPO)} names files that do not exist: {missing}"
+
+
+@pytest.mark.parametrize("page", NAMING_PAGES, ids=lambda p: p.name)
+def test_every_command_a_page_names_exists(page: Path) -> None:
+    unknown = sorted(_named_commands(page.read_text()) - set(_subparsers()))
+    assert not unknown, f"{page.relative_to(REPO)} names commands that do not exist: {unknown}"
+
+
+def test_the_performance_page_lists_every_benchmark() -> None:
+    text = (DOCS / "performance.md").read_text()
+    scripts = {p.name for p in (REPO / "bench").glob("bench_*.py")}
+    listed = set(re.findall(r"`bench/(bench_\w+\.py)`", text))
+    assert scripts <= listed, f"docs/performance.md does not list {sorted(scripts - listed)}"
+
+
+def test_the_readme_is_short_and_names_every_command() -> None:
+    """The README is for someone deciding whether to use confaudit: at most 150 lines, one
+    line per command, the synopsis left to docs/commands.md."""
+    text = README.read_text()
+    assert len(text.splitlines()) <= 150
+    section = _sections(text)["What else it does"]
+    assert "](docs/commands.md)" in section
+    assert set(re.findall(r"^\* `confaudit (\w+)", section, re.M)) == set(_subparsers())
+    assert "make demo" in text and "make test" in text
+
+
+def test_the_index_lists_the_developer_pages() -> None:
+    index = (DOCS / "README.md").read_text()
+    for page in ("performance.md", "develop.md"):
+        assert f"]({page})" in index and (DOCS / page).is_file(), page
+    for heading in ("Layers and where things live", "Adding a command", "Commits"):
+        assert heading in _sections((DOCS / "develop.md").read_text()), heading
+
+
+def _text_files(root: Path) -> Iterator[Path]:
+    for path in sorted(root.rglob("*")):
+        skip = {"__pycache__", ".pytest_cache"} & set(path.parts) or any(
+            part.endswith(".egg-info") for part in path.parts
+        )
+        if path.is_file() and not skip:
+            yield path
+
+
+def test_no_project_history_in_code_or_docs() -> None:
+    """Code and docs say what the code does and why; the history of a change (which issue
+    asked for it) belongs in its commit message."""
+    found = []
+    files = [README, *(p for d in ("src", "tests", "bench", "docs") for p in _text_files(REPO / d))]
+    for path in files:
+        data = path.read_bytes()
+        if b"\0" in data[:8192]:
+            continue  # binary: a figure, a compiled kernel
+        try:
+            text = data.decode("utf-8")
+        except UnicodeDecodeError:
+            continue
+        for n, line in enumerate(text.splitlines(), 1):
+            if HISTORY.search(line):
+                found.append(f"{path.relative_to(REPO)}:{n}: {line.strip()}")
+    assert not found, "\n".join(found)
+
+
+def test_the_history_pattern_finds_history() -> None:
+    word = "iss" + "ue"
+    assert HISTORY.search(f"as {word.title()} 12 asks") and HISTORY.search(f"({word}s 12, 13)")
+    assert not HISTORY.search(f"scipy {word} #6072") and not HISTORY.search(f"the {word} is 3 s")

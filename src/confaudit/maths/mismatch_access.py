@@ -238,8 +238,8 @@ def judge_attacker_model(
 ) -> TheoryResult:
     """The verdict for ``attacker``'s estimator of the kind ``access`` names on ``truth``.
 
-    A bit-identical model is the attacker ``check`` judges today: its verdict, with the
-    stronger attackers, unchanged. Otherwise the paper's attacker is judged by
+    A bit-identical model is the attacker ``check`` judges without an attacker model: its
+    verdict, with the stronger attackers, unchanged. Otherwise the paper's attacker is judged by
     :func:`confaudit.maths.mismatch_verdict.analyse_mismatch` (the time-varying recursion),
     any other by :func:`analyse_tapped_mismatch` (its limit).
     """

@@ -1,8 +1,8 @@
 """The recorder's own MCAP writer against ``mcap.writer.Writer`` fed the same data.
 
 The reference is the library's writer driven message by message (``add_message`` with
-the payloads of :mod:`confaudit.logs.schemas`, as the recorder did before it had its own
-writer). Both files are read back with ``mcap``'s reader, CRCs validated, and compared
+the payloads of :mod:`confaudit.logs.schemas`, the obvious way to write such a log with
+the library). Both files are read back with ``mcap``'s reader, CRCs validated, and compared
 message for message (channel, times, sequence, data), attachment, metadata and summary
 statistics; at the library's compression level the two files must be the same bytes.
 """

@@ -26,6 +26,8 @@ from confaudit.errors import ModelError
 from confaudit.maths import mismatch as mm
 from confaudit.maths import riccati
 from confaudit.maths.closedloop import closed_loop
+from confaudit.maths.estimators import registry
+from confaudit.maths.estimators.registry import EstimatorName
 from confaudit.maths.mismatch_verdict import analyse_mismatch
 from confaudit.maths.theory import TheoryOptions
 from confaudit.model.file import save_model
@@ -35,10 +37,10 @@ from mismatch_refs import joint_recursion, monte_carlo, perturbed
 FAST = TheoryOptions(horizon=20_000)
 
 
-def _sequence(truth: Model, attacker: Model, kind: mm.EstimatorName, steps: int) -> mm.Sequence:
+def _sequence(truth: Model, attacker: Model, kind: EstimatorName, steps: int) -> mm.Sequence:
     cl = closed_loop(truth)
     acl = closed_loop(attacker) if kind != "replica" else None
-    pred = mm.predictor(kind, attacker, acl)
+    pred = registry.attacker_estimator(kind, attacker, acl)
     ro = mm.readouts(truth, cl, attacker, pred.n_x)
     return mm.sequence(
         mm.truth_system(truth, cl),
@@ -66,7 +68,7 @@ def _bigger_plant(model: Model) -> Model:
 @pytest.mark.parametrize("kind", ["kalman", "observer", "replica"])
 @pytest.mark.parametrize("name", ["ks", "ku", "ki"])
 def test_the_augmented_recursion_is_the_independent_one(
-    kind: mm.EstimatorName, name: str, request: pytest.FixtureRequest
+    kind: EstimatorName, name: str, request: pytest.FixtureRequest
 ) -> None:
     truth: Model = request.getfixturevalue(f"model_{name}")
     attacker = perturbed(truth, 0.02, seed=7)
@@ -91,7 +93,7 @@ def test_a_different_plant_order_is_handled(model_ks: Model) -> None:
 
 @pytest.mark.parametrize("kind", ["kalman", "observer", "replica"])
 def test_monte_carlo_agrees_with_the_augmented_recursion(
-    model_ks: Model, kind: mm.EstimatorName
+    model_ks: Model, kind: EstimatorName
 ) -> None:
     attacker = perturbed(model_ks, 0.05, seed=11)
     steps, runs = 40, 20_000
@@ -171,7 +173,7 @@ def test_the_stationary_solution_solves_the_lyapunov_equation(model_ks: Model) -
     attacker = perturbed(model_ks, 0.03, seed=9)
     cl, acl = closed_loop(model_ks), closed_loop(attacker)
     t = mm.truth_system(model_ks, cl)
-    pred = mm.predictor("observer", attacker, acl)
+    pred = registry.attacker_estimator("observer", attacker, acl)
     st = mm.stationary(t, pred, mm.readouts(model_ks, cl, attacker, pred.n_x))
     assert st.Pi is not None and st.values is not None
     from confaudit.maths._mismatch_kernels import augmented
@@ -256,16 +258,14 @@ def test_no_linear_predictor_beats_the_exact_kalman(eps: float, seed: int) -> No
 # --- a recorded log audited with a perturbed copy -----------------------------------------
 
 
-def _mean_sq_sd(truth: Model, attacker: Model, kind: mm.EstimatorName, n: int) -> float:
+def _mean_sq_sd(truth: Model, attacker: Model, kind: EstimatorName, n: int) -> float:
     """Standard deviation of the mean of ||e_k||^2 over n consecutive stationary samples:
     ``Var sum ||e_k||^2 = 2 sum_{k,l} ||M Aw^|k-l| Pi M^T||_F^2`` for Gaussian ``e``."""
     cl = closed_loop(truth)
     acl = None if kind == "replica" else closed_loop(attacker)
-    gain = None
-    if kind == "kalman":
-        assert acl is not None
-        gain = mm.kalman_limit_gain(attacker, acl, 1e-9)
-    pred = mm.predictor(kind, attacker, acl, gain)
+    # the stationary form: the kalman at its limiting gain (unit-circle tolerance 1e-9)
+    pred = registry.attacker_form(kind, attacker, acl, 1e-9)
+    assert pred is not None
     t = mm.truth_system(truth, cl)
     ro = mm.readouts(truth, cl, attacker, pred.n_x, ("xc",))
     st = mm.stationary(t, pred, ro)

@@ -19,6 +19,7 @@ import pytest
 from confaudit.cli import main
 from confaudit.maths import listening, robustness
 from confaudit.maths.closedloop import closed_loop
+from confaudit.maths.estimators import registry
 from confaudit.maths.mismatch_verdict import analyse_mismatch
 from confaudit.maths.theory import TheoryOptions
 from confaudit.model.records import Model
@@ -86,11 +87,11 @@ def test_order_statistics_keep_infinity_and_the_tolerance_rule(model_ks: Model) 
     levels = np.array([1e-3, 1e-2, 0.1, 0.3])
     ratios = np.array([[1e-6] * 3, [5e-4] * 3, [2e-3] * 3, [1e-4] * 3])  # dips again at 0.3
     sw = robustness.Sweep(
-        model_ks, "all", levels, 3, 0, dict.fromkeys(robustness.ESTIMATORS, ratios), {}
+        model_ks, "all", levels, 3, 0, dict.fromkeys(robustness.estimators(), ratios), {}
     )
     assert sw.tolerance("kalman") == 1e-2  # the first failure ends it
     bad = robustness.Sweep(
-        model_ks, "all", levels, 3, 0, dict.fromkeys(robustness.ESTIMATORS, ratios + 1), {}
+        model_ks, "all", levels, 3, 0, dict.fromkeys(robustness.estimators(), ratios + 1), {}
     )
     assert bad.tolerance("kalman") is None
 
@@ -107,7 +108,7 @@ def sweeps(model_ks: Model, model_ku: Model) -> dict[str, robustness.Sweep]:
 
 def test_the_bundled_models_tolerances(sweeps: dict[str, robustness.Sweep]) -> None:
     ks = sweeps["ks-all"]
-    for name in robustness.ESTIMATORS:
+    for name in robustness.estimators():
         assert ks.tolerance(name) == 1e-2
         med = ks.median(name)
         # the error grows like eps^2: a factor of about 100 per decade
@@ -117,7 +118,7 @@ def test_the_bundled_models_tolerances(sweeps: dict[str, robustness.Sweep]) -> N
         assert plant.tolerance(name) == 0.1  # the controller rows never use the plant
         assert np.all(plant.ratios[name] < 1e-20)
     ku = sweeps["ku-all"]
-    assert all(ku.tolerance(n) is None for n in robustness.ESTIMATORS)
+    assert all(ku.tolerance(n) is None for n in robustness.estimators())
     assert ku.exact["kalman"] == pytest.approx(0.1188, abs=1e-3)
     assert ku.unbounded("replica") == [12, 12, 12]  # rho(Ac) > 1: Theorem 2
 
@@ -128,7 +129,7 @@ def test_listening_is_refused_below_the_minimum_and_exact_above(model_ks: Model)
     many = listening.listen(model_ks, 150, seed=0, draw=0)
     assert many.order == 3
     exact = listening.listen_exact(model_ks, seed=0, draw=0)
-    for name in listening.ESTIMATORS:
+    for name in registry.names():
         assert many.ratios[name] < 1e-20 and exact[name] < 1e-20
 
 

@@ -50,12 +50,8 @@ from confaudit.maths.decimate import (
 )
 from confaudit.maths.estimators.crosscheck import CrossCheck, cross_check
 from confaudit.maths.estimators.kernels import BoolArray
-from confaudit.maths.estimators.replay import (
-    EstimatorName,
-    EstimatorTrace,
-    make_steppers,
-    trace_of,
-)
+from confaudit.maths.estimators.registry import KALMAN, EstimatorName
+from confaudit.maths.estimators.replay import EstimatorTrace, make_steppers, trace_of
 from confaudit.maths.estimators.steppers import (
     BlockOutputs,
     PredictorStepper,
@@ -182,10 +178,10 @@ def _steppers(
     ``kalman`` entry is its optimal estimator on the tapped channels."""
     a = options.access
     names = options.estimators
-    if a is None or a.is_paper(model.controller.n_y) or "kalman" not in names:
+    if a is None or a.is_paper(model.controller.n_y) or KALMAN not in names:
         return make_steppers(model, names, closed=theory.closed)
-    out: dict[EstimatorName, Stepper] = {"kalman": TappedStepper(model, a, closed=theory.closed)}
-    rest = tuple(n for n in names if n != "kalman")
+    out: dict[EstimatorName, Stepper] = {KALMAN: TappedStepper(model, a, closed=theory.closed)}
+    rest = tuple(n for n in names if n != KALMAN)
     if rest:
         out.update(make_steppers(model, rest, closed=theory.closed))
     return out
@@ -339,7 +335,7 @@ class Analyser:
             )
         self.log_traces = _Traces("log", self.edges, self.log_edges, tap, decimate)
         self.xc_square = MeanSquare() if has_xc else None
-        kalman = "kalman" in self.steppers
+        kalman = KALMAN in self.steppers
         self.controller = (
             ControllerResidual(np.array(c.A), np.array(c.B), self.y0)
             if not kalman and self.compare
@@ -365,14 +361,14 @@ class Analyser:
         self.pool = ThreadPoolExecutor(max_workers=_workers(len(self.per)))
 
     def _check_cross_check(self, samples: int) -> None:
-        if isinstance(self.steppers.get("kalman"), TappedStepper):
+        if isinstance(self.steppers.get(KALMAN), TappedStepper):
             raise ModelError(
                 "the filterpy cross-check replays the paper's attacker (every sensor, the "
                 "predictor); the tapped estimator is tested against filterpy in the test suite",
                 parameter="cross_check",
             )
         if (
-            not isinstance(self.steppers.get("kalman"), PredictorStepper)
+            not isinstance(self.steppers.get(KALMAN), PredictorStepper)
             or self.theory.closed is None
         ):
             raise ModelError(
@@ -486,7 +482,7 @@ class Analyser:
                 tr.add("band_norm", band_norm, k0, log_axis=True)
                 tr.add("innovation", out.innovation, k0)
                 tr.add("nis", out.nis, k0)
-            if name == "kalman":
+            if name == KALMAN:
                 if self.nis_at is not None:
                     _running_nis(out.nis, k0, self.nis_at, self.nis_sum, self.nis_n, self.nis_state)
                 if k0 < self.check_rows:
@@ -574,7 +570,7 @@ class Analyser:
         )
 
     def _consistency(self) -> Consistency:
-        kalman = self.per.get("kalman")
+        kalman = self.per.get(KALMAN)
         if kalman is not None and kalman.nis is not None:
             n = kalman.nis.count
             tapped = isinstance(kalman.stepper, TappedStepper)

@@ -18,18 +18,16 @@ import numpy as np
 from confaudit._validate import frozen
 from confaudit.audit.analyse import Analyser, AnalysisOptions, Tap, with_band
 from confaudit.audit.core import AuditOptions, AuditResult, audit_result
-from confaudit.audit.mismatch import ComputedErrors, attacker_closed_loop, true_errors
+from confaudit.audit.mismatch import ComputedErrors, true_errors
 from confaudit.errors import ModelError
 from confaudit.logs.logdata import LogData
 from confaudit.maths.access import AccessRequest
 from confaudit.maths.closedloop import ClosedLoop
-from confaudit.maths.estimators.replay import (
-    EstimatorName,
-    applicable_estimators,
-    missing_samples,
-)
+from confaudit.maths.estimators.registry import KALMAN, EstimatorName
+from confaudit.maths.estimators.replay import applicable_estimators, missing_samples
 from confaudit.maths.findings import Consistency
 from confaudit.maths.mismatch_access import judge_attacker_model
+from confaudit.maths.mismatch_attacker import mismatched_attacker
 from confaudit.maths.theory import TheoryResult
 from confaudit.model.records import Model
 
@@ -55,16 +53,24 @@ def audit_with_attacker_model(
     """
     opt = options or AuditOptions()
     access = (opt.access or AccessRequest()).resolve(model)
-    th = theory if theory is not None else judge_attacker_model(model, attacker, access, opt.theory)
-    acl = attacker_closed_loop(attacker)
-    paper = access.is_paper(model.controller.n_y)
+    # the attacker (its access, model and both closed loops) is built once, for all below
+    setup = mismatched_attacker(
+        model, attacker, access, closed=None if theory is None else theory.closed
+    )
+    th = (
+        theory
+        if theory is not None
+        else judge_attacker_model(model, attacker, access, opt.theory, setup=setup)
+    )
+    acl = setup.own
+    paper = setup.paper
     which = _which(attacker, acl, opt, paper)
     if not paper and (acl is None or acl.Sigma0 is None):
         raise ModelError(
             "the attacker's model has no stable closed loop: its tapped estimator cannot start",
             parameter="attacker_model",
         )
-    if opt.cross_check is not None and "kalman" not in which:
+    if opt.cross_check is not None and KALMAN not in which:
         raise ModelError(
             "the cross-check replays the kalman estimator, which needs the attacker's plant "
             "model and a stable closed loop",
@@ -100,7 +106,7 @@ def audit_with_attacker_model(
         bounded = bool(th.attacker is not None and th.attacker_error_trace is not None)
         value = th.attacker_error_trace if attacker.controller.state_basis == "model" else None
         err = None if value is None else frozen(np.full(log.samples, value))
-        computed["kalman"] = ComputedErrors(err, None, bounded, opt.tail_fraction)
+        computed[KALMAN] = ComputedErrors(err, None, bounded, opt.tail_fraction)
     result = audit_result(
         analysis,
         log if keep_traces else log.info,
@@ -122,13 +128,13 @@ def _which(
     """The attacker's estimators: those its model allows (only ``kalman``, its optimal
     estimator on the tapped channels, for an attacker other than the paper's)."""
     if not paper:
-        if opt.estimators is not None and tuple(opt.estimators) != ("kalman",):
+        if opt.estimators is not None and tuple(opt.estimators) != (KALMAN,):
             raise ModelError(
                 "only the kalman entry (the tapped attacker's optimal estimator) is replayed "
                 "for an attacker other than the paper's",
                 parameter="estimators",
             )
-        return ("kalman",)
+        return (KALMAN,)
     possible = applicable_estimators(attacker, acl)
     which = possible if opt.estimators is None else tuple(opt.estimators)
     for name in which:
@@ -145,7 +151,7 @@ def _truth_consistency(model: Model, log: LogData, th: TheoryResult) -> Consiste
     """The true model's consistency test against the log (its kalman's NIS, else the
     controller equation on the logged ``xc``); ``th.closed`` is the true closed loop."""
     kalman: tuple[EstimatorName, ...] = (
-        ("kalman",) if "kalman" in applicable_estimators(model, th.closed) else ()
+        (KALMAN,) if KALMAN in applicable_estimators(model, th.closed) else ()
     )
     an = Analyser(
         model,

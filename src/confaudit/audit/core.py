@@ -27,6 +27,7 @@ from confaudit.errors import ModelError
 from confaudit.logs.logdata import LogData, LogInfo
 from confaudit.maths.access import Access, AccessRequest
 from confaudit.maths.estimators.crosscheck import CrossCheck
+from confaudit.maths.estimators.registry import KALMAN
 from confaudit.maths.estimators.replay import (
     EstimatorName,
     EstimatorTrace,
@@ -214,7 +215,7 @@ def chosen_estimators(
     The observer and the replica are the paper's attacker's: they need every sensor."""
     possible = tuple(applicable_estimators(model, th.closed))
     if not _access(model, th).all_sensors(model.controller.n_y):
-        possible = tuple(p for p in possible if p == "kalman")
+        possible = tuple(p for p in possible if p == KALMAN)
     if requested is None:
         return possible
     for name in requested:

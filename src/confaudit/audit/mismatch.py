@@ -17,8 +17,10 @@ import numpy as np
 
 from confaudit._validate import FloatArray, frozen
 from confaudit.maths import mismatch as mm
-from confaudit.maths.closedloop import ClosedLoop, closed_loop
+from confaudit.maths.closedloop import ClosedLoop
+from confaudit.maths.estimators import registry
 from confaudit.maths.estimators.kernels import BoolArray
+from confaudit.maths.estimators.registry import EstimatorName
 from confaudit.maths.findings import tail_slice
 from confaudit.maths.riccati import DEFAULT_PATIENCE, DEFAULT_RTOL
 from confaudit.maths.theory import TheoryResult
@@ -56,21 +58,14 @@ class ComputedErrors:
         }
 
 
-def attacker_closed_loop(attacker: Model) -> ClosedLoop | None:
-    """The attacker's own closed loop, when its model has one."""
-    if attacker.plant is None or not attacker.controller.has_actuator_map:
-        return None
-    return closed_loop(attacker)
-
-
 def true_errors(
-    missing: Mapping[mm.EstimatorName, BoolArray],
+    missing: Mapping[EstimatorName, BoolArray],
     truth: Model,
     th: TheoryResult,
     attacker: Model,
     acl: ClosedLoop | None,
     tail_fraction: float,
-) -> dict[mm.EstimatorName, tuple[ComputedErrors, FloatArray | None]]:
+) -> dict[EstimatorName, tuple[ComputedErrors, FloatArray | None]]:
     """Per estimator (with its log's missing-sample flags): its true errors, and the true
     band ``sqrt(diag Cov(xc - xc^))`` per sample (``None`` for an identified basis)."""
     cl = th.closed
@@ -84,11 +79,11 @@ def true_errors(
         names += ("xc",)
     if actuator:
         names += ("actuator",)
-    out: dict[mm.EstimatorName, tuple[ComputedErrors, FloatArray | None]] = {}
+    out: dict[EstimatorName, tuple[ComputedErrors, FloatArray | None]] = {}
     if not names:
         return out
     for name, miss in missing.items():
-        pred = mm.predictor(name, attacker, acl)
+        pred = registry.attacker_estimator(name, attacker, acl)
         ro = mm.readouts(truth, cl, attacker, pred.n_x, names)
         seq = mm.sequence(
             t, pred, ro, mm.initial_covariance(cl, pred.n_x), miss,

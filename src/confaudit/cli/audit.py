@@ -14,7 +14,26 @@ from confaudit.cli.check import add_attacker_model_option, add_theory_options, t
 EXIT_LEAK = 3
 #: The model does not fit the log (with ``--fail-on-mismatch``).
 EXIT_MISMATCH = 4
-ESTIMATORS = ("kalman", "observer", "replica")
+
+
+class _EstimatorsOption(argparse.Action):
+    """``--estimators NAMES``: its help lists the registered estimators when it is shown
+    (the registry loads numba: not at start-up)."""
+
+    @property
+    def help(self) -> str:
+        from confaudit.maths.estimators import registry
+
+        return f"comma-separated subset of {','.join(registry.names())}"
+
+    @help.setter
+    def help(self, value: str | None) -> None:
+        pass  # the help is the registry's
+
+    def __call__(
+        self, parser: Any, namespace: argparse.Namespace, values: Any, option: Any = None
+    ) -> None:
+        setattr(namespace, self.dest, values)
 
 
 def register(sub: Any) -> None:
@@ -27,7 +46,7 @@ def register(sub: Any) -> None:
     p.add_argument("--model", help="model file (default: the log's model.toml attachment)")
     add_attacker_model_option(p)
     add_channel_options(p, window=True)
-    p.add_argument("--estimators", help=f"comma-separated subset of {','.join(ESTIMATORS)}")
+    p.add_argument("--estimators", action=_EstimatorsOption)
     p.add_argument(
         "--cross-check",
         nargs="?",

@@ -38,6 +38,7 @@ import numpy as np
 
 from confaudit.maths.access import Access, Estimate, tap_model
 from confaudit.maths.assumptions import RANK_RTOL
+from confaudit.maths.closedloop import ClosedLoop
 from confaudit.maths.crosscheck import cross_check
 from confaudit.maths.riccati import RiccatiSequence
 from confaudit.maths.taprecursion import TapSequence, tap_recursion
@@ -93,18 +94,25 @@ class Attackers:
     options: TheoryOptions = field(default_factory=TheoryOptions)
     #: The paper's attacker's analysis, when the caller has it already.
     paper_result: TheoryResult | None = None
+    #: The model's closed loop, when the caller has it already.
+    closed: ClosedLoop | None = None
 
     @cached_property
     def base(self) -> TheoryResult:
         """The model's analysis without the recursion (spectra, assumptions, closed loop)."""
-        return analyse(self.model, replace(self.options, horizon=1))
+        return analyse(self.model, replace(self.options, horizon=1), closed=self.closed)
 
     @cached_property
     def paper(self) -> TheoryResult:
         """The paper's attacker, by :func:`confaudit.maths.theory.analyse`."""
         if self.paper_result is not None:
             return self.paper_result
-        return analyse(self.model, self.options)
+        return analyse(self.model, self.options, closed=self.loop)
+
+    @property
+    def loop(self) -> ClosedLoop | None:
+        """The model's closed loop, computed once (``None`` without a plant or ``C``)."""
+        return self.closed if self.closed is not None else self.base.closed
 
     def judge(
         self,
@@ -129,7 +137,7 @@ class Attackers:
             "timely_estimate": access.estimate is Estimate.PREDICTOR,
         }
         if access.is_paper(n_y):
-            r = analyse(model, opt, store_diag=True) if store_diag else self.paper
+            r = analyse(model, opt, store_diag=True, closed=self.loop) if store_diag else self.paper
             return replace(
                 r, access=access, basis="theorem", assumptions={**r.assumptions, **flags}
             )

@@ -21,15 +21,16 @@ import numpy as np
 from confaudit._validate import FloatArray
 from confaudit.errors import IdentificationError, ModelError
 from confaudit.maths.closedloop import closed_loop
+from confaudit.maths.estimators import registry
+from confaudit.maths.estimators.registry import EstimatorName
 from confaudit.maths.estimators.replay import applicable_estimators, run_estimators
-from confaudit.maths.mismatch import EstimatorName, observability
+from confaudit.maths.mismatch import observability
 from confaudit.maths.realization import realize_controller
 from confaudit.maths.simulate import simulate
 from confaudit.model.records import Controller, Model
 
 #: Fresh samples the attacker listens to after identifying (the error is the second half's).
 FRESH = 2000
-ESTIMATORS: tuple[EstimatorName, ...] = ("kalman", "observer", "replica")
 
 
 @dataclass(frozen=True)
@@ -58,7 +59,7 @@ def listen(model: Model, samples: int, seed: int, draw: int, fresh: int = FRESH)
     try:
         r = realize_controller(tapped.y, tapped.u)
     except IdentificationError:
-        return Listening(samples, None, dict.fromkeys(ESTIMATORS, 1.0))
+        return Listening(samples, None, dict.fromkeys(registry.names(), 1.0))
     ctrl = Controller(r.Ac, r.Bc, r.Cc, r.Dc, None, r.y_offset, "identified")
     return Listening(samples, r.order, _listen(model, ctrl, seed, draw, fresh))
 
@@ -82,10 +83,10 @@ def _listen(
     Sc = cl.Sigma0[cl.n_x :, cl.n_x :]
     prior = float(np.trace(Gamma @ Sc @ Gamma.T))
     data = simulate(model, fresh, _seed(seed, draw, 0, 1))
-    ratios: dict[EstimatorName, float] = dict.fromkeys(ESTIMATORS, np.inf)
+    ratios: dict[EstimatorName, float] = dict.fromkeys(registry.names(), np.inf)
     with_plant = Model(model.sample_time, ctrl, model.plant, "identified controller")
-    for name in ESTIMATORS:
-        attacker = with_plant if name != "replica" else Model(model.sample_time, ctrl)
+    for name in registry.names():
+        attacker = with_plant if registry.get(name).needs_plant else Model(model.sample_time, ctrl)
         try:
             if name not in applicable_estimators(attacker):
                 continue
@@ -134,8 +135,8 @@ def study(
     if not samples or any(n < 1 for n in samples):
         raise ModelError(f"sample counts must be >= 1, got {list(samples)}", parameter="identify")
     ns = tuple(sorted(samples))
-    ratios = {name: np.empty((len(ns), draws)) for name in ESTIMATORS}
-    exact = {name: np.empty((1, draws)) for name in ESTIMATORS}
+    ratios = {name: np.empty((len(ns), draws)) for name in registry.names()}
+    exact = {name: np.empty((1, draws)) for name in registry.names()}
     orders = np.zeros((len(ns), draws))
     for j in range(draws):
         for name, v in listen_exact(model, seed, j, fresh).items():

@@ -56,7 +56,6 @@ from confaudit.maths.closedloop import (
 from confaudit.maths.estimators.kernels import BoolArray
 from confaudit.model.records import Model
 
-EstimatorName = Literal["kalman", "observer", "replica"]
 ReadoutName = Literal["xc", "actuator", "free-response"]
 READOUTS: tuple[ReadoutName, ...] = ("xc", "actuator", "free-response")
 #: ``rho(Aw)`` above ``1 - STABLE_MARGIN`` has no stationary error (it grows, or never settles).
@@ -135,29 +134,29 @@ def truth_system(model: Model, cl: ClosedLoop) -> kern.Truth:
     )
 
 
-def predictor(
-    name: EstimatorName, attacker: Model, acl: ClosedLoop | None, gain: FloatArray | None = None
-) -> kern.Attacker:
-    """The attacker's estimator ``name`` for the kernel.
-
-    ``kalman`` without ``gain`` is the time-varying filter (its Riccati from ``Sigma0^``);
-    with ``gain`` (or ``observer``: ``[Lbar^; 0]``) a fixed-gain predictor; ``replica``
-    needs only the attacker's controller.
-    """
+def replica_predictor(attacker: Model) -> kern.Attacker:
+    """The attacker's controller replica ``xc^+ = Ac^ xc^ + Bc^ y`` for the kernel (it needs
+    only the attacker's controller)."""
     c = attacker.controller
     nc, ny = c.n_c, c.n_y
-    if name == "replica":
-        z = np.zeros((nc, nc))
-        return kern.Attacker(
-            z, np.zeros((ny, nc)), z, np.eye(ny), np.zeros((nc, ny)), z, z, z,
-            np.array(c.A), np.array(c.B), np.array(c.A), 0, False,
-        )  # fmt: skip
-    if acl is None or acl.Sigma0 is None:
-        raise ModelError(f"the attacker's {name} needs its own plant and a stable closed loop")
-    if name == "observer":
-        if acl.Lbar is None:
-            raise ModelError("the attacker's plant filter Riccati equation has no solution")
-        gain = np.vstack([acl.Lbar, np.zeros((nc, ny))])
+    z = np.zeros((nc, nc))
+    return kern.Attacker(
+        z, np.zeros((ny, nc)), z, np.eye(ny), np.zeros((nc, ny)), z, z, z,
+        np.array(c.A), np.array(c.B), np.array(c.A), 0, False,
+    )  # fmt: skip
+
+
+def fixed_gain_predictor(
+    attacker: Model, acl: ClosedLoop, gain: FloatArray | None = None
+) -> kern.Attacker:
+    """The attacker's one-step predictor of ``z`` for the kernel, from its closed loop ``acl``.
+
+    Without ``gain`` the time-varying filter (its Riccati, eq. 6, from ``Sigma0^``); with
+    ``gain`` a fixed-gain predictor (Theorem 2's observer: ``[Lbar^; 0]``).
+    """
+    if acl.Sigma0 is None:
+        raise ModelError("the attacker's predictor needs its own plant and a stable closed loop")
+    ny = attacker.controller.n_y
     optimal = gain is None
     L = np.zeros((acl.n_z, ny)) if gain is None else np.asarray(gain, dtype=float)
     return kern.Attacker(

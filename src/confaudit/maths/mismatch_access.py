@@ -36,7 +36,9 @@ from confaudit.maths import _mismatch_kernels as kern
 from confaudit.maths import mismatch as mm
 from confaudit.maths.access import Access, Estimate, TapModel, tap_model
 from confaudit.maths.attackers import Attackers
-from confaudit.maths.closedloop import closed_loop, spectral_radius
+from confaudit.maths.closedloop import spectral_radius
+from confaudit.maths.estimators import registry
+from confaudit.maths.mismatch_attacker import MismatchedAttacker, mismatched_attacker
 from confaudit.maths.mismatch_verdict import (
     ZERO_RTOL,
     AttackerJudgement,
@@ -73,9 +75,16 @@ def limiting_gains(tm: TapModel, P: FloatArray) -> tuple[FloatArray, FloatArray]
 
 
 def analyse_tapped_mismatch(
-    truth: Model, attacker: Model, access: Access, options: TheoryOptions | None = None
+    truth: Model,
+    attacker: Model,
+    access: Access,
+    options: TheoryOptions | None = None,
+    *,
+    setup: MismatchedAttacker | None = None,
 ) -> TheoryResult:
     """The verdict for ``attacker``'s tapped predictor or filter on ``truth`` (its limit).
+
+    ``setup`` may pass the attacker built once (:func:`mismatched_attacker`).
 
     Raises
     ------
@@ -83,20 +92,19 @@ def analyse_tapped_mismatch(
         Dimensions disagree, a model lacks the plant or ``C, D``, or the smoother is asked for.
     """
     opt = options or TheoryOptions()
-    mm.check_dimensions(truth, attacker)
+    s = setup or mismatched_attacker(truth, attacker, access)
     if access.estimate is Estimate.SMOOTHER:
         raise ModelError(
             "the smoother of an attacker with its own model is not computed (its estimate "
             "depends on future innovations); judge the predictor or the filter",
             parameter="estimate",
         )
-    base = Attackers(truth, opt).judge(access)
-    belief = Attackers(attacker, opt).judge(access, cross=False)
-    identified = attacker.controller.state_basis == "identified"
-    measure: mm.ReadoutName = "free-response" if identified else "xc"
-    if mm.same_matrices(truth, attacker):
+    base = Attackers(truth, opt, closed=s.closed).judge(access)
+    belief = Attackers(attacker, opt, closed=s.own).judge(access, cross=False)
+    measure, kalman = s.measure, registry.KALMAN
+    if s.identical:
         j = AttackerJudgement(
-            attacker, True, "kalman", measure, belief,
+            attacker, True, kalman, measure, belief,
             base.closed_loop_spectral_radius, None, base.attacker_error_trace is not None,
         )  # fmt: skip
         return with_attacker(base, j, exact=True)
@@ -106,20 +114,21 @@ def analyse_tapped_mismatch(
                 f"a tapped attacker needs the {who} model's plant and actuator map (C, D)",
                 parameter="attacker_model" if who != "true" else "model",
             )
-    cl, acl = closed_loop(truth), closed_loop(attacker)
+    cl, acl = s.closed, s.own
+    assert cl is not None and acl is not None
     if cl.Sigma0 is None:
-        j = AttackerJudgement(attacker, False, "kalman", measure, belief, None, None, None)
+        j = AttackerJudgement(attacker, False, kalman, measure, belief, None, None, None)
         return with_attacker(base, j, exact=False)
     if acl.Sigma0 is None:
         j = AttackerJudgement(
-            attacker, False, "kalman", measure, belief, acl.closed_loop_spectral_radius, None, None
+            attacker, False, kalman, measure, belief, acl.closed_loop_spectral_radius, None, None
         )
         return unknown(base, j)
     tm_t, tm_a = tap_model(truth, cl, access), tap_model(attacker, acl, access)
     seq = tap_recursion(tm_a, opt.horizon)
     value, prior, rho = stationary_error(truth, tm_t, attacker, tm_a, seq.final_predictor, measure)
     j = AttackerJudgement(
-        attacker, False, "kalman", measure, belief, acl.closed_loop_spectral_radius, rho,
+        attacker, False, kalman, measure, belief, acl.closed_loop_spectral_radius, rho,
         value is not None,
     )  # fmt: skip
     return _verdict(base, j, value, prior, seq.converged_at, opt)
@@ -235,32 +244,28 @@ def judge_attacker_model(
     attacker: Model,
     access: Access,
     options: TheoryOptions | None = None,
+    *,
+    setup: MismatchedAttacker | None = None,
 ) -> TheoryResult:
     """The verdict for ``attacker``'s estimator of the kind ``access`` names on ``truth``.
 
-    A bit-identical model is the attacker ``check`` judges today: its verdict, with the
-    stronger attackers, unchanged. Otherwise the paper's attacker is judged by
-    :func:`confaudit.maths.mismatch_verdict.analyse_mismatch` (the time-varying recursion),
-    any other by :func:`analyse_tapped_mismatch` (its limit).
+    A bit-identical model is the attacker ``check`` judges without a model of its own: its
+    verdict, with the stronger attackers, unchanged. Otherwise the paper's attacker is judged
+    by :func:`confaudit.maths.mismatch_verdict.analyse_mismatch` (the time-varying recursion),
+    any other by :func:`analyse_tapped_mismatch` (its limit). ``setup`` may pass the
+    attacker built once (:func:`mismatched_attacker`).
     """
     opt = options or TheoryOptions()
-    mm.check_dimensions(truth, attacker)
-    if mm.same_matrices(truth, attacker):
-        today, _ = judge_with_stronger(truth, access, opt)
-        belief = Attackers(attacker, opt).judge(access, cross=False)
-        measure: mm.ReadoutName = (
-            "free-response" if attacker.controller.state_basis == "identified" else "xc"
-        )
-        est: mm.EstimatorName = (
-            "kalman"
-            if attacker.plant is not None and attacker.controller.has_actuator_map
-            else "replica"
-        )
+    s = setup or mismatched_attacker(truth, attacker, access)
+    if s.identical:
+        today, _ = judge_with_stronger(truth, access, opt, closed=s.closed)
+        belief = Attackers(attacker, opt, closed=s.own).judge(access, cross=False)
         j = AttackerJudgement(
-            attacker, True, est, measure, belief, today.closed_loop_spectral_radius, None,
-            today.attacker_error_trace is not None,
+            attacker, True, s.estimator, s.measure, belief, today.closed_loop_spectral_radius,
+            None, today.attacker_error_trace is not None,
         )  # fmt: skip
         return with_attacker(today, j, exact=True)
-    if access.is_paper(truth.controller.n_y):
-        return analyse_mismatch(truth, attacker, opt, base=Attackers(truth, opt).judge(access))
-    return analyse_tapped_mismatch(truth, attacker, access, opt)
+    if s.paper:
+        base = Attackers(truth, opt, closed=s.closed).judge(access)
+        return analyse_mismatch(truth, attacker, opt, base=base, setup=s)
+    return analyse_tapped_mismatch(truth, attacker, access, opt, setup=s)

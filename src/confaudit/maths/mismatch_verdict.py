@@ -28,7 +28,13 @@ import numpy as np
 
 from confaudit.errors import ModelError
 from confaudit.maths import mismatch as mm
-from confaudit.maths.closedloop import ClosedLoop, closed_loop
+from confaudit.maths._mismatch_kernels import Truth
+from confaudit.maths.access import Access
+from confaudit.maths.closedloop import ClosedLoop
+from confaudit.maths.estimators import registry
+from confaudit.maths.estimators.registry import EstimatorName
+from confaudit.maths.mismatch_attacker import MismatchedAttacker, mismatched_attacker
+from confaudit.maths.riccati import DEFAULT_PATIENCE, DEFAULT_RTOL
 from confaudit.maths.theory import (
     Convergence,
     TheoryOptions,
@@ -48,13 +54,13 @@ class AttackerJudgement:
 
     model: Model
     identical: bool
-    estimator: mm.EstimatorName
+    estimator: EstimatorName
     measure: mm.ReadoutName
     belief: TheoryResult
     closed_loop_spectral_radius: float | None
     augmented_spectral_radius: float | None
     error_bounded: bool | None
-    stationary: dict[mm.EstimatorName, dict[str, Any]] = field(default_factory=dict)
+    stationary: dict[EstimatorName, dict[str, Any]] = field(default_factory=dict)
     priors: dict[str, float] = field(default_factory=dict)
 
     @property
@@ -102,8 +108,12 @@ def analyse_mismatch(
     options: TheoryOptions | None = None,
     *,
     base: TheoryResult | None = None,
+    setup: MismatchedAttacker | None = None,
 ) -> TheoryResult:
     """The verdict for ``attacker``'s estimators on data from ``truth`` (module docstring).
+
+    ``setup`` may pass the attacker built once (:func:`mismatched_attacker`, the paper's
+    access); ``base`` the truth's own verdict.
 
     Raises
     ------
@@ -112,15 +122,12 @@ def analyse_mismatch(
         must describe ``y`` for the attacker's error to be computed).
     """
     opt = options or TheoryOptions()
-    mm.check_dimensions(truth, attacker)
-    # the truth's own verdict (with issue 12's access fields when the caller has them)
-    base = base if base is not None else analyse(truth, opt)
-    belief = analyse(attacker, opt)
-    identified = attacker.controller.state_basis == "identified"
-    measure: mm.ReadoutName = "free-response" if identified else "xc"
-    full = attacker.plant is not None and attacker.controller.has_actuator_map
-    estimator: mm.EstimatorName = "kalman" if full else "replica"
-    if mm.same_matrices(truth, attacker):
+    s = setup or mismatched_attacker(truth, attacker, Access.paper(truth.controller.n_y))
+    # the truth's own verdict (with the access fields when the caller has them)
+    base = base if base is not None else analyse(truth, opt, closed=s.closed)
+    belief = analyse(attacker, opt, closed=s.own)
+    measure, estimator = s.measure, s.estimator
+    if s.identical:
         j = AttackerJudgement(
             attacker, True, estimator, measure, belief,
             base.closed_loop_spectral_radius, None, base.attacker_error_trace is not None,
@@ -137,20 +144,20 @@ def analyse_mismatch(
     if cl.Sigma0 is None:
         j = AttackerJudgement(attacker, False, estimator, measure, belief, None, None, None)
         return with_attacker(base, j, exact=False)
-    acl = closed_loop(attacker) if full else None
+    acl = s.own
     rho_att = None if acl is None else acl.closed_loop_spectral_radius
     if acl is not None and acl.Sigma0 is None:
         j = AttackerJudgement(attacker, False, estimator, measure, belief, rho_att, None, None)
         return unknown(base, j)
     t = mm.truth_system(truth, cl)
-    pred = mm.predictor(estimator, attacker, acl)
+    pred = registry.attacker_estimator(estimator, attacker, acl)
     ro = mm.readouts(truth, cl, attacker, pred.n_x)
     judged = mm.readouts(truth, cl, attacker, pred.n_x, (measure,))  # per step: only this one
     seq = mm.sequence(
         t, pred, judged, mm.initial_covariance(cl, pred.n_x), np.zeros(opt.horizon, dtype=np.bool_),
-        rtol=_rtol(), patience=_patience(), unstable_tol=opt.unit_circle_tol,
+        rtol=DEFAULT_RTOL, patience=DEFAULT_PATIENCE, unstable_tol=opt.unit_circle_tol,
     )  # fmt: skip
-    table, rho_aug = _stationary_table(truth, cl, attacker, acl, ro, opt)
+    table, rho_aug = _stationary_table(t, truth, cl, attacker, acl, ro, opt)
     j = AttackerJudgement(
         attacker, False, estimator, measure, belief, rho_att, rho_aug.get(estimator),
         seq.bounded, table, {n: float(p) for n, p in zip(ro.names, ro.prior, strict=True)},
@@ -158,44 +165,22 @@ def analyse_mismatch(
     return _from_sequence(base, j, seq, judged, opt)
 
 
-def _rtol() -> float:
-    from confaudit.maths.riccati import DEFAULT_RTOL
-
-    return DEFAULT_RTOL
-
-
-def _patience() -> int:
-    from confaudit.maths.riccati import DEFAULT_PATIENCE
-
-    return DEFAULT_PATIENCE
-
-
 def _stationary_table(
+    t: Truth,
     truth: Model,
     cl: ClosedLoop,
     attacker: Model,
     acl: ClosedLoop | None,
     ro: mm.Readouts,
     opt: TheoryOptions,
-) -> tuple[dict[mm.EstimatorName, dict[str, Any]], dict[mm.EstimatorName, float]]:
+) -> tuple[dict[EstimatorName, dict[str, Any]], dict[EstimatorName, float]]:
     """The stationary true error of each of the attacker's estimators (fixed gains)."""
-    t = mm.truth_system(truth, cl)
-    table: dict[mm.EstimatorName, dict[str, Any]] = {}
-    rhos: dict[mm.EstimatorName, float] = {}
-    order: tuple[mm.EstimatorName, ...] = ("kalman", "observer", "replica")
-    for name in order:
-        est: mm.EstimatorName = name
-        if est != "replica" and (acl is None or acl.Sigma0 is None):
+    table: dict[EstimatorName, dict[str, Any]] = {}
+    rhos: dict[EstimatorName, float] = {}
+    for est in registry.names():
+        pred = registry.attacker_form(est, attacker, acl, opt.unit_circle_tol)
+        if pred is None:
             continue
-        gain = None
-        if est == "kalman":
-            assert acl is not None
-            gain = mm.kalman_limit_gain(attacker, acl, opt.unit_circle_tol)
-            if gain is None:
-                continue
-        if est == "observer" and (acl is None or acl.Lbar is None):
-            continue
-        pred = mm.predictor(est, attacker, acl, gain)
         r = mm.readouts(truth, cl, attacker, pred.n_x, ro.names)
         st = mm.stationary(t, pred, r)
         rhos[est] = st.spectral_radius

@@ -27,12 +27,13 @@ from confaudit._validate import FloatArray, frozen
 from confaudit.errors import ModelError
 from confaudit.maths import mismatch as mm
 from confaudit.maths.closedloop import ClosedLoop, closed_loop
+from confaudit.maths.estimators import registry
+from confaudit.maths.estimators.registry import EstimatorName
 from confaudit.maths.theory import TheoryOptions, analyse
 from confaudit.model.records import Model
 
 Perturb = Literal["controller", "plant", "all"]
 PERTURB: tuple[Perturb, ...] = ("controller", "plant", "all")
-ESTIMATORS: tuple[mm.EstimatorName, ...] = ("kalman", "observer", "replica")
 #: The default levels ``1e-4, 3e-4, ..., 0.3``.
 LEVELS: tuple[float, ...] = (1e-4, 3e-4, 1e-3, 3e-3, 1e-2, 3e-2, 0.1, 0.3)
 DRAWS = 50
@@ -79,25 +80,24 @@ def perturbed(model: Model, eps: float, delta: dict[str, FloatArray], what: Pert
     return Model(model.sample_time, c, p, f"{model.name or 'model'}, perturbed by {eps:g}")
 
 
+def estimators() -> tuple[EstimatorName, ...]:
+    """The estimators studied: every registered one with a form under an attacker of its
+    own model (:attr:`~confaudit.maths.estimators.registry.EstimatorSpec.attacker`)."""
+    return tuple(s.name for s in registry.specs() if s.attacker is not None)
+
+
 def stationary_ratios(
     truth: Model, cl: ClosedLoop, attacker: Model, unit_circle_tol: float
-) -> dict[mm.EstimatorName, float]:
+) -> dict[EstimatorName, float]:
     """Each estimator's stationary true ``tr Cov(xc - xc^) / tr Sigma0_c`` (``inf``: none)."""
     t = mm.truth_system(truth, cl)
     acl = closed_loop(attacker)
-    out: dict[mm.EstimatorName, float] = {}
-    for name in ESTIMATORS:
-        gain = None
-        if name != "replica":
-            if acl.Sigma0 is None or (name == "observer" and acl.Lbar is None):
-                out[name] = np.inf
-                continue
-            if name == "kalman":
-                gain = mm.kalman_limit_gain(attacker, acl, unit_circle_tol)
-                if gain is None:
-                    out[name] = np.inf
-                    continue
-        pred = mm.predictor(name, attacker, acl if name != "replica" else None, gain)
+    out: dict[EstimatorName, float] = {}
+    for name in estimators():
+        pred = registry.attacker_form(name, attacker, acl, unit_circle_tol)
+        if pred is None:
+            out[name] = np.inf
+            continue
         ro = mm.readouts(truth, cl, attacker, pred.n_x, ("xc",))
         st = mm.stationary(t, pred, ro)
         out[name] = (
@@ -115,19 +115,19 @@ class Sweep:
     levels: FloatArray
     draws: int
     seed: int
-    ratios: dict[mm.EstimatorName, FloatArray]
-    exact: dict[mm.EstimatorName, float]
+    ratios: dict[EstimatorName, FloatArray]
+    exact: dict[EstimatorName, float]
 
-    def median(self, name: mm.EstimatorName) -> FloatArray:
+    def median(self, name: EstimatorName) -> FloatArray:
         return order_statistic(self.ratios[name], 0.5)
 
-    def quantile(self, name: mm.EstimatorName) -> FloatArray:
+    def quantile(self, name: EstimatorName) -> FloatArray:
         return order_statistic(self.ratios[name], QUANTILE)
 
-    def unbounded(self, name: mm.EstimatorName) -> list[int]:
+    def unbounded(self, name: EstimatorName) -> list[int]:
         return [int(n) for n in np.count_nonzero(~np.isfinite(self.ratios[name]), axis=1)]
 
-    def tolerance(self, name: mm.EstimatorName) -> float | None:
+    def tolerance(self, name: EstimatorName) -> float | None:
         """``eps*``: the largest level up to which the median stays below LEAK_FRACTION."""
         ok = self.median(name) < LEAK_FRACTION
         if not ok[0]:
@@ -172,7 +172,7 @@ def sweep(
             "the closed loop is unstable: no stationary error to perturb", parameter="model"
         )
     ordered = tuple(sorted(levels))
-    ratios = {name: np.empty((len(ordered), draws)) for name in ESTIMATORS}
+    ratios = {name: np.empty((len(ordered), draws)) for name in estimators()}
     for j in range(draws):
         d = deltas(model, seed, j)
         for i, eps in enumerate(ordered):
@@ -186,10 +186,10 @@ def sweep(
     )  # fmt: skip
 
 
-def _exact(model: Model, cl: ClosedLoop, opt: TheoryOptions) -> dict[mm.EstimatorName, float]:
+def _exact(model: Model, cl: ClosedLoop, opt: TheoryOptions) -> dict[EstimatorName, float]:
     """The exact attacker (``eps = 0``): the paper's verdict for the kalman (its limit, also
     when it is reached only polynomially), the stationary errors of the other two."""
     out = stationary_ratios(model, cl, model, opt.unit_circle_tol)
     th = analyse(model, opt)
-    out["kalman"] = np.inf if th.residual_ratio is None else float(th.residual_ratio)
+    out[registry.KALMAN] = np.inf if th.residual_ratio is None else float(th.residual_ratio)
     return out

@@ -14,6 +14,7 @@ from typing import Any
 
 from confaudit.maths.access import DEFAULT_LAG, Access, Estimate
 from confaudit.maths.attackers import Attackers
+from confaudit.maths.closedloop import ClosedLoop
 from confaudit.maths.theory import TheoryOptions, TheoryResult, Verdict
 from confaudit.model.channels import channel_names
 from confaudit.model.records import Model
@@ -152,10 +153,13 @@ def judge_with_stronger(
     access: Access,
     options: TheoryOptions | None = None,
     paper: TheoryResult | None = None,
+    *,
+    closed: ClosedLoop | None = None,
 ) -> tuple[TheoryResult, StrongerAttackers]:
     """The verdict for ``access`` (with its cross-check and ``stronger_attackers``) and
-    the stronger attackers; ``paper`` may pass the paper attacker's analysis if known."""
-    judge = Attackers(model, options or TheoryOptions(), paper)
+    the stronger attackers; ``paper`` may pass the paper attacker's analysis if known,
+    ``closed`` the model's closed loop."""
+    judge = Attackers(model, options or TheoryOptions(), paper, closed)
     result = judge.judge(access)
     names_y, names_u = channel_names(model)
     stronger = stronger_attackers(

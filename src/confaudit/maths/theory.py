@@ -234,13 +234,18 @@ class _Controller:
 
 
 def analyse(
-    model: Model, options: TheoryOptions | None = None, *, store_diag: bool = False
+    model: Model,
+    options: TheoryOptions | None = None,
+    *,
+    store_diag: bool = False,
+    closed: ClosedLoop | None = None,
 ) -> TheoryResult:
     """The verdict (docs/json.md) for ``model``.
 
     Without a plant (or an actuator map) only the controller replica is judged; with an
     unstable closed loop no verdict is possible (Assumption 2 fails); otherwise the
-    Riccati recursion from ``Sigma0`` decides (Theorem 1, Propositions 2-4).
+    Riccati recursion from ``Sigma0`` decides (Theorem 1, Propositions 2-4). ``closed`` may
+    pass the model's :func:`closed_loop` when the caller has it already.
 
     Raises
     ------
@@ -248,12 +253,14 @@ def analyse(
         A matrix equation of the model cannot be solved in floating point (LAPACK gives up).
     """
     try:
-        return _analyse(model, options or TheoryOptions(), store_diag)
+        return _analyse(model, options or TheoryOptions(), store_diag, closed)
     except np.linalg.LinAlgError as exc:
         raise TheoryError(f"the model's matrices defeat the linear algebra ({exc})") from None
 
 
-def _analyse(model: Model, opt: TheoryOptions, store_diag: bool) -> TheoryResult:
+def _analyse(
+    model: Model, opt: TheoryOptions, store_diag: bool, closed: ClosedLoop | None
+) -> TheoryResult:
     c = model.controller
     eig = np.linalg.eigvals(c.A).astype(np.complex128)
     rho_c = float(np.max(np.abs(eig)))
@@ -268,7 +275,7 @@ def _analyse(model: Model, opt: TheoryOptions, store_diag: bool) -> TheoryResult
     }
     if model.plant is None or c.C is None:
         return _replica_only(c.A, ctrl, opt, base)
-    cl = closed_loop(model)
+    cl = closed if closed is not None else closed_loop(model)
     if cl.Sigma0 is None:
         return TheoryResult(
             verdict=Verdict.UNKNOWN,

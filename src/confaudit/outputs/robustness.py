@@ -16,14 +16,11 @@ from confaudit.outputs.report.document import report_format
 from confaudit.outputs.report.render import Block, Heading, Image, Para, Table, to_html, to_markdown
 from confaudit.outputs.robustness_plots import plot_identify, plot_levels
 
-ESTIMATORS = ("kalman", "observer", "replica")
-
 
 def tolerance_sentence(m: dict[str, Any], perturb: str, fraction: float) -> str:
     """``K_S: the leak survives model errors up to eps* = 0.01 (kalman) ...``."""
     parts = []
-    for name in ESTIMATORS:
-        e = m["estimators"][name]
+    for name, e in m["estimators"].items():
         tol = e["tolerance"]
         parts.append(f"{name} {'none' if tol is None else f'{tol:g}'}")
     what = {"all": "its whole model", "controller": "the controller", "plant": "the plant"}[perturb]
@@ -42,8 +39,7 @@ def robustness_summary(doc: dict[str, Any]) -> str:
     for m in doc["models"]:
         lines.append(f"{m['model'] or m['model_file']} ({m['seconds']:.1f} s)")
         lines.append("  " + tolerance_sentence(m, doc["perturb"], doc["leak_fraction"]))
-        for name in ESTIMATORS:
-            e = m["estimators"][name]
+        for name, e in m["estimators"].items():
             med = " ".join(_cell(v) for v in e["median"])
             lines.append(f"  {name:<9} exact {_cell(e['exact'])}; median {med}")
         ident = m["identify"]
@@ -57,7 +53,7 @@ def robustness_summary(doc: dict[str, Any]) -> str:
                         if r == ident["draws"]
                         else ", ".join(
                             f"{name} {_cell(ident['estimators'][name]['median'][i])}"
-                            for name in ESTIMATORS
+                            for name in ident["estimators"]
                         )
                     )
                     for i, (n, r) in enumerate(zip(ident["samples"], ident["refused"], strict=True))
@@ -122,19 +118,20 @@ def report_blocks(doc: dict[str, Any], images: dict[str, Image]) -> list[Block]:
         title = m["model"] or m["model_file"]
         out.append(Heading(2, title))
         out.append(Para(tolerance_sentence(m, doc["perturb"], doc["leak_fraction"]) + "."))
-        header = ("eps", *(f"{n} median / q90 (no stationary)" for n in ESTIMATORS))
+        names = list(m["estimators"])  # the document's estimators, in report order
+        header = ("eps", *(f"{n} median / q90 (no stationary)" for n in names))
         rows: list[tuple[str, ...]] = [
-            ("0 (exact)", *(_cell(m["estimators"][n]["exact"]) for n in ESTIMATORS))
+            ("0 (exact)", *(_cell(m["estimators"][n]["exact"]) for n in names))
         ]
         for i, eps in enumerate(doc["levels"]):
             row = [f"{eps:g}"]
-            for n in ESTIMATORS:
+            for n in names:
                 e = m["estimators"][n]
                 row.append(
                     f"{_cell(e['median'][i])} / {_cell(e['q90'][i])} ({e['no_stationary'][i]})"
                 )
             rows.append(tuple(row))
-        rows.append(("**eps***", *(num(m["estimators"][n]["tolerance"]) for n in ESTIMATORS)))
+        rows.append(("**eps***", *(num(m["estimators"][n]["tolerance"]) for n in names)))
         out.append(Table(header, tuple(rows)))
         out.append(Para(f"Computed in {m['seconds']:.1f} s."))
         img = images.get(f"{k}-levels")
@@ -150,6 +147,7 @@ def report_blocks(doc: dict[str, Any], images: dict[str, Image]) -> list[Block]:
 
 
 def _identify_blocks(ident: dict[str, Any], title: str) -> list[Block]:
+    names = list(ident["estimators"])
     rows = []
     for i, n in enumerate(ident["samples"]):
         rows.append(
@@ -160,7 +158,7 @@ def _identify_blocks(ident: dict[str, Any], title: str) -> list[Block]:
                 *(
                     f"{_cell(ident['estimators'][e]['median'][i])} / "
                     f"{_cell(ident['estimators'][e]['q90'][i])}"
-                    for e in ESTIMATORS
+                    for e in names
                 ),
             )
         )
@@ -169,7 +167,7 @@ def _identify_blocks(ident: dict[str, Any], title: str) -> list[Block]:
             "exact",
             "—",
             "—",
-            *(_cell(ident["estimators"][e]["exact_median"]) for e in ESTIMATORS),
+            *(_cell(ident["estimators"][e]["exact_median"]) for e in names),
         )
     )
     return [
@@ -184,7 +182,7 @@ def _identify_blocks(ident: dict[str, Any], title: str) -> list[Block]:
             "identification (too few samples) counts as 1, no knowledge."
         ),
         Table(
-            ("N", "refused", "order (median)", *(f"{e} median / q90" for e in ESTIMATORS)),
+            ("N", "refused", "order (median)", *(f"{e} median / q90" for e in names)),
             tuple(rows),
         ),
     ]

@@ -9,9 +9,13 @@ with no finite stationary value at :data:`CEILING`, marked with a red cross.
 from __future__ import annotations
 
 import io
+from itertools import cycle
 from typing import Any
 
-ESTIMATORS = ("kalman", "observer", "replica")
+from confaudit.maths.estimators.registry import KALMAN, REPLICA
+
+#: The estimators the demo's overview draws: the optimal predictor (solid), the replica.
+OVERVIEW = ((KALMAN, "o-"), (REPLICA, "s--"))
 #: Values below this are drawn at it on the log axes.
 FLOOR = 1e-32
 #: Values with no finite stationary error (null) are drawn at this height, marked.
@@ -55,10 +59,11 @@ def _png(fig: Any) -> bytes:
 
 def plot_levels(doc: dict[str, Any], m: dict[str, Any]) -> bytes:
     """One log-log panel per estimator: median and q90 against eps, the 1e-3 line, eps*."""
-    fig = _figure(len(ESTIMATORS))
-    axes = fig.subplots(1, len(ESTIMATORS), sharey=True)
+    names = list(m["estimators"])  # the document's estimators, in report order
+    fig = _figure(len(names))
+    axes = fig.subplots(1, len(names), sharey=True, squeeze=False)[0]
     eps = doc["levels"]
-    for ax, name in zip(axes, ESTIMATORS, strict=True):
+    for ax, name in zip(axes, names, strict=True):
         e = m["estimators"][name]
         med, med_none = _series(e["median"])
         q90, q_none = _series(e["q90"])
@@ -105,7 +110,7 @@ def plot_identify(m: dict[str, Any]) -> bytes:
     ident = m["identify"]
     fig = _figure(1.6)
     ax = fig.subplots()
-    for k, (name, marker) in enumerate(zip(ESTIMATORS, "os^", strict=True)):
+    for k, (name, marker) in enumerate(zip(ident["estimators"], cycle("os^Dv"), strict=False)):
         e = ident["estimators"][name]
         ys, none = _series(e["median"])
         line = ax.loglog(ident["samples"], ys, marker + "-", label=f"{name} (median)")[0]
@@ -149,7 +154,7 @@ def plot_overview(doc: dict[str, Any]) -> bytes:
     for m, colour in zip(
         doc["models"], ("tab:blue", "tab:orange", "tab:green", "tab:red"), strict=False
     ):
-        for name, ls in (("kalman", "o-"), ("replica", "s--")):
+        for name, ls in OVERVIEW:
             ys, none = _series(m["estimators"][name]["median"])
             ax.loglog(doc["levels"], ys, ls, color=colour, label=f"{_name(m)}, {name}")
             bad = [x for x, b in zip(doc["levels"], none, strict=True) if b]
@@ -174,8 +179,8 @@ def plot_overview(doc: dict[str, Any]) -> bytes:
             ident = m["identify"]
             if ident is None:
                 continue
-            ys, _ = _series(ident["estimators"]["kalman"]["median"])
-            ax2.loglog(ident["samples"], ys, "o-", color=colour, label=f"{_name(m)}, kalman")
+            ys, _ = _series(ident["estimators"][KALMAN]["median"])
+            ax2.loglog(ident["samples"], ys, "o-", color=colour, label=f"{_name(m)}, {KALMAN}")
             lows.append(_bottom(ident["estimators"]))
         ax2.axhline(1.0, color="grey", ls=":", label="no knowledge (prior)")
         ax2.set_xlabel("samples N of y and u overheard")

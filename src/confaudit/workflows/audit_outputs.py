@@ -19,11 +19,14 @@ from typing import TYPE_CHECKING, Literal
 from confaudit import _atomic, _files
 from confaudit.audit.core import AuditResult
 from confaudit.errors import OutputError
-from confaudit.maths.estimators.replay import ESTIMATORS
+from confaudit.maths.estimators import registry
 
-#: The figures of a Markdown report (``STEM-<tag>.png``): one per estimator, the
-#: measurements and the consistency test.
-FIGURE_TAGS = (*ESTIMATORS, "measurements", "consistency")
+
+def figure_tags() -> tuple[str, ...]:
+    """The figures of a Markdown report (``STEM-<tag>.png``): one per registered estimator,
+    the measurements and the consistency test."""
+    return (*registry.names(), "measurements", "consistency")
+
 
 if TYPE_CHECKING:
     from confaudit.outputs.rrd.write import RrdStream
@@ -82,7 +85,7 @@ class AuditOutputs:
         out = [(k, p) for k, p in (("json", self.json), ("report", self.report)) if p is not None]
         if self.report is not None and self.report.suffix.lower() == ".md":
             stem = self.report.stem
-            out += [("report", self.report.with_name(f"{stem}-{t}.png")) for t in FIGURE_TAGS]
+            out += [("report", self.report.with_name(f"{stem}-{t}.png")) for t in figure_tags()]
         for key, p in (
             ("rrd", self.rrd),
             ("mcap_out", self.mcap),

@@ -40,7 +40,7 @@ class ModelStudy:
     def to_json(self) -> dict[str, Any]:
         s = self.sweep
         est: dict[str, Any] = {}
-        for name in robustness.ESTIMATORS:
+        for name in s.ratios:
             est[name] = {
                 "median": _list(s.median(name)),
                 "q90": _list(s.quantile(name)),

@@ -1,10 +1,13 @@
 """The attacker's estimators of the controller state replayed over measurements
 (Section 3): the optimal predictor, Theorem 2's observer and the controller replica, each
-with a numba engine (:mod:`.kernels`) and a plain numpy reference (:mod:`.reference`);
+with a numba engine (:mod:`.kernels`) and a plain numpy reference (:mod:`.reference`),
+listed with what each is, when it applies and how it is replayed in :mod:`.registry`
+(:func:`register` adds one);
 and the tapped attacker's optimal predictor, filter or fixed-lag smoother (:mod:`.tapped`,
 engines :mod:`.tapkernels` and :mod:`.tapreference`).
 """
 
+from confaudit.maths.estimators.registry import EstimatorSpec, register, unregister
 from confaudit.maths.estimators.replay import (
     ESTIMATORS,
     EstimatorName,
@@ -27,6 +30,7 @@ __all__ = [
     "ESTIMATORS",
     "EstimatorName",
     "EstimatorOptions",
+    "EstimatorSpec",
     "EstimatorTrace",
     "KalmanTrace",
     "ObserverTrace",
@@ -35,9 +39,11 @@ __all__ = [
     "TappedTrace",
     "applicable_estimators",
     "missing_samples",
+    "register",
     "run_estimators",
     "run_kalman",
     "run_observer",
     "run_replica",
     "run_tapped",
+    "unregister",
 ]

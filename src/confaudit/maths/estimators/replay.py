@@ -53,150 +53,60 @@ from __future__ import annotations
 import os
 from collections.abc import Collection, Sequence
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import dataclass
-from typing import ClassVar, Literal, TypeVar, get_args
 
 import numpy as np
 import numpy.typing as npt
 
-from confaudit._validate import FloatArray, finite_rows, frozen
+from confaudit._validate import FloatArray, finite_rows
 from confaudit.errors import LogError, ModelError
 from confaudit.maths import riccati
 from confaudit.maths.closedloop import ClosedLoop, closed_loop
+from confaudit.maths.estimators import registry
 from confaudit.maths.estimators.kernels import BoolArray
-from confaudit.maths.estimators.steppers import (
-    BlockOutputs,
-    PredictorStepper,
-    ReplicaStepper,
-    Stepper,
+from confaudit.maths.estimators.registry import (
+    KALMAN,
+    OBSERVER,
+    REPLICA,
+    SINGULAR_PIVOT,
+    EstimatorName,
+    EstimatorOptions,
+)
+from confaudit.maths.estimators.steppers import BlockOutputs, Stepper
+from confaudit.maths.estimators.traces import (
+    EstimatorTrace,
+    KalmanTrace,
+    ObserverTrace,
+    PredictorTrace,
+    ReplicaTrace,
 )
 from confaudit.model.records import Model
 
-EstimatorName = Literal["kalman", "observer", "replica"]
-#: Every estimator, in report order.
-ESTIMATORS: tuple[EstimatorName, ...] = get_args(EstimatorName)
+__all__ = [
+    "ESTIMATORS",
+    "SINGULAR_PIVOT",
+    "Backend",
+    "EstimatorName",
+    "EstimatorOptions",
+    "EstimatorTrace",
+    "KalmanTrace",
+    "ObserverTrace",
+    "PredictorTrace",
+    "ReplicaTrace",
+    "applicable_estimators",
+    "make_steppers",
+    "measurements",
+    "missing_samples",
+    "parse_estimators",
+    "run_estimators",
+    "run_kalman",
+    "run_observer",
+    "run_replica",
+    "trace_of",
+]
+
+#: The bundled estimators, in report order (:func:`registry.names` lists registered ones too).
+ESTIMATORS: tuple[EstimatorName, ...] = registry.BUNDLED
 Backend = riccati.Backend
-#: NIS is NaN when a Cholesky pivot of ``Cz Sz Cz^T + R`` falls to this fraction of its
-#: diagonal entry (condition number ~1e12: the NIS would be rounding noise). Only an
-#: estimator whose error diverges gets there; for the kalman ``Cz Sz Cz^T + R >= R``.
-SINGULAR_PIVOT = 1e-12
-
-_A = TypeVar("_A", FloatArray, BoolArray)
-
-
-@dataclass(frozen=True)
-class EstimatorOptions:
-    """Convergence rule of the covariance recursions (as in :func:`riccati.recursion`).
-
-    Attributes
-    ----------
-    rtol, patience
-        ``Sz`` is frozen once ``max|Sz(k+1) - Sz(k)| <= rtol max|Sz(k+1)|`` for
-        ``patience`` consecutive steps.
-    store_covariance
-        Also return the full ``Sz(k)`` per sample (``N x n_z x n_z``; for tests and plots).
-    """
-
-    rtol: float = riccati.DEFAULT_RTOL
-    patience: int = riccati.DEFAULT_PATIENCE
-    store_covariance: bool = False
-
-    def __post_init__(self) -> None:
-        if not (np.isfinite(self.rtol) and self.rtol >= 0.0):
-            raise ValueError(f"rtol must be a finite number >= 0, got {self.rtol!r}")
-        if self.patience < 1:
-            raise ValueError(f"patience must be >= 1, got {self.patience!r}")
-
-
-@dataclass(frozen=True, eq=False)
-class ReplicaTrace:
-    """The controller replica over ``N`` samples.
-
-    Attributes
-    ----------
-    xc_hat
-        ``N x n_c``: ``xc^(k)`` from ``y(0..k-1)``.
-    missing
-        ``N`` flags: ``y(k)`` was unusable and replaced by ``y_offset``.
-    diverged_at
-        First ``k`` with a non-finite ``xc^(k)`` (overflow of an unstable ``Ac``), or ``None``.
-    """
-
-    name: ClassVar[EstimatorName] = "replica"
-    xc_hat: FloatArray
-    missing: BoolArray
-    diverged_at: int | None
-
-
-@dataclass(frozen=True, eq=False)
-class PredictorTrace:
-    """A one-step predictor of ``z = [x; xc]`` over ``N`` samples (kalman or observer).
-
-    Attributes
-    ----------
-    xc_hat, x_hat
-        ``N x n_c`` and ``N x n_x``: the prior estimate ``z^(k)`` split into its blocks
-        (read-only strided views of one ``N x n_z`` array).
-    innovation
-        ``N x n_y``: ``r(k) = y(k) - y_offset - Cz z^(k)`` (NaN where ``y(k)`` is missing).
-    innovation_cov
-        ``N x n_y x n_y``: its covariance ``Cz Sz(k) Cz^T + R`` under the model.
-    nis
-        ``N``: ``r^T (Cz Sz Cz^T + R)^-1 r``, chi-squared with ``n_y`` degrees of freedom
-        per sample when the model describes the log. NaN where ``y(k)`` is missing and
-        where the covariance has overflowed or is numerically singular (see
-        :data:`SINGULAR_PIVOT`). The kalman's innovations are also white (independent
-        across samples); the observer's are not, so sum only the kalman's into a chi-squared
-        statistic.
-    sigma_c_diag
-        ``N x n_c``: ``diag Sc(k)``, the theoretical error variances of ``xc^(k)``.
-    gain_constant
-        ``N`` flags: ``Sz(k)`` was frozen (converged), so the step used a constant gain.
-    missing
-        ``N`` flags: ``y(k)`` unusable, the step was prediction only.
-    converged_at
-        First ``k`` at which ``Sz`` froze, or ``None``.
-    gain
-        The gain used last (for the observer, ``[Lbar; 0]``).
-    final_covariance
-        ``Sz(N)`` (NaN if the error covariance diverged).
-    covariance
-        ``N x n_z x n_z`` ``Sz(k)`` when requested, else ``None``.
-    diverged_at
-        First ``k`` with a non-finite ``z^(k)``, or ``None``.
-    """
-
-    name: ClassVar[EstimatorName]
-    xc_hat: FloatArray
-    x_hat: FloatArray
-    innovation: FloatArray
-    innovation_cov: FloatArray
-    nis: FloatArray
-    sigma_c_diag: FloatArray
-    gain_constant: BoolArray
-    missing: BoolArray
-    converged_at: int | None
-    gain: FloatArray
-    final_covariance: FloatArray
-    covariance: FloatArray | None
-    diverged_at: int | None
-
-
-@dataclass(frozen=True, eq=False)
-class KalmanTrace(PredictorTrace):
-    """The optimal time-varying predictor, eq. (5)-(6)."""
-
-    name: ClassVar[EstimatorName] = "kalman"
-
-
-@dataclass(frozen=True, eq=False)
-class ObserverTrace(PredictorTrace):
-    """Theorem 2's fixed-gain observer ``Lz = [Lbar; 0]``, eq. (7)-(8)."""
-
-    name: ClassVar[EstimatorName] = "observer"
-
-
-EstimatorTrace = KalmanTrace | ObserverTrace | ReplicaTrace
 
 
 def missing_samples(y: FloatArray) -> BoolArray:
@@ -207,17 +117,13 @@ def missing_samples(y: FloatArray) -> BoolArray:
 def applicable_estimators(
     model: Model, closed: ClosedLoop | None = None
 ) -> tuple[EstimatorName, ...]:
-    """The estimators ``model`` supports: ``replica`` always; ``kalman`` and ``observer``
-    need a plant, the actuator map and a stable closed loop (Assumption 2, for
-    ``Sigma0``), the observer also the plant's Kalman gain ``Lbar``."""
-    if model.plant is None or not model.controller.has_actuator_map:
-        return ("replica",)
-    cl = closed if closed is not None else closed_loop(model)
-    if cl.Sigma0 is None:
-        return ("replica",)
-    if cl.Lbar is None:
-        return ("kalman", "replica")
-    return ESTIMATORS
+    """The estimators ``model`` supports, in report order: each registered one whose
+    :attr:`~confaudit.maths.estimators.registry.EstimatorSpec.why_not` has no objection
+    (the replica always; the kalman and the observer need a plant, the actuator map and
+    a stable closed loop, Assumption 2, for ``Sigma0``, the observer also the plant's
+    Kalman gain ``Lbar``)."""
+    cl = closed if closed is not None else _closed_loop_for(model, registry.names())
+    return tuple(s.name for s in registry.specs() if s.why_not(model, cl) is None)
 
 
 def make_steppers(
@@ -234,39 +140,26 @@ def make_steppers(
     Raises
     ------
     ModelError
-        An estimator was asked for that the model does not support.
+        An estimator was asked for that the model does not support, or one that does not
+        exist.
     """
-    names = _requested(which)
-    needs_plant = any(name != "replica" for name in names)
-    cl = closed
-    if needs_plant and cl is None and model.plant is not None and model.controller.has_actuator_map:
-        cl = closed_loop(model)
-    possible = applicable_estimators(model, cl) if needs_plant else ("replica",)
+    names = registry.names() if which is None else registry.ordered(which)
+    cl = closed if closed is not None else _closed_loop_for(model, names)
+    possible = tuple(n for n in names if registry.get(n).why_not(model, cl) is None)
     if which is None:
         names = possible
     for name in names:
-        if name not in possible:
-            raise ModelError(_why_not(model, cl, name))
+        reason = registry.get(name).why_not(model, cl)
+        if reason is not None:
+            raise ModelError(reason)
     opt = options or EstimatorOptions()
-    out: dict[EstimatorName, Stepper] = {}
-    for name in ESTIMATORS:
-        if name not in names:
-            continue
-        if name == "replica":
-            out[name] = ReplicaStepper(model.controller, backend)
-        else:
-            assert cl is not None
-            out[name] = PredictorStepper(
-                name,
-                cl,
-                model.controller,
-                backend,
-                rtol=opt.rtol,
-                patience=opt.patience,
-                singular_pivot=SINGULAR_PIVOT,
-                store_covariance=opt.store_covariance,
-            )
-    return out
+    return {name: registry.get(name).stepper(model, cl, backend, opt) for name in names}
+
+
+def _closed_loop_for(model: Model, names: Collection[EstimatorName]) -> ClosedLoop | None:
+    """The closed loop, when one of ``names`` needs it and the model has one."""
+    has_loop = model.plant is not None and model.controller.has_actuator_map
+    return closed_loop(model) if has_loop and registry.needs_plant(names) else None
 
 
 def run_estimators(
@@ -313,29 +206,8 @@ def run_estimators(
 
 
 def trace_of(stepper: Stepper, o: BlockOutputs, miss: BoolArray) -> EstimatorTrace:
-    """The trace of a whole log replayed as the one block ``o``."""
-    if not isinstance(stepper, PredictorStepper):
-        return ReplicaTrace(
-            xc_hat=_ro(o.xc_hat), missing=miss, diverged_at=_first_nonfinite(o.xc_hat)
-        )
-    assert o.z is not None and o.innovation is not None and o.innovation_cov is not None
-    assert o.nis is not None and o.sigma_c_diag is not None and o.gain_constant is not None
-    cls = KalmanTrace if stepper.name == "kalman" else ObserverTrace
-    return cls(
-        xc_hat=_ro_view(o.xc_hat),
-        x_hat=_ro_view(o.z[:, : stepper.cl.n_x]),
-        innovation=_ro(o.innovation),
-        innovation_cov=_ro(o.innovation_cov),
-        nis=_ro(o.nis),
-        sigma_c_diag=_ro(o.sigma_c_diag),
-        gain_constant=_ro(o.gain_constant),
-        missing=miss,
-        converged_at=stepper.converged_at,
-        gain=frozen(stepper.gain),
-        final_covariance=frozen(stepper.final_covariance),
-        covariance=None if o.covariance is None else _ro(o.covariance),
-        diverged_at=_first_nonfinite(o.z),
-    )
+    """The trace of a whole log replayed as the one block ``o`` (its estimator's kind)."""
+    return registry.get(stepper.name).trace(stepper, o, miss)
 
 
 def run_kalman(
@@ -347,9 +219,9 @@ def run_kalman(
     closed: ClosedLoop | None = None,
 ) -> KalmanTrace:
     """The ``kalman`` estimator alone (see :func:`run_estimators`)."""
-    only: tuple[EstimatorName] = ("kalman",)
+    only: tuple[EstimatorName] = (KALMAN,)
     trace = run_estimators(model, y, only, backend, options=options, closed=closed)
-    result = trace["kalman"]
+    result = trace[KALMAN]
     assert isinstance(result, KalmanTrace)
     return result
 
@@ -363,17 +235,17 @@ def run_observer(
     closed: ClosedLoop | None = None,
 ) -> ObserverTrace:
     """The ``observer`` estimator alone (see :func:`run_estimators`)."""
-    only: tuple[EstimatorName] = ("observer",)
+    only: tuple[EstimatorName] = (OBSERVER,)
     trace = run_estimators(model, y, only, backend, options=options, closed=closed)
-    result = trace["observer"]
+    result = trace[OBSERVER]
     assert isinstance(result, ObserverTrace)
     return result
 
 
 def run_replica(model: Model, y: npt.ArrayLike, backend: Backend = "numba") -> ReplicaTrace:
     """The ``replica`` estimator alone (needs only ``model.controller``)."""
-    only: tuple[EstimatorName] = ("replica",)
-    result = run_estimators(model, y, only, backend)["replica"]
+    only: tuple[EstimatorName] = (REPLICA,)
+    result = run_estimators(model, y, only, backend)[REPLICA]
     assert isinstance(result, ReplicaTrace)
     return result
 
@@ -403,7 +275,13 @@ def measurements(y: npt.ArrayLike, n_y: int) -> FloatArray:
 
 
 def parse_estimators(names: Sequence[str] | str | None) -> tuple[EstimatorName, ...] | None:
-    """Estimator names as a user writes them (``"kalman,replica"`` or a list), checked."""
+    """Estimator names as a user writes them (``"kalman,replica"`` or a list), checked.
+
+    Raises
+    ------
+    ModelError
+        A name no estimator has (``parameter="estimators"``).
+    """
     if names is None:
         return None
     items = names.split(",") if isinstance(names, str) else list(names)
@@ -412,51 +290,5 @@ def parse_estimators(names: Sequence[str] | str | None) -> tuple[EstimatorName, 
         name = raw.strip() if isinstance(raw, str) else raw
         if not name and isinstance(names, str):
             continue
-        if name not in ESTIMATORS:
-            raise ModelError(
-                f"unknown estimator {name!r} (have {', '.join(ESTIMATORS)})",
-                parameter="estimators",
-            )
-        out.append(name)
+        out.append(registry.get(name).name)
     return tuple(out)
-
-
-def _requested(which: Collection[EstimatorName] | None) -> tuple[EstimatorName, ...]:
-    if which is None:
-        return ESTIMATORS
-    unknown = [w for w in which if w not in ESTIMATORS]
-    if unknown:
-        raise ValueError(f"unknown estimator(s) {unknown}; choose from {list(ESTIMATORS)}")
-    return tuple(name for name in ESTIMATORS if name in which)
-
-
-def _why_not(model: Model, cl: ClosedLoop | None, name: EstimatorName) -> str:
-    if model.plant is None:
-        return f"plant: the {name} estimator needs a [plant] table (only replica is possible)"
-    if not model.controller.has_actuator_map:
-        return f"controller.C: the {name} estimator needs the actuator map (C and D)"
-    if cl is not None and cl.Sigma0 is None:
-        return (
-            f"controller: the closed loop is unstable (rho(Az') = "
-            f"{cl.closed_loop_spectral_radius:.6g}), the {name} estimator has no Sigma0"
-        )
-    return f"plant: the plant's filter Riccati equation has no solution, no {name} gain"
-
-
-def _first_nonfinite(a: FloatArray) -> int | None:
-    bad = np.flatnonzero(~finite_rows(a))
-    return int(bad[0]) if bad.size else None
-
-
-def _ro(a: _A) -> _A:
-    """``a`` made read-only in place (contiguous; the arrays are this module's own)."""
-    out = np.ascontiguousarray(a)
-    out.setflags(write=False)
-    return out
-
-
-def _ro_view(a: FloatArray) -> FloatArray:
-    """A read-only view (no copy: a block of the ``N x n_z`` estimate is ~50 MB at 10^6)."""
-    out = a.view()
-    out.setflags(write=False)
-    return out

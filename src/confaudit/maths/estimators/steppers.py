@@ -7,7 +7,8 @@ that block's outputs (:class:`BlockOutputs`) and leaving the state at the block'
 Replaying a log in blocks gives bit for bit what replaying it at once gives
 (tests/test_estimator_blocks.py), so :func:`confaudit.maths.estimators.replay.run_estimators`
 is one block, and the streaming audit any number of them. A further estimator plugs in
-as a further :class:`Stepper`.
+as a further :class:`Stepper`, made by its entry in
+:mod:`confaudit.maths.estimators.registry`.
 """
 
 from __future__ import annotations
@@ -99,13 +100,14 @@ def controller_offset(ctrl: Controller) -> FloatArray:
 
 
 class ReplicaStepper:
-    """``xc^(k+1) = Ac xc^(k) + Bc (y(k) - y_offset)``, from ``xc^(0) = 0``."""
+    """``xc^(k+1) = Ac xc^(k) + Bc (y(k) - y_offset)``, from ``xc^(0) = 0``; ``name`` is
+    the registry's (:mod:`confaudit.maths.estimators.registry`)."""
 
-    name = "replica"
     predictor = False
     delay = 0
 
-    def __init__(self, ctrl: Controller, backend: Backend = "numba") -> None:
+    def __init__(self, ctrl: Controller, backend: Backend = "numba", *, name: str) -> None:
+        self.name = name
         self.Ac, self.Bc = np.array(ctrl.A), np.array(ctrl.B)
         self.offset = controller_offset(ctrl)
         self.state = np.zeros(ctrl.n_c)
@@ -130,7 +132,8 @@ class ReplicaStepper:
 
 
 class PredictorStepper:
-    """The kalman (``optimal``) or Theorem 2's observer over the closed loop ``cl``."""
+    """The optimal predictor (``optimal``: the kalman) or Theorem 2's observer over the
+    closed loop ``cl``; ``name`` is the registry's."""
 
     def __init__(
         self,
@@ -139,6 +142,7 @@ class PredictorStepper:
         ctrl: Controller,
         backend: Backend = "numba",
         *,
+        optimal: bool,
         rtol: float,
         patience: int,
         singular_pivot: float,
@@ -148,7 +152,6 @@ class PredictorStepper:
         self.name = name
         self.predictor = True
         self.delay = 0
-        optimal = name == "kalman"
         if optimal:
             gain = np.zeros((cl.n_z, cl.n_y))
         else:

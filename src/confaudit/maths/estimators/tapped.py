@@ -26,7 +26,7 @@ from confaudit.maths import _interruptible
 from confaudit.maths import _tap_kernels as tk
 from confaudit.maths.access import Access, Estimate, psd_sqrt, tap_model
 from confaudit.maths.closedloop import ClosedLoop, closed_loop
-from confaudit.maths.estimators import tapkernels
+from confaudit.maths.estimators import registry, tapkernels
 from confaudit.maths.estimators.kernels import BoolArray
 from confaudit.maths.estimators.replay import (
     Backend,
@@ -114,7 +114,7 @@ class TappedStepper:
     block (tests/test_estimator_blocks.py).
     """
 
-    name = "kalman"
+    name = registry.KALMAN
     predictor = True
 
     def __init__(

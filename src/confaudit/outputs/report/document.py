@@ -474,8 +474,8 @@ def _figures(result: AuditResult) -> list[tuple[str, str, str, bytes]]:
     for name, f in result.estimators.items():
         band = " with its theoretical band" if f.has_band else ""
         cap = (
-            f"The {name} estimator. Top: the norm of the error on a log scale against time on "
-            "a log scale; where the trace reaches the rounding line the listener knows the "
+            f"The {name} estimator: {report_plots.describe(result, name)}. Top: the norm of "
+            "the error on a log scale against time on a log scale; where the trace reaches the rounding line the listener knows the "
             f"controller state exactly. Bottom: each component{band}."
         )
         if f.diverged:

@@ -26,7 +26,8 @@ import scipy.special
 
 from confaudit._validate import FloatArray
 from confaudit.maths.decimate import HEAD, Decimated
-from confaudit.maths.estimators.replay import EstimatorName
+from confaudit.maths.estimators import registry
+from confaudit.maths.estimators.registry import KALMAN, EstimatorName
 from confaudit.maths.findings import ALPHA
 from confaudit.outputs._labels import component_labels
 from confaudit.outputs._series import ROUNDING, state_scale
@@ -47,19 +48,20 @@ LINTHRESH = 10.0
 #: Norms are drawn up to here: a diverged error passes 1e300 just before it overflows.
 CEILING = 1e300
 
-DESCRIPTION: dict[EstimatorName, str] = {
-    "kalman": "optimal time-varying Kalman predictor (Section 3.1, eq. 5-6)",
-    "observer": "fixed-gain observer Lz = [L̄; 0] (Theorem 2)",
-    "replica": "controller replica x̂c(k+1) = Ac x̂c(k) + Bc y(k) (needs no plant model)",
-}
-
 
 def describe(result: AuditResult, name: EstimatorName) -> str:
-    """What an estimator is; the ``kalman`` entry of a tapped attacker says which."""
+    """What an estimator is (its registry entry's description); the ``kalman`` entry of a
+    tapped attacker says which.
+
+    Raises
+    ------
+    ModelError
+        No estimator is registered under ``name``.
+    """
     a = result.access
-    if name == "kalman" and not a.is_paper(result.model.controller.n_y):
+    if name == KALMAN and not a.is_paper(result.model.controller.n_y):
         return f"optimal {a.label()} (docs/attackers.md)"
-    return DESCRIPTION[name]
+    return registry.get(name).description
 
 
 def estimator_png(result: AuditResult, name: EstimatorName) -> bytes:
@@ -98,7 +100,7 @@ def measurements_png(result: AuditResult) -> bytes:
 def consistency_png(result: AuditResult) -> bytes | None:
     """Running mean of the kalman's NIS inside the chi-square funnel of the test."""
     series = result.series
-    if "kalman" not in result.estimators or series.nis_count is None:
+    if KALMAN not in result.estimators or series.nis_count is None:
         return None
     if series.nis_mean is None or not series.nis_count.size:
         return None
@@ -110,7 +112,7 @@ def consistency_png(result: AuditResult) -> bytes | None:
     fig = _figure((8.6, 3.6))
     ax = fig.add_subplot()
     ax.fill_between(n, lo, hi, color="C2", alpha=0.2, lw=0, label=f"{1 - ALPHA:g} interval")
-    ax.plot(n, mean, color="C0", lw=1.2, label="running mean NIS of the kalman")
+    ax.plot(n, mean, color="C0", lw=1.2, label=f"running mean NIS of the {KALMAN}")
     ax.axhline(n_y, color="k", ls="--", lw=0.8, label=f"expected: n_y = {n_y}")
     spread = mean
     if np.nanmax(spread) > 10 * n_y or np.nanmin(spread) < n_y / 10:

@@ -220,7 +220,7 @@ def _finish(rec: Any, result: AuditResult) -> None:
 
 def _series_of(result: AuditResult, e: Entity) -> Decimated:
     s = result.series
-    return s.log[e.series] if e.owner == "log" else s.estimators[e.owner][e.series]  # type: ignore[index]
+    return s.log[e.series] if e.owner == "log" else s.estimators[e.owner][e.series]
 
 
 def lean_rows(d: Decimated) -> tuple[Any, FloatArray]:

@@ -18,6 +18,7 @@ from confaudit import _atomic
 from confaudit.audit.core import AuditOptions
 from confaudit.maths.access import Access, AccessRequest, Estimate
 from confaudit.maths.attackers import ZERO_RTOL, Attackers
+from confaudit.maths.estimators.registry import KALMAN
 from confaudit.maths.exposure import Exposure, exposure
 from confaudit.maths.theory import TheoryOptions, Verdict
 from confaudit.model.records import Model
@@ -193,7 +194,7 @@ def run_beyond(
         outs = AuditOutputs.beside(folder / stem, json=True, report="html", rrd=False)
         written = write_audit_outputs(res, outs)
         audits += [p for p in (written.json, *written.report) if p is not None]
-        kal = res.estimators["kalman"]
+        kal = res.estimators[KALMAN]
         rel = kal.summary.relative_final_error
         rms = kal.summary.final_error_rms
         limit = res.theory.attacker_error_trace

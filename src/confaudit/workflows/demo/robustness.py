@@ -16,6 +16,7 @@ from pathlib import Path
 from typing import Any
 
 from confaudit import _atomic
+from confaudit.maths.estimators.registry import BUNDLED, KALMAN
 from confaudit.model.records import Model
 from confaudit.outputs.robustness import write_robustness_report
 from confaudit.outputs.robustness_plots import plot_overview
@@ -76,7 +77,7 @@ def tolerance_rows(doc: dict[str, Any]) -> list[tuple[str, ...]]:
     exact model's (median within a factor :data:`AS_WELL`, no identification refused)."""
     rows: list[tuple[str, ...]] = []
     for m in doc["models"]:
-        tol = [m["estimators"][n]["tolerance"] for n in ("kalman", "observer", "replica")]
+        tol = [m["estimators"][n]["tolerance"] for n in BUNDLED]
         rows.append(
             (str(m["model"]), *("none" if t is None else f"{t:g}" for t in tol), _enough(m))
         )
@@ -87,7 +88,7 @@ def _enough(m: dict[str, Any]) -> str:
     ident = m["identify"]
     if ident is None:
         return "—"
-    k = ident["estimators"]["kalman"]
+    k = ident["estimators"][KALMAN]
     exact = k["exact_median"]
     for n, refused, med in zip(ident["samples"], ident["refused"], k["median"], strict=True):
         if refused or med is None or exact is None:

@@ -38,6 +38,7 @@ from confaudit.errors import OutputError
 from confaudit.logs.logdata import TopicField
 from confaudit.logs.read import LogData, read_log
 from confaudit.maths.defence.design import DefenceOptions, DefenceResult, design
+from confaudit.maths.estimators.registry import KALMAN
 from confaudit.model.file import bundled_model_path, load_model, save_model
 from confaudit.model.records import Model
 from confaudit.workflows.audit_file import audit_file
@@ -264,7 +265,7 @@ def _keep_for_figures(
     path: Path,
 ) -> None:
     """Copy out the few arrays the figures need, so the audit itself can be dropped."""
-    kal = result.estimators["kalman"]
+    kal = result.estimators[KALMAN]
     assert kal.error is not None and kal.band is not None, "the demo's logs hold xc"
     if log.key in ("KS", "KU"):
         w = min(cfg.fig2_window, kal.error.shape[0])

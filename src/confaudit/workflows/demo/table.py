@@ -19,6 +19,7 @@ import numpy.typing as npt
 
 from confaudit.maths.defence.design import DefenceResult
 from confaudit.maths.defence.expect import log_expectations
+from confaudit.maths.estimators.registry import KALMAN
 from confaudit.model.records import Model
 from confaudit.outputs._format import num
 
@@ -139,7 +140,7 @@ def spectrum_rows(models: Mapping[str, Model]) -> list[Row]:
 def verdict_rows(audits: Mapping[str, Mapping[str, Any]]) -> list[Row]:
     """Section 5.2 in words beside the verdicts and the logs (``audits``: audit JSONs)."""
     ks, ku, ki = audits["KS"], audits["KU"], audits["KI"]
-    kal = {w: audits[w]["estimators"]["kalman"] for w in ("KS", "KU", "KI")}
+    kal = {w: audits[w]["estimators"][KALMAN] for w in ("KS", "KU", "KI")}
     ki_rms = kal["KI"]["final_error_rms"]
     return [
         Row(
@@ -174,8 +175,8 @@ def defence_rows(
         g = d.options.gamma_p
         doc = audits[g]
         exp = log_expectations(d)
-        tail = int(doc["estimators"]["kalman"]["tail_samples"])
-        rms = doc["estimators"]["kalman"]["final_error_rms"]
+        tail = int(doc["estimators"][KALMAN]["tail_samples"])
+        rms = doc["estimators"][KALMAN]["final_error_rms"]
         sd = exp.final_error_rms_sd(tail)
         px_before, px_after = d.state_trace("before", "plant"), d.state_trace("after", "plant")
         pc_before, pc_after = (

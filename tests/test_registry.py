@@ -11,6 +11,8 @@ from __future__ import annotations
 
 import ast
 import json
+import subprocess
+import sys
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -253,3 +255,22 @@ def test_the_walkthrough_in_develop_md_registers_its_estimator(model_ks: Model) 
         np.testing.assert_array_equal(run_estimators(model_ks, y, [NAME])[NAME].xc_hat, 0.0)
     finally:
         registry.unregister(NAME)
+
+
+@pytest.mark.parametrize(
+    "first",
+    [
+        "confaudit.maths.mismatch",
+        "confaudit.maths.robustness",
+        "confaudit.maths.estimators.steppers",
+        "confaudit.maths.estimators.registry",
+    ],
+)
+def test_the_registry_loads_whatever_is_imported_first(first: str) -> None:
+    """The registry sits between the mismatch kernels and the replay: any of them may be
+    the first module a program imports (a fresh interpreter each)."""
+    code = (
+        f"import {first}\nfrom confaudit.maths.estimators import registry\nprint(registry.names())"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == str(registry.BUNDLED)

@@ -98,7 +98,7 @@ WhyNot = Callable[[Model, ClosedLoop | None], str | None]
 #: ``(attacker's model, its closed loop or None, unit-circle tolerance or None) -> the
 #: estimator as the mismatch kernels take it, or None``; with a tolerance the fixed-gain
 #: form whose stationary error is asked for (see :func:`attacker_estimator`).
-AttackerForm = Callable[[Model, ClosedLoop | None, float | None], kern.Attacker | None]
+AttackerForm = Callable[[Model, ClosedLoop | None, float | None], "kern.Attacker | None"]
 
 
 @dataclass(frozen=True)
@@ -215,11 +215,6 @@ def ordered(which: Iterable[str]) -> tuple[EstimatorName, ...]:
 def needs_plant(which: Iterable[str]) -> bool:
     """Whether any of the estimators ``which`` needs the closed loop."""
     return any(get(n).needs_plant for n in check(which))
-
-
-def without_plant() -> tuple[EstimatorName, ...]:
-    """The estimators that need no plant model."""
-    return tuple(s.name for s in _REGISTRY.values() if not s.needs_plant)
 
 
 def attacker_form(

@@ -3,6 +3,8 @@
 Given ``y(0..N-1)`` (rows with a NaN or infinity are *missing* samples), each estimator
 returns per sample ``k`` its estimate ``xc^(k)`` of the controller state from
 ``y(0..k-1)`` (Assumption 4: the estimate of ``xc(k)`` is ready before ``y(k)`` arrives).
+Which estimators there are, when each applies and how its stepper is made is read from
+:mod:`confaudit.maths.estimators.registry`; the bundled three are:
 
 ``kalman`` — the optimal time-varying one-step predictor of Section 3.1, eq. (5)-(6)::
 

@@ -1,8 +1,10 @@
-"""A scanned MCAP file (:mod:`.salvage`) assembled onto its sample grid.
+"""A log source (:class:`~confaudit.logs.sources.base.LogSource`, any format) assembled
+onto its sample grid.
 
-The steps of :func:`confaudit.logs.read.read_log` after the scan: decode the chosen
-topics (:mod:`.decode`), choose the sample time and ``t0``, place every message on the grid
-``k = round((t - t0)/Ts)`` (:mod:`.grid`), cut the time window and report the damage.
+The steps of :func:`confaudit.logs.read.read_log` after the source is opened: take the
+times and values of the chosen topics from it, choose the sample time and ``t0``, place
+every message on the grid ``k = round((t - t0)/Ts)`` (:mod:`.grid`), cut the time window
+and report the damage.
 """
 
 from __future__ import annotations
@@ -20,7 +22,7 @@ from confaudit._validate import finite_rows
 from confaudit.errors import LogError
 from confaudit.limits import MAX_SAMPLE_TIME, MIN_SAMPLE_TIME, check_sample_time
 from confaudit.logs import grid
-from confaudit.logs.decode import Series, decode_topic, topic_channels
+from confaudit.logs.decode import Series
 from confaudit.logs.fastpath import F64Array
 from confaudit.logs.logdata import (
     ChannelInfo,
@@ -33,7 +35,8 @@ from confaudit.logs.logdata import (
     TimeJitter,
     TopicField,
 )
-from confaudit.logs.salvage import LostSpan, Scan
+from confaudit.logs.salvage import LostSpan
+from confaudit.logs.sources.base import LogSource
 
 DEFAULT_MEASUREMENT = "/plant/y"
 DEFAULT_CONTROLLER_STATE = "/controller/xc"
@@ -89,14 +92,15 @@ def one_line(text: str) -> str:
 
 
 class Assembler:
-    """One scanned file assembled onto its sample grid (see :func:`confaudit.logs.read.read_log`)."""
+    """One log source assembled onto its sample grid (see :func:`confaudit.logs.read.read_log`)."""
 
-    def __init__(self, scan: Scan, allow_fast: bool, clock: Clock = "log") -> None:
-        self.scan = scan
+    def __init__(self, source: LogSource, allow_fast: bool, clock: Clock = "log") -> None:
+        self.source = source
+        self.met = source.damage()
         self.allow_fast = allow_fast
         self.clock = clock
-        self.notes: list[str] = list(scan.notes)
-        self.topics = sorted({c.topic for c in scan.channels.values()})
+        self.notes: list[str] = list(self.met.notes)
+        self.topics = list(source.topics())
         self.model_toml_problem: str | None = None
         self.line = grid.Timeline(0, 0, 0, 0)  # the first measurement topic's, once known
 
@@ -104,7 +108,7 @@ class Assembler:
         if not self.topics:
             why = (
                 "their definitions were in lost chunks and the summary is lost"
-                if self.scan.damaged
+                if self.met.damaged
                 else "the log defines no channels"
             )
             return LogError(f"no usable {role} channel: no channel recovered ({why})")
@@ -120,8 +124,8 @@ class Assembler:
     def _decode(self, tf: TopicField, role: Role, expected: int | None) -> Series:
         if tf.topic not in self.topics:
             raise self._missing_topic(role.replace("_", " "), tf.topic)
-        series = decode_topic(
-            self.scan, tf.topic, tf.field, allow_fast=self.allow_fast, clock=self.clock
+        series = self.source.series(
+            tf.topic, tf.field, allow_fast=self.allow_fast, clock=self.clock
         )
         if series.undecodable:
             self.notes.append(
@@ -203,7 +207,7 @@ class Assembler:
             damage=self._damage(usable, int(present_bad[lo:hi].sum()), sources),
             missing_samples=int((~usable).sum()),
             used_fast_path=all(s.fast for s in (*meas, xc, u) if s is not None),
-            profile=self.scan.profile,
+            profile=self.source.profile,
             model_toml_problem=self.model_toml_problem,
             time_jitter=jitter,
         )
@@ -284,12 +288,12 @@ class Assembler:
             outside_messages=sum(s.outside for s in sources),
             undecodable_messages=sum(s.undecodable for s in sources),
             off_grid_messages=sum(s.off_grid for s in sources),
-            damaged=self.scan.damaged,
-            chunks_total=self.scan.chunks_total,
-            chunks_lost=self.scan.chunks_lost,
-            crc_failures=self.scan.crc_failures,
-            truncated=self.scan.truncated,
-            summary_intact=self.scan.summary_intact,
+            damaged=self.met.damaged,
+            chunks_total=self.met.chunks_total,
+            chunks_lost=self.met.chunks_lost,
+            crc_failures=self.met.crc_failures,
+            truncated=self.met.truncated,
+            summary_intact=self.met.summary_intact,
             missing_ranges=tuple(grid.missing_ranges(usable)),
             nonfinite_samples=nonfinite,
             notes=tuple(one_line(n) for n in self.notes),
@@ -328,20 +332,20 @@ class Assembler:
             )
 
     def _model_toml(self) -> str | None:
-        for att in self.scan.attachments:
-            if att.name == MODEL_ATTACHMENT:
-                try:
-                    return att.data.decode("utf-8")
-                except UnicodeDecodeError as exc:
-                    self.model_toml_problem = f"it is not UTF-8 text (byte {exc.start})"
-                    self.notes.append("model.toml attachment is not UTF-8: ignored")
-                    return None
-        self.model_toml_problem = self.scan.bad_attachments.get(MODEL_ATTACHMENT)
+        data, problem = self.source.attachment(MODEL_ATTACHMENT)
+        if data is not None:
+            try:
+                return data.decode("utf-8")
+            except UnicodeDecodeError as exc:
+                self.model_toml_problem = f"it is not UTF-8 text (byte {exc.start})"
+                self.notes.append("model.toml attachment is not UTF-8: ignored")
+                return None
+        self.model_toml_problem = problem
         return None
 
     def _metadata(self) -> Mapping[str, Mapping[str, str]]:
         out: dict[str, Mapping[str, str]] = {}
-        for name, record in self.scan.metadata:
+        for name, record in self.source.metadata():
             if name in out:
                 self.notes.append(f"metadata record {name!r} appears twice: first kept")
                 continue
@@ -373,8 +377,8 @@ class Assembler:
                 f"{line.outliers} messages on {first.topic} lie more than "
                 f"{grid.MAX_GAP_SAMPLES} samples away from the others: outside the grid"
             )
-        ids = {c.id for c in topic_channels(self.scan, first.topic)}
-        return choose_t0(line.t0, ts_ns, metadata, self.scan.lost_spans, ids, self.notes)
+        ids = self.source.topic_ids(first.topic)
+        return choose_t0(line.t0, ts_ns, metadata, self.met.lost_spans, ids, self.notes)
 
     def _samples(self, meas: list[Series], t0: int, ts_ns: float) -> int:
         end = int(grid.grid_index(np.array([self.line.last], np.uint64), t0, ts_ns)[0])
@@ -385,14 +389,14 @@ class Assembler:
             k = k[k <= reach]
             if k.size:
                 others.append(int(k.max()))
-        ids = {c.id for c in topic_channels(self.scan, meas[0].topic)}
+        ids = self.source.topic_ids(meas[0].topic)
         return grid_samples(
             end,
             others,
             sum(s.values.shape[0] for s in meas),
             t0,
             ts_ns,
-            self.scan.lost_spans,
+            self.met.lost_spans,
             ids,
         )
 
@@ -402,28 +406,7 @@ class Assembler:
         return window(start, end, ts, samples)
 
     def _channels(self) -> tuple[ChannelInfo, ...]:
-        counts = np.zeros(1 << 16, np.int64)
-        for block in self.scan.blocks:
-            counts += np.bincount(block.table.channel, minlength=1 << 16)
-        return channel_infos(self.scan, counts)
-
-
-def channel_infos(scan: Scan, counts: np.ndarray) -> tuple[ChannelInfo, ...]:
-    """Every channel of ``scan``, by id, with its schema and ``counts[id]`` messages."""
-    out = []
-    for c in sorted(scan.channels.values(), key=lambda c: c.id):
-        schema = scan.schemas.get(c.schema_id)
-        out.append(
-            ChannelInfo(
-                id=c.id,
-                topic=c.topic,
-                message_encoding=c.message_encoding,
-                schema_name=schema.name if schema else "",
-                schema_encoding=schema.encoding if schema else "",
-                messages=int(counts[c.id]),
-            )
-        )
-    return tuple(out)
+        return self.source.channels()
 
 
 def choose_sample_time(

@@ -9,15 +9,14 @@ channels are ROS 2 ``cdr`` with ``ros2msg`` schemas: ROS 2 payloads as they are,
 payloads converted byte for byte (``rosbags``' ``ros1_to_cdr``; the header's ``seq`` is
 dropped, as ROS 2 has none). The decoding, the field selection, the grid and the damage
 report are then the MCAP reader's. A ROS 2 bag directory in the MCAP storage with one file
-is that MCAP file (:func:`bag_target`).
+is that MCAP file (:mod:`confaudit.logs.sources.mcap`).
 """
 
 from __future__ import annotations
 
-import os
 from collections.abc import Callable
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any
 
 import numpy as np
 
@@ -35,10 +34,7 @@ from confaudit.logs.rosbag2_db3 import (
 )
 from confaudit.logs.salvage import Block, LostSpan, Scan
 
-#: File suffixes of bags (a ROS 2 bag may also be a directory).
-BAG_SUFFIXES = (".bag", ".db3")
 METADATA_YAML = "metadata.yaml"
-Target = tuple[Literal["rosbag1", "rosbag2", "mcap"], Path]
 
 
 def is_bag_dir(path: Path) -> bool:
@@ -51,34 +47,6 @@ def is_bag_dir(path: Path) -> bool:
         return True
     db3 = [p for p in path.glob("*.db3") if p.is_file()]
     return bool(db3) and all(p.stem.startswith(path.name) for p in db3)
-
-
-def bag_target(path: str | os.PathLike[str]) -> Target | None:
-    """What reads ``path``: a ROS 1 bag, a ROS 2 bag, or (a ROS 2 bag directory in the MCAP
-    storage with one file) that MCAP file; ``None`` for anything else (an MCAP log).
-
-    Raises
-    ------
-    LogError
-        A directory that is not a ROS 2 bag.
-    """
-    p = Path(path)
-    if p.is_dir():
-        mcaps = sorted(f for f in p.glob("*.mcap") if f.is_file())
-        if is_bag_dir(p) and not any(p.glob("*.db3")) and len(mcaps) == 1:
-            return "mcap", mcaps[0]
-        if is_bag_dir(p):
-            return "rosbag2", p
-        raise LogError(
-            f"cannot read log {p}: a directory, and not a ROS 2 bag (no metadata.yaml, no "
-            ".db3 file named after it)"
-        )
-    suffix = p.suffix.lower()
-    if suffix == ".db3":
-        return "rosbag2", p
-    if suffix == ".bag":
-        return "rosbag1", p
-    return None
 
 
 def read_bag(kind: BagKind, path: Path) -> Scan:

@@ -123,7 +123,7 @@ def _check_magic(data: bytes | mmap.mmap) -> bool:
         return False
     if rec.MAGIC.startswith(head) and len(data) <= len(rec.MAGIC):
         raise LogError(f"MCAP file cut after {len(data)} bytes: no records")
-    if not _damaged_magic(data):
+    if not damaged_magic(data):
         raise LogError("not an MCAP file (the MCAP magic bytes are missing)")
     return True
 
@@ -165,7 +165,7 @@ def _mark_magic(scan: Scan, bad_magic: bool) -> Scan:
     return scan
 
 
-def _damaged_magic(data: bytes | mmap.mmap) -> bool:
+def damaged_magic(data: bytes | mmap.mmap) -> bool:
     """A leading magic hit by a flip or two, in a file that is MCAP otherwise."""
     n = len(rec.MAGIC)
     if len(data) < n + 9:

@@ -47,7 +47,6 @@ from confaudit.logs.assemble import (
     DEFAULT_MEASUREMENT,
     MODEL_ATTACHMENT,
     ReadOptions,
-    channel_infos,
     choose_sample_time,
     choose_t0,
     grid_samples,
@@ -68,6 +67,8 @@ from confaudit.logs.logdata import (
     TopicField,
 )
 from confaudit.logs.salvage import Block, LostSpan, Scan, Walker, scan_stream
+from confaudit.logs.sources import require_mcap
+from confaudit.logs.sources.scanned import ScanSource, channel_infos
 from confaudit.logs.streamdecode import BlockDecoder
 from confaudit.logs.streamgrid import NotStreamable, RowAssembler, RowSink
 
@@ -156,8 +157,14 @@ class LogStream:
             raise LogError(f"cannot read log {self.path}: {exc.strerror or exc}") from None
         if size == 0:
             self.fh.close()
-            raise LogError("empty file: not an MCAP log")
+            require_mcap(self.path, b"")
         self.mm = mmap.mmap(self.fh.fileno(), 0, access=mmap.ACCESS_READ)
+        try:
+            require_mcap(self.path, self.mm)
+        except LogError:
+            self.mm.close()
+            self.fh.close()
+            raise
         self.items: queue.Queue[tuple[str, Any]] = queue.Queue(_QUEUE)
         self.stop = threading.Event()
         self.summary: dict[str, Any] | None = None
@@ -597,7 +604,7 @@ class LogStream:
 
         scan = self.scan
         assert scan is not None
-        helper = Assembler(scan, self.options.get("allow_fast", True))
+        helper = Assembler(ScanSource(scan, "mcap"), self.options.get("allow_fast", True))
         topics = helper.topics
         if self.unknown_channels & set(scan.channels):
             raise NotStreamable("a channel was defined after its messages")

@@ -31,7 +31,7 @@ from confaudit.errors import LogError, ModelError
 from confaudit.logs.importmeta import parse_y_offset_text
 from confaudit.logs.logdata import Clock
 from confaudit.logs.read import LogData, ReadOptions, TopicField, read_log
-from confaudit.logs.rosbag import bag_target
+from confaudit.logs.sources import detect
 from confaudit.logs.stream import GridPlan, LogStream, NotStreamable
 from confaudit.maths.theory import TheoryResult
 from confaudit.model.file import loads_model, open_model
@@ -219,16 +219,15 @@ def audit_file(
 
 
 def _stream_target(path: str | os.PathLike[str], sel: Selection) -> Path | None:
-    """The MCAP file a streaming pass reads for ``path``, or ``None`` when it cannot."""
+    """The file a streaming pass reads for ``path`` (its format streams:
+    :attr:`~confaudit.logs.sources.LogFormat.streams`), or ``None`` when it cannot."""
     if sel.clock != "log":
         return None
     try:
-        target = bag_target(path)
-    except (OSError, ValueError):  # a name the OS refuses: the reader says so
+        found = detect(path)
+    except LogError:  # the in-memory reader says why, in one line
         return None
-    if target is None:
-        return Path(path)
-    return Path(target[1]) if target[0] == "mcap" else None
+    return found.path if found.format.streams else None
 
 
 def _in_memory(

@@ -30,9 +30,10 @@ import numpy as np
 from confaudit._atomic import atomic_path
 from confaudit._validate import FloatArray, finite_rows
 from confaudit.errors import ConfauditError, ImportDataError, OutputError, RecordError
-from confaudit.logs.arrayfiles import ArrayFile, RawArray, read_array_file
+from confaudit.logs.arrayfiles import ArrayFile, RawArray
 from confaudit.logs.importmeta import y_offset_text
 from confaudit.logs.schemas import Encoding
+from confaudit.logs.sources import open_arrays
 from confaudit.logs.write import CREATED_BY_IMPORT, WriteResult, write_arrays
 from confaudit.model.records import Model
 
@@ -308,7 +309,7 @@ def import_file(
         raise ImportDataError(
             f"must be a positive number of seconds, not {sample_time}", parameter="sample_time"
         )
-    source = read_array_file(path)
+    source = open_arrays(path)
     data = select_signals(source, selection)
     n_y = int(data.signals["y"].values.shape[1])
     offset = resolve_y_offset(y_offset, n_y, model)

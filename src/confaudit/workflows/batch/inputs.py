@@ -1,7 +1,8 @@
 """The inputs of a batch: discovery of the logs, their output names, content keys.
 
-Files as given, ``*.mcap``, ``*.bag``, ``*.db3`` files and ROS 2 bag directories below
-directories, glob matches; each gets a unique output
+Files as given, the files below directories whose suffix is a log format's
+(:data:`confaudit.logs.sources.LOG_SUFFIXES`: ``*.mcap``, ``*.bag``, ``*.db3``) and ROS 2
+bag directories, glob matches; each gets a unique output
 name (:func:`discover`). The keys of a result (:mod:`confaudit.workflows.batch.run`'s resume) are the
 SHA-256 of the log's bytes, of the canonical model text and of the audit options; the
 model of a log that brings its own is read from its ``model.toml`` attachment here,
@@ -23,13 +24,11 @@ from pathlib import Path
 from confaudit._files import is_regular, open_regular
 from confaudit.audit.core import AuditOptions
 from confaudit.errors import ConfauditError, LogError
-from confaudit.logs.rosbag import BAG_SUFFIXES, bag_target, is_bag_dir
+from confaudit.logs.sources import LOG_SUFFIXES, detect, is_log_dir
 from confaudit.model.file import dumps_model, loads_model
 from confaudit.model.records import Model
 from confaudit.workflows.audit_file import Selection
 
-#: The files below a directory that are logs (ROS 2 bag directories are logs too).
-LOG_SUFFIXES = (".mcap", *BAG_SUFFIXES)
 #: Output stems that would clash with the summary files.
 RESERVED_NAMES = frozenset({"summary"})
 _GLOB_MAGIC = frozenset("*?[")
@@ -96,12 +95,12 @@ def _below(folder: Path) -> list[tuple[Path, str]]:
     """The logs in ``folder``: ``*.mcap``, ``*.bag`` and ``*.db3`` files and ROS 2 bag
     directories (each one log, not searched further), recursively, sorted; a bag
     directory given itself is that one log."""
-    if is_bag_dir(folder):
+    if is_log_dir(folder):
         return [(folder, str(folder))]
     found: list[Path] = []
     for root, dirs, files in os.walk(folder):
         here = Path(root)
-        bags = {d for d in dirs if is_bag_dir(here / d)}
+        bags = {d for d in dirs if is_log_dir(here / d)}
         found += [here / d for d in bags]
         dirs[:] = sorted(d for d in dirs if d not in bags)
         found += [here / f for f in files if f.lower().endswith(LOG_SUFFIXES)]
@@ -190,11 +189,10 @@ def attached_model(path: Path) -> Model | None:
     from mcap.stream_reader import StreamReader
 
     with contextlib.suppress(LogError):
-        target = bag_target(path)
-        if target is not None and target[0] != "mcap":
-            return None  # a ROS bag has no attachments
-        if target is not None:
-            path = target[1]
+        found = detect(path)
+        if found.format.name != "mcap":
+            return None  # only an MCAP file has attachments
+        path = found.path
     data: bytes | None = None
     if not is_regular(path):
         return None  # the audit says why

@@ -4,7 +4,7 @@ For every channel of the topic the field is resolved against the schema
 (:mod:`confaudit.logs.fields`). If the field has a fixed layout, every recovered chunk's
 payloads go through the numba parsers of :mod:`confaudit.logs.fastpath`; if a single
 payload deviates from the layout, the whole channel is decoded again with the ``mcap``
-library decoders (``mcap_protobuf``, ``mcap_ros2``, :mod:`json`), so both paths always give
+library decoders (``mcap_protobuf``, ``rosbags``' CDR deserialiser, :mod:`json`), so both paths always give
 the same arrays. Messages that the library cannot decode, or whose field is not numeric,
 are counted and left out (they become missing samples).
 """
@@ -22,7 +22,6 @@ from typing import Any
 import numpy as np
 from mcap.records import Schema
 from mcap_protobuf.decoder import DecoderFactory as ProtobufDecoders
-from mcap_ros2.decoder import DecoderFactory as Ros2Decoders
 
 from confaudit.errors import LogError
 from confaudit.logs import fastpath, fields, stamps
@@ -298,11 +297,12 @@ def _codec(
         descriptor = _library_call(topic, name, lambda: pb(b"").DESCRIPTOR)
         return "protobuf", pb, fields.protobuf_plan(topic, name, descriptor, field), name
     if enc == "cdr" and schema is not None and schema.encoding == "ros2msg":
-        ros = _library_call(topic, name, lambda: Ros2Decoders().decoder_for(enc, record))
         try:
             text = schema.data.decode("utf-8")
         except UnicodeDecodeError:
             raise LogError(f"topic {topic}: schema {name} is not UTF-8 text") from None
+        main, types = fields.ros2_types(topic, name, text)
+        ros = _library_call(topic, name, lambda: fields.ros2_decoder(main, types))
         return "ros2", ros, fields.ros2_plan(topic, name, text, field), name
     if enc == "json" and (schema is None or schema.encoding in ("jsonschema", "")):
         first = _first_json(scan, pieces) if field is None else None

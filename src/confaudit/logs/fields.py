@@ -10,22 +10,22 @@ also be a scalar number (read as a vector of one). Types come from the schema (p
 first decodable message.
 
 Schemas are parsed, never executed: protobuf descriptors go through the descriptor pool
-(no generated code is imported), ROS 2 text through the small parser below.
+(no generated code is imported), ROS 2 ``.msg`` text by ``rosbags``' type system
+(:func:`rosbags.typesys.get_types_from_msg`), which also decodes its CDR payloads.
 """
 
 from __future__ import annotations
 
 import json
-import re
 import struct
 from dataclasses import dataclass
 from typing import Any, Literal
 
+import numpy as np
 from google.protobuf import descriptor as pb_descriptor
 from google.protobuf import message as pb_message
 from google.protobuf.descriptor import FieldDescriptor
 from mcap.exceptions import McapError
-from mcap_ros2._vendor.rosidl_adapter.parser import InvalidSpecification, InvalidValue
 
 from confaudit.errors import LogError
 
@@ -35,7 +35,6 @@ DECODE_ERRORS: tuple[type[BaseException], ...] = (
     pb_message.Error,  # DecodeError and kin
     pb_descriptor.Error,
     AssertionError,  # protobuf's descriptor pool on conflicting definitions
-    NameError,  # mcap_ros2's definition parser on a bad field name
     ValueError,
     TypeError,
     KeyError,
@@ -44,8 +43,6 @@ DECODE_ERRORS: tuple[type[BaseException], ...] = (
     struct.error,
     ArithmeticError,
     RuntimeError,
-    InvalidSpecification,  # mcap_ros2's message-definition parser
-    InvalidValue,
 )
 
 Kind = Literal["protobuf", "ros2", "json"]
@@ -201,7 +198,6 @@ def _pb_search(
 
 # -- ROS 2 ----------------------------------------------------------------------------------
 
-_TYPE_RE = re.compile(r"^([A-Za-z_][\w/]*)(?:<=\d+)?(\[(?:<=)?\d*\])?$")
 
 
 @dataclass(frozen=True)
@@ -211,36 +207,85 @@ class _Ros2Field:
     name: str
 
 
-def ros2_definitions(schema_name: str, text: str) -> tuple[str, dict[str, list[_Ros2Field]]]:
-    """Parse concatenated ``ros2msg`` text; return the main type's key and all definitions."""
-    main = _ros2_key(schema_name, "")
-    defs: dict[str, list[_Ros2Field]] = {}
-    current = main
-    for i, section in enumerate(re.split(r"^={3,}\s*$", text, flags=re.MULTILINE)):
-        lines = section.splitlines()
-        key = main if i == 0 else None
-        fields: list[_Ros2Field] = []
-        for raw in lines:
-            line = raw.split("#", 1)[0].strip()
-            if not line:
-                continue
-            if line.startswith("MSG:"):
-                key = _ros2_key(line[4:].strip(), "")
-                continue
-            parts = line.split()
-            if len(parts) < 2 or "=" in line:
-                continue  # constants (NAME=VALUE) carry no data
-            m = _TYPE_RE.match(parts[0])
-            if m is None:
-                raise LogError(f"ROS 2 schema {schema_name}: cannot parse field line {raw!r}")
-            base = m.group(1)
-            pkg = (key or current).split("/")[0]
-            typ = base if base in _ROS2_PRIMITIVE else _ros2_key(base, pkg)
-            fields.append(_Ros2Field(typ, m.group(2) is not None, parts[1]))
-        if key is not None:
-            defs.setdefault(key, fields)
-            current = key
-    return main, defs
+def ros2_types(topic: str, schema_name: str, text: str) -> tuple[str, dict[str, Any]]:
+    """The types of concatenated ``ros2msg`` text, parsed by ``rosbags``: the main type's
+    name (``pkg/msg/Name``) and every definition (``rosbags``' typesdict).
+
+    Raises
+    ------
+    LogError
+        Text that is no message definition.
+    """
+    from rosbags.typesys import TypesysError, get_types_from_msg
+
+    name = _msg_name(schema_name)
+    try:
+        types = dict(get_types_from_msg(text, name))
+    except (TypesysError, RecursionError, ValueError, KeyError, IndexError) as exc:
+        raise LogError(
+            f"topic {topic}: schema {schema_name} unusable ({type(exc).__name__}: "
+            f"{_first_line(str(exc))})"
+        ) from None
+    main = next(iter(types), name)
+    return main, types
+
+
+def _msg_name(schema_name: str) -> str:
+    """A schema's name as ``rosbags`` takes it (``pkg/msg/Name``)."""
+    parts = [p for p in schema_name.replace(".", "/").split("/") if p]
+    if len(parts) >= 3:
+        return "/".join(parts)
+    if len(parts) == 2:
+        return f"{parts[0]}/msg/{parts[1]}"
+    return f"unnamed/msg/{parts[0] if parts else 'Message'}"
+
+
+def _first_line(text: str) -> str:
+    lines = text.strip().splitlines()
+    return lines[0] if lines else text
+
+
+def ros2_decoder(main: str, types: dict[str, Any]) -> Any:
+    """A decoder of the CDR payloads of type ``main`` (``rosbags``' deserialiser); its
+    failures on a payload are :class:`ValueError` (one of :data:`DECODE_ERRORS`)."""
+    from rosbags.serde import SerdeError
+    from rosbags.typesys import Stores, TypesysError, get_typestore
+
+    store = get_typestore(Stores.EMPTY)
+    store.register(types)
+
+    def decode(raw: bytes) -> Any:
+        try:
+            return store.deserialize_cdr(raw, main)
+        except (SerdeError, TypesysError) as exc:
+            raise ValueError(str(exc)) from None
+
+    return decode
+
+
+def ros2_definitions(
+    schema_name: str, text: str, topic: str = "?"
+) -> tuple[str, dict[str, list[_Ros2Field]]]:
+    """Parse concatenated ``ros2msg`` text; return the main type's key and all definitions
+    (keys ``pkg/Name``)."""
+    main, types = ros2_types(topic, schema_name, text)
+    defs = {
+        _ros2_key(name, ""): [_ros2_field(f, desc) for f, desc in fields]
+        for name, (_consts, fields) in types.items()
+    }
+    return _ros2_key(main, ""), defs
+
+
+def _ros2_field(name: str, desc: Any, array: bool = False) -> _Ros2Field:
+    """One field of a ``rosbags`` definition (node type 1 a primitive, 2 a message, 3 a
+    fixed array, 4 a sequence)."""
+    node, rest = desc
+    kind = int(node)
+    if kind == 1:
+        return _Ros2Field(str(rest[0]), array, name)
+    if kind == 2:
+        return _Ros2Field(_ros2_key(str(rest), ""), array, name)
+    return _ros2_field(name, rest[0], True)
 
 
 def _ros2_key(name: str, pkg: str) -> str:
@@ -254,7 +299,7 @@ def _ros2_key(name: str, pkg: str) -> str:
 
 def ros2_plan(topic: str, schema_name: str, text: str, field: str | None) -> FieldPlan:
     """Resolve ``field`` against a ROS 2 message definition."""
-    main, defs = ros2_definitions(schema_name, text)
+    main, defs = ros2_definitions(schema_name, text, topic)
     if main not in defs:
         raise LogError(f"topic {topic}: schema {schema_name} defines no fields")
     if field is None:
@@ -417,8 +462,8 @@ def extract(message: Any, plan: FieldPlan, kind: Kind) -> list[float] | None:
         else:
             value = getattr(value, part)
     items = value if (plan.repeated or kind == "json") and not _is_number(value) else [value]
-    if isinstance(items, (bytes, bytearray)) and kind == "ros2":
-        items = list(items)  # mcap_ros2 returns uint8[] as bytes
+    if isinstance(items, np.ndarray) and kind == "ros2":
+        items = items.tolist()  # rosbags returns primitive arrays as numpy arrays
     if isinstance(items, (bytes, bytearray, str, dict)):
         return None
     out: list[float] = []

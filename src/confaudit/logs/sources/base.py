@@ -231,7 +231,7 @@ def unrecognised(
     """The one-line refusal of a file no format reads (``lead``: what the format its
     suffix claims found wrong, e.g. ``not an MCAP file (...)``)."""
     what = looks_like(head)
-    said = f"{lead}: " if lead else ""
+    said = f"{lead or 'not an MCAP file, nor a log of another format read'}: "
     if not head:
         said = "empty file: " if not lead else said
         what = "nothing to read"

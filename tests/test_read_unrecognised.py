@@ -27,7 +27,7 @@ CASES = [
     ("flight.mcap", LFS, "a git LFS pointer"),
     ("flight.ulg", ULOG, "a PX4 ULog file (version 1), which this version does not read"),
     ("logs.zip", b"PK\x03\x04" + bytes(40), "a zip archive"),
-    ("notes.txt", "Tank levels, 2 h, Lab B\nsecond line\n".encode(), "a text file"),
+    ("notes.txt", b"Tank levels, 2 h, Lab B\nsecond line\n", "a text file"),
     ("empty.log", b"", "empty file"),
 ]
 KINDS = ["lfs", "ulog", "zip", "text", "empty"]

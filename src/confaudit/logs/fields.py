@@ -199,7 +199,6 @@ def _pb_search(
 # -- ROS 2 ----------------------------------------------------------------------------------
 
 
-
 @dataclass(frozen=True)
 class _Ros2Field:
     type: str  # primitive name or "pkg/Name"

@@ -1,5 +1,7 @@
-"""MCAP logs: the channel encodings (:mod:`.schemas`), the writer (:mod:`.write`) and the
-reader (:mod:`.read`: fast path, library fallback, salvage of damaged files).
+"""Logs: the formats read (:mod:`.sources`: MCAP, ROS 1 and ROS 2 bags, array files, one
+table), the reader onto the sample grid (:mod:`.read`; the streaming reader of MCAP files,
+:mod:`.stream`; salvage of damaged files), the channel encodings (:mod:`.schemas`) and the
+writer (:mod:`.write`).
 
 The layout is pinned in docs/log-layout.md.
 The submodules are imported explicitly (``from confaudit.logs.write import write_log``) so

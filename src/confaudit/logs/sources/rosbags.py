@@ -42,13 +42,14 @@ def _is_ros2_db3(path: Path, head: bytes) -> bool:
         con = sqlite3.connect(f"{path.resolve().as_uri()}?mode=ro", uri=True)
     except (sqlite3.Error, ValueError, OSError):
         return False
+    con.text_factory = bytes  # names in a damaged file need not be UTF-8
     try:
         rows = con.execute("SELECT name FROM sqlite_master WHERE type = 'table'").fetchall()
-    except sqlite3.Error:
+    except (sqlite3.Error, ValueError, MemoryError, OverflowError):  # a damaged schema
         return False
     finally:
         con.close()
-    return {"topics", "messages"} <= {r[0] for r in rows}
+    return {b"topics", b"messages"} <= {r[0] for r in rows}
 
 
 def _bag_dir(path: Path) -> Path | None:

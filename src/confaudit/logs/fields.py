@@ -251,7 +251,10 @@ def ros2_decoder(main: str, types: dict[str, Any]) -> Any:
     from rosbags.typesys import Stores, TypesysError, get_typestore
 
     store = get_typestore(Stores.EMPTY)
-    store.register(types)
+    try:
+        store.register(types)
+    except TypesysError as exc:  # definitions that contradict each other
+        raise ValueError(str(exc)) from None
 
     def decode(raw: bytes) -> Any:
         try:

@@ -46,6 +46,8 @@ MAX_IDENTIFY_SAMPLES = 10**7
 #: Most local worker processes of a batch (``--jobs``): each is a Python with numba and
 #: the audit's arrays, about 200 MB.
 MAX_JOBS = 1024
+#: Most threads ``exposure`` shares its tap sets among (``--workers``).
+MAX_WORKERS = 256
 #: Largest model file (and ``model.toml`` attachment) read, in bytes: a model at
 #: :data:`MAX_DIMENSION` written by ``dumps_model`` takes well under 2 MB.
 MAX_MODEL_BYTES = 16 << 20
@@ -57,6 +59,15 @@ MAX_ENTRY = 1e100
 MAX_RESULT_BYTES = 64 << 20
 #: Free space left on the target's filesystem after a recording, in bytes.
 DISK_RESERVE = 64 << 20
+#: Most nodes the aliases of a ROS 2 bag's ``metadata.yaml`` may add when expanded
+#: (rosbag2 writes no aliases; a "billion laughs" document adds 10**9 from 1.6 kB).
+MAX_YAML_ALIAS_NODES = 100_000
+#: Largest value (a message payload, a definition) one ``.db3`` query may return, in bytes.
+MAX_DB3_VALUE_BYTES = 1 << 28
+#: Time SQLite may take over one ``.db3`` of a bag: this many seconds, plus one second per
+#: :data:`DB3_BYTES_PER_SECOND` of the database.
+DB3_QUERY_SECONDS = 60.0
+DB3_BYTES_PER_SECOND = 8 << 20
 
 
 def _integer(value: Any) -> bool:
@@ -90,6 +101,15 @@ def check_jobs(jobs: int) -> None:
     """Raise :class:`ConfauditError` unless ``1 <= jobs <= MAX_JOBS``."""
     if not _integer(jobs) or not 1 <= jobs <= MAX_JOBS:
         raise ConfauditError(f"must be between 1 and {MAX_JOBS}, got {jobs!r}", parameter="jobs")
+
+
+def check_workers(workers: int | None) -> None:
+    """Raise :class:`ConfauditError` unless ``workers`` is ``None`` (the cores) or
+    ``1 <= workers <= MAX_WORKERS``."""
+    if workers is not None and (not _integer(workers) or not 1 <= workers <= MAX_WORKERS):
+        raise ConfauditError(
+            f"must be between 1 and {MAX_WORKERS}, got {workers!r}", parameter="workers"
+        )
 
 
 def check_draws(draws: int) -> None:

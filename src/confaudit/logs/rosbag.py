@@ -29,6 +29,8 @@ from confaudit.logs.rosbag1_walk import MAGIC as ROS1_MAGIC
 from confaudit.logs.rosbag1_walk import walk_bag
 from confaudit.logs.rosbag2_db3 import (
     BagInfo,
+    bag_part,
+    db3_tables,
     decompress_file,
     parse_metadata_yaml,
     read_db3,
@@ -110,12 +112,49 @@ def _library(kind: BagKind, path: Path) -> BagRead | None:
     try:
         from rosbags.rosbag2 import Reader as Reader2
 
-        if path.is_dir() and not (path / METADATA_YAML).is_file():
+        if not path.is_dir() or not _library_may_read(path):
             return None  # the library needs metadata.yaml; the salvage reader does not
         with Reader2(path) as r2:
             return _collect(kind, r2.connections, r2.messages())
+    except LogError:
+        raise
     except Exception:  # any failure of the library sends the bag to salvage
         return None
+
+
+def _library_may_read(path: Path) -> bool:
+    """Whether the ``rosbags`` reader may be given the bag directory ``path``.
+
+    Not when its ``metadata.yaml`` is missing or refused (the salvage reader reads the bag
+    without it), names a file by more than its name (``rosbags`` would read another file
+    than the one named) or when a database holds anything under the reader's table names
+    that is not a plain table (the library would run its SQL): the salvage reader reads
+    those, on its bounded connection. File-compressed databases are the library's.
+
+    Raises
+    ------
+    LogError
+        ``metadata.yaml`` names a file outside the bag, or a database's ``messages`` or
+        ``topics`` is not a plain table.
+    """
+    meta = path / METADATA_YAML
+    if not meta.is_file():
+        return False
+    try:
+        info = parse_metadata_yaml(meta.read_text(encoding="utf-8", errors="replace"))
+    except LogError:
+        return False
+    parts = [bag_part(path, f) for f in info.files]
+    if any(Path(f).name != f for f in info.files):
+        return False
+    if info.storage != "sqlite3" or info.compression_mode == "file":
+        return True
+    for f in parts:
+        if f.suffix == ".db3" and f.is_file():
+            checked = db3_tables(f)
+            if checked is None or checked[1]:
+                return False
+    return True
 
 
 def _collect(kind: BagKind, connections: Any, messages: Any) -> BagRead:
@@ -222,7 +261,7 @@ def _db3_files(path: Path, info: BagInfo) -> list[Path]:
     if not path.is_dir():
         return [path]
     if info.files:
-        files = [path / f for f in info.files]
+        files = [bag_part(path, f) for f in info.files]
         missing = [f.name for f in files if not f.is_file()]
         if missing:
             raise LogError(
@@ -232,7 +271,7 @@ def _db3_files(path: Path, info: BagInfo) -> list[Path]:
     found = sorted(path.glob("*.db3"), key=_split_order)
     if not found:
         raise LogError(f"{path}: no .db3 file in the bag directory")
-    return found
+    return [bag_part(path, f.name) for f in found]
 
 
 def _split_order(p: Path) -> tuple[str, int]:

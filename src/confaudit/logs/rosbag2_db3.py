@@ -11,22 +11,46 @@ from there the rows it can still reach are probed at doubling distances. Its pag
 what the damage report counts as chunks. ``metadata.yaml`` (rosbag2's bag information) is
 parsed as YAML data only; it gives the files of a bag, its compression, and the start,
 duration and message count that tell how much of the bag a damaged database lost.
+
+Nothing in a bag is executed or reaches outside it: ``metadata.yaml`` may not expand
+aliases beyond :data:`~confaudit.limits.MAX_YAML_ALIAS_NODES` nodes (a "billion laughs"
+document is refused before anything is built from it), the files it names must lie inside
+the bag directory (:func:`bag_part`), and of a database only plain tables are read
+(:func:`check_tables`: a view, a virtual table or a generated column under the names the
+reader uses would run the bag's SQL), on a read-only connection whose every statement has
+a deadline and lets SIGINT and SIGTERM through (:class:`Deadline`), and whose values are
+bounded by :data:`~confaudit.limits.MAX_DB3_VALUE_BYTES`.
 """
 
 from __future__ import annotations
 
+import os
 import sqlite3
+import time
 from dataclasses import dataclass, field
+from pathlib import Path, PurePosixPath
 from typing import Any
+from urllib.parse import quote
 
 import zstandard
 
 from confaudit.errors import LogError
+from confaudit.limits import (
+    DB3_BYTES_PER_SECOND,
+    DB3_QUERY_SECONDS,
+    MAX_DB3_VALUE_BYTES,
+    MAX_YAML_ALIAS_NODES,
+)
 from confaudit.logs.bagtypes import BagConnection, BagRead, DefinitionFormat
 
 SQLITE_MAGIC = b"SQLite format 3\x00"
 #: Rows probed past a page SQLite cannot read: distances 1, 2, 4, ... up to this.
 _PROBE_LIMIT = 1 << 24
+#: The tables the reader queries, and whether a bag is unreadable without them.
+ESSENTIAL_TABLES = ("messages", "topics")
+OPTIONAL_TABLES = ("message_definitions", "schema", "metadata")
+#: Virtual-machine steps between two looks at the clock (and at a pending signal).
+_PROGRESS_STEPS = 10_000
 
 
 @dataclass(frozen=True)
@@ -54,8 +78,12 @@ def parse_metadata_yaml(text: str) -> BagInfo:
     from ruamel.yaml import YAML
     from ruamel.yaml.error import YAMLError
 
+    yaml = YAML(typ="safe", pure=True)
     try:
-        doc = YAML(typ="safe", pure=True).load(text)
+        _check_aliases(yaml.compose(text))
+        doc = yaml.load(text)
+    except LogError:
+        raise
     except (YAMLError, ValueError, RecursionError) as exc:
         raise LogError(f"metadata.yaml is not YAML ({type(exc).__name__})") from None
     info = doc.get("rosbag2_bagfile_information") if isinstance(doc, dict) else None
@@ -75,7 +103,8 @@ def parse_metadata_yaml(text: str) -> BagInfo:
             count = nested(f, "message_count")
             if start is not None and dur is not None and count is not None:
                 spans[f["path"]] = (start, start + dur, count)
-    files = tuple(str(p) for p in info.get("relative_file_paths") or [] if isinstance(p, str))
+    named = info.get("relative_file_paths")
+    files = tuple(p for p in named if isinstance(p, str)) if isinstance(named, list) else ()
     return BagInfo(
         storage=str(info.get("storage_identifier") or ""),
         files=files,
@@ -86,6 +115,209 @@ def parse_metadata_yaml(text: str) -> BagInfo:
         duration_ns=nested(info, "duration", "nanoseconds"),
         file_spans=spans,
     )
+
+
+def _check_aliases(root: Any) -> None:
+    """Raise :class:`LogError` when the composed document's aliases expand to more than
+    :data:`MAX_YAML_ALIAS_NODES` nodes beyond the document's own, or refer to themselves.
+
+    An alias is the node it names (ruamel composes it as the same object), so the size of
+    the expanded tree is counted per distinct node, once, in a walk over the graph: a
+    document of nested aliases (``a: &a [x, x, ...]``, ``b: &b [*a, *a, ...]``, ...) has
+    few nodes and an exponential expansion, which ``str`` or any walk of the loaded data
+    would take forever to produce.
+    """
+    from ruamel.yaml.nodes import MappingNode, SequenceNode
+
+    def children(node: Any) -> list[Any]:
+        if isinstance(node, MappingNode):
+            return [x for pair in node.value for x in pair]
+        if isinstance(node, SequenceNode):
+            return list(node.value)
+        return []
+
+    size: dict[int, int] = {}  # node id -> nodes of its expanded tree
+    distinct = 0
+    stack: list[tuple[Any, bool]] = [(root, False)] if root is not None else []
+    open_: set[int] = set()
+    while stack:
+        node, done = stack.pop()
+        key = id(node)
+        if done:
+            open_.discard(key)
+            size[key] = 1 + sum(size[id(c)] for c in children(node))
+            if size[key] - distinct > MAX_YAML_ALIAS_NODES:
+                raise LogError(
+                    f"metadata.yaml: its aliases expand beyond {MAX_YAML_ALIAS_NODES} nodes "
+                    "(refused)"
+                )
+            continue
+        if key in size:
+            continue
+        if key in open_:
+            raise LogError("metadata.yaml: an alias refers to itself (refused)")
+        open_.add(key)
+        distinct += 1
+        stack.append((node, True))
+        stack.extend((c, False) for c in children(node) if id(c) not in size)
+
+
+def bag_part(bag: Path, name: str) -> Path:
+    """The file ``name`` (from ``metadata.yaml``'s ``relative_file_paths``) of the bag
+    directory ``bag``, when it lies inside it.
+
+    Raises
+    ------
+    LogError
+        An absolute path, a ``..`` component, or a path that symbolic links lead out of
+        the bag directory: a bag's parts are inside it (as ``rosbags`` reads them).
+    """
+    pure = PurePosixPath(name)
+    outside = pure.is_absolute() or ".." in pure.parts or "\\" in name or not pure.parts
+    target = bag / name
+    if not outside:
+        root = os.path.realpath(bag)
+        outside = not os.path.realpath(target).startswith(root.rstrip(os.sep) + os.sep)
+    if outside:
+        raise LogError(f"{bag}: metadata.yaml names {name!r}, outside the bag directory: refused")
+    return target
+
+
+class Deadline:
+    """A connection's progress handler: SQLite's work on one database ends by the
+    deadline, and a stop signal (SIGINT, SIGTERM) arriving during a long statement ends
+    it too.
+
+    SQLite calls the handler every :data:`_PROGRESS_STEPS` virtual-machine steps; Python
+    runs a pending signal handler there, and the ``sqlite3`` module turns any exception
+    (the :class:`KeyboardInterrupt` of the command line's handler) into an aborted
+    statement. :meth:`stopped` tells, from the ``OperationalError`` that comes out, what
+    ended it: raised again as the deadline's :class:`LogError` or as the interrupt.
+    """
+
+    def __init__(self, con: sqlite3.Connection, name: str, seconds: float) -> None:
+        self.name = name
+        self.seconds = seconds
+        self.end = time.monotonic() + seconds
+        self.late = False
+        con.set_progress_handler(self, _PROGRESS_STEPS)
+
+    def __call__(self) -> int:
+        if time.monotonic() > self.end:
+            self.late = True
+            return 1
+        return 0
+
+    def stopped(self, exc: BaseException) -> None:
+        """Raise what ended the statement when ``exc`` is an abort of this handler."""
+        if not isinstance(exc, sqlite3.OperationalError) or "interrupt" not in str(exc):
+            return
+        if self.late:
+            raise LogError(
+                f"{self.name}: SQLite did not finish within {self.seconds:.0f} s (refused)"
+            ) from None
+        raise KeyboardInterrupt
+
+
+def db3_seconds(size: int) -> float:
+    """The time SQLite may take over a database of ``size`` bytes."""
+    return DB3_QUERY_SECONDS + size / DB3_BYTES_PER_SECOND
+
+
+def guard_connection(con: sqlite3.Connection, name: str, seconds: float) -> Deadline:
+    """Bound what ``con`` may do: no writes, values of at most
+    :data:`MAX_DB3_VALUE_BYTES`, and all its work within ``seconds`` (the
+    :class:`Deadline` returned)."""
+    con.setlimit(sqlite3.SQLITE_LIMIT_LENGTH, MAX_DB3_VALUE_BYTES)
+    con.execute("PRAGMA query_only = 1")
+    con.execute("PRAGMA trusted_schema = 0")
+    return Deadline(con, name, seconds)
+
+
+def check_tables(
+    con: sqlite3.Connection, name: str, deadline: Deadline
+) -> tuple[tuple[str, ...], tuple[str, ...]]:
+    """The tables of the reader that are plain tables, and the optional ones
+    (``message_definitions``, ...) present but left unread; raise when ``messages`` or
+    ``topics`` is anything but a plain table.
+
+    A plain table is a ``CREATE TABLE`` of ``sqlite_master`` without generated columns:
+    a view (or a virtual table, or a generated column) would run the bag's own SQL on
+    every read, which can take forever (a recursive CTE) or produce a value of any size
+    (``zeroblob``). Anything under an optional table's name that is not a plain table is
+    left unread.
+
+    Raises
+    ------
+    LogError
+        ``messages`` or ``topics`` is missing or not a plain table.
+    sqlite3.DatabaseError, UnicodeDecodeError
+        SQLite cannot read the schema.
+    """
+    wanted = ESSENTIAL_TABLES + OPTIONAL_TABLES
+    try:
+        rows = con.execute(
+            "SELECT type, name, sql FROM sqlite_master WHERE lower(name) IN "
+            f"({', '.join('?' * len(wanted))})",
+            wanted,
+        ).fetchall()
+    except (sqlite3.DatabaseError, UnicodeDecodeError) as exc:
+        deadline.stopped(exc)
+        raise
+    kinds: dict[str, list[str]] = {}
+    for kind, table, sql in rows:
+        virtual = kind == "table" and not str(sql or "").lstrip().upper().startswith("CREATE TABLE")
+        kinds.setdefault(str(table).lower(), []).append("virtual table" if virtual else str(kind))
+    good, odd = [], []
+    for table in wanted:
+        seen = kinds.get(table, [])
+        if seen == ["table"] and not _generated(con, table, deadline):
+            good.append(table)
+        elif table in OPTIONAL_TABLES and seen:
+            odd.append(table)
+        elif table in ESSENTIAL_TABLES:
+            if not seen:
+                raise LogError(f"{name}: no {table} table: not a rosbag2 database")
+            what = "a table with generated columns" if seen == ["table"] else "a " + seen[0]
+            what = next((f"a {k}" for k in seen if k != "table"), what)
+            raise LogError(
+                f"{name}: its {table} is {what}, not a plain table: SQL in a bag is never "
+                "run (refused)"
+            )
+    return tuple(good), tuple(odd)
+
+
+def _generated(con: sqlite3.Connection, table: str, deadline: Deadline) -> bool:
+    """Whether ``table`` has a generated column (``table_xinfo``'s hidden 2 or 3)."""
+    try:
+        return any(r[6] in (2, 3) for r in con.execute(f"PRAGMA table_xinfo({table})"))
+    except (sqlite3.DatabaseError, UnicodeDecodeError) as exc:
+        deadline.stopped(exc)
+        return True
+
+
+def db3_tables(path: Path) -> tuple[tuple[str, ...], tuple[str, ...]] | None:
+    """:func:`check_tables` of the ``.db3`` file at ``path``, opened read-only and
+    immutable; ``None`` when SQLite cannot open it (the salvage reader then reads it from
+    its bytes).
+
+    Raises
+    ------
+    LogError
+        ``messages`` or ``topics`` is not a plain table.
+    """
+    uri = f"file:{quote(os.path.abspath(path))}?mode=ro&immutable=1"
+    try:
+        con = sqlite3.connect(uri, uri=True)
+    except sqlite3.DatabaseError:
+        return None
+    try:
+        deadline = guard_connection(con, path.name, db3_seconds(os.path.getsize(path)))
+        return check_tables(con, path.name, deadline)
+    except (sqlite3.DatabaseError, UnicodeDecodeError):
+        return None
+    finally:
+        con.close()
 
 
 def decompress_file(data: bytes) -> tuple[bytes, bool]:
@@ -122,16 +354,25 @@ class _Db:
         # a damaged page can hold any bytes in a TEXT column (names sqlite3 still decodes
         # strictly: hence UnicodeDecodeError beside DatabaseError below)
         self.con.text_factory = lambda raw: raw.decode("utf-8", "replace")
+        self.deadline = guard_connection(self.con, name, db3_seconds(len(data)))
         try:
             self.con.deserialize(bytes(image))
             self.con.execute("PRAGMA query_only = 1")
         except (sqlite3.DatabaseError, UnicodeDecodeError) as exc:
+            self.deadline.stopped(exc)
             raise LogError(f"{name}: SQLite cannot open it ({exc})") from None
+        try:
+            self.tables, self.ignored = check_tables(self.con, name, self.deadline)
+        except (sqlite3.DatabaseError, UnicodeDecodeError) as exc:
+            raise LogError(f"{name}: SQLite cannot read its schema ({exc})") from None
 
     def columns(self, table: str) -> list[str]:
+        if table not in self.tables:
+            return []  # missing, or not a plain table: never queried
         try:
             return [str(r[1]) for r in self.con.execute(f"PRAGMA table_info({table})")]
-        except (sqlite3.DatabaseError, UnicodeDecodeError):
+        except (sqlite3.DatabaseError, UnicodeDecodeError) as exc:
+            self.deadline.stopped(exc)
             return []
 
 
@@ -158,6 +399,8 @@ def read_db3(
         bag.chunks_lost += max(0, db.pages_stated - db.pages_in_file)
     else:
         bag.chunks_total = None
+    if "message_definitions" in db.ignored:
+        bag.notes.append(f"{name}: its message_definitions is not a plain table: ignored")
     local = _topics(db, name, bag, ids)
     count = 0
     last = 0  # the last id read
@@ -207,6 +450,7 @@ def _topics(db: _Db, name: str, bag: BagRead, ids: dict[str, int]) -> dict[int, 
     try:
         rows = db.con.execute("SELECT id, name, type, serialization_format FROM topics").fetchall()
     except (sqlite3.DatabaseError, UnicodeDecodeError) as exc:
+        db.deadline.stopped(exc)
         raise LogError(f"{name}: its topics table is unreadable ({exc})") from None
     local: dict[int, int] = {}
     for tid, topic, msgtype, fmt in rows:
@@ -235,7 +479,8 @@ def _definitions(db: _Db) -> dict[str, tuple[str, DefinitionFormat]]:
         rows = db.con.execute(
             "SELECT topic_type, encoding, encoded_message_definition FROM message_definitions"
         ).fetchall()
-    except (sqlite3.DatabaseError, UnicodeDecodeError):
+    except (sqlite3.DatabaseError, UnicodeDecodeError) as exc:
+        db.deadline.stopped(exc)
         return {}
     out: dict[str, tuple[str, DefinitionFormat]] = {}
     for typ, enc, text in rows:
@@ -255,6 +500,7 @@ def _rows_from(db: _Db, last: int) -> tuple[list[tuple[Any, ...]], str | None]:
         for row in cur:
             rows.append(row)
     except (sqlite3.DatabaseError, UnicodeDecodeError) as exc:
+        db.deadline.stopped(exc)
         return rows, str(exc)
     return rows, None
 
@@ -267,7 +513,8 @@ def _probe(db: _Db, last: int) -> int | None:
             row = db.con.execute(
                 "SELECT id FROM messages WHERE id >= ? ORDER BY id LIMIT 1", (last + step,)
             ).fetchone()
-        except (sqlite3.DatabaseError, UnicodeDecodeError):
+        except (sqlite3.DatabaseError, UnicodeDecodeError) as exc:
+            db.deadline.stopped(exc)
             step *= 2
             continue
         return None if row is None else int(row[0])

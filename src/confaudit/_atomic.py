@@ -1,13 +1,18 @@
 """Atomic file output: write beside the target under a temporary name, then rename.
 
 A crash at any point leaves either the old file or the complete new one under the
-requested name, never a truncated one.
+requested name, never a truncated one. An output is a regular file or a new path: a
+device, a FIFO, a socket or a directory under the name is refused whatever ``force`` says
+(renaming a file over ``/dev/null`` would replace the device node), and a write that fails
+(a full disk, a file-size limit) is an :class:`OutputError` with the temporary file
+removed.
 """
 
 from __future__ import annotations
 
 import contextlib
 import os
+import stat
 import tempfile
 from collections.abc import Iterator
 from pathlib import Path
@@ -32,10 +37,34 @@ def _check_writable(target: Path, force: bool) -> None:
         raise OutputError(f"{target}: directory {parent} does not exist")
     if not os.access(parent, os.W_OK | os.X_OK):
         raise OutputError(f"{target}: directory {parent} is not writable")
-    if target.is_dir():
-        raise OutputError(f"{target}: is a directory")
+    check_replaceable(target)
     if not force and target.exists():
         raise OutputError(f"{target}: exists already, not overwritten", fix="force")
+
+
+def check_replaceable(target: Path) -> None:
+    """Raise :class:`OutputError` when ``target`` (its links followed) exists and is not a
+    regular file: an output never replaces a device node, a FIFO, a socket or a folder."""
+    try:
+        mode = os.stat(target).st_mode
+    except FileNotFoundError:
+        return  # a new path (or a dangling link, replaced by the file)
+    if stat.S_ISREG(mode):
+        return
+    kind = (
+        "a directory"
+        if stat.S_ISDIR(mode)
+        else "a FIFO (named pipe)"
+        if stat.S_ISFIFO(mode)
+        else "a socket"
+        if stat.S_ISSOCK(mode)
+        else "a device"
+        if stat.S_ISCHR(mode) or stat.S_ISBLK(mode)
+        else "not a regular file"
+    )
+    raise OutputError(
+        f"{target}: is {kind}: an output is written to a regular file or a new path only"
+    )
 
 
 @contextlib.contextmanager
@@ -55,8 +84,14 @@ def atomic_path(target: str | os.PathLike[str], *, force: bool = True) -> Iterat
     os.close(fd)
     tmp = Path(tmp_name)
     try:
-        yield tmp
+        try:
+            yield tmp
+        except OutputError:
+            raise
+        except OSError as exc:  # the writer's own write failed: full disk, size limit
+            raise OutputError(f"{target}: cannot write ({exc.strerror or exc})") from None
         os.chmod(tmp, 0o644)
+        check_writable(final, force=True)  # what the name is now, just before the rename
         try:
             os.replace(tmp, final)
         except OSError as exc:

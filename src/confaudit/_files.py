@@ -5,7 +5,9 @@ forever (or never end), so they are refused before a byte is read: the file is o
 non-blocking and judged by ``fstat`` on the open descriptor, which leaves no window for a
 swap between the check and the read. A path that resolves to an input file (the same
 name, a symbolic link or a hard link to it: the same ``st_dev, st_ino``) is refused as an
-output, whatever ``force`` says: an output never replaces what the work reads.
+output, whatever ``force`` says: an output never replaces what the work reads. Nor do two
+outputs of one command name the same file (:func:`check_distinct`), a Markdown report's
+figures (``STEM-*.png`` beside ``STEM.md``) included.
 """
 
 from __future__ import annotations
@@ -133,5 +135,38 @@ def check_not_inputs(
                 raise OutputError(
                     f"{os.fspath(out)} is inside the input {shown}: an output never overwrites "
                     "an input",
+                    parameter=parameter,
+                )
+
+
+def check_distinct(
+    outputs: Iterable[tuple[str | None, str | os.PathLike[str]]],
+) -> None:
+    """Raise :class:`OutputError` when two of one command's ``outputs`` are the same file.
+
+    ``outputs`` are ``(parameter, path)`` pairs, compared as :func:`check_not_inputs`
+    compares (resolved paths, device and inode). A Markdown report (``STEM.md``) writes
+    its figures beside it as ``STEM-<figure>.png``: another output of that form in the
+    report's directory is the same file as one of them.
+    """
+    seen: list[tuple[str | None, str, str, tuple[int, int] | None]] = []
+    for parameter, out in outputs:
+        shown = os.fspath(out)
+        where, ident = _identity(Path(out))
+        for _, other, o_where, o_ident in seen:
+            if where == o_where or (ident is not None and ident == o_ident):
+                raise OutputError(
+                    f"{shown}: the same file is asked for twice ({other})", parameter=parameter
+                )
+        seen.append((parameter, shown, where, ident))
+    for _, report, r_where, _ in seen:
+        if not r_where.lower().endswith(".md"):
+            continue
+        folder, stem = os.path.split(r_where[:-3])
+        for parameter, shown, where, _ in seen:
+            head, name = os.path.split(where)
+            if head == folder and name.startswith(f"{stem}-") and name.lower().endswith(".png"):
+                raise OutputError(
+                    f"{shown}: the report {report} writes its figures there ({stem}-*.png)",
                     parameter=parameter,
                 )

@@ -33,6 +33,7 @@ from confaudit.maths.simulate import Block
 from confaudit.maths.simulate import simulate as _simulate
 from confaudit.maths.theory import TheoryOptions, TheoryResult
 from confaudit.model import file
+from confaudit.model.channels import tap_spec
 from confaudit.model.records import Model
 from confaudit.workflows.access import AccessRequest, check_model
 from confaudit.workflows.audit_file import Selection, audit_file
@@ -129,14 +130,7 @@ def check(
         A matrix equation could not be solved to the required accuracy.
     """
     options = _theory_options(epsilon, min_residual, unit_circle_tol, horizon, backend)
-    request = AccessRequest(
-        None if sensors is None else (sensors if isinstance(sensors, str) else tuple(sensors)),
-        None
-        if actuators is None
-        else (actuators if isinstance(actuators, str) else tuple(actuators)),
-        estimate,
-        lag,
-    )
+    request = _request(sensors, actuators, estimate, lag)
     return check_model(_model(model)[0], request, options).result
 
 
@@ -382,10 +376,12 @@ def _request(
     estimate: str,
     lag: int,
 ) -> AccessRequest:
-    def taps(v: str | Sequence[int] | None) -> str | tuple[int, ...] | None:
-        return v if v is None or isinstance(v, str) else tuple(v)
-
-    return AccessRequest(taps(sensors), taps(actuators), estimate, lag)
+    return AccessRequest(
+        tap_spec(sensors, "sensors"),
+        tap_spec(actuators, "actuators"),
+        estimate,
+        lag,
+    )
 
 
 def _theory_options(

@@ -46,6 +46,11 @@ MAX_IDENTIFY_SAMPLES = 10**7
 #: Most local worker processes of a batch (``--jobs``): each is a Python with numba and
 #: the audit's arrays, about 200 MB.
 MAX_JOBS = 1024
+#: Most rows of the arrays an in-memory audit (``audit_arrays``) takes: each row costs a
+#: few hundred bytes across the estimators' traces, about 2 GB at the bound.
+MAX_ARRAY_ROWS = 10**7
+#: Largest log time, in nanoseconds (an unsigned 64-bit integer).
+_MAX_TIME = (1 << 64) - 1
 #: Most threads ``exposure`` shares its tap sets among (``--workers``).
 MAX_WORKERS = 256
 #: Largest model file (and ``model.toml`` attachment) read, in bytes: a model at
@@ -169,6 +174,36 @@ def check_sample_time(
             f"between {MIN_SAMPLE_TIME:g} s and {MAX_SAMPLE_TIME:g} s)"
         )
     return out
+
+
+def check_log_times(
+    t0_ns: Any, samples: int, sample_time: float, error: type[ConfauditError] = RecordError
+) -> None:
+    """Raise ``error`` unless ``samples`` samples ``sample_time`` apart from ``t0_ns`` all
+    have log times in an unsigned 64-bit nanosecond clock (the last below ``2**64``)."""
+    if not _integer(t0_ns) or t0_ns < 0:
+        raise error(f"t0_ns: must be an integer >= 0, got {_short(t0_ns)}")
+    span = (samples - 1) * float(sample_time) * 1e9
+    if not math.isfinite(span) or span > _MAX_TIME:
+        raise error(
+            f"sample_time: {samples} samples of {sample_time:g} s do not fit an unsigned "
+            "64-bit nanosecond clock"
+        )
+    last = int(t0_ns) + round(span)
+    if last > _MAX_TIME:
+        raise error(
+            f"t0_ns: the last sample's log time ({last} ns) does not fit an unsigned 64-bit time"
+        )
+
+
+def check_array_rows(rows: int, error: type[ConfauditError] = RecordError) -> None:
+    """Raise ``error`` when arrays of ``rows`` samples are more than an in-memory audit
+    holds (:data:`MAX_ARRAY_ROWS`)."""
+    if rows > MAX_ARRAY_ROWS:
+        raise error(
+            f"{rows} rows, more than the {MAX_ARRAY_ROWS:.0e} an in-memory audit holds "
+            "(audit_log streams a log of any length)"
+        )
 
 
 def check_model_bytes(size: int, source: str) -> None:

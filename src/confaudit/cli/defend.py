@@ -9,7 +9,7 @@ from pathlib import Path
 from typing import Any
 
 from confaudit import _atomic
-from confaudit._files import check_not_inputs
+from confaudit._files import check_distinct, check_not_inputs
 from confaudit.cli.check import add_theory_options, theory_options
 from confaudit.errors import DefenceError, OutputError
 from confaudit.maths.defence.design import (
@@ -146,6 +146,7 @@ def run(args: argparse.Namespace) -> int:
     model, path = open_model(args.model)
     outputs = [(k, v) for k, v in (("output", args.output), ("plot", args.plot)) if v is not None]
     check_not_inputs(outputs, [path])
+    check_distinct(outputs)
     if args.output is not None:
         _atomic.check_writable(Path(args.output), force=args.force)
     if args.plot is not None:

@@ -57,7 +57,7 @@ def register(sub: Any) -> None:
 def run(args: argparse.Namespace) -> int:
     single_threaded_blas()
     from confaudit import _atomic
-    from confaudit._files import check_not_inputs
+    from confaudit._files import check_distinct, check_not_inputs
     from confaudit.errors import ModelError
     from confaudit.limits import check_draws, check_identify_samples
     from confaudit.maths.robustness import LEVELS
@@ -69,6 +69,7 @@ def run(args: argparse.Namespace) -> int:
 
     outputs = [(k, Path(v)) for k, v in (("json", args.json), ("report", args.report)) if v]
     check_not_inputs(outputs, [resolve_model_path(name) for name in args.models])
+    check_distinct(outputs)
     if args.report:
         report_format(args.report)
     for _, path in outputs:

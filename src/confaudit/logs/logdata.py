@@ -7,7 +7,6 @@ details that the audit JSON puts beside ``damaged``.
 
 from __future__ import annotations
 
-import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field, fields
 from types import MappingProxyType
@@ -18,6 +17,7 @@ import numpy.typing as npt
 
 from confaudit._validate import finite_rows
 from confaudit.errors import ArrayError, LogError
+from confaudit.limits import check_array_rows, check_log_times, check_sample_time
 from confaudit.logs.fastpath import F64Array
 from confaudit.logs.grid import BoolArray, missing_ranges
 from confaudit.logs.importmeta import parse_y_offset_text
@@ -317,14 +317,13 @@ class LogData(LogInfo):
             than expected, a sample time or ``t0_ns`` out of range, or no usable row of
             ``y``.
         """
-        if isinstance(sample_time, bool) or not (
-            isinstance(sample_time, int | float) and math.isfinite(sample_time) and sample_time > 0
-        ):
-            raise ArrayError(
-                f"sample_time: must be a positive number of seconds, got {sample_time!r}"
-            )
-        if isinstance(t0_ns, bool) or not isinstance(t0_ns, int | np.integer) or t0_ns < 0:
-            raise ArrayError(f"t0_ns: must be an integer >= 0, got {t0_ns!r}")
+        sample_time = check_sample_time(sample_time, "sample_time", ArrayError)
+        try:  # the length, before any copy of a (broadcast) view
+            rows = int(np.shape(y)[0]) if np.ndim(y) else 0
+        except (ValueError, TypeError):
+            rows = 0  # ragged or not numbers: _signal says which
+        check_array_rows(rows, ArrayError)
+        check_log_times(t0_ns, max(rows, 1), sample_time, ArrayError)
         Y = _signal(y, "y", expected_dims)
         samples = int(Y.shape[0])
         others: dict[str, F64Array | None] = {}

@@ -23,7 +23,6 @@ from __future__ import annotations
 
 import hashlib
 import json
-import math
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import IO, Protocol
@@ -34,7 +33,7 @@ import numpy.typing as npt
 from confaudit._validate import FloatArray
 from confaudit._version import __version__
 from confaudit.errors import ModelError, RecordError
-from confaudit.limits import check_sample_time, check_steps
+from confaudit.limits import check_log_times, check_sample_time, check_steps
 from confaudit.logs._writekernels import (
     MESSAGE_HEAD,
     SLACK,
@@ -83,7 +82,6 @@ ZSTD_LEVEL = 1
 #: The Header record's ``library`` field.
 LIBRARY = f"confaudit/{__version__}"
 #: Log times are uint64 nanoseconds.
-_MAX_TIME = (1 << 64) - 1
 
 
 class SampleBlock(Protocol):
@@ -137,19 +135,7 @@ def bytes_bound(samples: int, widths: Iterable[int], encoding: Encoding) -> int:
 
 def check_t0(t0_ns: int, steps: int, sample_time: float) -> None:
     """Raise :class:`RecordError` unless every log time fits a uint64."""
-    if isinstance(t0_ns, bool) or not isinstance(t0_ns, int | np.integer) or t0_ns < 0:
-        raise RecordError(f"t0_ns: must be an integer >= 0, got {t0_ns!r}")
-    span = (steps - 1) * float(sample_time) * 1e9
-    if not math.isfinite(span) or span > _MAX_TIME:
-        raise RecordError(
-            f"sample_time: {steps} samples of {sample_time:g} s do not fit an unsigned 64-bit "
-            "nanosecond clock"
-        )
-    last = int(t0_ns) + round(span)
-    if last > _MAX_TIME:
-        raise RecordError(
-            f"t0_ns: the last sample's log time ({last} ns) does not fit an unsigned 64-bit time"
-        )
+    check_log_times(t0_ns, steps, sample_time, RecordError)
 
 
 def write_log(

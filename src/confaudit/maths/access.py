@@ -30,7 +30,7 @@ from confaudit import limits
 from confaudit._validate import FloatArray, frozen
 from confaudit.errors import ModelError
 from confaudit.maths.closedloop import ClosedLoop
-from confaudit.model.channels import channel_names, resolve_channels
+from confaudit.model.channels import channel_names, resolve_channels, tap_spec
 from confaudit.model.records import Model
 
 #: Fixed lag of the smoother when none is given (``--lag``).
@@ -165,10 +165,14 @@ def _channels(symbol: str, idx: tuple[int, ...], names: list[str]) -> str:
 class AccessRequest:
     """An attacker as the user writes it (strings or index lists; ``None``: default)."""
 
-    sensors: str | tuple[int, ...] | None = None
-    actuators: str | tuple[int, ...] | None = None
+    sensors: str | tuple[int | str, ...] | None = None
+    actuators: str | tuple[int | str, ...] | None = None
     estimate: Estimate | str = Estimate.PREDICTOR
     lag: int = DEFAULT_LAG
+
+    def __post_init__(self) -> None:
+        tap_spec(self.sensors, "sensors")
+        tap_spec(self.actuators, "actuators")
 
     def resolve(self, model: Model) -> Access:
         """The :class:`Access` this names in ``model``.
@@ -196,7 +200,14 @@ class AccessRequest:
         actuators = resolve_channels(
             wanted, c.n_u or 0, names_u, parameter="actuators", default_all=False
         )
-        access = Access(sensors, actuators, Estimate(self.estimate), self.lag)
+        try:
+            estimate = Estimate(self.estimate)
+        except ValueError:
+            have = ", ".join(e.value for e in Estimate)
+            raise ModelError(
+                f"expected one of {have}, got {self.estimate!r}", parameter="estimate"
+            ) from None
+        access = Access(sensors, actuators, estimate, self.lag)
         access.check(model)
         return access
 

@@ -162,13 +162,16 @@ def exposure(
     """Judge every tap set of ``model`` for ``estimate`` (see module docstring).
 
     ``workers`` threads share the tap sets (the numba kernel releases the GIL); the
-    default is the machine's core count.
+    default is the machine's core count, the bound :data:`~confaudit.limits.MAX_WORKERS`.
 
     Raises
     ------
     ModelError
         More than :data:`MAX_CHANNELS` channels.
+    ConfauditError
+        ``workers`` outside ``1 .. MAX_WORKERS``.
     """
+    limits.check_workers(workers)
     check_size(model)
     p, m = channel_count(model)
     judge = Attackers(model, options or TheoryOptions())

@@ -236,7 +236,18 @@ def bundled_model_path(name: str) -> Path:
 
 
 def resolve_model_path(arg: str | os.PathLike[str]) -> Path:
-    """``arg`` itself when it exists, else the bundled model of that name."""
+    """``arg`` itself when it exists, else the bundled model of that name.
+
+    Raises
+    ------
+    ModelError
+        ``arg`` is no path or name (``None``, a number, ``bytes``, a list).
+    """
+    if not isinstance(arg, str | os.PathLike) or not isinstance(os.fspath(arg), str):
+        raise ModelError(
+            f"expected a model file or a bundled model's name, got {type(arg).__name__}",
+            parameter="model",
+        )
     p = Path(arg)
     # os.path.lexists, not Path.exists: it answers False for a name the OS refuses
     if os.path.lexists(p) or (

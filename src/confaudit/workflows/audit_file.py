@@ -13,10 +13,11 @@ import os
 from collections.abc import Callable
 from dataclasses import dataclass, replace
 from pathlib import Path
-from typing import Any, Protocol
+from typing import Any, Protocol, get_args
 
 import numpy as np
 
+from confaudit import limits
 from confaudit.audit.analyse import Tap
 from confaudit.audit.attacker_audit import audit_with_attacker_model
 from confaudit.audit.core import (
@@ -53,6 +54,15 @@ class Selection:
     sample_time: float | None = None
     #: Which time of each message places it on the grid (``log``, ``publish``, ``header``).
     clock: Clock = "log"
+
+    def __post_init__(self) -> None:
+        clocks = get_args(Clock)
+        if self.clock not in clocks:
+            raise LogError(
+                f"expected one of {', '.join(clocks)}, got {self.clock!r}", parameter="clock"
+            )
+        if self.sample_time is not None:
+            limits.check_sample_time(self.sample_time, error=LogError, parameter="sample_time")
 
 
 #: Told ``(samples audited, samples in all)`` as a streaming audit goes.

@@ -103,12 +103,17 @@ class AuditOutputs:
             report_format(self.report)
         named = self.named()
         _files.check_not_inputs(named, inputs)
-        seen: dict[str, str] = {}
-        for key, p in named:
-            where = os.path.realpath(p)
-            if where in seen and seen[where] != key:
-                raise OutputError(f"{p}: the same file is asked for twice", parameter=key)
-            seen[where] = key
+        _files.check_distinct(
+            (k, p)
+            for k, p in (
+                ("json", self.json),
+                ("report", self.report),
+                ("rrd", self.rrd),
+                ("mcap_out", self.mcap),
+                ("foxglove_layout", self.foxglove_layout),
+            )
+            if p is not None
+        )
         for key, p in named:
             if key == "report" and p != self.report and not p.exists():
                 continue  # a figure the report may not draw

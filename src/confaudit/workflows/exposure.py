@@ -11,7 +11,7 @@ from pathlib import Path
 from typing import Any
 
 from confaudit import _atomic
-from confaudit._files import check_not_inputs
+from confaudit._files import check_distinct, check_not_inputs
 from confaudit.maths.access import DEFAULT_LAG, Estimate
 from confaudit.maths.exposure import Exposure, check_size, exposure
 from confaudit.maths.theory import TheoryOptions
@@ -81,7 +81,8 @@ def check_outputs(
     model: str | os.PathLike[str] | None = None,
 ) -> None:
     """Fail before the work: an unknown report format, an unwritable directory, an output
-    that is the model file (whatever ``force`` says) or, without ``force``, one that exists."""
+    that is the model file or another output (a report's figures included), whatever
+    ``force`` says, or, without ``force``, one that exists."""
     if report is not None:
         from confaudit.outputs.report.document import report_format
 
@@ -89,6 +90,7 @@ def check_outputs(
     named = [(k, p) for k, p in (("json", json_path), ("report", report)) if p is not None]
     if model is not None:
         check_not_inputs(named, [resolve_model_path(model)])
+    check_distinct(named)
     for _, p in named:
         _atomic.check_writable(p, force=force)
 

@@ -54,7 +54,7 @@ import os
 from collections.abc import Collection, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
-from typing import ClassVar, Literal, TypeVar, get_args
+from typing import Any, ClassVar, Literal, TypeVar, get_args
 
 import numpy as np
 import numpy.typing as npt
@@ -403,20 +403,40 @@ def measurements(y: npt.ArrayLike, n_y: int) -> FloatArray:
 
 
 def parse_estimators(names: Sequence[str] | str | None) -> tuple[EstimatorName, ...] | None:
-    """Estimator names as a user writes them (``"kalman,replica"`` or a list), checked."""
+    """Estimator names as a user writes them (``"kalman,replica"`` or a list), checked.
+
+    Raises
+    ------
+    ModelError
+        An unknown name, an empty item (``"kalman,,"``), no name at all (``[]``, ``""``),
+        a name given twice, or something that is no list of names.
+    """
     if names is None:
         return None
-    items = names.split(",") if isinstance(names, str) else list(names)
+    if isinstance(names, str):
+        items: list[Any] = [t.strip() for t in names.split(",")]
+    elif isinstance(names, list | tuple):
+        items = list(names)
+    else:
+        raise ModelError(
+            f"expected names separated by commas or a list of names, got {type(names).__name__}",
+            parameter="estimators",
+        )
+    if not [i for i in items if i != ""]:
+        raise ModelError(
+            f"no estimator named (have {', '.join(ESTIMATORS)})", parameter="estimators"
+        )
     out: list[EstimatorName] = []
-    for raw in items:
-        name = raw.strip() if isinstance(raw, str) else raw
-        if not name and isinstance(names, str):
-            continue
+    for name in items:
+        if name == "":
+            raise ModelError(f"an empty item in {names!r}", parameter="estimators")
         if name not in ESTIMATORS:
             raise ModelError(
                 f"unknown estimator {name!r} (have {', '.join(ESTIMATORS)})",
                 parameter="estimators",
             )
+        if name in out:
+            raise ModelError(f"{name!r} given twice", parameter="estimators")
         out.append(name)
     return tuple(out)
 

@@ -10,6 +10,7 @@ through the command line, exit 0 or exit 2 with one clean line.
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import shutil
 from pathlib import Path
@@ -92,3 +93,67 @@ def test_hostile_bags_through_the_command_line(tmp_path_factory: pytest.TempPath
     shutil.copytree(paths["ros2"].parent, folder)
     (folder / paths["ros2"].name).write_bytes(bytes(paths["ros2"].read_bytes()[:5000]))
     run_cli(["audit", folder, "--model", KS], [])
+
+
+#: Bodies of a view put under one of the reader's table names (SQL that must never run).
+_VIEW_BODIES = (
+    "WITH RECURSIVE c(x) AS (SELECT 1 UNION ALL SELECT x + 1 FROM c) "
+    "SELECT x AS id, 1 AS topic_id, x AS timestamp, x'00' AS data, x AS name, x AS type, "
+    "x AS serialization_format FROM c",
+    "SELECT 1 AS id, 1 AS topic_id, 1 AS timestamp, zeroblob(1000000000) AS data",
+    "SELECT 1 AS id, 'a' AS name",
+)
+_OUTSIDE = (
+    "../victim.db3",
+    "/etc/passwd",
+    "{victim}",
+    "./../{bag}/../victim.db3",
+    "a/../../victim.db3",
+)
+
+
+def _alias_bomb(g: np.random.Generator) -> str:
+    width, depth = int(g.integers(2, 12)), int(g.integers(3, 10))
+    lines = ['a0: &a0 "x"']
+    for i in range(1, depth + 1):
+        lines.append(f"a{i}: &a{i} [{', '.join([f'*a{i - 1}'] * width)}]")
+    lines += ["rosbag2_bagfile_information:", f"  storage_identifier: *a{depth}"]
+    return "\n".join(lines) + "\n"
+
+
+def test_hostile_bag_directories(tmp_path_factory: pytest.TempPathFactory) -> None:
+    """Seeded bag directories whose metadata reaches outside, expands aliases, or whose
+    database puts SQL under the reader's table names: the contract of the command line,
+    within the case deadline, and the file outside never replaced."""
+    import sqlite3
+
+    paths, _, _ = bags(Path(tmp_path_factory.getbasetemp()) / "fuzz-bags")
+    g = rng(14)
+    for case in range(cases(12)):
+        root = Path(tmp_path_factory.mktemp("hostilebag"))
+        bag = root / "bag"
+        shutil.copytree(paths["ros2"].parent, bag)
+        (db3,) = bag.glob("*.db3")
+        victim = root / "victim.db3"
+        shutil.copy(db3, victim)
+        meta = bag / "metadata.yaml"
+        kind = ("outside", "view", "yaml")[case % 3]
+        if kind == "outside":
+            name = str(g.choice(_OUTSIDE)).format(victim=victim, bag=bag.name)
+            meta.write_text(meta.read_text().replace(f"  - {db3.name}", f"  - {name}"))
+        elif kind == "view":
+            table = str(g.choice(["messages", "topics", "message_definitions", "schema"]))
+            con = sqlite3.connect(db3)
+            with contextlib.suppress(sqlite3.OperationalError):
+                con.execute(f"DROP TABLE {table}")
+            con.execute(f"CREATE VIEW {table} AS {g.choice(_VIEW_BODIES)}")
+            con.commit()
+            con.close()
+        else:
+            meta.write_text(_alias_bomb(g))
+        before = victim.read_bytes()
+        # aimed at the file outside when the metadata names it (it must not be replaced)
+        out = victim if kind == "outside" else root / "out.json"
+        with case_deadline(60, f"hostile bag {kind}"):
+            run_cli(["audit", bag, "--model", KS, "--json", out, "--force"], [victim])
+        assert victim.read_bytes() == before

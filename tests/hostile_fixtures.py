@@ -18,6 +18,7 @@ import io
 import os
 import re
 import signal
+import stat
 import time
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
@@ -166,6 +167,18 @@ def check_contract(ran: Ran, args: Sequence[Any], ok: Sequence[int] = (0, 2)) ->
         lines = ran.err.splitlines()
         assert len(lines) == 1, f"{shown}: exit 2 with {len(lines)} lines on stderr\n{ran.err}"
         assert lines[0].startswith("confaudit"), f"{shown}: {lines[0]}"
+
+
+def device_node(path: Path, minor: int = 3) -> Path:
+    """A character device of the memory driver at ``path`` (minor 3: as ``/dev/null``, 7:
+    as ``/dev/full``), or a symbolic link to the system's one where nodes cannot be made
+    (not root). A test aims outputs at its own node, never at ``/dev/null`` itself: a
+    regression would replace the machine's device."""
+    try:
+        os.mknod(path, stat.S_IFCHR | 0o666, os.makedev(1, minor))
+    except (PermissionError, OSError):
+        path.symlink_to("/dev/null" if minor == 3 else "/dev/full")
+    return path
 
 
 def model_text(**replace: str) -> str:

@@ -14,6 +14,7 @@ from __future__ import annotations
 import contextlib
 import functools
 import os
+import stat
 import subprocess
 import sys
 from pathlib import Path
@@ -22,7 +23,17 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from hostile_fixtures import KS, Ran, cases, check_contract, fuzz_settings, model_text, rng, run_cli
+from hostile_fixtures import (
+    KS,
+    Ran,
+    cases,
+    check_contract,
+    device_node,
+    fuzz_settings,
+    model_text,
+    rng,
+    run_cli,
+)
 from readlog_fixtures import log_bytes, signals
 
 KS_TOPICS = {"/plant/y": 2, "/plant/u": 2, "/plant/x": 3, "/controller/xc": 3}
@@ -70,12 +81,21 @@ def files(root: Path) -> dict[str, Path]:
     csv.write_text("a,b\n" + "\n".join(f"{i},{i * 0.5}" for i in range(30)) + "\n")
     existing = root / "existing.json"
     existing.write_text("{}\n")
+    if not (root / "fifo.out").exists():
+        os.mkfifo(root / "fifo.out")
+        device_node(root / "null.out", 3)
+        device_node(root / "full.out", 7)
     return {"good": good, "damaged": damaged, "evil": evil, "csv": csv, "existing": existing}
 
 
 def _output(draw: st.DrawFn, reads: list[str], root: Path, suffix: str) -> str:
-    """An output path: new, one of the command's inputs, an existing file, a directory..."""
-    choice = draw(st.sampled_from(["fresh", "input", "existing", "dir", "missing-dir"]))
+    """An output path: new, one of the command's inputs, an existing file, a directory, a
+    device node or a FIFO (never replaced, whatever ``--force`` says)..."""
+    choice = draw(
+        st.sampled_from(
+            ["fresh", "input", "existing", "dir", "missing-dir", "device", "full", "fifo"]
+        )
+    )
     reads = [r for r in reads if Path(r).is_absolute()] or [str(root / "fresh.out")]
     return str(
         {
@@ -84,6 +104,9 @@ def _output(draw: st.DrawFn, reads: list[str], root: Path, suffix: str) -> str:
             "existing": root / "existing.json",
             "dir": root,
             "missing-dir": root / "nowhere" / f"x.{suffix}",
+            "device": root / "null.out",
+            "full": root / "full.out",
+            "fifo": root / "fifo.out",
         }[choice]
     )
 
@@ -92,7 +115,8 @@ def _attacker(draw: st.DrawFn) -> list[str]:
     out: list[str] = []
     for flag in ("--sensors", "--actuators"):
         if draw(st.integers(0, 3)) == 0:
-            out += [flag, draw(st.sampled_from(["all", "none", "0", "1,0", "7", "-1", "x", ""]))]
+            values = ["all", "none", "0", "1,0", "7", "-1", "x", "", " ", ",", "0,,1", "0,"]
+            out += [flag, draw(st.sampled_from(values))]
     if draw(st.integers(0, 3)) == 0:
         out += ["--estimate", draw(st.sampled_from(["predictor", "filter", "smoother", "x"]))]
     if draw(st.integers(0, 3)) == 0:
@@ -267,6 +291,10 @@ def test_hostile_command_lines_keep_the_contract(
     args, inputs, ok = data.draw(command(root))
     with contextlib.chdir(root):  # a relative output lands in the scratch folder
         run_cli(args, inputs, ok=ok)
+    # device nodes and FIFOs named as outputs are never replaced
+    for node in ("null.out", "full.out"):
+        assert stat.S_ISCHR(os.stat(root / node).st_mode)
+    assert stat.S_ISFIFO(os.stat(root / "fifo.out").st_mode)
 
 
 def test_random_argument_vectors_never_trace_back(

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import os
 import socket
+import stat
 import subprocess
 import sys
 from pathlib import Path
@@ -16,16 +17,16 @@ import pytest
 
 from confaudit import _atomic
 from confaudit.errors import OutputError
-from hostile_fixtures import KS, run_cli
+from hostile_fixtures import KS, device_node, run_cli
 
 # --- outputs only to regular files or new paths --------------------------------------------
 
 
 def _node(tmp_path: Path, kind: str) -> Path:
     if kind == "char device":
-        return Path("/dev/null")
+        return device_node(tmp_path / "null.json", 3)
     if kind == "full device":
-        return Path("/dev/full")
+        return device_node(tmp_path / "full.json", 7)
     if kind == "fifo":
         p = tmp_path / "fifo.json"
         os.mkfifo(p)
@@ -60,6 +61,7 @@ def test_an_output_that_is_not_a_regular_file_is_refused_even_with_force(
     after = os.stat(node)
     assert (after.st_ino, after.st_mode) == (before.st_ino, before.st_mode)
     assert not [p for p in tmp_path.iterdir() if p.name.endswith(".part")]
+    assert stat.S_ISCHR(os.stat("/dev/null").st_mode)
 
 
 @pytest.mark.parametrize("kind", ["char device", "fifo", "directory"])

@@ -46,6 +46,13 @@ MAX_IDENTIFY_SAMPLES = 10**7
 #: Most local worker processes of a batch (``--jobs``): each is a Python with numba and
 #: the audit's arrays, about 200 MB.
 MAX_JOBS = 1024
+#: Most rows of the arrays an in-memory audit (``audit_arrays``) takes: each row costs a
+#: few hundred bytes across the estimators' traces, about 2 GB at the bound.
+MAX_ARRAY_ROWS = 10**7
+#: Largest log time, in nanoseconds (an unsigned 64-bit integer).
+_MAX_TIME = (1 << 64) - 1
+#: Most threads ``exposure`` shares its tap sets among (``--workers``).
+MAX_WORKERS = 256
 #: Largest model file (and ``model.toml`` attachment) read, in bytes: a model at
 #: :data:`MAX_DIMENSION` written by ``dumps_model`` takes well under 2 MB.
 MAX_MODEL_BYTES = 16 << 20
@@ -57,6 +64,15 @@ MAX_ENTRY = 1e100
 MAX_RESULT_BYTES = 64 << 20
 #: Free space left on the target's filesystem after a recording, in bytes.
 DISK_RESERVE = 64 << 20
+#: Most nodes the aliases of a ROS 2 bag's ``metadata.yaml`` may add when expanded
+#: (rosbag2 writes no aliases; a "billion laughs" document adds 10**9 from 1.6 kB).
+MAX_YAML_ALIAS_NODES = 100_000
+#: Largest value (a message payload, a definition) one ``.db3`` query may return, in bytes.
+MAX_DB3_VALUE_BYTES = 1 << 28
+#: Time SQLite may take over one ``.db3`` of a bag: this many seconds, plus one second per
+#: :data:`DB3_BYTES_PER_SECOND` of the database.
+DB3_QUERY_SECONDS = 60.0
+DB3_BYTES_PER_SECOND = 8 << 20
 
 
 def _integer(value: Any) -> bool:
@@ -90,6 +106,15 @@ def check_jobs(jobs: int) -> None:
     """Raise :class:`ConfauditError` unless ``1 <= jobs <= MAX_JOBS``."""
     if not _integer(jobs) or not 1 <= jobs <= MAX_JOBS:
         raise ConfauditError(f"must be between 1 and {MAX_JOBS}, got {jobs!r}", parameter="jobs")
+
+
+def check_workers(workers: int | None) -> None:
+    """Raise :class:`ConfauditError` unless ``workers`` is ``None`` (the cores) or
+    ``1 <= workers <= MAX_WORKERS``."""
+    if workers is not None and (not _integer(workers) or not 1 <= workers <= MAX_WORKERS):
+        raise ConfauditError(
+            f"must be between 1 and {MAX_WORKERS}, got {workers!r}", parameter="workers"
+        )
 
 
 def check_draws(draws: int) -> None:
@@ -149,6 +174,36 @@ def check_sample_time(
             f"between {MIN_SAMPLE_TIME:g} s and {MAX_SAMPLE_TIME:g} s)"
         )
     return out
+
+
+def check_log_times(
+    t0_ns: Any, samples: int, sample_time: float, error: type[ConfauditError] = RecordError
+) -> None:
+    """Raise ``error`` unless ``samples`` samples ``sample_time`` apart from ``t0_ns`` all
+    have log times in an unsigned 64-bit nanosecond clock (the last below ``2**64``)."""
+    if not _integer(t0_ns) or t0_ns < 0:
+        raise error(f"t0_ns: must be an integer >= 0, got {_short(t0_ns)}")
+    span = (samples - 1) * float(sample_time) * 1e9
+    if not math.isfinite(span) or span > _MAX_TIME:
+        raise error(
+            f"sample_time: {samples} samples of {sample_time:g} s do not fit an unsigned "
+            "64-bit nanosecond clock"
+        )
+    last = int(t0_ns) + round(span)
+    if last > _MAX_TIME:
+        raise error(
+            f"t0_ns: the last sample's log time ({last} ns) does not fit an unsigned 64-bit time"
+        )
+
+
+def check_array_rows(rows: int, error: type[ConfauditError] = RecordError) -> None:
+    """Raise ``error`` when arrays of ``rows`` samples are more than an in-memory audit
+    holds (:data:`MAX_ARRAY_ROWS`)."""
+    if rows > MAX_ARRAY_ROWS:
+        raise error(
+            f"{rows} rows, more than the {MAX_ARRAY_ROWS:.0e} an in-memory audit holds "
+            "(audit_log streams a log of any length)"
+        )
 
 
 def check_model_bytes(size: int, source: str) -> None:

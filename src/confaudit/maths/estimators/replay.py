@@ -55,6 +55,7 @@ from __future__ import annotations
 import os
 from collections.abc import Collection, Sequence
 from concurrent.futures import ThreadPoolExecutor
+from typing import Any
 
 import numpy as np
 import numpy.typing as npt
@@ -282,15 +283,30 @@ def parse_estimators(names: Sequence[str] | str | None) -> tuple[EstimatorName, 
     Raises
     ------
     ModelError
-        A name no estimator has (``parameter="estimators"``).
+        An unknown name, an empty item (``"kalman,,"``), no name at all (``[]``, ``""``),
+        a name given twice, or something that is no list of names.
     """
     if names is None:
         return None
-    items = names.split(",") if isinstance(names, str) else list(names)
+    if isinstance(names, str):
+        items: list[Any] = [t.strip() for t in names.split(",")]
+    elif isinstance(names, list | tuple):
+        items = list(names)
+    else:
+        raise ModelError(
+            f"expected names separated by commas or a list of names, got {type(names).__name__}",
+            parameter="estimators",
+        )
+    if not [i for i in items if i != ""]:
+        raise ModelError(
+            f"no estimator named (have {', '.join(registry.names())})", parameter="estimators"
+        )
     out: list[EstimatorName] = []
     for raw in items:
-        name = raw.strip() if isinstance(raw, str) else raw
-        if not name and isinstance(names, str):
-            continue
-        out.append(registry.get(name).name)
+        if raw == "":
+            raise ModelError(f"an empty item in {names!r}", parameter="estimators")
+        name = registry.get(raw).name
+        if name in out:
+            raise ModelError(f"{name!r} given twice", parameter="estimators")
+        out.append(name)
     return tuple(out)

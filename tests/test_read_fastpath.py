@@ -16,7 +16,7 @@ from mcap.records import Schema
 from mcap_ros2._dynamic import serialize_dynamic
 from mcap_ros2.decoder import DecoderFactory
 
-from confaudit.logs import _placekernel as pk
+from confaudit.logs import _place_kernels as pk
 from confaudit.logs import fastpath
 from confaudit.logs.fields import DECODE_ERRORS
 from readlog_fixtures import FLOAT64_MULTIARRAY, proto_class

@@ -21,7 +21,7 @@ from mcap.reader import make_reader
 from mcap.writer import CompressionType, Writer
 
 from confaudit.logs import write as write_module
-from confaudit.logs._writekernels import MESSAGE_HEAD
+from confaudit.logs._write_kernels import MESSAGE_HEAD
 from confaudit.logs.mcapwriter import LIBRARY_LEVEL, ChunkedWriter, MessageBlock
 from confaudit.logs.schemas import Encoding, channel_encoding
 from confaudit.logs.write import (

@@ -26,7 +26,7 @@ from typing import Any
 import numpy as np
 
 from confaudit._jit import kernel
-from confaudit._validate import FloatArray, finite_rows
+from confaudit._validate import BoolArray, FloatArray, finite_rows
 from confaudit.errors import ModelError
 from confaudit.maths.access import Access
 from confaudit.maths.blockstats import (
@@ -49,7 +49,6 @@ from confaudit.maths.decimate import (
     log_edges,
 )
 from confaudit.maths.estimators.crosscheck import CrossCheck, cross_check
-from confaudit.maths.estimators.kernels import BoolArray
 from confaudit.maths.estimators.replay import (
     EstimatorName,
     EstimatorTrace,

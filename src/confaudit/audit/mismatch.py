@@ -15,10 +15,9 @@ from typing import Any
 
 import numpy as np
 
-from confaudit._validate import FloatArray, frozen
+from confaudit._validate import BoolArray, FloatArray, frozen
 from confaudit.maths import mismatch as mm
 from confaudit.maths.closedloop import ClosedLoop, closed_loop
-from confaudit.maths.estimators.kernels import BoolArray
 from confaudit.maths.findings import tail_slice
 from confaudit.maths.riccati import DEFAULT_PATIENCE, DEFAULT_RTOL
 from confaudit.maths.theory import TheoryResult

@@ -3,8 +3,8 @@
 ``mcap.writer.Writer.add_message`` costs about 3 µs per message in Python, which made it
 the recorder's ceiling (75 k samples/s of four topics). :class:`ChunkedWriter` takes the
 Message records of a whole block at once (laid out by the numba kernels of
-:mod:`._writekernels`) and does per chunk what the library does per message: it closes a
-chunk where the library would (:func:`._writekernels.chunk_ends`), compresses it with
+:mod:`._write_kernels`) and does per chunk what the library does per message: it closes a
+chunk where the library would (:func:`._write_kernels.chunk_ends`), compresses it with
 the library's zstd call (``zstandard.compress``, level 3) on worker threads
 (zstandard and zlib release the GIL), and writes the Chunk, its Message Index records,
 and at the end the Data End record and the summary (schemas, channels, statistics,
@@ -44,7 +44,7 @@ from mcap.records import (
 )
 
 from confaudit.logs._crc import crc32
-from confaudit.logs._writekernels import (
+from confaudit.logs._write_kernels import (
     I64Array,
     U8Array,
     U64Array,

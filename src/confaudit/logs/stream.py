@@ -38,7 +38,7 @@ import numpy as np
 
 from confaudit._files import open_regular
 from confaudit.errors import LogError
-from confaudit.logs import _placekernel as _pk
+from confaudit.logs import _place_kernels as _pk
 from confaudit.logs import grid
 from confaudit.logs import records as rec
 from confaudit.logs.assemble import (

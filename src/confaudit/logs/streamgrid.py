@@ -25,7 +25,7 @@ import numpy as np
 
 from confaudit import _exactsum as es
 from confaudit._validate import any_rows, finite_rows
-from confaudit.logs import _placekernel as pk
+from confaudit.logs import _place_kernels as pk
 from confaudit.logs import grid
 from confaudit.logs.fastpath import F64Array, I64Array
 
@@ -43,7 +43,7 @@ class NotStreamable(Exception):
 
 class Spacing:
     """The positive spacings of a non-decreasing series of log times, counted exactly
-    while there are at most :data:`._placekernel.SPACINGS` distinct ones (the arrays the
+    while there are at most :data:`._place_kernels.SPACINGS` distinct ones (the arrays the
     placement kernel counts into), and, for a log whose times jitter more than that,
     against the bounds of the spacings that agree with a stated sample time."""
 
@@ -199,7 +199,7 @@ class RowAssembler:
         self.cap = LAG + 2 * BATCH
         self.pending: dict[int, _Role] = {}
         self.widths: list[int | None] = list(widths) if widths else [None] * len(roles)
-        # per topic (the columns of _placekernel): counts, times, last grid point, frontier
+        # per topic (the columns of _place_kernels): counts, times, last grid point, frontier
         self.state = np.zeros((len(roles), pk.STATE_COLUMNS), np.int64)
         self.state[:, pk.LAST_K] = -1
         self.state[:, pk.FRONTIER] = -1
@@ -307,7 +307,7 @@ class RowAssembler:
     def place(
         self, block: Any, role_of: I64Array, kinds: I64Array, tags: I64Array, counts: I64Array
     ) -> bool:
-        """The fixed-layout path for a whole block (:func:`._placekernel.place_block`),
+        """The fixed-layout path for a whole block (:func:`._place_kernels.place_block`),
         its messages counted per channel into ``counts``; false (nothing counted or
         placed) when the block needs the general path."""
         if self.matrix is None:

@@ -35,7 +35,7 @@ from confaudit._validate import FloatArray
 from confaudit._version import __version__
 from confaudit.errors import ModelError, RecordError
 from confaudit.limits import check_sample_time, check_steps
-from confaudit.logs._writekernels import (
+from confaudit.logs._write_kernels import (
     MESSAGE_HEAD,
     SLACK,
     fixed_records,
@@ -372,7 +372,7 @@ class _Messages:
     the channels registered, the model attached; then blocks of samples, then the metadata.
 
     The shared loop of :func:`write_log` and :func:`write_arrays`. The Message records of
-    a block are laid out by numba (:mod:`._writekernels`) straight from the float rows
+    a block are laid out by numba (:mod:`._write_kernels`) straight from the float rows
     (``json``: from the encoded payloads) and handed to :class:`ChunkedWriter` at once.
     """
 

@@ -18,8 +18,7 @@ from typing import NamedTuple
 import numpy as np
 
 from confaudit._jit import kernel
-from confaudit._validate import FloatArray
-from confaudit.maths.estimators.kernels import BoolArray
+from confaudit._validate import BoolArray, FloatArray
 
 
 class Truth(NamedTuple):

@@ -1,7 +1,7 @@
 """numba building blocks of one step of the attacker's Riccati recursion (eq. 6).
 
 Shared by :mod:`confaudit.maths.riccati` (the covariance alone) and
-:mod:`confaudit.maths.estimators.kernels` (covariance and estimate together), so that both
+:mod:`confaudit.maths.estimators._replay_kernels` (covariance and estimate together), so that both
 compute ``Sigma(k)`` in the same summation order — to the bit — and therefore agree on
 the step at which the one-ulp cycle counts as converged. Explicit loops over small dense
 matrices; the caller owns every work array (no allocation per step).

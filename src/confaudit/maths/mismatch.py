@@ -42,7 +42,7 @@ from typing import Literal
 import numpy as np
 import scipy.linalg
 
-from confaudit._validate import FloatArray, frozen
+from confaudit._validate import BoolArray, FloatArray, frozen
 from confaudit.errors import ModelError, TheoryError
 from confaudit.maths import _mismatch_kernels as kern
 from confaudit.maths.closedloop import (
@@ -53,7 +53,6 @@ from confaudit.maths.closedloop import (
     spectral_radius,
     symmetrised,
 )
-from confaudit.maths.estimators.kernels import BoolArray
 from confaudit.model.records import Model
 
 EstimatorName = Literal["kalman", "observer", "replica"]

@@ -1,8 +1,8 @@
 """The attacker's estimators of the controller state replayed over measurements
 (Section 3): the optimal predictor, Theorem 2's observer and the controller replica, each
-with a numba engine (:mod:`.kernels`) and a plain numpy reference (:mod:`.reference`);
+with a numba engine (:mod:`._replay_kernels`) and a plain numpy reference (:mod:`._replay_numpy`);
 and the tapped attacker's optimal predictor, filter or fixed-lag smoother (:mod:`.tapped`,
-engines :mod:`.tapkernels` and :mod:`.tapreference`).
+engines :mod:`._tap_replay_kernels` and :mod:`._tap_replay_numpy`).
 """
 
 from confaudit.maths.estimators.replay import (

@@ -1,7 +1,7 @@
 """A second, independent implementation of the attacker's predictor: filterpy's.
 
 ``audit --cross-check`` replays the start of a log through
-:class:`filterpy.kalman.KalmanFilter` and holds the fast engine (:mod:`.kernels`) to it.
+:class:`filterpy.kalman.KalmanFilter` and holds the fast engine (:mod:`._replay_kernels`) to it.
 The paper's one-step predictor eq. (5)-(6) in filterpy's terms: read the prior ``x``, then
 ``update(y - y_offset)``, then ``predict(u=y - y_offset)`` with ``F = Az``, ``B = S R^-1``,
 ``H = Cz``, ``Q = blkdiag(Sw, Snu)``, ``R = Sv`` and ``P(0) = Sigma0``; ``Lz = Az K`` is then
@@ -21,10 +21,9 @@ from typing import Any
 
 import numpy as np
 
-from confaudit._validate import FloatArray
+from confaudit._validate import BoolArray, FloatArray
 from confaudit.errors import TheoryError
 from confaudit.maths.closedloop import ClosedLoop
-from confaudit.maths.estimators.kernels import BoolArray
 
 #: Largest relative deviation from filterpy that still counts as agreement.
 CROSS_CHECK_RTOL = 1e-8

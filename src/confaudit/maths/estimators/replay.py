@@ -45,7 +45,7 @@ better for one missing step only if the lag-1 autocorrelation of ``y`` exceeded 
 missing samples.
 
 Two engines compute the same numbers: the numba kernels of
-:mod:`confaudit.maths.estimators.kernels` and the plain numpy loops below (the reference).
+:mod:`confaudit.maths.estimators._replay_kernels` and the plain numpy loops below (the reference).
 """
 
 from __future__ import annotations
@@ -59,11 +59,10 @@ from typing import ClassVar, Literal, TypeVar, get_args
 import numpy as np
 import numpy.typing as npt
 
-from confaudit._validate import FloatArray, finite_rows, frozen
+from confaudit._validate import BoolArray, FloatArray, finite_rows, frozen
 from confaudit.errors import LogError, ModelError
 from confaudit.maths import riccati
 from confaudit.maths.closedloop import ClosedLoop, closed_loop
-from confaudit.maths.estimators.kernels import BoolArray
 from confaudit.maths.estimators.steppers import (
     BlockOutputs,
     PredictorStepper,

@@ -1,7 +1,7 @@
 """The estimators as steppers: one state each, stepped over a block of samples at a time.
 
 :func:`steppers` gives, for a model, one :class:`Stepper` per estimator; each holds its
-state (:class:`~confaudit.maths.estimators.kernels.PredictorState`, the replica's
+state (:class:`~confaudit.maths.estimators._replay_kernels.PredictorState`, the replica's
 estimate) and :meth:`Stepper.step` replays the next block of measurements, returning
 that block's outputs (:class:`BlockOutputs`) and leaving the state at the block's end.
 Replaying a log in blocks gives bit for bit what replaying it at once gives
@@ -17,12 +17,11 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from confaudit._validate import FloatArray
+from confaudit._validate import BoolArray, FloatArray
 from confaudit.maths import _interruptible
 from confaudit.maths.closedloop import ClosedLoop
-from confaudit.maths.estimators import kernels
-from confaudit.maths.estimators.kernels import BoolArray
-from confaudit.maths.estimators.reference import predictor_numpy, replica_numpy
+from confaudit.maths.estimators import _replay_kernels as kernels
+from confaudit.maths.estimators._replay_numpy import predictor_numpy, replica_numpy
 from confaudit.maths.riccati import Backend
 from confaudit.maths.theory import observer_gain
 from confaudit.model.records import Controller

@@ -3,7 +3,7 @@
 The attacker of :mod:`confaudit.maths.access` sees ``m = [S (y - y_offset); T u]``; its
 optimal estimator of the chosen kind — predictor (``x̂c(k)`` from ``m(0..k-1)``), filter
 (``m(0..k)``) or fixed-lag smoother (``m(0..k+L)``) — is replayed by the square-root
-recursion of :mod:`.tapkernels` (numba) or :mod:`.tapreference` (numpy), with the
+recursion of :mod:`._tap_replay_kernels` (numba) or :mod:`._tap_replay_numpy` (numpy), with the
 correlated noise of the closed loop and no inverse of the (possibly singular) noise
 covariance. The result is a :class:`KalmanTrace`: under an attacker other than the
 paper's, it is the ``kalman`` entry of the audit.
@@ -20,14 +20,14 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-from confaudit._validate import FloatArray, finite_rows, frozen
+from confaudit._validate import BoolArray, FloatArray, finite_rows, frozen
 from confaudit.errors import LogError
 from confaudit.maths import _interruptible
 from confaudit.maths import _tap_kernels as tk
 from confaudit.maths.access import Access, Estimate, psd_sqrt, tap_model
 from confaudit.maths.closedloop import ClosedLoop, closed_loop
-from confaudit.maths.estimators import tapkernels
-from confaudit.maths.estimators.kernels import BoolArray
+from confaudit.maths.estimators import _tap_replay_kernels as tapkernels
+from confaudit.maths.estimators._tap_replay_numpy import tap_step_numpy
 from confaudit.maths.estimators.replay import (
     Backend,
     EstimatorOptions,
@@ -36,7 +36,6 @@ from confaudit.maths.estimators.replay import (
     missing_samples,
 )
 from confaudit.maths.estimators.steppers import BlockOutputs
-from confaudit.maths.estimators.tapreference import tap_step_numpy
 from confaudit.model.records import Model
 
 #: Row acceptance of the replay: finer than the covariance recursion's, so that the

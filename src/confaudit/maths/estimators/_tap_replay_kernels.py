@@ -1,8 +1,8 @@
-"""numba kernel of the tapped attacker's replay (see :mod:`.tapreference` for the equations).
+"""numba kernel of the tapped attacker's replay (see :mod:`._tap_replay_numpy` for the equations).
 
 The square-root array step of :mod:`confaudit.maths._tap_kernels` (same pre-array, same
 row acceptance) with the estimate carried along; ``cache=True``, ``nogil=True``. Tested
-against the numpy twin :func:`confaudit.maths.estimators.tapreference.tap_step_numpy`.
+against the numpy twin :func:`confaudit.maths.estimators._tap_replay_numpy.tap_step_numpy`.
 
 :func:`tap_step` replays one block of samples and leaves its state (:class:`TapState`:
 the covariance factor, the estimate, the convergence count and the smoother's open
@@ -20,7 +20,7 @@ from typing import NamedTuple
 import numpy as np
 
 from confaudit._jit import kernel
-from confaudit._validate import FloatArray
+from confaudit._validate import BoolArray, FloatArray
 from confaudit.maths._tap_kernels import (
     IntArray,
     TapSystem,
@@ -28,7 +28,6 @@ from confaudit.maths._tap_kernels import (
     _pre_array,
     condition_rows,
 )
-from confaudit.maths.estimators.kernels import BoolArray
 
 #: ``TapReplayRule.kind``: what ``xc_hat`` holds.
 PREDICTOR, FILTER, SMOOTHER = 0, 1, 2

@@ -1,4 +1,4 @@
-"""Plain numpy reference of the tapped attacker's replay (:mod:`.tapped`, :mod:`.tapkernels`).
+"""Plain numpy reference of the tapped attacker's replay (:mod:`.tapped`, :mod:`._tap_replay_kernels`).
 
 The same algorithm as the numba kernel, one sample per iteration with numpy's slicing:
 the square-root array step of :mod:`confaudit.maths._tap_kernels` carrying the estimate.
@@ -18,10 +18,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from confaudit._validate import FloatArray
+from confaudit._validate import BoolArray, FloatArray
 from confaudit.maths._tap_kernels import TapSystem
-from confaudit.maths.estimators.kernels import BoolArray
-from confaudit.maths.estimators.tapkernels import TapReplayOutputs, TapReplayRule, TapState
+from confaudit.maths.estimators._tap_replay_kernels import TapReplayOutputs, TapReplayRule, TapState
 from confaudit.maths.taprecursion import _reflect
 
 
@@ -34,7 +33,7 @@ def tap_step_numpy(
     out: TapReplayOutputs,
     base: int,
 ) -> None:
-    """Reference twin of :func:`confaudit.maths.estimators.tapkernels.tap_step` (the same
+    """Reference twin of :func:`confaudit.maths.estimators._tap_replay_kernels.tap_step` (the same
     state carried, the same rows written)."""
     A, L_xi, H, L_v, scale = sy
     c0, c1, kind, lag, rtol, patience, tol, nis_floor = rule

@@ -1,6 +1,6 @@
 """The plain numpy reference of the estimators (one sample per iteration).
 
-The same recursions as the numba kernels of :mod:`confaudit.maths.estimators.kernels`
+The same recursions as the numba kernels of :mod:`confaudit.maths.estimators._replay_kernels`
 (see :mod:`confaudit.maths.estimators.replay` for the equations), written with numpy's linear
 algebra: the tests hold the kernels to these, and ``backend="numpy"`` runs them.
 """
@@ -11,7 +11,7 @@ import numpy as np
 import scipy.linalg
 
 from confaudit._validate import FloatArray
-from confaudit.maths.estimators.kernels import (
+from confaudit.maths.estimators._replay_kernels import (
     FINITE,
     FIRST_FROZEN,
     FROZEN,
@@ -36,7 +36,7 @@ def replica_numpy(
     out: FloatArray,
     state: FloatArray,
 ) -> None:
-    """Reference twin of :func:`confaudit.maths.estimators.kernels.replica` (same contract)."""
+    """Reference twin of :func:`confaudit.maths.estimators._replay_kernels.replica` (same contract)."""
     xh = np.array(state)
     with np.errstate(over="ignore", invalid="ignore"):
         for k in range(y.shape[0]):
@@ -69,7 +69,7 @@ def predictor_numpy(
     missing: BoolArray,
     out: PredictorOutputs,
 ) -> None:
-    """Reference twin of :func:`confaudit.maths.estimators.kernels.predictor` (same contract;
+    """Reference twin of :func:`confaudit.maths.estimators._replay_kernels.predictor` (same contract;
     of the state it uses ``S``, ``z``, ``K`` and the flags of the recursion)."""
     Az, SRinv, Cz, Q, R, Az_prime, Q_prime, fixed_gain, optimal = system
     c0, c1, rtol, patience, singular_pivot = rule

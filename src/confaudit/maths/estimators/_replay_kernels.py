@@ -3,7 +3,7 @@
 Explicit loops over small dense matrices, nothing assumed about their structure
 (no block sparsity of ``Az`` or ``Cz`` is exploited), ``cache=True`` so the compile
 cost (seconds) is paid once per machine, ``nogil=True`` so estimators may run in
-threads. :mod:`confaudit.maths.estimators.reference` holds the plain-numpy twins used as
+threads. :mod:`confaudit.maths.estimators._replay_numpy` holds the plain-numpy twins used as
 reference.
 
 A kernel replays one block of samples and carries everything the next block needs in a

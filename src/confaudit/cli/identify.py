@@ -7,9 +7,13 @@ from __future__ import annotations
 
 import argparse
 import json
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from confaudit.cli._channels import add_channel_options, selection
+
+if TYPE_CHECKING:
+    from confaudit.workflows.identify_io import IoIdentification
+    from confaudit.workflows.identify_log import LogIdentification
 
 #: Relative residual above which the fit is said not to be exact.
 INEXACT = 1e-6
@@ -70,41 +74,64 @@ def run(args: argparse.Namespace) -> int:
 
     from confaudit import _atomic
     from confaudit._files import check_not_inputs
+    from confaudit.errors import IdentificationError
     from confaudit.limits import MAX_DIMENSION
+    from confaudit.workflows.identify_io import IoIdentification, identify_io_log
     from confaudit.workflows.identify_log import identify_log
     from confaudit.workflows.import_ import parse_values
 
     check_not_inputs([("output", args.output)], [args.log, *([args.plant] if args.plant else [])])
     _atomic.check_writable(Path(args.output), force=args.force)  # fail before the work
     if args.order is not None and not 1 <= args.order <= MAX_DIMENSION:
-        from confaudit.errors import IdentificationError
-
         raise IdentificationError(
             f"must be between 1 and {MAX_DIMENSION} (the model dimension bound), got {args.order}",
             parameter="order",
         )
-    if args.from_io:
-        return _run_from_io(args)
-    if args.order is not None:
-        from confaudit.errors import IdentificationError
-
+    if args.order is not None and not args.from_io:
         raise IdentificationError(
             "the order is chosen only when realizing from y and u", fix="from_io"
         )
     chosen = selection(args)
-    found = identify_log(
-        args.log,
-        selection=chosen,
-        y_offset=parse_values(args.y_offset, "--y-offset") if args.y_offset else None,
-        estimate_offset=args.estimate_offset,
-        plant_model=args.plant,
-    )
+    y_offset = parse_values(args.y_offset, "--y-offset") if args.y_offset else None
+    found: LogIdentification | IoIdentification
+    if args.from_io:
+        found = identify_io_log(
+            args.log,
+            selection=chosen,
+            y_offset=y_offset,
+            estimate_offset=args.estimate_offset,
+            order=args.order,
+            plant_model=args.plant,
+        )
+    else:
+        found = identify_log(
+            args.log,
+            selection=chosen,
+            y_offset=y_offset,
+            estimate_offset=args.estimate_offset,
+            plant_model=args.plant,
+        )
     _atomic.write_text(args.output, found.text(), force=args.force)
     if args.json:
         print(json.dumps({**found.to_json(), "output": args.output}, indent=2))
         return 0
+    if isinstance(found, IoIdentification):
+        note, basis = _realized(args.log, found), "; state basis: identified"
+    else:
+        note, basis = _identified(args.log, found), ""
+    rho = found.result.controller_spectral_radius
+    print(f"  rho(Ac)                            {rho:.6g}" + (" (stable)" if rho < 1 else ""))
+    if note is not None:
+        print(f"  note: {note}")
+    kind = "controller only" if found.plant_source is None else f"plant of {found.plant_source}"
+    print(f"wrote {args.output} ({kind}{basis})")
+    return 0
+
+
+def _identified(log: str, found: LogIdentification) -> str | None:
+    """Print the summary's first lines for a fit to ``xc``; the note if it is not exact."""
     r = found.result
-    print(f"identified the controller from {args.log}: {r.rows_used} sample pairs")
+    print(f"identified the controller from {log}: {r.rows_used} sample pairs")
     print(f"  y_offset {r.y_offset.tolist()} ({found.offset_source})")
     print(f"  state equation relative residual   {r.residual_state:.3g}")
     if r.residual_output is not None:
@@ -112,42 +139,24 @@ def run(args: argparse.Namespace) -> int:
     else:
         print("  output equation: not identified (the log has no u)")
     print(f"  scaled condition number            {r.condition_number:.4g}")
-    rho = r.controller_spectral_radius
-    print(f"  rho(Ac)                            {rho:.6g}" + (" (stable)" if rho < 1 else ""))
     if r.residual_state > INEXACT or (r.residual_output or 0.0) > INEXACT:
-        print(
-            "  note: the fit is not exact: the logged xc (or u) does not follow a linear "
+        return (
+            "the fit is not exact: the logged xc (or u) does not follow a linear "
             "controller with this y_offset exactly (noise, a nonlinearity, or a wrong offset)"
         )
-    kind = "controller only" if found.plant_source is None else f"plant of {found.plant_source}"
-    print(f"wrote {args.output} ({kind})")
-    return 0
+    return None
 
 
 #: A singular-value gap below this leaves the order uncertain (said in the summary).
 CLEAR_GAP = 1e3
 
 
-def _run_from_io(args: argparse.Namespace) -> int:
-    from confaudit import _atomic
-    from confaudit.workflows.identify_io import identify_io_log
-    from confaudit.workflows.import_ import parse_values
-
-    found = identify_io_log(
-        args.log,
-        selection=selection(args),
-        y_offset=parse_values(args.y_offset, "--y-offset") if args.y_offset else None,
-        estimate_offset=args.estimate_offset,
-        order=args.order,
-        plant_model=args.plant,
-    )
-    _atomic.write_text(args.output, found.text(), force=args.force)
-    if args.json:
-        print(json.dumps({**found.to_json(), "output": args.output}, indent=2))
-        return 0
+def _realized(log: str, found: IoIdentification) -> str | None:
+    """Print the summary's first lines for a realization from ``y`` and ``u``; the note
+    if it is not exact."""
     r = found.result
     sv = ", ".join(f"{v:.3g}" for v in r.singular_values[: r.order + 2])
-    print(f"realized the controller from y and u of {args.log}: {r.windows} windows")
+    print(f"realized the controller from y and u of {log}: {r.windows} windows")
     how = "given" if r.order_given else "at the largest gap"
     print(f"  order {r.order} ({how}); singular values {sv}")
     if not r.order_given and r.order_gap < CLEAR_GAP:
@@ -158,13 +167,9 @@ def _run_from_io(args: argparse.Namespace) -> int:
     print(f"  y_offset {r.y_offset.tolist()} ({found.offset_source})")
     print(f"  relative residual                  {r.residual:.3g}")
     print(f"  input excitation: condition number {r.condition_number:.4g}")
-    rho = r.controller_spectral_radius
-    print(f"  rho(Ac)                            {rho:.6g}" + (" (stable)" if rho < 1 else ""))
     if r.residual > INEXACT:
-        print(
-            "  note: the realization is not exact: u does not follow a linear controller "
-            "of this order exactly (noise, a nonlinearity, or a wrong offset)"
+        return (
+            "the realization is not exact: u does not follow a linear controller of this "
+            "order exactly (noise, a nonlinearity, or a wrong offset)"
         )
-    kind = "controller only" if found.plant_source is None else f"plant of {found.plant_source}"
-    print(f"wrote {args.output} ({kind}; state basis: identified)")
-    return 0
+    return None

@@ -12,61 +12,43 @@ in :mod:`confaudit.maths.realization`.
 from __future__ import annotations
 
 import os
-from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any
 
 import numpy as np
 
 from confaudit._validate import FloatArray
-from confaudit.errors import IdentificationError, LogError, ModelError
-from confaudit.logs.read import LogData
+from confaudit.errors import LogError
 from confaudit.maths.realization import Realization, realize_controller
-from confaudit.model.file import dumps_model, open_model
-from confaudit.model.records import Controller, Model
+from confaudit.model.records import Controller
+from confaudit.workflows._identify import (
+    Identified,
+    IoOffsetSource,
+    model_of,
+    operating_point,
+    plant_to_merge,
+)
 from confaudit.workflows.audit_file import Selection, read_for_model
 
-IoOffsetSource = Literal["given", "log metadata", "estimated"]
-
-_TEXT: dict[IoOffsetSource, str] = {
-    "given": "given",
-    "log metadata": "from the log's metadata",
-    "estimated": "estimated with the matrices",
-}
+__all__ = ["IoIdentification", "IoOffsetSource", "identify_io_log"]
 
 
-@dataclass(frozen=True, eq=False)
-class IoIdentification:
+class IoIdentification(Identified[Realization, IoOffsetSource]):
     """A realization found from a log's ``y`` and ``u``, and the model it gives."""
 
-    log_path: str
-    log: LogData
-    result: Realization
-    offset_source: IoOffsetSource
-    model: Model
-    plant_source: str | None
+    made_by = "Realized by confaudit identify --from-io"
 
-    def header(self) -> str:
-        """The comment block at the top of the written model file."""
-        r, log = self.result, self.log
+    def fit_lines(self) -> list[str]:
+        r = self.result
         sv = ", ".join(f"{v:.3g}" for v in r.singular_values[: r.order + 2])
-        lines = [
-            f"Realized by confaudit identify --from-io from {Path(self.log_path).name} "
-            f"({log.samples} samples, Ts = {log.sample_time!r} s from {log.sample_time_source}).",
+        return [
             f"Deterministic MOESP, {r.block_rows} block rows, {r.windows} windows; order "
             f"{r.order} ({'given' if r.order_given else 'at the largest singular-value gap'}; "
             f"singular values {sv}).",
             f"Relative residual {r.residual:.3g}; rho(Ac) = {r.controller_spectral_radius!r}.",
             "The state basis is the realization's, not the true controller's: compare u, "
             "never xc entrywise.",
-            f"y_offset: {_TEXT[self.offset_source]}.",
         ]
-        if self.plant_source is not None:
-            lines.append(f"Plant from {self.plant_source}.")
-        return "\n".join(lines)
-
-    def text(self) -> str:
-        return dumps_model(self.model, self.header())
 
     def to_json(self) -> dict[str, Any]:
         r = self.result
@@ -120,17 +102,7 @@ def identify_io_log(
     ModelError
         ``plant_model`` is unusable or does not fit.
     """
-    if y_offset is not None and estimate_offset:
-        raise IdentificationError(
-            "an offset was given and its estimate asked for: choose one", parameter="y_offset"
-        )
-    plant_of: Model | None = None
-    if plant_model is not None:
-        plant_of, plant_path = open_model(plant_model)
-        if plant_of.plant is None:
-            raise ModelError(
-                f"{plant_path}: merging needs a model file with a [plant] table", parameter="plant"
-            )
+    plant_of = plant_to_merge(y_offset, estimate_offset, plant_model)
     log = read_for_model(path, None, selection or Selection())
     if log.u is None:
         raise LogError(
@@ -138,40 +110,11 @@ def identify_io_log(
             "realized from its input y and its output u",
             fix="actuator",
         )
-    n_y = int(log.y.shape[1])
-    offset, source = _offset(log, y_offset, estimate_offset, n_y)
+    offset, source = operating_point(log, y_offset, estimate_offset, attachment=False)
     result = realize_controller(log.y, log.u, y_offset=offset, order=order)
     ctrl = Controller(
         result.Ac, result.Bc, result.Cc, result.Dc, None, result.y_offset, "identified"
     )
     name = f"controller realized from y and u of {Path(path).name}"
-    if plant_of is None:
-        return IoIdentification(
-            str(path), log, result, source, Model(log.sample_time, ctrl, None, name), None
-        )
-    ts = plant_of.sample_time
-    if abs(ts - log.sample_time) > 1e-9 * ts:
-        raise ModelError(
-            f"the plant model's sample_time {ts!r} differs from the log's {log.sample_time!r}",
-            parameter="plant",
-        )
-    title = f"{plant_of.name or Path(plant_model or '').name}, with the {name}"
-    merged = Model(ts, ctrl, plant_of.plant, title)
-    return IoIdentification(str(path), log, result, source, merged, str(plant_model))
-
-
-def _offset(
-    log: LogData, given: tuple[float, ...] | None, estimate: bool, n_y: int
-) -> tuple[FloatArray | None, IoOffsetSource]:
-    if estimate:
-        return None, "estimated"
-    if given is not None:
-        values = list(given) * n_y if len(given) == 1 else list(given)
-        if len(values) != n_y:
-            raise IdentificationError(
-                f"{len(given)} values for {n_y} channels of y", parameter="y_offset"
-            )
-        return np.array(values, dtype=np.float64), "given"
-    if log.y_offset is not None:
-        return np.array(log.y_offset), "log metadata"
-    return None, "estimated"
+    model, plant_source = model_of(ctrl, name, log, plant_of, plant_model)
+    return IoIdentification(str(path), log, result, source, model, plant_source)

@@ -26,8 +26,13 @@ independent of every later measurement, so their Gram matrix is added to ``G_k``
 good. When ``m(k+L)`` has been processed, ``Ssc(k) = V_k V_k^T + G_k`` (columns ``c:``).
 No inverse appears anywhere.
 
-Explicit loops, ``cache=True``, ``nogil=True``. :mod:`confaudit.maths.taprecursion` holds
-the numpy twin (the same algorithm) the tests hold this kernel to.
+The step's parts (:func:`pre_array`, :func:`condition_rows`, :func:`triangularise`,
+:func:`next_factor`, :func:`window_step`, and :func:`gram`, :func:`change_of`) serve this
+recursion and the tapped replay of :mod:`confaudit.maths.estimators._tap_replay_kernels`,
+which carries the estimate along the same step.
+
+Explicit loops, ``cache=True``, ``nogil=True``. :mod:`confaudit.maths._tap_numpy` holds
+the numpy twin (the same algorithm, the same parts) the tests hold these kernels to.
 """
 
 from __future__ import annotations
@@ -131,7 +136,7 @@ def _householder_row(
 
 
 @kernel(error_model="numpy")
-def _gram(
+def gram(
     M: FloatArray, row: int, n: int, c: int, out: FloatArray, add: bool
 ) -> None:  # pragma: no cover
     """``out (+)= M[row:row+n, c:] M[row:row+n, c:]^T``."""
@@ -163,9 +168,7 @@ def _trace_diag(
 
 
 @kernel(error_model="numpy")
-def _pre_array(
-    sy: TapSystem, U: FloatArray, probe: bool, M: FloatArray
-) -> None:  # pragma: no cover
+def pre_array(sy: TapSystem, U: FloatArray, probe: bool, M: FloatArray) -> None:  # pragma: no cover
     """Rows: ``[H U, L_v]``, ``[A U, L_xi]``, ``[U, 0]`` (filter), ``[I, 0]`` (probe)."""
     A, L_xi, H, L_v, _ = sy
     n = A.shape[0]
@@ -236,31 +239,79 @@ def condition_rows(
 
 
 @kernel(error_model="numpy")
-def _window_step(
+def triangularise(
+    M: FloatArray, q: int, n: int, c: int, rows: int, v: FloatArray
+) -> None:  # pragma: no cover
+    """Triangularise ``Zp`` (rows ``q:q+n``, columns ``c:``) into the next factor, the
+    rows below (``Zf``, the probe) reflected along."""
+    cols = M.shape[1]
+    for i in range(n):
+        col = c + i
+        if col >= cols:
+            break
+        _householder_row(M, q + i, col, q + i + 1, rows, v)
+
+
+@kernel(error_model="numpy")
+def change_of(P: FloatArray, Pprev: FloatArray) -> tuple[float, float]:  # pragma: no cover
+    """``max |P - Pprev|`` and ``max |P|`` (entrywise): the convergence test's terms."""
+    n = P.shape[0]
+    change = 0.0
+    big = 0.0
+    for i in range(n):
+        for j in range(n):
+            d = abs(P[i, j] - Pprev[i, j])
+            if d > change:
+                change = d
+            if abs(P[i, j]) > big:
+                big = abs(P[i, j])
+    return change, big
+
+
+@kernel(error_model="numpy")
+def next_factor(
+    M: FloatArray, q: int, c: int, U: FloatArray, P: FloatArray, Pprev: FloatArray
+) -> None:  # pragma: no cover
+    """``U`` of the next step (``Zp``'s first ``n`` columns from ``c``, zero past the
+    last), and ``Pprev = P``."""
+    n = U.shape[0]
+    cols = M.shape[1]
+    for i in range(n):
+        for j in range(n):
+            col = c + j
+            U[i, j] = M[q + i, col] if col < cols else 0.0
+            Pprev[i, j] = P[i, j]
+
+
+@kernel(error_model="numpy")
+def window_step(
     V: FloatArray,
     G: FloatArray,
+    s: int,
     M: FloatArray,
     probe_row: int,
+    first: int,
     c: int,
     close: bool,
     Ps: FloatArray,
     W: FloatArray,
 ) -> None:  # pragma: no cover
-    """Map the window rows ``V`` (``n_c x n``) by the step (``W = V Th_top``); on ``close``
-    write ``Ps = G + W[:, c:] W[:, c:]^T``, else keep ``W[:, c:c+n]`` and add the Gram
-    matrix of ``W[:, c+n:]`` to ``G``."""
-    nc, n = V.shape
+    """Map the rows ``V[s]`` (``n_c x n``) of window ``s`` by the step (``W = V[s] Th_top``,
+    columns ``first:``; the covariance needs ``c:``, the replay's estimate ``0:c`` too); on
+    ``close`` write ``Ps = G[s] + W[:, c:] W[:, c:]^T``, else keep ``W[:, c:c+n]`` in
+    ``V[s]`` and add the Gram matrix of ``W[:, c+n:]`` to ``G[s]``."""
+    _, nc, n = V.shape
     cols = M.shape[1]
     for i in range(nc):
-        for j in range(c, cols):
+        for j in range(first, cols):
             acc = 0.0
             for l in range(n):
-                acc += V[i, l] * M[probe_row + l, j]
+                acc += V[s, i, l] * M[probe_row + l, j]
             W[i, j] = acc
     if close:
         for i in range(nc):
             for j in range(i + 1):
-                acc = G[i, j]
+                acc = G[s, i, j]
                 for l in range(c, cols):
                     acc += W[i, l] * W[j, l]
                 Ps[i, j] = acc
@@ -269,16 +320,16 @@ def _window_step(
     for i in range(nc):
         for j in range(n):
             col = c + j
-            V[i, j] = W[i, col] if col < cols else 0.0
+            V[s, i, j] = W[i, col] if col < cols else 0.0
     if c + n < cols:
         for i in range(nc):
             for j in range(i + 1):
                 acc = 0.0
                 for l in range(c + n, cols):
                     acc += W[i, l] * W[j, l]
-                G[i, j] += acc
+                G[s, i, j] += acc
                 if i != j:
-                    G[j, i] += acc
+                    G[s, j, i] += acc
 
 
 @kernel(error_model="numpy")
@@ -325,25 +376,11 @@ def tap_recursion(
     t = 0
     while True:
         main = last < 0
-        for i in range(n):
-            for j in range(i + 1):
-                acc = 0.0
-                for l in range(n):
-                    acc += U[i, l] * U[j, l]
-                P[i, j] = acc
-                P[j, i] = acc
+        gram(U, 0, n, 0, P, False)  # P = U U^T
         if main and t > 0:
-            change = 0.0
-            big = 0.0
+            change, big = change_of(P, Pprev)
             tr = 0.0
             tr_prev = 0.0
-            for i in range(n):
-                for j in range(n):
-                    d = abs(P[i, j] - Pprev[i, j])
-                    if d > change:
-                        change = d
-                    if abs(P[i, j]) > big:
-                        big = abs(P[i, j])
             for i in range(c0, c1):
                 tr += P[i, i]
                 tr_prev += Pprev[i, i]
@@ -366,9 +403,9 @@ def tap_recursion(
             if is_last:
                 steady = s
         rows = q + 3 * n if use_smooth else q + 2 * n
-        _pre_array(sy, U, use_smooth, M)
+        pre_array(sy, U, use_smooth, M)
         c = condition_rows(M, q, rows, sy.scale, tol, v, no_rows, no_ratio)
-        _gram(M, q + n, n, c, Pf, False)
+        gram(M, q + n, n, c, Pf, False)
         if main and t <= steps:
             out.pred[t] = _trace_diag(P, c0, c1, out.pred_diag, t)
             out.filt[t] = _trace_diag(Pf, c0, c1, out.filt_diag, t)
@@ -380,18 +417,13 @@ def tap_recursion(
                 for j in range(n):
                     out.final_pred[i, j] = P[i, j]
                     out.final_filt[i, j] = Pf[i, j]
-        base = q
-        for i in range(n):
-            col = c + i
-            if col >= cols:
-                break
-            _householder_row(M, base + i, col, base + i + 1, rows, v)
+        triangularise(M, q, n, c, rows, v)
         if use_smooth:
             for s in range(slots):
                 if start[s] < 0:
                     continue
                 close = t - start[s] == lag
-                _window_step(V[s], G[s], M, q + 2 * n, c, close, Ps, Wk)
+                window_step(V, G, s, M, q + 2 * n, c, c, close, Ps, Wk)
                 if not close:
                     continue
                 kk = start[s]
@@ -411,10 +443,6 @@ def tap_recursion(
                 start[s] = -1
         if last >= 0 and (not use_smooth or steady == -2):
             break
-        for i in range(n):
-            for j in range(n):
-                col = c + j
-                U[i, j] = M[q + i, col] if col < cols else 0.0
-                Pprev[i, j] = P[i, j]
+        next_factor(M, q, c, U, P, Pprev)
         t += 1
     return conv, last, smoothed

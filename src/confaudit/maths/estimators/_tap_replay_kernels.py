@@ -1,7 +1,10 @@
 """numba kernel of the tapped attacker's replay (see :mod:`._tap_replay_numpy` for the equations).
 
-The square-root array step of :mod:`confaudit.maths._tap_kernels` (same pre-array, same
-row acceptance) with the estimate carried along; ``cache=True``, ``nogil=True``. Tested
+The square-root array step of :mod:`confaudit.maths._tap_kernels` (its pre-array, row
+acceptance, triangularisation and next factor, called from there) with the estimate
+carried along; the smoother's window step is written out here (a call of
+:func:`~confaudit.maths._tap_kernels.window_step` per open window costs the smoother's
+replay about a tenth of its time). ``cache=True``, ``nogil=True``. Tested
 against the numpy twin :func:`confaudit.maths.estimators._tap_replay_numpy.tap_step_numpy`.
 
 :func:`tap_step` replays one block of samples and leaves its state (:class:`TapState`:
@@ -24,9 +27,12 @@ from confaudit._validate import BoolArray, FloatArray
 from confaudit.maths._tap_kernels import (
     IntArray,
     TapSystem,
-    _householder_row,
-    _pre_array,
+    change_of,
     condition_rows,
+    gram,
+    next_factor,
+    pre_array,
+    triangularise,
 )
 
 #: ``TapReplayRule.kind``: what ``xc_hat`` holds.
@@ -152,23 +158,9 @@ def tap_step(
     for i_ in range(b):
         t = T + i_
         r_ = t - base
-        for i in range(n):
-            for j in range(i + 1):
-                acc = 0.0
-                for l in range(n):
-                    acc += U[i, l] * U[j, l]
-                P[i, j] = acc
-                P[j, i] = acc
+        gram(U, 0, n, 0, P, False)  # P = U U^T
         if t > 0:
-            change = 0.0
-            big = 0.0
-            for i in range(n):
-                for j in range(n):
-                    d = abs(P[i, j] - Pprev[i, j])
-                    if d > change:
-                        change = d
-                    if abs(P[i, j]) > big:
-                        big = abs(P[i, j])
+            change, big = change_of(P, Pprev)
             streak = streak + 1 if change <= rtol * big else 0
             if streak >= patience and conv < 0:
                 conv = t
@@ -184,7 +176,7 @@ def tap_step(
                     V[s, i, j] = U[c0 + i, j]
                 for j in range(nc):
                     G[s, i, j] = 0.0
-        _pre_array(sy, U, smooth, M)
+        pre_array(sy, U, smooth, M)
         for a in range(q):
             for bb in range(q):
                 acc = 0.0
@@ -252,15 +244,13 @@ def tap_step(
             zn[i] = acc
         for i in range(n):
             zh[i] = zn[i]
-        for i in range(n):
-            col = c + i
-            if col >= cols:
-                break
-            _householder_row(M, q + i, col, q + i + 1, rows, v)
+        triangularise(M, q, n, c, rows, v)
         if smooth:
             for s in range(slots):
                 if start[s] < 0:
                     continue
+                # window_step's arithmetic, written out: called, it costs the smoother's
+                # replay about a tenth of its time at three-tank sizes
                 for i in range(nc):
                     for j in range(cols):
                         acc = 0.0
@@ -293,11 +283,7 @@ def tap_step(
                         G[s, i, j] += acc
                         if i != j:
                             G[s, j, i] += acc
-        for i in range(n):
-            for j in range(n):
-                col = c + j
-                U[i, j] = M[q + i, col] if col < cols else 0.0
-                Pprev[i, j] = P[i, j]
+        next_factor(M, q, c, U, P, Pprev)
     st.flags[T_NEXT] = T + b
     st.flags[STREAK] = streak
     st.flags[CONV] = conv
@@ -308,11 +294,5 @@ def covariance_of(U: FloatArray) -> FloatArray:  # pragma: no cover - compiled
     """``P = U U^T`` (symmetric by construction)."""
     n = U.shape[0]
     P = np.empty((n, n))
-    for i in range(n):
-        for j in range(i + 1):
-            acc = 0.0
-            for l in range(n):
-                acc += U[i, l] * U[j, l]
-            P[i, j] = acc
-            P[j, i] = acc
+    gram(U, 0, n, 0, P, False)
     return P

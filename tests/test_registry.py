@@ -19,12 +19,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from confaudit._validate import BoolArray
 from confaudit.audit.core import AuditOptions, AuditResult
 from confaudit.cli import main
 from confaudit.errors import ModelError
 from confaudit.maths.closedloop import ClosedLoop
 from confaudit.maths.estimators import registry
-from confaudit.maths.estimators.kernels import BoolArray
 from confaudit.maths.estimators.registry import EstimatorOptions, EstimatorSpec
 from confaudit.maths.estimators.replay import parse_estimators, run_estimators
 from confaudit.maths.estimators.steppers import BlockOutputs, Stepper

@@ -15,11 +15,10 @@ from typing import Any
 
 import numpy as np
 
-from confaudit._validate import FloatArray, frozen
+from confaudit._validate import BoolArray, FloatArray, frozen
 from confaudit.maths import mismatch as mm
 from confaudit.maths.closedloop import ClosedLoop
 from confaudit.maths.estimators import registry
-from confaudit.maths.estimators.kernels import BoolArray
 from confaudit.maths.estimators.registry import EstimatorName
 from confaudit.maths.findings import tail_slice
 from confaudit.maths.riccati import DEFAULT_PATIENCE, DEFAULT_RTOL

@@ -25,13 +25,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from confaudit._validate import FloatArray
+from confaudit._validate import BoolArray, FloatArray
 from confaudit.errors import ModelError
 from confaudit.maths import _mismatch_kernels as kern
 from confaudit.maths import mismatch as mm
 from confaudit.maths import riccati
 from confaudit.maths.closedloop import ClosedLoop
-from confaudit.maths.estimators.kernels import BoolArray
 from confaudit.maths.estimators.steppers import (
     BlockOutputs,
     PredictorStepper,

@@ -47,7 +47,7 @@ better for one missing step only if the lag-1 autocorrelation of ``y`` exceeded 
 missing samples.
 
 Two engines compute the same numbers: the numba kernels of
-:mod:`confaudit.maths.estimators.kernels` and the plain numpy loops below (the reference).
+:mod:`confaudit.maths.estimators._replay_kernels` and the plain numpy loops below (the reference).
 """
 
 from __future__ import annotations
@@ -60,12 +60,11 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-from confaudit._validate import FloatArray, finite_rows
+from confaudit._validate import BoolArray, FloatArray, finite_rows
 from confaudit.errors import LogError, ModelError
 from confaudit.maths import riccati
 from confaudit.maths.closedloop import ClosedLoop, closed_loop
 from confaudit.maths.estimators import registry
-from confaudit.maths.estimators.kernels import BoolArray
 from confaudit.maths.estimators.registry import (
     KALMAN,
     OBSERVER,

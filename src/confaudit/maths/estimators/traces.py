@@ -13,8 +13,7 @@ from typing import TypeVar
 
 import numpy as np
 
-from confaudit._validate import FloatArray, finite_rows, frozen
-from confaudit.maths.estimators.kernels import BoolArray
+from confaudit._validate import BoolArray, FloatArray, finite_rows, frozen
 from confaudit.maths.estimators.steppers import BlockOutputs, PredictorStepper, Stepper
 
 _A = TypeVar("_A", FloatArray, BoolArray)

@@ -184,3 +184,37 @@ def closed_loop_stable(model: Model, margin: float = 0.97) -> bool:
     p, c = model.plant, model.controller
     Azp = np.block([[p.A + p.B @ c.D @ p.C, p.B @ c.C], [c.B @ p.C, c.A]])
     return float(np.max(np.abs(np.linalg.eigvals(Azp)))) < margin
+
+
+def wide_model(
+    seed: int, n_y: int, n_u: int, *, n_x: int = 4, n_c: int = 3, read: float = 0.5
+) -> Model:
+    """A stable plant with ``n_y`` sensors and ``n_u`` actuators under a random sparse
+    controller, for ``exposure`` on many channels.
+
+    The controller reads each sensor with probability ``read`` (``Bc``'s other columns are zero);
+    each actuator's feedthrough row ``Dc`` reads one sensor (or, one in five, none), so that an actuator
+    can stand in for that sensor; ``Cc`` is sparse; ``Ac`` stable and undefended. The
+    gains are halved until the closed loop is stable (:func:`closed_loop_stable`). The leaking tap sets then have several minimal members
+    of different sizes instead of one."""
+    rng = np.random.default_rng(seed)
+    A = rng.standard_normal((n_x, n_x))
+    A *= 0.8 / float(np.max(np.abs(np.linalg.eigvals(A))))
+    B = 0.3 * rng.standard_normal((n_x, n_u))
+    C = rng.standard_normal((n_y, n_x))
+    Sw, Sv = np.eye(n_x), np.diag(rng.uniform(0.05, 0.5, n_y))
+    Ac = np.diag(rng.uniform(-0.9, 0.9, n_c))
+    Bc = rng.standard_normal((n_c, n_y)) * (rng.random(n_y) < read)
+    Cc = rng.standard_normal((n_u, n_c)) * (rng.random((n_u, n_c)) < 0.5)
+    Dc = np.zeros((n_u, n_y))
+    for j in range(n_u):
+        if rng.random() < 0.8:
+            Dc[j, rng.integers(n_y)] = rng.standard_normal()
+    plant = Plant(A, B, C, Sw, Sv)
+    gain = 0.3
+    while True:  # the gains shrink until the closed loop is stable
+        ctrl = Controller(Ac, gain * Bc, gain * Cc, gain * Dc)
+        model = Model(1.0, ctrl, plant, f"wide {seed} ({n_y}+{n_u})")
+        if closed_loop_stable(model):
+            return model
+        gain /= 2

@@ -162,6 +162,7 @@ def test_too_many_channels_is_refused(tmp_path: Path, capsys) -> None:
     ctrl = Controller(0.1 * np.eye(2), np.zeros((2, n_y)), np.zeros((n_u, 2)), np.zeros((n_u, n_y)))
     path = tmp_path / "wide.toml"
     save_model(Model(1.0, ctrl, plant, "wide"), path)
-    assert main(["exposure", str(path)]) == 2
+    assert main(["exposure", str(path), "--search", "enumeration"]) == 2
     err = capsys.readouterr().err
     assert "2^17 = 131,072 tap sets" in err and "16 channels" in err
+    assert "--search lattice" in err

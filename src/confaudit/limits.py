@@ -38,6 +38,9 @@ MAX_SAMPLE_TIME = 1e9
 MAX_LAG = 10_000
 #: Most channels (sensors and actuators) whose every tap set ``exposure`` judges (2**16).
 MAX_CHANNELS = 16
+#: Most channels of ``exposure``'s lattice search, which judges a number of tap sets
+#: that grows with the minimal sets found, not with 2**channels.
+MAX_LATTICE_CHANNELS = 64
 #: Most perturbed or identifying attackers per level of ``robustness --draws``.
 MAX_DRAWS = 10_000
 #: Most samples an identifying attacker taps in ``robustness --identify`` (simulated and

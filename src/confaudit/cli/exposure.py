@@ -30,6 +30,13 @@ def register(sub: Any) -> None:
         metavar="OUT.md|OUT.html",
         help="write the report with one heat map per attacker (Markdown with PNGs, or HTML)",
     )
+    p.add_argument(
+        "--search",
+        choices=("auto", "enumeration", "lattice"),
+        default="auto",
+        help="judge every tap set (enumeration, up to 16 channels) or only those the "
+        "monotone lattice search needs (up to 64); auto: enumeration up to 12 channels",
+    )
     p.add_argument("--workers", type=int, help="threads sharing the tap sets (default: cores)")
     p.add_argument(
         "--force", action="store_true", help="overwrite --json and --report if they exist"
@@ -60,6 +67,7 @@ def run(args: argparse.Namespace) -> int:
         args.lag,
         theory_options(args),
         workers=args.workers,
+        search=args.search,
     )
     written = write_exposure_outputs(result, json_path, report)
     print(

@@ -11,7 +11,12 @@ from confaudit.maths.attackers import ZERO_RTOL
 from confaudit.maths.exposure import Exposure
 from confaudit.outputs._format import num
 from confaudit.outputs.exposure_plot import heatmap_png
-from confaudit.outputs.exposure_text import attacker_label, protect_sentence, taps_label
+from confaudit.outputs.exposure_text import (
+    attacker_label,
+    judged_sentence,
+    protect_sentence,
+    taps_label,
+)
 from confaudit.outputs.report.document import report_format
 from confaudit.outputs.report.render import (
     Block,
@@ -29,20 +34,22 @@ MAX_ROWS = 64
 
 
 def exposure_blocks(
-    exposures: Sequence[Exposure], title: str, images: Sequence[Image] | None
+    exposures: Sequence[Exposure], title: str, images: Sequence[Image | None] | None
 ) -> list[Block]:
-    """The report's blocks (``images``: one heat map per exposure, or ``None``)."""
+    """The report's blocks (``images``: one heat map per exposure, or ``None``; an
+    exposure of the lattice search has none, its grid being mostly unjudged)."""
     first = exposures[0]
     blocks: list[Block] = [
         Heading(1, f"Exposure: {title}"),
         Para(
             f"Every set of channels an attacker could tap — the {2**first.n_sensors} subsets "
             f"of the {first.n_sensors} sensor rows of y times the {2**first.n_actuators} "
-            f"subsets of the {first.n_actuators} actuator rows of u — judged for each kind "
+            f"subsets of the {first.n_actuators} actuator rows of u — for each kind "
             "of attacker: can it reconstruct the controller state x_c? A set of channels "
             "is enough to protect when tapping everything else does not leak (more data "
             "never hurts the optimal attacker)."
         ),
+        Bullets(tuple(f"**{attacker_label(e)}**: {judged_sentence(e)}" for e in exposures)),
         Bullets(tuple(f"**{attacker_label(e)}**: {protect_sentence(e)}" for e in exposures)),
     ]
     for k, exp in enumerate(exposures):
@@ -56,6 +63,16 @@ def exposure_blocks(
             f"tr Σc∞ ≤ {ZERO_RTOL:g} × prior counts as zero. 'leaks' means the error tends "
             "to zero; the colour is the limiting error as a fraction of what the attacker "
             "knows with no data."
+        ),
+        Para(
+            "The lattice search (beyond 12 channels) judges only the tap sets it needs: "
+            "leaking is monotone (a superset's error is never larger), so it shrinks a "
+            "leaking tap set channel by channel to a minimal one, grows a non-leaking one "
+            "to a maximal one, and proposes the next candidate from the minimal "
+            "transversals of the complements of the maximal non-leaking sets found, until "
+            "the two families are dual (Dualize and Advance: Gunopulos, Khardon, Mannila "
+            "and Toivonen, PODS 1997). Its minimal sets are those of the enumeration; only "
+            "the judged tap sets are listed."
         ),
     ]
     return blocks
@@ -88,7 +105,7 @@ def _one(exp: Exposure, image: Image | None) -> list[Block]:
         ]
     if len(exp.rows) <= MAX_ROWS:
         out += [
-            Heading(3, "Every tap set"),
+            Heading(3, "Every tap set" if exp.complete else "Every tap set judged"),
             Table(
                 ("taps", "verdict", "tr Σc∞", "error / prior", "leak time"),
                 tuple(
@@ -104,7 +121,8 @@ def _one(exp: Exposure, image: Image | None) -> list[Block]:
             ),
         ]
     else:
-        out.append(Para(f"{len(exp.rows)} tap sets: every one is in the JSON output (`rows`)."))
+        what = "tap sets" if exp.complete else "tap sets judged"
+        out.append(Para(f"{len(exp.rows)} {what}: every one is in the JSON output (`rows`)."))
     if exp.monotonicity_violations:
         out.append(
             Para(
@@ -129,7 +147,7 @@ def write_exposure_report(
     target = Path(path)
     fmt = report_format(target)
     _atomic.check_writable(target)
-    images = [
+    images: list[Image | None] = [
         Image(
             f"{target.stem}-{e.estimate}.png",
             f"exposure heat map, {attacker_label(e)}",
@@ -137,6 +155,8 @@ def write_exposure_report(
             "tapped actuators; colour the limiting error as a fraction of the prior.",
             heatmap_png(e, title),
         )
+        if e.complete
+        else None
         for e in exposures
     ]
     blocks = exposure_blocks(exposures, title, images)
@@ -145,6 +165,8 @@ def write_exposure_report(
         return [target]
     written = [target]
     for img in images:
+        if img is None:
+            continue
         png = target.with_name(img.file_name)
         _atomic.write_bytes(png, img.png)
         written.append(png)

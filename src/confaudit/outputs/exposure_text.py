@@ -58,14 +58,36 @@ def protect_sentence(exp: Exposure) -> str:
     )
 
 
+def judged_sentence(exp: Exposure) -> str:
+    """How many tap sets were judged, out of ``2^(p+m)``, and how they were chosen."""
+    n = exp.n_sensors + exp.n_actuators
+    if exp.search == "enumeration":
+        return f"every one of the 2^{n} = {exp.tap_sets:,} tap sets judged (enumeration)."
+    leaking = sum(r.leaks for r in exp.rows)
+    tail = (
+        f"; {exp.inconsistent_sets} judged tap set(s) disagree with the minimal sets "
+        "(a marginal verdict): read with care"
+        if exp.inconsistent_sets
+        else ""
+    )
+    return (
+        f"lattice search judged {exp.sets_judged:,} of the 2^{n} = {exp.tap_sets:,} tap "
+        f"sets ({leaking} of them leak x_c){tail}."
+    )
+
+
 def exposure_summary(exposures: Sequence[Exposure], title: str | None = None) -> str:
     """What ``confaudit exposure`` prints."""
     lines = [title] if title else []
     for exp in exposures:
         leaking = sum(r.leaks for r in exp.rows)
-        lines.append(
-            f"{attacker_label(exp)}: {count(len(exp.rows), 'tap set')}, {leaking} leak x_c"
-        )
+        if exp.complete:
+            lines.append(
+                f"{attacker_label(exp)}: {count(len(exp.rows), 'tap set')}, {leaking} leak x_c "
+                "(every tap set judged: enumeration)"
+            )
+        else:
+            lines.append(f"{attacker_label(exp)}: {judged_sentence(exp)}")
         if exp.minimal_leaking:
             lines.append("  minimal leaking tap sets:")
             for key in exp.minimal_leaking:

@@ -46,17 +46,19 @@ def run_exposure(
     options: TheoryOptions | None = None,
     *,
     workers: int | None = None,
+    search: str = "auto",
 ) -> ExposureRun:
-    """Load ``model`` (a file or a bundled name) and judge every tap set for each estimate.
+    """Load ``model`` (a file or a bundled name) and find its minimal leaking and protect
+    sets for each estimate, by ``search`` (:func:`confaudit.maths.exposure.exposure`).
 
     Raises
     ------
     ModelError
-        A malformed model, or more channels than exposure enumerates.
+        A malformed model, or more channels than the search takes.
     """
     start = time.perf_counter()
     m, path = open_model(model)
-    check_size(m)
+    check_size(m, search)
     sensors, actuators = channel_names(m)
     done = tuple(
         exposure(
@@ -67,6 +69,7 @@ def run_exposure(
             workers=workers,
             sensor_names=sensors,
             actuator_names=actuators,
+            search=search,
         )
         for est in dict.fromkeys(estimates)
     )

@@ -212,8 +212,9 @@ def resolve_search(model: Model, search: str = "auto") -> str:
         raise ModelError(
             f"exposure: the model has {p} sensor and {m} actuator rows, {n} channels, "
             f"so 2^{n} = {2**n:,} tap sets; exposure enumerates every tap set "
-            f"only up to {MAX_CHANNELS} channels ({2**MAX_CHANNELS:,} sets); use the "
-            "lattice search (--search lattice) instead"
+            f"only up to {MAX_CHANNELS} channels ({2**MAX_CHANNELS:,} sets); the "
+            "lattice search takes more",
+            fix="search",
         )
     if search == "lattice" and n > MAX_LATTICE_CHANNELS:
         raise ModelError(

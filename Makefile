@@ -5,10 +5,9 @@ PYTHON ?= python3
 VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
-# the kernels compiled ahead of time (confaudit._aotbuild): rebuilt when a source changes,
-# since an edit retires them (the JIT runs instead, with numba's start-up cost)
-AOT    := src/confaudit/_aot.json
-SOURCES := $(shell find src/confaudit -name '*.py')
+# numba compiles and caches the kernels the everyday commands use, once (`confaudit kernels
+# --build`); after an edit numba recompiles only the kernels of the edited file, when used
+KERNELS := $(VENV)/.kernels
 
 .PHONY: demo check test lint typecheck bench clean
 
@@ -21,13 +20,14 @@ $(STAMP): pyproject.toml
 	$(BIN)/python -m compileall -q src
 	touch $(STAMP)
 
-$(AOT): $(STAMP) $(SOURCES)
-	$(BIN)/python -m confaudit._aotbuild
+$(KERNELS): $(STAMP)
+	$(BIN)/confaudit kernels --build
+	touch $(KERNELS)
 
-demo: $(STAMP) $(AOT)
+demo: $(STAMP) $(KERNELS)
 	$(BIN)/confaudit demo --out demo-out
 
-test: $(STAMP) $(AOT)
+test: $(STAMP) $(KERNELS)
 	$(BIN)/python -m pytest
 
 lint: $(STAMP)
@@ -39,4 +39,3 @@ typecheck: $(STAMP)
 
 clean:
 	rm -rf $(VENV) build dist src/*.egg-info .pytest_cache .mypy_cache .ruff_cache
-	rm -f src/confaudit/_aot.json src/confaudit/_aot_*.so

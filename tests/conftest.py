@@ -2,10 +2,17 @@
 
 from __future__ import annotations
 
+import os
+
 import pytest
 
 from confaudit.model.file import bundled_model_path, load_model
 from confaudit.model.records import Model
+
+# The suite runs its kernels compiled (numba's JIT, cached in __pycache__): interpreted
+# they would cost half a millisecond a sample. tests/test_jit.py holds the interpreted way,
+# and the default one a fresh installation takes, to the same bits.
+os.environ.setdefault("CONFAUDIT_KERNELS", "jit")
 
 
 def _load(which: str) -> Model:

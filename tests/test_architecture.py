@@ -4,14 +4,13 @@ The import graph is read with :mod:`ast` (every ``import`` and ``from ... import
 module, also those inside functions and ``TYPE_CHECKING`` blocks: a lazy import is still a
 dependency). Layers, lowest first::
 
-    base      confaudit._version, errors, limits, _validate, _atomic, _exactsum, _files, _jit,
-              _aotindex
+    base      confaudit._version, errors, limits, _validate, _atomic, _exactsum, _files, _jit
     model     confaudit.model
     maths     confaudit.maths        logs   confaudit.logs      (never each other)
     audit     confaudit.audit        (where a log meets the theory)
     outputs   confaudit.outputs
     workflows confaudit.workflows
-    top       confaudit.cli, confaudit.api, confaudit._aotbuild, the package itself
+    top       confaudit.cli, confaudit.api, confaudit._kernelbuild, the package itself
 """
 
 from __future__ import annotations
@@ -26,7 +25,7 @@ import confaudit
 
 SRC = Path(confaudit.__file__).parent
 BASE = {
-    "_version", "errors", "limits", "_validate", "_atomic", "_exactsum", "_files", "_jit", "_aotindex",
+    "_version", "errors", "limits", "_validate", "_atomic", "_exactsum", "_files", "_jit",
 }  # fmt: skip
 RANK = {"model": 1, "maths": 2, "logs": 2, "audit": 3, "outputs": 4, "workflows": 5}
 TOP = 6
@@ -83,13 +82,13 @@ def layer(module: str) -> tuple[str, int]:
         return "base", 0
     if head in RANK:
         return head, RANK[head]
-    return head, TOP  # cli, api, __main__, _aotbuild
+    return head, TOP  # cli, api, __main__, _kernelbuild
 
 
 def test_every_module_has_a_layer() -> None:
     for name in all_modules():
         head = name.split(".")[1] if "." in name else ""
-        assert not head or head in BASE | set(RANK) | {"cli", "api", "__main__", "_aotbuild"}, (
+        assert not head or head in BASE | set(RANK) | {"cli", "api", "__main__", "_kernelbuild"}, (
             f"{name}: not in a layer of the house (see this test's docstring)"
         )
 

@@ -309,7 +309,13 @@ def test_the_readme_synopsis_is_the_contracts() -> None:
         assert m is not None
         return m.group(1)
 
-    assert synopsis(readme) == synopsis(contract)
+    # the README's may leave commands out (``kernels``), never change one
+    def commands(text: str) -> tuple[list[str], str]:
+        usage, options = synopsis(text).split("\n\n", 1)
+        return re.split(r"\n(?=confaudit )", usage), options
+
+    (ours, options), (theirs, their_options) = commands(readme), commands(contract)
+    assert options == their_options and all(c in theirs for c in ours)
     audit = synopsis(readme).split("confaudit audit", 1)[1].split("confaudit view", 1)[0]
     for option in ("--sample-time", "--estimators", "THEORY OPTIONS", "--cross-check"):
         assert option in audit

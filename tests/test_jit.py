@@ -1,11 +1,13 @@
-"""The kernels compiled ahead of time (confaudit._jit, confaudit._aotbuild).
+"""The two ways a kernel runs (confaudit._jit): compiled by numba, or interpreted.
 
-* a call's key (:func:`confaudit._jit.value_key`) is the type numba gives the value, so an
-  export is used exactly where the JIT would have compiled the same signature;
-* ``make`` has built the modules, and an audit runs on them without importing numba, with
-  the JSON of the JIT to the last bit;
-* a call at other types goes to the JIT (a kernel calling kernels included), and a build of
-  other sources is retired.
+* interpreted and compiled give the same bits: the same recorded bytes, the same audit
+  JSON for each encoding, attacker and estimate, and a run that switches from one to the
+  other midway gives them too;
+* ``auto`` after a plain install (nothing compiled) audits a small log without importing
+  numba, and says how to compile (``confaudit kernels --build``), never ``make``;
+* no deprecated numba API on the default path (warnings as errors);
+* ``confaudit kernels --build`` compiles, caches, and stamps, after which ``auto`` runs
+  compiled.
 """
 
 from __future__ import annotations
@@ -16,173 +18,228 @@ import os
 import subprocess
 import sys
 from pathlib import Path
-from typing import Any, NamedTuple
+from typing import Any
 
-import numba
 import numpy as np
 import pytest
-from hypothesis import given, settings
-from hypothesis import strategies as st
 
-from confaudit import _aotbuild, _aotindex, _exactsum, _jit
+from confaudit import _exactsum, _jit
+from confaudit.api import audit_arrays
 from confaudit.maths import blockstats
 
-AOT_OFF = os.environ.get(_aotindex.ENV) == "jit"
+SCRIPT = (
+    "import sys, json; from confaudit.cli import main; "
+    "s = main(sys.argv[1:]); print(json.dumps(['numba' in sys.modules, s]))"
+)
 
 
-def _unavailable() -> str | None:
-    """Why the build compiled nothing (a machine without a C compiler), if it said so."""
-    if not _aotindex.INDEX.is_file():
-        return None
-    reason: str | None = json.loads(_aotindex.INDEX.read_text()).get("unavailable")
-    return reason
+def _env(tmp: Path, **extra: str) -> dict[str, str]:
+    """The environment of a fresh installation's user: empty caches, ``auto``."""
+    env = {k: v for k, v in os.environ.items() if k != _jit.ENV}
+    for name in ("XDG_CACHE_HOME", "HOME"):
+        (tmp / name).mkdir(exist_ok=True)
+        env[name] = str(tmp / name)
+    return {**env, **extra}
 
 
-UNAVAILABLE = _unavailable()
+def _run(env: dict[str, str], *argv: str, flags: tuple[str, ...] = ()) -> tuple[bool, str]:
+    out = subprocess.run(
+        [sys.executable, *flags, "-c", SCRIPT, *argv],
+        env=env,
+        capture_output=True,
+        text=True,
+        check=False,
+    )
+    assert out.returncode == 0, out.stderr
+    numba_loaded, status = json.loads(out.stdout.strip().splitlines()[-1])
+    assert status == 0, out.stderr
+    return bool(numba_loaded), out.stderr
 
 
-class Pair(NamedTuple):
-    a: Any
-    b: Any
+def _json(path: Path) -> dict[str, Any]:
+    doc: dict[str, Any] = json.loads(path.read_text())
+    doc.pop("provenance", None)
+    return doc
 
 
-def _same(value: object) -> None:
-    assert _jit.value_key(value) == _aotbuild._type_key(numba.typeof(value)), value
+@pytest.fixture(scope="module")
+def logs(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
+    """Logs recorded once with the kernels interpreted, once compiled: the same bytes."""
+    tmp = tmp_path_factory.mktemp("logs")
+    made: dict[str, Path] = {}
+    for name, model, encoding in (
+        ("ku", "three-tank-KU.toml", "protobuf"),
+        ("ks-ros2", "three-tank-KS.toml", "ros2"),
+        ("ks-json", "three-tank-KS.toml", "json"),
+    ):
+        for how in ("python", "jit"):
+            path = tmp / f"{name}-{how}.mcap"
+            argv = ("record", model, "-o", str(path), "--steps", "1500", "--encoding", encoding)
+            _run(_env(tmp, **{_jit.ENV: how}), *argv)
+        assert (tmp / f"{name}-python.mcap").read_bytes() == (tmp / f"{name}-jit.mcap").read_bytes()
+        made[name] = tmp / f"{name}-jit.mcap"
+    return made
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(
-    "value",
+    ("log", "options"),
     [
-        np.zeros(3),
-        np.zeros((3, 2)),
-        np.zeros((3, 2)).T,
-        np.zeros((4, 4))[::2, ::2],
-        np.zeros(6, np.uint8)[::2],
-        np.frombuffer(b"abcdefgh", np.uint8),
-        np.zeros((2, 2), np.bool_),
-        np.zeros(0, np.int64),
-        np.zeros((1, 3))[:, :2],
-        1,
-        -(2**63),
-        2**63 - 1,
-        2**63,
-        2**64 - 1,
-        0.5,
-        True,
-        np.float64(1.0),
-        np.int64(3),
-        np.uint64(3),
-        np.float32(1.0),
-        np.bool_(False),
-        Pair(np.zeros(2), 3),
-        Pair(Pair(1.0, 2.0), np.zeros((2, 2))),
-        (1, 2.0, np.zeros(1)),
-        (1, 2),
+        ("ku", ("--report", "{out}.md", "--rrd", "{out}.rrd")),
+        ("ks-ros2", ()),
+        ("ks-json", ()),
+        ("ku", ("--sensors", "0", "--actuators", "all")),
+        ("ku", ("--estimate", "smoother")),
     ],
 )
-def test_a_call_key_is_the_type_numba_gives_the_value(value: object) -> None:
-    _same(value)
-
-
-@settings(max_examples=60, derandomize=True, database=None, deadline=None)
-@given(
-    st.integers(-(2**63), 2**64 - 1),
-    st.sampled_from(["<f8", "<i8", "|u1", "|b1", "<u8"]),
-    st.integers(0, 3),
-    st.booleans(),
-)
-def test_call_keys_of_integers_and_array_views(
-    number: int, dtype: str, step: int, readonly: bool
+def test_interpreted_and_compiled_audits_give_the_same_bits(
+    logs: dict[str, Path], tmp_path: Path, log: str, options: tuple[str, ...]
 ) -> None:
-    _same(number)
-    a = np.zeros((4, 6), dtype)[:: step + 1, 1::2] if step else np.zeros((4, 6), dtype)
-    a.flags.writeable = not readonly
-    _same(a)
-    _same(Pair(a, number))
-
-
-def test_a_key_outside_numbas_types_leaves_the_call_to_the_jit() -> None:
-    assert _jit.value_key(None) is None
-    assert _jit.value_key("text") is None
-    assert _jit.value_key(2**64) is None
-    assert _jit.signature_key((np.zeros(2), [1, 2])) is None
-
-
-def test_other_types_go_to_the_jit_with_the_same_answer() -> None:
-    rng = np.random.default_rng(7)
-    x = rng.normal(size=(400, 3))
-    strided = x[::2, 1]  # layout "A": no export has it
-    acc_jit, acc_c = _exactsum.new_sum(), _exactsum.new_sum()
-    _exactsum.add_array(acc_jit, strided)
-    _exactsum.add_array(acc_c, np.ascontiguousarray(strided))
-    assert _exactsum.value(acc_jit) == _exactsum.value(acc_c) == math.fsum(strided)
-    # a kernel that calls kernels (``es.add``), compiled by the JIT at a new type
-    acc = _exactsum.new_sum()
-    v = x[::3, 0].copy()
-    v[5] = np.nan
-    assert blockstats._finite_sum(v[::2], acc) == np.isfinite(v[::2]).sum()
-    assert _exactsum.value(acc) == math.fsum(t for t in v[::2] if np.isfinite(t))
-
-
-@pytest.mark.skipif(AOT_OFF, reason="CONFAUDIT_KERNELS=jit: the compiled kernels are off")
-@pytest.mark.skipif(UNAVAILABLE is not None, reason=f"the build compiled nothing: {UNAVAILABLE}")
-def test_the_build_is_current_and_used() -> None:
-    table = _jit.compiled_exports()
-    assert table, "no kernels compiled ahead of time for these sources: run make"
-    key = _jit.signature_key((_exactsum.new_sum(), np.zeros(3)))
-    assert key in table["confaudit._exactsum.add_array"]
-
-
-@pytest.mark.skipif(AOT_OFF, reason="CONFAUDIT_KERNELS=jit: the compiled kernels are off")
-@pytest.mark.skipif(UNAVAILABLE is not None, reason=f"the build compiled nothing: {UNAVAILABLE}")
-def test_an_audit_runs_without_numba_and_gives_the_jits_bits(tmp_path: Path) -> None:
-    log = tmp_path / "ks.mcap"
-    script = (
-        "import sys, json; from confaudit.cli import main; "
-        "s = main(sys.argv[1:]); print(json.dumps(['numba' in sys.modules, s]))"
-    )
-
-    def run(env: dict[str, str], *argv: str) -> list[Any]:
-        out = subprocess.run(
-            [sys.executable, "-c", script, *argv],
-            env={**os.environ, **env},
-            capture_output=True,
-            text=True,
-            check=True,
+    docs = []
+    for how in ("python", "jit"):
+        out = tmp_path / how
+        argv = [a.format(out=out) for a in options]
+        numba_loaded, _ = _run(
+            _env(tmp_path, **{_jit.ENV: how}),
+            "audit",
+            str(logs[log]),
+            "--json",
+            f"{out}.json",
+            *argv,
         )
-        result: list[Any] = json.loads(out.stdout.strip().splitlines()[-1])
-        return result
-
-    assert run({}, "record", "three-tank-KU.toml", "-o", str(log), "--steps", "3000") == [False, 0]
-    for mode, env in (("aot", {}), ("jit", {_aotindex.ENV: "jit"})):
-        numba_loaded, status = run(env, "audit", str(log), "--json", str(tmp_path / f"{mode}.json"))
-        assert status == 0
-        assert numba_loaded is (mode == "jit")
-    aot, jit = (json.loads((tmp_path / f"{m}.json").read_text()) for m in ("aot", "jit"))
-    for d in (aot, jit):
-        d.pop("provenance", None)
-    assert aot == jit
+        assert numba_loaded is (how == "jit")
+        docs.append(_json(tmp_path / f"{how}.json"))
+    assert docs[0] == docs[1]
 
 
-def test_a_build_of_other_sources_or_for_another_cpu_is_retired(
+def test_a_run_that_switches_midway_gives_the_same_bits(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    if not _jit.INDEX.is_file():
-        pytest.skip("no build to retire")
-    index = json.loads(_jit.INDEX.read_text())
-    source = tmp_path / "kernel_source.py"
-    source.write_text("x = 1\n")
-    index["sources"] = {"kernel_source.py": _aotindex.file_digest(source)}
-    copy = tmp_path / "_aot.json"
-    copy.write_text(json.dumps(index))
-    monkeypatch.setattr(_jit, "INDEX", copy)
-    monkeypatch.delenv(_aotindex.ENV, raising=False)
-    assert _jit.compiled_exports.__wrapped__()  # same sources: the build is used
-    copy.write_text(json.dumps({**index, "cpu": "another"}))
-    assert _jit.compiled_exports.__wrapped__() == {}  # another processor's build is not
-    copy.write_text(json.dumps(index))
-    source.write_text("x = 2\n")
-    assert _jit.compiled_exports.__wrapped__() == {}  # an edit retires it
-    monkeypatch.setenv(_aotindex.ENV, "jit")
-    source.write_text("x = 1\n")
-    assert _jit.compiled_exports.__wrapped__() == {}  # and the switch turns it off
+    rng = np.random.default_rng(3)
+    y = rng.normal(size=(4000, 2))
+    monkeypatch.setenv(_jit.ENV, "jit")
+    compiled = audit_arrays(y, "three-tank-KS.toml", sample_time=0.5)
+    said: list[str] = []
+    monkeypatch.setenv(_jit.ENV, "auto")
+    monkeypatch.setattr(_jit, "BUDGET_S", 0.05)
+    monkeypatch.setattr(_jit._State, "compiled", False)
+    monkeypatch.setattr(_jit._State, "spent", 0.0)
+    monkeypatch.setattr(_jit._State, "on_compile", lambda: said.append("compiling"))
+    monkeypatch.setattr(_jit, "build_stamp", lambda: tmp_path / "none")
+    _jit._built.cache_clear()
+    try:
+        mixed = audit_arrays(y, "three-tank-KS.toml", sample_time=0.5)
+    finally:
+        _jit._built.cache_clear()
+    assert _jit._State.compiled and said == ["compiling"]  # it did switch, and said so once
+    assert 0.05 <= _jit._State.spent < 5
+    assert json.dumps(mixed.to_json()) == json.dumps(compiled.to_json())
+
+
+def test_kernels_called_by_an_interpreted_kernel_are_interpreted(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    monkeypatch.setenv(_jit.ENV, "python")
+    v = np.random.default_rng(7).normal(size=301)
+    v[5] = np.nan
+    acc = _exactsum.new_sum()
+    assert blockstats._finite_sum(v[::2], acc) == np.isfinite(v[::2]).sum()
+    assert _exactsum.value(acc) == math.fsum(x for x in v[::2] if np.isfinite(x))  # exact
+    assert _jit._State.spent > 0
+
+
+@pytest.mark.slow
+def test_a_fresh_install_audits_a_small_log_without_numba_and_says_how_to_compile(
+    tmp_path: Path,
+) -> None:
+    env = _env(tmp_path)
+    log = tmp_path / "ks.mcap"
+    assert _run(env, "record", "three-tank-KS.toml", "-o", str(log), "--steps", "2000")[0] is False
+    numba_loaded, stderr = _run(env, "audit", str(log), "--json", str(tmp_path / "a.json"))
+    assert numba_loaded is False and stderr == ""
+    version = subprocess.run(
+        [sys.executable, "-m", "confaudit", "--version"],
+        env=env,
+        capture_output=True,
+        text=True,
+        check=True,
+    ).stdout
+    line = version.strip().splitlines()[-1]
+    assert line.startswith("kernels not compiled yet") and "confaudit kernels --build" in line
+    assert "make" not in version
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("how", ["auto", "jit"])
+def test_no_deprecated_numba_api_on_the_default_path(tmp_path: Path, how: str) -> None:
+    env = _env(tmp_path, **{_jit.ENV: how})
+    log = tmp_path / "ks.mcap"
+    _run(env, "record", "three-tank-KS.toml", "-o", str(log), "--steps", "2000")
+    out = subprocess.run(
+        [
+            sys.executable,
+            "-W",
+            "error::DeprecationWarning",
+            "-W",
+            "error::PendingDeprecationWarning",
+            "-m",
+            "confaudit",
+            "audit",
+            str(log),
+            "--model",
+            "three-tank-KS.toml",
+            "--json",
+            str(tmp_path / "a.json"),
+        ],
+        env=env,
+        capture_output=True,
+        text=True,
+        check=False,
+    )
+    assert out.returncode == 0, out.stderr
+    assert "Warning" not in out.stderr
+    assert not list(Path(_jit.__file__).parent.glob("_aot*"))  # no ahead-of-time modules
+
+
+@pytest.mark.slow
+def test_kernels_build_compiles_caches_and_stamps(tmp_path: Path) -> None:
+    env = _env(tmp_path)
+    before = subprocess.run(
+        [sys.executable, "-m", "confaudit", "kernels"], env=env, capture_output=True, text=True
+    )
+    assert before.returncode == 0 and "not compiled yet" in before.stdout
+    built = subprocess.run(
+        [sys.executable, "-m", "confaudit", "kernels", "--build"],
+        env=env,
+        capture_output=True,
+        text=True,
+    )
+    assert built.returncode == 0, built.stderr
+    assert built.stdout.startswith("compiled and cached ")
+    stamps = list((tmp_path / "XDG_CACHE_HOME" / "confaudit").glob("kernels-*.built"))
+    assert len(stamps) == 1
+    after = subprocess.run(
+        [sys.executable, "-m", "confaudit", "kernels"], env=env, capture_output=True, text=True
+    )
+    assert "cached by `confaudit kernels --build`" in after.stdout
+    log = tmp_path / "ks.mcap"
+    _run(env, "record", "three-tank-KS.toml", "-o", str(log), "--steps", "500")
+    numba_loaded, stderr = _run(env, "audit", str(log), "--json", str(tmp_path / "a.json"))
+    assert numba_loaded and stderr == ""  # compiled from the first call, nothing to say
+
+
+def test_the_mode_comes_from_the_environment(monkeypatch: pytest.MonkeyPatch) -> None:
+    for value, expected in (("jit", "jit"), ("python", "python"), ("auto", "auto"), ("x", "auto")):
+        monkeypatch.setenv(_jit.ENV, value)
+        assert _jit.mode() == expected
+    monkeypatch.delenv(_jit.ENV)
+    assert _jit.mode() == "auto"
+    assert "CONFAUDIT_KERNELS=jit" in (monkeypatch.setenv(_jit.ENV, "jit") or _jit.status())
+
+
+def test_every_kernel_is_in_the_registry() -> None:
+    import confaudit.logs.fastpath  # noqa: F401 - declares kernels on import
+
+    names = {k.name for k in _jit.REGISTRY}
+    assert "confaudit._exactsum.add_array" in names
+    assert all(isinstance(k, _jit.Kernel) for k in _jit.REGISTRY)

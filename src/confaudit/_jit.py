@@ -1,79 +1,106 @@
-"""Compiled kernels: one decorator, two ways to run them.
+"""Kernels: one decorator, two ways to run them.
 
 Every numba kernel of the package is declared with :func:`kernel` instead of
-``numba.njit``. A call to it runs
+``numba.njit``. A call runs the one Python source either
 
-* the same function compiled **ahead of time** (numba's ``pycc``, by
-  :mod:`confaudit._aotbuild`, which ``make`` runs after installing) when the arguments
-  have the types it was compiled for, so that a command starts without importing numba,
-  setting up LLVM and loading cached kernels (about 0.4 s of every start, most of the
-  start-up of ``confaudit audit`` on a small log);
-* otherwise numba's JIT of the function (``cache=True``, ``nogil=True``), numba being
-  imported on the first such call: an install without the compiled modules, arguments of
-  other types, or sources changed since the build (the build records a hash of every
-  source file of the package; one that differs retires the whole build, since a kernel
-  inlines the kernels it calls and the constants it reads).
+* **compiled** by numba's JIT (``cache=True``, ``nogil=True``): the first call at a new
+  signature compiles it (seconds) and numba caches the machine code on disk (``__pycache__``
+  beside the source, or numba's user-wide cache when that is not writable, or
+  ``NUMBA_CACHE_DIR``), so later processes load it; or
+* **interpreted**: the same function called as plain Python on numpy arrays, without
+  importing numba, at a cost of about half a millisecond a sample of an audit.
 
-Both run the one source, so they give the same bits (``tests/test_jit.py`` holds them
-to it). ``CONFAUDIT_KERNELS=jit`` in the environment turns the compiled module off.
+The kernels are written so that both give the same bits (the same operations in the same
+order, IEEE arithmetic, no reassociation: ``tests/test_jit.py`` holds the audit JSON of the
+two to equality), so which way one call runs never changes a result and the two may mix
+within one run. ``CONFAUDIT_KERNELS`` chooses:
+
+``auto`` (the default)
+    compiled once ``confaudit kernels --build`` has compiled and cached the kernels for
+    this installation (:func:`build_stamp`); before that, interpreted while the run's
+    interpreted kernels have used under :data:`BUDGET_S` seconds of CPU and no call has an
+    array of :data:`LARGE` elements or more, compiled from then on. A small log is thus
+    audited at once after a plain ``pip install``, without numba's compilation, and a large
+    one pays for the compilation once;
+``jit``
+    always compiled (the test suite runs so);
+``python``
+    always interpreted.
 """
 
 from __future__ import annotations
 
 import functools
-import importlib
+import hashlib
+import os
+import threading
+import time
 from collections.abc import Callable, Mapping
-from typing import Any, Generic, ParamSpec, TypeVar
+from pathlib import Path
+from typing import Any, Generic, Literal, ParamSpec, TypeVar
 
-import numpy as np
+from confaudit._version import __version__
 
-from confaudit import _aotindex
-from confaudit._aotindex import INDEX
-
-Key = tuple[object, ...]
-#: numpy's array flag bits (``ndarray.flags.num``): NPY_ARRAY_C_CONTIGUOUS, ...
-_C_CONTIGUOUS, _F_CONTIGUOUS, _WRITEABLE = 0x1, 0x2, 0x400
 P = ParamSpec("P")
 R = TypeVar("R")
+Mode = Literal["auto", "jit", "python"]
+
+#: The environment variable that chooses how kernels run (:data:`Mode`).
+ENV = "CONFAUDIT_KERNELS"
+MODES: tuple[Mode, ...] = ("auto", "jit", "python")
+#: CPU seconds of interpreted kernels after which ``auto`` compiles (about 4000 samples
+#: of an audit: a small log never reaches it, a large one loses at most this much).
+BUDGET_S = 2.0
 
 
-def value_key(value: object) -> object:
-    """The numba type a value is typed as at a call, in a form comparable without numba.
+class _State:
+    """How this process runs its kernels (shared by every thread)."""
 
-    Follows ``numba.typeof``: an array by dtype, dimensions, layout (``C`` if
-    C-contiguous, else ``F`` if Fortran-contiguous, else ``A``) and whether it is
-    read-only; a Python ``int`` as ``int64`` (``uint64`` from 2**63); a tuple by its class
-    (a named tuple's, the kernels' way of passing a system) and its members; ``None`` for
-    anything else, which leaves the call to the JIT.
+    compiled = False  # auto: the switch to compiled kernels has happened
+    spent = 0.0  # CPU seconds of interpreted top-level kernel calls so far
+    #: called once, before the first compilation ``auto`` decides on (the CLI says so)
+    on_compile: Callable[[], None] | None = None
+
+
+_local = threading.local()
+
+
+def mode() -> Mode:
+    """The mode ``CONFAUDIT_KERNELS`` asks for (``auto`` when unset or unknown)."""
+    value = os.environ.get(ENV, "auto")
+    return value if value in MODES else "auto"
+
+
+def _cache_dir() -> Path:
+    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    return Path(base) / "confaudit"
+
+
+def build_stamp() -> Path:
+    """The file ``confaudit kernels --build`` writes once the kernels are compiled and cached.
+
+    One per installation and numba cache: its name hashes the package's folder, confaudit's
+    version and ``NUMBA_CACHE_DIR``, so a stamp is never read for another installation's
+    cache. numba invalidates a cached kernel by itself when its source file changes.
     """
-    if isinstance(value, tuple):
-        members = tuple(value_key(m) for m in value)
-        if any(m is None for m in members):
-            return None
-        cls = type(value)
-        return ("tuple", "" if cls is tuple else f"{cls.__module__}.{cls.__qualname__}", members)
-    if isinstance(value, np.ndarray):
-        # the flags' bits: one object fewer than their attributes (called per block)
-        bits = value.flags.num
-        layout = "C" if bits & _C_CONTIGUOUS else "F" if bits & _F_CONTIGUOUS else "A"
-        return (value.dtype, value.ndim, layout, not bits & _WRITEABLE)
-    if isinstance(value, bool):
-        return "bool"
-    if isinstance(value, int):
-        if -(2**63) <= value < 2**63:
-            return "int64"
-        return "uint64" if 0 <= value < 2**64 else None
-    if isinstance(value, float):
-        return "float64"
-    if isinstance(value, np.generic) and not isinstance(value, np.void):
-        return value.dtype.name
-    return None
+    where = (
+        f"{Path(__file__).resolve().parent}|{__version__}|{os.environ.get('NUMBA_CACHE_DIR', '')}"
+    )
+    digest = hashlib.sha256(where.encode()).hexdigest()[:16]
+    return _cache_dir() / f"kernels-{digest}.built"
 
 
-def signature_key(args: tuple[object, ...]) -> Key | None:
-    """:func:`value_key` of each argument, or ``None`` if one has no key."""
-    keys = tuple([value_key(a) for a in args])
-    return None if any(k is None for k in keys) else keys
+@functools.cache
+def _built() -> bool:
+    return build_stamp().is_file()
+
+
+def _switch_to_compiled() -> None:
+    if not _State.compiled:
+        _State.compiled = True
+        hook = _State.on_compile
+        if hook is not None and not _built():
+            hook()
 
 
 class Kernel(Generic[P, R]):
@@ -95,25 +122,45 @@ class Kernel(Generic[P, R]):
         self.__doc__ = py_func.__doc__
         self.__name__ = py_func.__name__
         self.__wrapped__ = py_func
-        self._exports: dict[Key, Callable[..., Any]] | None = None
         self._dispatcher: Any = None
+        REGISTRY.append(self)
 
     def __repr__(self) -> str:
         return f"Kernel({self.name})"
 
     def __call__(self, *args: P.args, **kwargs: P.kwargs) -> R:
-        exports = self._exports
-        if exports is None:
-            exports = self._exports = compiled_exports().get(self.name, {})
-        if exports and not kwargs:
-            key = signature_key(args)
-            if key is not None:
-                compiled = exports.get(key)
-                if compiled is not None:
-                    result: R = compiled(*args)
-                    return result
-        jitted: R = self.dispatcher()(*args, **kwargs)
-        return jitted
+        if getattr(_local, "depth", 0):
+            # called by an interpreted kernel: interpreted too, as one call
+            return self.py_func(*args, **kwargs)
+        how = mode()
+        if how == "jit" or (how == "auto" and (_State.compiled or _built())):
+            return self.compiled(*args, **kwargs)
+        if how == "auto" and _State.spent >= BUDGET_S:
+            _switch_to_compiled()
+            return self.compiled(*args, **kwargs)
+        return self.interpreted(*args, **kwargs)
+
+    def interpreted(self, *args: P.args, **kwargs: P.kwargs) -> R:
+        """The call as plain Python (kernels it calls are interpreted too)."""
+        _local.depth = getattr(_local, "depth", 0) + 1
+        began = time.thread_time()
+        try:
+            if self.options.get("error_model") == "numpy":
+                # numba's error model "numpy": a division by zero gives inf or nan quietly
+                import numpy as np
+
+                with np.errstate(all="ignore"):
+                    return self.py_func(*args, **kwargs)
+            return self.py_func(*args, **kwargs)
+        finally:
+            _local.depth -= 1
+            if not _local.depth:
+                _State.spent += time.thread_time() - began
+
+    def compiled(self, *args: P.args, **kwargs: P.kwargs) -> R:
+        """The call through numba's JIT (compiled or loaded from the cache on first use)."""
+        result: R = self.dispatcher()(*args, **kwargs)
+        return result
 
     def dispatcher(self) -> Any:
         """numba's JIT dispatcher of the function (imports numba on first use)."""
@@ -124,6 +171,10 @@ class Kernel(Generic[P, R]):
             njit: Any = numba.njit
             self._dispatcher = njit(cache=True, nogil=True, **self.options)(self.py_func)
         return self._dispatcher
+
+
+#: Every kernel declared so far, in declaration order (``confaudit kernels`` reads it).
+REGISTRY: list[Kernel[..., Any]] = []
 
 
 def kernel(**options: str) -> Callable[[Callable[P, R]], Kernel[P, R]]:
@@ -147,33 +198,21 @@ def _teach_numba() -> None:
     typeof_impl.register(Kernel)(_typeof_kernel)
 
 
-def _as_key(value: object) -> object:
-    """A key read back from JSON: its lists as tuples again, an array's dtype a dtype."""
-    if isinstance(value, list):
-        if len(value) == 4 and isinstance(value[0], str) and isinstance(value[1], int):
-            return (np.dtype(value[0]), value[1], value[2], value[3])
-        return tuple(_as_key(v) for v in value)
-    return value
+def status() -> str:
+    """One line: how the kernels run here (``confaudit --version``)."""
+    how = mode()
+    if how == "jit":
+        return f"compiled by numba's JIT and cached ({ENV}=jit)"
+    if how == "python":
+        return f"interpreted as plain Python ({ENV}=python)"
+    if _built():
+        return "compiled by numba's JIT, cached by `confaudit kernels --build`"
+    return (
+        "not compiled yet: small logs run them as plain Python, larger ones compile them "
+        "on first use (about a minute, once); `confaudit kernels --build` compiles them now"
+    )
 
 
-@functools.cache
-def compiled_exports() -> dict[str, dict[Key, Callable[..., Any]]]:
-    """The ahead-of-time exports by kernel name and :func:`signature_key`.
-
-    Empty (every call goes to the JIT) when there is no build, ``CONFAUDIT_KERNELS=jit``
-    is set, the build is of other sources, or its modules do not load.
-    """
-    index, _ = _aotindex.read_index(INDEX)
-    if index is None:
-        return {}
-    try:
-        modules = {name: importlib.import_module(f"confaudit.{name}") for name in index["modules"]}
-        table: dict[str, dict[Key, Callable[..., Any]]] = {}
-        for entry in index["exports"]:
-            key = _as_key(entry["key"])
-            fn = getattr(modules[entry["module"]], entry["symbol"])
-            if isinstance(key, tuple):
-                table.setdefault(entry["kernel"], {})[key] = fn
-    except (ValueError, KeyError, TypeError, ImportError, AttributeError):
-        return {}
-    return table
+def compiled_kernels() -> list[Kernel[..., Any]]:
+    """The kernels of :data:`REGISTRY` that this process has compiled (or loaded)."""
+    return [k for k in REGISTRY if k._dispatcher is not None and k._dispatcher.signatures]

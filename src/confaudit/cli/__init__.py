@@ -39,6 +39,7 @@ COMMANDS = {
     "robustness": ("robustness", "how much model knowledge the leak needs"),
     "view": ("view", "open a Rerun recording (.rrd) in the viewer"),
     "completion": ("completion", "print the shell completion hook (bash, zsh, fish)"),
+    "kernels": ("kernels", "how the numba kernels run; --build compiles and caches them"),
 }
 #: The distributions ``--version`` lists: what a result's reproduction depends on.
 VERSIONED = ("mcap", "numpy", "scipy", "rerun-sdk", "rosbags", "cvxpy", "numba")
@@ -89,10 +90,10 @@ class _Version(argparse.Action):
 
 def version_text() -> str:
     """``confaudit X``, one ``name Y`` line per :data:`VERSIONED` distribution, and how the
-    kernels run (compiled ahead of time, or numba's JIT and why)."""
+    kernels run (:func:`confaudit._jit.status`)."""
     import importlib.metadata  # here: it costs every other command's start-up 40 ms
 
-    from confaudit._aotindex import status
+    from confaudit._jit import status
 
     lines = [f"confaudit {__version__}", f"python {sys.version.split()[0]}"]
     for name in VERSIONED:
@@ -146,6 +147,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         import argcomplete
 
         argcomplete.autocomplete(build_parser())
+    _say_when_compiling()
     parser = build_parser(_command(argv))
     args, extra = parser.parse_known_args(argv)
     if extra:
@@ -188,6 +190,22 @@ def main(argv: Sequence[str] | None = None) -> int:
         more = f" (and {len(warned) - 1} more)" if len(warned) > 1 else ""
         _say(args.command, f"warning: floating-point trouble in the numerics: {warned[0]}{more}")
     return status
+
+
+def _say_when_compiling() -> None:
+    """Say on stderr, once, that numba is compiling kernels (a minute at most, cached): a
+    run that reaches it before ``confaudit kernels --build`` has compiled them waits for it."""
+    from confaudit import _jit
+
+    def say() -> None:
+        print(
+            "confaudit: compiling numba kernels for this run (once: numba caches them; "
+            "`confaudit kernels --build` compiles them ahead)",
+            file=sys.stderr,
+            flush=True,
+        )
+
+    _jit._State.on_compile = say
 
 
 def _silence_stdout() -> None:

@@ -20,7 +20,10 @@ Targets: cold <= 10 s, warm <= 1.0 s, the set-up's audit no slower than the base
 no deprecation warning.
 
     python bench/bench_firstrun.py [--venv DIR] [--dev-venv .venv] [--baseline OTHER/.venv]
-                                   [--steps 2000] [--runs 5] [--demo]
+                                   [--baseline-src OTHER/src] [--steps 2000] [--runs 5] [--demo]
+
+Run it in the environment ``make`` ran in (the same ``HOME``: the set-up's kernel stamp is
+under ``$XDG_CACHE_HOME/confaudit``).
 
 ``--venv`` reuses (or keeps) the fresh venv in DIR (default: built in a temporary folder
 and deleted; building it takes a few minutes, pip's cache helps); ``--demo`` also times a
@@ -89,8 +92,10 @@ def empty_caches(root: Path) -> dict[str, str]:
 
 
 def say(label: str, wall: float, cpu: float, target: float | None = None) -> None:
-    verdict = "" if target is None else f"   target <= {target:g} s: " + (
-        "met" if wall <= target else "NOT met"
+    verdict = (
+        ""
+        if target is None
+        else f"   target <= {target:g} s: " + ("met" if wall <= target else "NOT met")
     )
     print(f"  {label:<44} {wall:6.2f} s wall {cpu:6.2f} s CPU{verdict}")
 
@@ -105,6 +110,9 @@ def main() -> None:
     ap.add_argument("--venv", type=Path, help="the fresh venv's folder (kept; reused if built)")
     ap.add_argument("--dev-venv", type=Path, default=REPO / ".venv", help="the README's .venv")
     ap.add_argument("--baseline", type=Path, help="another installation's venv to compare with")
+    ap.add_argument(
+        "--baseline-src", type=Path, help="sources the baseline venv runs (its PYTHONPATH)"
+    )
     ap.add_argument("--steps", type=int, default=2000)
     ap.add_argument("--runs", type=int, default=5)
     ap.add_argument("--demo", action="store_true", help="also a cold `demo --quick`")
@@ -182,19 +190,36 @@ def setup(args: argparse.Namespace, log: Path, tmp: Path) -> None:
     venvs = {"this set-up": dev}
     if args.baseline is not None:
         venvs["baseline"] = args.baseline / "bin" / "confaudit"
+    env_of = dict.fromkeys(venvs, envs)
+    if args.baseline_src is not None:
+        env_of["baseline"] = {**envs, "PYTHONPATH": str(args.baseline_src)}
     times: dict[str, list[tuple[float, float]]] = {name: [] for name in venvs}
-    for name, exe in venvs.items():  # a warm-up each
-        timed([str(exe), "audit", str(log), "--json", str(tmp / f"{name}.json"), "--force"], envs, tmp)
+    for name, exe in venvs.items():  # a warm-up each, and how it runs its kernels
+        timed(
+            [str(exe), "audit", str(log), "--json", str(tmp / "s.json"), "--force"],
+            env_of[name],
+            tmp,
+        )
+        said = subprocess.run(
+            [str(exe), "--version"], env=env_of[name], capture_output=True, text=True, check=True
+        ).stdout.strip()
+        print(f"  {name}: {exe}: {said.splitlines()[-1]}")
     before = load()
     for _ in range(args.runs):
         for name, exe in venvs.items():
             argv = [str(exe), "audit", str(log), "--json", str(tmp / "s.json"), "--force"]
-            times[name].append(timed(argv, envs, tmp)[:2])
-    print(f"after the README's set-up ({args.dev_venv}), interleaved; before: {before}, after: {load()}")
+            times[name].append(timed(argv, env_of[name], tmp)[:2])
+    print(
+        f"after the README's set-up ({args.dev_venv}), interleaved; before: {before}, after: {load()}"
+    )
     medians = {n: statistics.median(w for w, _ in t) for n, t in times.items()}
     for name, t in times.items():
         spread = f"{min(w for w, _ in t):.2f}-{max(w for w, _ in t):.2f} s"
-        say(f"{name}: small audit (median; {spread})", medians[name], statistics.median(c for _, c in t))
+        say(
+            f"{name}: small audit (median; {spread})",
+            medians[name],
+            statistics.median(c for _, c in t),
+        )
     if "baseline" in medians:
         ratio = medians["this set-up"] / medians["baseline"]
         met = "met" if ratio <= 1.0 else "NOT met"

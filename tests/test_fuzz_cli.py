@@ -281,7 +281,8 @@ def test_random_argument_vectors_never_trace_back(
     options = {
         name: [s for a in p._actions for s in a.option_strings if s not in ("-h", "--help")]
         for name, p in sub.choices.items()  # type: ignore[attr-defined]
-        if name not in ("demo", "view", "defend", "exposure")
+        # kernels: --build is minutes of the other commands, each fuzzed here on its own
+        if name not in ("demo", "view", "defend", "exposure", "kernels")
     }
     monkeypatch.chdir(tmp_path)
     g = rng(8)

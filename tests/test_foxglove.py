@@ -18,8 +18,10 @@ from mcap.reader import make_reader
 
 from confaudit.cli import main
 from confaudit.logs.read import read_log
-from confaudit.outputs.foxglove.layout import layout_topics
+from confaudit.outputs.foxglove.layout import PANEL_TITLE_KEYS, layout_topics
+from confaudit.outputs.foxglove.write import TRACE_SCHEMA, _rows
 from confaudit.workflows.audit_file import Selection, audit_file
+from foxglove_jsonschema import UnsupportedSchema, parse_json_schema, plottable
 
 REPO = Path(__file__).resolve().parents[1]
 KS = REPO / "sample_logs" / "three-tank-KS.mcap"
@@ -80,7 +82,8 @@ def test_traces_are_the_audits_arrays_on_the_logs_clock(written: dict[str, Any])
         for k, (t, doc) in enumerate(rows):
             assert doc["k"] == k
             assert doc["timestamp"]["sec"] * 10**9 + doc["timestamp"]["nsec"] == t
-        return np.array([[math.nan if v is None else v for v in doc["values"]] for _, doc in rows])
+        width = max(len(doc["values"]) for _, doc in rows)
+        return np.array([doc["values"] if doc["values"] else [math.nan] * width for _, doc in rows])
 
     assert np.array_equal(column("/audit/log/y"), log.y, equal_nan=True)
     assert np.array_equal(column("/audit/log/xc"), log.xc, equal_nan=True)
@@ -144,3 +147,74 @@ def test_outputs_never_overwrite_the_input(tmp_path: Path) -> None:
     assert "never overwrites" in err.getvalue()
     assert log.read_bytes() == before
     assert sorted(p.name for p in tmp_path.iterdir()) == ["log.mcap"]  # nothing left beside
+
+
+def test_foxglove_parser_accepts_every_channel(written: dict[str, Any]) -> None:
+    """Foxglove's MCAP source parses each channel's schema (``parseJsonSchema``, ported in
+    tests/foxglove_jsonschema.py) and skips the channel if it throws."""
+    summary, _ = _messages(written["mcap"])
+    assert len(summary.channels) == 21
+    for channel in summary.channels.values():
+        schema = summary.schemas[channel.schema_id]
+        types = parse_json_schema(json.loads(schema.data), schema.name)
+        assert schema.name in types, channel.topic
+    trace = parse_json_schema(TRACE_SCHEMA, "confaudit.Trace")["confaudit.Trace"]
+    values = next(f for f in trace if f.name == "values")
+    assert (values.type, values.is_array) == ("float64", True)
+
+
+def test_the_ported_parser_rejects_a_nullable_number_array() -> None:
+    schema = {
+        "type": "object",
+        "properties": {"v": {"type": "array", "items": {"type": ["number", "null"]}}},
+    }
+    with pytest.raises(
+        UnsupportedSchema, match=r'Unsupported type \["number", "null"\] for array item v'
+    ):
+        parse_json_schema(schema, "x")
+
+
+def test_rows_with_gaps_have_no_values_and_name_the_missing_entries() -> None:
+    a = np.array([[1.0, 2.0], [math.nan, 3.0], [math.inf, -math.inf], [0.5, -0.0]])
+    docs = [
+        json.loads('{"timestamp": {"sec": 0, "nsec": 0}, "k": 0, "values": ' + r + "}")
+        for r in _rows(a)
+    ]
+    for doc in docs:
+        jsonschema.validate(doc, TRACE_SCHEMA)
+    assert [d["values"] for d in docs] == [[1.0, 2.0], [], [], [0.5, -0.0]]
+    assert [d.get("missing") for d in docs] == [None, [0], [0, 1], None]
+
+
+def test_every_plot_path_names_a_plottable_field(written: dict[str, Any]) -> None:
+    """Each Plot path ``TOPIC.values[i]`` resolves, through the datatypes Foxglove derives
+    from the channel's schema, to a float64 array, and the messages hold a number there."""
+    layout = json.loads(written["layout"].read_text())
+    summary, msgs = _messages(written["mcap"])
+    chans = {c.topic: c for c in summary.channels.values()}
+    docs: dict[str, list[dict[str, Any]]] = {}
+    for _, channel, message in msgs:
+        docs.setdefault(channel.topic, []).append(json.loads(message.data))
+    plots = [c for pid, c in layout["configById"].items() if pid.startswith("Plot!")]
+    assert len(plots) == 12
+    for config in plots:
+        assert "title" not in config
+        assert all(config[key] for key in PANEL_TITLE_KEYS)
+        assert config["paths"]
+        for p in config["paths"]:
+            topic, field, index = _parse_path(p["value"])
+            schema = summary.schemas[chans[topic].schema_id]
+            fields = {
+                f.name: f
+                for f in parse_json_schema(json.loads(schema.data), schema.name)[schema.name]
+            }
+            assert field in fields and fields[field].type == "float64" and fields[field].is_array
+            assert all(plottable(d[field][index]) for d in docs[topic] if d[field]), p["value"]
+            assert any(d[field] for d in docs[topic])
+
+
+def _parse_path(path: str) -> tuple[str, str, int]:
+    """``/topic.field[i]`` (the only message path form the layout writes)."""
+    topic, rest = path.split(".", 1)
+    field, _, index = rest.partition("[")
+    return topic, field, int(index.rstrip("]"))

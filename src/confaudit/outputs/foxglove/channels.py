@@ -13,7 +13,10 @@ values) under :data:`ROOT`, plus copies of the log's channels as the audit repla
 
 Every trace message is ``{"timestamp": {"sec", "nsec"}, "k": k, "values": [...]}`` at the
 log time of grid point ``k`` (``t0 + round(k Ts)``), so the file lines up with the log it
-audits; a NaN (a gap) or an infinite value (a diverged estimate) is ``null``.
+audits; a row with a NaN (a gap) or an infinite value (a diverged estimate) has empty
+``values`` and the indices of those entries in ``"missing"`` (what the ``.rrd`` logs as
+an empty batch; JSON has no NaN, and Foxglove's parser takes no ``null`` in a number
+array).
 """
 
 from __future__ import annotations

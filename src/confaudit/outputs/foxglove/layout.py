@@ -24,6 +24,9 @@ from confaudit.outputs.rrd.blueprint import DIVERGED_RANGE
 if TYPE_CHECKING:
     from confaudit.audit.core import AuditResult, EstimatorFinding
 
+#: The config keys of a panel's title: Foxglove's, then Lichtblick's.
+PANEL_TITLE_KEYS = ("foxglovePanelTitle", "lichtblickPanelTitle")
+
 
 def foxglove_layout(result: AuditResult) -> dict[str, Any]:
     """The layout for ``result``'s MCAP file (:func:`confaudit.outputs.foxglove.write`)."""
@@ -84,15 +87,20 @@ class _Panels:
             for c in chans
             for i, (label, unit) in enumerate(zip(c.labels, c.units, strict=True))
         ]
+        # the current Plot panel's keys (its default config); the title under the key
+        # each viewer reads: Foxglove's, and Lichtblick's (its open-source fork)
         config: dict[str, Any] = {
-            "title": title,
+            PANEL_TITLE_KEYS[0]: title,
+            PANEL_TITLE_KEYS[1]: title,
             "paths": paths,
             "showXAxisLabels": True,
             "showYAxisLabels": True,
             "showLegend": True,
             "legendDisplay": "floating",
+            "showPlotValuesInLegend": False,
             "isSynced": True,
             "xAxisVal": "timestamp",
+            "sidebarDimension": 240,
         }
         if y_range is not None:
             config["minYValue"], config["maxYValue"] = -y_range, y_range

@@ -33,8 +33,8 @@ if TYPE_CHECKING:
 #: ``confaudit.Trace``: one grid point of one trace.
 TRACE_SCHEMA: dict[str, Any] = {
     "title": "confaudit.Trace",
-    "description": "One sample of an audit trace: the values at grid point k "
-    "(null where the value is missing or not finite).",
+    "description": "One sample of an audit trace: the values at grid point k; a row "
+    "with a missing or non-finite entry has no values and lists those entries in missing.",
     "type": "object",
     "properties": {
         "timestamp": {
@@ -47,7 +47,11 @@ TRACE_SCHEMA: dict[str, Any] = {
             "additionalProperties": False,
         },
         "k": {"type": "integer", "minimum": 0},
-        "values": {"type": "array", "items": {"type": ["number", "null"]}},
+        # plain numbers: Foxglove's schema parser takes one type per array item, and its
+        # Plot panel skips a message whose path yields nothing, so a row with a gap is
+        # written without values (the .rrd's empty batch) instead of with nulls
+        "values": {"type": "array", "items": {"type": "number"}},
+        "missing": {"type": "array", "items": {"type": "integer", "minimum": 0}},
     },
     "required": ["timestamp", "k", "values"],
     "additionalProperties": False,
@@ -152,8 +156,14 @@ def _stamp(t_ns: int) -> dict[str, int]:
 
 
 def _rows(values: Any) -> list[str]:
-    """Each row of ``values`` as a JSON array text (non-finite -> null)."""
+    """Each row of ``values`` as the JSON text after ``"values": `` (a row with a
+    non-finite entry: no values, and the indices of those entries in ``missing``)."""
     a = np.asarray(values, dtype=np.float64)
     if bool(np.isfinite(a).all()):
         return [json.dumps(r) for r in a.tolist()]
-    return [json.dumps([v if math.isfinite(v) else None for v in r]) for r in a.tolist()]
+    return [
+        json.dumps(r)
+        if all(map(math.isfinite, r))
+        else '[], "missing": ' + json.dumps([j for j, v in enumerate(r) if not math.isfinite(v)])
+        for r in a.tolist()
+    ]

@@ -70,6 +70,7 @@ from confaudit.maths.findings import (
     tail_slice,
 )
 from confaudit.maths.theory import TheoryResult
+from confaudit.model._display import compact_repr
 from confaudit.model.records import Model
 
 #: Bins of the report's logarithmic time axis (its norm panel).
@@ -121,6 +122,9 @@ class AuditSeries:
     mean NIS after a few numbers of finite NIS values (for the consistency figure).
     ``xc_mean_square``: ``mean ||xc||^2`` of the log (the size of the state, exact).
     """
+
+    def __repr__(self) -> str:
+        return compact_repr(self)
 
     samples: int
     log: dict[str, Decimated]

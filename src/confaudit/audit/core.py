@@ -19,11 +19,12 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
+import numpy.typing as npt
 
 from confaudit._validate import FloatArray
 from confaudit.audit.analyse import Analyser, Analysis, AnalysisOptions, AuditSeries, Tap
 from confaudit.audit.mismatch import ComputedErrors
-from confaudit.errors import ModelError
+from confaudit.errors import MissingDependencyError, ModelError, OutputError
 from confaudit.logs.logdata import LogData, LogInfo
 from confaudit.maths.access import Access, AccessRequest
 from confaudit.maths.estimators.crosscheck import CrossCheck
@@ -34,7 +35,8 @@ from confaudit.maths.estimators.replay import (
 )
 from confaudit.maths.findings import Consistency, ErrorSummary
 from confaudit.maths.stronger import StrongerAttackers, judge_with_stronger
-from confaudit.maths.theory import TheoryOptions, TheoryResult, Verdict
+from confaudit.maths.theory import TheoryOptions, TheoryResult, Verdict, leak_sentence
+from confaudit.model._display import html_block, log10_or_nan, num, svg_lines, text_repr
 from confaudit.model.records import Model
 
 
@@ -107,6 +109,57 @@ class EstimatorFinding:
         """The estimator has a theoretical band ``sqrt(diag Sc(k))`` (kalman, observer)."""
         return self.predictor
 
+    def _display_rows(self) -> list[tuple[str, str]]:
+        s, a = self.summary, self.actuator_summary
+        rows = [("estimate", "predictor" if self.predictor else "replica/filter")]
+        if self.has_error:
+            rows.append(
+                (
+                    "final error rms",
+                    f"{num(s.final_error_rms)} (relative {num(s.relative_final_error)})",
+                )
+            )
+        if a is not None:
+            rows.append(
+                (
+                    "final actuator error rms",
+                    f"{num(a.final_error_rms)} (relative {num(a.relative_final_error)})",
+                )
+            )
+        rows.append(("observed leak time", _k(self.observed_leak_time)))
+        rows.append(("diverged at", _k(self.diverged_at)))
+        if self.predictor:
+            rows += [
+                ("covariance froze at", _k(self.converged_at)),
+                ("mean NIS", num(self.mean_nis)),
+            ]
+        return rows
+
+    def __repr__(self) -> str:
+        head = f"{self.name}, observed leak time {_k(self.observed_leak_time)}"
+        if self.diverged:
+            head += f", diverged at k = {self.diverged_at}"
+        return text_repr("EstimatorFinding", head, self._display_rows())
+
+    def _repr_html_(self) -> str:
+        left = "leaves" if self.observed_leak_time is None else "reaches"
+        sentence = f"the {self.name} estimate {left} the theory's threshold" + (
+            "" if self.observed_leak_time is None else f" at k = {self.observed_leak_time}"
+        )
+        plot = ""
+        if self.error is not None and self.error.shape[0] > 1:
+            # log-spaced samples: the leak is at the start, the settled error at the end
+            n = self.error.shape[0]
+            k = np.unique(np.geomspace(1, n - 1, 400).astype(np.int64))
+            with np.errstate(over="ignore", invalid="ignore"):
+                norm = np.sqrt(np.sum(np.asarray(self.error)[k] ** 2, axis=1))
+            plot = svg_lines(
+                f"log10 |xc - xc^| ({self.name})",
+                [(self.name, np.log10(k), log10_or_nan(norm))],
+                x_label="log10 k",
+            )
+        return html_block(f"Estimator {self.name}", sentence + ".", self._display_rows(), plot)
+
     def to_json(self) -> dict[str, Any]:
         doc: dict[str, Any] = {
             "final_error_rms": _finite_or_none(self.summary.final_error_rms),
@@ -167,6 +220,104 @@ class AuditResult:
         if self.theory.access is not None:
             return self.theory.access
         return Access.paper(self.model.controller.n_y)
+
+    def _display_rows(self) -> list[tuple[str, str]]:
+        log, th = self.log, self.theory
+        ts = log.sample_time
+        rows = [
+            ("log", f"{self.log_path}: {log.samples} samples at Ts = {ts:g} s"),
+            ("model", f"{self.model.name or 'unnamed'} (from {self.model_source})"),
+            ("leak time", _k(th.leak_time, ts)),
+            ("residual ratio", num(th.residual_ratio)),
+            ("model matches log", num(self.consistency.passed)),
+        ]
+        for name, f in self.estimators.items():
+            s = f.summary if f.has_error else f.actuator_summary
+            what = "error" if f.has_error else "actuator error"
+            rms = "" if s is None else f"final {what} rms {num(s.final_error_rms)}, "
+            rows.append((name, f"{rms}observed leak time {_k(f.observed_leak_time, ts)}"))
+        return rows
+
+    def __repr__(self) -> str:
+        th = self.theory
+        when = (
+            "" if th.leak_time is None else f", leak time {_k(th.leak_time, self.log.sample_time)}"
+        )
+        return text_repr("AuditResult", f"verdict {th.verdict.value}{when}", self._display_rows())
+
+    def _repr_html_(self) -> str:
+        """The verdict sentence, the numbers of the audit and each estimator's error norm
+        (its logarithmic bins' largest value, as in the report) as SVG."""
+
+        th = self.theory
+        lines = []
+        for name, series in self.series.estimators.items():
+            d = series.get("error_norm@log")
+            if d is not None and d.edges.size > 1:
+                lines.append(
+                    (name, np.log10(np.maximum(d.edges[:-1], 1)), log10_or_nan(d.hi[:, 0]))
+                )
+        plot = svg_lines("log10 |xc - xc^| per estimator", lines, x_label="log10 k")
+        sentence = leak_sentence(th, self.log.sample_time)
+        if self.consistency.passed is False:
+            sentence += " The model does not fit this log (consistency test failed)."
+        return html_block(f"Verdict: {th.verdict.value}", sentence, self._display_rows(), plot)
+
+    def to_arrays(self) -> dict[str, npt.NDArray[Any]]:
+        """The per-sample traces as columns: ``k``, ``t`` (seconds since the log's start),
+        ``y[j]``, ``xc[j]``, ``u[j]`` (as the log has them), then per estimator
+        ``NAME.estimate[j]``, ``NAME.error[j]``, ``NAME.band[j]`` (``sqrt(diag Sc(k))``),
+        ``NAME.actuator_error[j]`` as it has them; NaN where a value is missing.
+
+        Raises
+        ------
+        OutputError
+            An audit that kept no per-sample traces (a streaming audit: ``keep_traces``).
+        """
+        log = self.log
+        if not isinstance(log, LogData) or any(f.trace is None for f in self.estimators.values()):
+            raise OutputError(
+                "only an audit that kept its traces has them: audit with keep_traces=True"
+            )
+        k = np.arange(log.samples)
+        out: dict[str, npt.NDArray[Any]] = {"k": k, "t": k * log.sample_time}
+
+        def add(prefix: str, a: Any) -> None:
+            if a is None:
+                return
+            a = np.asarray(a)
+            for j in range(a.shape[1]):
+                out[f"{prefix}[{j}]"] = a[:, j]
+
+        add("y", log.y)
+        add("xc", log.xc)
+        add("u", log.u)
+        for name, f in self.estimators.items():
+            assert f.trace is not None
+            add(f"{name}.estimate", f.trace.xc_hat)
+            add(f"{name}.error", f.error)
+            add(f"{name}.band", f.band)
+            add(f"{name}.actuator_error", f.actuator_error)
+        return out
+
+    def to_pandas(self) -> Any:
+        """:meth:`to_arrays` as a ``pandas.DataFrame`` indexed by ``k``.
+
+        Raises
+        ------
+        MissingDependencyError
+            pandas is not installed (:meth:`to_arrays` needs only numpy).
+        OutputError
+            As :meth:`to_arrays`.
+        """
+        try:
+            import pandas as pd
+        except ImportError:
+            raise MissingDependencyError(
+                "to_pandas needs pandas (pip install pandas); to_arrays gives the same columns"
+            ) from None
+        cols = self.to_arrays()
+        return pd.DataFrame(cols).set_index("k")
 
     def to_json(self) -> dict[str, Any]:
         """The audit JSON of docs/json.md: the verdict keys at the top level, then the log's findings."""
@@ -369,3 +520,10 @@ def _access(model: Model, th: TheoryResult) -> Access:
 def _finite_or_none(x: float | None) -> float | None:
     """JSON has no infinity: a diverged error is reported as null beside ``diverged_at``."""
     return x if x is not None and np.isfinite(x) else None
+
+
+def _k(k: int | None, sample_time: float | None = None) -> str:
+    """``k = 24 (12 s)``, or ``n/a``."""
+    if k is None:
+        return "n/a"
+    return f"k = {k}" + ("" if sample_time is None else f" ({k * sample_time:g} s)")

@@ -21,6 +21,7 @@ from confaudit.errors import ArrayError, LogError
 from confaudit.logs.fastpath import F64Array
 from confaudit.logs.grid import BoolArray, missing_ranges
 from confaudit.logs.importmeta import parse_y_offset_text
+from confaudit.model._display import compact_repr
 
 Role = Literal["measurement", "controller_state", "actuator"]
 #: Where the sample time came from: given explicitly, the recorder's metadata, the log's
@@ -194,6 +195,9 @@ class LogInfo:
         not in the log).
     """
 
+    def __repr__(self) -> str:
+        return compact_repr(self)
+
     t0_ns: int
     sample_time: float
     sample_time_source: SampleTimeSource
@@ -240,7 +244,7 @@ class LogInfo:
         return parse_y_offset_text(text, self.n_y, LogError)
 
 
-@dataclass(frozen=True, eq=False)
+@dataclass(frozen=True, eq=False, repr=False)
 class LogData(LogInfo):
     """A log on its sample grid (arrays are read-only).
 

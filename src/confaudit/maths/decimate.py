@@ -20,6 +20,7 @@ import numpy as np
 import numpy.typing as npt
 
 from confaudit._jit import kernel
+from confaudit.model._display import compact_repr
 
 F64Array = npt.NDArray[np.float64]
 I64Array = npt.NDArray[np.int64]
@@ -82,6 +83,9 @@ class Decimated:
         Every row at which the series changes (see module docstring), or ``None`` when
         there were more than the decimator kept.
     """
+
+    def __repr__(self) -> str:
+        return compact_repr(self)
 
     n: int
     edges: I64Array

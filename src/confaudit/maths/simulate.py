@@ -38,6 +38,7 @@ from confaudit._validate import FloatArray, frozen
 from confaudit.errors import ModelError, RecordError
 from confaudit.limits import check_seed, check_steps
 from confaudit.maths.closedloop import closed_loop
+from confaudit.model._display import compact_repr
 from confaudit.model.records import Model
 
 Backend = Literal["numba", "numpy"]
@@ -97,6 +98,9 @@ class Block:
 
     ``y`` is the measurement as the plant outputs it (``y_offset`` added back).
     """
+
+    def __repr__(self) -> str:
+        return compact_repr(self)
 
     start: int
     y: FloatArray

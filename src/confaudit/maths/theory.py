@@ -27,6 +27,7 @@ from confaudit.maths import riccati
 from confaudit.maths.access import Access, CrossCheck
 from confaudit.maths.assumptions import check_assumptions
 from confaudit.maths.closedloop import ClosedLoop, closed_loop, lyapunov, spectral_radius
+from confaudit.model._display import html_block, log10_or_nan, num, svg_lines, text_repr
 from confaudit.model.records import Model
 
 
@@ -145,6 +146,45 @@ class TheoryResult:
     stronger_attackers: JsonDocument | None = None
     #: The attacker's own model when it is not the truth's (``--attacker-model``).
     attacker: AttackerView | None = None
+
+    def _display_rows(self) -> list[tuple[str, str]]:
+        rows = [
+            ("leak time", "n/a" if self.leak_time is None else f"k = {self.leak_time}"),
+            ("tr Sc(inf)", num(self.attacker_error_trace)),
+            ("prior tr Sc(0)", num(self.prior_trace)),
+            ("residual ratio", num(self.residual_ratio)),
+            ("convergence", self.convergence.value),
+            ("rho(Ac)", num(self.controller_spectral_radius)),
+            ("rho(Az')", num(self.closed_loop_spectral_radius)),
+        ]
+        if self.access is not None:
+            rows.append(("attacker", f"{self.access.label()} ({self.basis or 'n/a'})"))
+        if self.stronger_attackers is not None:
+            warning = self.stronger_attackers.to_json().get("warning")
+            if warning:
+                rows.append(("stronger attackers", str(warning)))
+        return rows
+
+    def __repr__(self) -> str:
+        when = "" if self.leak_time is None else f", leak time k = {self.leak_time}"
+        return text_repr(
+            "TheoryResult", f"verdict {self.verdict.value}{when}", self._display_rows()
+        )
+
+    def _repr_html_(self) -> str:
+        """The verdict sentence, the numbers behind it and ``log10 tr Sc(k)`` as SVG."""
+        plot = ""
+        seq = self.sequence
+        if seq is not None and seq.trace_c.size > 1:
+            n = seq.trace_c.size
+            shown = self.converged_at or self.leak_time or n
+            stop = min(n, max(50, 4 * shown))
+            plot = svg_lines(
+                "log10 tr Sc(k): what the listener does not know",
+                [("log10 tr Sc(k)", np.arange(stop), log10_or_nan(seq.trace_c[:stop]))],
+            )
+        sentence = leak_sentence(self, None)
+        return html_block(f"Verdict: {self.verdict.value}", sentence, self._display_rows(), plot)
 
     def to_json(self) -> dict[str, Any]:
         """The verdict keys of docs/json.md (JSON-ready), then the options and extras."""
@@ -408,3 +448,52 @@ def observer_gain(cl: ClosedLoop) -> FloatArray | None:
     if cl.Lbar is None:
         return None
     return frozen(np.vstack([cl.Lbar, np.zeros((cl.n_c, cl.n_y))]))
+
+
+# The verdict in words: the one wording every output and every record's display uses
+# (here, beside the verdict, so the records show it; confaudit.outputs.text re-exports it).
+
+
+def samples_and_seconds(k: int, sample_time: float | None) -> str:
+    """``12 samples (6 s)``; without a sample time just the count."""
+    return f"{k} samples" + ("" if sample_time is None else f" ({k * sample_time:g} s)")
+
+
+def verdict_label(verdict: Verdict) -> str:
+    """The verdict as a headline word: ``LEAKS SLOWLY`` for ``leaks-slowly``."""
+    return str(verdict).upper().replace("-", " ")
+
+
+def leak_sentence(result: TheoryResult, sample_time: float | None) -> str:
+    """The verdict as a sentence an operator understands (the one wording of every output)."""
+    r = result
+    pct = f"{100 * r.options.epsilon:g} %"
+    when = "" if r.leak_time is None else f" after {samples_and_seconds(r.leak_time, sample_time)}"
+    if r.verdict is Verdict.LEAKS:
+        return (
+            "A listener on the sensor channel reconstructs the controller state to within "
+            f"{pct} of its variance{when}, and exactly in the limit."
+        )
+    if r.verdict is Verdict.LEAKS_SLOWLY:
+        return (
+            "A listener on the sensor channel reconstructs the controller state, but slowly: "
+            f"to within {pct}{when}, and the rest only polynomially fast "
+            "(a controller mode on the unit circle)."
+        )
+    ratio = "n/a" if r.residual_ratio is None else f"{100 * r.residual_ratio:.3g} %"
+    if r.verdict is Verdict.PARTIAL:
+        return (
+            "A listener on the sensor channel gets close to the controller state but never "
+            f"exactly: its error settles at {ratio} of what it knows without data."
+        )
+    if r.verdict is Verdict.CONFIDENTIAL and r.residual_ratio is None and r.attacker is not None:
+        return (
+            "The controller state stays confidential to this attacker: its estimator, built "
+            "from its own model, has an error that grows without bound."
+        )
+    if r.verdict is Verdict.CONFIDENTIAL:
+        return (
+            "The controller state stays confidential: a listener's error settles at "
+            f"{ratio} of what it knows without data."
+        )
+    return "No verdict is possible with this model: " + ("; ".join(r.notes) or "see the notes")

@@ -28,6 +28,7 @@ from confaudit._validate import (
 )
 from confaudit.errors import ModelError
 from confaudit.limits import MAX_ENTRY, check_sample_time
+from confaudit.model._display import html_block, num, text_repr
 
 if TYPE_CHECKING:
     from confaudit.model.statespace import SystemLike
@@ -198,6 +199,33 @@ class Model:
     @property
     def has_plant(self) -> bool:
         return self.plant is not None
+
+    def _display_rows(self) -> list[tuple[str, str]]:
+        c, p = self.controller, self.plant
+        rows = [
+            ("sample time", f"{self.sample_time:g} s"),
+            (
+                "controller",
+                f"n_c = {c.n_c} states, n_y = {c.n_y} inputs, n_u = {num(c.n_u)} outputs",
+            ),
+            ("controller noise", "Sigma_nu (defended)" if c.defended else "none"),
+        ]
+        if p is None:
+            rows.append(("plant", "none (a controller-only model)"))
+        else:
+            rows.append(
+                ("plant", f"n_x = {p.n_x} states, n_u = {p.n_u} inputs, n_y = {p.n_y} outputs")
+            )
+            if p.outputs:
+                rows.append(("outputs", ", ".join(p.outputs)))
+        return rows
+
+    def __repr__(self) -> str:
+        return text_repr("Model", repr(self.name) if self.name else "unnamed", self._display_rows())
+
+    def _repr_html_(self) -> str:
+        what = "a closed loop" if self.has_plant else "a controller without its plant"
+        return html_block(f"Model {self.name or '(unnamed)'}", f"{what}.", self._display_rows())
 
     def with_controller(self, controller: Controller, name: str | None = None) -> Model:
         """The same loop with another controller (e.g. with a defence ``Sigma_nu``)."""

@@ -11,6 +11,9 @@ from typing import TYPE_CHECKING, Any
 
 from confaudit.maths.stronger import StrongerAttackers
 from confaudit.maths.theory import TheoryResult, Verdict
+from confaudit.maths.theory import leak_sentence as leak_sentence
+from confaudit.maths.theory import samples_and_seconds as samples_and_seconds
+from confaudit.maths.theory import verdict_label as verdict_label
 from confaudit.model.channels import channel_names
 from confaudit.outputs._format import count, num
 from confaudit.outputs.attacker_text import attacker_line, stronger_lines
@@ -88,51 +91,6 @@ def text_summary(
         more = stronger_lines(stronger)
         lines += more[:-1] if stronger.warning else more
     return "\n".join(lines)
-
-
-def samples_and_seconds(k: int, sample_time: float | None) -> str:
-    """``12 samples (6 s)``; without a sample time just the count."""
-    return f"{k} samples" + ("" if sample_time is None else f" ({k * sample_time:g} s)")
-
-
-def verdict_label(verdict: Verdict) -> str:
-    """The verdict as a headline word: ``LEAKS SLOWLY`` for ``leaks-slowly``."""
-    return str(verdict).upper().replace("-", " ")
-
-
-def leak_sentence(result: TheoryResult, sample_time: float | None) -> str:
-    """The verdict as a sentence an operator understands (the one wording of every output)."""
-    r = result
-    pct = f"{100 * r.options.epsilon:g} %"
-    when = "" if r.leak_time is None else f" after {samples_and_seconds(r.leak_time, sample_time)}"
-    if r.verdict is Verdict.LEAKS:
-        return (
-            "A listener on the sensor channel reconstructs the controller state to within "
-            f"{pct} of its variance{when}, and exactly in the limit."
-        )
-    if r.verdict is Verdict.LEAKS_SLOWLY:
-        return (
-            "A listener on the sensor channel reconstructs the controller state, but slowly: "
-            f"to within {pct}{when}, and the rest only polynomially fast "
-            "(a controller mode on the unit circle)."
-        )
-    ratio = "n/a" if r.residual_ratio is None else f"{100 * r.residual_ratio:.3g} %"
-    if r.verdict is Verdict.PARTIAL:
-        return (
-            "A listener on the sensor channel gets close to the controller state but never "
-            f"exactly: its error settles at {ratio} of what it knows without data."
-        )
-    if r.verdict is Verdict.CONFIDENTIAL and r.residual_ratio is None and r.attacker is not None:
-        return (
-            "The controller state stays confidential to this attacker: its estimator, built "
-            "from its own model, has an error that grows without bound."
-        )
-    if r.verdict is Verdict.CONFIDENTIAL:
-        return (
-            "The controller state stays confidential: a listener's error settles at "
-            f"{ratio} of what it knows without data."
-        )
-    return "No verdict is possible with this model: " + ("; ".join(r.notes) or "see the notes")
 
 
 def audit_summary(result: AuditResult) -> str:

@@ -70,6 +70,7 @@ from confaudit.maths.estimators.steppers import (
     ReplicaStepper,
     Stepper,
 )
+from confaudit.model._display import compact_repr
 from confaudit.model.records import Model
 
 EstimatorName = Literal["kalman", "observer", "replica"]
@@ -122,6 +123,9 @@ class ReplicaTrace:
         First ``k`` with a non-finite ``xc^(k)`` (overflow of an unstable ``Ac``), or ``None``.
     """
 
+    def __repr__(self) -> str:
+        return compact_repr(self)
+
     name: ClassVar[EstimatorName] = "replica"
     xc_hat: FloatArray
     missing: BoolArray
@@ -166,6 +170,9 @@ class PredictorTrace:
         First ``k`` with a non-finite ``z^(k)``, or ``None``.
     """
 
+    def __repr__(self) -> str:
+        return compact_repr(self)
+
     name: ClassVar[EstimatorName]
     xc_hat: FloatArray
     x_hat: FloatArray
@@ -182,14 +189,14 @@ class PredictorTrace:
     diverged_at: int | None
 
 
-@dataclass(frozen=True, eq=False)
+@dataclass(frozen=True, eq=False, repr=False)
 class KalmanTrace(PredictorTrace):
     """The optimal time-varying predictor, eq. (5)-(6)."""
 
     name: ClassVar[EstimatorName] = "kalman"
 
 
-@dataclass(frozen=True, eq=False)
+@dataclass(frozen=True, eq=False, repr=False)
 class ObserverTrace(PredictorTrace):
     """Theorem 2's fixed-gain observer ``Lz = [Lbar; 0]``, eq. (7)-(8)."""
 

@@ -35,6 +35,7 @@ class Logged:
 
     k: np.ndarray
     t_ns: np.ndarray
+    log_ns: np.ndarray
     values: np.ndarray
     empty: np.ndarray
     chunks: int
@@ -69,6 +70,7 @@ def read_back(path: Path) -> tuple[dict[str, Logged], dict[str, dict[str, list]]
             (
                 batch.column("k").to_numpy(),
                 batch.column("t").cast(pa.int64()).to_numpy(),
+                batch.column("log_time").cast(pa.int64()).to_numpy(),
                 scalars.value_lengths().to_numpy(zero_copy_only=False),
                 scalars.flatten().to_numpy(),
             )
@@ -77,14 +79,17 @@ def read_back(path: Path) -> tuple[dict[str, Logged], dict[str, dict[str, list]]
     for entity, chunks in parts.items():
         k = np.concatenate([c[0] for c in chunks])
         t = np.concatenate([c[1] for c in chunks])
-        lengths = np.concatenate([c[2] for c in chunks])
-        flat = np.concatenate([c[3] for c in chunks])
+        log_ns = np.concatenate([c[2] for c in chunks])
+        lengths = np.concatenate([c[3] for c in chunks])
+        flat = np.concatenate([c[4] for c in chunks])
         m = int(lengths.max()) if lengths.size else 0
         assert set(np.unique(lengths)) <= {0, m}, f"{entity}: ragged batches"
         values = np.full((k.size, m), np.nan)
         values[lengths == m] = flat.reshape(-1, m)
         order = np.argsort(k, kind="stable")
-        out[entity] = Logged(k[order], t[order], values[order], (lengths == 0)[order], len(chunks))
+        out[entity] = Logged(
+            k[order], t[order], log_ns[order], values[order], (lengths == 0)[order], len(chunks)
+        )
     return out, static
 
 
@@ -149,16 +154,54 @@ def test_timelines_k_and_t(ks, ks_rrd) -> None:
         np.testing.assert_array_equal(e.t_ns, e.k * 500_000_000, entity)
 
 
+def test_the_log_time_timeline_is_the_logs_clock(ks, ks_rrd) -> None:
+    """``log_time``: each row at its grid point's log time, the time the log itself stored
+    for that sample (read from the log, not computed the writer's way)."""
+    from mcap.reader import make_reader
+
+    entities, _ = read_back(ks_rrd)
+    with open(SAMPLES / "three-tank-KS.mcap", "rb") as fh:
+        stored = np.array(
+            [m.log_time for _, _, m in make_reader(fh).iter_messages(topics=["/plant/y"])]
+        )
+    n = ks.log.samples
+    np.testing.assert_array_equal(entities["/log/y"].log_ns, stored[:n])
+    for entity, e in entities.items():
+        np.testing.assert_array_equal(e.log_ns, stored[e.k], entity)
+
+
+def test_lean_rows_leave_no_long_gap(ks, ks_rrd) -> None:
+    """No two logged rows further apart than a thousandth of the log on any entity, so
+    the viewer draws a flat run flat at every zoom; the values are still exact."""
+    entities, _ = read_back(ks_rrd)
+    n = ks.log.samples
+    for entity, e in entities.items():
+        assert e.k[0] == 0 and e.k[-1] == n - 1, entity
+        assert np.diff(e.k).max() <= (n - 1) / 1000, entity
+    band = entities["/estimators/kalman/band"]
+    want = np.hstack([ks.estimators["kalman"].band, -ks.estimators["kalman"].band])
+    np.testing.assert_array_equal(band.latest_at(n), expected(want))
+
+
 def test_constant_runs_are_thinned_losslessly(ks, ks_rrd) -> None:
     entities, _ = read_back(ks_rrd)
     k = ks.estimators["kalman"]
     band = entities["/estimators/kalman/band"]
-    # the gain freezes at converged_at: after it the band is one value, logged twice
+    # the gain freezes at converged_at: after it the band is one value, held every
+    # thousandth of the log
     assert k.trace.converged_at is not None
-    assert band.k.size <= k.trace.converged_at + 3
+    held = _held_points(ks.log.samples)
+    assert band.k.size <= k.trace.converged_at + 3 + held
     assert band.k[-1] == ks.log.samples - 1
     # the replica's error is exactly 0 from some k on
-    assert entities["/estimators/replica/error"].k.size < 100
+    assert entities["/estimators/replica/error"].k.size < 100 + held
+    assert entities["/log/y"].k.size == ks.log.samples  # noisy: not thinned
+
+
+def _held_points(n: int) -> int:
+    """The most rows a constant run of ``n`` samples is held at: every ``floor((n - 1) /
+    1000)`` samples, and the last."""
+    return n // max(1, (n - 1) // 1000) + 2
 
 
 def test_bulk_chunks(ks, ks_rrd) -> None:
@@ -255,7 +298,9 @@ def test_diverged_estimates_and_gaps_write_no_infinity(ku, tmp_path) -> None:
     assert at is not None
     err = entities["/estimators/replica/error"]
     np.testing.assert_array_equal(err.latest_at(n), expected(replica.error))
-    assert err.empty[-1] and err.k.size <= at + 2  # one gap row, thinned, after the overflow
+    # after the overflow a gap, held as one every thousandth of the log
+    assert err.empty[-1] and err.k.size <= at + 2 + _held_points(n)
+    assert err.empty[err.k > at].all()
     est = entities["/estimators/replica/estimate"]
     np.testing.assert_array_equal(est.latest_at(n), expected(replica.trace.xc_hat))
 
@@ -270,11 +315,14 @@ def test_missing_samples_are_gaps(ks, tmp_path) -> None:
     rrd.write_rrd(res, path)
     entities, _ = read_back(path)
     ys = entities["/log/y"]
-    # a gap is an empty batch at its first sample (and its last, the run being thinned)
-    assert set(ys.k[ys.empty]) == {100, 149, 2000}
+    # a gap is an empty batch at its first sample (and its last, the run being thinned),
+    # held every thousandth of the log
+    step = (log.samples - 1) // 1000
+    gaps = {100, 149, 2000} | set(range(0, log.samples, step)) & set(range(100, 150))
+    assert set(ys.k[ys.empty]) == gaps
     np.testing.assert_array_equal(ys.latest_at(log.samples), expected(y))
     innov = entities["/estimators/kalman/innovation"]
-    assert set(innov.k[innov.empty]) == {100, 149, 2000}
+    assert set(innov.k[innov.empty]) == gaps
     np.testing.assert_array_equal(
         innov.latest_at(log.samples), expected(res.estimators["kalman"].trace.innovation)
     )
@@ -420,7 +468,9 @@ def test_lean_detail_of_a_long_log_is_the_bucket_envelope(tmp_path) -> None:
     band = entities["/estimators/kalman/band"]
     want = np.hstack([res.estimators["kalman"].band, -res.estimators["kalman"].band])
     np.testing.assert_array_equal(band.latest_at(n), expected(want))
-    assert band.k.size < 1000  # it grew over the gap and froze again
+    assert band.k.size < 1000 + _held_points(n)  # it grew over the gap and froze again
+    for entity, e in entities.items():
+        assert np.diff(e.k).max() <= (n - 1) / 1000, entity
 
 
 @pytest.mark.slow

@@ -255,7 +255,7 @@ def _in_memory(
         chosen, source = model
         log = read_for_model(path, chosen, sel)
     chosen = with_log_offset(chosen, log, p)
-    _begin(tap, log.sample_time)
+    _begin(tap, log.sample_time, log.t0_ns)
     if attacker is not None:
         return audit_with_attacker_model(
             log, chosen, with_log_offset(attacker[0], log, p), opt, log_path=p,
@@ -307,7 +307,9 @@ def _streaming(
             fits = sample_times_agree(planned, chosen) or planned.sample_time_source == "argument"
             chosen = with_log_offset(chosen, planned, p)
             th = th if th is not None else audit_theory(chosen, opt.theory, opt.access)
-            _begin(tap, header.plan.sample_time)
+            plan_ = header.plan
+            # the window's first grid point on the log's clock (LogInfo.t0_ns of the pass)
+            _begin(tap, plan_.sample_time, plan_.t0 + round(plan_.lo * plan_.sample_time * 1e9))
             an = analyser(
                 chosen,
                 th,
@@ -338,11 +340,12 @@ def _discard(*rows: Any) -> None:
     return None
 
 
-def _begin(tap: Tap | None, sample_time: float) -> None:
-    """A pass starts: what the tap saw of an earlier one is void (its ``begin``, if any)."""
+def _begin(tap: Tap | None, sample_time: float, t0_ns: int) -> None:
+    """A pass starts: what the tap saw of an earlier one is void (its ``begin``, if any;
+    grid point 0 is at ``t0_ns`` on the log's clock)."""
     begin = getattr(tap, "begin", None)
     if begin is not None:
-        begin(sample_time)
+        begin(sample_time, t0_ns)
 
 
 def with_log_offset(model: Model, log: StatedLog, log_path: str) -> Model:

@@ -1,8 +1,11 @@
 """A Rerun ``.rrd`` recording of an audit: the traces, to scroll through in ``rerun OUT.rrd``.
 
 Written with an explicit :class:`rerun.RecordingStream` (no global recording, no
-viewer), in bulk (``send_columns``, :data:`BLOCK` rows per call), on two timelines: ``k``
-(sequence: the sample index) and ``t`` (duration since the log's start, ``k * Ts``).
+viewer), in bulk (``send_columns``, :data:`BLOCK` rows per call), on three timelines:
+``k`` (sequence: the sample index), ``t`` (duration since the log's start, ``k * Ts``)
+and ``log_time`` (timestamp: the log's own clock, ``t0 + round(k Ts)`` in ns, the log
+time of grid point ``k`` as the audit MCAP has it), so that a recording lines up with
+its log.
 Entities (:mod:`.entities`)::
 
     /verdict                           static Markdown: the report's text, no plots
@@ -21,7 +24,8 @@ that is cheap -- a log of at most :data:`~confaudit.maths.decimate.BUCKETS` samp
 series that changes at few samples (a band that froze once the gain converged, an error
 that is exactly zero, an estimate stopped at its overflow: the first and last row of
 every run of identical rows, so the value at every ``k`` is still the latest logged at or
-before it) -- and otherwise as the envelope of its buckets, each bucket's minimum at its
+before it, and the held value again at least every :data:`MAX_GAP` of the log, so that
+the viewer draws a flat run flat at every zoom) -- and otherwise as the envelope of its buckets, each bucket's minimum at its
 first sample and its maximum at its last (the line then fills the band the samples
 span). ``full`` writes every sample of every entity (:class:`RrdStream`, fed during the
 audit, so also in bounded memory).
@@ -66,6 +70,8 @@ if TYPE_CHECKING:
     from confaudit.audit.core import AuditResult
 
 APPLICATION_ID = "confaudit"
+#: The timeline of the log's own clock.
+LOG_TIME = "log_time"
 #: Rows per ``send_columns`` call (the size the viewer's chunk store works with).
 BLOCK = 1 << 15
 #: Values sent at full detail between waits for the SDK to write them out.
@@ -90,7 +96,7 @@ def write_rrd(result: AuditResult, path: str | os.PathLike[str]) -> None:
     target = Path(path)
     _atomic.check_writable(target)
     with _recording(target) as rec:
-        grid = _Grid(result.log.samples, result.log.sample_time)
+        grid = _Grid(result.log.samples, result.log.sample_time, result.log.t0_ns)
         for e in entities(result):
             d = _series_of(result, e)
             k, values = lean_rows(d)
@@ -130,12 +136,13 @@ class RrdStream:
         self.declared: set[str] = set()
         self.pending = 0
 
-    def begin(self, sample_time: float) -> None:
-        """A pass over the log starts: what an earlier one wrote is dropped."""
+    def begin(self, sample_time: float, t0_ns: int = 0) -> None:
+        """A pass over the log starts (grid point 0 at ``t0_ns`` on the log's clock): what
+        an earlier one wrote is dropped."""
         self.abandon()
         self._stack = contextlib.ExitStack()
         self.rec = self._stack.enter_context(_recording(self.target))
-        self.grid = _Grid(0, sample_time)
+        self.grid = _Grid(0, sample_time, t0_ns)
         self.declared = set()
         self.pending = 0
 
@@ -223,10 +230,14 @@ def _series_of(result: AuditResult, e: Entity) -> Decimated:
     return s.log[e.series] if e.owner == "log" else s.estimators[e.owner][e.series]  # type: ignore[index]
 
 
+#: The most samples between two logged rows, as a fraction of the log (``lean``).
+MAX_GAP = 1e-3
+
+
 def lean_rows(d: Decimated) -> tuple[Any, FloatArray]:
     """The rows a lean recording logs of ``d``: ``(k, values)`` (see module docstring)."""
     if d.change_k is not None and d.change_rows is not None:
-        return d.change_k, d.change_rows
+        return held_rows(d.change_k, d.change_rows, d.n)
     if d.width == 1:
         return d.edges[:-1], d.first
     first, stop = d.edges[:-1], d.edges[1:]
@@ -241,22 +252,44 @@ def lean_rows(d: Decimated) -> tuple[Any, FloatArray]:
     return k[keep], values[keep]
 
 
-class _Grid:
-    """The two timelines of the log's grid: ``k`` and ``t = k Ts``."""
+def held_rows(k: Any, rows: FloatArray, n: int) -> tuple[Any, FloatArray]:
+    """The rows ``rows`` at their changes ``k`` (``k[0] = 0``), with the held value added
+    every ``floor((n - 1) MAX_GAP)`` samples, so no two logged rows are further apart than
+    :data:`MAX_GAP` of the log. The viewer, zoomed out, draws a line through one point per
+    pixel column: between two rows far apart it would draw a slope where the series is
+    flat (a band that froze at ``k = 24`` as a decay over the whole log)."""
+    step = max(1, int((n - 1) * MAX_GAP))
+    grid = np.arange(0, n, step, dtype=np.int64)
+    if n > 0:
+        grid = np.union1d(grid, [n - 1])
+    k = np.asarray(k, dtype=np.int64)
+    at = np.union1d(k, grid)
+    held = np.searchsorted(k, at, side="right") - 1
+    return at, np.asarray(rows)[held]
 
-    def __init__(self, n: int, sample_time: float) -> None:
+
+class _Grid:
+    """The timelines of the log's grid: ``k``, ``t = k Ts`` and ``log_time``."""
+
+    def __init__(self, n: int, sample_time: float, t0_ns: int) -> None:
         import rerun as rr
 
         self.rr = rr
         self.n = n
+        self.sample_time = sample_time
         self.ts_ns = round(sample_time * 1e9)
+        self.t0_ns = int(t0_ns)
 
     def columns(self, k: Any) -> list[Any]:
         rr = self.rr
         k = np.asarray(k, dtype=np.int64)
+        # the log time of grid point k as the log's writer and the audit MCAP place it:
+        # t0 + round(k Ts * 1e9), ties to even
+        log_ns = self.t0_ns + np.rint(k * self.sample_time * 1e9).astype(np.int64)
         return [
             rr.TimeColumn("k", sequence=k),
             rr.TimeColumn("t", duration=(k * self.ts_ns).astype("timedelta64[ns]")),
+            rr.TimeColumn(LOG_TIME, timestamp=log_ns.astype("datetime64[ns]")),
         ]
 
 

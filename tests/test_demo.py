@@ -219,3 +219,48 @@ def test_reports_and_recordings(demo: tuple[Path, str]) -> None:
             last_k[chunk.entity_path] = max(last_k.get(chunk.entity_path, -1), int(k.max()))
     assert last_k["/estimators/kalman/error"] == 20_000 - 1
     assert f"rerun {out / 'audits' / 'ki.rrd'}" in stdout
+
+
+def test_the_page_links_what_a_browser_opens_and_says_the_headline(
+    demo: tuple[Path, str],
+) -> None:
+    """demo.html: every link resolves from the page's folder (the summary as HTML, the
+    recordings by their path there, with the command run there), the headline on it."""
+    from html.parser import HTMLParser
+
+    out, _ = demo
+
+    class Links(HTMLParser):
+        def __init__(self) -> None:
+            super().__init__()
+            self.hrefs: list[str] = []
+            self.code: list[str] = []
+            self.text: list[str] = []
+            self._in_code = False
+
+        def handle_starttag(self, tag: str, attrs: list[tuple[str, str | None]]) -> None:
+            self.hrefs += [v for k, v in attrs if k in ("href", "src") and v]
+            self._in_code = tag == "code"
+
+        def handle_endtag(self, tag: str) -> None:
+            self._in_code = False
+
+        def handle_data(self, data: str) -> None:
+            self.text.append(data)
+            if self._in_code:
+                self.code.append(data)
+
+    page = Links()
+    page.feed((out / "demo.html").read_text())
+    assert "audits/summary.html" in page.hrefs and "audits/summary.md" not in page.hrefs
+    for href in page.hrefs:
+        assert not Path(href).is_absolute(), href
+        assert (out / href).is_file(), href
+    rrds = sorted(h for h in page.hrefs if h.endswith(".rrd"))
+    assert rrds == sorted(f"audits/{p.name}" for p in (out / "audits").glob("*.rrd")) != []
+    commands = [c for c in page.code if c.startswith("rerun ")]
+    assert sorted(c.removeprefix("rerun ") for c in commands) == rrds
+    assert "Every number agrees with the paper." in "".join(page.text)
+    md = (out / "demo.md").read_text()
+    assert "**Every number agrees with the paper.**" in md
+    assert "(audits/summary.html)" in md and "`rerun audits/ki.rrd`" in md

@@ -257,7 +257,14 @@ def test_blueprint_is_in_the_file(ks_rrd) -> None:
     assert views["replica: error xc − x̂c"] == "TimeSeries"
     assert ["/estimators/kalman/estimate", "/log/xc"] in queries
     assert timeline == "k"
-    assert play == 1  # PlayState.Paused: the viewer opens paused, not playing from k = 0
+    import inspect
+
+    import rerun.blueprint as rrb
+
+    if "play_state" in inspect.signature(rrb.TimePanel).parameters:
+        assert play == 1  # PlayState.Paused: the viewer opens paused, not playing from k = 0
+    else:  # the SDK's blueprint has no play state
+        assert play is None
     # every time series view spans the whole log, k = 0 .. N - 1, its legend shown
     n_series = sum(kind == "TimeSeries" for kind in views.values())
     assert len(ranges) == len(legends) == n_series and all(legends)

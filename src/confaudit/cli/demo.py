@@ -58,7 +58,9 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _where(r: DemoResult) -> str:
-    verdict = "every number agrees with the paper" if r.agrees else "SOME NUMBERS DISAGREE (NO)"
+    from confaudit.workflows.demo.index import headline
+
+    verdict = headline(r)
     lines = [
         f"{verdict}; done in {r.elapsed_s:.0f} s. Results in {r.out_dir}/:",
         f"  {r.index_html} (and {r.index.name}): the table, Figures 2-4, the section beyond "

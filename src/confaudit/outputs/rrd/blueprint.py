@@ -44,9 +44,18 @@ def blueprint(result: AuditResult) -> Any:
     )
     return rrb.Blueprint(
         rrb.Horizontal(left, right, column_shares=[2.0, 3.0]),
-        rrb.TimePanel(timeline="k", play_state="paused"),
+        _time_panel(rrb),
         collapse_panels=False,
     )
+
+
+def _time_panel(rrb: Any) -> Any:
+    """The time panel on ``k``, paused where the blueprint can say so (rerun-sdk 0.41's
+    ``TimePanel`` takes ``play_state``; 0.47's has none, the play state being the viewer's)."""
+    try:
+        return rrb.TimePanel(timeline="k", play_state="paused")
+    except TypeError:
+        return rrb.TimePanel(timeline="k")
 
 
 def whole_log(rrb: Any, samples: int) -> dict[str, Any]:

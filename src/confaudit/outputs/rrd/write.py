@@ -4,8 +4,8 @@ Written with an explicit :class:`rerun.RecordingStream` (no global recording, no
 viewer), in bulk (``send_columns``, :data:`BLOCK` rows per call), on three timelines:
 ``k`` (sequence: the sample index), ``t`` (duration since the log's start, ``k * Ts``)
 and ``log_time`` (timestamp: the log's own clock, ``t0 + round(k Ts)`` in ns, the log
-time of grid point ``k`` as the audit MCAP has it), so that a recording lines up with
-its log.
+time of grid point ``k`` as the audit MCAP has it; rows at or past ``2**63`` ns have no
+``log_time``), so that a recording lines up with its log.
 Entities (:mod:`.entities`)::
 
     /verdict                           static Markdown: the report's text, no plots
@@ -285,12 +285,17 @@ class _Grid:
         k = np.asarray(k, dtype=np.int64)
         # the log time of grid point k as the log's writer and the audit MCAP place it:
         # t0 + round(k Ts * 1e9), ties to even
-        log_ns = self.t0_ns + np.rint(k * self.sample_time * 1e9).astype(np.int64)
-        return [
+        offsets = np.rint(k * self.sample_time * 1e9).astype(np.int64)
+        out = [
             rr.TimeColumn("k", sequence=k),
             rr.TimeColumn("t", duration=(k * self.ts_ns).astype("timedelta64[ns]")),
-            rr.TimeColumn(LOG_TIME, timestamp=log_ns.astype("datetime64[ns]")),
         ]
+        # a timestamp timeline is signed 64-bit ns: rows at or past 2^63 ns (a log clock
+        # beyond the year 2262) are on k and t only
+        if k.size and self.t0_ns + int(offsets[-1]) < 2**63:
+            log_ns = np.int64(self.t0_ns) + offsets
+            out.append(rr.TimeColumn(LOG_TIME, timestamp=log_ns.astype("datetime64[ns]")))
+        return out
 
 
 def finite_rows(values: FloatArray) -> Any:

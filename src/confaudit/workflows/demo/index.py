@@ -25,6 +25,28 @@ def _rel(p: Path, root: Path) -> str:
         return str(p)
 
 
+def headline(r: DemoResult) -> str:
+    """The demo's verdict on itself, on the page and in the terminal."""
+    return "every number agrees with the paper" if r.agrees else "SOME NUMBERS DISAGREE (NO)"
+
+
+def _headline_sentence(r: DemoResult) -> str:
+    h = headline(r)
+    return (h[0].upper() + h[1:] + ".") if r.agrees else h + ": see the table."
+
+
+def _summary_page(r: DemoResult) -> Path:
+    """The summary a browser shows: its HTML page when written, else the Markdown."""
+    page = r.summary.with_suffix(".html")
+    return page if page.is_file() else r.summary
+
+
+def _recording(p: Path, root: Path) -> tuple[str, str]:
+    """A recording's path from the page's folder, and the command that opens it there."""
+    rel = _rel(p, root)
+    return rel, f"rerun {rel}"
+
+
 def _captions(cfg: DemoConfig) -> list[tuple[str, str]]:
     return [
         (
@@ -116,6 +138,8 @@ def index_markdown(r: DemoResult, cfg: DemoConfig) -> str:
         f"Logs of {cfg.steps:,} samples (K_S, K_U, defended K_S) and {cfg.ki_steps:,} (K_I), "
         f"seed {cfg.seed}; {r.elapsed_s:.0f} s in all.",
         "",
+        f"**{_headline_sentence(r)}**",
+        "",
         "## The paper's numbers beside ours",
         "",
         markdown_table(r.rows),
@@ -136,12 +160,15 @@ def index_markdown(r: DemoResult, cfg: DemoConfig) -> str:
     lines += [
         "## Per-log results",
         "",
-        f"* summary: [{_rel(r.summary, root)}]({_rel(r.summary, root)})",
+        f"* summary: [{_rel(_summary_page(r), root)}]({_rel(_summary_page(r), root)})",
     ]
     lines += [
         f"* report: [{_rel(p, root)}]({_rel(p, root)})" for p in r.reports if p.suffix == ".html"
     ]
-    lines += [f"* recording: `rerun {p}`" for p in r.recordings]
+    recordings = [_recording(p, root) for p in r.recordings]
+    if recordings:
+        lines += ["", "Recordings (open them in the Rerun viewer from this page's folder):", ""]
+    lines += [f"* [{rel}]({rel}): `{cmd}`" for rel, cmd in recordings]
     return "\n".join(lines) + "\n"
 
 
@@ -159,15 +186,18 @@ def index_html(r: DemoResult, cfg: DemoConfig) -> str:
         f'<figure><img src="{e(png)}" alt="{e(c.split(":")[0])}"><figcaption>{e(c)}</figcaption></figure>'
         for png, c in _captions(cfg)
     )
-    links = [
-        f'<li>summary: <a href="{e(_rel(r.summary, root))}">{e(_rel(r.summary, root))}</a></li>'
-    ]
+    summary = _rel(_summary_page(r), root)
+    links = [f'<li>summary: <a href="{e(summary)}">{e(summary)}</a></li>']
     links += [
         f'<li>report: <a href="{e(_rel(p, root))}">{e(_rel(p, root))}</a></li>'
         for p in r.reports
         if p.suffix == ".html"
     ]
-    links += [f"<li>recording: <code>rerun {e(str(p))}</code></li>" for p in r.recordings]
+    links += [
+        f'<li>recording: <a href="{e(rel)}">{e(rel)}</a>, from this page\'s folder: '
+        f"<code>{e(cmd)}</code></li>"
+        for rel, cmd in (_recording(p, root) for p in r.recordings)
+    ]
     beyond = ""
     if r.beyond is not None:
         beyond = html_body(beyond_blocks(r.beyond, "figures/beyond-exposure.png"), embed=False)
@@ -189,6 +219,7 @@ def index_html(r: DemoResult, cfg: DemoConfig) -> str:
         "<h1>confaudit demo: Umsonst &amp; Sandberg, Section 5, reproduced</h1>\n"
         f"<p>Logs of {cfg.steps:,} samples (K_S, K_U, defended K_S) and {cfg.ki_steps:,} (K_I), "
         f"seed {cfg.seed}; {r.elapsed_s:.0f} s in all.</p>\n"
+        f'<p class="{"ok" if r.agrees else "bad"}"><strong>{e(_headline_sentence(r))}</strong></p>\n'
         "<h2>The paper's numbers beside ours</h2>\n<table><tr><th>quantity</th><th>paper</th>"
         f"<th>ours</th><th>agrees</th></tr>\n{rows}\n</table>\n<p>{e(FOOTNOTE)}</p>\n{figs}\n"
         f"{beyond}\n"

@@ -90,7 +90,7 @@ class DevTools:
     def __init__(self, url: str) -> None:
         u = urllib.parse.urlparse(url)
         # a software-rendered frame of the viewer can take a while to capture
-        self.sock = socket.create_connection((u.hostname, u.port), 180)
+        self.sock = socket.create_connection((u.hostname, u.port), 600)
         key = base64.b64encode(os.urandom(16)).decode()
         self.sock.sendall(
             (

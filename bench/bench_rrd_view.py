@@ -15,6 +15,11 @@ analytics disabled in a temporary ``HOME``. Needs Debian's ``chromium`` (``apt-g
 chromium``) or ``--chromium PATH``.
 
     .venv/bin/python bench/bench_rrd_view.py [--samples N] [--out DIR] [--wait S]
+        [--details lean full] [--size W H]
+
+The viewer streams the recording from the server before it draws it: under software
+rendering a 60 MB ``full`` recording of 10^5 samples takes minutes (``--wait 300``); a
+screenshot taken earlier shows the plots whose entities have arrived.
 """
 
 from __future__ import annotations
@@ -192,12 +197,13 @@ def main_(argv: list[str] | None = None) -> int:
     ap.add_argument("--out", type=Path, default=Path("rrd-view"))
     ap.add_argument("--wait", type=float, default=40.0, help="seconds the viewer gets to draw")
     ap.add_argument("--chromium", default=shutil.which("chromium") or "chromium")
+    ap.add_argument("--details", nargs="+", choices=("lean", "full"), default=["lean", "full"])
     ap.add_argument("--size", type=int, nargs=2, default=(1600, 1000), metavar=("W", "H"))
     args = ap.parse_args(argv)
     args.out.mkdir(parents=True, exist_ok=True)
     log, _tmp = ks_log(args.samples, args.out)
     home = args.out / "home"
-    for detail in ("lean", "full"):
+    for detail in args.details:
         rrd = args.out / f"{detail}.rrd"
         status = main(
             [

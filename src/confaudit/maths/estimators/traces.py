@@ -15,6 +15,7 @@ import numpy as np
 
 from confaudit._validate import BoolArray, FloatArray, finite_rows, frozen
 from confaudit.maths.estimators.steppers import BlockOutputs, PredictorStepper, Stepper
+from confaudit.model._display import compact_repr
 
 _A = TypeVar("_A", FloatArray, BoolArray)
 
@@ -32,6 +33,9 @@ class ReplicaTrace:
     diverged_at
         First ``k`` with a non-finite ``xc^(k)`` (overflow of an unstable ``Ac``), or ``None``.
     """
+
+    def __repr__(self) -> str:
+        return compact_repr(self)
 
     xc_hat: FloatArray
     missing: BoolArray
@@ -75,6 +79,9 @@ class PredictorTrace:
         First ``k`` with a non-finite ``z^(k)``, or ``None``.
     """
 
+    def __repr__(self) -> str:
+        return compact_repr(self)
+
     xc_hat: FloatArray
     x_hat: FloatArray
     innovation: FloatArray
@@ -90,12 +97,12 @@ class PredictorTrace:
     diverged_at: int | None
 
 
-@dataclass(frozen=True, eq=False)
+@dataclass(frozen=True, eq=False, repr=False)
 class KalmanTrace(PredictorTrace):
     """The optimal time-varying predictor, eq. (5)-(6)."""
 
 
-@dataclass(frozen=True, eq=False)
+@dataclass(frozen=True, eq=False, repr=False)
 class ObserverTrace(PredictorTrace):
     """Theorem 2's fixed-gain observer ``Lz = [Lbar; 0]``, eq. (7)-(8)."""
 

@@ -10,6 +10,7 @@ import json
 from typing import Any
 
 from confaudit.cli._channels import add_channel_options, selection
+from confaudit.cli._threads import single_threaded_blas
 
 #: Relative residual above which the fit is said not to be exact.
 INEXACT = 1e-6
@@ -66,6 +67,8 @@ def register(sub: Any) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    # the realization's QR steps are on tens of columns: BLAS threads only wait
+    single_threaded_blas()
     from pathlib import Path
 
     from confaudit import _atomic

@@ -25,6 +25,12 @@ the largest gap; ``Ac, Cc`` follow from its shift invariance, and ``Dc, Bc`` (th
 (``Gamma^perp`` the orthogonal complement). A closed loop does not bias this: the
 controller has no noise of its own, so its output is an exact function of its input.
 
+Only the small factor ``L`` (``rows x rows``, ``rows = i (n_y + n_u) + 1``) is ever
+formed: its transpose is accumulated by a running QR over chunks of Hankel columns, so
+the memory beside the log's arrays is one chunk, whatever the log's length, and the SVD
+is that of ``L22`` (``i n_u x i n_u``). The residual and the excitation are computed from
+``L`` too (``Q`` has orthonormal rows, so norms and singular values carry over).
+
 Refused (:class:`IdentificationError`) when the data cannot determine the controller:
 too few windows of consecutive finite samples, an input that does not excite the
 controller (``U_f`` numerically rank-deficient: ``y`` is not persistently exciting of
@@ -36,6 +42,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+import numpy.typing as npt
 import scipy.linalg
 
 from confaudit._validate import FloatArray, frozen
@@ -50,6 +57,9 @@ COLUMNS_PER_ROW = 2
 MAX_CONDITION = 1e10
 #: Singular values of ``L22`` below this fraction of the largest are not a state (no order).
 NO_STATE = 1e-12
+#: Bytes of one chunk of Hankel columns factored at a time (the memory beside the log):
+#: small enough to stay in cache, which on two cores is faster than larger chunks.
+CHUNK_BYTES = 1 << 19
 
 
 @dataclass(frozen=True, eq=False)
@@ -156,25 +166,27 @@ def realize_controller(
         )
     estimate = y_offset is None
     y0 = np.zeros(m) if y_offset is None else np.asarray(y_offset, dtype=float).reshape(m)
-    Uf, Yf = _hankel(y - y0, u, i)
+    dy = y - y0
+    starts = _window_starts(dy, u, i)
     rows = i * m + 1 + i * p
     need = COLUMNS_PER_ROW * rows
-    if Uf.shape[1] < need:
+    if starts.size < need:
         raise IdentificationError(
-            f"too few samples: {Uf.shape[1]} windows of {i} consecutive finite samples "
+            f"too few samples: {starts.size} windows of {i} consecutive finite samples "
             f"({y.shape[0]} samples), need at least {need} "
             f"(about {need + i - 1} consecutive samples) to realize a controller with "
             f"{m} inputs and {p} outputs from {i} block rows"
         )
-    Ui = np.vstack([Uf, np.ones((1, Uf.shape[1]))])
-    cond = _scaled_condition(Ui)
+    L = _data_factor(dy, u, i, starts)
+    r = i * m + 1
+    L11, L21, L22 = L[:r, :r], L[r:, :r], L[r:, r:]
+    cond = _scaled_condition(L11)
     if not np.isfinite(cond) or cond > MAX_CONDITION:
         raise IdentificationError(
             f"the measurements do not excite the controller: the Hankel matrix of y over "
             f"{i} samples (with a constant) is rank-deficient (scaled condition number "
             f"{cond:.3g}); y must vary, in every channel, independently over {i} samples"
         )
-    L11, L21, L22 = _lq_blocks(Ui, Yf)
     U, s, _ = np.linalg.svd(L22)
     if s.size == 0 or s[0] <= NO_STATE * max(float(np.linalg.norm(L21)), np.finfo(float).tiny):
         raise IdentificationError(
@@ -191,6 +203,7 @@ def realize_controller(
     rhs = perp @ L21 @ np.linalg.inv(L11)
     D, B = _input_matrices(A, C, perp, rhs[:, : i * m], i, m)
     H = _toeplitz(A, B, C, D, i)
+    shift = np.zeros(i * m)
     if estimate:
         # h = -H_i (1 (x) y0): the constant column is linear in y0 once H_i is known
         ones = np.kron(np.ones((i, 1)), np.eye(m))
@@ -202,8 +215,8 @@ def realize_controller(
             )
         dy0 = np.linalg.lstsq(G, -rhs[:, i * m], rcond=None)[0]
         y0 = y0 + dy0
-        Uf, Yf = _hankel(y - y0, u, i)
-    residual = _residual(Gamma, H, Uf, Yf)
+        shift = np.tile(dy0, i)
+    residual = _residual(Gamma, H, L, shift)
     return Realization(
         Ac=frozen(A),
         Bc=frozen(B),
@@ -216,39 +229,64 @@ def realize_controller(
         singular_values=frozen(sv),
         order_gap=gap,
         block_rows=i,
-        windows=int(Uf.shape[1]),
+        windows=int(starts.size),
         condition_number=cond,
         residual=residual,
     )
 
 
-def _hankel(dy: FloatArray, u: FloatArray, i: int) -> tuple[FloatArray, FloatArray]:
-    """Block-Hankel matrices (``i`` block rows) over the windows with every sample finite."""
-    n = dy.shape[0]
-    if n < i:
-        return np.empty((i * dy.shape[1], 0)), np.empty((i * u.shape[1], 0))
+def _window_starts(dy: FloatArray, u: FloatArray, i: int) -> npt.NDArray[np.intp]:
+    """First samples of the windows of ``i`` consecutive samples with every entry finite:
+    the Hankel columns (a window across a gap is skipped, never joined)."""
+    if dy.shape[0] < i:
+        return np.empty(0, dtype=np.intp)
     ok = np.all(np.isfinite(dy), axis=1) & np.all(np.isfinite(u), axis=1)
-    windows = np.lib.stride_tricks.sliding_window_view(ok, i).all(axis=1)
-    cols = np.flatnonzero(windows)
-    idx = cols[None, :] + np.arange(i)[:, None]  # i x j sample indices
-    Uf = dy[idx].transpose(0, 2, 1).reshape(i * dy.shape[1], cols.size)
-    Yf = u[idx].transpose(0, 2, 1).reshape(i * u.shape[1], cols.size)
-    return Uf, Yf
+    return np.flatnonzero(np.lib.stride_tricks.sliding_window_view(ok, i).all(axis=1))
 
 
-def _scaled_condition(M: FloatArray) -> float:
-    norms = np.linalg.norm(M, axis=1)
+def _data_factor(dy: FloatArray, u: FloatArray, i: int, starts: npt.NDArray[np.intp]) -> FloatArray:
+    """``L`` (square, lower triangular) with ``[U_f; 1; Y_f] = L Q``, ``Q Q^T = I``.
+
+    The LQ factor of the wide data matrix is the transposed R of the QR factorisation
+    of its transpose, whose rows are the Hankel columns. That R is accumulated over
+    chunks of rows: if ``[M_1; M_2] = Q R`` and ``M_1 = Q_1 R_1`` then
+    ``[R_1; M_2] = diag(Q_1^T, I) Q R`` has the same R (up to the signs of its rows,
+    which no later step depends on: they flip columns of ``L``, i.e. of ``L11, L21`` and
+    of ``L22`` together, leaving ``L21 L11^-1`` and the left singular vectors of ``L22``
+    unchanged up to sign). The memory is that of one chunk, not of the ``N x rows``
+    matrix; the arithmetic is the same Householder QR.
+    """
+    m, p = dy.shape[1], u.shape[1]
+    rows = i * m + 1 + i * p
+    chunk = max(4 * rows, CHUNK_BYTES // (8 * rows))
+    lags = np.arange(i)
+    R = np.zeros((0, rows))
+    for a in range(0, starts.size, chunk):
+        idx = starts[a : a + chunk, None] + lags  # Hankel columns x lags
+        k, top = idx.shape[0], R.shape[0]
+        # Fortran order: LAPACK's own, so scipy factors it in place without a copy
+        block = np.empty((top + k, rows), order="F")
+        block[:top] = R
+        # a window's samples lag by lag, each one's channels in order: U_f's row order
+        block[top:, : i * m] = dy[idx].reshape(k, i * m)
+        block[top:, i * m] = 1.0
+        block[top:, i * m + 1 :] = u[idx].reshape(k, i * p)
+        R = np.asarray(scipy.linalg.qr(block, mode="r", overwrite_a=True, check_finite=False)[0])[
+            :rows
+        ]
+    L: FloatArray = np.ascontiguousarray(R.T)
+    return L
+
+
+def _scaled_condition(L11: FloatArray) -> float:
+    """Row-scaled condition number of ``[U_f; 1] = L11 Q_1``: that of ``L11`` with the
+    same row scaling, since ``Q_1`` has orthonormal rows (row norms and singular values
+    are those of ``L11``)."""
+    norms = np.linalg.norm(L11, axis=1)
     if np.any(norms == 0.0):
         return float("inf")
-    sv = np.linalg.svd(M / norms[:, None], compute_uv=False)
+    sv = np.linalg.svd(L11 / norms[:, None], compute_uv=False)
     return float(sv[0] / sv[-1]) if sv[-1] > 0 else float("inf")
-
-
-def _lq_blocks(Ui: FloatArray, Yf: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
-    """``[Ui; Yf] = [[L11, 0], [L21, L22]] [Q1; Q2]`` (LQ by QR of the transpose)."""
-    r = Ui.shape[0]
-    L = np.asarray(scipy.linalg.qr(np.vstack([Ui, Yf]).T, mode="r")[0]).T
-    return L[:r, :r], L[r:, :r], L[r:, r:]
 
 
 def _order(sv: FloatArray, max_order: int, given: int | None) -> tuple[int, float]:
@@ -301,9 +339,18 @@ def _toeplitz(A: FloatArray, B: FloatArray, C: FloatArray, D: FloatArray, i: int
     return H
 
 
-def _residual(Gamma: FloatArray, H: FloatArray, Uf: FloatArray, Yf: FloatArray) -> float:
-    """Relative misfit of ``Y_f = Gamma X + H U_f`` with least-squares states ``X``."""
-    E = Yf - H @ Uf
-    X = np.linalg.lstsq(Gamma, E, rcond=None)[0]
-    scale = float(np.linalg.norm(Yf))
-    return float(np.linalg.norm(E - Gamma @ X)) / scale if scale > 0 else 0.0
+def _residual(Gamma: FloatArray, H: FloatArray, L: FloatArray, shift: FloatArray) -> float:
+    """Relative misfit of ``Y_f = Gamma X + H U_f`` with least-squares states ``X``.
+
+    ``U_f`` is that of ``y - y0``; with the offset moved by ``dy0`` (``shift`` is
+    ``1 (x) dy0``) it is ``U_f - shift 1^T``, so the misfit before the states is
+    ``E = [-H, H shift, I] [U_f; 1; Y_f] = [-H, H shift, I] L Q``; the states remove its
+    part in the column space of ``Gamma`` (orthonormal columns), and ``Q`` (orthonormal
+    rows) leaves the Frobenius norm unchanged.
+    """
+    r = H.shape[1] + 1
+    W = np.hstack([-H, (H @ shift)[:, None], np.eye(H.shape[0])])
+    E = W @ L
+    E -= Gamma @ (Gamma.T @ E)
+    scale = float(np.linalg.norm(L[r:]))
+    return float(np.linalg.norm(E)) / scale if scale > 0 else 0.0

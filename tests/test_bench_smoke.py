@@ -26,6 +26,7 @@ CASES = {
         "--steps", "20000", "--runs", "1", "--naive-steps", "500", "--ceiling-steps", "2000"
     ],
     "bench_rrd.py": ["--samples", "3000"],
+    "bench_identify.py": ["--samples", "3000", "4000", "--listen", "3000"],
 }  # fmt: skip
 
 

@@ -60,6 +60,14 @@ def register(sub: Any) -> None:
         metavar="N",
         help="with --from-io: the controller order (default: at the largest singular-value gap)",
     )
+    p.add_argument(
+        "--validation",
+        type=float,
+        metavar="FRACTION",
+        help="with --from-io: the fraction of the log, at its end, held out to validate the "
+        "realization by a free-run simulation of u from y (default 0.3; 0: realize and "
+        "validate on the whole log, in-sample)",
+    )
     add_channel_options(p, window=False)
     p.add_argument("--json", action="store_true", help="print the findings as JSON")
     p.add_argument("--force", action="store_true", help="overwrite MODEL.toml if it exists")
@@ -88,12 +96,11 @@ def run(args: argparse.Namespace) -> int:
         )
     if args.from_io:
         return _run_from_io(args)
-    if args.order is not None:
+    if args.order is not None or args.validation is not None:
         from confaudit.errors import IdentificationError
 
-        raise IdentificationError(
-            "the order is chosen only when realizing from y and u", fix="from_io"
-        )
+        what = "the order is chosen" if args.order is not None else "a validation part is held out"
+        raise IdentificationError(f"{what} only when realizing from y and u", fix="from_io")
     chosen = selection(args)
     found = identify_log(
         args.log,
@@ -133,6 +140,7 @@ CLEAR_GAP = 1e3
 
 def _run_from_io(args: argparse.Namespace) -> int:
     from confaudit import _atomic
+    from confaudit.workflows.identify_fit import VALIDATION
     from confaudit.workflows.identify_io import identify_io_log
     from confaudit.workflows.import_ import parse_values
 
@@ -143,6 +151,7 @@ def _run_from_io(args: argparse.Namespace) -> int:
         estimate_offset=args.estimate_offset,
         order=args.order,
         plant_model=args.plant,
+        validation=VALIDATION if args.validation is None else args.validation,
     )
     _atomic.write_text(args.output, found.text(), force=args.force)
     if args.json:
@@ -168,6 +177,10 @@ def _run_from_io(args: argparse.Namespace) -> int:
             "  note: the realization is not exact: u does not follow a linear controller "
             "of this order exactly (noise, a nonlinearity, or a wrong offset)"
         )
+    for line in found.check.lines():
+        print(f"  {line}")
+    for warning in found.check.warnings():
+        print(f"  warning: {warning}")
     kind = "controller only" if found.plant_source is None else f"plant of {found.plant_source}"
     print(f"wrote {args.output} ({kind}; state basis: identified)")
     return 0

@@ -32,7 +32,7 @@ from confaudit.logs.importmeta import parse_y_offset_text
 from confaudit.logs.logdata import Clock
 from confaudit.logs.read import LogData, ReadOptions, TopicField, read_log
 from confaudit.logs.rosbag import bag_target
-from confaudit.logs.stream import GridPlan, LogStream, NotStreamable
+from confaudit.logs.stream import GridPlan, LogStream, NotStreamable, read_streamed
 from confaudit.maths.theory import TheoryResult
 from confaudit.model.file import loads_model, open_model
 from confaudit.model.records import Model
@@ -139,6 +139,20 @@ def read_for_model(path: str | os.PathLike[str], model: Model | None, sel: Selec
     if model is not None:
         check_sample_time(log, model, str(path))
     return log
+
+
+def read_streaming(path: str | os.PathLike[str], sel: Selection) -> LogData:
+    """:func:`read_for_model` without a model, by streaming passes where the file allows:
+    the memory of the arrays only, not of the file and its decoded chunks (at 10^6 samples
+    of a recorded log 0.3 GB instead of 0.9); a log that cannot be streamed is read into
+    memory."""
+    target = _stream_target(path, sel)
+    if target is not None:
+        try:
+            return read_streamed(target, **read_options(None, sel))
+        except NotStreamable:
+            pass  # a log that cannot be read in order
+    return read_for_model(path, None, sel)
 
 
 def read_options(model: Model | None, sel: Selection) -> ReadOptions:

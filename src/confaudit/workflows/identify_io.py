@@ -1,9 +1,12 @@
 """``confaudit identify --from-io``: a controller realized from a log's ``y`` and ``u`` alone.
 
-The eavesdropper's view: no controller state, no model. Reads ``y`` and ``u`` with
-:func:`read_log`, decides the operating point (given; else the log's metadata
+The eavesdropper's view: no controller state, no model. Reads ``y`` and ``u`` by
+streaming passes (:func:`read_streaming`: the memory of the arrays, not of the file),
+decides the operating point (given; else the log's metadata
 ``y_offset``; else estimated with the matrices; ``estimate_offset`` forces the
-estimate), runs :func:`realize_controller`, and builds a controller-only model with
+estimate), runs :func:`realize_controller` on the log but its validation part (the last
+``validation`` fraction, :mod:`confaudit.workflows.identify_fit`), validates the result
+there by a free-run simulation of ``u``, and builds a controller-only model with
 ``state_basis = "identified"`` (or merged with the plant of a given model file). The
 log's ``model.toml`` attachment is never read: the attacker has none. The numerics are
 in :mod:`confaudit.maths.realization`.
@@ -24,7 +27,8 @@ from confaudit.logs.read import LogData
 from confaudit.maths.realization import Realization, realize_controller
 from confaudit.model.file import dumps_model, open_model
 from confaudit.model.records import Controller, Model
-from confaudit.workflows.audit_file import Selection, read_for_model
+from confaudit.workflows.audit_file import Selection, read_streaming
+from confaudit.workflows.identify_fit import VALIDATION, FitCheck, check_fit, split_point
 
 IoOffsetSource = Literal["given", "log metadata", "estimated"]
 
@@ -45,6 +49,7 @@ class IoIdentification:
     offset_source: IoOffsetSource
     model: Model
     plant_source: str | None
+    check: FitCheck
 
     def header(self) -> str:
         """The comment block at the top of the written model file."""
@@ -60,6 +65,8 @@ class IoIdentification:
             "The state basis is the realization's, not the true controller's: compare u, "
             "never xc entrywise.",
             f"y_offset: {_TEXT[self.offset_source]}.",
+            *self.check.lines()[:1],
+            *(f"WARNING: {w}" for w in self.check.warnings()),
         ]
         if self.plant_source is not None:
             lines.append(f"Plant from {self.plant_source}.")
@@ -97,6 +104,7 @@ class IoIdentification:
             "Dc": m(r.Dc),
             "markov_parameters": m(r.markov(2 * r.order + 1).reshape(2 * r.order + 1, -1)),
             "plant": self.plant_source,
+            **self.check.to_json(),
         }
 
 
@@ -108,8 +116,13 @@ def identify_io_log(
     estimate_offset: bool = False,
     order: int | None = None,
     plant_model: str | os.PathLike[str] | None = None,
+    validation: float = VALIDATION,
 ) -> IoIdentification:
     """Realize the controller of the log at ``path`` from ``y`` and ``u`` (module docstring).
+
+    The controller is realized from the samples before the last ``validation`` fraction
+    of the log and validated on that fraction (``0``: realized and validated on the whole
+    log).
 
     Raises
     ------
@@ -131,7 +144,7 @@ def identify_io_log(
             raise ModelError(
                 f"{plant_path}: merging needs a model file with a [plant] table", parameter="plant"
             )
-    log = read_for_model(path, None, selection or Selection())
+    log = read_streaming(path, selection or Selection())
     if log.u is None:
         raise LogError(
             f"{path}: the log has no actuator signal (no /controller/u): a controller is "
@@ -140,14 +153,32 @@ def identify_io_log(
         )
     n_y = int(log.y.shape[1])
     offset, source = _offset(log, y_offset, estimate_offset, n_y)
-    result = realize_controller(log.y, log.u, y_offset=offset, order=order)
+    split = split_point(log.samples, validation)
+    try:
+        result = realize_controller(log.y[:split], log.u[:split], y_offset=offset, order=order)
+    except IdentificationError as e:
+        if split >= log.samples or e.parameter is not None:
+            raise
+        raise IdentificationError(
+            f"{e.detail}; realized from samples [0, {split}) of {log.samples}, the rest "
+            "validates it: a smaller validation fraction (or 0) leaves more to realize from",
+            fix=e.fix or "validation",
+        ) from e
+    check = check_fit(
+        log,
+        log.u,
+        (result.Ac, result.Bc, result.Cc, result.Dc, result.y_offset),
+        validation=validation,
+        split=split,
+        offset_estimated=result.offset_estimated,
+    )
     ctrl = Controller(
         result.Ac, result.Bc, result.Cc, result.Dc, None, result.y_offset, "identified"
     )
     name = f"controller realized from y and u of {Path(path).name}"
     if plant_of is None:
         return IoIdentification(
-            str(path), log, result, source, Model(log.sample_time, ctrl, None, name), None
+            str(path), log, result, source, Model(log.sample_time, ctrl, None, name), None, check
         )
     ts = plant_of.sample_time
     if abs(ts - log.sample_time) > 1e-9 * ts:
@@ -157,7 +188,7 @@ def identify_io_log(
         )
     title = f"{plant_of.name or Path(plant_model or '').name}, with the {name}"
     merged = Model(ts, ctrl, plant_of.plant, title)
-    return IoIdentification(str(path), log, result, source, merged, str(plant_model))
+    return IoIdentification(str(path), log, result, source, merged, str(plant_model), check)
 
 
 def _offset(

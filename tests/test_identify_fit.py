@@ -18,6 +18,7 @@ import pytest
 from confaudit.cli import main
 from confaudit.logs.read import read_log
 from confaudit.logs.write import write_arrays
+from confaudit.maths import simfit
 from confaudit.maths.simfit import POOR_FIT, initial_samples, simulation_fit, true_runs
 
 SAMPLES = Path(__file__).resolve().parents[1] / "sample_logs"
@@ -51,7 +52,11 @@ def _system(seed: int) -> tuple[np.ndarray, ...]:
     return A, rng.standard_normal((3, 2)), rng.standard_normal((2, 3)), rng.standard_normal((2, 2))
 
 
-def test_the_fit_is_the_formula_on_a_plain_simulation() -> None:
+@pytest.mark.parametrize("block", [37, 1 << 15])
+def test_the_fit_is_the_formula_on_a_plain_simulation(
+    monkeypatch: pytest.MonkeyPatch, block: int
+) -> None:
+    monkeypatch.setattr(simfit, "BLOCK", block)  # the state carried across blocks
     A, B, C, D = _system(1)
     rng = np.random.default_rng(2)
     N = 600

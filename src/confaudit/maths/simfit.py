@@ -47,6 +47,8 @@ INITIAL_SAMPLES = 50
 INITIAL_PER_STATE = 5
 #: A stretch shorter than this many samples beyond its initial ones is not simulated.
 MIN_COMPARED = 1
+#: Samples simulated per block (the memory of the recursion beside ``u``).
+BLOCK = 1 << 15
 
 BoolArray = npt.NDArray[np.bool_]
 
@@ -193,20 +195,25 @@ def _simulate(
     A: FloatArray, B: FloatArray, C: FloatArray, D: FloatArray, dy: FloatArray, x0: FloatArray
 ) -> FloatArray:
     """``u(k) = C x(k) + D dy(k)``, ``x(k+1) = A x(k) + B dy(k)``, ``x(0) = x0``, in the
-    complex Schur basis (module docstring)."""
+    complex Schur basis (module docstring), by blocks of ``BLOCK`` samples (the state
+    carried from one to the next) so that the memory beside ``u`` is one block's."""
     n, N = A.shape[0], dy.shape[0]
     T, Z = scipy.linalg.schur(A, output="complex")
-    f = dy @ (Z.conj().T @ B).T  # input in the Schur basis, N x n
+    ZhB = Z.conj().T @ B
     z0 = Z.conj().T @ x0
-    z = np.empty((N, n), dtype=complex)
+    out: FloatArray = np.empty((N, C.shape[0]))
     with np.errstate(over="ignore", invalid="ignore"):
-        for i in range(n - 1, -1, -1):
-            g = f[:, i] + z[:, i + 1 :] @ T[i, i + 1 :]
-            lam = T[i, i]
-            # w(t) = lam w(t-1) + g(t) with w(-1) = z_i(0): w(t) = z_i(t+1)
-            w = scipy.signal.lfilter([1.0], [1.0, -lam], g, zi=np.array([lam * z0[i]]))[0]
-            z[0, i] = z0[i]
-            z[1:, i] = w[:-1]
-        x = (z @ Z.T).real
-        out: FloatArray = x @ C.T + dy @ D.T
+        for a in range(0, N, BLOCK):
+            d = dy[a : a + BLOCK]
+            f = d @ ZhB.T  # the input in the Schur basis, samples x n
+            z = np.empty((d.shape[0], n), dtype=complex)
+            for i in range(n - 1, -1, -1):
+                g = f[:, i] + z[:, i + 1 :] @ T[i, i + 1 :]
+                lam = T[i, i]
+                # w(t) = lam w(t-1) + g(t) with w(-1) = z_i(0): w(t) = z_i(t+1)
+                w = scipy.signal.lfilter([1.0], [1.0, -lam], g, zi=np.array([lam * z0[i]]))[0]
+                z[0, i] = z0[i]
+                z[1:, i] = w[:-1]
+            z0 = T @ z[-1] + f[-1]
+            out[a : a + BLOCK] = (z @ Z.T).real @ C.T + d @ D.T
     return out

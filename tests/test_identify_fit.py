@@ -198,3 +198,19 @@ def test_validation_is_checked(tmp_path: Path, capsys: pytest.CaptureFixture[str
     err = capsys.readouterr().err
     assert "too few samples" in err and "[0, 70) of 100" in err and "--validation" in err
     assert main(["identify", str(short), "--from-io", "--validation", "0", "-o", out]) == 0
+
+
+def test_a_constant_u_on_the_validation_part_has_no_fit_and_says_so(tmp_path: Path) -> None:
+    from confaudit.workflows.identify_io import identify_io_log
+
+    ks = read_log(SAMPLES / "three-tank-KS.mcap")
+    assert ks.u is not None
+    u = np.array(ks.u)
+    u[2800:, 1] = 0.25  # the actuator pinned on the held-out part
+    log = tmp_path / "pinned.mcap"
+    with log.open("wb") as fh:
+        write_arrays(fh, {"y": ks.y, "u": u}, sample_time=0.5)
+    found = identify_io_log(log)
+    assert np.isnan(found.check.fit.fit[1]) and found.check.fit.fit[0] > 90.0
+    assert found.check.to_json()["simulation_fit"][1] is None
+    assert any(w.startswith("no fit for u[1]") for w in found.check.warnings())

@@ -55,7 +55,12 @@ class FitCheck:
                 "(too short, or y or u missing)"
             )
         for j, v in enumerate(f.fit):
-            if v == -np.inf:
+            if np.isnan(v) and f.compared:
+                out.append(
+                    f"no fit for u[{j}]: it is constant on {part}, which therefore cannot "
+                    "judge the controller there"
+                )
+            elif v == -np.inf:
                 out.append(f"poor fit: the free-run simulation of u[{j}] from y diverged on {part}")
             elif v < POOR_FIT:
                 out.append(

@@ -10,6 +10,7 @@ import json
 from typing import TYPE_CHECKING, Any
 
 from confaudit.cli._channels import add_channel_options, selection
+from confaudit.cli._threads import single_threaded_blas
 
 if TYPE_CHECKING:
     from confaudit.workflows.identify_io import IoIdentification
@@ -63,6 +64,14 @@ def register(sub: Any) -> None:
         metavar="N",
         help="with --from-io: the controller order (default: at the largest singular-value gap)",
     )
+    p.add_argument(
+        "--validation",
+        type=float,
+        metavar="FRACTION",
+        help="with --from-io: the fraction of the log, at its end, held out to validate the "
+        "realization by a free-run simulation of u from y (default 0.3; 0: realize and "
+        "validate on the whole log, in-sample)",
+    )
     add_channel_options(p, window=False)
     p.add_argument("--json", action="store_true", help="print the findings as JSON")
     p.add_argument("--force", action="store_true", help="overwrite MODEL.toml if it exists")
@@ -70,12 +79,15 @@ def register(sub: Any) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    # the realization's QR steps are on tens of columns: BLAS threads only wait
+    single_threaded_blas()
     from pathlib import Path
 
     from confaudit import _atomic
     from confaudit._files import check_not_inputs
     from confaudit.errors import IdentificationError
     from confaudit.limits import MAX_DIMENSION
+    from confaudit.workflows.identify_fit import VALIDATION
     from confaudit.workflows.identify_io import IoIdentification, identify_io_log
     from confaudit.workflows.identify_log import identify_log
     from confaudit.workflows.import_ import parse_values
@@ -87,10 +99,9 @@ def run(args: argparse.Namespace) -> int:
             f"must be between 1 and {MAX_DIMENSION} (the model dimension bound), got {args.order}",
             parameter="order",
         )
-    if args.order is not None and not args.from_io:
-        raise IdentificationError(
-            "the order is chosen only when realizing from y and u", fix="from_io"
-        )
+    if not args.from_io and (args.order is not None or args.validation is not None):
+        what = "the order is chosen" if args.order is not None else "a validation part is held out"
+        raise IdentificationError(f"{what} only when realizing from y and u", fix="from_io")
     chosen = selection(args)
     y_offset = parse_values(args.y_offset, "--y-offset") if args.y_offset else None
     found: LogIdentification | IoIdentification
@@ -102,6 +113,7 @@ def run(args: argparse.Namespace) -> int:
             estimate_offset=args.estimate_offset,
             order=args.order,
             plant_model=args.plant,
+            validation=VALIDATION if args.validation is None else args.validation,
         )
     else:
         found = identify_log(
@@ -123,6 +135,11 @@ def run(args: argparse.Namespace) -> int:
     print(f"  rho(Ac)                            {rho:.6g}" + (" (stable)" if rho < 1 else ""))
     if note is not None:
         print(f"  note: {note}")
+    if isinstance(found, IoIdentification):
+        for line in found.check.lines():
+            print(f"  {line}")
+        for warning in found.check.warnings():
+            print(f"  warning: {warning}")
     kind = "controller only" if found.plant_source is None else f"plant of {found.plant_source}"
     print(f"wrote {args.output} ({kind}{basis})")
     return 0

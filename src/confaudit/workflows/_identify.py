@@ -175,6 +175,10 @@ class Identified(ABC, Generic[R, S]):
     def fit_lines(self) -> list[str]:
         """The header's lines on the fit (method, residuals, ``rho(Ac)``)."""
 
+    def check_lines(self) -> list[str]:
+        """The header's lines on how well the model reproduces the log (none by default)."""
+        return []
+
     def header(self) -> str:
         """The comment block at the top of the written model file: how it was made from
         which log, the fit, where ``y_offset`` and the plant came from."""
@@ -184,6 +188,7 @@ class Identified(ABC, Generic[R, S]):
             f"({log.samples} samples, Ts = {log.sample_time!r} s from {log.sample_time_source}).",
             *self.fit_lines(),
             f"y_offset: {OFFSET_TEXT[self.offset_source]}.",
+            *self.check_lines(),
         ]
         if self.plant_source is not None:
             lines.append(f"Plant from {self.plant_source}.")

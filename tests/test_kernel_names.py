@@ -23,7 +23,11 @@ def modules() -> list[Path]:
 
 
 def test_every_module_named_for_kernels_follows_the_pattern() -> None:
-    kernelish = [p for p in modules() if "kernel" in p.name]
+    # a name that ends in kernel(s) claims to hold kernels; cli/ modules are named after
+    # their commands (``confaudit kernels``) and the build step holds none
+    kernelish = [
+        p for p in modules() if p.stem.endswith(("kernel", "kernels")) and p.parent.name != "cli"
+    ]
     assert kernelish, "no kernel modules found: the pattern checks nothing"
     bad = [str(p.relative_to(SRC)) for p in kernelish if not KERNELS.fullmatch(p.name)]
     assert not bad, f"kernel modules not named _<topic>_kernels.py: {bad}"

@@ -165,4 +165,4 @@ def test_too_many_channels_is_refused(tmp_path: Path, capsys) -> None:
     assert main(["exposure", str(path), "--search", "enumeration"]) == 2
     err = capsys.readouterr().err
     assert "2^17 = 131,072 tap sets" in err and "16 channels" in err
-    assert "--search lattice" in err
+    assert "the lattice search takes more (use --search)" in err

@@ -353,6 +353,9 @@ def test_a_billion_laughs_metadata_is_refused_in_bounded_time_and_memory(bag: Pa
         capture_output=True,
         text=True,
         timeout=120,
+        # the kernels interpreted: the peak is the reader's, not numba compiling a kernel
+        # that is not in the cache yet (over 1 GiB of LLVM on its own)
+        env={**os.environ, "CONFAUDIT_KERNELS": "python"},
     )
     took = time.monotonic() - start
     peak_mib = int(peak.read_text()) / 1024

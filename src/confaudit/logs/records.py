@@ -8,7 +8,7 @@ else from here. Layouts follow the MCAP specification, section "Records".
 from __future__ import annotations
 
 import struct
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 
 from confaudit.logs._crc import crc32
@@ -172,43 +172,56 @@ class FooterRecord:
     summary_crc: int
 
 
-def _exact(c: Cursor, exact: bool) -> None:
-    # Outside CRC-checked chunks a record that does not fill its length exactly is
-    # taken for damage (version-0 writers never pad these records).
-    if exact and c.pos != c.end:
+#: Asked whether bytes after a record's known fields are padding (True) or damage.
+TailCheck = Callable[[], bool]
+
+
+def _tail(c: Cursor, tail_ok: TailCheck | None) -> None:
+    # A record may carry bytes after the fields this reader knows (MCAP specification,
+    # "Records": future fields are appended, readers skip them by the record length).
+    # Outside CRC-checked chunks the caller can still tell such padding from a hit
+    # length field: ``tail_ok`` says whether a record can start where this one ends.
+    if tail_ok is not None and c.pos != c.end and not tail_ok():
         raise BadRecord
 
 
-def read_schema(buf: bytes, pos: int, end: int, *, exact: bool = False) -> SchemaRecord:
+def read_schema(
+    buf: bytes, pos: int, end: int, *, tail_ok: TailCheck | None = None
+) -> SchemaRecord:
     c = Cursor(buf, pos, end)
     sid = c.u16()
     name = c.string()
     encoding = c.string()
     data = c.raw(c.u32())
-    _exact(c, exact)
+    _tail(c, tail_ok)
     return SchemaRecord(sid, name, encoding, data)
 
 
-def read_channel(buf: bytes, pos: int, end: int, *, exact: bool = False) -> ChannelRecord:
+def read_channel(
+    buf: bytes, pos: int, end: int, *, tail_ok: TailCheck | None = None
+) -> ChannelRecord:
     c = Cursor(buf, pos, end)
     cid = c.u16()
     schema_id = c.u16()
     topic = c.string()
     encoding = c.string()
     meta = c.string_map()
-    _exact(c, exact)
+    _tail(c, tail_ok)
     return ChannelRecord(cid, schema_id, topic, encoding, meta)
 
 
-def check_message_index(buf: bytes, pos: int, end: int) -> None:
-    """Raise BadRecord unless the body is ``channel u16, n u32, n/16 (time, offset) pairs``."""
+def check_message_index(
+    buf: bytes, pos: int, end: int, *, tail_ok: TailCheck | None = None
+) -> None:
+    """Raise BadRecord unless the body opens with ``channel u16, n u32, n/16 (time, offset)
+    pairs`` (bytes after them: see :func:`_tail`)."""
     c = Cursor(buf, pos, end)
     c.u16()
     n = c.u32()
     c._take(n)  # within the record (the entries themselves are not needed)
     if n % 16:
         raise BadRecord
-    _exact(c, True)
+    _tail(c, tail_ok)
 
 
 def read_chunk_header(buf: bytes, record: int, end: int) -> ChunkHeader:
@@ -258,11 +271,13 @@ def read_attachment(buf: bytes, pos: int, end: int) -> tuple[AttachmentRecord, b
     return AttachmentRecord(name, media_type, data), ok
 
 
-def read_metadata(buf: bytes, pos: int, end: int) -> tuple[str, dict[str, str]]:
+def read_metadata(
+    buf: bytes, pos: int, end: int, *, tail_ok: TailCheck | None = None
+) -> tuple[str, dict[str, str]]:
     c = Cursor(buf, pos, end)
     name = c.string()
     meta = c.string_map()
-    _exact(c, True)
+    _tail(c, tail_ok)
     return name, meta
 
 

@@ -437,16 +437,19 @@ class Walker:
                 # The length field may be the damaged part: look again from the content end.
                 return self._resync(content_end, limit)
         elif op == rec.OP_MESSAGE_INDEX:
-            rec.check_message_index(data, body, stop)
+            rec.check_message_index(data, body, stop, tail_ok=lambda: self._plausible(stop, limit))
         elif op == rec.OP_SCHEMA:
-            self._add_schema(rec.read_schema(data, body, stop, exact=True))
+            s = rec.read_schema(data, body, stop, tail_ok=lambda: self._plausible(stop, limit))
+            self._add_schema(s)
         elif op == rec.OP_CHANNEL:
-            self._add_channel(rec.read_channel(data, body, stop, exact=True))
+            c = rec.read_channel(data, body, stop, tail_ok=lambda: self._plausible(stop, limit))
+            self._add_channel(c)
         elif op == rec.OP_ATTACHMENT:
             self._attachment(body, stop)
             self.visited.add(pos)
         elif op == rec.OP_METADATA:
-            out.metadata.append(rec.read_metadata(data, body, stop))
+            tail_ok = lambda: self._plausible(stop, limit)  # noqa: E731
+            out.metadata.append(rec.read_metadata(data, body, stop, tail_ok=tail_ok))
             self.visited.add(pos)
         elif op == rec.OP_HEADER:
             if pos != len(rec.MAGIC):
@@ -470,7 +473,8 @@ class Walker:
                 self._damaged_chunk_header(pos)
                 return self._after(pos, end, limit)
         elif op == rec.OP_DATA_END:
-            if stop - body != 4 or (stop < limit and data[stop] not in rec.AFTER_DATA_END):
+            # data_section_crc, then perhaps fields of a later version (padding)
+            if stop - body < 4 or (stop < limit and data[stop] not in rec.AFTER_DATA_END):
                 raise rec.BadRecord
             crc = rec.read_u32(data, body, stop)
             actual = self.crc.value(pos)

@@ -11,17 +11,21 @@ counts that describe the layout (chunks, summary).
 
 from __future__ import annotations
 
+import dataclasses
 import io
 import itertools
 import json
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pytest
 from mcap.reader import NonSeekingReader
 
 import confaudit
 from confaudit.cli import main
+from confaudit.logs.read import read_log
+from confaudit.logs.stream import read_streamed
 from mcap_padding import rewrite
 
 N = 300
@@ -114,3 +118,24 @@ def test_padded_log_audits_as_the_plain_one(
     assert doc["damage"]["summary_intact"] == summary
     assert doc == unpadded[chunked, summary]
     assert _layout_free(doc) == _layout_free(unpadded[False, False])
+
+
+@pytest.mark.parametrize("chunked", [False, True], ids=["unchunked", "chunked"])
+@pytest.mark.parametrize("summary", [False, True], ids=["nosummary", "summary"])
+def test_padded_log_streams_as_it_reads(
+    recorded: bytes, tmp_path: Path, chunked: bool, summary: bool
+) -> None:
+    path = tmp_path / "padded.mcap"
+    path.write_bytes(
+        rewrite(recorded, pad=True, pad_chunks=chunked, chunked=chunked, summary=summary)
+    )
+    plain = tmp_path / "plain.mcap"
+    plain.write_bytes(rewrite(recorded, pad=False, chunked=chunked, summary=summary))
+    want = read_log(plain)
+    for got in (read_log(path), read_streamed(path)):
+        for f in dataclasses.fields(want.info):  # LogInfo compares by identity
+            assert getattr(got, f.name) == getattr(want, f.name), f.name
+        np.testing.assert_array_equal(got.y, want.y)
+        np.testing.assert_array_equal(got.xc, want.xc)
+        np.testing.assert_array_equal(got.u, want.u)
+        assert got.damage.damaged is False

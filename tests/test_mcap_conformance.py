@@ -98,3 +98,17 @@ def test_padded_conformance_file_streamed(path: Path) -> None:
     with path.open("rb") as f, mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ) as mm:
         scan = scan_stream(mm, lambda b, _s, _c: blocks.append(b))
     _check(scan, blocks, path)
+
+
+@pytest.mark.parametrize("grow", [1, 2, 5])
+def test_a_hit_length_is_still_damage(grow: int) -> None:
+    # a Schema record's length made longer: the bytes after its fields are no padding,
+    # since no record starts where the length now ends
+    raw = bytearray((SUITE / "OneMessage" / "OneMessage-pad.mcap").read_bytes())
+    pos = 8 + 9 + int.from_bytes(raw[9:17], "little")  # the record after the Header
+    assert raw[pos] == rec.OP_SCHEMA
+    length = int.from_bytes(raw[pos + 1 : pos + 9], "little")
+    raw[pos + 1 : pos + 9] = (length + grow).to_bytes(8, "little")
+    scan = scan_file(bytes(raw))
+    assert scan.damaged is True
+    assert scan.notes

@@ -437,6 +437,7 @@ class Walker:
                 # The length field may be the damaged part: look again from the content end.
                 return self._resync(content_end, limit)
         elif op == rec.OP_MESSAGE_INDEX:
+            # bytes after the known fields are padding if a record can start after them
             rec.check_message_index(data, body, stop, tail_ok=lambda: self._plausible(stop, limit))
         elif op == rec.OP_SCHEMA:
             s = rec.read_schema(data, body, stop, tail_ok=lambda: self._plausible(stop, limit))
@@ -448,8 +449,8 @@ class Walker:
             self._attachment(body, stop)
             self.visited.add(pos)
         elif op == rec.OP_METADATA:
-            tail_ok = lambda: self._plausible(stop, limit)  # noqa: E731
-            out.metadata.append(rec.read_metadata(data, body, stop, tail_ok=tail_ok))
+            m = rec.read_metadata(data, body, stop, tail_ok=lambda: self._plausible(stop, limit))
+            out.metadata.append(m)
             self.visited.add(pos)
         elif op == rec.OP_HEADER:
             if pos != len(rec.MAGIC):

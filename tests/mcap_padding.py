@@ -5,7 +5,8 @@ the ``mcap`` library's record classes; every offset, length and CRC that a chang
 (Message Index entries, Chunk Index, Attachment/Metadata Index, Summary Offset, Data End,
 Footer) is recomputed. Padding is what the MCAP specification lets a later writer append
 to a record: bytes after its known fields, counted in its length (here ``01 ff ff``, the
-conformance suite's). Message records are never padded (their payload runs to the end).
+conformance suite's). Message, Data End and Footer records are never extended (the
+specification says so: their sizes are fixed or their payload runs to the end).
 """
 
 from __future__ import annotations
@@ -33,7 +34,6 @@ _PADDED = {
     Opcode.METADATA_INDEX,
     Opcode.SUMMARY_OFFSET,
     Opcode.STATISTICS,
-    Opcode.DATA_END,
 }
 _SUMMARY = {
     Opcode.SCHEMA,

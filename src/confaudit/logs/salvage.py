@@ -474,8 +474,7 @@ class Walker:
                 self._damaged_chunk_header(pos)
                 return self._after(pos, end, limit)
         elif op == rec.OP_DATA_END:
-            # data_section_crc, then perhaps fields of a later version (padding)
-            if stop - body < 4 or (stop < limit and data[stop] not in rec.AFTER_DATA_END):
+            if stop - body != 4 or (stop < limit and data[stop] not in rec.AFTER_DATA_END):
                 raise rec.BadRecord
             crc = rec.read_u32(data, body, stop)
             actual = self.crc.value(pos)

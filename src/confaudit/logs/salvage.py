@@ -437,16 +437,20 @@ class Walker:
                 # The length field may be the damaged part: look again from the content end.
                 return self._resync(content_end, limit)
         elif op == rec.OP_MESSAGE_INDEX:
-            rec.check_message_index(data, body, stop)
+            # bytes after the known fields are padding if a record can start after them
+            rec.check_message_index(data, body, stop, tail_ok=lambda: self._plausible(stop, limit))
         elif op == rec.OP_SCHEMA:
-            self._add_schema(rec.read_schema(data, body, stop, exact=True))
+            s = rec.read_schema(data, body, stop, tail_ok=lambda: self._plausible(stop, limit))
+            self._add_schema(s)
         elif op == rec.OP_CHANNEL:
-            self._add_channel(rec.read_channel(data, body, stop, exact=True))
+            c = rec.read_channel(data, body, stop, tail_ok=lambda: self._plausible(stop, limit))
+            self._add_channel(c)
         elif op == rec.OP_ATTACHMENT:
             self._attachment(body, stop)
             self.visited.add(pos)
         elif op == rec.OP_METADATA:
-            out.metadata.append(rec.read_metadata(data, body, stop))
+            m = rec.read_metadata(data, body, stop, tail_ok=lambda: self._plausible(stop, limit))
+            out.metadata.append(m)
             self.visited.add(pos)
         elif op == rec.OP_HEADER:
             if pos != len(rec.MAGIC):

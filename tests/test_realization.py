@@ -110,7 +110,10 @@ def test_an_identified_model_is_never_compared_with_xc_entrywise(
     # the log has xc, in the true basis: the realization's is another one
     assert rep["final_error_rms"] is None and rep["observed_leak_time"] is None
     assert rep["relative_final_actuator_error"] < 1e-8
-    assert doc["consistency"]["method"] == "none"
+    # no xc to test the controller equation on, but the replay of u is a test: it passes
+    assert doc["consistency"]["method"] == "actuator-replay"
+    assert doc["consistency"]["actuator_replay"]["passed"] is True
+    assert doc["model_matches_log"] is True
 
 
 def test_the_model_file_keeps_the_state_basis(tmp_path: Path) -> None:

@@ -32,6 +32,7 @@ from confaudit.maths.access import Access
 from confaudit.maths.blockstats import (
     ControllerResidual,
     ErrorSummary,
+    Growth,
     LeakTime,
     MeanOf,
     MeanSquare,
@@ -49,7 +50,7 @@ from confaudit.maths.decimate import (
     log_edges,
 )
 from confaudit.maths.estimators.crosscheck import CrossCheck, cross_check
-from confaudit.maths.estimators.registry import KALMAN, EstimatorName
+from confaudit.maths.estimators.registry import KALMAN, REPLICA, EstimatorName
 from confaudit.maths.estimators.replay import EstimatorTrace, make_steppers, trace_of
 from confaudit.maths.estimators.steppers import (
     BlockOutputs,
@@ -59,10 +60,12 @@ from confaudit.maths.estimators.steppers import (
 )
 from confaudit.maths.estimators.tapped import TappedStepper, tapped_trace
 from confaudit.maths.findings import (
+    ActuatorReplay,
     Consistency,
     controller_consistency,
     nis_test,
     tail_slice,
+    with_actuator_replay,
 )
 from confaudit.maths.theory import TheoryResult
 from confaudit.model._display import compact_repr
@@ -266,6 +269,8 @@ class _Estimator:
     actuator_tail: TailSummary | None
     nis: MeanOf | None
     diverged_at: int | None = None
+    #: Watches the error outgrow its signal (:class:`confaudit.maths.blockstats.Growth`).
+    growth: Growth = field(default_factory=Growth)
     #: Degrees of freedom of the finite NIS so far (a stepper whose rows per NIS vary).
     dof: int = 0
     #: The last input rows of a delayed stepper, for the outputs still to come.
@@ -440,7 +445,9 @@ class Analyser:
         miss: BoolArray,
     ) -> None:
         k0, tr = out.k0, est.traces
-        if est.diverged_at is None:
+        # the growth test may find a row before the first non-finite one of this block
+        fresh = est.diverged_at is None
+        if fresh:
             bad = first_nonfinite_row(out.z if out.z is not None else out.xc_hat)
             if bad >= 0:
                 est.diverged_at = k0 + bad
@@ -452,6 +459,13 @@ class Analyser:
         if xc is not None:
             e, sq, norm = np.empty(xc.shape), np.empty(b), np.empty(b)
             error_rows(xc, xc_hat, inf_from, e, sq, norm)
+            if fresh:
+                ref = np.empty(b)
+                norm_rows(xc, ref)
+                grown = est.growth.add(norm, ref)
+                if 0 <= grown < inf_from:
+                    est.diverged_at, inf_from = k0 + grown, grown
+                    error_rows(xc, xc_hat, inf_from, e, sq, norm)
             assert est.tail is not None and est.leak is not None
             est.tail.add(e, xc, k0)
             est.leak.add(sq, k0)
@@ -465,8 +479,18 @@ class Analyser:
             hat = np.array(xc_hat)
             hat[inf_from:] = np.inf
             act, norm = np.empty(u.shape), np.empty(b)
-            actuator_rows(np.array(c.C), np.array(c.D), self.y0, y, u, hat, act)
+            C, D = np.array(c.C), np.array(c.D)
+            actuator_rows(C, D, self.y0, y, u, hat, act)
             norm_rows(act, norm)
+            if fresh:
+                ref = np.empty(b)
+                norm_rows(u, ref)
+                grown = est.growth.add(norm, ref)
+                if 0 <= grown < inf_from:
+                    est.diverged_at = k0 + grown
+                    hat[grown:] = np.inf
+                    actuator_rows(C, D, self.y0, y, u, hat, act)
+                    norm_rows(act, norm)
             est.actuator_tail.add(act, u, k0)
             tr.add("actuator_error", act, k0)
             tr.add("actuator_norm", norm, k0, log_axis=True)
@@ -573,6 +597,11 @@ class Analyser:
         )
 
     def _consistency(self) -> Consistency:
+        """The NIS test (with a plant) or the controller equation (with a logged ``xc``),
+        joined by the replica's replay of the logged ``u`` when there is one."""
+        return with_actuator_replay(self._base_consistency(), self._actuator_replay())
+
+    def _base_consistency(self) -> Consistency:
         kalman = self.per.get(KALMAN)
         if kalman is not None and kalman.nis is not None:
             n = kalman.nis.count
@@ -582,6 +611,20 @@ class Analyser:
         if self.controller is not None:
             return controller_consistency(self.controller.result())
         return Consistency("none", None, None, None, None, None, 0)
+
+    def _actuator_replay(self) -> ActuatorReplay | None:
+        """The replica's replay of ``u`` over the tail: the controller run on the heard
+        ``y`` must reproduce the logged actuator signal (``findings`` module docstring)."""
+        replica = self.per.get(REPLICA)
+        if replica is None or replica.actuator_tail is None:
+            return None
+        summary = replica.actuator_tail.result()
+        diverged = replica.diverged_at is not None
+        if summary.tail_samples == 0 and not diverged:
+            return None
+        return ActuatorReplay.judge(
+            REPLICA, summary, float(self.theory.controller_spectral_radius), diverged=diverged
+        )
 
     def _cross(self) -> CrossCheck | None:
         if self.options.cross_check is None:

@@ -102,7 +102,9 @@ class EstimatorFinding:
 
     @property
     def diverged(self) -> bool:
-        """The estimate overflowed (an unstable ``Ac`` amplifies its error without bound)."""
+        """The estimate diverged: its error overflowed, or outgrew the logged signal by
+        :data:`~confaudit.maths.blockstats.GROWTH_FACTOR` (an unstable ``Ac`` amplifies
+        its error without bound)."""
         return self.diverged_at is not None
 
     @property

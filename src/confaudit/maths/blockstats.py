@@ -418,3 +418,36 @@ def first_nonfinite_row(a: F64Array) -> int:  # pragma: no cover - compiled
             if v - v != 0.0:
                 return k
     return -1
+
+
+#: An error this many times the largest size of the signal so far is a divergence.
+GROWTH_FACTOR = 1e6
+
+
+class Growth:
+    """The first row where an error outgrows its signal: ``||e(k)|| > GROWTH_FACTOR *
+    max_{j <= k} ||x(j)||`` (NaN rows skipped), fed in blocks with the same answer for
+    any cut of the rows.
+
+    An unstable ``Ac`` (or a wrong model) amplifies the estimate's error geometrically;
+    long before it overflows, an error six orders of magnitude beyond everything the
+    logged signal has been is no estimate: from that row on it counts as diverged.
+    """
+
+    def __init__(self, factor: float = GROWTH_FACTOR) -> None:
+        self.factor = factor
+        self.largest = 0.0
+
+    def add(self, error_norm: F64Array, signal_norm: F64Array) -> int:
+        """The first row of this block that diverged, or ``-1`` (the signal's largest
+        size carries over to the next block)."""
+        if error_norm.shape[0] == 0:
+            return -1
+        sig = np.where(np.isfinite(signal_norm), signal_norm, 0.0)
+        run = np.maximum.accumulate(np.maximum(sig, 0.0))
+        run = np.maximum(run, self.largest)
+        self.largest = float(run[-1])
+        with np.errstate(invalid="ignore", over="ignore"):
+            bad = (run > 0.0) & (error_norm > self.factor * run)
+        hit = np.flatnonzero(bad)
+        return int(hit[0]) if hit.size else -1

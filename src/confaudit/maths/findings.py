@@ -11,11 +11,19 @@ the sum over ``N`` samples is ``chi2(N n_y)``. The model matches the log when th
 lies inside the two-sided ``1 - alpha`` interval. Without a plant model there is no
 innovation; then the controller equation ``xc(k+1) = Ac xc(k) + Bc (y(k) - y0)`` itself
 is checked on the logged ``xc`` (its relative residual must be at rounding level).
+
+Actuator replay: when ``u`` is logged, the controller's own replay of it from the heard
+``y`` (the replica, ``u^ = Cc xc^ + Dc (y - y0)``) is part of the test. For a controller
+with ``rho(Ac) < 1`` and the right model, ``xc - xc^ = Ac^k (xc(0) - xc^(0))`` vanishes, so
+over the last samples ``||u - u^|| / ||u||`` is small; a model that does not reproduce the
+logged ``u`` does not fit, whatever the other tests say. The bound,
+``ACTUATOR_REPLAY_TOL = 1 - POOR_FIT / 100``, is identify's poor free-run fit
+(:data:`confaudit.maths.simfit.POOR_FIT`) for an actuator signal of zero mean.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Literal
 
 import numpy as np
@@ -29,12 +37,15 @@ from confaudit.maths.blockstats import (
     TailSummary,
     actuator_rows,
 )
+from confaudit.maths.simfit import POOR_FIT
 from confaudit.model.records import Controller
 
 __all__ = [
+    "ACTUATOR_REPLAY_TOL",
     "ALPHA",
     "CONTROLLER_RESIDUAL_TOL",
     "TAIL_FRACTION",
+    "ActuatorReplay",
     "Consistency",
     "ErrorSummary",
     "actuator_error",
@@ -45,6 +56,7 @@ __all__ = [
     "nis_test",
     "rows_times",
     "tail_slice",
+    "with_actuator_replay",
 ]
 
 #: Fraction of the samples (the last ones) over which final errors are averaged.
@@ -53,19 +65,79 @@ TAIL_FRACTION = 0.1
 ALPHA = 1e-3
 #: Largest relative residual of the controller equation that counts as a match.
 CONTROLLER_RESIDUAL_TOL = 1e-6
+#: Largest relative error of the replayed ``u`` over the tail that counts as a match.
+ACTUATOR_REPLAY_TOL = 1.0 - POOR_FIT / 100.0
+
+
+@dataclass(frozen=True)
+class ActuatorReplay:
+    """The replica's replay of the logged ``u`` over the tail (see module docstring).
+
+    ``relative_error`` is ``sqrt(sum ||u - u^||^2 / sum ||u||^2)`` over the tail rows
+    (``inf`` once the replica diverged); ``passed`` is ``None`` when the test cannot judge
+    (``rho(Ac) >= 1``: the replica's initial error need not vanish, or no row compared).
+    """
+
+    estimator: str
+    relative_error: float | None
+    threshold: float
+    samples: int
+    passed: bool | None
+    controller_spectral_radius: float
+
+    def to_json(self) -> dict[str, object]:
+        r = self.relative_error
+        return {
+            "estimator": self.estimator,
+            "relative_error": r if r is not None and np.isfinite(r) else None,
+            "diverged": r is not None and not np.isfinite(r),
+            "threshold": self.threshold,
+            "samples": self.samples,
+            "passed": self.passed,
+        }
+
+    @staticmethod
+    def judge(
+        estimator: str,
+        summary: ErrorSummary,
+        controller_spectral_radius: float,
+        *,
+        diverged: bool = False,
+        threshold: float = ACTUATOR_REPLAY_TOL,
+    ) -> ActuatorReplay:
+        """The test from the replica's tail summary of the actuator error.
+
+        Judged only for ``rho(Ac) < 1``: then the right model's replica forgets its
+        initial error, and one that diverged, or misses ``u`` by more than
+        ``threshold``, is the wrong model. With ``rho(Ac) >= 1`` the right model's
+        replica keeps (or amplifies) its initial error, so the replay decides nothing.
+        """
+        rel = summary.relative_final_error
+        if diverged or (
+            summary.final_error_rms is not None and not np.isfinite(summary.final_error_rms)
+        ):
+            rel = float("inf")  # diverged: the replay reproduces nothing
+        passed: bool | None = None
+        if rel is not None and controller_spectral_radius < 1.0:
+            passed = bool(rel <= threshold)
+        return ActuatorReplay(
+            estimator, rel, threshold, summary.tail_samples, passed, controller_spectral_radius
+        )
 
 
 @dataclass(frozen=True)
 class Consistency:
     """Outcome of the model-versus-log test (see module docstring)."""
 
-    method: Literal["nis-chi2", "controller-equation", "none"]
+    method: Literal["nis-chi2", "controller-equation", "actuator-replay", "none"]
     passed: bool | None
     statistic: float | None
     dof: int | None
     p_value: float | None
     mean_nis: float | None
     samples: int
+    #: The replay of the logged ``u``, when it was part of the test.
+    actuator_replay: ActuatorReplay | None = None
 
     def to_json(self) -> dict[str, object]:
         return {
@@ -76,7 +148,38 @@ class Consistency:
             "mean_nis": self.mean_nis,
             "samples": self.samples,
             "alpha": ALPHA if self.method == "nis-chi2" else None,
+            "actuator_replay": None
+            if self.actuator_replay is None
+            else self.actuator_replay.to_json(),
         }
+
+    @property
+    def fails_on_actuator(self) -> bool:
+        """The test failed because the model does not reproduce the logged ``u``."""
+        return self.actuator_replay is not None and self.actuator_replay.passed is False
+
+
+def with_actuator_replay(base: Consistency, replay: ActuatorReplay | None) -> Consistency:
+    """``base`` with the actuator replay joined: it fails if either fails, passes if one
+    passes and neither fails. Where ``base`` had no test (``none``, or no data), the
+    method becomes ``actuator-replay`` and the statistic the replay's relative error."""
+    if replay is None:
+        return base
+    parts = [p for p in (base.passed, replay.passed) if p is not None]
+    passed = None if not parts else all(parts)
+    if base.passed is None and replay.passed is not None:
+        rel = replay.relative_error
+        return Consistency(
+            "actuator-replay",
+            passed,
+            rel if rel is not None and np.isfinite(rel) else None,
+            None,
+            None,
+            None,
+            replay.samples,
+            replay,
+        )
+    return replace(base, passed=passed, actuator_replay=replay)
 
 
 def rows_times(X: FloatArray, M: FloatArray) -> FloatArray:

@@ -7,8 +7,10 @@ a marginal one (the leak is slow but real, Proposition 3).
 
 from __future__ import annotations
 
+import math
 from typing import TYPE_CHECKING, Any
 
+from confaudit.maths.findings import ActuatorReplay
 from confaudit.maths.stronger import StrongerAttackers
 from confaudit.maths.theory import TheoryResult, Verdict
 from confaudit.maths.theory import leak_sentence as leak_sentence
@@ -93,19 +95,59 @@ def text_summary(
     return "\n".join(lines)
 
 
+def _replay_error(rep: ActuatorReplay) -> str:
+    r = rep.relative_error
+    if r is None:
+        return "relative error unknown"
+    return "diverged" if not math.isfinite(r) else f"relative error {r:.3g}"
+
+
+def _replay_sentence(rep: ActuatorReplay) -> str:
+    """The actuator replay's line of the audit summary."""
+    head = f"replay of the logged u by the {rep.estimator}: {_replay_error(rep)}"
+    r = rep.relative_error
+    if r is None or math.isfinite(r):
+        head += f" over the last {count(rep.samples, 'sample')}"
+    if rep.passed is None:
+        return (
+            f"{head} (not judged: "
+            f"rho(Ac) = {rep.controller_spectral_radius:.6g} >= 1, the replica's initial "
+            "error need not vanish)"
+        )
+    return (
+        f"{head}, at most "
+        f"{rep.threshold:g} to fit: {'reproduces' if rep.passed else 'does NOT reproduce'} "
+        "the logged u"
+    )
+
+
+def _verdict_line(a: AuditResult) -> str:
+    """The verdict, marked not trusted when the model does not fit the log: no verdict
+    is to be taken from a model that does not reproduce what the loop did."""
+    th, c = a.theory, a.consistency
+    line = f"verdict: {th.verdict}"
+    if c.passed is False:
+        rep = c.actuator_replay
+        if rep is not None and rep.passed is False:
+            why = f"the model does not reproduce the logged u: {_replay_error(rep)}"
+        else:
+            why = "the consistency test failed"
+        line += (
+            f" (NOT TRUSTED: {why}). {leak_sentence(th, a.log.sample_time)} "
+            "BUT THE MODEL DOES NOT FIT THIS LOG: this verdict is about the model, not "
+            "about the loop that made the log."
+        )
+        return line
+    return f"{line}. {leak_sentence(th, a.log.sample_time)}"
+
+
 def audit_summary(result: AuditResult) -> str:
     """A short human summary of an audit (what ``confaudit audit`` prints)."""
     a, log, th = result, result.log, result.theory
     lines = [
         f"{a.log_path}: {log.samples} samples at Ts = {log.sample_time:g} s "
         f"(model: {a.model.name or 'unnamed'}, from {a.model_source})",
-        f"verdict: {th.verdict}. {leak_sentence(th, log.sample_time)}"
-        + (
-            " BUT THE MODEL DOES NOT FIT THIS LOG (consistency test failed): "
-            "this verdict is about the model, not about the loop that made the log."
-            if a.consistency.passed is False
-            else ""
-        ),
+        _verdict_line(a),
         *_attacker_line(a),
         f"  rho(Ac) = {th.controller_spectral_radius:.6g}, "
         f"rho(Az') = {num(th.closed_loop_spectral_radius, '.6g')}, "
@@ -133,11 +175,14 @@ def audit_summary(result: AuditResult) -> str:
             f"(mean NIS {c.mean_nis:.4g} for {_expected(c, result.model.controller.n_y)} "
             f"expected, p = {c.p_value:.3g})"
         )
-    else:
+    elif c.method == "controller-equation":
         lines.append(
             f"  model vs log: controller equation {'holds' if c.passed else 'does NOT hold'} "
             f"(relative residual {c.statistic:.3g})"
         )
+    rep = c.actuator_replay
+    if rep is not None:
+        lines.append("  " + _replay_sentence(rep))
     x = a.cross_check
     if x is not None:
         lines.append(

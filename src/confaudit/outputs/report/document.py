@@ -14,6 +14,7 @@ Markdown that refers to them.
 
 from __future__ import annotations
 
+import math
 import os
 import re
 from pathlib import Path
@@ -23,6 +24,7 @@ from confaudit import _atomic
 from confaudit.audit.core import AuditResult, EstimatorFinding
 from confaudit.errors import OutputError
 from confaudit.logs.logdata import SourceInfo
+from confaudit.maths.blockstats import GROWTH_FACTOR
 from confaudit.maths.findings import ALPHA, CONTROLLER_RESIDUAL_TOL
 from confaudit.maths.stronger import StrongerAttackers
 from confaudit.maths.theory import Verdict
@@ -200,8 +202,9 @@ def _observed(result: AuditResult, f: EstimatorFinding) -> str:
     if f.diverged_at is not None:
         k = f.diverged_at
         return (
-            f"{name}: diverged; its error grows without bound and overflowed at k = {k} "
-            f"({k * ts:g} s), as Theorem 2 predicts for ρ(Ac) > 1."
+            f"{name}: diverged; its error grows without bound and passed {GROWTH_FACTOR:g} "
+            f"times the size of the logged signal (or overflowed) at k = {k} ({k * ts:g} s), "
+            "as Theorem 2 predicts for ρ(Ac) > 1."
         )
     s = f.summary
     if s.final_error_rms is None:
@@ -352,9 +355,13 @@ def _consistency(result: AuditResult, images: list[Image] | None) -> list[Block]
                 f"y0)` to a relative residual of at most {CONTROLLER_RESIDUAL_TOL:g}."
             )
         )
+    elif c.method == "actuator-replay":
+        out.append(Para(_REPLAY_TEXT))
     else:
         out.append(Para("No test applies: the model has no plant and the log no controller state."))
         return out
+    if c.actuator_replay is not None and c.method != "actuator-replay":
+        out.append(Para(_REPLAY_TEXT))
     if c.passed is None:
         out.append(Para("Not tested: no usable samples."))
         return out
@@ -374,8 +381,23 @@ def _consistency(result: AuditResult, images: list[Image] | None) -> list[Block]
     return out
 
 
+_REPLAY_TEXT = (
+    "The log has the actuator signal: the controller's replica, run on the logged `y`, must "
+    "reproduce it, `u = Cc x̂c + Dc (y − y0)`, over the last samples; a model whose relative "
+    "error there exceeds the bound does not fit."
+)
+
+
 def _consistency_numbers(result: AuditResult) -> str:
     c = result.consistency
+    rep = c.actuator_replay
+    if rep is not None and (rep.passed is False or c.method == "actuator-replay"):
+        r = rep.relative_error
+        err = "diverged" if r is not None and not math.isfinite(r) else f"{num(r, '.3g')}"
+        return (
+            f"replay of the logged u: relative error {err} over {rep.samples} samples, "
+            f"bound {rep.threshold:g}"
+        )
     if c.method == "nis-chi2" and c.statistic is not None:
         return (
             f"NIS sum {c.statistic:.6g} for {c.dof} degrees of freedom, mean NIS {num(c.mean_nis)} "

@@ -1,0 +1,154 @@
+"""A controller-only audit whose model does not reproduce the logged ``u`` does not fit.
+
+The log is one of the bundled K_S loop's, written without ``xc`` (so no controller
+equation can be tested) and audited with controller-only models: the right one (its
+replica reproduces ``u`` exactly, since ``rho(Ac) < 1`` forgets the initial state), and
+one with ``Bc`` doubled, whose replica is ``2 xc`` with ``Dc = 0`` from a zero initial
+state, so ``u - u^ = -u`` and the relative error is 1, computed here by hand. The
+streaming and the in-memory audits must give the same JSON, and a replica whose error
+outgrows the signal by ``GROWTH_FACTOR`` is diverged before it overflows.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+from confaudit.audit.core import AuditOptions
+from confaudit.cli import main
+from confaudit.logs.write import write_arrays
+from confaudit.maths.blockstats import GROWTH_FACTOR, Growth
+from confaudit.maths.findings import ACTUATOR_REPLAY_TOL
+from confaudit.maths.simulate import simulate
+from confaudit.maths.theory import TheoryOptions
+from confaudit.model.file import bundled_model_path, load_model, save_model
+from confaudit.model.records import Controller, Model
+from confaudit.workflows.audit_file import audit_file, load_audit_model
+
+FAST = AuditOptions(theory=TheoryOptions(horizon=20_000))
+N = 2000
+
+
+@pytest.fixture(scope="module")
+def ks_log(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Any]:
+    model = load_model(bundled_model_path("three-tank-KS"))
+    run = simulate(model, N, 5)
+    path = tmp_path_factory.mktemp("u") / "ks-yu.mcap"
+    with open(path, "wb") as fh:
+        write_arrays(fh, {"y": run.y, "u": run.u}, sample_time=0.5, model=model)
+    return path, run
+
+
+def _controller_only(path: Path, scale_b: float = 1.0, scale_a: float = 1.0) -> Path:
+    c = load_model(bundled_model_path("three-tank-KS")).controller
+    a, b = np.array(c.A) * scale_a, np.array(c.B) * scale_b
+    save_model(Model(0.5, Controller(a, b, c.C, c.D), name="controller only"), path)
+    return path
+
+
+def _audit(
+    log: Path, model: Path, tmp: Path, capsys: pytest.CaptureFixture[str]
+) -> tuple[int, dict[str, Any], str]:
+    out = tmp / f"{model.stem}.json"
+    rc = main(["audit", str(log), "--model", str(model), "--json", str(out), "--fail-on-mismatch"])
+    return rc, json.loads(out.read_text()), capsys.readouterr().out
+
+
+def _same_both_ways(log: Path, model: Path) -> dict[str, Any]:
+    m = load_audit_model(model)
+    streamed = audit_file(log, model=m, options=FAST).to_json()
+    memory = audit_file(log, model=m, options=FAST, keep_traces=True).to_json()
+    assert json.dumps(streamed, sort_keys=True) == json.dumps(memory, sort_keys=True)
+    return streamed
+
+
+def test_the_right_controller_reproduces_u_and_fits(
+    ks_log: tuple[Path, Any], tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    log, _ = ks_log
+    rc, doc, text = _audit(log, _controller_only(tmp_path / "right.toml"), tmp_path, capsys)
+    assert rc == 0
+    assert doc["model_matches_log"] is True
+    rep = doc["consistency"]["actuator_replay"]
+    assert rep["passed"] is True and rep["relative_error"] < 1e-9
+    assert rep["threshold"] == ACTUATOR_REPLAY_TOL and rep["samples"] == N // 10
+    assert "NOT TRUSTED" not in text and "reproduces the logged u" in text
+    _same_both_ways(log, tmp_path / "right.toml")
+
+
+def test_a_wrong_controller_does_not_fit_and_exits_4(
+    ks_log: tuple[Path, Any], tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    log, run = ks_log
+    wrong = _controller_only(tmp_path / "wrong.toml", scale_b=2.0)
+    rc, doc, text = _audit(log, wrong, tmp_path, capsys)
+    assert rc == 4
+    assert doc["model_matches_log"] is False
+    assert doc["verdict"] == "leaks"  # the model's own verdict, but marked untrusted
+    c = doc["consistency"]
+    assert c["method"] == "actuator-replay"
+    # the independent reference: with Dc = 0 and xc^(0) = 0 the replica is 2 xc, u^ = 2 u
+    u = np.asarray(run.u)[N - N // 10 :]
+    want = float(np.sqrt(np.sum((u - 2.0 * u) ** 2) / np.sum(u**2)))
+    assert c["actuator_replay"]["relative_error"] == pytest.approx(want, rel=1e-9)
+    assert c["statistic"] == c["actuator_replay"]["relative_error"]
+    (line,) = [ln for ln in text.splitlines() if ln.startswith("verdict:")]
+    assert line.startswith(
+        "verdict: leaks (NOT TRUSTED: the model does not reproduce the logged u: relative error 1)"
+    )
+    assert "does NOT reproduce the logged u" in text
+    streamed = _same_both_ways(log, wrong)
+    assert streamed["model_matches_log"] is False
+    # without --fail-on-mismatch the audit still answers (exit 0)
+    assert main(["audit", str(log), "--model", str(wrong)]) == 0
+
+
+def test_with_the_plant_a_wrong_controller_fails_on_u_too(
+    ks_log: tuple[Path, Any], tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    log, _ = ks_log
+    full = load_model(bundled_model_path("three-tank-KS"))
+    c = full.controller
+    bad = tmp_path / "full-wrong.toml"
+    save_model(Model(0.5, Controller(c.A, np.array(c.B) * 2.0, c.C, c.D), plant=full.plant), bad)
+    rc, doc, _ = _audit(log, bad, tmp_path, capsys)
+    assert rc == 4 and doc["model_matches_log"] is False
+    assert doc["consistency"]["actuator_replay"]["passed"] is False
+
+
+def test_a_replica_that_outgrows_the_signal_is_diverged_before_overflow(
+    ks_log: tuple[Path, Any], tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    log, _ = ks_log
+    # Ac scaled to rho = 2.4: the replica's error doubles and more each step, from an
+    # initial error of the size of u it passes 1e6 |u| within a few tens of samples
+    fast = _controller_only(tmp_path / "unstable.toml", scale_a=2.4 / 0.4167)
+    rc, doc, _ = _audit(log, fast, tmp_path, capsys)
+    k = doc["estimators"]["replica"]["diverged_at"]
+    assert k is not None and k < 100
+    rep = doc["consistency"]["actuator_replay"]
+    assert rep["diverged"] is True and rep["passed"] is None  # rho(Ac) >= 1: not judged
+    assert rc == 0 and doc["model_matches_log"] is None
+    _same_both_ways(log, fast)
+
+
+def test_growth_is_the_same_for_any_cut_of_the_rows() -> None:
+    rng = np.random.default_rng(3)
+    sig = np.abs(rng.standard_normal(500)) + 0.1
+    err = 1e-3 * 1.05 ** np.arange(500)
+    sig[40] = np.nan
+    # the reference, sample by sample: the first row above 1e6 times the largest so far
+    run = np.fmax.accumulate(np.where(np.isnan(sig), 0.0, sig))
+    want = int(np.flatnonzero(err > GROWTH_FACTOR * run)[0])
+    assert want < 500
+    for cut in (1, 7, 64, 500):
+        g, got = Growth(), -1
+        for s in range(0, 500, cut):
+            hit = g.add(err[s : s + cut], sig[s : s + cut])
+            if hit >= 0 and got < 0:
+                got = s + hit
+        assert got == want, cut

@@ -152,3 +152,14 @@ def test_growth_is_the_same_for_any_cut_of_the_rows() -> None:
             if hit >= 0 and got < 0:
                 got = s + hit
         assert got == want, cut
+
+
+def test_the_api_trace_says_diverged_where_the_finding_does(
+    ks_log: tuple[Path, Any], tmp_path: Path
+) -> None:
+    log, _ = ks_log
+    fast = _controller_only(tmp_path / "unstable.toml", scale_a=2.4 / 0.4167)
+    res = audit_file(log, model=load_audit_model(fast), options=FAST, keep_traces=True)
+    f = res.estimators["replica"]
+    assert f.trace is not None and f.diverged_at is not None
+    assert f.trace.diverged_at == f.diverged_at

@@ -573,6 +573,11 @@ class Analyser:
                 trace = tapped_trace(s, o)
             else:
                 trace = trace_of(s, o, self.kept_miss)
+            if est.diverged_at is not None and (
+                trace.diverged_at is None or est.diverged_at < trace.diverged_at
+            ):
+                # the audit saw the error outgrow the logged signal before any overflow
+                trace = replace(trace, diverged_at=est.diverged_at)
             error = est.kept_error[0] if est.kept_error else None
             act = est.kept_actuator[0] if est.kept_actuator else None
             if o.sigma_c_diag is not None:

@@ -31,7 +31,9 @@ class ReplicaTrace:
     missing
         ``N`` flags: ``y(k)`` was unusable and replaced by ``y_offset``.
     diverged_at
-        First ``k`` with a non-finite ``xc^(k)`` (overflow of an unstable ``Ac``), or ``None``.
+        First ``k`` with a non-finite ``xc^(k)`` (overflow of an unstable ``Ac``), or ``None``;
+        in an audit's trace the earlier ``k`` where the error first outgrew the logged
+        signal, when it did (:class:`confaudit.maths.blockstats.Growth`).
     """
 
     def __repr__(self) -> str:
@@ -76,7 +78,8 @@ class PredictorTrace:
     covariance
         ``N x n_z x n_z`` ``Sz(k)`` when requested, else ``None``.
     diverged_at
-        First ``k`` with a non-finite ``z^(k)``, or ``None``.
+        First ``k`` with a non-finite ``z^(k)``, or ``None`` (in an audit's trace, as
+        :attr:`ReplicaTrace.diverged_at`).
     """
 
     def __repr__(self) -> str:

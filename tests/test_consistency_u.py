@@ -18,7 +18,7 @@ from typing import Any
 import numpy as np
 import pytest
 
-from confaudit.audit.core import AuditOptions
+from confaudit.audit.core import AuditOptions, analyser, audit_theory
 from confaudit.cli import main
 from confaudit.logs.write import write_arrays
 from confaudit.maths.blockstats import GROWTH_FACTOR, Growth
@@ -163,3 +163,23 @@ def test_the_api_trace_says_diverged_where_the_finding_does(
     f = res.estimators["replica"]
     assert f.trace is not None and f.diverged_at is not None
     assert f.trace.diverged_at == f.diverged_at
+
+
+@pytest.mark.parametrize("scale_a", [1.0, 2.4 / 0.4167])
+@pytest.mark.parametrize("block", [1, 37, 500])
+def test_the_replay_and_divergence_do_not_depend_on_the_blocks(
+    ks_log: tuple[Path, Any], tmp_path: Path, block: int, scale_a: float
+) -> None:
+    _, run = ks_log
+    model, _ = load_audit_model(_controller_only(tmp_path / "c.toml", scale_b=2.0, scale_a=scale_a))
+    th = audit_theory(model, FAST.theory)
+    y, u = np.asarray(run.y), np.asarray(run.u)
+
+    def fed(size: int) -> tuple[Any, Any]:
+        an = analyser(model, th, FAST, samples=N, has_xc=False, has_u=True)
+        for s in range(0, N, size):
+            an.add(y[s : s + size], None, u[s : s + size])
+        res = an.finish()
+        return res.consistency.to_json(), res.estimators["replica"].diverged_at
+
+    assert fed(block) == fed(N)

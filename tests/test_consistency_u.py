@@ -76,6 +76,7 @@ def test_the_right_controller_reproduces_u_and_fits(
     rep = doc["consistency"]["actuator_replay"]
     assert rep["passed"] is True and rep["relative_error"] < 1e-9
     assert rep["threshold"] == ACTUATOR_REPLAY_TOL and rep["samples"] == N // 10
+    assert all(f > 99.999 for f in rep["fit_percent"])
     assert "NOT TRUSTED" not in text and "reproduces the logged u" in text
     _same_both_ways(log, tmp_path / "right.toml")
 
@@ -96,9 +97,15 @@ def test_a_wrong_controller_does_not_fit_and_exits_4(
     want = float(np.sqrt(np.sum((u - 2.0 * u) ** 2) / np.sum(u**2)))
     assert c["actuator_replay"]["relative_error"] == pytest.approx(want, rel=1e-9)
     assert c["statistic"] == c["actuator_replay"]["relative_error"]
+    # and its fit in %, per channel, as identify reports it: 100 (1 - |u - 2u| / |u - mean u|)
+    fits = [
+        100.0 * (1.0 - np.linalg.norm(u[:, j]) / np.linalg.norm(u[:, j] - u[:, j].mean()))
+        for j in range(u.shape[1])
+    ]
+    assert c["actuator_replay"]["fit_percent"] == pytest.approx(fits, rel=1e-9)
     (line,) = [ln for ln in text.splitlines() if ln.startswith("verdict:")]
     assert line.startswith(
-        "verdict: leaks (NOT TRUSTED: the model does not reproduce the logged u: relative error 1)"
+        "verdict: leaks (NOT TRUSTED: the model does not reproduce the logged u: relative error 1, fit "
     )
     assert "does NOT reproduce the logged u" in text
     streamed = _same_both_ways(log, wrong)
@@ -132,6 +139,7 @@ def test_a_replica_that_outgrows_the_signal_is_diverged_before_overflow(
     assert k is not None and k < 100
     rep = doc["consistency"]["actuator_replay"]
     assert rep["diverged"] is True and rep["passed"] is None  # rho(Ac) >= 1: not judged
+    assert rep["fit_percent"] == [None, None]
     assert rc == 0 and doc["model_matches_log"] is None
     _same_both_ways(log, fast)
 

@@ -36,6 +36,7 @@ from confaudit.maths.blockstats import (
     LeakTime,
     MeanOf,
     MeanSquare,
+    TailFit,
     TailSummary,
     actuator_rows,
     band_rows,
@@ -269,6 +270,8 @@ class _Estimator:
     actuator_tail: TailSummary | None
     nis: MeanOf | None
     diverged_at: int | None = None
+    #: The fit in % of the replayed ``u`` over the tail (the replica's, for consistency).
+    actuator_fit: TailFit | None = None
     #: Watches the error outgrow its signal (:class:`confaudit.maths.blockstats.Growth`).
     growth: Growth = field(default_factory=Growth)
     #: Degrees of freedom of the finite NIS so far (a stepper whose rows per NIS vary).
@@ -340,6 +343,9 @@ class Analyser:
                 actuator_tail=TailSummary(tail_start) if self.actuator else None,
                 nis=MeanOf() if stepper.predictor else None,
                 carry=_Carry() if stepper.delay else None,
+                actuator_fit=TailFit(tail_start, c.n_u or 0)
+                if self.actuator and name == REPLICA
+                else None,
             )
         self.log_traces = _Traces("log", self.edges, self.log_edges, tap, decimate)
         self.xc_square = MeanSquare() if has_xc else None
@@ -492,6 +498,8 @@ class Analyser:
                     actuator_rows(C, D, self.y0, y, u, hat, act)
                     norm_rows(act, norm)
             est.actuator_tail.add(act, u, k0)
+            if est.actuator_fit is not None:
+                est.actuator_fit.add(act, u, k0)
             tr.add("actuator_error", act, k0)
             tr.add("actuator_norm", norm, k0, log_axis=True)
             if self.keep_traces:
@@ -627,8 +635,13 @@ class Analyser:
         diverged = replica.diverged_at is not None
         if summary.tail_samples == 0 and not diverged:
             return None
+        fit = None if replica.actuator_fit is None else replica.actuator_fit.result()
         return ActuatorReplay.judge(
-            REPLICA, summary, float(self.theory.controller_spectral_radius), diverged=diverged
+            REPLICA,
+            summary,
+            float(self.theory.controller_spectral_radius),
+            diverged=diverged,
+            fit_percent=None if fit is None else tuple(float(v) for v in fit),
         )
 
     def _cross(self) -> CrossCheck | None:

@@ -420,6 +420,47 @@ def first_nonfinite_row(a: F64Array) -> int:  # pragma: no cover - compiled
     return -1
 
 
+class TailFit:
+    """Per channel ``j``, the normalised-RMSE fit ``100 (1 - ||e_j|| / ||x_j - mean x_j||)``
+    (in %, as :mod:`confaudit.maths.simfit`, MATLAB's ``compare``) over the rows
+    ``[tail_start, n)`` where ``e`` is known and ``x`` finite (:class:`TailSummary`'s rows),
+    from exact sums of ``e_j^2``, ``x_j`` and ``x_j^2``; NaN for a channel without
+    variation there (or no row), ``-inf`` where the error is infinite."""
+
+    def __init__(self, tail_start: int, width: int) -> None:
+        self.tail_start = tail_start
+        self.sums = [[es.new_sum() for _ in range(3)] for _ in range(width)]
+        self.count = 0
+
+    def add(self, e: F64Array, x: F64Array, k0: int) -> None:
+        lo = max(0, self.tail_start - k0)
+        if lo >= e.shape[0]:
+            return
+        ee, xx = e[lo:], x[lo:]
+        ok = ~np.isnan(ee).any(axis=1) & np.isfinite(xx).all(axis=1)
+        ee, xx = ee[ok], xx[ok]
+        self.count += int(ee.shape[0])
+        for j, (se, sx, sxx) in enumerate(self.sums):
+            with np.errstate(over="ignore"):
+                es.add_array(se, np.ascontiguousarray(ee[:, j] * ee[:, j]))
+            es.add_array(sx, np.ascontiguousarray(xx[:, j]))
+            es.add_array(sxx, np.ascontiguousarray(xx[:, j] * xx[:, j]))
+
+    def result(self) -> F64Array:
+        out = np.full(len(self.sums), np.nan)
+        n = self.count
+        if n == 0:
+            return out
+        for j, (se, sx, sxx) in enumerate(self.sums):
+            mean = es.value(sx) / n
+            spread = es.value(sxx) - n * mean * mean
+            err = es.value(se)
+            if not spread > 1e-12 * es.value(sxx):  # constant: nothing to fit (rounding)
+                continue
+            out[j] = -np.inf if not np.isfinite(err) else 100.0 * (1.0 - np.sqrt(err / spread))
+        return out
+
+
 #: An error this many times the largest size of the signal so far is a divergence.
 GROWTH_FACTOR = 1e6
 

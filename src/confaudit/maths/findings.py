@@ -15,10 +15,12 @@ is checked on the logged ``xc`` (its relative residual must be at rounding level
 Actuator replay: when ``u`` is logged, the controller's own replay of it from the heard
 ``y`` (the replica, ``u^ = Cc xc^ + Dc (y - y0)``) is part of the test. For a controller
 with ``rho(Ac) < 1`` and the right model, ``xc - xc^ = Ac^k (xc(0) - xc^(0))`` vanishes, so
-over the last samples ``||u - u^|| / ||u||`` is small; a model that does not reproduce the
-logged ``u`` does not fit, whatever the other tests say. The bound,
-``ACTUATOR_REPLAY_TOL = 1 - POOR_FIT / 100``, is identify's poor free-run fit
-(:data:`confaudit.maths.simfit.POOR_FIT`) for an actuator signal of zero mean.
+over the last samples ``||u - u^|| / ||u||`` is small and the fit of every channel that
+varies, ``100 (1 - ||u_j - u^_j|| / ||u_j - mean u_j||)``, near 100 %; a model that does not
+reproduce the logged ``u`` does not fit, whatever the other tests say. The bounds are
+identify's poor free-run fit (:data:`confaudit.maths.simfit.POOR_FIT`, 50 %) and
+``ACTUATOR_REPLAY_TOL = 1 - POOR_FIT / 100``, the same bound for a signal of zero mean (it
+alone judges a constant ``u``).
 """
 
 from __future__ import annotations
@@ -84,9 +86,13 @@ class ActuatorReplay:
     samples: int
     passed: bool | None
     controller_spectral_radius: float
+    #: Per actuator channel, the normalised-RMSE fit in % over the same rows (NaN: no
+    #: variation to fit; ``-inf``: diverged), as identify reports it.
+    fit_percent: tuple[float, ...] | None = None
 
     def to_json(self) -> dict[str, object]:
         r = self.relative_error
+        fit = self.fit_percent
         return {
             "estimator": self.estimator,
             "relative_error": r if r is not None and np.isfinite(r) else None,
@@ -94,6 +100,7 @@ class ActuatorReplay:
             "threshold": self.threshold,
             "samples": self.samples,
             "passed": self.passed,
+            "fit_percent": None if fit is None else [v if np.isfinite(v) else None for v in fit],
         }
 
     @staticmethod
@@ -104,12 +111,14 @@ class ActuatorReplay:
         *,
         diverged: bool = False,
         threshold: float = ACTUATOR_REPLAY_TOL,
+        fit_percent: tuple[float, ...] | None = None,
     ) -> ActuatorReplay:
         """The test from the replica's tail summary of the actuator error.
 
         Judged only for ``rho(Ac) < 1``: then the right model's replica forgets its
-        initial error, and one that diverged, or misses ``u`` by more than
-        ``threshold``, is the wrong model. With ``rho(Ac) >= 1`` the right model's
+        initial error, and one that diverged, misses ``u`` by more than ``threshold``
+        or fits a channel of ``u`` that varies below ``POOR_FIT`` % (identify's poor fit)
+        is the wrong model. With ``rho(Ac) >= 1`` the right model's
         replica keeps (or amplifies) its initial error, so the replay decides nothing.
         """
         rel = summary.relative_final_error
@@ -119,9 +128,18 @@ class ActuatorReplay:
             rel = float("inf")  # diverged: the replay reproduces nothing
         passed: bool | None = None
         if rel is not None and controller_spectral_radius < 1.0:
-            passed = bool(rel <= threshold)
+            fits = [v for v in fit_percent or () if not np.isnan(v)]
+            passed = bool(rel <= threshold) and all(v >= POOR_FIT for v in fits)
+        if fit_percent is not None and rel is not None and not np.isfinite(rel):
+            fit_percent = tuple(-np.inf for _ in fit_percent)
         return ActuatorReplay(
-            estimator, rel, threshold, summary.tail_samples, passed, controller_spectral_radius
+            estimator,
+            rel,
+            threshold,
+            summary.tail_samples,
+            passed,
+            controller_spectral_radius,
+            fit_percent,
         )
 
 

@@ -11,6 +11,7 @@ import math
 from typing import TYPE_CHECKING, Any
 
 from confaudit.maths.findings import ActuatorReplay
+from confaudit.maths.simfit import POOR_FIT
 from confaudit.maths.stronger import StrongerAttackers
 from confaudit.maths.theory import TheoryResult, Verdict
 from confaudit.maths.theory import leak_sentence as leak_sentence
@@ -108,6 +109,9 @@ def _replay_sentence(rep: ActuatorReplay) -> str:
     r = rep.relative_error
     if r is None or math.isfinite(r):
         head += f" over the last {count(rep.samples, 'sample')}"
+        fits = [f"{v:.1f} %" for v in rep.fit_percent or () if math.isfinite(v)]
+        if fits:
+            head += f" (fit {', '.join(fits)})"
     if rep.passed is None:
         return (
             f"{head} (not judged: "
@@ -116,7 +120,8 @@ def _replay_sentence(rep: ActuatorReplay) -> str:
         )
     return (
         f"{head}, at most "
-        f"{rep.threshold:g} to fit: {'reproduces' if rep.passed else 'does NOT reproduce'} "
+        f"{rep.threshold:g} and fit at least {POOR_FIT:g} %: "
+        f"{'reproduces' if rep.passed else 'does NOT reproduce'} "
         "the logged u"
     )
 
@@ -130,6 +135,9 @@ def _verdict_line(a: AuditResult) -> str:
         rep = c.actuator_replay
         if rep is not None and rep.passed is False:
             why = f"the model does not reproduce the logged u: {_replay_error(rep)}"
+            poor = [v for v in rep.fit_percent or () if math.isfinite(v) and v < POOR_FIT]
+            if poor:
+                why += f", fit {min(poor):.1f} %"
         else:
             why = "the consistency test failed"
         line += (

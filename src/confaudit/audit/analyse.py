@@ -32,9 +32,11 @@ from confaudit.maths.access import Access
 from confaudit.maths.blockstats import (
     ControllerResidual,
     ErrorSummary,
+    Growth,
     LeakTime,
     MeanOf,
     MeanSquare,
+    TailFit,
     TailSummary,
     actuator_rows,
     band_rows,
@@ -49,7 +51,7 @@ from confaudit.maths.decimate import (
     log_edges,
 )
 from confaudit.maths.estimators.crosscheck import CrossCheck, cross_check
-from confaudit.maths.estimators.registry import KALMAN, EstimatorName
+from confaudit.maths.estimators.registry import KALMAN, REPLICA, EstimatorName
 from confaudit.maths.estimators.replay import EstimatorTrace, make_steppers, trace_of
 from confaudit.maths.estimators.steppers import (
     BlockOutputs,
@@ -59,10 +61,12 @@ from confaudit.maths.estimators.steppers import (
 )
 from confaudit.maths.estimators.tapped import TappedStepper, tapped_trace
 from confaudit.maths.findings import (
+    ActuatorReplay,
     Consistency,
     controller_consistency,
     nis_test,
     tail_slice,
+    with_actuator_replay,
 )
 from confaudit.maths.theory import TheoryResult
 from confaudit.model._display import compact_repr
@@ -266,6 +270,10 @@ class _Estimator:
     actuator_tail: TailSummary | None
     nis: MeanOf | None
     diverged_at: int | None = None
+    #: The fit in % of the replayed ``u`` over the tail (the replica's, for consistency).
+    actuator_fit: TailFit | None = None
+    #: Watches the error outgrow its signal (:class:`confaudit.maths.blockstats.Growth`).
+    growth: Growth = field(default_factory=Growth)
     #: Degrees of freedom of the finite NIS so far (a stepper whose rows per NIS vary).
     dof: int = 0
     #: The last input rows of a delayed stepper, for the outputs still to come.
@@ -335,6 +343,9 @@ class Analyser:
                 actuator_tail=TailSummary(tail_start) if self.actuator else None,
                 nis=MeanOf() if stepper.predictor else None,
                 carry=_Carry() if stepper.delay else None,
+                actuator_fit=TailFit(tail_start, c.n_u or 0)
+                if self.actuator and name == REPLICA
+                else None,
             )
         self.log_traces = _Traces("log", self.edges, self.log_edges, tap, decimate)
         self.xc_square = MeanSquare() if has_xc else None
@@ -440,7 +451,9 @@ class Analyser:
         miss: BoolArray,
     ) -> None:
         k0, tr = out.k0, est.traces
-        if est.diverged_at is None:
+        # the growth test may find a row before the first non-finite one of this block
+        fresh = est.diverged_at is None
+        if fresh:
             bad = first_nonfinite_row(out.z if out.z is not None else out.xc_hat)
             if bad >= 0:
                 est.diverged_at = k0 + bad
@@ -452,6 +465,13 @@ class Analyser:
         if xc is not None:
             e, sq, norm = np.empty(xc.shape), np.empty(b), np.empty(b)
             error_rows(xc, xc_hat, inf_from, e, sq, norm)
+            if fresh:
+                ref = np.empty(b)
+                norm_rows(xc, ref)
+                grown = est.growth.add(norm, ref)
+                if 0 <= grown < inf_from:
+                    est.diverged_at, inf_from = k0 + grown, grown
+                    error_rows(xc, xc_hat, inf_from, e, sq, norm)
             assert est.tail is not None and est.leak is not None
             est.tail.add(e, xc, k0)
             est.leak.add(sq, k0)
@@ -465,9 +485,21 @@ class Analyser:
             hat = np.array(xc_hat)
             hat[inf_from:] = np.inf
             act, norm = np.empty(u.shape), np.empty(b)
-            actuator_rows(np.array(c.C), np.array(c.D), self.y0, y, u, hat, act)
+            C, D = np.array(c.C), np.array(c.D)
+            actuator_rows(C, D, self.y0, y, u, hat, act)
             norm_rows(act, norm)
+            if fresh:
+                ref = np.empty(b)
+                norm_rows(u, ref)
+                grown = est.growth.add(norm, ref)
+                if 0 <= grown < inf_from:
+                    est.diverged_at = k0 + grown
+                    hat[grown:] = np.inf
+                    actuator_rows(C, D, self.y0, y, u, hat, act)
+                    norm_rows(act, norm)
             est.actuator_tail.add(act, u, k0)
+            if est.actuator_fit is not None:
+                est.actuator_fit.add(act, u, k0)
             tr.add("actuator_error", act, k0)
             tr.add("actuator_norm", norm, k0, log_axis=True)
             if self.keep_traces:
@@ -549,6 +581,11 @@ class Analyser:
                 trace = tapped_trace(s, o)
             else:
                 trace = trace_of(s, o, self.kept_miss)
+            if est.diverged_at is not None and (
+                trace.diverged_at is None or est.diverged_at < trace.diverged_at
+            ):
+                # the audit saw the error outgrow the logged signal before any overflow
+                trace = replace(trace, diverged_at=est.diverged_at)
             error = est.kept_error[0] if est.kept_error else None
             act = est.kept_actuator[0] if est.kept_actuator else None
             if o.sigma_c_diag is not None:
@@ -573,6 +610,11 @@ class Analyser:
         )
 
     def _consistency(self) -> Consistency:
+        """The NIS test (with a plant) or the controller equation (with a logged ``xc``),
+        joined by the replica's replay of the logged ``u`` when there is one."""
+        return with_actuator_replay(self._base_consistency(), self._actuator_replay())
+
+    def _base_consistency(self) -> Consistency:
         kalman = self.per.get(KALMAN)
         if kalman is not None and kalman.nis is not None:
             n = kalman.nis.count
@@ -582,6 +624,25 @@ class Analyser:
         if self.controller is not None:
             return controller_consistency(self.controller.result())
         return Consistency("none", None, None, None, None, None, 0)
+
+    def _actuator_replay(self) -> ActuatorReplay | None:
+        """The replica's replay of ``u`` over the tail: the controller run on the heard
+        ``y`` must reproduce the logged actuator signal (``findings`` module docstring)."""
+        replica = self.per.get(REPLICA)
+        if replica is None or replica.actuator_tail is None:
+            return None
+        summary = replica.actuator_tail.result()
+        diverged = replica.diverged_at is not None
+        if summary.tail_samples == 0 and not diverged:
+            return None
+        fit = None if replica.actuator_fit is None else replica.actuator_fit.result()
+        return ActuatorReplay.judge(
+            REPLICA,
+            summary,
+            float(self.theory.controller_spectral_radius),
+            diverged=diverged,
+            fit_percent=None if fit is None else tuple(float(v) for v in fit),
+        )
 
     def _cross(self) -> CrossCheck | None:
         if self.options.cross_check is None:

@@ -418,3 +418,77 @@ def first_nonfinite_row(a: F64Array) -> int:  # pragma: no cover - compiled
             if v - v != 0.0:
                 return k
     return -1
+
+
+class TailFit:
+    """Per channel ``j``, the normalised-RMSE fit ``100 (1 - ||e_j|| / ||x_j - mean x_j||)``
+    (in %, as :mod:`confaudit.maths.simfit`, MATLAB's ``compare``) over the rows
+    ``[tail_start, n)`` where ``e`` is known and ``x`` finite (:class:`TailSummary`'s rows),
+    from exact sums of ``e_j^2``, ``x_j`` and ``x_j^2``; NaN for a channel without
+    variation there (or no row), ``-inf`` where the error is infinite."""
+
+    def __init__(self, tail_start: int, width: int) -> None:
+        self.tail_start = tail_start
+        self.sums = [[es.new_sum() for _ in range(3)] for _ in range(width)]
+        self.count = 0
+
+    def add(self, e: F64Array, x: F64Array, k0: int) -> None:
+        lo = max(0, self.tail_start - k0)
+        if lo >= e.shape[0]:
+            return
+        ee, xx = e[lo:], x[lo:]
+        ok = ~np.isnan(ee).any(axis=1) & np.isfinite(xx).all(axis=1)
+        ee, xx = ee[ok], xx[ok]
+        self.count += int(ee.shape[0])
+        for j, (se, sx, sxx) in enumerate(self.sums):
+            with np.errstate(over="ignore"):
+                es.add_array(se, np.ascontiguousarray(ee[:, j] * ee[:, j]))
+            es.add_array(sx, np.ascontiguousarray(xx[:, j]))
+            es.add_array(sxx, np.ascontiguousarray(xx[:, j] * xx[:, j]))
+
+    def result(self) -> F64Array:
+        out = np.full(len(self.sums), np.nan)
+        n = self.count
+        if n == 0:
+            return out
+        for j, (se, sx, sxx) in enumerate(self.sums):
+            mean = es.value(sx) / n
+            spread = es.value(sxx) - n * mean * mean
+            err = es.value(se)
+            if not spread > 1e-12 * es.value(sxx):  # constant: nothing to fit (rounding)
+                continue
+            out[j] = -np.inf if not np.isfinite(err) else 100.0 * (1.0 - np.sqrt(err / spread))
+        return out
+
+
+#: An error this many times the largest size of the signal so far is a divergence.
+GROWTH_FACTOR = 1e6
+
+
+class Growth:
+    """The first row where an error outgrows its signal: ``||e(k)|| > GROWTH_FACTOR *
+    max_{j <= k} ||x(j)||`` (NaN rows skipped), fed in blocks with the same answer for
+    any cut of the rows.
+
+    An unstable ``Ac`` (or a wrong model) amplifies the estimate's error geometrically;
+    long before it overflows, an error six orders of magnitude beyond everything the
+    logged signal has been is no estimate: from that row on it counts as diverged.
+    """
+
+    def __init__(self, factor: float = GROWTH_FACTOR) -> None:
+        self.factor = factor
+        self.largest = 0.0
+
+    def add(self, error_norm: F64Array, signal_norm: F64Array) -> int:
+        """The first row of this block that diverged, or ``-1`` (the signal's largest
+        size carries over to the next block)."""
+        if error_norm.shape[0] == 0:
+            return -1
+        sig = np.where(np.isfinite(signal_norm), signal_norm, 0.0)
+        run = np.maximum.accumulate(np.maximum(sig, 0.0))
+        run = np.maximum(run, self.largest)
+        self.largest = float(run[-1])
+        with np.errstate(invalid="ignore", over="ignore"):
+            bad = (run > 0.0) & (error_norm > self.factor * run)
+        hit = np.flatnonzero(bad)
+        return int(hit[0]) if hit.size else -1

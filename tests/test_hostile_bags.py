@@ -315,16 +315,19 @@ def billion_laughs(levels: int = 9) -> str:
     return "\n".join(lines) + "\n"
 
 
-#: ``confaudit ARGS`` in a Python that writes its peak RSS (KiB) to the file ``argv[1]``.
+#: ``confaudit ARGS`` in a Python that writes its peak RSS (KiB) to the file ``argv[1]``:
+#: ``VmHWM``, the high-water mark of this process image alone (``ru_maxrss`` keeps that of
+#: the image before ``exec``, which under ``vfork`` is the parent's: pytest's own peak).
 _PEAK_SCRIPT = textwrap.dedent(
     """
-    import resource, sys
+    import sys
     from pathlib import Path
     from confaudit.cli import main
     try:
         status = main(sys.argv[2:])
     finally:
-        peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+        status_lines = Path("/proc/self/status").read_text().splitlines()
+        peak = next(int(s.split()[1]) for s in status_lines if s.startswith("VmHWM:"))
         Path(sys.argv[1]).write_text(str(peak))
     sys.exit(status)
     """

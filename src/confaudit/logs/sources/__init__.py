@@ -20,7 +20,7 @@ from pathlib import Path
 
 from confaudit.errors import ImportDataError, LogError
 from confaudit.logs.arrayfiles import ArrayFile
-from confaudit.logs.sources import arrays, mcap, rosbags
+from confaudit.logs.sources import arrays, mcap, rosbags, ulog
 from confaudit.logs.sources.base import (
     HEAD_BYTES,
     LogFormat,
@@ -51,7 +51,13 @@ __all__ = [
 ]
 
 #: Every format read, in the order detection tries them.
-FORMATS: tuple[LogFormat, ...] = (mcap.FORMAT, rosbags.ROS1, rosbags.ROS2, arrays.FORMAT)
+FORMATS: tuple[LogFormat, ...] = (
+    mcap.FORMAT,
+    rosbags.ROS1,
+    rosbags.ROS2,
+    ulog.FORMAT,
+    arrays.FORMAT,
+)
 
 
 #: The suffixes of the files that are logs (a directory search collects these).

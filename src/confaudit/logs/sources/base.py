@@ -188,10 +188,6 @@ def looks_like(head: bytes) -> str:
         return "an empty file"
     if head.startswith(LFS_POINTER):
         return "a git LFS pointer, not the file it stands for (fetch it: git lfs pull)"
-    if head.startswith(ULOG_MAGIC):
-        version = head[len(ULOG_MAGIC)] if len(head) > len(ULOG_MAGIC) else None
-        shown = "" if version is None else f" (version {version})"
-        return f"a PX4 ULog file{shown}, which this version does not read"
     if head.startswith(b"PK\x05\x06"):
         return "an empty zip archive"
     if head.startswith(b"PK\x03\x04"):

@@ -119,8 +119,8 @@ def test_the_refusal_lists_a_registered_format(tiny: None, tmp_path: Path) -> No
 
 
 def test_the_table_holds_the_formats_read() -> None:
-    assert [f.name for f in FORMATS] == ["mcap", "rosbag1", "rosbag2", "arrays"]
+    assert [f.name for f in FORMATS] == ["mcap", "rosbag1", "rosbag2", "ulog", "arrays"]
     assert [f.name for f in FORMATS if f.streams] == ["mcap"]
-    assert sources.LOG_SUFFIXES == (".mcap", ".bag", ".db3")
+    assert sources.LOG_SUFFIXES == (".mcap", ".bag", ".db3", ".ulg")
     detected = sources.detect(Path(__file__).parent.parent / "sample_logs" / "three-tank-KS.mcap")
     assert detected.format.name == "mcap"

@@ -11,7 +11,7 @@ import pytest
 
 from confaudit.cli import main
 from confaudit.errors import ImportDataError, LogError
-from confaudit.logs.read import read_log
+from confaudit.logs.read import TopicField, read_log
 from confaudit.logs.sources import FORMATS, UnrecognisedLogError, open_arrays
 from confaudit.workflows.audit_file import audit_file
 
@@ -21,16 +21,16 @@ LFS = (
     b"size 12345\n"
 )
 ULOG = b"ULog\x01\x12\x35\x01" + (1_700_000_000).to_bytes(8, "little") + bytes(64)
+ULOG_SAMPLE = Path(__file__).parent.parent / "sample_logs" / "ulog" / "sample_log_small.ulg"
 
 #: name, content, what the message must say the file looks like
 CASES = [
     ("flight.mcap", LFS, "a git LFS pointer"),
-    ("flight.ulg", ULOG, "a PX4 ULog file (version 1), which this version does not read"),
     ("logs.zip", b"PK\x03\x04" + bytes(40), "a zip archive"),
     ("notes.txt", b"Tank levels, 2 h, Lab B\nsecond line\n", "a text file"),
     ("empty.log", b"", "empty file"),
 ]
-KINDS = ["lfs", "ulog", "zip", "text", "empty"]
+KINDS = ["lfs", "zip", "text", "empty"]
 
 
 def _write(tmp_path: Path, name: str, content: bytes) -> Path:
@@ -112,10 +112,24 @@ def test_an_array_file_given_to_audit_points_at_import(tmp_path: Path) -> None:
         read_log(path)
 
 
+def test_a_ulog_file_is_read_not_refused(tmp_path: Path) -> None:
+    log = read_log(ULOG_SAMPLE, measurement=[TopicField("sensor_combined", "gyro_rad[0]")])
+    assert log.samples > 1000
+    # a ULog header and zero bytes: a damaged log with no topic, in one line
+    with pytest.raises(LogError, match="no channel recovered") as exc:
+        read_log(_write(tmp_path, "flight.ulg", ULOG), measurement=[TopicField("sensor_combined")])
+    assert not isinstance(exc.value, UnrecognisedLogError)
+    # a text file named .ulg: not a ULog file, in the one line of an unrecognised file
+    with pytest.raises(UnrecognisedLogError, match=r"not a ULog file .*a text file"):
+        read_log(_write(tmp_path, "notes.ulg", b"hello\n"))
+
+
 def test_import_refuses_a_log_and_an_unrecognised_file(tmp_path: Path) -> None:
-    ulog = _write(tmp_path, "flight.ulg", ULOG)
-    with pytest.raises(ImportDataError, match=r"flight.ulg: unknown file type .*PX4 ULog"):
-        open_arrays(ulog)
+    with pytest.raises(ImportDataError, match=r"a log .PX4 ULog .*audit it directly"):
+        open_arrays(ULOG_SAMPLE)
+    text = _write(tmp_path, "flight.dat", b"\x00\x01\x02")
+    with pytest.raises(ImportDataError, match=r"flight.dat: unknown file type .*binary"):
+        open_arrays(text)
     mcap = Path(__file__).parent.parent / "sample_logs" / "three-tank-KS.mcap"
     with pytest.raises(ImportDataError, match="a log .MCAP .*audit it directly"):
         open_arrays(mcap)
@@ -124,7 +138,7 @@ def test_import_refuses_a_log_and_an_unrecognised_file(tmp_path: Path) -> None:
 def test_batch_lists_the_same_message_for_the_file(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
-    paths = [_write(tmp_path, name, content) for name, content, _ in CASES[:4]]
+    paths = [_write(tmp_path, name, content) for name, content, _ in CASES[:3]]
     out = tmp_path / "out"
     args = ["batch", *map(str, paths), "--out", str(out), "--jobs", "1"]
     status = main([*args, "--model", "three-tank-KS.toml"])

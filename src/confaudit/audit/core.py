@@ -14,7 +14,7 @@ Markdown/HTML and Rerun outputs all render. No files are touched here.
 
 from __future__ import annotations
 
-from collections.abc import Collection
+from collections.abc import Collection, Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -350,6 +350,7 @@ class AuditResult:
             },
             "time_jitter": None if log.time_jitter is None else log.time_jitter.to_json(),
             "sources": [s.to_json() for s in log.sources],
+            **_log_metadata(log.metadata),
             "model_matches_log": self.consistency.passed,
             "consistency": self.consistency.to_json(),
             "has_controller_state": log.has_xc,
@@ -357,6 +358,13 @@ class AuditResult:
             "estimators": {name: f.to_json() for name, f in self.estimators.items()},
             "cross_check": None if self.cross_check is None else self.cross_check.to_json(),
         }
+
+
+def _log_metadata(metadata: Mapping[str, Mapping[str, str]]) -> dict[str, Any]:
+    """The ``log_metadata`` key: the log's own metadata records (a ULog file's info and
+    parameters), absent when it has none besides confaudit's own ``confaudit`` record."""
+    records = {name: dict(r) for name, r in metadata.items() if name != "confaudit"}
+    return {"log_metadata": records} if records else {}
 
 
 def chosen_estimators(

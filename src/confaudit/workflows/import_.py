@@ -298,6 +298,7 @@ def import_file(
     OutputError
         ``target`` exists (without ``force``) or cannot be written.
     """
+    source = open_arrays(path)  # first: a log given to import is told to be audited directly
     if sample_time is None:
         if model is None:
             raise ImportDataError(
@@ -309,7 +310,6 @@ def import_file(
         raise ImportDataError(
             f"must be a positive number of seconds, not {sample_time}", parameter="sample_time"
         )
-    source = open_arrays(path)
     data = select_signals(source, selection)
     n_y = int(data.signals["y"].values.shape[1])
     offset = resolve_y_offset(y_offset, n_y, model)

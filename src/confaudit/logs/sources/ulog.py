@@ -99,6 +99,33 @@ def _timestamp_offset(d: Any) -> int | None:
     return None
 
 
+class _Runaway(Exception):
+    """pyulog went back to the same place in the file again and again."""
+
+
+class _GuardedBytes(io.BytesIO):
+    """The file's bytes for pyulog, refusing a parse that does not advance.
+
+    On some damaged files pyulog steps back further than it read (a message cut at the
+    end of the file, with a size it takes for corruption) and loops forever. A parse that
+    advances never seeks to one offset many times, so the many-th visit stops it.
+    """
+
+    VISITS = 64
+
+    def __init__(self, data: bytes) -> None:
+        super().__init__(data)
+        self._visits: dict[int, int] = {}
+
+    def seek(self, offset: int, whence: int = 0, /) -> int:
+        target = super().seek(offset, whence)
+        seen = self._visits.get(target, 0) + 1
+        if seen > self.VISITS:
+            raise _Runaway(f"the parse returns to byte {target} without end")
+        self._visits[target] = seen
+        return target
+
+
 class ULogSource:
     """One ULog file, parsed by pyulog into memory."""
 
@@ -124,7 +151,7 @@ class ULogSource:
         said = io.StringIO()  # pyulog prints its warnings: they become notes
         try:
             with contextlib.redirect_stdout(said):
-                self.ulog = ULog(io.BytesIO(data))
+                self.ulog = ULog(_GuardedBytes(data))
         except Exception as exc:  # pyulog raises what its parsing meets on garbage
             raise LogError(
                 f"{os.fspath(path)}: an unreadable ULog file ({type(exc).__name__}: {exc})"

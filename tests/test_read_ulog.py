@@ -160,12 +160,18 @@ def model(tmp_path: Path) -> Path:
     return path
 
 
-def test_audit_from_the_command_line(tmp_path: Path, model: Path) -> None:
+def test_audit_from_the_command_line(
+    tmp_path: Path, model: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     out = tmp_path / "a.json"
     args = ["audit", str(SMALL), "--measurement", "sensor_combined:gyro_rad[0]"]
     args += ["--actuator", "actuator_controls_0:control[0]", "--model", str(model)]
+    args += ["--report", str(tmp_path / "r.md")]
     status = main([*args, "--sample-time", "0.004888", "--json", str(out)])
     assert status == 0
+    recorder = "PX4 v1.11.2_w_rc_sysid on CUBEPILOT_CUBEORANGE (NuttX); 980 parameters"
+    assert f"  recorder: {recorder}" in capsys.readouterr().out.splitlines()
+    assert f"| recorder | {recorder} |" in (tmp_path / "r.md").read_text()
     doc = json.loads(out.read_text())
     assert doc["verdict"] in ("leaks", "private", "partially private")
     assert doc["damaged"] is True and doc["sample_time"] == 0.004888

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 from typing import TYPE_CHECKING, Any
 
+from confaudit.logs.sources.ulog import describe as describe_ulog
 from confaudit.maths.stronger import StrongerAttackers
 from confaudit.maths.theory import TheoryResult, Verdict
 from confaudit.maths.theory import leak_sentence as leak_sentence
@@ -150,6 +151,9 @@ def audit_summary(result: AuditResult) -> str:
             lines.append(
                 f"  {src.role}: {src.topic}:{src.field} (no field named: the one float field its schema offers)"
             )
+    recorder = describe_ulog(log.metadata)
+    if recorder is not None:
+        lines.append(f"  recorder: {recorder}")
     j = log.time_jitter
     if j is not None and (j.clock != "log" or j.max_s > log.sample_time / 100):
         lines.append(

@@ -277,6 +277,26 @@ class ULogSource:
         )
 
 
+def describe(metadata: Mapping[str, Mapping[str, str]]) -> str | None:
+    """One line on the recorder of a ULog file from its metadata records (``None`` for a
+    log of another format): system, software branch or version, hardware, parameters."""
+    info = metadata.get("ulog.info")
+    if info is None:
+        return None
+    parts = [info.get("sys_name", "PX4")]
+    version = info.get("ver_sw_branch") or info.get("ver_sw", "")[:12]
+    if version:
+        parts.append(version)
+    if "ver_hw" in info:
+        parts.append(f"on {info['ver_hw']}")
+    if "sys_os_name" in info:
+        parts.append(f"({info['sys_os_name']})")
+    n = len(metadata.get("ulog.parameters", {}))
+    changed = len(metadata.get("ulog.parameter_changes", {}))
+    tail = f"; {n} parameters" + (f", {changed} changed in flight" if changed else "")
+    return " ".join(parts) + tail
+
+
 def open_ulog(path: Path) -> ULogSource:
     """The source of the ULog file at ``path``."""
     return ULogSource(path)

@@ -208,7 +208,7 @@ class ULogSource:
         if clock != "log":
             raise LogError(
                 f"topic {topic}: a ULog file has no {clock} time (its messages carry one "
-                "timestamp: use --time log)"
+                "timestamp, the log time)"
             )
         d = self._dataset(topic)
         columns = [c for c in d.data if c != "timestamp"]

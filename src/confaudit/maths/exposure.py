@@ -225,11 +225,6 @@ def resolve_search(model: Model, search: str = "auto") -> str:
     return search
 
 
-def check_size(model: Model, search: str = "auto") -> None:
-    """Raise :class:`ModelError` when ``search`` does not take the model's channels."""
-    resolve_search(model, search)
-
-
 def exposure(
     model: Model,
     estimate: Estimate = Estimate.PREDICTOR,

@@ -13,7 +13,7 @@ from typing import Any
 from confaudit import _atomic
 from confaudit._files import check_distinct, check_not_inputs
 from confaudit.maths.access import DEFAULT_LAG, Estimate
-from confaudit.maths.exposure import Exposure, check_size, exposure
+from confaudit.maths.exposure import Exposure, exposure, resolve_search
 from confaudit.maths.theory import TheoryOptions
 from confaudit.model.channels import channel_names
 from confaudit.model.file import open_model, resolve_model_path
@@ -58,7 +58,7 @@ def run_exposure(
     """
     start = time.perf_counter()
     m, path = open_model(model)
-    check_size(m, search)
+    resolve_search(m, search)  # refused before the channel names and the work
     sensors, actuators = channel_names(m)
     done = tuple(
         exposure(

@@ -10,7 +10,7 @@ from __future__ import annotations
 import math
 from typing import TYPE_CHECKING, Any
 
-from confaudit.logs.sources.ulog import describe as describe_ulog
+from confaudit.logs.sources import recorder as recorder_line
 from confaudit.maths.findings import ActuatorReplay
 from confaudit.maths.simfit import POOR_FIT
 from confaudit.maths.stronger import StrongerAttackers
@@ -204,7 +204,7 @@ def audit_summary(result: AuditResult) -> str:
             lines.append(
                 f"  {src.role}: {src.topic}:{src.field} (no field named: the one float field its schema offers)"
             )
-    recorder = describe_ulog(log.metadata)
+    recorder = recorder_line(log.metadata)
     if recorder is not None:
         lines.append(f"  recorder: {recorder}")
     j = log.time_jitter

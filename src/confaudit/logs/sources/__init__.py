@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import mmap
 import os
+from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -47,6 +48,7 @@ __all__ = [
     "open_arrays",
     "open_bytes",
     "open_source",
+    "recorder",
     "require_mcap",
 ]
 
@@ -64,6 +66,17 @@ FORMATS: tuple[LogFormat, ...] = (
 LOG_SUFFIXES: tuple[str, ...] = tuple(
     suffix for f in FORMATS if f.open is not None for suffix in f.suffixes
 )
+
+
+def recorder(metadata: Mapping[str, Mapping[str, str]]) -> str | None:
+    """One line on the program that recorded a log, from its metadata records (by name),
+    as the first format whose :attr:`~.base.LogFormat.describe` knows them says it;
+    ``None`` when none does."""
+    for f in FORMATS:
+        said = f.describe(metadata) if f.describe is not None else None
+        if said is not None:
+            return said
+    return None
 
 
 def is_log_dir(path: Path) -> bool:

@@ -133,6 +133,10 @@ class LogFormat:
     arrays
         For an array format: the reader of its named arrays (an
         :class:`~confaudit.logs.arrayfiles.ArrayFile`).
+    describe
+        One line on the recorder of a log of this format from the log's metadata records
+        (by name), or ``None`` when they are not this format's; what the text summary and
+        the report print as ``recorder``.
     """
 
     name: str
@@ -144,6 +148,7 @@ class LogFormat:
     open: Opener | None = None
     arrays: Callable[[Path], ArrayFile] | None = None
     streams: bool = False
+    describe: Callable[[Mapping[str, Mapping[str, str]]], str | None] | None = None
 
     def claims_magic(self, path: Path, head: bytes) -> bool:
         return any(head.startswith(m) for m in self.magic) and (

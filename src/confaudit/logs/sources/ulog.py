@@ -308,4 +308,5 @@ FORMAT = LogFormat(
     magic=(ULOG_MAGIC,),
     suffixes=(".ulg",),
     open=open_ulog,
+    describe=describe,
 )

@@ -24,7 +24,7 @@ from confaudit import _atomic
 from confaudit.audit.core import AuditResult, EstimatorFinding
 from confaudit.errors import OutputError
 from confaudit.logs.logdata import SourceInfo
-from confaudit.logs.sources.ulog import describe as describe_ulog
+from confaudit.logs.sources import recorder as recorder_line
 from confaudit.maths.blockstats import GROWTH_FACTOR
 from confaudit.maths.findings import ALPHA, CONTROLLER_RESIDUAL_TOL
 from confaudit.maths.stronger import StrongerAttackers
@@ -470,7 +470,7 @@ def _about(result: AuditResult) -> list[Block]:
         )
         for s in log.sources
     ]
-    recorder = describe_ulog(log.metadata)
+    recorder = recorder_line(log.metadata)
     if recorder is not None:
         rows.append(("recorder", recorder))
     if log.time_jitter is not None and log.time_jitter.clock != "log":

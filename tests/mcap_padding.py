@@ -97,12 +97,14 @@ def rewrite(
     pad_chunks: bool = False,
     chunked: bool = True,
     summary: bool = True,
+    extra: tuple[tuple[int, bytes], ...] = (),
 ) -> bytes:
     """``raw`` with its top-level records padded (``pad``) and the Schema and Channel
     records inside its chunks (``pad_chunks``), its chunks' records moved to the top level
     (not ``chunked``) and its summary dropped (not ``summary``); chunks are written
-    uncompressed. (The ``mcap`` library's own reader does not skip padding inside
-    chunks.)"""
+    uncompressed. ``extra`` records ``(opcode, body)`` follow the Header (records of a
+    later version of the format, 0x10-0x7f, or private ones, 0x80-0xff, which a reader
+    skips). (The ``mcap`` library's own reader does not skip padding inside chunks.)"""
     magic = raw[:8]
     out = bytearray(magic)
     new: dict[int, int] = {}  # old offset of a top-level record -> new offset
@@ -180,6 +182,9 @@ def rewrite(
             out += head + struct.pack("<I", crc)
             continue
         _emit(out, op, body, pad)
+        if op == Opcode.HEADER:
+            for xop, xbody in extra:
+                _emit(out, xop, xbody, False)
     return bytes(out + magic)
 
 

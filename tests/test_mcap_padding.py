@@ -139,3 +139,31 @@ def test_padded_log_streams_as_it_reads(
         np.testing.assert_array_equal(got.xc, want.xc)
         np.testing.assert_array_equal(got.u, want.u)
         assert got.damage.damaged is False
+
+
+#: Records a reader of this version skips: one of a later minor version of the format
+#: (opcodes 0x10-0x7f are reserved for it) and one private to an application (0x80-0xff).
+UNKNOWN_RECORDS = ((0x40, b"a record of a later version\x00\x01"), (0x9A, b"private"))
+
+
+@pytest.mark.parametrize("chunked", [False, True], ids=["unchunked", "chunked"])
+@pytest.mark.parametrize("summary", [False, True], ids=["nosummary", "summary"])
+def test_records_of_unknown_opcode_are_skipped_not_damage(
+    recorded: bytes,
+    unpadded: dict[tuple[bool, bool], dict[str, Any]],
+    tmp_path: Path,
+    chunked: bool,
+    summary: bool,
+) -> None:
+    raw = rewrite(recorded, pad=False, chunked=chunked, summary=summary, extra=UNKNOWN_RECORDS)
+    assert _messages(raw) == _messages(recorded)  # the mcap library skips them too
+    doc = _audit(raw, tmp_path / "log.mcap")
+    assert doc["damaged"] is False
+    assert doc["damage"]["chunks_lost"] == 0
+    notes = doc["damage"]["notes"]
+    assert [n.split(" at byte")[0] for n in notes] == [
+        "record of unknown opcode 0x40",
+        "record of unknown opcode 0x9a",
+    ]
+    plain = unpadded[chunked, summary]
+    assert {**doc, "damage": {**doc["damage"], "notes": []}} == plain

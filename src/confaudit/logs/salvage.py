@@ -63,6 +63,13 @@ _DATA_OPS = frozenset(
 )
 
 
+def _skippable(op: int) -> bool:
+    """Whether a record of opcode ``op`` is one a reader skips: opcodes after Data End up
+    to 0x7f are reserved for later versions of the format (the specification promises
+    them backward compatible within the major version), 0x80-0xff for applications."""
+    return op > rec.OP_DATA_END
+
+
 @dataclass(frozen=True, eq=False)
 class Block:
     """Decompressed records of one recovered chunk (``offset`` -1: unchunked messages)."""
@@ -393,8 +400,10 @@ class Walker:
             body = pos + 9
             stop = body + length
             nxt: int | None
-            if stop > limit or (op not in _DATA_OPS and op < 0x80):
+            if stop > limit or not (op in _DATA_OPS or _skippable(op)):
                 nxt = self._resync(pos, limit)
+            elif op < 0x80 and op not in _DATA_OPS and not self._plausible(stop, limit):
+                nxt = self._resync(pos, limit)  # a hit opcode, not a record to skip
             else:
                 try:
                     nxt = self._record(op, pos, body, stop, limit)
@@ -456,8 +465,9 @@ class Walker:
             if pos != len(rec.MAGIC):
                 raise rec.BadRecord
             out.profile = rec.Cursor(data, body, stop).string()
-        elif op >= 0x80:
-            # A private record, or a chunk whose opcode was hit: recover it if it is one.
+        elif _skippable(op):
+            # A private record or one of a later version of the format, or a chunk whose
+            # opcode was hit: recover it if it is one.
             try:
                 _, end = self._open_chunk(pos, limit, quiet=True)
             except rec.BadRecord:
@@ -492,7 +502,7 @@ class Walker:
         if limit - pos < 9:
             return False
         op, length = rec.record_header(self.data, pos)
-        if not (op in _DATA_OPS or op >= 0x80) or length > limit - pos - 9:
+        if not (op in _DATA_OPS or _skippable(op)) or length > limit - pos - 9:
             return False
         if op == rec.OP_CHUNK:
             try:

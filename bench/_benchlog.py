@@ -1,4 +1,4 @@
-"""The 10^6-sample K_S log the audit and .rrd benchmarks both start from."""
+"""The recorded K_S logs the audit, scale, identify and .rrd benchmarks start from."""
 
 from __future__ import annotations
 

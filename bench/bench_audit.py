@@ -39,11 +39,11 @@ from mcap.reader import make_reader
 from mcap_protobuf.decoder import DecoderFactory
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _benchlog import ks_log
 from _child import mb, run_child
 from confaudit.logs import records as rec
 from confaudit.maths.closedloop import closed_loop
 from confaudit.model.file import bundled_model_path, load_model
-from confaudit.workflows.record import record
 
 BASELINE_SAMPLES = 20_000
 TARGET_RATE = 2_000_000
@@ -51,15 +51,6 @@ TARGET_READ_RATIO = 3.0
 TARGET_RSS = 400 * 2**20
 TARGET_FLAT = 0.20
 TARGET_SPEEDUP = 50.0
-
-
-def ks_log(samples: int, folder: Path) -> Path:
-    log = folder / f"ks-{samples}.mcap"
-    if not log.exists():
-        t = time.perf_counter()
-        record(load_model(bundled_model_path("three-tank-KS")), log, steps=samples, seed=1)
-        print(f"recorded {log} ({samples:,} samples) in {time.perf_counter() - t:.1f} s")
-    return log
 
 
 def read_decompress(path: Path) -> float:
@@ -130,7 +121,7 @@ def main() -> None:
     rows = {}
     try:
         for n in args.samples:
-            log = ks_log(n, folder)
+            log, _ = ks_log(n, folder)
             times, peak = audit(log, args.runs)
             reads = [read_decompress(log) for _ in range(args.runs)]
             rows[n] = (statistics.median(times), times, peak, statistics.median(reads))

@@ -19,8 +19,8 @@ import tempfile
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _benchlog import ks_log
 from _child import mb, run_child
-from bench_audit import ks_log
 
 
 def main() -> None:
@@ -39,7 +39,7 @@ def main() -> None:
     rows = []
     try:
         for n in sizes:
-            log = ks_log(n, folder)
+            log, _ = ks_log(n, folder)
             exe = [
                 sys.executable,
                 "-m",

@@ -9,6 +9,7 @@ from typing import Any
 from confaudit.cli._access import access_request, add_access_options
 from confaudit.cli._channels import add_channel_options, selection
 from confaudit.cli._progress import progress_bar
+from confaudit.cli._segments import EXIT_CANNOT_ANSWER, add_segment_options, segment_options
 from confaudit.cli.check import add_attacker_model_option, add_theory_options, theory_options
 
 EXIT_LEAK = 3
@@ -46,6 +47,7 @@ def register(sub: Any) -> None:
     p.add_argument("--model", help="model file (default: the log's model.toml attachment)")
     add_attacker_model_option(p)
     add_channel_options(p, window=True)
+    add_segment_options(p)
     p.add_argument("--estimators", action=_EstimatorsOption)
     p.add_argument(
         "--cross-check",
@@ -108,10 +110,12 @@ def register(sub: Any) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from confaudit.audit.core import AuditOptions
+    from confaudit.audit.segmented import CannotAnswer
     from confaudit.maths.estimators.replay import parse_estimators
     from confaudit.outputs.text import audit_summary
-    from confaudit.workflows.audit_file import audit_file, load_audit_model
+    from confaudit.workflows.audit_file import load_audit_model
     from confaudit.workflows.audit_outputs import AuditOutputs, write_audit_outputs
+    from confaudit.workflows.segments import audit_segments
 
     options = AuditOptions(
         theory=theory_options(args),
@@ -140,10 +144,11 @@ def run(args: argparse.Namespace) -> int:
                 if bar is not None and task is not None:
                     bar.update(task, completed=done, total=total)
 
-            result = audit_file(
+            result = audit_segments(
                 args.log,
                 model=model,
                 selection=selection(args),
+                segment_options=segment_options(args),
                 options=options,
                 attacker=attacker,
                 tap=stream,
@@ -153,6 +158,10 @@ def run(args: argparse.Namespace) -> int:
                 # the JSON alone needs no traces: only a report or a lean .rrd draws them
                 traces=outputs.report is not None or (outputs.rrd is not None and stream is None),
             )
+        if isinstance(result, CannotAnswer):
+            if stream is not None:
+                stream.abandon()
+            return _cannot_answer(result, outputs, args.force)
         written = write_audit_outputs(result, outputs, stream)
     except BaseException:
         if stream is not None:
@@ -172,6 +181,17 @@ def run(args: argparse.Namespace) -> int:
     if args.fail_on_mismatch and result.consistency.passed is False:
         return EXIT_MISMATCH
     return EXIT_LEAK if args.fail_on_leak and result.leaks_against(args.against) else 0
+
+
+def _cannot_answer(result: Any, outputs: Any, force: bool) -> int:
+    from confaudit.outputs.segments_text import cannot_answer_summary
+    from confaudit.workflows.audit_outputs import write_cannot_answer
+
+    print(cannot_answer_summary(result))
+    skipped = write_cannot_answer(result, outputs, force=force)
+    if skipped:
+        print(f"not written (no audit to show): {', '.join(str(p) for p in skipped)}")
+    return EXIT_CANNOT_ANSWER
 
 
 def _path(arg: str | None) -> Path | None:

@@ -23,9 +23,10 @@ from confaudit._files import read_regular
 from confaudit._validate import FloatArray, as_matrix
 from confaudit.errors import ModelError
 from confaudit.limits import MAX_MODEL_BYTES, check_model_bytes, check_sample_time
+from confaudit.model.actuator_limits import parse_actuator_limits
 from confaudit.model.records import Controller, Model, Plant, observer_based_controller, zoh
 
-_TOP_KEYS = ("name", "sample_time", "plant", "controller")
+_TOP_KEYS = ("name", "sample_time", "plant", "controller", "actuator_limits")
 _PLANT_KEYS = ("A", "B", "C", "Sigma_w", "Sigma_v", "continuous", "outputs", "inputs")
 _CONTROLLER_KEYS = ("A", "B", "C", "D", "K", "L", "Sigma_nu", "y_offset", "state_basis")
 
@@ -68,7 +69,10 @@ def model_from_mapping(doc: Mapping[str, Any]) -> Model:
     if "controller" not in doc:
         raise ModelError("controller: missing (the [controller] table is required)")
     controller = _controller(_table(doc, "controller"), plant)
-    return Model(doc["sample_time"], controller, plant, name)
+    limits = None
+    if "actuator_limits" in doc:
+        limits = parse_actuator_limits(doc["actuator_limits"], controller.n_u)
+    return Model(doc["sample_time"], controller, plant, name, actuator_limits=limits)
 
 
 def dumps_model(model: Model, header: str | None = None) -> str:
@@ -102,6 +106,8 @@ def dumps_model(model: Model, header: str | None = None) -> str:
         lines.append(f"y_offset = [{', '.join(repr(float(v)) for v in c.y_offset)}]")
     if c.state_basis != "model":
         lines.append(f'state_basis = "{c.state_basis}"')
+    if model.actuator_limits is not None:
+        lines += ["", *model.actuator_limits.to_toml_lines()]
     return "\n".join(lines) + "\n"
 
 
@@ -216,6 +222,18 @@ def same_model(a: Model, b: Model) -> bool:
         (getattr(a.controller, k), getattr(b.controller, k))
         for k in ("A", "B", "C", "D", "Sigma_nu", "y_offset")
     ]
+    la, lb = a.actuator_limits, b.actuator_limits
+    if (la is None) != (lb is None):
+        return False
+    if (
+        la is not None
+        and lb is not None
+        and not all(
+            np.array_equal(x, y, equal_nan=True)
+            for x, y in ((la.lower, lb.lower), (la.upper, lb.upper))
+        )
+    ):
+        return False
     for x, y in pairs:
         if (x is None) != (y is None):
             return False

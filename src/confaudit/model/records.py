@@ -31,6 +31,7 @@ from confaudit.limits import MAX_ENTRY, check_sample_time
 from confaudit.model._display import html_block, num, text_repr
 
 if TYPE_CHECKING:
+    from confaudit.model.actuator_limits import ActuatorLimits
     from confaudit.model.statespace import SystemLike
 
 
@@ -183,6 +184,8 @@ class Model:
     controller: Controller
     plant: Plant | None = None
     name: str | None = field(default=None)
+    #: The ``[actuator_limits]`` table (:mod:`confaudit.model.actuator_limits`), or None.
+    actuator_limits: ActuatorLimits | None = field(default=None, kw_only=True)
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "sample_time", check_sample_time(self.sample_time))
@@ -229,7 +232,13 @@ class Model:
 
     def with_controller(self, controller: Controller, name: str | None = None) -> Model:
         """The same loop with another controller (e.g. with a defence ``Sigma_nu``)."""
-        return Model(self.sample_time, controller, self.plant, self.name if name is None else name)
+        return Model(
+            self.sample_time,
+            controller,
+            self.plant,
+            self.name if name is None else name,
+            actuator_limits=self.actuator_limits,
+        )
 
     @classmethod
     def from_statespace(

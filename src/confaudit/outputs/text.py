@@ -21,6 +21,7 @@ from confaudit.maths.theory import verdict_label as verdict_label
 from confaudit.model.channels import channel_names
 from confaudit.outputs._format import count, num
 from confaudit.outputs.attacker_text import attacker_line, stronger_lines
+from confaudit.outputs.segments_text import segments_lines
 
 if TYPE_CHECKING:
     from confaudit.audit.core import AuditResult
@@ -157,6 +158,7 @@ def audit_summary(result: AuditResult) -> str:
         f"{a.log_path}: {log.samples} samples at Ts = {log.sample_time:g} s "
         f"(model: {a.model.name or 'unnamed'}, from {a.model_source})",
         _verdict_line(a),
+        *([] if a.segments is None else segments_lines(a.segments)),
         *_attacker_line(a),
         f"  rho(Ac) = {th.controller_spectral_radius:.6g}, "
         f"rho(Az') = {num(th.closed_loop_spectral_radius, '.6g')}, "

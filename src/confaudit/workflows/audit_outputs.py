@@ -18,6 +18,7 @@ from typing import TYPE_CHECKING, Literal
 
 from confaudit import _atomic, _files
 from confaudit.audit.core import AuditResult
+from confaudit.audit.segmented import CannotAnswer
 from confaudit.errors import OutputError
 from confaudit.maths.estimators import registry
 
@@ -164,3 +165,13 @@ def write_audit_outputs(
 
         write_foxglove_layout(result, outputs.foxglove_layout)
     return WrittenOutputs(outputs.json, report, outputs.rrd, outputs.mcap, outputs.foxglove_layout)
+
+
+def write_cannot_answer(
+    result: CannotAnswer, outputs: AuditOutputs, *, force: bool = True
+) -> tuple[Path, ...]:
+    """Write the JSON of a log that cannot answer; the outputs that draw an audit (report,
+    ``.rrd``, MCAP, layout) have nothing to draw and are not written: they are returned."""
+    if outputs.json is not None:
+        _atomic.write_text(outputs.json, json.dumps(result.to_json(), indent=2) + "\n", force=force)
+    return tuple(p for p in outputs.paths() if p != outputs.json)

@@ -1,0 +1,138 @@
+"""Audit the part of a log where the loop is the model, or say that the log cannot answer.
+
+One read of the log (in memory) finds the samples where the controller is inactive
+(``--active TOPIC:FIELD`` zero, ``--inactive TOPIC:FIELD`` nonzero), saturated or holds its output still
+(:func:`confaudit.maths.segments.find_segments`, with the model file's
+``[actuator_limits]``); the audit then reads the longest remaining segment alone, as a
+time window of the log, and its result carries the segments. When that segment is too
+short, the answer is :class:`~confaudit.audit.segmented.CannotAnswer`. A log with neither
+an actuator nor an activity flag has nothing to segment and is audited whole. No
+mathematics.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass, replace
+from typing import Any
+
+from confaudit.audit.core import AuditResult
+from confaudit.audit.segmented import CannotAnswer
+from confaudit.logs.active import active_on_grid
+from confaudit.logs.assemble import window
+from confaudit.logs.read import LogData, TopicField
+from confaudit.maths.segments import MIN_ACTIVE_FRACTION, Segmentation, find_segments
+from confaudit.model.records import Model
+from confaudit.workflows.audit_file import (
+    Selection,
+    _recheck,
+    audit_file,
+    model_from_log,
+    read_for_model,
+)
+
+
+@dataclass(frozen=True)
+class SegmentOptions:
+    """How to segment a log: the activity flags, the least active fraction, or not at all.
+
+    A sample is active when every ``active`` flag is nonzero and every ``inactive`` flag
+    is zero there.
+    """
+
+    active: tuple[TopicField, ...] = ()
+    inactive: tuple[TopicField, ...] = ()
+    min_active: float = MIN_ACTIVE_FRACTION
+    #: Audit every sample as before, looking for no segment.
+    whole_log: bool = False
+
+
+@dataclass(frozen=True)
+class Segmented:
+    """A log's segments, the model chosen for it and the selection of the audited part."""
+
+    model: Model
+    model_source: str
+    log: LogData
+    segments: Segmentation
+    selection: Selection | None  # None: the log cannot answer
+
+
+def segment_log(
+    path: str | os.PathLike[str],
+    model: tuple[Model, str] | None,
+    sel: Selection,
+    opts: SegmentOptions,
+) -> Segmented | None:
+    """The segments of the log at ``path`` within ``sel``'s window, or ``None`` when there
+    is nothing to segment (``opts.whole_log``, or no actuator and no activity flag)."""
+    if opts.whole_log:
+        return None
+    p = str(path)
+    whole = replace(sel, start=None, end=None)
+    if model is None:
+        log = read_for_model(path, None, whole)
+        chosen, source = model_from_log(log, p)
+        log = _recheck(path, log, chosen, whole)
+    else:
+        chosen, source = model
+        log = read_for_model(path, chosen, whole)
+    if log.u is None and not (opts.active or opts.inactive):
+        return None
+    ts = log.sample_time
+    lo, hi = window(sel.start, sel.end, ts, log.samples)
+    flag = None
+    for tf, wanted in [(tf, True) for tf in opts.active] + [(tf, False) for tf in opts.inactive]:
+        on = active_on_grid(
+            path, tf, t0_ns=log.t0_ns, sample_time=ts, samples=log.samples, clock=sel.clock
+        )[lo:hi]
+        on = on if wanted else ~on
+        flag = on if flag is None else flag & on
+    flags = [str(tf) for tf in opts.active] + [f"not {tf}" for tf in opts.inactive]
+    lim = chosen.actuator_limits
+    use_limits = lim is not None and log.u is not None and lim.n_u == log.u.shape[1]
+    seg = find_segments(
+        hi - lo,
+        None if log.u is None else log.u[lo:hi],
+        flag,
+        lower=lim.lower if use_limits and lim is not None else None,
+        upper=lim.upper if use_limits and lim is not None else None,
+        min_active=opts.min_active,
+    )
+    seg = replace(
+        seg,
+        t0_ns=log.t0_ns + round(lo * ts * 1e9),
+        sample_time=ts,
+        active_flag=" and ".join(flags) or None,
+    )
+    audited = None
+    if seg.audited is not None:
+        a, b = seg.audited
+        # a quarter sample inside the grid points: the window's rounding keeps [a, b)
+        audited = replace(sel, start=(lo + a - 0.25) * ts, end=(lo + b - 0.75) * ts)
+    return Segmented(chosen, source, log, seg, audited)
+
+
+def audit_segments(
+    path: str | os.PathLike[str],
+    *,
+    model: tuple[Model, str] | None = None,
+    selection: Selection | None = None,
+    segment_options: SegmentOptions | None = None,
+    **audit_kwargs: Any,
+) -> AuditResult | CannotAnswer:
+    """:func:`~confaudit.workflows.audit_file.audit_file` on the longest segment where the
+    loop is the model (the whole log when nothing is excluded), its result carrying the
+    segments; :class:`CannotAnswer` when that segment is too short. ``audit_kwargs`` are
+    :func:`audit_file`'s."""
+    sel = selection or Selection()
+    found = segment_log(path, model, sel, segment_options or SegmentOptions())
+    if found is None:
+        return audit_file(path, model=model, selection=sel, **audit_kwargs)
+    if found.selection is None:
+        info = found.log.info
+        return CannotAnswer(str(path), found.model, found.model_source, info, found.segments)
+    chosen = (found.model, found.model_source)
+    narrowed = sel if found.segments.whole_log else found.selection
+    result = audit_file(path, model=chosen, selection=narrowed, **audit_kwargs)
+    return replace(result, segments=found.segments)

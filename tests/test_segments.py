@@ -195,6 +195,8 @@ def test_find_segments_priorities_and_detected_limits() -> None:
     u2[25] = np.nan
     u2[26:40] = 1.0
     assert find_segments(300, u2).whole_log
+    # nothing excluded: the whole log, however short
+    assert find_segments(30, rng.normal(size=(30, 1))).audited == (0, 30)
     with pytest.raises(ModelError, match="fraction"):
         find_segments(10, min_active=1.5)
 
@@ -215,3 +217,22 @@ def test_actuator_limits_in_the_model_file() -> None:
     ):
         with pytest.raises(ModelError, match=match):
             loads_model(base + f"\n[actuator_limits]\n{bad}\n")
+
+
+def test_identify_reads_the_armed_segment_and_refuses_too_little(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    args = ["identify", str(ULOG), "--measurement", "sensor_combined:gyro_rad[0]"]
+    args += ["--actuator", "actuator_controls_0:control[0]", "--from-io", "--order", "1"]
+    args += ["-o", str(tmp_path / "id.toml"), "--active", "actuator_armed:armed"]
+    assert main([*args, "--json"]) == 0
+    doc = json.loads(capsys.readouterr().out)
+    seg = doc["segments"]
+    # disarmed at 25.829739 s of log time (actuator_armed's message), to the end
+    stop = round((25_829_739_000 - seg["t0_ns"]) / (seg["sample_time"] * 1e9))
+    assert (seg["audited"]["start"], seg["audited"]["stop"]) == (0, stop)
+    assert doc["samples"] == stop
+    (tmp_path / "id.toml").unlink()
+    rc = main([*args, "--inactive", "vehicle_land_detected:maybe_landed"])
+    assert rc == 6 and not (tmp_path / "id.toml").exists()
+    assert "cannot answer" in capsys.readouterr().out

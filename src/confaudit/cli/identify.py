@@ -10,6 +10,7 @@ import json
 from typing import TYPE_CHECKING, Any
 
 from confaudit.cli._channels import add_channel_options, selection
+from confaudit.cli._segments import EXIT_CANNOT_ANSWER, add_segment_options, segment_options
 from confaudit.cli._threads import single_threaded_blas
 
 if TYPE_CHECKING:
@@ -73,6 +74,7 @@ def register(sub: Any) -> None:
         "validate on the whole log, in-sample)",
     )
     add_channel_options(p, window=False)
+    add_segment_options(p)
     p.add_argument("--json", action="store_true", help="print the findings as JSON")
     p.add_argument("--force", action="store_true", help="overwrite MODEL.toml if it exists")
     p.set_defaults(func=run)
@@ -87,10 +89,12 @@ def run(args: argparse.Namespace) -> int:
     from confaudit._files import check_not_inputs
     from confaudit.errors import IdentificationError
     from confaudit.limits import MAX_DIMENSION
+    from confaudit.outputs.segments_text import segments_lines
     from confaudit.workflows.identify_fit import VALIDATION
     from confaudit.workflows.identify_io import IoIdentification, identify_io_log
     from confaudit.workflows.identify_log import identify_log
     from confaudit.workflows.import_ import parse_values
+    from confaudit.workflows.segments import segment_log
 
     check_not_inputs([("output", args.output)], [args.log, *([args.plant] if args.plant else [])])
     _atomic.check_writable(Path(args.output), force=args.force)  # fail before the work
@@ -103,6 +107,14 @@ def run(args: argparse.Namespace) -> int:
         what = "the order is chosen" if args.order is not None else "a validation part is held out"
         raise IdentificationError(f"{what} only when realizing from y and u", fix="from_io")
     chosen = selection(args)
+    seg = segment_log(args.log, None, chosen, segment_options(args), attachment=False)
+    if seg is not None and seg.selection is None:
+        print(f"{args.log}: cannot answer: {seg.segments.reason}; no model written")
+        for line in segments_lines(seg.segments):
+            print(line)
+        return EXIT_CANNOT_ANSWER
+    if seg is not None and not seg.segments.whole_log and seg.selection is not None:
+        chosen = seg.selection
     y_offset = parse_values(args.y_offset, "--y-offset") if args.y_offset else None
     found: LogIdentification | IoIdentification
     if args.from_io:
@@ -124,9 +136,12 @@ def run(args: argparse.Namespace) -> int:
             plant_model=args.plant,
         )
     _atomic.write_text(args.output, found.text(), force=args.force)
+    segments = {} if seg is None else {"segments": seg.segments.to_json()}
     if args.json:
-        print(json.dumps({**found.to_json(), "output": args.output}, indent=2))
+        print(json.dumps({**found.to_json(), **segments, "output": args.output}, indent=2))
         return 0
+    for line in [] if seg is None else segments_lines(seg.segments):
+        print(line)
     if isinstance(found, IoIdentification):
         note, basis = _realized(args.log, found), "; state basis: identified"
     else:

@@ -79,7 +79,8 @@ class Segmentation:
     active
         The maximal runs ``(start, stop)`` of samples that are not excluded.
     audited
-        The longest active run, or ``None`` when it is too short to answer (fewer than
+        The longest active run (the whole log when nothing is excluded), or ``None`` when
+        some run is excluded and the longest active one is too short to answer (fewer than
         :data:`MIN_SEGMENT_SAMPLES` samples or less than ``min_active`` of the log).
     min_active
         The least fraction of the log the audited run must hold.
@@ -250,7 +251,9 @@ def find_segments(
     active_runs = tuple(_true_runs(free))
     longest = max(active_runs, key=lambda r: (r[1] - r[0], -r[0]), default=None)
     audited = None
-    if longest is not None and longest[1] - longest[0] >= required_samples(samples, min_active):
+    if not excluded:  # the loop is the model throughout: how long a log is is not ours to judge
+        audited = (0, samples)
+    elif longest is not None and longest[1] - longest[0] >= required_samples(samples, min_active):
         audited = longest
     return Segmentation(samples, excluded, active_runs, audited, float(min_active), limits_from)
 

@@ -27,7 +27,7 @@ def segments_lines(seg: Segmentation) -> list[str]:
         where = ", ".join(f"{e.start * ts:g}-{(e.stop - 1) * ts:g} s" for e in runs[:4])
         more = f" and {len(runs) - 4} more" if len(runs) > 4 else ""
         why = {
-            "inactive": f"{seg.active_flag} says inactive",
+            "inactive": f"not active by {seg.active_flag}",
             "saturated": "u at a limit "
             + ("of the model file" if seg.limits_from == "model" else "(a constant extreme)"),
             "constant": "u held constant",

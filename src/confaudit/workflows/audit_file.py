@@ -151,18 +151,23 @@ def read_for_model(path: str | os.PathLike[str], model: Model | None, sel: Selec
     return log
 
 
-def read_streaming(path: str | os.PathLike[str], sel: Selection) -> LogData:
-    """:func:`read_for_model` without a model, by streaming passes where the file allows:
-    the memory of the arrays only, not of the file and its decoded chunks (at 10^6 samples
-    of a recorded log 0.3 GB instead of 0.9); a log that cannot be streamed is read into
-    memory."""
+def read_streaming(
+    path: str | os.PathLike[str], sel: Selection, model: Model | None = None
+) -> LogData:
+    """:func:`read_for_model` by streaming passes where the file allows: the memory of the
+    arrays only, not of the file and its decoded chunks (at 10^6 samples of a recorded log
+    0.3 GB instead of 0.9); a log that cannot be streamed is read into memory."""
     target = _stream_target(path, sel)
     if target is not None:
         try:
-            return read_streamed(target, **read_options(None, sel))
+            log = read_streamed(target, **read_options(model, sel))
         except NotStreamable:
             pass  # a log that cannot be read in order
-    return read_for_model(path, None, sel)
+        else:
+            if model is not None:
+                check_sample_time(log, model, str(path))
+            return log
+    return read_for_model(path, model, sel)
 
 
 def read_options(model: Model | None, sel: Selection) -> ReadOptions:

@@ -1,6 +1,6 @@
 """Audit the part of a log where the loop is the model, or say that the log cannot answer.
 
-One read of the log (in memory) finds the samples where the controller is inactive
+One read of the log (streamed where the file allows) finds the samples where the controller is inactive
 (``--active TOPIC:FIELD`` zero, ``--inactive TOPIC:FIELD`` nonzero), saturated or holds its output still
 (:func:`confaudit.maths.segments.find_segments`, with the model file's
 ``[actuator_limits]``); the audit then reads the longest remaining segment alone, as a
@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import os
 from dataclasses import dataclass, replace
+from pathlib import Path
 from typing import Any
 
 from confaudit.audit.core import AuditResult
@@ -25,10 +26,10 @@ from confaudit.maths.segments import MIN_ACTIVE_FRACTION, Segmentation, find_seg
 from confaudit.model.records import Model
 from confaudit.workflows.audit_file import (
     Selection,
-    _recheck,
     audit_file,
+    check_sample_time,
     model_from_log,
-    read_for_model,
+    read_streaming,
 )
 
 
@@ -49,10 +50,11 @@ class SegmentOptions:
 
 @dataclass(frozen=True)
 class Segmented:
-    """A log's segments, the model chosen for it and the selection of the audited part."""
+    """A log's segments, the model chosen for it (``None`` for an identification) and the
+    selection of the audited part."""
 
-    model: Model
-    model_source: str
+    model: Model | None
+    model_source: str | None
     log: LogData
     segments: Segmentation
     selection: Selection | None  # None: the log cannot answer
@@ -63,20 +65,34 @@ def segment_log(
     model: tuple[Model, str] | None,
     sel: Selection,
     opts: SegmentOptions,
+    *,
+    attachment: bool = True,
 ) -> Segmented | None:
     """The segments of the log at ``path`` within ``sel``'s window, or ``None`` when there
-    is nothing to segment (``opts.whole_log``, or no actuator and no activity flag)."""
+    is nothing to segment (``opts.whole_log``, or no actuator and no activity flag).
+
+    ``model`` ``None``: the log's ``model.toml`` attachment, or, with ``attachment``
+    false (an identification, which makes the model), none: limits are then detected.
+    """
     if opts.whole_log:
         return None
-    p = str(path)
+    p = str(Path(path))
     whole = replace(sel, start=None, end=None)
-    if model is None:
-        log = read_for_model(path, None, whole)
+    chosen: Model | None
+    source: str | None
+    if model is None and not attachment:
+        chosen, source = None, None
+        log = read_streaming(path, whole)
+    elif model is None:
+        log = read_streaming(path, whole)
         chosen, source = model_from_log(log, p)
-        log = _recheck(path, log, chosen, whole)
+        if not _fits(log, chosen):
+            log = read_streaming(path, whole, chosen)
     else:
         chosen, source = model
-        log = read_for_model(path, chosen, whole)
+        log = read_streaming(path, whole, chosen)
+    if chosen is not None:
+        check_sample_time(log, chosen, p)
     if log.u is None and not (opts.active or opts.inactive):
         return None
     ts = log.sample_time
@@ -89,7 +105,7 @@ def segment_log(
         on = on if wanted else ~on
         flag = on if flag is None else flag & on
     flags = [str(tf) for tf in opts.active] + [f"not {tf}" for tf in opts.inactive]
-    lim = chosen.actuator_limits
+    lim = None if chosen is None else chosen.actuator_limits
     use_limits = lim is not None and log.u is not None and lim.n_u == log.u.shape[1]
     seg = find_segments(
         hi - lo,
@@ -113,6 +129,16 @@ def segment_log(
     return Segmented(chosen, source, log, seg, audited)
 
 
+def _fits(log: LogData, model: Model) -> bool:
+    """The log was read with the widths the model needs (else it is read again with them)."""
+    c = model.controller
+    return (
+        log.y.shape[1] == c.n_y
+        and (log.xc is None or log.xc.shape[1] == c.n_c)
+        and (log.u is None or c.n_u is None or log.u.shape[1] == c.n_u)
+    )
+
+
 def audit_segments(
     path: str | os.PathLike[str],
     *,
@@ -129,10 +155,11 @@ def audit_segments(
     found = segment_log(path, model, sel, segment_options or SegmentOptions())
     if found is None:
         return audit_file(path, model=model, selection=sel, **audit_kwargs)
-    if found.selection is None:
-        info = found.log.info
-        return CannotAnswer(str(path), found.model, found.model_source, info, found.segments)
+    if found.model is None or found.model_source is None:  # not with an attachment asked for
+        return audit_file(path, model=model, selection=sel, **audit_kwargs)
     chosen = (found.model, found.model_source)
+    if found.selection is None:
+        return CannotAnswer(str(Path(path)), *chosen, found.log.info, found.segments)
     narrowed = sel if found.segments.whole_log else found.selection
     result = audit_file(path, model=chosen, selection=narrowed, **audit_kwargs)
     return replace(result, segments=found.segments)

@@ -74,7 +74,8 @@ def test_identifies_the_recorded_controller(
         header[0]
         == "# Identified by confaudit identify from ks.mcap (400 samples, Ts = 0.5 s from metadata)."
     )
-    assert "y_offset: none known, zero used." in header[-1]
+    assert "y_offset: none known, zero used." in header[-2]
+    assert header[-1].startswith("# simulation fit of u from y: 100.0 %, 100.0 % over the whole")
     m = loads_model(text)
     c, k = m.controller, model_ks.controller
     assert m.plant is None and m.sample_time == 0.5 and c.y_offset is None

@@ -214,3 +214,30 @@ def test_a_constant_u_on_the_validation_part_has_no_fit_and_says_so(tmp_path: Pa
     assert np.isnan(found.check.fit.fit[1]) and found.check.fit.fit[0] > 90.0
     assert found.check.to_json()["simulation_fit"][1] is None
     assert any(w.startswith("no fit for u[1]") for w in found.check.warnings())
+
+
+def test_the_least_squares_fit_to_xc_reports_the_free_run_fit_of_u(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """With ``xc`` and ``u`` logged, the least-squares identification is judged by the same
+    free run of ``u`` from ``y`` alone, in-sample (the regression used every sample)."""
+    ks = read_log(SAMPLES / "three-tank-KS.mcap")
+    assert ks.xc is not None and ks.u is not None
+    out = str(tmp_path / "m.toml")
+    code, doc, _ = _identify([str(SAMPLES / "three-tank-KS.mcap"), "-o", out], capsys)
+    assert code == 0 and doc["residual_output"] < 1e-10
+    assert doc["simulation_fit_in_sample"] and doc["validation_samples"] == [0, ks.samples]
+    assert min(doc["simulation_fit"]) > 99.0 and not doc["poor_fit"] and doc["warnings"] == []
+    # u from another run of the loop: y and xc still fit the state equation, u does not
+    other = read_log(SAMPLES / "three-tank-KU.mcap")
+    assert other.u is not None
+    log = tmp_path / "wrong-u.mcap"
+    with log.open("wb") as fh:
+        write_arrays(fh, {"y": ks.y, "xc": ks.xc, "u": other.u[: ks.samples]}, sample_time=0.5)
+    code, doc, _ = _identify([str(log), "-o", out], capsys)
+    assert code == 0 and doc["residual_state"] < 1e-10
+    assert doc["poor_fit"] and max(doc["simulation_fit"]) < POOR_FIT
+    assert any(w.startswith("poor fit") for w in doc["warnings"])
+    assert main(["identify", str(log), "-o", out, "--force"]) == 0
+    assert "warning: poor fit" in capsys.readouterr().out
+    assert "WARNING: poor fit" in Path(out).read_text()

@@ -23,12 +23,14 @@ from typing import Literal, get_args
 import numpy.typing as npt
 
 from confaudit.audit.core import AuditOptions, AuditResult, audit
+from confaudit.audit.segmented import CannotAnswer
 from confaudit.errors import ModelError, RecordError
 from confaudit.logs.logdata import Clock, LogData, TopicField, parse_topic_field
 from confaudit.logs.schemas import Encoding
 from confaudit.logs.write import WriteResult
 from confaudit.maths.estimators.replay import EstimatorName, parse_estimators
 from confaudit.maths.riccati import Backend
+from confaudit.maths.segments import MIN_ACTIVE_FRACTION
 from confaudit.maths.simulate import Block
 from confaudit.maths.simulate import simulate as _simulate
 from confaudit.maths.theory import TheoryOptions, TheoryResult
@@ -36,8 +38,9 @@ from confaudit.model import file
 from confaudit.model.channels import tap_spec
 from confaudit.model.records import Model
 from confaudit.workflows.access import AccessRequest, check_model
-from confaudit.workflows.audit_file import Selection, audit_file
+from confaudit.workflows.audit_file import Selection
 from confaudit.workflows.record import record as _record
+from confaudit.workflows.segments import SegmentOptions, audit_segments
 
 __all__ = [
     "EncodingName",
@@ -156,7 +159,11 @@ def audit_log(
     horizon: int = 10**6,
     backend: Backend = "numba",
     keep_traces: bool = False,
-) -> AuditResult:
+    active: str | Sequence[str] = (),
+    inactive: str | Sequence[str] = (),
+    min_active: float = MIN_ACTIVE_FRACTION,
+    whole_log: bool = False,
+) -> AuditResult | CannotAnswer:
     """Audit a log, as ``confaudit audit LOG`` does.
 
     Parameters
@@ -194,11 +201,18 @@ def audit_log(
         ``result.estimators[name].trace``, ``.error``, ...). By default the log streams
         past in bounded memory and the result holds the numbers and the decimated traces
         (``result.series``) only; the numbers are the same either way.
+    active, inactive, min_active, whole_log
+        Where the loop is the model (``--active``, ``--inactive``, ``--min-active``,
+        ``--whole-log``; docs/commands.md): ``TOPIC:FIELD`` flags, nonzero for active
+        (``active``) or inactive (``inactive``). The audit reads the longest segment where
+        the controller is active and its output neither at a limit nor held constant.
 
     Returns
     -------
-    AuditResult
-        The verdict beside what the log shows; ``to_json()`` is the ``--json`` output.
+    AuditResult or CannotAnswer
+        The verdict beside what the log shows (``result.segments``: the segments, when the
+        log was segmented); :class:`~confaudit.audit.segmented.CannotAnswer` when too
+        little of the log follows the model. ``to_json()`` is the ``--json`` output.
 
     Raises
     ------
@@ -223,8 +237,19 @@ def audit_log(
         access=_request(sensors, actuators, estimate, lag),
     )
     chosen = None if model is None else _model(model)
-    return audit_file(
-        path, model=chosen, selection=selection, options=options, keep_traces=keep_traces
+    segments = SegmentOptions(
+        active=_topics(active) or (),
+        inactive=_topics(inactive) or (),
+        min_active=min_active,
+        whole_log=whole_log,
+    )
+    return audit_segments(
+        path,
+        model=chosen,
+        selection=selection,
+        segment_options=segments,
+        options=options,
+        keep_traces=keep_traces,
     )
 
 

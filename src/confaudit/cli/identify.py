@@ -136,7 +136,8 @@ def run(args: argparse.Namespace) -> int:
             plant_model=args.plant,
         )
     _atomic.write_text(args.output, found.text(), force=args.force)
-    segments = {} if seg is None else {"segments": seg.segments.to_json()}
+    shown = seg is not None and not seg.segments.whole_log
+    segments = {"segments": seg.segments.to_json()} if seg is not None and shown else {}
     if args.json:
         print(json.dumps({**found.to_json(), **segments, "output": args.output}, indent=2))
         return 0
@@ -150,7 +151,7 @@ def run(args: argparse.Namespace) -> int:
     print(f"  rho(Ac)                            {rho:.6g}" + (" (stable)" if rho < 1 else ""))
     if note is not None:
         print(f"  note: {note}")
-    if isinstance(found, IoIdentification):
+    if found.check is not None:
         for line in found.check.lines():
             print(f"  {line}")
         for warning in found.check.warnings():

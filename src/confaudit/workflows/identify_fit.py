@@ -82,7 +82,7 @@ class FitCheck:
         f = self.fit
         fits = ", ".join("n/a" if np.isnan(v) else f"{v:.1f} %" for v in f.fit)
         if self.in_sample:
-            where = f"over the whole log (in-sample: --validation 0), samples [0, {self.samples})"
+            where = f"over the whole log (in-sample), samples [0, {self.samples})"
         else:
             where = (
                 f"on the last {self.validation:.0%} (samples [{self.split}, {self.samples})), "

@@ -11,6 +11,7 @@ The numerics are in :mod:`confaudit.maths.identify`; this module only wires file
 from __future__ import annotations
 
 import os
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -28,14 +29,25 @@ from confaudit.workflows._identify import (
     plant_to_merge,
 )
 from confaudit.workflows.audit_file import Selection, read_for_model
+from confaudit.workflows.identify_fit import FitCheck, check_fit
 
 __all__ = ["LogIdentification", "OffsetSource", "identify_log"]
 
 
+@dataclass(frozen=True, eq=False)
 class LogIdentification(Identified[Identification, OffsetSource]):
     """An identification run on a log, and the model it gives."""
 
     made_by = "Identified by confaudit identify"
+
+    #: With ``u`` in the log: how well the model, run free from ``y`` alone, reproduces it
+    #: (in-sample: the least squares used every sample, with the logged ``xc``).
+    check: FitCheck | None = None
+
+    def check_lines(self) -> list[str]:
+        if self.check is None:
+            return []
+        return [*self.check.lines()[:1], *(f"WARNING: {w}" for w in self.check.warnings())]
 
     def fit_lines(self) -> list[str]:
         r = self.result
@@ -75,6 +87,7 @@ class LogIdentification(Identified[Identification, OffsetSource]):
             "Cc": m(r.Cc),
             "Dc": m(r.Dc),
             "plant": self.plant_source,
+            **({} if self.check is None else self.check.to_json()),
         }
 
 
@@ -123,6 +136,17 @@ def identify_log(
             parameter="plant",
             fix="actuator",
         )
+    check = None
+    if log.u is not None and result.Cc is not None and result.Dc is not None:
+        # the regression saw xc at every sample; the free run sees y alone, as an audit does
+        check = check_fit(
+            log,
+            log.u,
+            (result.Ac, result.Bc, result.Cc, result.Dc, result.y_offset),
+            validation=0.0,
+            split=log.samples,
+            offset_estimated=source == "estimated",
+        )
     name = f"controller identified from {Path(path).name}"
     model, plant_source = model_of(ctrl, name, log, plant_of, plant_model)
-    return LogIdentification(str(path), log, result, source, model, plant_source)
+    return LogIdentification(str(path), log, result, source, model, plant_source, check)

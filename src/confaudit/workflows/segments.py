@@ -148,9 +148,9 @@ def audit_segments(
     **audit_kwargs: Any,
 ) -> AuditResult | CannotAnswer:
     """:func:`~confaudit.workflows.audit_file.audit_file` on the longest segment where the
-    loop is the model (the whole log when nothing is excluded), its result carrying the
-    segments; :class:`CannotAnswer` when that segment is too short. ``audit_kwargs`` are
-    :func:`audit_file`'s."""
+    loop is the model, its result carrying the segments (the plain audit of the log when
+    nothing is excluded); :class:`CannotAnswer` when that segment is too short.
+    ``audit_kwargs`` are :func:`audit_file`'s."""
     sel = selection or Selection()
     found = segment_log(path, model, sel, segment_options or SegmentOptions())
     if found is None:
@@ -160,6 +160,7 @@ def audit_segments(
     chosen = (found.model, found.model_source)
     if found.selection is None:
         return CannotAnswer(str(Path(path)), *chosen, found.log.info, found.segments)
-    narrowed = sel if found.segments.whole_log else found.selection
-    result = audit_file(path, model=chosen, selection=narrowed, **audit_kwargs)
+    if found.segments.whole_log:  # the audit of the log as it is, as without segments
+        return audit_file(path, model=chosen, selection=sel, **audit_kwargs)
+    result = audit_file(path, model=chosen, selection=found.selection, **audit_kwargs)
     return replace(result, segments=found.segments)

@@ -191,3 +191,72 @@ def test_the_replay_and_divergence_do_not_depend_on_the_blocks(
         return res.consistency.to_json(), res.estimators["replica"].diverged_at
 
     assert fed(block) == fed(N)
+
+
+@pytest.fixture(scope="module")
+def ks_xc_log(ks_log: tuple[Path, Any]) -> Path:
+    """The same run with the controller state logged as well."""
+    log, run = ks_log
+    path = log.with_name("ks-yxcu.mcap")
+    model = load_model(bundled_model_path("three-tank-KS"))
+    with open(path, "wb") as fh:
+        write_arrays(fh, {"y": run.y, "xc": run.xc, "u": run.u}, sample_time=0.5, model=model)
+    return path
+
+
+def test_with_xc_logged_a_wrong_output_equation_fails_on_u(
+    ks_log: tuple[Path, Any], ks_xc_log: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """The controller equation tests xc's update only: with Cc doubled it holds, and the
+    replica's replay of u, 2 Cc x^c against Cc xc (Dc = 0), is what finds the model wrong."""
+    _, run = ks_log
+    c = load_model(bundled_model_path("three-tank-KS")).controller
+    right = tmp_path / "right-xc.toml"
+    save_model(Model(0.5, Controller(c.A, c.B, c.C, c.D), name="controller only"), right)
+    rc, doc, _ = _audit(ks_xc_log, right, tmp_path, capsys)
+    assert rc == 0 and doc["model_matches_log"] is True
+    assert doc["consistency"]["method"] == "controller-equation"
+    rep = doc["consistency"]["actuator_replay"]
+    assert rep["passed"] is True and rep["relative_error"] < 1e-9
+    wrong = tmp_path / "wrong-c.toml"
+    save_model(Model(0.5, Controller(c.A, c.B, np.array(c.C) * 2.0, c.D), name="c doubled"), wrong)
+    rc, doc, text = _audit(ks_xc_log, wrong, tmp_path, capsys)
+    assert rc == 4 and doc["model_matches_log"] is False
+    con = doc["consistency"]
+    assert con["method"] == "controller-equation" and con["statistic"] < 1e-9
+    # the reference: the replica forgot its initial error, so u^ = 2 u over the tail
+    u = np.asarray(run.u)[N - N // 10 :]
+    want = float(np.sqrt(np.sum((u - 2.0 * u) ** 2) / np.sum(u**2)))
+    assert con["actuator_replay"]["relative_error"] == pytest.approx(want, rel=1e-6)
+    assert "NOT TRUSTED: the model does not reproduce the logged u" in text
+    # the replica's state error is still measured against the logged xc
+    assert doc["estimators"]["replica"]["final_error_rms"] < 1e-9
+    _same_both_ways(ks_xc_log, wrong)
+
+
+def test_an_attacker_model_audit_tests_the_truth_on_u(
+    ks_log: tuple[Path, Any], tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """With ``--attacker-model`` the consistency test is the true model's: its replica's
+    replay of u is part of it, as in a plain audit (the same figures)."""
+    log, _ = ks_log
+    full = load_model(bundled_model_path("three-tank-KS"))
+    c = full.controller
+    bad = tmp_path / "truth-wrong.toml"
+    save_model(Model(0.5, Controller(c.A, np.array(c.B) * 2.0, c.C, c.D), plant=full.plant), bad)
+    right = tmp_path / "truth-right.toml"
+    save_model(full, right)
+    for truth, passed in ((right, True), (bad, False)):
+        out = tmp_path / f"att-{truth.stem}.json"
+        args = ["audit", str(log), "--model", str(truth), "--attacker-model", "three-tank-KS"]
+        rc = main([*args, "--json", str(out), "--fail-on-mismatch", "--horizon", "20000"])
+        doc = json.loads(out.read_text())
+        rep = doc["consistency"]["actuator_replay"]
+        assert rep is not None and rep["passed"] is passed
+        assert (rc == 4) is not passed
+        if not passed:
+            assert doc["model_matches_log"] is False
+        plain = tmp_path / f"plain-{truth.stem}.json"
+        main(["audit", str(log), "--model", str(truth), "--json", str(plain), "--horizon", "20000"])
+        assert rep == json.loads(plain.read_text())["consistency"]["actuator_replay"]
+    capsys.readouterr()

@@ -333,6 +333,9 @@ class Analyser:
         prior = theory.prior_trace
         threshold = None if prior is None else theory.options.epsilon * prior
         self.actuator = not self.compare and has_u and c.C is not None and c.D is not None
+        # with xc compared, the replica still replays u: the controller equation tests the
+        # state update, the replay the output equation u = Cc xc + Dc y as well
+        self.replay_u = self.compare and has_u and c.C is not None and c.D is not None
         self.per: dict[EstimatorName, _Estimator] = {}
         for name, stepper in self.steppers.items():
             self.per[name] = _Estimator(
@@ -340,11 +343,13 @@ class Analyser:
                 traces=_Traces(name, self.edges, self.log_edges, tap, decimate),
                 tail=TailSummary(tail_start) if self.compare else None,
                 leak=LeakTime(threshold) if self.compare else None,
-                actuator_tail=TailSummary(tail_start) if self.actuator else None,
+                actuator_tail=TailSummary(tail_start)
+                if self.actuator or (self.replay_u and name == REPLICA)
+                else None,
                 nis=MeanOf() if stepper.predictor else None,
                 carry=_Carry() if stepper.delay else None,
                 actuator_fit=TailFit(tail_start, c.n_u or 0)
-                if self.actuator and name == REPLICA
+                if (self.actuator or self.replay_u) and name == REPLICA
                 else None,
             )
         self.log_traces = _Traces("log", self.edges, self.log_edges, tap, decimate)
@@ -479,7 +484,9 @@ class Analyser:
             tr.add("error_norm", norm, k0, log_axis=True)
             if self.keep_traces:
                 est.kept_error.append(e)
-        elif self.actuator and u is not None:
+        # through u: the errors themselves (no xc), or the replica's replay beside them
+        replay = xc is not None and est.actuator_tail is not None
+        if u is not None and (replay or (xc is None and self.actuator)):
             c = self.model.controller
             assert c.C is not None and c.D is not None and est.actuator_tail is not None
             hat = np.array(xc_hat)
@@ -488,22 +495,27 @@ class Analyser:
             C, D = np.array(c.C), np.array(c.D)
             actuator_rows(C, D, self.y0, y, u, hat, act)
             norm_rows(act, norm)
-            if fresh:
-                ref = np.empty(b)
-                norm_rows(u, ref)
-                grown = est.growth.add(norm, ref)
-                if 0 <= grown < inf_from:
-                    est.diverged_at = k0 + grown
-                    hat[grown:] = np.inf
-                    actuator_rows(C, D, self.y0, y, u, hat, act)
-                    norm_rows(act, norm)
-            est.actuator_tail.add(act, u, k0)
-            if est.actuator_fit is not None:
-                est.actuator_fit.add(act, u, k0)
-            tr.add("actuator_error", act, k0)
-            tr.add("actuator_norm", norm, k0, log_axis=True)
-            if self.keep_traces:
-                est.kept_actuator.append(act)
+            if replay:  # the state's error traced and tested for growth above
+                est.actuator_tail.add(act, u, k0)
+                if est.actuator_fit is not None:
+                    est.actuator_fit.add(act, u, k0)
+            else:
+                if fresh:
+                    ref = np.empty(b)
+                    norm_rows(u, ref)
+                    grown = est.growth.add(norm, ref)
+                    if 0 <= grown < inf_from:
+                        est.diverged_at = k0 + grown
+                        hat[grown:] = np.inf
+                        actuator_rows(C, D, self.y0, y, u, hat, act)
+                        norm_rows(act, norm)
+                est.actuator_tail.add(act, u, k0)
+                if est.actuator_fit is not None:
+                    est.actuator_fit.add(act, u, k0)
+                tr.add("actuator_error", act, k0)
+                tr.add("actuator_norm", norm, k0, log_axis=True)
+                if self.keep_traces:
+                    est.kept_actuator.append(act)
         if out.nis is not None:
             assert est.nis is not None and out.sigma_c_diag is not None
             assert out.innovation is not None and out.z is not None
@@ -596,7 +608,10 @@ class Analyser:
             name=name,
             predictor=predictor,
             summary=est.tail.result() if est.tail is not None else ErrorSummary(None, None, 0),
-            actuator_summary=None if est.actuator_tail is None else est.actuator_tail.result(),
+            # beside a compared xc the replay of u is the consistency test's, not an error
+            actuator_summary=None
+            if est.actuator_tail is None or self.compare
+            else est.actuator_tail.result(),
             observed_leak_time=observed,
             diverged_at=est.diverged_at,
             converged_at=None if stepped is None else stepped.converged_at,

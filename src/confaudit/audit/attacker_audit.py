@@ -23,7 +23,7 @@ from confaudit.errors import ModelError
 from confaudit.logs.logdata import LogData
 from confaudit.maths.access import AccessRequest
 from confaudit.maths.closedloop import ClosedLoop
-from confaudit.maths.estimators.registry import KALMAN, EstimatorName
+from confaudit.maths.estimators.registry import KALMAN, REPLICA, EstimatorName
 from confaudit.maths.estimators.replay import applicable_estimators, missing_samples
 from confaudit.maths.findings import Consistency
 from confaudit.maths.mismatch_access import judge_attacker_model
@@ -149,14 +149,14 @@ def _which(
 
 def _truth_consistency(model: Model, log: LogData, th: TheoryResult) -> Consistency:
     """The true model's consistency test against the log (its kalman's NIS, else the
-    controller equation on the logged ``xc``); ``th.closed`` is the true closed loop."""
-    kalman: tuple[EstimatorName, ...] = (
-        (KALMAN,) if KALMAN in applicable_estimators(model, th.closed) else ()
-    )
+    controller equation on the logged ``xc``), joined by its replica's replay of the
+    logged ``u`` as in a plain audit; ``th.closed`` is the true closed loop."""
+    possible = applicable_estimators(model, th.closed)
+    names: tuple[EstimatorName, ...] = tuple(n for n in (KALMAN, REPLICA) if n in possible)
     an = Analyser(
         model,
         replace(th, access=None),
-        AnalysisOptions(estimators=kalman),
+        AnalysisOptions(estimators=names),
         samples=log.samples,
         has_xc=log.xc is not None,
         has_u=log.u is not None,

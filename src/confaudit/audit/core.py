@@ -205,7 +205,7 @@ class AuditResult:
     #: ``--attacker-model``: where the attacker's own model came from.
     attacker_source: str | None = None
     #: Where the loop is not the model (:mod:`confaudit.maths.segments`): the audit read
-    #: ``segments.audited`` alone; ``None`` when the log was not segmented.
+    #: ``segments.audited`` alone; ``None`` when nothing was left out.
     segments: Segmentation | None = None
 
     @property

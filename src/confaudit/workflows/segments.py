@@ -1,7 +1,8 @@
 """Audit the part of a log where the loop is the model, or say that the log cannot answer.
 
-One read of the log (streamed where the file allows) finds the samples where the controller is inactive
-(``--active TOPIC:FIELD`` zero, ``--inactive TOPIC:FIELD`` nonzero), saturated or holds its output still
+One read of the log (streamed where the file allows) finds the samples where the
+controller is inactive (``--active TOPIC:FIELD`` zero, ``--inactive TOPIC:FIELD``
+nonzero), saturated or holds its output still
 (:func:`confaudit.maths.segments.find_segments`, with the model file's
 ``[actuator_limits]``); the audit then reads the longest remaining segment alone, as a
 time window of the log, and its result carries the segments. When that segment is too
@@ -44,7 +45,7 @@ class SegmentOptions:
     active: tuple[TopicField, ...] = ()
     inactive: tuple[TopicField, ...] = ()
     min_active: float = MIN_ACTIVE_FRACTION
-    #: Audit every sample as before, looking for no segment.
+    #: Audit every sample, looking for no segment.
     whole_log: bool = False
 
 

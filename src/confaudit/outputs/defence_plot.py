@@ -11,6 +11,7 @@ from collections.abc import Sequence
 
 from confaudit import _atomic
 from confaudit.errors import OutputError
+from confaudit.maths.defence.against import AgainstResult
 from confaudit.maths.defence.design import DefenceResult
 
 
@@ -45,5 +46,33 @@ def plot_sweep(
     ax2.set_ylabel("residual ratio tr Σc∞ / tr Σ̃0,c")
     ax2.grid(True, which="both", alpha=0.3)
     ax2.legend()
+    with _atomic.atomic_path(target, force=force) as tmp:
+        fig.savefig(tmp, format="png", dpi=120)
+
+
+def plot_against(
+    results: Sequence[AgainstResult], target: str | os.PathLike[str], *, force: bool = True
+) -> None:
+    """The chosen attacker's error against ``gamma_p``: the design against it beside the
+    paper's design (Proposition 5) at the same budget."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    if not results:
+        raise OutputError(f"{target}: nothing to plot (empty sweep)")
+    g = [r.options.gamma_p for r in results]
+    fig = Figure(figsize=(6.4, 4.0), layout="constrained")
+    FigureCanvasAgg(fig)
+    ax = fig.subplots()
+    label = results[0].access.label()
+    ax.loglog(g, [max(r.error_after, 1e-300) for r in results], "o-", label="designed against it")
+    if all(r.paper_error is not None for r in results):
+        paper = [max(float(r.paper_error or 0.0), 1e-300) for r in results]
+        ax.loglog(g, paper, "s--", label="the paper's design")
+    ax.set_xlabel("budget γp")
+    ax.set_ylabel("attacker's stationary error")
+    ax.set_title(label)
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend()
     with _atomic.atomic_path(target, force=force) as tmp:
         fig.savefig(tmp, format="png", dpi=120)

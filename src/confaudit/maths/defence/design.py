@@ -252,7 +252,8 @@ def psd_clip(M: FloatArray) -> tuple[FloatArray, FloatArray]:
     return frozen(0.5 * (out + out.T)), frozen(w)
 
 
-def _base_model(model: Model, existing: ExistingNoise) -> Model:
+def base_model(model: Model, existing: ExistingNoise) -> Model:
+    """``model`` as the design starts from it under the ``existing`` policy (or an error)."""
     c = model.controller
     if model.plant is None:
         raise DefenceError(
@@ -299,7 +300,7 @@ def design(model: Model, options: DefenceOptions) -> DefenceResult:
         ``refuse``), infeasible floor, solver failure, or an optimum that the Riccati
         recursion does not reproduce to ``options.rtol`` even with tightened tolerances.
     """
-    base = _base_model(model, options.existing)
+    base = base_model(model, options.existing)
     cl = closed_loop(base)
     if cl.Sigma0 is None:
         raise DefenceError(unstable_message(cl))

@@ -1,0 +1,177 @@
+"""``defend --against``: the design against a tapped attacker, its certificate, its options.
+
+The SDP's optimum is held to the tap recursion (the audit's own, independent of the SDP),
+to a plain Riccati loop written here over a one-parameter family of ``Sigma_nu`` that it
+must never lose to, and to a simulated log audited end to end.
+"""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from attacker_refs import measurement
+from confaudit.audit.core import AuditOptions
+from confaudit.cli import main
+from confaudit.maths.access import Access, AccessRequest, Estimate
+from confaudit.maths.closedloop import lyapunov
+from confaudit.maths.defence.against import NoNoiseHelps, design_against
+from confaudit.maths.defence.design import DefenceOptions
+from confaudit.maths.defence.tapped import Noise, attacker_error, base_tap_model, certificate
+from confaudit.maths.theory import TheoryOptions
+from confaudit.model.records import Controller, Model, Plant
+from confaudit.workflows.audit_file import audit_file
+from confaudit.workflows.record import record
+
+FILTER_U1 = Access((0, 1), (1,), Estimate.FILTER)
+
+
+def _plain_filter_error(model: Model, access: Access, steps: int = 4000) -> float:
+    """``tr`` of the stationary filter error on ``xc``: covariance loop, pinv, from Sigma0."""
+    ms = measurement(model, access.sensors, access.actuators)
+    A, Lx, H, Lv = ms.A, ms.Lx, ms.H, ms.Lv
+    Q, S, R = Lx @ Lx.T, Lx @ Lv.T, Lv @ Lv.T
+    P = ms.S0.copy()
+    for _ in range(steps):
+        Om = H @ P @ H.T + R
+        Oi = np.linalg.pinv(Om, rcond=1e-12, hermitian=True)
+        K = (A @ P @ H.T + S) @ Oi
+        P = A @ P @ A.T + Q - K @ (A @ P @ H.T + S).T
+        P = 0.5 * (P + P.T)
+    Om = H @ P @ H.T + R
+    Pf = P - P @ H.T @ np.linalg.pinv(Om, rcond=1e-12, hermitian=True) @ H @ P
+    return float(np.trace(Pf[ms.blk, ms.blk]))
+
+
+def _with_nu(model: Model, nu: np.ndarray) -> Model:
+    c = model.controller
+    return model.with_controller(Controller(c.A, c.B, c.C, c.D, nu, c.y_offset, c.state_basis))
+
+
+@pytest.fixture(scope="module")
+def ks_filter(model_ks):
+    return design_against(model_ks, DefenceOptions(gamma_p=10.0), FILTER_U1)
+
+
+def test_filter_design_is_reproduced_by_the_tap_recursion(ks_filter, model_ks) -> None:
+    r = ks_filter
+    assert r.sdp.status == "optimal" and r.sdp.lmi_residual < 1e-6
+    assert r.rel_diff <= 1e-5
+    assert r.error_after == pytest.approx(r.error_sdp, rel=1e-5)
+    assert r.cost <= 10.0 and r.cost == pytest.approx(10.0, rel=1e-6)
+    # the paper's design leaves this attacker almost nothing; this one keeps ~10
+    assert r.paper_error is not None and r.paper_error < 1e-3
+    assert r.error_after > 9.0
+    # the written model, judged afresh, and the plain loop agree
+    assert _plain_filter_error(r.model, FILTER_U1) == pytest.approx(r.error_after, rel=1e-6)
+
+
+def test_no_member_of_a_one_parameter_family_beats_the_sdp(ks_filter, model_ks) -> None:
+    """Rank-one ``Sigma_nu = c(t) v(t) v(t)^T`` on the budget, ``v`` rotating in the plane
+    of two coordinate axes, then two random planes: the plain loop's filter error."""
+    from confaudit.maths.closedloop import closed_loop
+
+    cl = closed_loop(model_ks)
+    n_c, n_x = cl.n_c, cl.n_x
+    Wo = lyapunov(np.asarray(cl.Az_prime).T, np.eye(cl.n_z), "Wo")
+    Wc = Wo[n_x:, n_x:]
+    rng = np.random.default_rng(5)
+    planes = [np.eye(n_c)[:, :2]] + [np.linalg.qr(rng.normal(size=(n_c, 2)))[0] for _ in range(2)]
+    best = 0.0
+    for E in planes:
+        for t in np.linspace(0.0, np.pi, 13):
+            v = E @ np.array([np.cos(t), np.sin(t)])
+            nu = np.outer(v, v) * (10.0 / float(v @ Wc @ v))
+            err = _plain_filter_error(_with_nu(model_ks, nu), FILTER_U1, 1500)
+            best = max(best, err)
+    assert best <= ks_filter.error_sdp * (1 + 1e-6)
+    assert best > 0.1 * ks_filter.error_sdp  # the family is a real competitor
+
+
+def test_partial_predictor_and_smoother_designs_are_verified(model_ks) -> None:
+    opts = DefenceOptions(gamma_p=1.0)
+    pred = design_against(model_ks, opts, Access((0,), (0, 1)), compare_paper=False)
+    assert pred.rel_diff <= 1e-5 and pred.error_after > pred.error_before
+    sm = design_against(
+        model_ks, opts, Access((0, 1), (1,), Estimate.SMOOTHER, 12), compare_paper=False
+    )
+    # lag 12 relaxed to the SDP's lag: the gap is bounded and small
+    assert sm.sdp.lag is not None and sm.sdp.lag < 12
+    assert sm.gap_bound is not None and 0.0 <= sm.gap_bound <= 1e-3 * sm.error_after
+    ref, _ = attacker_error(base_tap_model(sm.model, sm.access), sm.objective, 10**5)
+    assert ref == pytest.approx(sm.error_after, rel=1e-9)
+
+
+def _certified_loop() -> Model:
+    """Two states, two inputs, ``Cc = -K`` invertible and ``Dc = 0``: both actuator rows
+    reveal ``xc``; the controller already injects some noise."""
+    A = np.array([[0.9, 0.2], [0.0, 0.7]])
+    B = np.eye(2)
+    C = np.array([[1.0, 0.0], [0.5, 1.0]])
+    plant = Plant(A, B, C, 0.1 * np.eye(2), 0.05 * np.eye(2))
+    K = np.array([[0.4, 0.1], [0.0, 0.3]])
+    L = np.array([[0.3, 0.0], [0.1, 0.2]])
+    Ac = A - B @ K - L @ C
+    ctrl = Controller(Ac, L, -K, np.zeros((2, 2)), 0.2 * np.eye(2))
+    return Model(1.0, ctrl, plant, name="certified")
+
+
+def test_certificate_refuses_and_the_rank_argument_is_true() -> None:
+    m = _certified_loop()
+    access = Access((0,), (0, 1), Estimate.FILTER)
+    cert = certificate(base_tap_model(m, access))
+    assert cert.applies and cert.actuators == (0, 1) and cert.controller_rank == 2
+    with pytest.raises(NoNoiseHelps):
+        design_against(m, DefenceOptions(gamma_p=5.0, existing="add"), access)
+    # independently: a large Sigma_nu leaves the plain filter loop at zero error on xc
+    assert _plain_filter_error(_with_nu(m, 50.0 * np.eye(2)), access) < 1e-9
+    # one actuator row does not determine xc: no certificate
+    assert not certificate(base_tap_model(m, Access((0,), (0,), Estimate.FILTER))).applies
+
+
+def test_actuator_noise_option_is_verified() -> None:
+    m = _certified_loop()
+    access = Access((0,), (0, 1), Estimate.FILTER)
+    r = design_against(m, DefenceOptions(gamma_p=1.0), access, Noise.ACTUATOR)
+    assert r.rel_diff <= 1e-5 and r.error_before < 1e-9 < 1e-2 < r.error_after
+    assert r.cost == pytest.approx(1.0, rel=1e-6)  # the plant's E|x|^2 grows by gamma
+    assert r.plant_state_trace[1] - r.plant_state_trace[0] == pytest.approx(r.cost, rel=1e-6)
+
+
+def test_cli_prints_the_certificate_with_exit_6(tmp_path, capsys) -> None:
+    from confaudit.model.file import save_model
+
+    path = tmp_path / "certified.toml"
+    save_model(_certified_loop(), path)
+    args = ["defend", str(path), "--against", "filter", "--actuators", "all", "--gamma", "1"]
+    assert main([*args, "--add", "--json"]) == 6
+    doc = json.loads(capsys.readouterr().out)
+    assert doc["impossible"] is True and doc["certificate"]["noise_free_actuators"] == [0, 1]
+    assert doc["options"]["protect"]  # the minimal protect sets of exposure
+    eta = doc["options"]["actuator_noise"]
+    assert eta["verification"]["objective_rel_diff"] <= 1e-5
+    assert main([*args, "--add"]) == 6
+    assert "no controller-state noise can protect xc" in capsys.readouterr().out
+
+
+def test_defended_log_audited_end_to_end(ks_filter, tmp_path) -> None:
+    log = tmp_path / "ks-filter.mcap"
+    record(ks_filter.model, log, steps=30_000, seed=23)
+    res = audit_file(
+        log,
+        options=AuditOptions(
+            theory=TheoryOptions(horizon=20_000), access=AccessRequest("all", "1", "filter")
+        ),
+        keep_traces=True,
+    )
+    limit = res.theory.attacker_error_trace
+    assert limit == pytest.approx(ks_filter.error_after, rel=1e-6)
+    err = res.estimators["kalman"].error
+    sq = np.sum(err**2, axis=1)[500:]
+    sq = sq[np.isfinite(sq)]
+    n = sq.size // 50 * 50
+    se = float(sq[:n].reshape(50, -1).mean(axis=1).std(ddof=1) / np.sqrt(50))
+    assert abs(float(sq.mean()) - limit) <= 4 * se + 0.02 * limit
+    assert res.consistency.passed is True

@@ -19,6 +19,7 @@ from confaudit.maths.access import Access, AccessRequest, Estimate
 from confaudit.maths.closedloop import lyapunov
 from confaudit.maths.defence.against import NoNoiseHelps, design_against
 from confaudit.maths.defence.design import DefenceOptions
+from confaudit.maths.defence.sdp import Objective
 from confaudit.maths.defence.tapped import Noise, attacker_error, base_tap_model, certificate
 from confaudit.maths.theory import TheoryOptions
 from confaudit.model.records import Controller, Model, Plant
@@ -175,3 +176,41 @@ def test_defended_log_audited_end_to_end(ks_filter, tmp_path) -> None:
     se = float(sq[:n].reshape(50, -1).mean(axis=1).std(ddof=1) / np.sqrt(50))
     assert abs(float(sq.mean()) - limit) <= 4 * se + 0.02 * limit
     assert res.consistency.passed is True
+
+
+def test_cli_done_when_command(tmp_path, capsys) -> None:
+    out, png = tmp_path / "ks-filter.toml", tmp_path / "curve.png"
+    args = ["defend", "three-tank-KS.toml", "--against", "filter", "--actuators", "1"]
+    args += ["--gamma", "10", "-o", str(out), "--sweep", "1,10", "--plot", str(png), "--json"]
+    assert main(args) == 0
+    doc = json.loads(capsys.readouterr().out)
+    d = doc["design"]
+    assert doc["impossible"] is False and d["against"]["actuators"] == [1]
+    v = d["verification"]
+    assert v["objective_rel_diff"] <= 1e-5 and d["attacker_error"]["after"] > 9.0
+    assert [r["gamma_p"] for r in doc["sweep"]] == [1.0, 10.0]
+    assert all(r["attacker_error"] > 100 * r["paper_design_error"] for r in doc["sweep"])
+    assert png.read_bytes()[:4] == b"\x89PNG"
+    from confaudit.model.file import load_model
+
+    written = load_model(out)
+    obj = Objective(d["objective"])
+    again, _ = attacker_error(base_tap_model(written, FILTER_U1), obj, 10**5)
+    assert again == pytest.approx(v["objective_sdp"], rel=1e-5)
+
+
+def test_past_to_present_on_the_unstable_controller(model_ku) -> None:
+    from confaudit.maths.defence.against import past_to_present
+
+    p = past_to_present(model_ku, 1e-9, 10**6, max_lag=60)
+    assert p.lag is not None and p.smoother_error is not None and p.present_error is not None
+    assert p.smoother_error <= p.threshold
+    before, _ = attacker_error(
+        base_tap_model(model_ku, Access((0, 1), (), Estimate.SMOOTHER, p.lag - 1)),
+        Objective.CONTROLLER,
+        10**6,
+    )
+    assert before > p.threshold  # the least such lag
+    assert p.rho > 1 and p.amplification > p.rho ** (2 * p.lag) * 0.01
+    # carried to the present, the reconstruction is no better than the real-time filter
+    assert p.present_error >= p.filter_error * (1 - 1e-6)

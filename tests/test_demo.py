@@ -98,6 +98,10 @@ def test_beyond_the_paper_is_printed_and_holds(demo: tuple[Path, str]) -> None:
     assert any("smoother on the sensors alone" in ln and "0.336" in ln for ln in facts)
     md = (out / "demo.md").read_text()
     assert "## Beyond the paper" in md and "figures/beyond-exposure.png" in md
+    # the section ends with the fix: the design against the filter, K_U's recording
+    assert "### The fix" in md and "the paper's design at the same budget" in md
+    assert any("designed against the filter on every sensor + u[1]" in ln for ln in facts)
+    assert any("the past vs the present" in ln for ln in facts)
     assert (out / "figures" / "beyond-exposure.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     for name in ("ku-actuator-0", "ks-defended-10-filter-u1"):
         doc = json.loads((out / "beyond" / f"{name}.json").read_text())

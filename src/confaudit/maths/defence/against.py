@@ -366,3 +366,61 @@ def sweep_against(
     return [
         design_against(model, replace(options, gamma_p=g), access, noise, objective) for g in gammas
     ]
+
+
+@dataclass(frozen=True)
+class PastToPresent:
+    """What a recording's reconstruction of the past is worth now (every sensor tapped).
+
+    With every sensor known, ``xc(k+L) = Ac^L xc(k) + sum_j Ac^j (Bc y(k+L-1-j) + nu)``: an
+    error ``e`` on the smoothed past ``xc(k)`` becomes ``Ac^L e`` on the present, so the
+    present error from the past estimate is ``tr(Ac^L Ps Ac^L^T)`` (plus ``Sigma_nu``'s
+    share, none for an undefended controller), growing as ``rho(Ac)^(2L)``. ``lag`` is the
+    least lag at which the smoother's error is at most ``threshold`` (``None`` if none up
+    to ``max_lag``).
+    """
+
+    lag: int | None
+    smoother_error: float | None
+    present_error: float | None
+    amplification: float | None
+    filter_error: float
+    prior: float
+    rho: float
+    threshold: float
+
+
+def past_to_present(
+    model: Model, threshold_rtol: float, horizon: int, max_lag: int = 200
+) -> PastToPresent:
+    """The smallest lag at which the smoother on every sensor reconstructs ``xc`` to
+    ``threshold_rtol`` of the prior (bisection: the error is non-increasing in the lag),
+    and what that estimate is worth at the present (:class:`PastToPresent`)."""
+    n_y = model.controller.n_y
+    filt = Access(tuple(range(n_y)), (), Estimate.FILTER)
+    tm = base_tap_model(model, filt)
+    prior = tm.prior_trace
+    f_err, _ = attacker_error(tm, Objective.CONTROLLER, horizon)
+    Ac = np.asarray(model.controller.A)
+    rho = float(np.max(np.abs(np.linalg.eigvals(Ac))))
+    thr = threshold_rtol * prior
+
+    def smooth(lag: int) -> tuple[float, FloatArray]:
+        acc = Access(tuple(range(n_y)), (), Estimate.SMOOTHER, lag)
+        v, seq = attacker_error(base_tap_model(model, acc), Objective.CONTROLLER, horizon)
+        return v, seq.final(Estimate.SMOOTHER)
+
+    if smooth(max_lag)[0] > thr:
+        return PastToPresent(None, None, None, None, f_err, prior, rho, thr)
+    lo, hi = 0, max_lag  # smooth(hi) <= thr; lag lo is the filter, above it
+    while hi - lo > 1:
+        mid = (lo + hi) // 2
+        if smooth(mid)[0] <= thr:
+            hi = mid
+        else:
+            lo = mid
+    err, Ps = smooth(hi)
+    AL = np.linalg.matrix_power(Ac, hi)
+    present = float(np.trace(AL @ Ps @ AL.T))
+    amp = float(np.linalg.norm(AL, 2) ** 2)
+    return PastToPresent(hi, err, present, amp, f_err, prior, rho, thr)

@@ -5,7 +5,9 @@ the exposure of K_S, K_U, K_I and the two defended K_S to a predictor and to a f
 (every tap set, one figure), the facts of the bundled models recomputed, with the
 smoother's reconstruction of K_U from the sensors alone as the headline, and two of the
 demo's logs audited by stronger attackers (K_U with one actuator tapped; the
-``gamma_p = 10`` loop by a filter tapping actuator 2).
+``gamma_p = 10`` loop by a filter tapping actuator 2); then the fix: K_S's noise designed
+against that filter (:mod:`confaudit.maths.defence.against`), and what K_U's recording is
+worth at the present.
 """
 
 from __future__ import annotations
@@ -18,6 +20,8 @@ from confaudit import _atomic
 from confaudit.audit.core import AuditOptions
 from confaudit.maths.access import Access, AccessRequest, Estimate
 from confaudit.maths.attackers import ZERO_RTOL, Attackers
+from confaudit.maths.defence.against import NoNoiseHelps, design_against, past_to_present
+from confaudit.maths.defence.design import DefenceOptions
 from confaudit.maths.estimators.registry import KALMAN
 from confaudit.maths.exposure import Exposure, exposure
 from confaudit.maths.theory import TheoryOptions, Verdict
@@ -49,6 +53,7 @@ class Beyond:
     exposures: dict[str, dict[str, Exposure]]
     figure: Path
     audits: tuple[Path, ...]
+    fix: str = ""
 
     @property
     def holds(self) -> bool:
@@ -217,7 +222,70 @@ def run_beyond(
                     ms is not None and limit is not None and abs(ms - limit) < 0.3 * limit,
                 )
             )
-    return Beyond(tuple(facts), exps, figure, tuple(audits))
+    fix_facts, fix = _fix(models, opt)
+    facts += fix_facts
+    return Beyond(tuple(facts), exps, figure, tuple(audits), fix)
+
+
+def _fix(models: dict[str, Model], opt: TheoryOptions) -> tuple[list[Fact], str]:
+    """The fix: K_S designed against the filter on every sensor + u[1] at gamma_p = 10
+    (or the certificate and the channel to protect), and what K_U's recording is worth."""
+    gamma = 10.0
+    access = Access(BOTH, (1,), Estimate.FILTER)
+    facts: list[Fact] = []
+    try:
+        r = design_against(models["KS"], DefenceOptions(gamma_p=gamma, theory=opt), access)
+    except NoNoiseHelps as exc:
+        rows = ", ".join(f"u[{a}]" for a in exc.certificate.actuators)
+        ks = (
+            f"No controller-state noise protects K_S against the {access.label()}: its "
+            f"noise-free rows {rows} determine xc; protect {rows}."
+        )
+        facts.append(Fact("K_S vs the filter on every sensor + u[1]", "a design", ks, False))
+    else:
+        paper = num(r.paper_error, ".3g")
+        ks = (
+            f"The fix for K_S: designed against the {access.label()} at γp = {gamma:g} "
+            f"(tr ΔΣ0 = {r.cost:.4g}), Σν keeps that attacker's error at "
+            f"{r.error_after:.4g} (the SDP's {r.error_sdp:.6g}, the tap recursion's "
+            f"{r.error_check:.6g}), where the paper's design at the same budget leaves it "
+            f"{paper}; E‖x‖² grows from {r.plant_state_trace[0]:.4g} to "
+            f"{r.plant_state_trace[1]:.4g}."
+        )
+        facts.append(
+            Fact(
+                f"K_S designed against the filter on every sensor + u[1], γp = {gamma:g}",
+                "an error near γp, verified by the tap recursion",
+                f"{r.error_after:.4g} (paper's design: {paper}; rel. diff {r.rel_diff:.1e})",
+                r.rel_diff <= r.options.rtol and r.error_after > 0.5 * gamma,
+            )
+        )
+    p = past_to_present(models["KU"], ZERO_RTOL, opt.horizon)
+    if p.lag is None or p.present_error is None:
+        ku = "K_U: the smoother on the sensors does not reconstruct xc within lag 200."
+        facts.append(Fact("K_U, the recording", "a lag", "none up to 200", False))
+        return facts, ks + " " + ku
+    ku = (
+        f"K_U: the smoother on every sensor reconstructs the past controller state at lag "
+        f"{p.lag} (error {p.smoother_error:.2g}, at most {ZERO_RTOL:g} of the prior "
+        f"{p.prior:.4g}); carried to the present, xc(k+L) = Ac^L xc(k) + (known terms), that "
+        f"error is amplified by ‖Ac^L‖² = {p.amplification:.3g} (ρ(Ac) = {p.rho:.4g}) to "
+        f"{p.present_error:.4g}, no better than a real-time filter's {p.filter_error:.4g}. "
+        "Threat model under which the unstable controller still protects: the secret is the "
+        "present controller state and the listener hears the sensors only, in real time or "
+        "from a recording; it does not protect the past state from whoever holds the "
+        "recording, nor anything from a listener on an actuator link (see above)."
+    )
+    facts.append(
+        Fact(
+            "K_U, smoother on the sensors: the past vs the present",
+            "the past reconstructed; worth no more than a filter now",
+            f"lag {p.lag}: past error {p.smoother_error:.2g}, present {p.present_error:.4g} "
+            f"vs filter {p.filter_error:.4g}",
+            p.present_error >= p.filter_error * (1 - 1e-6),
+        )
+    )
+    return facts, ks + " " + ku
 
 
 def facts_table(b: Beyond) -> Table:
@@ -229,9 +297,16 @@ def facts_table(b: Beyond) -> Table:
 
 def facts_text(b: Beyond) -> str:
     """The facts, one line each (what ``confaudit demo`` prints)."""
-    return "\n".join(
+    lines = [
         f"  {'ok' if f.holds else 'NO'}  {f.what}: {f.ours} (claim: {f.claim})" for f in b.facts
-    )
+    ]
+    if b.fix:
+        lines.append(f"  {b.fix}")
+    return "\n".join(lines)
+
+
+def _fix_blocks(b: Beyond) -> list[Block]:
+    return [Heading(3, "The fix"), Para(b.fix)] if b.fix else []
 
 
 def beyond_blocks(b: Beyond, figure_src: str) -> list[Block]:
@@ -257,4 +332,5 @@ def beyond_blocks(b: Beyond, figure_src: str) -> list[Block]:
             "KS-0.1 and KS-10 are K_S with the designed noise.",
             b"",
         ),
+        *_fix_blocks(b),
     ]

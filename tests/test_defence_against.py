@@ -214,3 +214,61 @@ def test_past_to_present_on_the_unstable_controller(model_ku) -> None:
     assert p.rho > 1 and p.amplification > p.rho ** (2 * p.lag) * 0.01
     # carried to the present, the reconstruction is no better than the real-time filter
     assert p.present_error >= p.filter_error * (1 - 1e-6)
+
+
+def test_actuator_noise_design_on_a_simulated_run() -> None:
+    """The loop simulated here with ``u + eta`` (numpy, seeded), the attacker's filter run
+    on its tapped rows (a plain correlated-noise Kalman loop): the measured mean square
+    error on ``xc`` is the design's, to 4 standard errors of 40 batch means plus 2 %."""
+    m = _certified_loop()
+    access = Access((0,), (0, 1), Estimate.FILTER)
+    r = design_against(m, DefenceOptions(gamma_p=1.0), access, Noise.ACTUATOR)
+    p, c = m.plant, m.controller
+    assert p is not None and c.C is not None and c.D is not None and c.Sigma_nu is not None
+    nx, nc, nu_ = p.n_x, c.n_c, p.n_u
+    rng = np.random.default_rng(3)
+    sq = lambda M: np.linalg.cholesky(M + 1e-300 * np.eye(M.shape[0]))  # noqa: E731
+    Wh, Vh, Nh = sq(p.Sigma_w), sq(p.Sigma_v), sq(c.Sigma_nu)
+    w_, V_ = np.linalg.eigh(np.asarray(r.V))
+    Eh = V_ * np.sqrt(np.clip(w_, 0, None))
+    steps = 60_000
+    x, xc = np.zeros(nx), np.zeros(nc)
+    # the attacker's model: z = [x; xc], m = [y_0; u + eta]
+    Az = np.block([[p.A + p.B @ c.D @ p.C, p.B @ c.C], [c.B @ p.C, c.A]])
+    H = np.vstack([np.hstack([p.C[:1], np.zeros((1, nc))]), np.hstack([c.D @ p.C, c.C])])
+    Lxi = np.block(
+        [
+            [Wh, p.B @ c.D @ Vh, np.zeros((nx, nc)), p.B @ Eh],
+            [np.zeros((nc, nx)), c.B @ Vh, Nh, np.zeros((nc, nu_))],
+        ]
+    )
+    Lv = np.vstack(
+        [
+            np.hstack([np.zeros((1, nx)), Vh[:1], np.zeros((1, nc + nu_))]),
+            np.hstack([np.zeros((nu_, nx)), c.D @ Vh, np.zeros((nu_, nc)), Eh]),
+        ]
+    )
+    Q, S, R = Lxi @ Lxi.T, Lxi @ Lv.T, Lv @ Lv.T
+    z_hat, P = np.zeros(nx + nc), 10.0 * np.eye(nx + nc)
+    errs = []
+    for _ in range(steps):
+        v = Vh @ rng.standard_normal(p.n_y)
+        eta = Eh @ rng.standard_normal(nu_)
+        y = p.C @ x + v
+        u = c.C @ xc + c.D @ y
+        meas = np.concatenate([y[:1], u + eta])
+        Om = H @ P @ H.T + R
+        Oi = np.linalg.pinv(Om, rcond=1e-12, hermitian=True)
+        e = meas - H @ z_hat
+        zf = z_hat + P @ H.T @ Oi @ e
+        errs.append(float(np.sum((xc - zf[nx:]) ** 2)))
+        K = (Az @ P @ H.T + S) @ Oi
+        z_hat = Az @ z_hat + K @ e
+        P = Az @ P @ Az.T + Q - K @ (Az @ P @ H.T + S).T
+        P = 0.5 * (P + P.T)
+        x = p.A @ x + p.B @ (u + eta) + Wh @ rng.standard_normal(nx)
+        xc = c.A @ xc + c.B @ y + Nh @ rng.standard_normal(nc)
+    sqe = np.array(errs[1000:])
+    n = sqe.size // 40 * 40
+    se = float(sqe[:n].reshape(40, -1).mean(axis=1).std(ddof=1) / np.sqrt(40))
+    assert abs(float(sqe.mean()) - r.error_after) <= 4 * se + 0.02 * r.error_after

@@ -25,6 +25,7 @@ import numpy as np
 from confaudit._validate import FloatArray, frozen
 from confaudit.errors import DefenceError
 from confaudit.maths.access import Access, Estimate, TapModel
+from confaudit.maths.attackers import ZERO_RTOL
 from confaudit.maths.closedloop import lyapunov
 from confaudit.maths.defence.design import (
     BUDGET_HAIR,
@@ -209,7 +210,7 @@ def resolve_objective(access: Access, objective: Objective | None) -> Objective:
         return Objective.WHOLE if access.estimate is Estimate.PREDICTOR else Objective.CONTROLLER
     if access.estimate is Estimate.SMOOTHER and objective is Objective.WHOLE:
         raise DefenceError(
-            "objective: the smoother is designed against its error on xc (controller)",
+            "the smoother is designed against its error on xc (controller)",
             parameter="objective",
         )
     return objective
@@ -320,6 +321,11 @@ def design_against(
     if check.scale < 1.0:
         notes.append(f"noise scaled by {check.scale:.12g} to meet the budget exactly")
     before, _ = attacker_error(tm0, obj, options.theory.horizon)
+    if after <= ZERO_RTOL * tm0.prior_trace:
+        notes.append(
+            "this noise does not protect: the attacker's error stays at zero (rounding) "
+            "whatever the SDP chooses"
+        )
     x, c = slice(0, tm0.n_x), slice(tm0.n_x, tm0.n_z)
     S0, S1 = np.asarray(tm0.Sigma0), np.asarray(check.tm.Sigma0)
     paper = None

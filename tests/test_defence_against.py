@@ -272,3 +272,15 @@ def test_actuator_noise_design_on_a_simulated_run() -> None:
     n = sqe.size // 40 * 40
     se = float(sqe[:n].reshape(40, -1).mean(axis=1).std(ddof=1) / np.sqrt(40))
     assert abs(float(sqe.mean()) - r.error_after) <= 4 * se + 0.02 * r.error_after
+
+
+def test_the_paper_attacker_gives_the_paper_sdp(model_ks) -> None:
+    """Against the paper's attacker the tapped formulation (correlated noise, tap model)
+    and Proposition 5's SDP (module sdp) are two formulations of one problem."""
+    from confaudit.maths.defence.design import design
+
+    opts = DefenceOptions(gamma_p=1.0)
+    ours = design_against(model_ks, opts, Access((0, 1)), objective=Objective.WHOLE)
+    paper = design(model_ks, opts)
+    assert ours.error_after == pytest.approx(paper.objective, rel=1e-5)
+    assert ours.paper_error == pytest.approx(paper.objective, rel=1e-5)

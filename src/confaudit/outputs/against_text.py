@@ -74,7 +74,7 @@ def against_text(run: AgainstRun, title: str | None = None) -> str:
             )
         if run.actuator_option is not None:
             out += ["  actuator noise u + eta:"]
-            out += ["  " + line for line in design_text(run.actuator_option)]
+            out += ["    " + line for line in design_text(run.actuator_option)]
         elif run.actuator_refusal:
             out.append(f"  actuator noise: {run.actuator_refusal}")
     if run.result is not None:

@@ -141,19 +141,19 @@ def test_actuator_noise_option_is_verified() -> None:
     assert r.plant_state_trace[1] - r.plant_state_trace[0] == pytest.approx(r.cost, rel=1e-6)
 
 
-def test_cli_prints_the_certificate_with_exit_6(tmp_path, capsys) -> None:
+def test_cli_prints_the_certificate_with_exit_7(tmp_path, capsys) -> None:
     from confaudit.model.file import save_model
 
     path = tmp_path / "certified.toml"
     save_model(_certified_loop(), path)
     args = ["defend", str(path), "--against", "filter", "--actuators", "all", "--gamma", "1"]
-    assert main([*args, "--add", "--json"]) == 6
+    assert main([*args, "--add", "--json"]) == 7
     doc = json.loads(capsys.readouterr().out)
     assert doc["impossible"] is True and doc["certificate"]["noise_free_actuators"] == [0, 1]
     assert doc["options"]["protect"]  # the minimal protect sets of exposure
     eta = doc["options"]["actuator_noise"]
     assert eta["verification"]["objective_rel_diff"] <= 1e-5
-    assert main([*args, "--add"]) == 6
+    assert main([*args, "--add"]) == 7
     assert "no controller-state noise can protect xc" in capsys.readouterr().out
 
 

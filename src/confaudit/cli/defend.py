@@ -93,7 +93,7 @@ def register(sub: Any) -> None:
         "--against",
         choices=list(ESTIMATES),
         help="design against this attacker (tapping --sensors and --actuators, smoother "
-        "lag --lag) instead of the paper's predictor; exit 6 with the certificate when no "
+        "lag --lag) instead of the paper's predictor; exit 7 with the certificate when no "
         "controller-state noise can help",
     )
     p.add_argument("--sensors", metavar="LIST", help="with --against: tapped rows of y (all)")
@@ -206,7 +206,7 @@ def run(args: argparse.Namespace) -> int:
 
 
 #: Exit status when no controller-state noise can help (the certificate is printed).
-EXIT_NO_NOISE_HELPS = 6
+EXIT_NO_NOISE_HELPS = 7
 
 
 def _run_against(args: argparse.Namespace) -> int:

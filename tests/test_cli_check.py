@@ -78,3 +78,58 @@ def test_cli_defaults_equal_library_defaults() -> None:
         d.unit_circle_tol,
         d.horizon,
     )
+
+
+_HAND_PI = """name = "hand-written PI"
+sample_time = 0.1
+[controller]
+A = [[1.0]]
+B = [[0.1]]
+C = [[-0.5]]
+D = [[-2.0]]
+"""
+_PLANT = """[plant]
+A = [[0.9]]
+B = [[0.1]]
+C = [[1.0]]
+Sigma_w = [[0.01]]
+Sigma_v = [[0.01]]
+"""
+
+
+@pytest.mark.parametrize("with_plant", [False, True])
+def test_check_of_a_hand_written_pi_follows_proposition_3(with_plant, tmp_path, capsys) -> None:
+    """An integrator (rho(Ac) = 1) leaks slowly, with or without the plant: the verdict
+    and 'perfectly estimable' never contradict each other."""
+    path = tmp_path / "pi.toml"
+    path.write_text(
+        _HAND_PI.replace("[controller]", (_PLANT if with_plant else "") + "[controller]")
+    )
+    argv = ["check", str(path), "--horizon", "2000"]
+    assert main(argv) == 0
+    out = capsys.readouterr().out
+    first = out.splitlines()[1]
+    assert first.startswith("LEAKS SLOWLY:"), out
+    assert "UNKNOWN" not in out and "No verdict" not in out
+    assert "perfectly estimable (Corollary 1)    yes" in out
+    assert "Proposition 3" in out
+    assert main([*argv, "--json"]) == 0
+    doc = json.loads(capsys.readouterr().out)
+    assert doc["verdict"] == "leaks-slowly"
+    assert doc["convergence"] == "sub-exponential"
+    assert doc["perfectly_estimable"] is True
+    assert doc["attacker_error_trace"] == 0.0
+    assert main([*argv, "--fail-on-leak"]) == 3
+    capsys.readouterr()
+
+
+def test_controller_only_verdict_matches_perfect_estimability(tmp_path, capsys) -> None:
+    """Across stable, marginal and unstable controllers without a plant, a controller that
+    is perfectly estimable (Corollary 1) is never reported without a verdict."""
+    for a, verdict in ((0.5, "leaks"), (1.0, "leaks-slowly"), (1.5, "unknown")):
+        path = tmp_path / f"c{a}.toml"
+        path.write_text(_HAND_PI.replace("A = [[1.0]]", f"A = [[{a}]]"))
+        assert main(["check", str(path), "--json"]) == 0
+        doc = json.loads(capsys.readouterr().out)
+        assert doc["verdict"] == verdict
+        assert doc["perfectly_estimable"] is (a <= 1.0)

@@ -350,6 +350,18 @@ def _replica_only(
         verdict, conv = Verdict.LEAKS, Convergence.EXPONENTIAL
         lt = replica_leak_time(Ac, opt.epsilon, opt.horizon)
         err, ratio = 0.0, 0.0
+    elif ctrl.marginal:
+        # Corollary 1 and Proposition 3 depend on the controller alone: the paper's
+        # attacker (a Kalman filter that knows the plant) learns xc, slowly. The replica
+        # does not (its error on the unit-circle mode never decays), so no leak time.
+        verdict, conv = Verdict.LEAKS_SLOWLY, Convergence.SUB_EXPONENTIAL
+        err, ratio = 0.0, 0.0
+        notes.append(
+            "a controller mode on the unit circle: the paper's attacker, a Kalman filter "
+            "that knows the plant, estimates xc with an error that tends to zero, only "
+            "polynomially fast (Proposition 3; the plant's Assumptions 1-3 are assumed, "
+            "not checked); the replica alone does not, and the leak time needs the plant"
+        )
     else:
         verdict, conv = Verdict.UNKNOWN, Convergence.NONE
     return TheoryResult(

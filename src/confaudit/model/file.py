@@ -13,21 +13,25 @@ import os
 import tomllib
 from collections.abc import Mapping
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 import tomli_w
 
 from confaudit import _atomic
 from confaudit._files import read_regular
-from confaudit._validate import FloatArray, as_matrix
+from confaudit._validate import FloatArray, as_matrix, as_vector
 from confaudit.errors import ModelError
 from confaudit.limits import MAX_MODEL_BYTES, check_model_bytes, check_sample_time
+from confaudit.model.pid import PID, Discretisation, error_feedback
 from confaudit.model.records import Controller, Model, Plant, observer_based_controller, zoh
+from confaudit.model.reference import Reference
 
-_TOP_KEYS = ("name", "sample_time", "plant", "controller")
+_TOP_KEYS = ("name", "sample_time", "plant", "controller", "pid", "reference")
 _PLANT_KEYS = ("A", "B", "C", "Sigma_w", "Sigma_v", "continuous", "outputs", "inputs")
 _CONTROLLER_KEYS = ("A", "B", "C", "D", "K", "L", "Sigma_nu", "y_offset", "state_basis")
+_PID_KEYS = ("Kp", "Ki", "Kd", "Tf", "N", "discretisation")
+_REFERENCE_KEYS = ("E", "F", "A", "Sigma", "Sigma0")
 
 
 def load_model(path: str | os.PathLike[str]) -> Model:
@@ -65,10 +69,20 @@ def model_from_mapping(doc: Mapping[str, Any]) -> Model:
     if name is not None and not isinstance(name, str):
         raise ModelError("name: must be a string")
     plant = _plant(_table(doc, "plant"), doc["sample_time"]) if "plant" in doc else None
-    if "controller" not in doc:
-        raise ModelError("controller: missing (the [controller] table is required)")
-    controller = _controller(_table(doc, "controller"), plant)
-    return Model(doc["sample_time"], controller, plant, name)
+    pid_reference: tuple[FloatArray, FloatArray] | None = None
+    if "pid" in doc:
+        controller_table = _table(doc, "controller") if "controller" in doc else {}
+        controller, pid_reference = _pid_controller(
+            _table(doc, "pid"), controller_table, plant, doc["sample_time"]
+        )
+    elif "controller" not in doc:
+        raise ModelError("controller: missing (the [controller] or [pid] table is required)")
+    else:
+        controller = _controller(_table(doc, "controller"), plant)
+    reference = None
+    if "reference" in doc:
+        reference = _reference(_table(doc, "reference"), pid_reference)
+    return Model(doc["sample_time"], controller, plant, name, reference)
 
 
 def dumps_model(model: Model, header: str | None = None) -> str:
@@ -102,6 +116,13 @@ def dumps_model(model: Model, header: str | None = None) -> str:
         lines.append(f"y_offset = [{', '.join(repr(float(v)) for v in c.y_offset)}]")
     if c.state_basis != "model":
         lines.append(f'state_basis = "{c.state_basis}"')
+    ref = model.reference
+    if ref is not None:
+        lines += ["", "[reference]"]
+        for key in ("E", "F", "A", "Sigma", "Sigma0"):
+            value = getattr(ref, key)
+            if value is not None:
+                lines.append(_matrix_toml(key, value))
     return "\n".join(lines) + "\n"
 
 
@@ -199,6 +220,118 @@ def _controller(table: Mapping[str, Any], plant: Plant | None) -> Controller:
     return Controller(Ac, Bc, Cc_, Dc_, sigma_nu, y_offset, basis)
 
 
+def _pid_controller(
+    table: Mapping[str, Any],
+    controller_table: Mapping[str, Any],
+    plant: Plant | None,
+    sample_time: Any,
+) -> tuple[Controller, tuple[FloatArray, FloatArray]]:
+    """The ``[pid]`` table as the controller of eq. (2) (:mod:`confaudit.model.pid`), and
+    the ``(Er, Fr)`` of its setpoint ``r`` (the error is ``e = r - y``)."""
+    _reject_unknown(table, _PID_KEYS, "pid.")
+    _reject_unknown(controller_table, _CONTROLLER_KEYS, "controller.")
+    for key in ("A", "B", "C", "D", "K", "L"):
+        if key in controller_table:
+            raise ModelError(
+                f"controller.{key}: the controller is stated by [pid]; beside it "
+                "[controller] holds only Sigma_nu, y_offset and state_basis"
+            )
+    ts = check_sample_time(sample_time)
+    method = _require(table, "discretisation", "pid.")
+    if not isinstance(method, str):
+        raise ModelError("pid.discretisation: must be a string")
+    m, p = _pid_shape(table, plant)
+    kp, ki, kd = (_pid_gain(table.get(k, 0.0), f"pid.{k}", m, p) for k in ("Kp", "Ki", "Kd"))
+    if "Tf" in table and "N" in table:
+        raise ModelError("pid.N: give the derivative filter as Tf or as N = 1/Tf, not both")
+    if "N" in table:
+        n = _per_channel(table["N"], "pid.N", p)
+        if np.any(n <= 0):
+            raise ModelError("pid.N: the filter coefficient must be > 0 (Tf = 1/N)")
+        tf = 1.0 / n
+    else:
+        tf = _per_channel(table.get("Tf", 0.0), "pid.Tf", p)
+    pid = PID(kp, ki, kd, tf, cast(Discretisation, method))  # PID checks the method
+    fb = error_feedback(pid, ts)
+    controller = Controller(
+        np.array(fb.A),
+        -fb.B,
+        np.array(fb.C),
+        -fb.D,
+        controller_table.get("Sigma_nu"),
+        controller_table.get("y_offset"),
+        controller_table.get("state_basis", "model"),
+    )
+    return controller, (fb.B, fb.D)
+
+
+def _pid_shape(table: Mapping[str, Any], plant: Plant | None) -> tuple[int, int]:
+    """``(m, p)`` of the gains: a matrix gain's shape, else a per-channel list's length,
+    else the plant's (one loop per channel), else 1."""
+    raw = [table[k] for k in ("Kp", "Ki", "Kd") if k in table]
+    shape: tuple[int, int] | None = None
+    for key in ("Kp", "Ki", "Kd"):
+        v = table.get(key)
+        if isinstance(v, list) and v and all(isinstance(row, list) for row in v):
+            mat = as_matrix(v, f"pid.{key}")
+            shape = (int(mat.shape[0]), int(mat.shape[1]))
+            break
+    if shape is None:
+        flat = [v for v in raw if isinstance(v, list)]
+        if flat:
+            shape = (len(flat[0]), len(flat[0]))
+        elif plant is not None:
+            shape = (plant.n_u, plant.n_y)
+        else:
+            shape = (1, 1)
+    if plant is not None and shape != (plant.n_u, plant.n_y):
+        raise ModelError(
+            f"pid.Kp: the gains are {shape[0]}x{shape[1]} but the plant has {plant.n_u} "
+            f"inputs and {plant.n_y} outputs (gains are inputs x outputs)"
+        )
+    return shape
+
+
+def _pid_gain(value: Any, key: str, m: int, p: int) -> FloatArray:
+    """A number (every channel), a list (one gain per channel) or an ``m x p`` matrix."""
+    if isinstance(value, list) and not all(isinstance(row, list) for row in value):
+        if m != p:
+            raise ModelError(f"{key}: a list of per-channel gains needs as many inputs as outputs")
+        return np.diag(as_vector(value, key, p))
+    if not isinstance(value, list):
+        if m != p:
+            raise ModelError(f"{key}: a single gain needs as many inputs as outputs")
+        return float(as_vector(value, key, 1)[0]) * np.eye(p)
+    return as_matrix(value, key, m, p)
+
+
+def _per_channel(value: Any, key: str, p: int) -> FloatArray:
+    """A number (every error channel) or ``p`` values."""
+    if isinstance(value, list):
+        return as_vector(value, key, p)
+    return np.full(p, as_vector(value, key, 1)[0])
+
+
+def _reference(
+    table: Mapping[str, Any], pid_reference: tuple[FloatArray, FloatArray] | None
+) -> Reference:
+    """The ``[reference]`` table; with ``[pid]``, ``Er`` and ``Fr`` follow from it."""
+    _reject_unknown(table, _REFERENCE_KEYS, "reference.")
+    if pid_reference is not None:
+        for key in ("E", "F"):
+            if key in table:
+                raise ModelError(
+                    f"reference.{key}: with [pid] the reference is the setpoint of y "
+                    "(e = r - y): Er and Fr follow from the gains"
+                )
+        E: FloatArray = pid_reference[0]
+        F: FloatArray | None = pid_reference[1]
+    else:
+        E = as_matrix(_require(table, "E", "reference."), "reference.E")
+        F = None if "F" not in table else as_matrix(table["F"], "reference.F", None, E.shape[1])
+    return Reference(E, F, table.get("A"), table.get("Sigma"), table.get("Sigma0"))
+
+
 def same_model(a: Model, b: Model) -> bool:
     """True when two models have bit-identical matrices, sample time and name."""
     if a.sample_time != b.sample_time or a.name != b.name:
@@ -216,6 +349,13 @@ def same_model(a: Model, b: Model) -> bool:
         (getattr(a.controller, k), getattr(b.controller, k))
         for k in ("A", "B", "C", "D", "Sigma_nu", "y_offset")
     ]
+    if (a.reference is None) != (b.reference is None):
+        return False
+    if a.reference is not None and b.reference is not None:
+        pairs += [
+            (getattr(a.reference, k), getattr(b.reference, k))
+            for k in ("E", "F", "A", "Sigma", "Sigma0")
+        ]
     for x, y in pairs:
         if (x is None) != (y is None):
             return False

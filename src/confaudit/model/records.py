@@ -29,6 +29,7 @@ from confaudit._validate import (
 from confaudit.errors import ModelError
 from confaudit.limits import MAX_ENTRY, check_sample_time
 from confaudit.model._display import html_block, num, text_repr
+from confaudit.model.reference import Reference
 
 if TYPE_CHECKING:
     from confaudit.model.statespace import SystemLike
@@ -183,10 +184,15 @@ class Model:
     controller: Controller
     plant: Plant | None = None
     name: str | None = field(default=None)
+    #: The controller's reference input ``r`` and its model (the model file's
+    #: ``[reference]``), or ``None``.
+    reference: Reference | None = None
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "sample_time", check_sample_time(self.sample_time))
         p, c = self.plant, self.controller
+        if self.reference is not None:
+            self.reference.check_against(c.n_c, c.n_u)
         if p is None:
             return
         if c.n_y != p.n_y:
@@ -229,7 +235,13 @@ class Model:
 
     def with_controller(self, controller: Controller, name: str | None = None) -> Model:
         """The same loop with another controller (e.g. with a defence ``Sigma_nu``)."""
-        return Model(self.sample_time, controller, self.plant, self.name if name is None else name)
+        return Model(
+            self.sample_time,
+            controller,
+            self.plant,
+            self.name if name is None else name,
+            self.reference,
+        )
 
     @classmethod
     def from_statespace(

@@ -140,6 +140,24 @@ def _write_json(args: list[str], path: Path) -> dict[str, Any]:
     return doc
 
 
+#: A PID tracking a random-walk setpoint: the `reference` keys of `check --json`.
+PID_SETPOINT = """sample_time = 0.1
+[plant]
+A = 0.9
+B = 0.1
+C = 1.0
+Sigma_w = 0.01
+Sigma_v = 0.01
+[pid]
+Kp = 2.0
+Ki = 0.5
+discretisation = "tustin"
+[reference]
+Sigma = 0.01
+Sigma0 = 1.0
+"""
+
+
 @pytest.fixture(scope="module")
 def documents(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
     """The JSON each command writes for real inputs."""
@@ -150,6 +168,8 @@ def documents(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
     docs["check-replica"] = _run_json(
         ["check", str(SAMPLES / "tclab" / "tclab-controller.toml"), "--json", *FAST]
     )
+    (tmp / "pid.toml").write_text(PID_SETPOINT)
+    docs["check-setpoint"] = _run_json(["check", str(tmp / "pid.toml"), "--json", *FAST])
     docs["audit"] = _write_json(["audit", ks, "--json", str(tmp / "a.json"), *FAST], tmp / "a.json")
     # a log with y and u but no controller state: the actuator-channel keys
     log = read_log(ks)

@@ -87,7 +87,7 @@ def add_attacker_model_option(p: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     from confaudit.cli._access import access_request
     from confaudit.outputs.text import text_summary
-    from confaudit.workflows.access import check_model
+    from confaudit.workflows.access import CheckResult, check_model
 
     done: CheckResult | AttackerCheck
     if args.attacker_model:
@@ -103,12 +103,15 @@ def run(args: argparse.Namespace) -> int:
         print(json.dumps(done.to_json(), indent=2))
     else:
         assert path is not None
-        print(
-            text_summary(
-                done.result,
-                title=f"{model.name or path.name} ({path})",
-                sample_time=model.sample_time,
-                stronger=done.stronger,
-            )
+        text = text_summary(
+            done.result,
+            title=f"{model.name or path.name} ({path})",
+            sample_time=model.sample_time,
+            stronger=done.stronger,
         )
+        if isinstance(done, CheckResult) and done.setpoint is not None:
+            from confaudit.outputs.text import setpoint_lines
+
+            text = "\n".join([text, *setpoint_lines(done.setpoint)])
+        print(text)
     return EXIT_LEAK if args.fail_on_leak and done.leaks(args.against) else 0

@@ -12,6 +12,7 @@ from typing import TYPE_CHECKING, Any
 
 from confaudit.logs.sources.ulog import describe as describe_ulog
 from confaudit.maths.findings import ActuatorReplay
+from confaudit.maths.reference import SetpointVerdicts
 from confaudit.maths.simfit import POOR_FIT
 from confaudit.maths.stronger import StrongerAttackers
 from confaudit.maths.theory import TheoryResult, Verdict
@@ -95,6 +96,26 @@ def text_summary(
         more = stronger_lines(stronger)
         lines += more[:-1] if stronger.warning else more
     return "\n".join(lines)
+
+
+def setpoint_lines(sv: SetpointVerdicts) -> list[str]:
+    """The two setpoint attackers of a model with a ``[reference]`` (``confaudit check``)."""
+    what = "a random walk" if sv.random_walk else "its stated model"
+    lines = [f"  setpoint r ({count(sv.n_r, 'input')}; unknown, it is {what}):"]
+    lines.append(
+        f"    setpoint known to the attacker     {sv.known.verdict}"
+        " (a known input shifts means, not covariances: the verdict above)"
+    )
+    u = sv.unknown
+    if u is None:
+        lines.append(f"    setpoint unknown to the attacker   not judged: {sv.why_not}")
+        return lines
+    tail = "  <- hides the controller state" if sv.hides else ""
+    lines.append(
+        f"    setpoint unknown to the attacker   {u.verdict}, error/prior "
+        f"{num(u.residual_ratio)} (error {num(u.attacker_error_trace)}){tail}"
+    )
+    return lines
 
 
 def _replay_error(rep: ActuatorReplay) -> str:

@@ -14,6 +14,7 @@ from pathlib import Path
 from typing import Any
 
 from confaudit.maths.access import Access, AccessRequest
+from confaudit.maths.reference import SetpointVerdicts, judge_setpoint
 from confaudit.maths.stronger import StrongerAttackers, judge_with_stronger
 from confaudit.maths.theory import TheoryOptions, TheoryResult, Verdict
 from confaudit.model.file import open_model
@@ -31,6 +32,8 @@ class CheckResult:
     access: Access
     result: TheoryResult
     stronger: StrongerAttackers
+    #: With a ``[reference]``: the attacker that knows the setpoint and the one that does not.
+    setpoint: SetpointVerdicts | None = None
 
     def leaks(self, against: str = "predictor") -> bool:
         """``--fail-on-leak``: the attacker judged leaks (``predictor``), or it or any
@@ -44,6 +47,7 @@ class CheckResult:
             "model": self.model.name,
             "model_file": None if self.model_file is None else str(self.model_file),
             **self.result.to_json(),
+            **({} if self.setpoint is None else {"reference": self.setpoint.to_json()}),
         }
 
 
@@ -60,7 +64,12 @@ def check_model(
         path = Path(p)
     access = (request or AccessRequest()).resolve(m)
     result, stronger = judge_with_stronger(m, access, options)
-    return CheckResult(m, path, access, result, stronger)
+    setpoint = None
+    if m.reference is not None:
+        setpoint = judge_setpoint(
+            m, result, options, paper_attacker=access.is_paper(m.controller.n_y)
+        )
+    return CheckResult(m, path, access, result, stronger, setpoint)
 
 
 __all__ = ["AccessRequest", "CheckResult", "check_model"]

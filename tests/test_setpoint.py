@@ -1,0 +1,154 @@
+"""A setpoint known to the attacker or not: the error of both attackers against one
+Gaussian conditioning on the stacked data (no Riccati recursion, no decorrelation)."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import scipy.linalg
+
+from confaudit.cli import main
+from confaudit.maths.reference import judge_setpoint
+from confaudit.maths.theory import TheoryOptions, Verdict, analyse
+from confaudit.model.file import loads_model
+
+PID_LOOP = """name = "PID tracking a setpoint"
+sample_time = 0.1
+[plant]
+A = [[0.9]]
+B = [[0.1]]
+C = [[1.0]]
+Sigma_w = [[0.01]]
+Sigma_v = [[0.01]]
+[pid]
+Kp = 2.0
+Ki = 0.5
+Kd = 0.1
+Tf = 0.2
+discretisation = "tustin"
+[reference]
+"""
+WALK = "Sigma = 0.01\nSigma0 = 1.0\n"
+STATIONARY = "A = 0.95\nSigma = 0.02\n"
+
+
+def _conditioned_errors(model, n: int, stationary_r: bool) -> tuple[float, float]:
+    """``tr Cov(xc(n) | y(0..n-1))`` and ``tr Cov(xc(n) | y(0..n-1), r(0..n-1))`` from the
+    joint Gaussian of the loop's primitives, stacked over ``n`` steps."""
+    p, c, ref = model.plant, model.controller, model.reference
+    A, B, C, Sw, Sv = p.A, p.B, p.C, p.Sigma_w, p.Sigma_v
+    Ac, Bc, Cc, Dc = c.A, c.B, c.C, c.D
+    Er, Fr, Ar = ref.E, ref.F, ref.A
+    nx, nc, nr, ny = A.shape[0], Ac.shape[0], Ar.shape[0], C.shape[0]
+    # the loop as it runs: x+ = A x + B u + w, u = Cc xc + Dc y + Fr r, y = C x + v,
+    # xc+ = Ac xc + Bc y + Er r, r+ = Ar r + q
+    F = np.block(
+        [
+            [A + B @ Dc @ C, B @ Cc, B @ Fr],
+            [Bc @ C, Ac, Er],
+            [np.zeros((nr, nx + nc)), Ar],
+        ]
+    )
+    na = nx + nc + nr
+    Gw = np.vstack([np.eye(nx), np.zeros((nc + nr, nx))])
+    Gv = np.vstack([B @ Dc, Bc, np.zeros((nr, ny))])
+    Gq = np.vstack([np.zeros((nx + nc, nr)), np.eye(nr)])
+    H = np.hstack([C, np.zeros((ny, nc + nr))])
+    # the prior of [x; xc; r] at k = 0
+    Fz = F[: nx + nc, : nx + nc]
+    Qz = Gw[: nx + nc] @ Sw @ Gw[: nx + nc].T + Gv[: nx + nc] @ Sv @ Gv[: nx + nc].T
+    # settled at r(0): z(0) solves z = Fz z + Gr r(0), plus the loop's stationary spread;
+    # r(0) has the stated Sigma0, or r's stationary covariance
+    S0r = ref.Sigma0 if not stationary_r else scipy.linalg.solve_discrete_lyapunov(Ar, ref.Sigma)
+    Gr = F[: nx + nc, nx + nc :]
+    M = np.linalg.solve(np.eye(nx + nc) - Fz, Gr)
+    T = np.block([[np.eye(nx + nc), M], [np.zeros((nr, nx + nc)), np.eye(nr)]])
+    S0 = scipy.linalg.solve_discrete_lyapunov(Fz, Qz)
+    P0 = T @ scipy.linalg.block_diag(S0, S0r) @ T.T
+    # primitives: s(0), then w(k), v(k), q(k) for k < n
+    dims = [na] + [nx, ny, nr] * n
+    cov = scipy.linalg.block_diag(P0, *([Sw, Sv, ref.Sigma] * n))
+    total = sum(dims)
+    offsets = np.cumsum([0, *dims])
+    s = np.zeros((na, total))
+    s[:, :na] = np.eye(na)
+    ys, rs = [], []
+    for k in range(n):
+        w_at, v_at, q_at = (offsets[1 + 3 * k + i] for i in range(3))
+        y = H @ s
+        y[:, v_at : v_at + ny] += np.eye(ny)
+        ys.append(y)
+        rs.append(s[nx + nc :].copy())
+        nxt = F @ s
+        nxt[:, w_at : w_at + nx] += Gw
+        nxt[:, v_at : v_at + ny] += Gv
+        nxt[:, q_at : q_at + nr] += Gq
+        s = nxt
+    target = s[nx : nx + nc]
+
+    def conditioned(data: np.ndarray) -> float:
+        Sxx = target @ cov @ target.T
+        Sxy = target @ cov @ data.T
+        Syy = data @ cov @ data.T
+        return float(np.trace(Sxx - Sxy @ np.linalg.solve(Syy, Sxy.T)))
+
+    Y = np.vstack(ys)
+    return conditioned(Y), conditioned(np.vstack([Y, *rs]))
+
+
+@pytest.mark.parametrize("stationary", [False, True])
+def test_setpoint_known_vs_unknown_against_gaussian_conditioning(stationary) -> None:
+    model = loads_model(PID_LOOP + (STATIONARY if stationary else WALK))
+    opt = TheoryOptions(horizon=200, backend="numpy")
+    known = analyse(model, opt)
+    both = judge_setpoint(model, known, opt)
+    assert both.unknown is not None and both.known is known
+    for n in (1, 5, 25):
+        unknown_err, known_err = _conditioned_errors(model, n, stationary)
+        assert known.sequence.trace_c[n] == pytest.approx(known_err, rel=1e-7)
+        assert both.unknown.sequence.trace_c[n] == pytest.approx(unknown_err, rel=1e-7)
+        # not knowing r costs the attacker: by a factor, not by rounding
+        assert unknown_err > 2.0 * known_err
+    # an integrator: the attacker that knows r leaks slowly (Proposition 3); the one that
+    # does not is left with an error of the size of the setpoint's own uncertainty
+    assert known.verdict is Verdict.LEAKS_SLOWLY
+    assert both.unknown.verdict in (Verdict.PARTIAL, Verdict.CONFIDENTIAL)
+    assert both.unknown.attacker_error_trace > 1e-3
+    assert both.hides is True
+
+
+def test_unknown_setpoint_not_judged_without_its_model_or_plant() -> None:
+    opt = TheoryOptions(horizon=100, backend="numpy")
+    no_model = loads_model(PID_LOOP)
+    both = judge_setpoint(no_model, analyse(no_model, opt), opt)
+    assert both.unknown is None and "reference.Sigma" in both.why_not
+    only = loads_model(
+        PID_LOOP.split("[plant]")[0]
+        + "[pid]"
+        + PID_LOOP.split("[pid]")[1].split("[reference]")[0]
+        + "[reference]\n"
+        + WALK
+    )
+    assert only.plant is None
+    both = judge_setpoint(only, analyse(only, opt), opt)
+    assert both.unknown is None and "plant" in both.why_not
+    assert both.known.verdict is Verdict.LEAKS_SLOWLY
+
+
+def test_check_prints_both_setpoint_verdicts(tmp_path, capsys) -> None:
+    path = tmp_path / "pid.toml"
+    path.write_text(PID_LOOP + WALK)
+    argv = ["check", str(path), "--horizon", "2000"]
+    assert main([*argv, "--json"]) == 0
+    doc = json.loads(capsys.readouterr().out)
+    ref = doc["reference"]
+    assert doc["verdict"] == ref["known"]["verdict"] == "leaks-slowly"
+    assert ref["unknown"]["verdict"] in ("partial", "confidential")
+    assert ref["unknown_hides"] is True and ref["random_walk"] is True
+    assert ref["unknown"]["attacker_error_trace"] > 0
+    assert main(argv) == 0
+    out = capsys.readouterr().out
+    assert "setpoint known to the attacker" in out
+    assert "setpoint unknown to the attacker" in out

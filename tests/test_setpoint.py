@@ -10,9 +10,10 @@ import pytest
 import scipy.linalg
 
 from confaudit.cli import main
-from confaudit.maths.reference import judge_setpoint
+from confaudit.maths.reference import hold_last, judge_setpoint
 from confaudit.maths.theory import TheoryOptions, Verdict, analyse
 from confaudit.model.file import loads_model
+from readlog_fixtures import write_log
 
 PID_LOOP = """name = "PID tracking a setpoint"
 sample_time = 0.1
@@ -152,3 +153,95 @@ def test_check_prints_both_setpoint_verdicts(tmp_path, capsys) -> None:
     out = capsys.readouterr().out
     assert "setpoint known to the attacker" in out
     assert "setpoint unknown to the attacker" in out
+
+
+def _simulate(model, r: np.ndarray, z0: np.ndarray, seed: int) -> dict[str, np.ndarray]:
+    """The loop driven by the setpoint ``r``, from ``z0 = [x; xc]``, written out here."""
+    p, c, ref = model.plant, model.controller, model.reference
+    rng = np.random.default_rng(seed)
+    n = r.shape[0]
+    x, xc = z0[: p.n_x].copy(), z0[p.n_x :].copy()
+    out: dict[str, list[np.ndarray]] = {"/plant/y": [], "/plant/u": [], "/controller/xc": []}
+    w = rng.multivariate_normal(np.zeros(p.n_x), p.Sigma_w, n)
+    v = rng.multivariate_normal(np.zeros(p.n_y), p.Sigma_v, n)
+    for k in range(n):
+        y = p.C @ x + v[k]
+        u = c.C @ xc + c.D @ y + ref.F @ r[k]
+        out["/plant/y"].append(y)
+        out["/plant/u"].append(u)
+        out["/controller/xc"].append(xc.copy())
+        x, xc = p.A @ x + p.B @ u + w[k], c.A @ xc + c.B @ y + ref.E @ r[k]
+    return {t: np.array(vals) for t, vals in out.items()}
+
+
+def test_audit_with_a_logged_setpoint_is_the_audit_of_the_loop_without_it(tmp_path) -> None:
+    """The loop is linear: auditing the log of a setpoint-tracking loop with --reference
+    gives the errors of the same loop, same noise, without the setpoint (its state
+    started where the setpoint's settled part leaves it)."""
+    model = loads_model(PID_LOOP + WALK)
+    (tmp_path / "pid.toml").write_text(PID_LOOP + WALK)
+    n = 600
+    rng = np.random.default_rng(3)
+    r = 20.0 + np.cumsum(rng.normal(0, 0.1, n))[:, None]  # a random-walk setpoint
+    r[1::7] = r[0:-1:7]  # that does not change at every sample, and is not sent then
+    p, c = model.plant, model.controller
+    Az = np.block([[p.A + p.B @ c.D @ p.C, p.B @ c.C], [c.B @ p.C, c.A]])
+    Gr = np.vstack([p.B @ model.reference.F, model.reference.E])
+    settled = np.linalg.solve(np.eye(Az.shape[0]) - Az, Gr @ r[0])
+    z0 = settled + np.array([0.3, -0.2, 0.1])
+    tracked = _simulate(model, r, z0, seed=11)
+    free = _simulate(model, np.zeros_like(r), z0 - settled, seed=11)
+    published = r.copy()
+    published[1::7] = np.nan  # held by the audit
+    write_log(
+        tmp_path / "tracked.mcap", {**tracked, "/setpoint": published}, ts=0.1, attach_model=False
+    )
+    write_log(tmp_path / "free.mcap", free, ts=0.1, attach_model=False)
+    fast = ["--horizon", "2000", "--model", str(tmp_path / "pid.toml")]
+    docs = {}
+    for name, extra in (("tracked", ["--reference", "/setpoint"]), ("free", []), ("blind", [])):
+        log = tmp_path / f"{'free' if name == 'free' else 'tracked'}.mcap"
+        out = tmp_path / f"{name}.json"
+        assert main(["audit", str(log), "--json", str(out), *fast, *extra]) == 0
+        docs[name] = json.loads(out.read_text())
+    tracked_doc, free_doc, blind = docs["tracked"], docs["free"], docs["blind"]
+    ref = tracked_doc["reference"]
+    assert ref["source"] == "/setpoint"
+    assert ref["held_samples"] == len(range(1, n, 7))
+    assert ref["known"]["verdict"] == tracked_doc["verdict"] == "leaks-slowly"
+    assert ref["unknown"]["verdict"] in ("partial", "confidential")
+    assert "reference" not in free_doc
+    for name, est in free_doc["estimators"].items():
+        got = tracked_doc["estimators"][name]
+        for key in ("final_error_rms", "final_actuator_error_rms"):
+            if est.get(key) is not None:
+                assert got[key] == pytest.approx(est[key], rel=1e-6, abs=1e-9), (name, key)
+    assert tracked_doc["model_matches_log"] == free_doc["model_matches_log"]
+    # an attacker blind to the logged setpoint replays a model that does not fit the log
+    assert blind["estimators"]["replica"]["final_error_rms"] > 10 * max(
+        free_doc["estimators"]["replica"]["final_error_rms"], 1e-6
+    )
+
+
+def test_audit_reference_needs_a_reference_table(tmp_path, capsys) -> None:
+    model_text = PID_LOOP.split("[reference]")[0]
+    (tmp_path / "pid.toml").write_text(model_text)
+    model = loads_model(model_text)
+    data = {
+        "/plant/y": np.zeros((20, 1)),
+        "/plant/u": np.zeros((20, 1)),
+        "/controller/xc": np.zeros((20, model.controller.n_c)),
+        "/setpoint": np.ones((20, 1)),
+    }
+    write_log(tmp_path / "log.mcap", data, ts=0.1, attach_model=False)
+    args = ["audit", str(tmp_path / "log.mcap"), "--model", str(tmp_path / "pid.toml")]
+    assert main([*args, "--reference", "/setpoint"]) == 2
+    err = capsys.readouterr().err
+    assert "[reference]" in err and len(err.strip().splitlines()) == 1
+
+
+def test_hold_last_fills_a_sparse_setpoint() -> None:
+    r = np.array([[np.nan], [1.0], [np.nan], [np.nan], [2.0], [np.nan]])
+    held, filled = hold_last(r)
+    np.testing.assert_array_equal(held[:, 0], [1.0, 1.0, 1.0, 1.0, 2.0, 2.0])
+    assert filled == 4

@@ -35,6 +35,7 @@ from confaudit.maths.estimators.replay import (
     applicable_estimators,
 )
 from confaudit.maths.findings import Consistency, ErrorSummary
+from confaudit.maths.reference import KnownReference
 from confaudit.maths.stronger import StrongerAttackers, judge_with_stronger
 from confaudit.maths.theory import TheoryOptions, TheoryResult, Verdict, leak_sentence
 from confaudit.model._display import html_block, log10_or_nan, num, svg_lines, text_repr
@@ -203,6 +204,8 @@ class AuditResult:
     cross_check: CrossCheck | None = None
     #: ``--attacker-model``: where the attacker's own model came from.
     attacker_source: str | None = None
+    #: ``--reference``: the logged setpoint, removed from the arrays before the audit.
+    reference: KnownReference | None = None
 
     @property
     def leaks(self) -> bool:
@@ -359,6 +362,7 @@ class AuditResult:
             "has_actuator": log.has_u,
             "estimators": {name: f.to_json() for name, f in self.estimators.items()},
             "cross_check": None if self.cross_check is None else self.cross_check.to_json(),
+            **({} if self.reference is None else {"reference": self.reference.to_json()}),
         }
 
 

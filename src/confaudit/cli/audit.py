@@ -4,12 +4,15 @@ from __future__ import annotations
 
 import argparse
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from confaudit.cli._access import access_request, add_access_options
 from confaudit.cli._channels import add_channel_options, selection
 from confaudit.cli._progress import progress_bar
 from confaudit.cli.check import add_attacker_model_option, add_theory_options, theory_options
+
+if TYPE_CHECKING:
+    from confaudit.workflows.audit_file import Selection
 
 EXIT_LEAK = 3
 #: The model does not fit the log (with ``--fail-on-mismatch``).
@@ -46,6 +49,12 @@ def register(sub: Any) -> None:
     p.add_argument("--model", help="model file (default: the log's model.toml attachment)")
     add_attacker_model_option(p)
     add_channel_options(p, window=True)
+    p.add_argument(
+        "--reference",
+        metavar="TOPIC[:FIELD]",
+        help="the logged setpoint r of a model with a [reference]: the attacker knows it "
+        "(the log is read in memory, twice)",
+    )
     p.add_argument("--estimators", action=_EstimatorsOption)
     p.add_argument(
         "--cross-check",
@@ -143,7 +152,7 @@ def run(args: argparse.Namespace) -> int:
             result = audit_file(
                 args.log,
                 model=model,
-                selection=selection(args),
+                selection=_with_reference(selection(args), args.reference),
                 options=options,
                 attacker=attacker,
                 tap=stream,
@@ -172,6 +181,14 @@ def run(args: argparse.Namespace) -> int:
     if args.fail_on_mismatch and result.consistency.passed is False:
         return EXIT_MISMATCH
     return EXIT_LEAK if args.fail_on_leak and result.leaks_against(args.against) else 0
+
+
+def _with_reference(sel: Selection, reference: str | None) -> Selection:
+    from dataclasses import replace
+
+    from confaudit.logs.read import parse_topic_field
+
+    return sel if reference is None else replace(sel, reference=parse_topic_field(reference))
 
 
 def _path(arg: str | None) -> Path | None:

@@ -254,3 +254,70 @@ def _unknown_verdict(
         stronger_attackers=None,
         attacker=None,
     )
+
+
+@dataclass(frozen=True, eq=False)
+class KnownReference:
+    """An audit with the setpoint logged: where ``r`` came from, how many grid points held
+    an earlier value, and the two setpoint verdicts (:func:`judge_setpoint`)."""
+
+    source: str
+    held_samples: int
+    verdicts: SetpointVerdicts
+
+    def to_json(self) -> dict[str, Any]:
+        return {"source": self.source, "held_samples": self.held_samples, **self.verdicts.to_json()}
+
+
+def hold_last(r: FloatArray) -> tuple[FloatArray, int]:
+    """``r`` on the grid with each missing (NaN) row holding the last value before it (a
+    setpoint is published when it changes), rows before the first holding the first; and
+    how many rows were filled. ``r`` must have a finite row."""
+    r = np.array(r, dtype=float)
+    ok = np.all(np.isfinite(r), axis=1)
+    first = int(np.argmax(ok))
+    idx = np.where(ok, np.arange(r.shape[0]), 0)
+    np.maximum.accumulate(idx, out=idx)
+    idx[:first] = first
+    return frozen(r[idx]), int(np.count_nonzero(~ok))
+
+
+def reference_response(
+    model: Model, r: FloatArray
+) -> tuple[FloatArray, FloatArray, FloatArray | None]:
+    """What the known setpoint ``r`` (``(samples, nr)``) adds to ``y``, ``xc`` and ``u``.
+
+    The loop is linear, so ``y = y_free + y_r`` (and so for ``xc``, ``u``), where the
+    ``r``-part obeys the loop driven by ``r`` alone (module docstring)::
+
+        z_r(k+1) = Az' z_r(k) + Gr r(k),   z_r(0) = (I - Az')^-1 Gr r(0)  (settled)
+        y_r = C x_r,   u_r = Cc xc_r + Dc y_r + Fr r
+
+    and ``y_free``, ``xc_free``, ``u_free`` are a log of the loop without ``r``: the
+    attacker that knows ``r`` is the attacker of that log. Without a plant model, ``y`` is
+    taken as it is and only the controller is split: ``s(k+1) = Ac s(k) + Er r(k)``,
+    ``s(0) = 0``, ``xc_r = s``, ``u_r = Cc s + Fr r`` (the replica's error is then that of
+    the log without ``r``). ``u_r`` is ``None`` without an actuator map.
+    """
+    ref, plant, c = model.reference, model.plant, model.controller
+    assert ref is not None
+    n, n_c = r.shape[0], c.n_c
+    if plant is None or c.C is None:
+        s = np.zeros((n, n_c))
+        for k in range(n - 1):
+            s[k + 1] = c.A @ s[k] + ref.E @ r[k]
+        y_r = np.zeros((n, c.n_y))
+        u_r = None if c.C is None else s @ c.C.T + r @ ref.feedthrough(c.C.shape[0]).T
+        return frozen(y_r), frozen(s), None if u_r is None else frozen(u_r)
+    cl = closed_loop(model)
+    Gr = reference_input(model, cl)
+    z = np.zeros((n, cl.n_z))
+    if cl.Sigma0 is not None:
+        z[0] = np.linalg.solve(np.eye(cl.n_z) - cl.Az_prime, Gr @ r[0])
+    for k in range(n - 1):
+        z[k + 1] = cl.Az_prime @ z[k] + Gr @ r[k]
+    assert c.D is not None
+    y_r = z[:, : cl.n_x] @ plant.C.T
+    xc_r = z[:, cl.n_x :]
+    u_r = xc_r @ c.C.T + y_r @ c.D.T + r @ ref.feedthrough(c.C.shape[0]).T
+    return frozen(y_r), frozen(xc_r), frozen(u_r)

@@ -189,6 +189,14 @@ def audit_summary(result: AuditResult) -> str:
             f"discretised at {a.model.sample_time:g} s"
         )
     lines.append("  " + attacker_line(th, channel_names(a.model)))
+    if a.reference is not None:
+        held = a.reference.held_samples
+        lines.append(
+            f"  setpoint r from {a.reference.source}: known to the attacker, removed from the "
+            "log (a known input shifts means only)"
+            + (f"; {count(held, 'sample')} held the last value" if held else "")
+        )
+        lines += setpoint_lines(a.reference.verdicts)[1:]
     stronger = th.stronger_attackers
     if isinstance(stronger, StrongerAttackers) and stronger.warning:
         lines.append(stronger.warning)

@@ -18,6 +18,7 @@ from typing import Any, Protocol, get_args
 import numpy as np
 
 from confaudit import limits
+from confaudit._validate import frozen
 from confaudit.audit.analyse import Tap
 from confaudit.audit.attacker_audit import audit_with_attacker_model
 from confaudit.audit.core import (
@@ -34,6 +35,7 @@ from confaudit.logs.logdata import Clock
 from confaudit.logs.read import LogData, ReadOptions, TopicField, read_log
 from confaudit.logs.sources import detect
 from confaudit.logs.stream import GridPlan, LogStream, NotStreamable, read_streamed
+from confaudit.maths.reference import KnownReference, hold_last, judge_setpoint, reference_response
 from confaudit.maths.theory import TheoryResult
 from confaudit.model.file import loads_model, open_model
 from confaudit.model.records import Model
@@ -54,6 +56,8 @@ class Selection:
     sample_time: float | None = None
     #: Which time of each message places it on the grid (``log``, ``publish``, ``header``).
     clock: Clock = "log"
+    #: The logged setpoint ``r`` of a model with a ``[reference]`` (``--reference``).
+    reference: TopicField | None = None
 
     def __post_init__(self) -> None:
         clocks = get_args(Clock)
@@ -231,7 +235,9 @@ def audit_file(
     """
     sel = selection or Selection()
     opt = options or AuditOptions()
-    target = _stream_target(path, sel) if not keep_traces and attacker is None else None
+    # a logged setpoint is read in a second pass and removed from the arrays: in memory
+    streams = not keep_traces and attacker is None and sel.reference is None
+    target = _stream_target(path, sel) if streams else None
     if target is not None:
         try:
             return _streaming(
@@ -278,6 +284,10 @@ def _in_memory(
         chosen, source = model
         log = read_for_model(path, chosen, sel)
     chosen = with_log_offset(chosen, log, p)
+    known: KnownReference | None = None
+    if sel.reference is not None:
+        theory = theory if theory is not None else audit_theory(chosen, opt.theory, opt.access)
+        log, known = _without_reference(path, log, chosen, sel, opt, theory)
     _begin(tap, log.sample_time, log.t0_ns)
     if attacker is not None:
         return audit_with_attacker_model(
@@ -285,7 +295,7 @@ def _in_memory(
             model_source=source, attacker_source=attacker[1], theory=theory,
             keep_traces=keep_traces, traces=traces, tap=tap,
         )  # fmt: skip
-    return audit(
+    result = audit(
         log,
         chosen,
         opt,
@@ -296,6 +306,59 @@ def _in_memory(
         keep_traces=keep_traces,
         decimate=traces,
     )
+    return result if known is None else replace(result, reference=known)
+
+
+def _without_reference(
+    path: str | os.PathLike[str],
+    log: LogData,
+    model: Model,
+    sel: Selection,
+    opt: AuditOptions,
+    th: TheoryResult,
+) -> tuple[LogData, KnownReference]:
+    """The log with the known setpoint's part removed (:func:`reference_response`), and
+    what the audit reports of it. ``r`` is read in a second pass as the actuator channel
+    of the same measurement grid, so it lands on the same samples."""
+    assert sel.reference is not None
+    topic = str(sel.reference)
+    ref = model.reference
+    if ref is None:
+        raise ModelError(
+            f"the model has no [reference] table: it says nothing of how the setpoint "
+            f"{topic} enters the controller",
+            parameter="reference",
+        )
+    options = read_options(None, replace(sel, controller_state=None, actuator=sel.reference))
+    options["sample_time"] = log.sample_time
+    second = read_log(path, **options)
+    r = second.u
+    if r is None or second.samples != log.samples or second.t0_ns != log.t0_ns:
+        raise LogError(
+            f"{topic}: the setpoint is not on the measurement's grid", parameter="reference"
+        )
+    if r.shape[1] != ref.n_r:
+        raise LogError(
+            f"{topic}: has {r.shape[1]} values per message but the model's reference has {ref.n_r}",
+            parameter="reference",
+        )
+    if not np.any(np.all(np.isfinite(r), axis=1)):
+        raise LogError(f"{topic}: no setpoint message in the audited window", parameter="reference")
+    held, filled = hold_last(r)
+    y_r, xc_r, u_r = reference_response(model, held)
+    free = replace(
+        log,
+        y=frozen(log.y - y_r),
+        xc=None if log.xc is None else frozen(log.xc - xc_r),
+        u=None if log.u is None or u_r is None else frozen(log.u - u_r),
+    )
+    verdicts = judge_setpoint(
+        model,
+        th,
+        opt.theory,
+        paper_attacker=th.access is None or th.access.is_paper(model.controller.n_y),
+    )
+    return free, KnownReference(topic, filled, verdicts)
 
 
 def _streaming(

@@ -245,3 +245,46 @@ def test_hold_last_fills_a_sparse_setpoint() -> None:
     held, filled = hold_last(r)
     np.testing.assert_array_equal(held[:, 0], [1.0, 1.0, 1.0, 1.0, 2.0, 2.0])
     assert filled == 4
+
+
+@pytest.mark.parametrize(
+    ("table", "key"),
+    [
+        ("Sigma = 0.01\n", "reference.Sigma0"),  # a random walk has no stationary spread
+        ("Sigma0 = 1.0\n", "reference.Sigma0"),  # a spread without a model
+        ("A = 1.2\nSigma = 0.01\nSigma0 = [[1, 0], [0, 1]]\n", "reference.Sigma0"),
+        ("Sigma = -1\nSigma0 = 1\n", "reference.Sigma"),
+        ("Sigmaa = 1\n", "reference.Sigmaa"),
+    ],
+)
+def test_malformed_reference_is_one_message_naming_the_key(table, key) -> None:
+    from confaudit.errors import ModelError
+
+    with pytest.raises(ModelError) as info:
+        loads_model(PID_LOOP + table)
+    assert str(info.value).startswith(key), str(info.value)
+
+
+def test_explicit_controller_with_reference_gains() -> None:
+    """Without [pid], Er and Fr are the table's; the stable Ar needs no Sigma0."""
+    text = (
+        "sample_time = 0.1\n[controller]\nA = [[0.5]]\nB = [[1.0]]\nC = [[1.0]]\nD = [[0.0]]\n"
+        "[reference]\nE = [[2.0, 0.0]]\nF = [[0.0, 1.0]]\nA = [[0.9, 0], [0, 0.5]]\n"
+        "Sigma = [[0.1, 0], [0, 0.1]]\n"
+    )
+    m = loads_model(text)
+    assert m.reference.n_r == 2 and m.reference.stationary
+    with pytest.raises(Exception, match=r"^reference.E: has 1 rows but the controller has 2"):
+        loads_model(
+            text.replace(
+                "A = [[0.5]]\nB = [[1.0]]\nC = [[1.0]]",
+                "A = [[0.5, 0], [0, 0.5]]\nB = [[1.0], [1.0]]\nC = [[1.0, 0]]",
+            )
+        )
+
+
+def test_unknown_setpoint_judged_for_the_paper_attacker_only() -> None:
+    model = loads_model(PID_LOOP + WALK)
+    opt = TheoryOptions(horizon=100, backend="numpy")
+    both = judge_setpoint(model, analyse(model, opt), opt, paper_attacker=False)
+    assert both.unknown is None and "paper's" in both.why_not and both.hides is None

@@ -197,6 +197,11 @@ def audit_summary(result: AuditResult) -> str:
             + (f"; {count(held, 'sample')} held the last value" if held else "")
         )
         lines += setpoint_lines(a.reference.verdicts)[1:]
+    elif a.model.reference is not None:
+        lines.append(
+            "  setpoint: the model has a [reference] but the audit was not given the logged "
+            "setpoint: the estimators run as if r = 0"
+        )
     stronger = th.stronger_attackers
     if isinstance(stronger, StrongerAttackers) and stronger.warning:
         lines.append(stronger.warning)

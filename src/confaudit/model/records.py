@@ -216,6 +216,8 @@ class Model:
             ),
             ("controller noise", "Sigma_nu (defended)" if c.defended else "none"),
         ]
+        if self.reference is not None:
+            rows.append(("setpoint", f"r with {self.reference.n_r} inputs ([reference])"))
         if p is None:
             rows.append(("plant", "none (a controller-only model)"))
         else:

@@ -101,7 +101,7 @@ def text_summary(
 def setpoint_lines(sv: SetpointVerdicts) -> list[str]:
     """The two setpoint attackers of a model with a ``[reference]`` (``confaudit check``)."""
     what = "a random walk" if sv.random_walk else "its stated model"
-    lines = [f"  setpoint r ({count(sv.n_r, 'input')}; unknown, it is {what}):"]
+    lines = [f"  setpoint r ({count(sv.n_r, 'input')}):"]
     lines.append(
         f"    setpoint known to the attacker     {sv.known.verdict}"
         " (a known input shifts means, not covariances: the verdict above)"
@@ -112,7 +112,7 @@ def setpoint_lines(sv: SetpointVerdicts) -> list[str]:
         return lines
     tail = "  <- hides the controller state" if sv.hides else ""
     lines.append(
-        f"    setpoint unknown to the attacker   {u.verdict}, error/prior "
+        f"    setpoint unknown to the attacker   {u.verdict} (r as {what}), error/prior "
         f"{num(u.residual_ratio)} (error {num(u.attacker_error_trace)}){tail}"
     )
     return lines

@@ -36,6 +36,7 @@ import scipy.linalg
 from confaudit._validate import FloatArray, frozen
 from confaudit.maths import riccati
 from confaudit.maths.closedloop import ClosedLoop, closed_loop, lyapunov, spectral_radius
+from confaudit.maths.stronger import SEVERITY
 from confaudit.maths.theory import Convergence, TheoryOptions, TheoryResult, Verdict, leak_time
 from confaudit.model.records import Model
 
@@ -114,7 +115,7 @@ class SetpointVerdicts:
         """The unknown setpoint gives away less than the known one."""
         if self.unknown is None:
             return None
-        return _SEVERITY[self.unknown.verdict] < _SEVERITY[self.known.verdict]
+        return SEVERITY[self.unknown.verdict] < SEVERITY[self.known.verdict]
 
     def to_json(self) -> dict[str, Any]:
         return {
@@ -125,15 +126,6 @@ class SetpointVerdicts:
             "unknown_not_judged": self.why_not,
             "unknown_hides": self.hides,
         }
-
-
-_SEVERITY = {
-    Verdict.UNKNOWN: 0,
-    Verdict.CONFIDENTIAL: 0,
-    Verdict.PARTIAL: 1,
-    Verdict.LEAKS_SLOWLY: 2,
-    Verdict.LEAKS: 3,
-}
 
 
 def _summary(r: TheoryResult) -> dict[str, Any]:

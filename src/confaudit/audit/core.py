@@ -35,6 +35,7 @@ from confaudit.maths.estimators.replay import (
     applicable_estimators,
 )
 from confaudit.maths.findings import Consistency, ErrorSummary
+from confaudit.maths.reference import KnownReference
 from confaudit.maths.segments import Segmentation
 from confaudit.maths.stronger import StrongerAttackers, judge_with_stronger
 from confaudit.maths.theory import TheoryOptions, TheoryResult, Verdict, leak_sentence
@@ -207,6 +208,8 @@ class AuditResult:
     #: Where the loop is not the model (:mod:`confaudit.maths.segments`): the audit read
     #: ``segments.audited`` alone; ``None`` when nothing was left out.
     segments: Segmentation | None = None
+    #: ``--reference``: the logged setpoint, removed from the arrays before the audit.
+    reference: KnownReference | None = None
 
     @property
     def leaks(self) -> bool:
@@ -364,6 +367,7 @@ class AuditResult:
             "estimators": {name: f.to_json() for name, f in self.estimators.items()},
             "cross_check": None if self.cross_check is None else self.cross_check.to_json(),
             **({} if self.segments is None else {"segments": self.segments.to_json()}),
+            **({} if self.reference is None else {"reference": self.reference.to_json()}),
         }
 
 

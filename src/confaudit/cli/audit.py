@@ -4,13 +4,16 @@ from __future__ import annotations
 
 import argparse
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from confaudit.cli._access import access_request, add_access_options
 from confaudit.cli._channels import add_channel_options, selection
 from confaudit.cli._progress import progress_bar
 from confaudit.cli._segments import EXIT_CANNOT_ANSWER, add_segment_options, segment_options
 from confaudit.cli.check import add_attacker_model_option, add_theory_options, theory_options
+
+if TYPE_CHECKING:
+    from confaudit.workflows.audit_file import Selection
 
 EXIT_LEAK = 3
 #: The model does not fit the log (with ``--fail-on-mismatch``).
@@ -48,6 +51,12 @@ def register(sub: Any) -> None:
     add_attacker_model_option(p)
     add_channel_options(p, window=True)
     add_segment_options(p)
+    p.add_argument(
+        "--reference",
+        metavar="TOPIC[:FIELD]",
+        help="the logged setpoint r of a model with a [reference]: the attacker knows it "
+        "(the log is read in memory, twice)",
+    )
     p.add_argument("--estimators", action=_EstimatorsOption)
     p.add_argument(
         "--cross-check",
@@ -147,7 +156,7 @@ def run(args: argparse.Namespace) -> int:
             result = audit_segments(
                 args.log,
                 model=model,
-                selection=selection(args),
+                selection=_with_reference(selection(args), args.reference),
                 segment_options=segment_options(args),
                 options=options,
                 attacker=attacker,
@@ -192,6 +201,14 @@ def _cannot_answer(result: Any, outputs: Any, force: bool) -> int:
     if skipped:
         print(f"not written (no audit to show): {', '.join(str(p) for p in skipped)}")
     return EXIT_CANNOT_ANSWER
+
+
+def _with_reference(sel: Selection, reference: str | None) -> Selection:
+    from dataclasses import replace
+
+    from confaudit.logs.read import parse_topic_field
+
+    return sel if reference is None else replace(sel, reference=parse_topic_field(reference))
 
 
 def _path(arg: str | None) -> Path | None:

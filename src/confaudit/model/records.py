@@ -29,6 +29,7 @@ from confaudit._validate import (
 from confaudit.errors import ModelError
 from confaudit.limits import MAX_ENTRY, check_sample_time
 from confaudit.model._display import html_block, num, text_repr
+from confaudit.model.reference import Reference
 
 if TYPE_CHECKING:
     from confaudit.model.actuator_limits import ActuatorLimits
@@ -184,12 +185,17 @@ class Model:
     controller: Controller
     plant: Plant | None = None
     name: str | None = field(default=None)
+    #: The controller's reference input ``r`` and its model (the model file's
+    #: ``[reference]``), or ``None``.
+    reference: Reference | None = None
     #: The ``[actuator_limits]`` table (:mod:`confaudit.model.actuator_limits`), or None.
     actuator_limits: ActuatorLimits | None = field(default=None, kw_only=True)
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "sample_time", check_sample_time(self.sample_time))
         p, c = self.plant, self.controller
+        if self.reference is not None:
+            self.reference.check_against(c.n_c, c.n_u)
         if p is None:
             return
         if c.n_y != p.n_y:
@@ -213,6 +219,8 @@ class Model:
             ),
             ("controller noise", "Sigma_nu (defended)" if c.defended else "none"),
         ]
+        if self.reference is not None:
+            rows.append(("setpoint", f"r with {self.reference.n_r} inputs ([reference])"))
         if p is None:
             rows.append(("plant", "none (a controller-only model)"))
         else:
@@ -237,6 +245,7 @@ class Model:
             controller,
             self.plant,
             self.name if name is None else name,
+            self.reference,
             actuator_limits=self.actuator_limits,
         )
 

@@ -12,6 +12,7 @@ from typing import TYPE_CHECKING, Any
 
 from confaudit.logs.sources import recorder as recorder_line
 from confaudit.maths.findings import ActuatorReplay
+from confaudit.maths.reference import SetpointVerdicts
 from confaudit.maths.simfit import POOR_FIT
 from confaudit.maths.stronger import StrongerAttackers
 from confaudit.maths.theory import TheoryResult, Verdict
@@ -98,6 +99,26 @@ def text_summary(
     return "\n".join(lines)
 
 
+def setpoint_lines(sv: SetpointVerdicts) -> list[str]:
+    """The two setpoint attackers of a model with a ``[reference]`` (``confaudit check``)."""
+    what = "a random walk" if sv.random_walk else "its stated model"
+    lines = [f"  setpoint r ({count(sv.n_r, 'input')}):"]
+    lines.append(
+        f"    setpoint known to the attacker     {sv.known.verdict}"
+        " (a known input shifts means, not covariances: the verdict above)"
+    )
+    u = sv.unknown
+    if u is None:
+        lines.append(f"    setpoint unknown to the attacker   not judged: {sv.why_not}")
+        return lines
+    tail = "  <- hides the controller state" if sv.hides else ""
+    lines.append(
+        f"    setpoint unknown to the attacker   {u.verdict} (r as {what}), error/prior "
+        f"{num(u.residual_ratio)} (error {num(u.attacker_error_trace)}){tail}"
+    )
+    return lines
+
+
 def _replay_error(rep: ActuatorReplay) -> str:
     r = rep.relative_error
     if r is None:
@@ -170,6 +191,19 @@ def audit_summary(result: AuditResult) -> str:
             f"discretised at {a.model.sample_time:g} s"
         )
     lines.append("  " + attacker_line(th, channel_names(a.model)))
+    if a.reference is not None:
+        held = a.reference.held_samples
+        lines.append(
+            f"  setpoint r from {a.reference.source}: known to the attacker, removed from the "
+            "log (a known input shifts means only)"
+            + (f"; {count(held, 'sample')} held the last value" if held else "")
+        )
+        lines += setpoint_lines(a.reference.verdicts)[1:]
+    elif a.model.reference is not None:
+        lines.append(
+            "  setpoint: the model has a [reference] but the audit was not given the logged "
+            "setpoint: the estimators run as if r = 0"
+        )
     stronger = th.stronger_attackers
     if isinstance(stronger, StrongerAttackers) and stronger.warning:
         lines.append(stronger.warning)

@@ -28,6 +28,7 @@ from confaudit.model.records import Model
 from confaudit.workflows.audit_file import (
     Selection,
     audit_file,
+    check_reference,
     check_sample_time,
     model_from_log,
     read_streaming,
@@ -159,6 +160,7 @@ def audit_segments(
     if found.model is None or found.model_source is None:  # not with an attachment asked for
         return audit_file(path, model=model, selection=sel, **audit_kwargs)
     chosen = (found.model, found.model_source)
+    check_reference(found.model, sel)  # before any answer: a setpoint the model cannot take
     if found.selection is None:
         return CannotAnswer(str(Path(path)), *chosen, found.log.info, found.segments)
     if found.segments.whole_log:  # the audit of the log as it is, as without segments

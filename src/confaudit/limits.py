@@ -76,6 +76,20 @@ MAX_DB3_VALUE_BYTES = 1 << 28
 #: :data:`DB3_BYTES_PER_SECOND` of the database.
 DB3_QUERY_SECONDS = 60.0
 DB3_BYTES_PER_SECOND = 8 << 20
+#: Largest uncompressed size a compressed ROS 1 bag chunk may state, in bytes (``rosbag``
+#: closes a chunk at 768 KiB, a single larger message makes a chunk of its own).
+MAX_BAG_CHUNK_BYTES = 1 << 28
+#: What the compressed chunks of one ROS 1 bag may decompress to in all: this many times
+#: the bag's size, and never less than :data:`BAG_INFLATION_FLOOR` (bz2 and lz4 shrink
+#: recorded signals a few times to a few hundred times; a decompression bomb, a million).
+BAG_INFLATION = 1000
+BAG_INFLATION_FLOOR = 1 << 28
+
+
+def bag_inflation_budget(file_bytes: int) -> int:
+    """Bytes the compressed chunks of a ROS 1 bag of ``file_bytes`` may decompress to in
+    all: ``max(BAG_INFLATION_FLOOR, BAG_INFLATION * file_bytes)``."""
+    return max(BAG_INFLATION_FLOOR, BAG_INFLATION * file_bytes)
 
 
 def _integer(value: Any) -> bool:

@@ -20,6 +20,7 @@ from rosbags.typesys import Stores, get_typestore
 
 from confaudit.logs.write import write_arrays
 from confaudit.maths.simulate import simulate
+from confaudit.model.file import bundled_model_path, load_model
 from confaudit.model.records import Model
 
 Format = Literal["ros1", "ros2"]
@@ -104,13 +105,17 @@ def write_bag(
     steps: int,
     *,
     chunk_threshold: int = 8 * 1024,
+    compression: Literal["none", "bz2", "lz4"] = "none",
 ) -> Path:
-    """A bag of ``steps`` messages per channel, message ``k`` of a topic at ``times(topic, k)``."""
+    """A bag of ``steps`` messages per channel, message ``k`` of a topic at ``times(topic, k)``
+    (a ROS 1 bag's chunks compressed with ``compression``)."""
     ts = store(fmt)
     ser = ts.serialize_ros1 if fmt == "ros1" else ts.serialize_cdr
     if fmt == "ros1":
         w1 = Writer1(path)
         w1.chunk_threshold = chunk_threshold  # several chunks, so that a cut loses some
+        if compression != "none":
+            w1.set_compression(Writer1.CompressionFormat[compression.upper()])
         with w1:
             conns = [(w1.add_connection(t, m, typestore=ts), m, f) for t, m, f in channels]
             for k in range(steps):
@@ -132,3 +137,26 @@ def bag_of_loop(
     name = f"loop-{fmt}-{layout}"
     path = tmp / (f"{name}.bag" if fmt == "ros1" else name)
     return write_bag(path, fmt, messages(fmt, layout, sig, ts), lambda _t, k: grid_ns(k, ts), STEPS)
+
+
+def ros1_bag(
+    root: Path, compression: Literal["none", "bz2", "lz4"] = "none"
+) -> tuple[Path, dict[str, np.ndarray]]:
+    """The K_S loop (``Float64MultiArray`` per signal) as a ROS 1 bag of chunks of 4 KiB
+    (more than a dozen), compressed with ``compression``, and the loop's signals."""
+    model = load_model(bundled_model_path("three-tank-KS.toml"))
+    sig = loop(model)
+    root.mkdir(parents=True, exist_ok=True)
+    path = root / f"loop-{compression}.bag"
+    ts = model.sample_time
+    chans = messages("ros1", "multiarray", sig, ts)
+    write_bag(
+        path,
+        "ros1",
+        chans,
+        lambda _t, k: grid_ns(k, ts),
+        STEPS,
+        chunk_threshold=4 * 1024,
+        compression=compression,
+    )
+    return path, sig

@@ -21,7 +21,7 @@ from confaudit.errors import LogError
 from confaudit.logs.read import LogData, read_log
 from confaudit.model.file import load_model
 from hostile_fixtures import KS, case_deadline, cases, rng, run_cli
-from rosbag_fixtures import bag_of_loop, loop
+from rosbag_fixtures import STEPS, bag_of_loop, loop, ros1_bag
 
 
 @functools.cache
@@ -156,3 +156,108 @@ def test_hostile_bag_directories(tmp_path_factory: pytest.TempPathFactory) -> No
         with case_deadline(60, f"hostile bag {kind}"):
             run_cli(["audit", bag, "--model", KS, "--json", out, "--force"], [victim])
         assert victim.read_bytes() == before
+
+
+# --- ROS 1 records and compression ---------------------------------------------------------
+
+_BOMB = Path(__file__).parent / "data" / "ros1" / "zeros-1gib.bz2"
+
+
+@functools.cache
+def _ros1_bags(root: Path) -> dict[str, tuple[bytes, list[tuple[int, int, int]], int]]:
+    """Each compression's bag: its bytes, ``(chunk start, header end, /plant/y count)`` of
+    every chunk (from ``rosbags``' reader, the reference) and where ``index_pos`` is."""
+    from rosbags.rosbag1 import Reader as Reader1
+
+    out = {}
+    for compression in ("none", "bz2", "lz4"):
+        path, _ = ros1_bag(root, compression)  # type: ignore[arg-type]
+        raw = path.read_bytes()
+        with Reader1(path) as r:
+            (y,) = [c.id for c in r.connections if c.topic == "/plant/y"]
+            chunks = [
+                (
+                    i.pos,
+                    i.pos + 4 + int.from_bytes(raw[i.pos : i.pos + 4], "little"),
+                    i.connection_counts.get(y, 0),
+                )
+                for i in r.chunk_infos
+            ]
+        out[compression] = (raw, chunks, raw.index(b"index_pos=") + len(b"index_pos="))
+    return out
+
+
+def _mutate_ros1(
+    g: np.random.Generator, raw: bytes, chunks: list[tuple[int, int, int]], index_at: int
+) -> tuple[bytes, str, int]:
+    """One structure-aware mutation: the buffer, what it was, the chunk it damaged (-1:
+    none). Lengths and sizes small or huge, random compression names, random index
+    positions, chunk data replaced by random bytes or by a bz2 bomb."""
+    buf = bytearray(raw)
+    which = int(g.integers(0, len(chunks)))
+    start, header_end, _ = chunks[which]
+
+    def put(at: int, value: int) -> None:
+        buf[at : at + 4] = (value % 2**32).to_bytes(4, "little")
+
+    kind = str(g.choice(["hlen", "dlen", "field", "size", "compression", "data", "bomb", "index"]))
+    old_dlen = int.from_bytes(raw[header_end : header_end + 4], "little")
+    if kind == "hlen":
+        hlen = int.from_bytes(raw[start : start + 4], "little")
+        put(start, hlen + int(g.integers(1, 9)) if g.random() < 0.5 else int(g.integers(2**32)))
+    elif kind == "dlen":
+        put(header_end, old_dlen + int(g.choice([int(g.integers(1, 200)), 2**31, 2**32 - 1])))
+    elif kind == "field":
+        put(start + 4, int(g.choice([0, 1, 3, 5, 8, 63, 2**31])))  # the op field's is 4
+    elif kind in ("size", "compression"):
+        name = b"size=" if kind == "size" else b"compression="
+        at = raw.index(name, start, header_end) + len(name)
+        if kind == "size":
+            size = int.from_bytes(raw[at : at + 4], "little")
+            put(at, int(g.choice([size - 1, size + 1, int(g.integers(0, 2**32)), 2**30])))
+        else:
+            buf[at : at + 3] = bytes(g.integers(97, 123, 3, dtype=np.uint8))
+    elif kind == "data":
+        n = min(old_dlen, int(g.integers(1, 64)))
+        at = header_end + 4 + int(g.integers(0, old_dlen - n + 1))
+        buf[at : at + n] = g.bytes(n)
+    elif kind == "bomb":
+        bomb = _BOMB.read_bytes()
+        if old_dlen < len(bomb):
+            return bytes(buf), "none", -1
+        put(header_end, len(bomb))
+        buf[header_end + 4 : header_end + 4 + len(bomb)] = bomb
+    else:
+        buf[index_at : index_at + 8] = int(g.integers(0, 2**63)).to_bytes(8, "little")
+        return bytes(buf), kind, -1
+    return bytes(buf), kind, which
+
+
+def test_ros1_records_and_compression(tmp_path_factory: pytest.TempPathFactory) -> None:
+    """Seeded mutations of one record of a ROS 1 bag (uncompressed, bz2, lz4 chunks): a
+    result within the case deadline; one damaged chunk costs that chunk and no other (the
+    intact index places it, so every sample point is there); a wrong ``index_pos`` costs
+    nothing; what is read is true."""
+    root = Path(tmp_path_factory.getbasetemp()) / "fuzz-ros1"
+    made = _ros1_bags(root)
+    sig = loop(load_model(KS))
+    g = rng(15)
+    work = Path(tmp_path_factory.mktemp("ros1")) / "case.bag"
+    for case in range(cases(48)):
+        compression = ("none", "bz2", "lz4")[case % 3]
+        raw, chunks, index_at = made[compression]
+        buf, kind, which = _mutate_ros1(g, raw, chunks, index_at)
+        work.write_bytes(buf)
+        what = f"case {case}: {kind} of chunk {which} ({compression})"
+        with case_deadline(60, what):
+            d = read_log(work)
+        lost = d.damage.chunks_lost
+        if kind == "data":  # no checksums: a changed byte may be a value, a time, a length
+            assert lost <= 1, what
+            continue
+        assert d.samples == STEPS, what
+        assert np.array_equal(d.y[d.usable], sig["y"][d.usable]), what
+        if which < 0:
+            assert lost == 0 and d.missing_samples == 0, what
+        else:
+            assert lost == 1 and d.missing_samples == chunks[which][2], (what, d.damage.notes)

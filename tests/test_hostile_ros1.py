@@ -25,14 +25,12 @@ from typing import Any
 import numpy as np
 import pytest
 from rosbags.rosbag1 import Reader as Reader1
-from rosbags.rosbag1 import Writer as Writer1
 
 from confaudit.limits import MAX_BAG_CHUNK_BYTES
 from confaudit.logs.read import LogData, read_log
 from confaudit.logs.rosbag1_walk import MAGIC, walk_bag
-from confaudit.model.file import load_model
-from hostile_fixtures import KS, case_deadline
-from rosbag_fixtures import STEPS, grid_ns, loop, messages, store
+from hostile_fixtures import case_deadline
+from rosbag_fixtures import STEPS, ros1_bag
 
 #: A bz2 stream of 785 bytes that decompresses to 1 GiB of zeros (``bz2.BZ2Compressor(9)``
 #: fed 2**30 zero bytes; 25 s to make, so it is kept).
@@ -43,22 +41,7 @@ Y = "/plant/y"
 @functools.cache
 def _bag(root: Path, compression: str = "none") -> tuple[Path, dict[str, np.ndarray]]:
     """The K_S loop as a ROS 1 bag of small chunks (more than a dozen)."""
-    model = load_model(KS)
-    sig = loop(model)
-    root.mkdir(parents=True, exist_ok=True)
-    path = root / f"loop-{compression}.bag"
-    ts = store("ros1")
-    writer = Writer1(path)
-    writer.chunk_threshold = 4 * 1024
-    if compression != "none":
-        writer.set_compression(Writer1.CompressionFormat[compression.upper()])
-    chans = messages("ros1", "multiarray", sig, model.sample_time)
-    with writer:
-        conns = [(writer.add_connection(t, m, typestore=ts), m, f) for t, m, f in chans]
-        for k in range(STEPS):
-            for conn, m, f in conns:
-                writer.write(conn, grid_ns(k, model.sample_time), ts.serialize_ros1(f(k), m))
-    return path, sig
+    return ros1_bag(root, compression)  # type: ignore[arg-type]
 
 
 @pytest.fixture

@@ -29,6 +29,7 @@ from rosbags.rosbag1 import Writer as Writer1
 from rosbags.rosbag2 import Writer as Writer2
 
 from confaudit.logs.read import TopicField, read_log
+from confaudit.logs.rosbag1_walk import walk_bag
 from confaudit.model.file import bundled_model_path, load_model
 from rosbag_fixtures import grid_ns, loop, messages, store, write_mcap
 
@@ -67,10 +68,19 @@ def _median(fn: Callable[[], object], runs: int) -> float:
     return statistics.median(times)
 
 
+def _line(messages: int, name: str, mib: float, took: float) -> None:
+    print(
+        f"  {messages:>9,} msgs  {name:<20} {mib:7.1f} MiB  {took:7.3f} s  "
+        f"{messages / took / 1e6:6.3f} M msgs/s  (load {os.getloadavg()[0]:.2f})",
+        flush=True,
+    )
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--messages", default="100000,1000000")
     ap.add_argument("--runs", type=int, default=3)
+    ap.add_argument("--keep", type=Path, help="write the logs here, and reuse them if there")
     args = ap.parse_args()
     sizes = [int(float(s)) for s in args.messages.split(",")]
     model = load_model(bundled_model_path("three-tank-KS.toml"))
@@ -80,8 +90,8 @@ def main() -> None:
         for total in sizes:
             n = total // 4
             sig = loop(model, n, seed=1)
-            d = Path(tmp) / str(total)
-            d.mkdir()
+            d = (args.keep or Path(tmp)) / str(total)
+            d.mkdir(parents=True, exist_ok=True)
             paths = {
                 "MCAP": d / "loop.mcap",
                 "ROS 1 .bag": d / "loop.bag",
@@ -89,14 +99,19 @@ def main() -> None:
                 "ROS 2 .db3": d / "loop2",
             }
             t = time.perf_counter()
-            write_mcap(paths["MCAP"], {"y": sig["y"], "u": sig["u"], "xc": sig["xc"]}, model)
-            _write(paths["ROS 1 .bag"], "ros1", sig, ts, n, bz2=False)
-            _write(paths["ROS 1 .bag bz2"], "ros1", sig, ts, n, bz2=True)
-            _write(paths["ROS 2 .db3"], "ros2", sig, ts, n, bz2=False)
+            if not paths["MCAP"].exists():
+                write_mcap(paths["MCAP"], {"y": sig["y"], "u": sig["u"], "xc": sig["xc"]}, model)
+            for name, fmt, bz2 in (
+                ("ROS 1 .bag", "ros1", False),
+                ("ROS 1 .bag bz2", "ros1", True),
+                ("ROS 2 .db3", "ros2", False),
+            ):
+                if not paths[name].exists():
+                    _write(paths[name], fmt, sig, ts, n, bz2=bz2)
             paths["ROS 2 .db3"] = next(paths["ROS 2 .db3"].glob("*.db3"))
             print(
-                f"wrote {4 * n:,} messages ({n:,} samples) in each format in "
-                f"{time.perf_counter() - t:.0f} s",
+                f"{4 * n:,} messages ({n:,} samples) in each format "
+                f"({time.perf_counter() - t:.0f} s to write)",
                 flush=True,
             )
             for name, path in paths.items():
@@ -107,15 +122,15 @@ def main() -> None:
                 took = _median(lambda p=path, s=sel: read_log(p, **s), args.runs)
                 size = path.stat().st_size / 2**20
                 per_message.setdefault(name, []).append(took / (4 * n))
-                print(
-                    f"  {4 * n:>9,} msgs  {name:<15} {size:7.1f} MiB  {took:7.3f} s  "
-                    f"{4 * n / took / 1e6:6.3f} M msgs/s  (load {os.getloadavg()[0]:.2f})",
-                    flush=True,
-                )
+                _line(4 * n, name, size, took)
+                if name.startswith("ROS 1"):
+                    walk = _median(lambda p=path: walk_bag(p.read_bytes()), args.runs)
+                    per_message.setdefault(f"{name}, walk", []).append(walk / (4 * n))
+                    _line(4 * n, f"{name}, walk", size, walk)
     if len(sizes) > 1:
         print(f"time per message at {sizes[-1]:,} over at {sizes[0]:,} (1.0 is linear):")
         for name, rates in per_message.items():
-            print(f"  {name:<15} {rates[-1] / rates[0]:5.2f}")
+            print(f"  {name:<20} {rates[-1] / rates[0]:5.2f}")
 
 
 if __name__ == "__main__":

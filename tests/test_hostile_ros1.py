@@ -295,3 +295,27 @@ def test_a_chunk_that_inflates_past_its_stated_size_is_lost(
     _lost_only(log, sig, [infos[4]], y)
     intact = read_log(src)
     assert not intact.damage.damaged and np.array_equal(intact.y, sig["y"])
+
+
+@pytest.mark.parametrize("compression", ["bz2", "lz4"])
+def test_chunks_beyond_the_inflation_budget_are_lost_not_decompressed(
+    tmp_path_factory: pytest.TempPathFactory, compression: str
+) -> None:
+    src, _ = _bag(Path(tmp_path_factory.getbasetemp()) / "ros1-hostile", compression)
+    infos, _ = _chunks(src)
+    raw = src.read_bytes()
+    whole = walk_bag(raw)
+    assert not whole.damaged and whole.chunks_lost == 0
+    sizes = []
+    for info in infos:
+        at = raw.index(b"size=", info.pos) + len(b"size=")
+        sizes.append(int(struct.unpack_from("<I", raw, at)[0]))
+    budget = sum(sizes[:5])  # the first five chunks, and not one byte more
+    got = walk_bag(raw, budget=budget)
+    assert got.chunks_lost == len(infos) - 5
+    assert len(got.payloads) == sum(sum(i.connection_counts.values()) for i in infos[:5])
+    assert sum("left to decompress" in n for n in got.notes) == len(infos) - 5
+    # rosbags' end_time is one past the chunk's last message; the bag stores the last
+    assert got.lost_spans == [
+        (i.start_time, i.end_time - 1, frozenset(i.connection_counts)) for i in infos[5:]
+    ]

@@ -194,7 +194,7 @@ def decompress_chunk(compression: str, raw: bytes, size: int) -> bytes:
 
 
 class _Walker:
-    def __init__(self, data: bytes) -> None:
+    def __init__(self, data: bytes, budget: int | None) -> None:
         self.data = data
         self.out = BagRead(kind="rosbag1", summary_intact=False)
         self.index_pos = 0
@@ -203,7 +203,7 @@ class _Walker:
         self.recovered: set[int] = set()
         self.lost: set[int] = set()
         self.infos: list[tuple[int, int, int, frozenset[int]]] = []
-        self.budget = bag_inflation_budget(len(data))
+        self.budget = bag_inflation_budget(len(data)) if budget is None else budget
 
     def run(self) -> BagRead:
         out, size = self.out, len(self.data)
@@ -477,6 +477,8 @@ def _record_cut(data: bytes, pos: int, end: int) -> bool:
         return False
 
 
-def walk_bag(data: bytes) -> BagRead:
-    """Recover what can be read of the ROS 1 bag ``data`` (which starts with the magic)."""
-    return _Walker(data).run()
+def walk_bag(data: bytes, budget: int | None = None) -> BagRead:
+    """Recover what can be read of the ROS 1 bag ``data`` (which starts with the magic);
+    its compressed chunks may decompress to ``budget`` bytes in all (default:
+    :func:`~confaudit.limits.bag_inflation_budget` of its size)."""
+    return _Walker(data, budget).run()

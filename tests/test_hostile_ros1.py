@@ -218,9 +218,9 @@ _READ_PEAK = textwrap.dedent(
                       "missing": log.missing_samples, "peak_kib": peak}))
     """
 )
-#: Peak RSS of reading a small bag: Python, numpy, rosbags and the reader (about 150 MiB);
+#: Peak RSS of reading a small bag: Python, numpy, rosbags and the reader (about 65 MiB);
 #: a chunk decompressed to the bomb's 1 GiB is far above.
-PEAK_MIB = 400
+PEAK_MIB = 200
 
 
 def _read_in_child(path: Path) -> dict[str, Any]:

@@ -166,7 +166,7 @@ def _connection(buf: bytes, rec: _Record) -> BagConnection:
     )
 
 
-def decompress_chunk(compression: str, raw: bytes, size: int) -> bytes:
+def _decompress_chunk(compression: str, raw: bytes, size: int) -> bytes:
     """The ``size`` bytes that the chunk data ``raw`` decompresses to (ROS 1 ``none``,
     ``bz2``, ``lz4`` frame), decompressed incrementally to at most ``size + 1`` bytes.
 
@@ -320,7 +320,7 @@ class _Walker:
                     f"{bound} left to decompress (docs/commands.md, Limits): not decompressed"
                 )
                 raise _Bad
-            body = decompress_chunk(compression, data[rec.data_start : rec.end], size)
+            body = _decompress_chunk(compression, data[rec.data_start : rec.end], size)
             if compression != "none":
                 self.budget -= size
             found = self._chunk_records(body)

@@ -3,13 +3,17 @@
 The K_S loop is written with ``std_msgs/Float64`` per channel (four topics: two levels,
 the input, the controller state; so ``N`` messages are ``N / 4`` samples) as a ROS 1
 ``.bag`` (rosbags' writer, chunks of 768 KiB as ``rosbag`` closes them, uncompressed and
-bz2), as a ROS 2 ``.db3`` (rosbags' sqlite3 writer) and, for comparison, as the MCAP log of
-the same samples (confaudit's importer). ``read_log`` of each is timed in this process
-(median of ``--runs``, after one warm-up read that compiles or loads the kernels and warms
-the page cache), and printed with the messages per second, the time per message at the
-larger size over that at the smaller (1.0: linear) and the load average.
+bz2), as a ROS 2 ``.db3`` (rosbags' sqlite3 writer) and, for comparison, as the MCAP log
+of the same samples (confaudit's importer: three messages a sample). ``read_log`` of each
+is timed in this process (median of ``--runs``, after one warm-up read that compiles or
+loads the kernels and warms the page cache), and printed with the messages per second,
+the time per message at the larger size over that at the smaller (1.0: linear) and the
+load average. For the ROS 1 bags the walk alone (framing and decompressing every record:
+``walk_bag`` of the file's bytes) is timed too; the rest of ``read_log`` is the conversion
+to CDR and the grid.
 
     .venv/bin/python bench/bench_read_bags.py [--messages 100000,1000000] [--runs 3]
+        [--keep DIR]
 """
 
 from __future__ import annotations
@@ -121,8 +125,9 @@ def main() -> None:
                 assert not log.damage.damaged, (name, log.damage.notes)
                 took = _median(lambda p=path, s=sel: read_log(p, **s), args.runs)
                 size = path.stat().st_size / 2**20
-                per_message.setdefault(name, []).append(took / (4 * n))
-                _line(4 * n, name, size, took)
+                count = (3 if name == "MCAP" else 4) * n  # the MCAP log: y, u, xc per sample
+                per_message.setdefault(name, []).append(took / count)
+                _line(count, name, size, took)
                 if name.startswith("ROS 1"):
                     walk = _median(lambda p=path: walk_bag(p.read_bytes()), args.runs)
                     per_message.setdefault(f"{name}, walk", []).append(walk / (4 * n))

@@ -139,6 +139,30 @@ def test_a_bogus_index_pos_loses_nothing(
     assert d.damaged and any("index" in n for n in d.notes), d.notes
 
 
+def test_a_damaged_chunk_of_an_unindexed_bag_is_counted_and_a_gap(
+    bag: tuple[Path, dict[str, np.ndarray]], tmp_path: Path
+) -> None:
+    """A bag whose recording never closed it (no index, ``index_pos`` 0): a chunk whose
+    header length is wrong is counted lost, and its measurements are a gap in the grid."""
+    src, sig = bag
+    infos, y = _chunks(src)
+    raw = src.read_bytes()
+    index_pos = raw.index(b"index_pos=") + len(b"index_pos=")
+    (end,) = struct.unpack_from("<Q", raw, index_pos)
+    count = raw.index(b"chunk_count=") + len(b"chunk_count=")
+    unclosed = bytearray(raw[:end])
+    unclosed[index_pos : index_pos + 8] = bytes(8)
+    unclosed[count : count + 4] = bytes(4)
+    (hlen,) = struct.unpack_from("<I", raw, infos[7].pos)
+    unclosed[infos[7].pos : infos[7].pos + 4] = struct.pack("<I", hlen + 3)
+    path = tmp_path / "unclosed.bag"
+    path.write_bytes(bytes(unclosed))
+    log = read_log(path)
+    d = log.damage
+    assert d.damaged and not d.truncated and d.chunks_total is None
+    _lost_only(log, sig, [infos[7]], y)
+
+
 def test_a_cut_bag_is_still_a_cut(bag: tuple[Path, dict[str, np.ndarray]], tmp_path: Path) -> None:
     """What runs past the end with nothing that frames after it is a cut."""
     src, sig = bag

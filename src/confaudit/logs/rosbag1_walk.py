@@ -54,6 +54,8 @@ _RESYNC_BACK = 512
 #: Longest header of a record the walk re-synchronises on (those records' headers are a
 #: few short fields: a topic name is the longest).
 _RESYNC_HEADER = 1 << 12
+#: A chunk record's ``op`` field, as a writer frames it.
+_CHUNK_OP = b"\x04\x00\x00\x00op=\x05"
 #: Most header fields before ``op`` in a record the walk re-synchronises on.
 _RESYNC_FIELDS = 8
 
@@ -262,6 +264,8 @@ class _Walker:
                 rec = _record(data, pos, end)
             except _Bad:
                 nxt = self._resync(pos + 1, end)
+                if _CHUNK_OP in data[pos : min(nxt, pos + _RESYNC_BACK)]:
+                    self.lost.add(pos)  # a chunk's header: that chunk is lost
                 if nxt < end:
                     self.out.damaged = True
                     self.out.notes.append(

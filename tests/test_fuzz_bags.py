@@ -241,7 +241,7 @@ def test_ros1_records_and_compression(tmp_path_factory: pytest.TempPathFactory) 
     root = Path(tmp_path_factory.getbasetemp()) / "fuzz-ros1"
     made = _ros1_bags(root)
     sig = loop(load_model(KS))
-    g = rng(15)
+    g = rng(21)
     work = Path(tmp_path_factory.mktemp("ros1")) / "case.bag"
     for case in range(cases(48)):
         compression = ("none", "bz2", "lz4")[case % 3]

@@ -73,7 +73,7 @@ def register(sub: Any) -> None:
         "realization by a free-run simulation of u from y (default 0.3; 0: realize and "
         "validate on the whole log, in-sample)",
     )
-    add_channel_options(p, window=False)
+    add_channel_options(p, window=True)
     add_segment_options(p)
     p.add_argument("--json", action="store_true", help="print the findings as JSON")
     p.add_argument("--force", action="store_true", help="overwrite MODEL.toml if it exists")

@@ -12,6 +12,7 @@ from __future__ import annotations
 import math
 import tomllib
 from collections.abc import Mapping, Sequence
+from dataclasses import replace
 from types import MappingProxyType
 from typing import Any, TypedDict
 
@@ -21,7 +22,7 @@ from confaudit import _exactsum as es
 from confaudit._validate import finite_rows
 from confaudit.errors import LogError
 from confaudit.limits import MAX_SAMPLE_TIME, MIN_SAMPLE_TIME, check_sample_time
-from confaudit.logs import grid
+from confaudit.logs import grid, stamps
 from confaudit.logs.decode import Series
 from confaudit.logs.fastpath import F64Array
 from confaudit.logs.logdata import (
@@ -37,6 +38,7 @@ from confaudit.logs.logdata import (
 )
 from confaudit.logs.salvage import LostSpan
 from confaudit.logs.sources.base import LogSource
+from confaudit.logs.suggest import did_you_mean
 
 DEFAULT_MEASUREMENT = "/plant/y"
 DEFAULT_CONTROLLER_STATE = "/controller/xc"
@@ -103,6 +105,7 @@ class Assembler:
         self.topics = list(source.topics())
         self.model_toml_problem: str | None = None
         self.line = grid.Timeline(0, 0, 0, 0)  # the first measurement topic's, once known
+        self.stamp_checks: dict[str, stamps.StampCheck] = {}
 
     def _missing_topic(self, role: str, topic: str) -> LogError:
         if not self.topics:
@@ -112,8 +115,9 @@ class Assembler:
                 else "the log defines no channels"
             )
             return LogError(f"no usable {role} channel: no channel recovered ({why})")
+        hint = did_you_mean(topic, self.topics)
         return LogError(
-            f"{role} topic {topic} is not in the log (topics: {', '.join(self.topics)})"
+            f"{role} topic {topic} is not in the log{hint} (topics: {', '.join(self.topics)})"
         )
 
     def _optional(self, given: TopicField | None, default: str) -> TopicField | None:
@@ -121,12 +125,19 @@ class Assembler:
             return given
         return TopicField(default) if default in self.topics else None
 
+    def _known(self, topic: str) -> bool:
+        """Whether the source has ``topic``: listed, or a name the source resolves to
+        channels (a ULog single-instance topic ``NAME`` is also ``NAME.0``)."""
+        return topic in self.topics or bool(self.source.topic_ids(topic))
+
     def _decode(self, tf: TopicField, role: Role, expected: int | None) -> Series:
-        if tf.topic not in self.topics:
+        if not self._known(tf.topic):
             raise self._missing_topic(role.replace("_", " "), tf.topic)
         series = self.source.series(
             tf.topic, tf.field, allow_fast=self.allow_fast, clock=self.clock
         )
+        if self.clock == "header":
+            series = self._header_stamps(series)
         if series.undecodable:
             self.notes.append(
                 f"{series.undecodable} messages on {tf.topic} could not be decoded at "
@@ -142,6 +153,35 @@ class Assembler:
             raise LogError(
                 f"{role.replace('_', ' ')} {tf.topic}:{series.field} has {width} values per "
                 f"message but the model expects {expected}"
+            )
+        return series
+
+    def _header_stamps(self, series: Series) -> Series:
+        """``series`` placed by its header stamps: refused when they cannot place it
+        (:meth:`.stamps.StampCheck.problem`), its zero stamps (never set) left out."""
+        check = stamps.check_stamps(series.topic, series.times)
+        self.stamp_checks[series.topic] = check
+        problem = check.problem()
+        if problem is not None:
+            other = (
+                " or --time publish (when it was published)" if self.source.format == "mcap" else ""
+            )
+            raise LogError(
+                f"topic {series.topic}: {problem}, so they cannot place it on the sample "
+                f"grid: use --time log (when each message was recorded){other}",
+                parameter="clock",
+            )
+        if check.zero:
+            self.notes.append(
+                f"{check.zero} messages on {series.topic} have a zero header stamp (never "
+                "set): treated as missing"
+            )
+            keep = series.times != 0
+            series = replace(series, times=series.times[keep], values=series.values[keep])
+        if check.repeated:
+            self.notes.append(
+                f"{check.repeated} messages on {series.topic} repeat the header stamp of "
+                "the message before"
             )
         return series
 
@@ -316,6 +356,7 @@ class Assembler:
             field_inferred=s.field_inferred,
             labels=s.labels,
             units=s.units,
+            header_stamps=self.stamp_checks.get(s.topic),
         )
 
     def _placement_notes(self, s: Series, p: grid.Placement) -> None:

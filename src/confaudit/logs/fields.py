@@ -28,6 +28,7 @@ from google.protobuf.descriptor import FieldDescriptor
 from mcap.exceptions import McapError
 
 from confaudit.errors import LogError
+from confaudit.logs.suggest import did_you_mean
 
 #: Exceptions the library decoders raise on bad schemas or payloads (none is a bug of ours).
 DECODE_ERRORS: tuple[type[BaseException], ...] = (
@@ -131,10 +132,13 @@ def _choose(
             f"topic {topic} ({schema}): no repeated floating-point field and no lone scalar "
             f"one; name one as {topic}:FIELD"
         )
-    names = ", ".join(".".join(c) for c in candidates)
+    # what a sensor measured before how sure it is: sensor_msgs/Imu has three covariance
+    # arrays but its readings are the scalars (angular_velocity.x, ...)
+    measured = [c for c in candidates if not _is_uncertainty(c[-1])] + lone
+    names = ", ".join(".".join(c) for c in measured or candidates)
     raise LogError(
-        f"topic {topic} ({schema}): several repeated floating-point fields ({names}); "
-        f"name one as {topic}:FIELD"
+        f"topic {topic} ({schema}): several repeated floating-point fields; name one "
+        f"as {topic}:FIELD (numeric fields: {names})"
     )
 
 
@@ -156,8 +160,9 @@ def protobuf_plan(topic: str, schema: str, descriptor: Any, field: str | None) -
         f = desc.fields_by_name.get(part)
         if f is None:
             names = ", ".join(x.name for x in desc.fields) or "none"
+            hint = did_you_mean(part, [x.name for x in desc.fields])
             raise LogError(
-                f"topic {topic} ({schema}): no field {'.'.join(path[: depth + 1])!r} "
+                f"topic {topic} ({schema}): no field {'.'.join(path[: depth + 1])!r}{hint} "
                 f"(fields there: {names})"
             )
         if depth < len(path) - 1:
@@ -317,8 +322,9 @@ def ros2_plan(topic: str, schema_name: str, text: str, field: str | None) -> Fie
         f = next((x for x in fields if x.name == part), None)
         if f is None:
             names = ", ".join(x.name for x in fields) or "none"
+            hint = did_you_mean(part, [x.name for x in fields])
             raise LogError(
-                f"topic {topic} ({schema_name}): no field {'.'.join(path[: depth + 1])!r} "
+                f"topic {topic} ({schema_name}): no field {'.'.join(path[: depth + 1])!r}{hint} "
                 f"(fields there: {names})"
             )
         if depth < len(path) - 1:
@@ -401,9 +407,10 @@ def json_plan(topic: str, schema: bytes | None, first: Any, field: str | None) -
         for depth, part in enumerate(path):
             sub = node.get("properties", {}) if isinstance(node, dict) else {}
             if part not in sub:
+                hint = did_you_mean(part, list(sub))
                 raise LogError(
-                    f"topic {topic} (JSON Schema): no field {'.'.join(path[: depth + 1])!r} "
-                    f"(fields there: {', '.join(sub) or 'none'})"
+                    f"topic {topic} (JSON Schema): no field {'.'.join(path[: depth + 1])!r}"
+                    f"{hint} (fields there: {', '.join(sub) or 'none'})"
                 )
             node = sub[part]
         kind = node.get("type") if isinstance(node, dict) else None

@@ -10,7 +10,7 @@ from __future__ import annotations
 from collections.abc import Mapping
 from dataclasses import dataclass, field, fields
 from types import MappingProxyType
-from typing import Any, Literal
+from typing import TYPE_CHECKING, Any, Literal
 
 import numpy as np
 import numpy.typing as npt
@@ -22,6 +22,9 @@ from confaudit.logs.fastpath import F64Array
 from confaudit.logs.grid import BoolArray, missing_ranges
 from confaudit.logs.importmeta import parse_y_offset_text
 from confaudit.model._display import compact_repr
+
+if TYPE_CHECKING:
+    from confaudit.logs.stamps import StampCheck
 
 Role = Literal["measurement", "controller_state", "actuator"]
 #: Where the sample time came from: given explicitly, the recorder's metadata, the log's
@@ -155,6 +158,7 @@ class SourceInfo:
     field_inferred: bool = False
     labels: tuple[str, ...] = ()
     units: tuple[str, ...] = ()
+    header_stamps: StampCheck | None = None
 
     def to_json(self) -> dict[str, Any]:
         return {
@@ -166,6 +170,7 @@ class SourceInfo:
             "messages": self.messages,
             "labels": list(self.labels),
             "units": list(self.units),
+            "header_stamps": None if self.header_stamps is None else self.header_stamps.to_json(),
         }
 
 

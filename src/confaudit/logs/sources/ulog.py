@@ -30,6 +30,7 @@ from confaudit.logs.decode import Series
 from confaudit.logs.logdata import ChannelInfo, Clock
 from confaudit.logs.salvage import LostSpan
 from confaudit.logs.sources.base import ULOG_MAGIC, LogFormat, NotThisFormat, SourceDamage
+from confaudit.logs.suggest import did_you_mean
 
 #: Bytes of the file header (magic, version, start time) before the first message.
 HEADER_BYTES = 16
@@ -198,7 +199,10 @@ class ULogSource:
         if key is None and topic.endswith(".0"):
             key = self._topics.get(topic[:-2])
         if key is None:
-            raise LogError(f"topic {topic} is not in the log (topics: {', '.join(self.topics())})")
+            hint = did_you_mean(topic, self.topics())
+            raise LogError(
+                f"topic {topic} is not in the log{hint} (topics: {', '.join(self.topics())})"
+            )
         return self._data[key]
 
     def topics(self) -> Sequence[str]:
@@ -221,8 +225,9 @@ class ULogSource:
         else:
             names = [c for c in columns if (m := _ARRAY.match(c)) and m["base"] == field]
             if not names:
+                hint = did_you_mean(field, columns)
                 raise LogError(
-                    f"topic {topic}: no field {field!r} (fields there: {', '.join(columns)})"
+                    f"topic {topic}: no field {field!r}{hint} (fields there: {', '.join(columns)})"
                 )
         times = np.asarray(d.data["timestamp"], np.uint64).astype(np.int64) * 1000
         values = np.column_stack([np.asarray(d.data[c], np.float64) for c in names])

@@ -306,6 +306,14 @@ def _ros2_key(name: str, pkg: str) -> str:
 
 def ros2_plan(topic: str, schema_name: str, text: str, field: str | None) -> FieldPlan:
     """Resolve ``field`` against a ROS 2 message definition."""
+    if not text.strip():
+        # an empty schema: an old .db3 stores no definitions (no message_definitions
+        # table) and the reader found no standard type of this name to stand in
+        raise LogError(
+            f"topic {topic} ({schema_name}): the log holds no definition of its type (an old "
+            "ROS 2 bag without a message_definitions table stores none, and it is no "
+            "standard type rosbags knows): its fields cannot be read"
+        )
     main, defs = ros2_definitions(schema_name, text, topic)
     if main not in defs:
         raise LogError(f"topic {topic}: schema {schema_name} defines no fields")

@@ -83,11 +83,26 @@ def _library(kind: BagKind, path: Path) -> BagRead | None:
         if not path.is_dir() or not _library_may_read(path):
             return None  # the library needs metadata.yaml; the salvage reader does not
         with Reader2(path) as r2:
-            return _collect(kind, r2.connections, r2.messages())
+            bag = _collect(kind, r2.connections, r2.messages())
+        _check_message_count(path, bag)
+        return bag
     except LogError:
         raise
     except Exception:  # any failure of the library sends the bag to salvage
         return None
+
+
+def _check_message_count(path: Path, bag: BagRead) -> None:
+    """Call ``bag`` damaged when its databases hold fewer messages than ``metadata.yaml``
+    counts (the library reads what is there and says nothing): rows lost from a database
+    whose file is otherwise sound, or a database cut and rebuilt."""
+    info = parse_metadata_yaml((path / METADATA_YAML).read_text(encoding="utf-8", errors="replace"))
+    count, read = info.message_count, len(bag.payloads)
+    if count is not None and read < count:
+        bag.damaged = True
+        bag.notes.append(f"{read} of the {count} messages that metadata.yaml counts were read")
+        if info.start_ns is not None and info.duration_ns is not None:
+            bag.lost_spans.append((info.start_ns, info.start_ns + info.duration_ns, frozenset()))
 
 
 def _library_may_read(path: Path) -> bool:

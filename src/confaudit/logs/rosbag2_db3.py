@@ -401,6 +401,12 @@ def read_db3(
         bag.chunks_total = None
     if "message_definitions" in db.ignored:
         bag.notes.append(f"{name}: its message_definitions is not a plain table: ignored")
+    elif not db.columns("message_definitions"):
+        bag.notes.append(
+            f"{name}: no message_definitions table (an older rosbag2): the definitions are "
+            "missing; standard types (std_msgs, sensor_msgs, geometry_msgs, ...) are read "
+            "with rosbags' type store"
+        )
     local = _topics(db, name, bag, ids)
     count = 0
     last = 0  # the last id read

@@ -406,8 +406,16 @@ class Assembler:
         steps = np.diff(np.sort(grid.unsigned(first.times)))
         steps = steps[steps > 0]
         spacing = float(np.asarray(np.median(steps))) / 1e9 if steps.size else None
+        values, counts = np.unique(steps.astype(np.int64), return_counts=True)
         return choose_sample_time(
-            given, spacing, first.topic, metadata, model_toml, model_ts, self.notes
+            given,
+            spacing,
+            first.topic,
+            metadata,
+            model_toml,
+            model_ts,
+            self.notes,
+            uncertainty=grid.spacing_uncertainty(values, counts.astype(np.int64)),
         )
 
     def _t0(self, first: Series, ts_ns: float, metadata: Mapping[str, Mapping[str, str]]) -> int:
@@ -458,12 +466,18 @@ def choose_sample_time(
     model_toml: str | None,
     model_ts: float | None,
     notes: list[str],
+    *,
+    uncertainty: float = 0.0,
 ) -> tuple[float, SampleTimeSource]:
     """The sample time and where it came from (:class:`ReadOptions`): ``given``, else the
     first stated value that fits the nanosecond clock (:data:`~confaudit.limits.MIN_SAMPLE_TIME`
     to :data:`~confaudit.limits.MAX_SAMPLE_TIME`) and agrees with ``spacing`` (the median
     positive spacing of the first measurement topic's log times, seconds), else
-    ``spacing`` itself, which must fit the clock too."""
+    ``spacing`` itself, which must fit the clock too.
+
+    A stated value agrees when it is within :data:`SAMPLE_TIME_RTOL` of ``spacing``, or
+    within ``uncertainty`` (s, :func:`.grid.spacing_uncertainty`): the median of times
+    that jitter is itself only known to within a few of its standard errors."""
     if given is not None:
         return check_sample_time(given, error=LogError, parameter="sample_time"), "argument"
     for source, raw in stated_sample_times(metadata, model_toml, model_ts):
@@ -480,7 +494,9 @@ def choose_sample_time(
             notes.append(
                 f"sample_time {value:g} in {source} does not fit the nanosecond clock: ignored"
             )
-        elif spacing is not None and abs(value - spacing) > SAMPLE_TIME_RTOL * value:
+        elif spacing is not None and abs(value - spacing) > max(
+            SAMPLE_TIME_RTOL * value, uncertainty
+        ):
             notes.append(
                 f"sample_time {value} in {source} disagrees with the message spacing "
                 f"{spacing}: ignored"

@@ -6,6 +6,7 @@ order when several do), and which grid points are left without a usable value.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -143,3 +144,34 @@ def missing_ranges(usable: BoolArray) -> list[tuple[int, int]]:
     bad = np.concatenate(([False], ~usable, [False])).astype(np.int8)
     edges = np.flatnonzero(np.diff(bad))
     return [(int(a), int(b)) for a, b in zip(edges[::2], edges[1::2], strict=True)]
+
+
+def _weighted_median(values: npt.NDArray[np.float64], counts: I64Array) -> float:
+    """``np.median(np.repeat(values, counts))`` without the repeat."""
+    order = np.argsort(values, kind="stable")
+    v, c = values[order], counts[order]
+    n = int(c.sum())
+    cum = np.cumsum(c)
+    lo = float(v[int(np.searchsorted(cum, (n - 1) // 2, side="right"))])
+    hi = float(v[int(np.searchsorted(cum, n // 2, side="right"))])
+    return lo if n % 2 else float(np.mean(np.array([lo, hi])))
+
+
+#: Standard errors of the median spacing within which a stated sample time agrees.
+SPACING_STANDARD_ERRORS = 3.0
+
+
+def spacing_uncertainty(values: I64Array, counts: I64Array) -> float:
+    """How far (s) the median of the positive spacings ``values`` (ns, each ``counts``
+    times) may lie from the true sample time because the times jitter:
+    :data:`SPACING_STANDARD_ERRORS` standard errors of the median,
+    ``3 sqrt(pi/2) sigma / sqrt(n)``, with ``sigma = 1.4826 MAD`` (the median absolute
+    deviation of the spacings, robust to the long spacings of dropouts). Zero for
+    spacings that do not jitter."""
+    n = int(np.sum(counts))
+    if n < 2:
+        return 0.0
+    v = values.astype(np.float64)
+    mad = _weighted_median(np.abs(v - _weighted_median(v, counts)), counts)
+    sigma = 1.4826 * mad
+    return SPACING_STANDARD_ERRORS * math.sqrt(math.pi / 2) * sigma / math.sqrt(n) / 1e9

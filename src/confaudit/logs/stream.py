@@ -652,6 +652,7 @@ class LogStream:
                 model_toml,
                 o.get("model_sample_time"),
                 helper.notes,
+                uncertainty=0.0 if given is not None else asm.spacing.uncertainty(),
             )
         else:
             # more distinct spacings than counted exactly (log times that jitter): the

@@ -82,6 +82,12 @@ class Spacing:
         middle = np.array([lo] if n % 2 else [lo, hi], dtype=np.int64)
         return float(np.mean(middle)) / 1e9
 
+    def uncertainty(self) -> float:
+        """:func:`.grid.spacing_uncertainty` of the spacings counted (all of them:
+        :attr:`exact`)."""
+        d = int(self.state[pk.SP_DISTINCT])
+        return grid.spacing_uncertainty(self.values[:d], self.counts[:d])
+
     def agrees(self) -> bool:
         """Whether the median spacing agrees with the stated sample time (when the
         spacings were too many to keep: from the counts below and above its bounds).

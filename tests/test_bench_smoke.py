@@ -23,6 +23,7 @@ CASES = {
     "bench_scale.py": ["--sizes", "2000", "4000"],
     "bench_read.py": ["--samples", "3000", "--runs", "1"],
     "bench_read_bags.py": ["--messages", "2000,4000", "--runs", "1"],
+    "bench_read_ulog.py": ["--minutes", "0.5"],
     "bench_record.py": [
         "--steps", "20000", "--runs", "1", "--naive-steps", "500", "--ceiling-steps", "2000"
     ],

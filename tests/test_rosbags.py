@@ -321,9 +321,11 @@ def test_header_time_aligns_a_delayed_log_and_log_time_shows_false_gaps(
     # publish_time holds the stamps too (the writer set it so): the same grid
     assert np.array_equal(read_log(path, clock="publish").y, sig["y"])
 
-    # on arrival times the median spacing is not Ts: the user must give it
-    with pytest.raises(LogError, match="message spacing"):
-        _audit(path, model_ks, clock="log")
+    # on arrival times the median spacing is Ts only within its jitter's standard error:
+    # the model's sample time stands, and the grid shows the false gaps
+    arrival = _audit(path, model_ks, clock="log")
+    assert (arrival.log.sample_time, arrival.log.sample_time_source) == (ts, "model")
+    assert arrival.log.missing_samples > 0
     wrong = _audit(path, model_ks, clock="log", sample_time=ts)
     assert wrong.log.missing_samples > 0  # gaps that the loop never had
     assert any("share a grid point" in n for n in wrong.log.damage.notes)

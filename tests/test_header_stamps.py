@@ -98,6 +98,28 @@ def test_a_few_unset_stamps_are_missing_samples_reported_by_topic(tmp_path: Path
     json.dumps(source.to_json())
 
 
+def test_the_text_names_the_topic_with_unset_stamps(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from confaudit.cli import main
+
+    bag = _bag(tmp_path, lambda k: 0 if k in {3, 9} else _grid(k), "few")
+    model = tmp_path / "m.toml"
+    model.write_text(
+        "sample_time = 0.1\n[plant]\nA = [[0.9]]\nB = [[0.1]]\nC = [[1.0]]\n"
+        "Sigma_w = [[0.01]]\nSigma_v = [[0.01]]\n[controller]\nK = [[0.5]]\nL = [[0.3]]\n"
+    )
+    out = tmp_path / "a.json"
+    args = ["audit", str(bag), "--measurement", TOPIC, "--time", "header", "--model", str(model)]
+    assert main([*args, "--json", str(out)]) == 0
+    doc = json.loads(out.read_text())
+    (src,) = doc["sources"]
+    assert src["header_stamps"] == {"messages": STEPS, "zero": 2, "repeated": 0, "backwards": 0}
+    text = capsys.readouterr().out
+    want = f"  header stamps of {TOPIC}: 2 of {STEPS} zero (never set: missing), 0 repeating"
+    assert want in text
+
+
 def test_check_stamps_counts_against_a_loop() -> None:
     rng = np.random.default_rng(3)
     s = rng.integers(0, 50, 400)

@@ -249,6 +249,13 @@ def audit_summary(result: AuditResult) -> str:
             f"  clock: {j.clock} time; jitter against the grid {j.rms_s:.3g} s rms, "
             f"{j.max_s:.3g} s at most"
         )
+    for src in log.sources:
+        h = src.header_stamps
+        if h is not None and (h.zero or h.repeated):
+            lines.append(
+                f"  header stamps of {src.topic}: {h.zero} of {h.messages} zero (never set: "
+                f"missing), {h.repeated} repeating the one before"
+            )
     d = log.damage
     if d.damaged or log.missing_samples:
         lost = f"{d.chunks_lost} chunk(s) lost" if d.damaged else "no damage"

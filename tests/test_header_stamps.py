@@ -58,8 +58,8 @@ def test_unusable_stamps_are_refused_naming_the_clock_to_use(tmp_path: Path, cas
     with pytest.raises(LogError, match=why) as info:
         read_log(bag, measurement=[TopicField(TOPIC)], clock="header")
     text = str(info.value)
-    assert TOPIC in text and "--time log" in text
-    assert "--time publish" not in text  # a ROS bag has no publish time
+    assert TOPIC in text and "place it on its log time" in text
+    assert "publish time" not in text  # a ROS bag has no publish time
     # the log clock reads the same bag: every sample
     assert read_log(bag, measurement=[TopicField(TOPIC)]).samples == STEPS
 
@@ -73,7 +73,8 @@ def test_the_cli_refuses_all_zero_stamps_in_one_line(tmp_path: Path) -> None:
     )
     assert r.returncode == 2, r.stdout + r.stderr
     lines = r.stderr.strip().splitlines()
-    assert len(lines) == 1 and "all zero" in lines[0] and "--time log" in lines[0]
+    assert len(lines) == 1 and "all zero" in lines[0] and "its log time" in lines[0]
+    assert lines[0].startswith("confaudit audit: --time: topic /tank/t0: ")
 
 
 def test_a_few_unset_stamps_are_missing_samples_reported_by_topic(tmp_path: Path) -> None:

@@ -163,12 +163,10 @@ class Assembler:
         self.stamp_checks[series.topic] = check
         problem = check.problem()
         if problem is not None:
-            other = (
-                " or --time publish (when it was published)" if self.source.format == "mcap" else ""
-            )
+            other = " or its publish time" if self.source.format == "mcap" else ""
             raise LogError(
                 f"topic {series.topic}: {problem}, so they cannot place it on the sample "
-                f"grid: use --time log (when each message was recorded){other}",
+                f"grid: place it on its log time (when each message was recorded){other}",
                 parameter="clock",
             )
         if check.zero:

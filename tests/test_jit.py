@@ -225,7 +225,34 @@ def test_kernels_build_compiles_caches_and_stamps(tmp_path: Path) -> None:
     log = tmp_path / "ks.mcap"
     _run(env, "record", "three-tank-KS.toml", "-o", str(log), "--steps", "500")
     numba_loaded, stderr = _run(env, "audit", str(log), "--json", str(tmp_path / "a.json"))
-    assert numba_loaded and stderr == ""  # compiled from the first call, nothing to say
+    assert not numba_loaded and stderr == ""  # a small log: numba's start-up not worth it
+
+
+def test_after_the_build_a_large_input_runs_compiled_at_once_saying_nothing(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    said: list[str] = []
+    monkeypatch.setenv(_jit.ENV, "auto")
+    monkeypatch.setattr(_jit._State, "compiled", False)
+    monkeypatch.setattr(_jit._State, "spent", 0.0)
+    monkeypatch.setattr(_jit._State, "on_compile", lambda: said.append("compiling"))
+    stamp = tmp_path / "built"
+    stamp.touch()
+    monkeypatch.setattr(_jit, "build_stamp", lambda: stamp)
+    monkeypatch.setattr(_jit, "LARGE", 8 * 1000)
+    _jit._built.cache_clear()
+    a = np.random.default_rng(5).normal(size=(400, 2))
+    try:
+        small = np.empty(400)
+        blockstats.row_squares(a, small)  # 6.4 kB: interpreted
+        assert not _jit._State.compiled
+        big = np.empty(1200)
+        blockstats.row_squares(np.vstack([a, a, a]), big)  # 19 kB: compiled
+        assert _jit._State.compiled and said == []
+        assert blockstats.row_squares.dispatcher().signatures
+    finally:
+        _jit._built.cache_clear()
+    assert np.array_equal(big, np.concatenate([small, small, small]))
 
 
 def test_the_mode_comes_from_the_environment(monkeypatch: pytest.MonkeyPatch) -> None:

@@ -1,31 +1,41 @@
-"""Kernels: one decorator, two ways to run them.
+"""Kernels: one decorator, three ways to run them.
 
 Every numba kernel of the package is declared with :func:`kernel` instead of
-``numba.njit``. A call runs the one Python source either
+``numba.njit``. A call runs either
 
 * **compiled** by numba's JIT (``cache=True``, ``nogil=True``): the first call at a new
   signature compiles it (seconds) and numba caches the machine code on disk (``__pycache__``
   beside the source, or numba's user-wide cache when that is not writable, or
   ``NUMBA_CACHE_DIR``), so later processes load it; or
-* **interpreted**: the same function called as plain Python on numpy arrays, without
-  importing numba, at a cost of about half a millisecond a sample of an audit.
+* **interpreted**: the kernel's *twin* when it has one (:meth:`Kernel.twin`: the same
+  computation written with numpy's whole-array operations or plain Python floats, a few
+  microseconds a sample), otherwise the kernel's own source called as plain Python on
+  numpy arrays (about half a millisecond a sample of an audit); neither imports numba.
 
-The kernels are written so that both give the same bits (the same operations in the same
-order, IEEE arithmetic, no reassociation: ``tests/test_jit.py`` holds the audit JSON of the
-two to equality), so which way one call runs never changes a result and the two may mix
-within one run. ``CONFAUDIT_KERNELS`` chooses:
+Kernel source, twin and machine code give the same bits (the same IEEE operations in the
+same order, no reassociation, no fused multiply-add: ``tests/test_jit.py`` and
+``tests/test_kernel_twins.py`` hold them to equality), so which way one call runs never
+changes a result and the ways may mix within one run. ``CONFAUDIT_KERNELS`` chooses:
 
 ``auto`` (the default)
-    compiled once ``confaudit kernels --build`` has compiled and cached the kernels for
-    this installation (:func:`build_stamp`); before that, interpreted while the run's
-    interpreted kernels have used under :data:`BUDGET_S` seconds of CPU and no call has an
-    array of :data:`LARGE` elements or more, compiled from then on. A small log is thus
-    audited at once after a plain ``pip install``, without numba's compilation, and a large
-    one pays for the compilation once;
+    interpreted while the input is small, compiled once it is not. Before
+    ``confaudit kernels --build`` has compiled and cached the kernels for this
+    installation (:func:`build_stamp`), "small" means: the run's interpreted kernels have
+    used under :data:`BUDGET_S` CPU seconds (compiling would cost about 30). After it,
+    loading the cached machine code still costs numba's import and set-up (about 0.7
+    CPU-s), so a call switches to compiled kernels as soon as one of its arrays holds
+    :data:`LARGE` bytes or more or the interpreted kernels have used
+    :data:`BUILT_BUDGET_S`. A small log is thus audited without importing numba, and a
+    large one pays for numba once;
 ``jit``
     always compiled (the test suite runs so);
 ``python``
     always interpreted.
+
+numba's own cache sees an edit of the file a kernel is in, not of a kernel in another file
+that it calls (the callee's machine code is linked into the caller's): the cache of a
+kernel here is keyed on the contents of its file and of every file whose kernels its
+module reaches (:func:`source_files`), so such an edit recompiles it.
 """
 
 from __future__ import annotations
@@ -33,11 +43,13 @@ from __future__ import annotations
 import functools
 import hashlib
 import os
+import sys
 import threading
 import time
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Iterator, Mapping
 from pathlib import Path
-from typing import Any, Generic, Literal, ParamSpec, TypeVar
+from types import ModuleType
+from typing import Any, ClassVar, Generic, Literal, ParamSpec, TypeVar
 
 from confaudit._version import __version__
 
@@ -51,6 +63,11 @@ MODES: tuple[Mode, ...] = ("auto", "jit", "python")
 #: CPU seconds of interpreted kernels after which ``auto`` compiles (about 4000 samples
 #: of an audit: a small log never reaches it, a large one loses at most this much).
 BUDGET_S = 2.0
+#: Once the kernels are built: the CPU seconds of interpreted kernels, and the bytes of one
+#: argument array, from which ``auto`` loads the compiled kernels (numba's import and
+#: set-up, about 0.7 CPU-s, then costs less than the interpreted kernels would).
+BUILT_BUDGET_S = 0.5
+LARGE = 1 << 22
 
 
 class _State:
@@ -123,7 +140,19 @@ class Kernel(Generic[P, R]):
         self.__name__ = py_func.__name__
         self.__wrapped__ = py_func
         self._dispatcher: Any = None
+        self._twin: Callable[P, R] | None = None
         REGISTRY.append(self)
+
+    def twin(self, func: Callable[P, R]) -> Callable[P, R]:
+        """Register ``func`` as the kernel's twin (a decorator): what an interpreted call runs.
+
+        The twin takes the kernel's arguments, changes the same arrays in place and returns
+        the same value, to the bit (numpy's element-wise operations and Python's floats
+        round as the compiled loop does when the operations and their order are the
+        same); ``tests/test_kernel_twins.py`` holds every twin to its kernel's source.
+        """
+        self._twin = func
+        return func
 
     def __repr__(self) -> str:
         return f"Kernel({self.name})"
@@ -133,15 +162,22 @@ class Kernel(Generic[P, R]):
             # called by an interpreted kernel: interpreted too, as one call
             return self.py_func(*args, **kwargs)
         how = mode()
-        if how == "jit" or (how == "auto" and (_State.compiled or _built())):
+        if how == "jit" or (how == "auto" and _State.compiled):
             return self.compiled(*args, **kwargs)
-        if how == "auto" and _State.spent >= BUDGET_S:
-            _switch_to_compiled()
-            return self.compiled(*args, **kwargs)
+        if how == "auto":
+            if _built():
+                if _State.spent >= BUILT_BUDGET_S or _large(args):
+                    _State.compiled = True  # cached: nothing to compile, nothing to say
+                    return self.compiled(*args, **kwargs)
+            elif _State.spent >= BUDGET_S:
+                _switch_to_compiled()
+                return self.compiled(*args, **kwargs)
         return self.interpreted(*args, **kwargs)
 
     def interpreted(self, *args: P.args, **kwargs: P.kwargs) -> R:
-        """The call as plain Python (kernels it calls are interpreted too)."""
+        """The call as plain Python: the twin, or the source (kernels it calls interpreted
+        too)."""
+        func = self.py_func if self._twin is None else self._twin
         _local.depth = getattr(_local, "depth", 0) + 1
         began = time.thread_time()
         try:
@@ -150,8 +186,8 @@ class Kernel(Generic[P, R]):
                 import numpy as np
 
                 with np.errstate(all="ignore"):
-                    return self.py_func(*args, **kwargs)
-            return self.py_func(*args, **kwargs)
+                    return func(*args, **kwargs)
+            return func(*args, **kwargs)
         finally:
             _local.depth -= 1
             if not _local.depth:
@@ -169,8 +205,21 @@ class Kernel(Generic[P, R]):
 
             _teach_numba()
             njit: Any = numba.njit
-            self._dispatcher = njit(cache=True, nogil=True, **self.options)(self.py_func)
+            dispatcher = njit(cache=True, nogil=True, **self.options)(self.py_func)
+            _key_cache_on_sources(dispatcher, self.py_func)
+            self._dispatcher = dispatcher
         return self._dispatcher
+
+
+def _large(args: tuple[object, ...]) -> bool:
+    """Whether an argument (or a field of a tuple argument) is an array of ``LARGE`` bytes."""
+    for a in args:
+        if isinstance(a, tuple):
+            if any(getattr(f, "nbytes", 0) >= LARGE for f in a):
+                return True
+        elif getattr(a, "nbytes", 0) >= LARGE:
+            return True
+    return False
 
 
 #: Every kernel declared so far, in declaration order (``confaudit kernels`` reads it).
@@ -216,3 +265,85 @@ def status() -> str:
 def compiled_kernels() -> list[Kernel[..., Any]]:
     """The kernels of :data:`REGISTRY` that this process has compiled (or loaded)."""
     return [k for k in REGISTRY if k._dispatcher is not None and k._dispatcher.signatures]
+
+
+def _kernel_modules(module: ModuleType) -> Iterator[ModuleType]:
+    """The modules whose kernels ``module``'s globals reach (names and modules imported)."""
+    for value in list(vars(module).values()):
+        if isinstance(value, Kernel):
+            found = sys.modules.get(value.py_func.__module__)
+            if found is not None:
+                yield found
+        elif isinstance(value, ModuleType) and any(
+            isinstance(v, Kernel) for v in list(vars(value).values())
+        ):
+            yield value
+
+
+@functools.cache
+def source_files(module_name: str) -> tuple[str, ...]:
+    """The source files a cached kernel of ``module_name`` depends on, sorted.
+
+    Its own file and, transitively, the file of every module whose kernels it can call:
+    a kernel calls another through a global of its module (an imported kernel, or a
+    module holding kernels), which this follows; it overestimates (every kernel of a
+    module depends on every kernel module it imports), which only costs a recompile.
+    """
+    files: set[str] = set()
+    todo = [module_name]
+    seen: set[str] = set()
+    while todo:
+        name = todo.pop()
+        if name in seen or name not in sys.modules:
+            continue
+        seen.add(name)
+        module = sys.modules[name]
+        path = getattr(module, "__file__", None)
+        if path is not None:
+            files.add(os.path.realpath(path))
+        todo.extend(m.__name__ for m in _kernel_modules(module))
+    return tuple(sorted(files))
+
+
+def sources_digest(module_name: str) -> str:
+    """SHA-256 of the contents of :func:`source_files` (names and bytes)."""
+    h = hashlib.sha256()
+    for path in source_files(module_name):
+        h.update(path.encode())
+        try:
+            h.update(Path(path).read_bytes())
+        except OSError:
+            h.update(b"?")
+    return h.hexdigest()
+
+
+def _key_cache_on_sources(dispatcher: Any, py_func: Callable[..., Any]) -> None:
+    """Give ``dispatcher`` a numba cache whose freshness stamp is :func:`sources_digest`.
+
+    numba's cache stamps an index with its own source file's contents only; the
+    :class:`numba.core.caching.FunctionCache` here finds the same places through numba's
+    locators and adds the digest of the files the kernel reaches, so an edit of any of
+    them invalidates the cached machine code (numba then recompiles and overwrites it).
+    """
+    from numba.core import caching as numba_caching
+
+    caching: Any = numba_caching
+    digest = sources_digest(py_func.__module__)
+
+    def stamped(base: type[Any]) -> type[Any]:
+        class Stamped(base):  # type: ignore[misc]
+            def get_source_stamp(self) -> object:
+                return (super().get_source_stamp(), digest)
+
+        Stamped.__name__ = f"Stamped{base.__name__}"
+        return Stamped
+
+    class Impl(caching.CompileResultCacheImpl):  # type: ignore[misc]
+        _locator_classes: ClassVar[list[type[Any]]] = [
+            stamped(c) for c in caching.CompileResultCacheImpl._locator_classes
+        ]
+
+    class Cache(caching.FunctionCache):  # type: ignore[misc]
+        _impl_class = Impl
+
+    dispatcher._cache = Cache(py_func)

@@ -35,7 +35,6 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 import scipy.linalg
-import scipy.signal
 
 from confaudit._validate import FloatArray, frozen
 
@@ -197,6 +196,8 @@ def _simulate(
     """``u(k) = C x(k) + D dy(k)``, ``x(k+1) = A x(k) + B dy(k)``, ``x(0) = x0``, in the
     complex Schur basis (module docstring), by blocks of ``BLOCK`` samples (the state
     carried from one to the next) so that the memory beside ``u`` is one block's."""
+    import scipy.signal  # 0.9 s to import: only an audit that replays u pays it
+
     n, N = A.shape[0], dy.shape[0]
     T, Z = scipy.linalg.schur(A, output="complex")
     ZhB = Z.conj().T @ B

@@ -99,6 +99,47 @@ def add_array(acc: I64Array, values: F64Array) -> None:  # pragma: no cover - co
         add(acc, x)
 
 
+@add_array.twin
+def _add_array_twin(acc: I64Array, values: F64Array) -> None:
+    """:func:`add_array` on whole arrays: each double's three limb parts as :func:`add`
+    forms them, added into the limbs with ``np.add.at`` (integers: exact in any order), the
+    carries propagated where the one-by-one additions would have propagated them, so
+    that ``acc`` ends with the same bits."""
+    bits = np.ascontiguousarray(values, dtype=np.float64).ravel().view(np.uint64)
+    e = ((bits >> np.uint64(52)) & np.uint64(0x7FF)).astype(np.int64)
+    frac = (bits & np.uint64(0xFFFFFFFFFFFFF)).astype(np.int64)
+    neg = (bits >> np.uint64(63)) != 0
+    special = e == 0x7FF
+    if special.any():
+        acc[_NAN] += int(np.count_nonzero(special & (frac != 0)))
+        acc[_NINF] += int(np.count_nonzero(special & (frac == 0) & neg))
+        acc[_PINF] += int(np.count_nonzero(special & (frac == 0) & ~neg))
+    mant = np.where(e == 0, frac, frac | (np.int64(1) << 52))
+    keep = ~special & (mant != 0)
+    mant, e, neg = mant[keep], np.maximum(e[keep], 1), neg[keep]
+    s = e - 1
+    i = s >> 5
+    o = s & 31
+    lo = (mant & _MASK) << o
+    hi = (mant >> 32) << o
+    sign = np.where(neg, np.int64(-1), np.int64(1))
+    parts = (
+        (i, (lo & _MASK) * sign),
+        (i + 1, ((lo >> 32) + (hi & _MASK)) * sign),
+        (i + 2, (hi >> 32) * sign),
+    )
+    done = 0
+    while done < mant.shape[0]:
+        # as many as :func:`add` makes before its next propagation of the carries
+        take = min(mant.shape[0] - done, _NORMALISE - int(acc[_COUNT]))
+        for limb, part in parts:
+            np.add.at(acc, limb[done : done + take], part[done : done + take])
+        acc[_COUNT] += take
+        done += take
+        if acc[_COUNT] >= _NORMALISE:
+            normalise(acc)
+
+
 @kernel()
 def merge(acc: I64Array, other: I64Array) -> None:  # pragma: no cover - compiled
     """``acc += other`` (both accumulators)."""

@@ -160,7 +160,8 @@ class Kernel(Generic[P, R]):
     def __call__(self, *args: P.args, **kwargs: P.kwargs) -> R:
         if getattr(_local, "depth", 0):
             # called by an interpreted kernel: interpreted too, as one call
-            return self.py_func(*args, **kwargs)
+            func = self.py_func if self._twin is None else self._twin
+            return func(*args, **kwargs)
         how = mode()
         if how == "jit" or (how == "auto" and _State.compiled):
             return self.compiled(*args, **kwargs)

@@ -22,6 +22,7 @@ never changes a result, it only skips Python objects.
 
 from __future__ import annotations
 
+import struct
 import warnings
 from dataclasses import dataclass
 from typing import Any
@@ -121,6 +122,60 @@ def _scan(
     return SCAN_OK, i, j
 
 
+@_scan.twin
+def _scan_twin(
+    buf: U8Array,
+    chan: I64Array,
+    logt: I64Array,
+    poff: I64Array,
+    plen: I64Array,
+    other: I64Array,
+) -> tuple[int, int, int]:
+    """:func:`_scan` without numba: the walk along the lengths on Python ints (a record
+    takes a fraction of a microsecond), then the tables filled by whole-array gathers."""
+    data = buf.tobytes()
+    n = len(data)
+    header = struct.Struct("<BQ").unpack_from
+    bodies: list[int] = []
+    lengths: list[int] = []
+    others: list[tuple[int, int, int]] = []
+    room = other.shape[0]
+    status = SCAN_OK
+    pos = 0
+    while pos < n:
+        if n - pos < 9:
+            status = SCAN_CUT_HEADER
+            break
+        op, length = header(data, pos)
+        if length > n - pos - 9:
+            status = SCAN_BAD_LENGTH
+            break
+        body = pos + 9
+        if op == _OP_MESSAGE:
+            if length < _MESSAGE_FIXED:
+                status = SCAN_SHORT_MESSAGE
+                break
+            bodies.append(body)
+            lengths.append(length)
+        elif op == _OP_SCHEMA or op == _OP_CHANNEL:  # noqa: SIM109 (as the kernel)
+            if len(others) == room:
+                status = _SCAN_MORE_OTHER
+                break
+            others.append((op, body, length))
+        pos = body + length
+    i = len(bodies)
+    if i:
+        at = np.array(bodies, np.int64)
+        chan[:i] = buf[at].astype(np.int64) | (buf[at + 1].astype(np.int64) << 8)
+        stamp = buf[(at + 6)[:, None] + np.arange(8)].copy().view("<u8").ravel()
+        logt[:i] = stamp.astype(np.int64)  # the kernel's np.int64(u64): wraps the same
+        poff[:i] = at + _MESSAGE_FIXED
+        plen[:i] = np.array(lengths, np.int64) - _MESSAGE_FIXED
+    if others:
+        other[: len(others)] = np.array(others, np.int64)
+    return status, i, len(others)
+
+
 @dataclass(frozen=True, eq=False)
 class RecordTable:
     """The records of one decompressed chunk (or of a run of unchunked records).
@@ -171,6 +226,11 @@ def _copy_rows(buf: U8Array, start: I64Array, nbytes: int, out: U8Array) -> None
         s = start[i]
         for j in range(nbytes):
             out[i, j] = buf[s + j]
+
+
+@_copy_rows.twin
+def _copy_rows_twin(buf: U8Array, start: I64Array, nbytes: int, out: U8Array) -> None:
+    out[:] = buf[start[:, None] + np.arange(nbytes)]
 
 
 def _rows(buf: U8Array, start: I64Array, n: int) -> F64Array:

@@ -71,6 +71,33 @@ def _tail(
     return n
 
 
+@_tail.twin
+def _tail_twin(
+    e: F64Array, x: F64Array, k0: int, tail_start: int, acc_e: I64Array, acc_x: I64Array
+) -> int:
+    """:func:`_tail` on whole arrays."""
+    ee, xx = e[max(0, tail_start - k0) :], x[max(0, tail_start - k0) :]
+    ok = ~(np.isnan(ee) | ~np.isfinite(xx)).any(axis=1)
+    es.add_array(acc_e, _squares(ee)[ok])
+    es.add_array(acc_x, _squares(xx)[ok])
+    return int(np.count_nonzero(ok))
+
+
+def _squares(a: F64Array) -> F64Array:
+    """``a[k, 0]**2 + a[k, 1]**2 + ...`` per row, from ``0.0`` in that order (the
+    kernels' loop, one column at a time over all rows: the same roundings)."""
+    s = np.zeros(a.shape[0])
+    with np.errstate(over="ignore", invalid="ignore"):
+        for j in range(a.shape[1]):
+            s = s + a[:, j] * a[:, j]
+    return s
+
+
+@row_squares.twin
+def _row_squares_twin(a: F64Array, out: F64Array) -> None:
+    out[:] = _squares(a)
+
+
 class TailSummary:
     """``sqrt(mean ||e||^2)`` and ``/ sqrt(mean ||x||^2)`` over the rows ``[tail_start, n)``
     where ``e`` is known and ``x`` finite (an infinite error counts, as infinity)."""
@@ -107,6 +134,23 @@ def _leak_known(sq: F64Array, k0: int, threshold: float, state: I64Array) -> Non
             state[2] = -1
         elif state[1] >= 0 and state[2] < 0:
             state[2] = k
+
+
+@_leak_known.twin
+def _leak_known_twin(sq: F64Array, k0: int, threshold: float, state: I64Array) -> None:
+    """:func:`_leak_known` on whole arrays: the last row above the threshold decides."""
+    known = np.flatnonzero(~np.isnan(sq))
+    if not known.shape[0]:
+        return
+    if state[0] < 0:
+        state[0] = k0 + known[0]
+    above = known[sq[known] > threshold]
+    if above.shape[0]:
+        state[1] = k0 + above[-1]
+        after = known[known > above[-1]]
+        state[2] = k0 + after[0] if after.shape[0] else -1
+    elif state[1] >= 0 and state[2] < 0:
+        state[2] = k0 + known[0]
 
 
 @kernel()
@@ -203,6 +247,13 @@ def _finite_sum(v: F64Array, acc: I64Array) -> int:  # pragma: no cover - compil
     return n
 
 
+@_finite_sum.twin
+def _finite_sum_twin(v: F64Array, acc: I64Array) -> int:
+    finite = v[np.isfinite(v)]
+    es.add_array(acc, finite)
+    return int(finite.shape[0])
+
+
 class MeanOf:
     """The exact sum and the mean of the finite values seen (NaN and inf skipped)."""
 
@@ -235,6 +286,13 @@ def _finite_rows_squares(x: F64Array, acc: I64Array) -> int:  # pragma: no cover
             es.add(acc, s)
             n += 1
     return n
+
+
+@_finite_rows_squares.twin
+def _finite_rows_squares_twin(x: F64Array, acc: I64Array) -> int:
+    ok = np.isfinite(x).all(axis=1)
+    es.add_array(acc, _squares(x)[ok])
+    return int(np.count_nonzero(ok))
 
 
 class MeanSquare:
@@ -418,6 +476,51 @@ def first_nonfinite_row(a: F64Array) -> int:  # pragma: no cover - compiled
             if v - v != 0.0:
                 return k
     return -1
+
+
+def _norms(a: F64Array, s: F64Array) -> F64Array:
+    """:func:`_row_norm` of every row of ``a`` given the sums of squares ``s``."""
+    with np.errstate(over="ignore", invalid="ignore"):
+        norm = np.sqrt(s)
+        wide = np.flatnonzero(s - s != 0.0)
+        if wide.shape[0]:
+            h = np.zeros(wide.shape[0])
+            for j in range(a.shape[1]):
+                h = np.hypot(h, a[wide, j])
+            norm[wide] = h
+    norm[np.isnan(a).any(axis=1)] = np.nan
+    return norm
+
+
+@error_rows.twin
+def _error_rows_twin(
+    xc: F64Array, xc_hat: F64Array, inf_from: int, e: F64Array, sq: F64Array, norm: F64Array
+) -> None:
+    h = np.where((np.arange(xc.shape[0]) >= inf_from)[:, None], np.inf, xc_hat)
+    with np.errstate(invalid="ignore"):
+        e[:] = xc - h
+    sq[:] = s = _squares(e)
+    norm[:] = _norms(e, s)
+
+
+@norm_rows.twin
+def _norm_rows_twin(a: F64Array, norm: F64Array) -> None:
+    norm[:] = _norms(a, _squares(a))
+
+
+@band_rows.twin
+def _band_rows_twin(diag: F64Array, band: F64Array, norm: F64Array) -> None:
+    with np.errstate(invalid="ignore"):
+        b = np.where(diag > 0.0, np.sqrt(diag), np.where(diag <= 0.0, 0.0, diag))
+    band[:] = b
+    norm[:] = _norms(band, _squares(band))
+
+
+@first_nonfinite_row.twin
+def _first_nonfinite_row_twin(a: F64Array) -> int:
+    with np.errstate(invalid="ignore"):
+        rows = np.flatnonzero(((a - a) != 0.0).any(axis=1))
+    return int(rows[0]) if rows.shape[0] else -1
 
 
 class TailFit:

@@ -15,7 +15,8 @@ memory.
 
 from __future__ import annotations
 
-from typing import NamedTuple
+import math
+from typing import Any, NamedTuple
 
 import numpy as np
 import numpy.typing as npt
@@ -346,3 +347,121 @@ def replica(
             xn[i] = acc
         for i in range(n):
             xh[i] = xn[i]
+
+
+def _rows(a: Any, k: int, end: int) -> Any:
+    """Rows ``k:end`` of an output array, or the array itself when it stores nothing."""
+    return a[k:end] if a.shape[0] else a
+
+
+@predictor.twin
+def _predictor_twin(
+    system: PredictorSystem,
+    rule: PredictorRule,
+    state: PredictorState,
+    y: FloatArray,
+    y_offset: FloatArray,
+    missing: BoolArray,
+    out: PredictorOutputs,
+) -> None:
+    """:func:`predictor` without numba, to the bit.
+
+    A step that changes ``Sigma`` (before it freezes, and at a missing sample) runs the
+    kernel's source on that one sample (the kernel is exact block by block); a run of
+    samples with ``Sigma`` frozen, its factors and gain valid, needs only the innovation,
+    the NIS and the estimate update, which :func:`_steady` computes on Python floats in
+    the kernel's order of operations.
+    """
+    N = y.shape[0]
+    flags = state.flags
+    k = 0
+    while k < N:
+        steady = (
+            flags[FROZEN] != 0
+            and flags[FINITE] != 0
+            and flags[SY_VALID] != 0
+            and flags[GAIN_VALID] != 0
+            and bool(np.all(np.diagonal(state.Lc) != 0.0))  # Python's / raises on 0.0
+        )
+        if steady and not missing[k]:
+            gaps = np.flatnonzero(missing[k:])
+            end = k + int(gaps[0]) if gaps.shape[0] else N
+            _steady(system, rule, state, y[k:end], y_offset, k, out)
+            k = end
+            continue
+        one = PredictorOutputs(*(_rows(a, k, k + 1) for a in out))
+        predictor.py_func(system, rule, state, y[k : k + 1], y_offset, missing[k : k + 1], one)
+        k += 1
+
+
+def _steady(
+    system: PredictorSystem,
+    rule: PredictorRule,
+    state: PredictorState,
+    y: FloatArray,
+    y_offset: FloatArray,
+    k0: int,
+    out: PredictorOutputs,
+) -> None:
+    """Samples ``k0 ..`` of the block, none missing, ``Sigma`` frozen: the kernel's
+    frozen step (innovation, NIS, ``z^ <- Az z^ + SRinv y + K r``) on Python floats."""
+    Az, SRinv, Cz = system.Az.tolist(), system.SRinv.tolist(), system.Cz.tolist()
+    S, Sy, Lc, K = state.S, state.Sy, state.Lc, state.K
+    n, m, N = len(Az), len(Cz), y.shape[0]
+    end = k0 + N
+    sy_ok = True
+    for i in range(m):
+        sy_ok = sy_ok and Lc[i, i] * Lc[i, i] > rule.singular_pivot * Sy[i, i]
+        for j in range(m):
+            sy_ok = sy_ok and bool(np.isfinite(Sy[i, j]))
+    out_z, out_r, out_Sy, out_nis, out_diag, out_const, out_cov = out
+    out_diag[k0:end] = np.diagonal(S)[rule.c0 : rule.c1]
+    if out_const.shape[0]:
+        out_const[k0:end] = True
+    if out_cov.shape[0]:
+        out_cov[k0:end] = S
+    if out_Sy.shape[0]:
+        out_Sy[k0:end] = Sy
+    L, G = Lc.tolist(), K.tolist()
+    zh: list[float] = state.z.tolist()
+    zs: list[list[float]] = []
+    rs: list[list[float]] = []
+    nises: list[float] = []
+    nan = float("nan")
+    for yk in (y - y_offset).tolist():
+        zs.append(zh)
+        r: list[float] = []
+        for i in range(m):
+            acc = yk[i]
+            row = Cz[i]
+            for l in range(n):
+                acc -= row[l] * zh[l]
+            r.append(acc)
+        nis = 0.0
+        t: list[float] = []
+        for i in range(m):
+            acc = r[i]
+            row = L[i]
+            for l in range(i):
+                acc -= row[l] * t[l]
+            ti = acc / row[i]
+            t.append(ti)
+            nis += ti * ti
+        nises.append(nis if sy_ok and math.isfinite(nis) else nan)
+        rs.append(r)
+        zn: list[float] = []
+        for i in range(n):
+            acc = 0.0
+            row = Az[i]
+            for l in range(n):
+                acc += row[l] * zh[l]
+            s_row, g_row = SRinv[i], G[i]
+            for a in range(m):
+                acc += s_row[a] * yk[a] + g_row[a] * r[a]
+            zn.append(acc)
+        zh = zn
+    out_z[k0:end] = np.array(zs, np.float64).reshape(N, n)
+    out_r[k0:end] = np.array(rs, np.float64).reshape(N, m)
+    out_nis[k0:end] = nises
+    state.z[:] = zh
+    state.flags[K0] += N

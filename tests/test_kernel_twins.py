@@ -1,0 +1,208 @@
+"""The kernels' twins (``Kernel.twin``) give the bits of the kernels' own source.
+
+An interpreted call runs a kernel's twin when it has one (numpy's whole-array operations
+or Python floats in the kernel's order of operations); ``tests/test_jit.py`` holds the
+interpreted kernels to the compiled ones. Here the twins are held to the kernels'
+source, interpreted: kernel by kernel on seeded inputs with the awkward values (NaN,
+infinities, overflow, signed zeros, subnormals, framing errors), and whole audits with
+every twin on against every twin off.
+"""
+
+from __future__ import annotations
+
+import json
+import struct
+import warnings
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from typing import Any
+
+import numpy as np
+import pytest
+
+from confaudit import _exactsum, _jit
+from confaudit.api import audit_arrays
+from confaudit.logs import fastpath
+from confaudit.maths import blockstats
+
+
+@pytest.fixture(autouse=True)
+def _interpreted(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setenv(_jit.ENV, "python")
+
+
+@contextmanager
+def no_twins() -> Iterator[None]:
+    """Every kernel runs its own source (the twins set aside)."""
+    saved = {k: k._twin for k in _jit.REGISTRY}
+    for k in saved:
+        k._twin = None
+    try:
+        yield
+    finally:
+        for k, t in saved.items():
+            k._twin = t
+
+
+def both(call: Callable[[], Any]) -> tuple[Any, Any]:
+    # the source on numpy scalars warns of overflow (the audit's threads too)
+    with no_twins(), np.errstate(all="ignore"), warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        source = call()
+    return call(), source
+
+
+def awkward(rng: np.random.Generator, shape: tuple[int, ...]) -> np.ndarray:
+    a = rng.normal(size=shape) * 10.0 ** rng.integers(-5, 5, size=shape)
+    flat = a.reshape(-1)
+    picks = rng.choice(flat.shape[0], size=min(flat.shape[0], 12), replace=False)
+    specials = [np.nan, np.inf, -np.inf, -0.0, 0.0, 1e308, -1e308, 5e-324, -2.5e-320, 1e200]
+    for p, v in zip(picks, specials * 2, strict=False):
+        flat[p] = v
+    return a
+
+
+def test_the_twinned_kernels_are_the_hot_ones() -> None:
+    twinned = {k.name for k in _jit.REGISTRY if k._twin is not None}
+    assert {
+        "confaudit.logs.fastpath._scan",
+        "confaudit.maths.estimators._replay_kernels.predictor",
+        "confaudit._exactsum.add_array",
+        "confaudit.maths.blockstats.error_rows",
+    } <= twinned
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_exact_sums(seed: int) -> None:
+    rng = np.random.default_rng(seed)
+    v = awkward(rng, (500,))
+    if seed % 2:
+        v = v[np.isfinite(v)]
+
+    def run() -> tuple[list[int], int, list[int], int, list[int]]:
+        acc = _exactsum.new_sum()
+        acc[3] = 123  # carries to propagate
+        _exactsum.add_array(acc, v)
+        acc2 = _exactsum.new_sum()
+        n2 = blockstats._finite_sum(v, acc2)
+        acc3 = _exactsum.new_sum()
+        n3 = blockstats._finite_rows_squares(v[: v.shape[0] // 5 * 5].reshape(-1, 5), acc3)
+        return acc.tolist(), n2, acc2.tolist(), n3, acc3.tolist()
+
+    twin, source = both(run)
+    assert twin == source
+
+
+def test_exact_sums_propagate_the_carries_where_the_kernel_does(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    monkeypatch.setattr(_exactsum, "_NORMALISE", 7)
+    v = np.random.default_rng(9).normal(size=40)
+
+    def run() -> list[int]:
+        acc = _exactsum.new_sum()
+        _exactsum.add_array(acc, v[:3])
+        _exactsum.add_array(acc, v)
+        return acc.tolist()
+
+    twin, source = both(run)
+    assert twin == source
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_row_statistics(seed: int) -> None:
+    rng = np.random.default_rng(seed)
+    xc, xh = awkward(rng, (200, 3)), awkward(rng, (200, 3))
+
+    def run() -> list[Any]:
+        e, sq, norm = np.empty((200, 3)), np.empty(200), np.empty(200)
+        blockstats.error_rows(xc, xh, 150 if seed % 2 else 10**9, e, sq, norm)
+        n2 = np.empty(200)
+        blockstats.norm_rows(xh, n2)
+        r2 = np.empty(200)
+        blockstats.row_squares(xc, r2)
+        acc_e, acc_x = _exactsum.new_sum(), _exactsum.new_sum()
+        t = blockstats._tail(e, xc, 40, 100, acc_e, acc_x)
+        state = np.array([-1, -1, -1] if seed % 3 else [5, 7, -1], np.int64)
+        blockstats._leak_known(sq, 1000, float(np.nanmedian(sq)), state)
+        band, bnorm = np.empty((200, 3)), np.empty(200)
+        blockstats.band_rows(xh, band, bnorm)
+        first = blockstats.first_nonfinite_row(xc[seed * 10 :])
+        clean = blockstats.first_nonfinite_row(np.ones((4, 2)))
+        return [
+            a.tobytes() if isinstance(a, np.ndarray) else a
+            for a in (e, sq, norm, n2, r2, band, bnorm, acc_e, acc_x, t, state, first, clean)
+        ]
+
+    twin, source = both(run)
+    assert twin == source
+
+
+def _records(rng: np.random.Generator, count: int) -> bytes:
+    out = bytearray()
+    for _ in range(count):
+        kind = rng.integers(0, 10)
+        if kind < 7:  # a message
+            payload = rng.bytes(int(rng.integers(0, 40)))
+            body = struct.pack(
+                "<HIQQ",
+                int(rng.integers(0, 65536)),
+                7,
+                int(rng.integers(0, 2**64, dtype=np.uint64)),
+                0,
+            )
+            body += payload
+            out += struct.pack("<BQ", 5, len(body)) + body
+        elif kind < 9:  # schema or channel
+            body = rng.bytes(int(rng.integers(0, 30)))
+            out += struct.pack("<BQ", 3 + int(kind == 8), len(body)) + body
+        else:  # another record
+            body = rng.bytes(int(rng.integers(0, 20)))
+            out += struct.pack("<BQ", 12, len(body)) + body
+    return bytes(out)
+
+
+@pytest.mark.parametrize("seed", range(8))
+def test_scan(seed: int) -> None:
+    rng = np.random.default_rng(seed)
+    data = bytearray(_records(rng, 300))
+    if seed == 1:
+        data = data[:-3]  # cut
+    elif seed == 2:
+        data += struct.pack("<BQ", 5, 10**6)  # a length past the end
+    elif seed == 3:
+        data += struct.pack("<BQ", 5, 4) + b"abcd"  # a message shorter than 22 bytes
+    elif seed == 4:
+        data += struct.pack("<BQ", 1, 2**64 - 1)  # a length of 2**64 - 1
+    buf = np.frombuffer(bytes(data), np.uint8)
+
+    def run() -> list[Any]:
+        n = buf.shape[0]
+        tables = [np.zeros(n // 31, np.int64) for _ in range(4)]
+        other = np.zeros((5 if seed == 5 else 64, 3), np.int64)
+        got = fastpath._scan(buf, *tables, other)
+        rows = np.zeros((3, 16), np.uint8)
+        fastpath._copy_rows(buf, np.array([0, 9, 17]), 16, rows)
+        return [got, *(t.tobytes() for t in tables), other.tobytes(), rows.tobytes()]
+
+    twin, source = both(run)
+    assert twin == source
+
+
+def _audit(y: np.ndarray, model: str, **options: Any) -> str:
+    return json.dumps(audit_arrays(y, model, sample_time=0.5, **options).to_json())
+
+
+@pytest.mark.filterwarnings("ignore::RuntimeWarning")  # K_U's diverging estimates (source)
+@pytest.mark.parametrize(
+    ("model", "gaps"),
+    [("three-tank-KS.toml", False), ("three-tank-KS.toml", True), ("three-tank-KU.toml", True)],
+)
+def test_whole_audits(model: str, gaps: bool) -> None:
+    rng = np.random.default_rng(11)
+    y = rng.normal(size=(1500, 2))
+    if gaps:
+        y[rng.choice(1500, size=60, replace=False), rng.integers(0, 2)] = np.nan
+        y[700:720] = np.nan
+    twin, source = both(lambda: _audit(y, model))
+    assert twin == source

@@ -10,11 +10,14 @@ every twin on against every twin off.
 
 from __future__ import annotations
 
+import contextlib
+import io
 import json
 import struct
 import warnings
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -22,6 +25,7 @@ import pytest
 
 from confaudit import _exactsum, _jit
 from confaudit.api import audit_arrays
+from confaudit.cli import main
 from confaudit.logs import fastpath
 from confaudit.maths import blockstats
 
@@ -69,6 +73,7 @@ def test_the_twinned_kernels_are_the_hot_ones() -> None:
         "confaudit.maths.estimators._replay_kernels.predictor",
         "confaudit._exactsum.add_array",
         "confaudit.maths.blockstats.error_rows",
+        "confaudit.logs._place_kernels.place_block",
     } <= twinned
 
 
@@ -205,4 +210,23 @@ def test_whole_audits(model: str, gaps: bool) -> None:
         y[rng.choice(1500, size=60, replace=False), rng.integers(0, 2)] = np.nan
         y[700:720] = np.nan
     twin, source = both(lambda: _audit(y, model))
+    assert twin == source
+
+
+@pytest.mark.parametrize("encoding", ["protobuf", "ros2"])
+def test_whole_audits_of_recorded_logs(tmp_path: Path, encoding: str) -> None:
+    log = tmp_path / "ks.mcap"
+    argv = ["record", "three-tank-KS.toml", "-o", str(log), "--steps", "1500"]
+    with contextlib.redirect_stdout(io.StringIO()):
+        assert main([*argv, "--encoding", encoding, "--seed", "4"]) == 0
+
+    def run() -> dict[str, Any]:
+        out = tmp_path / "a.json"
+        with contextlib.redirect_stdout(io.StringIO()):
+            assert main(["audit", str(log), "--json", str(out), "--force"]) == 0
+        doc: dict[str, Any] = json.loads(out.read_text())
+        doc.pop("provenance", None)
+        return doc
+
+    twin, source = both(run)
     assert twin == source

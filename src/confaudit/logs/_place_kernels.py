@@ -304,3 +304,204 @@ def spacing_times(
     """:func:`spacing_block` for every time of ``times``, in order (the general path)."""
     every = np.zeros(times.shape[0], np.int64)
     spacing_block(every, times, np.zeros(1, np.int64), prev, values, counts, state, head)
+
+
+@spacing_block.twin
+def _spacing_block_twin(
+    chan: I64Array,
+    logt: I64Array,
+    role_of: I64Array,
+    prev: I64Array,
+    values: I64Array,
+    counts: I64Array,
+    state: I64Array,
+    head: I64Array,
+) -> None:
+    """:func:`spacing_block` on Python ints (the spacings are exact integers)."""
+    times = logt[role_of[chan] == 0]
+    nn = int(state[SP_N])
+    cap = head.shape[0]
+    if nn < cap:
+        first = times[: cap - nn]
+        head[nn : nn + first.shape[0]] = first
+    state[SP_N] = nn + times.shape[0]
+    if not times.shape[0]:
+        return
+    seen = int(state[SP_SEEN])
+    p = int(prev[0])
+    total, lo, hi = int(state[SP_TOTAL]), int(state[SP_LO]), int(state[SP_HI])
+    below, above, mx = int(state[SP_BELOW]), int(state[SP_ABOVE]), int(state[SP_MAX])
+    overflow, hit, distinct = int(state[SP_OVERFLOW]), int(state[SP_HIT]), int(state[SP_DISTINCT])
+    vals, cnts = values.tolist(), counts.tolist()
+    vcap = len(vals)
+    for t in times.tolist():
+        if seen:
+            d = t - p
+            if d > 0:
+                total += 1
+                if lo >= 0:
+                    if d < lo:
+                        below += 1
+                    elif d > hi:
+                        above += 1
+                if d > mx:
+                    mx = d
+                if overflow == 0:
+                    if hit < distinct and vals[hit] == d:
+                        cnts[hit] += 1
+                    else:
+                        try:
+                            hit = vals.index(d, 0, distinct)
+                            cnts[hit] += 1
+                        except ValueError:
+                            if distinct >= vcap:
+                                overflow = 1
+                            else:
+                                vals[distinct] = d
+                                cnts[distinct] = 1
+                                hit = distinct
+                                distinct += 1
+        p = t
+        seen = 1
+    values[:] = vals
+    counts[:] = cnts
+    state[SP_SEEN] = seen
+    prev[0] = p
+    state[SP_TOTAL], state[SP_BELOW], state[SP_ABOVE], state[SP_MAX] = total, below, above, mx
+    state[SP_OVERFLOW], state[SP_HIT], state[SP_DISTINCT] = overflow, hit, distinct
+
+
+@place_block.twin
+def _place_block_twin(
+    buf: U8Array,
+    chan: I64Array,
+    logt: I64Array,
+    off: I64Array,
+    length: I64Array,
+    role_of: I64Array,
+    kinds: I64Array,
+    tags: I64Array,
+    widths: I64Array,
+    cols: I64Array,
+    t0: int,
+    ts_ns: float,
+    samples: int,
+    base: int,
+    cap: int,
+    values: F64Array,
+    raw: U8Array,
+    filled: B8Array,
+    bad: B8Array,
+    state: I64Array,
+    sp_prev: I64Array,
+    sp_values: I64Array,
+    sp_counts: I64Array,
+    sp_state: I64Array,
+    sp_head: I64Array,
+    chan_counts: I64Array,
+    n_meas: int,
+    jitter_sum: I64Array,
+    jitter_max: F64Array,
+) -> tuple[int, int]:
+    """:func:`place_block` without numba: the grid points and their residuals by whole-array
+    operations (int64 differences, the float64 quotient rounded by ``rint``: the kernel's),
+    the checks and the counts on Python ints in message order, the doubles copied by
+    gathers, the squared jitters added exactly in order (:func:`.add_array`)."""
+    n = chan.shape[0]
+    roles = role_of[chan]
+    dt = logt - np.int64(t0)
+    ks = np.rint(dt / ts_ns).astype(np.int64)
+    data = buf.tobytes()
+    R, L, O, T, K = roles.tolist(), length.tolist(), off.tolist(), logt.tolist(), ks.tolist()
+    W, G = widths.tolist(), tags.tolist()
+    S = state.tolist()
+    last = [row[LAST_TIME] for row in S]
+    seen = [row[SEEN] for row in S]
+    quick = [
+        8 * w if kinds[j] == PROTOBUF and 0 < w <= 15 and 0 <= G[j] < 0x80 else -1
+        for j, w in enumerate(W)
+    ]
+    starts = [0] * n
+    top = -1
+    for i in range(n):
+        j = R[i]
+        if j == -1:
+            continue
+        if j < 0:
+            return SLOW, 0
+        p = O[i]
+        b1 = quick[j]
+        if b1 >= 0 and L[i] == b1 + 2 and data[p] == G[j] and data[p + 1] == b1:
+            start = p + 2
+        else:
+            s0, w = _layout(buf, p, L[i], int(kinds[j]), G[j])
+            if s0 < 0 or w != W[j]:
+                return SLOW, 0
+            start = int(s0)
+        starts[i] = start
+        t = T[i]
+        if seen[j] and t < last[j]:
+            return BACK, j
+        last[j] = t
+        seen[j] = 1
+        k = K[i]
+        if 0 <= k < samples and k > S[j][LAST_K]:
+            if k < base:
+                return LATE, j
+            if k > top:
+                top = k
+    if top - base >= cap:
+        return EMIT, int(top - cap + 1)
+    np.add.at(chan_counts, chan, 1)
+    residuals = (dt - ks * ts_ns).tolist()
+    quarter = ts_ns / 4
+    squares: list[float] = []
+    jmax = float(jitter_max[0])
+    placed: list[list[tuple[int, int]]] = [[] for _ in W]
+    for i in range(n):
+        j = R[i]
+        if j < 0:
+            continue
+        t = T[i]
+        row = S[j]
+        row[MESSAGES] += 1
+        if row[SEEN] == 0:
+            row[FIRST_TIME] = t
+            row[SEEN] = 1
+        row[LAST_TIME] = t
+        k = K[i]
+        residual = residuals[i]
+        if abs(residual) > quarter:
+            row[OFF_GRID] += 1
+        if k < 0 or k >= samples:
+            row[OUTSIDE] += 1
+            continue
+        if k == row[LAST_K]:
+            row[DUPLICATES] += 1
+            continue
+        row[LAST_K] = k
+        if j < n_meas:
+            d = residual / 1e9
+            squares.append(d * d)
+            if abs(d) > jmax:
+                jmax = abs(d)
+        placed[j].append((k - base, starts[i]))
+        if k > row[FRONTIER]:
+            row[FRONTIER] = k
+    state[:] = np.array(S, np.int64).reshape(state.shape)
+    es.add_array(jitter_sum, np.array(squares, np.float64))
+    jitter_max[0] = jmax
+    for j, rows_starts in enumerate(placed):
+        if not rows_starts:
+            continue
+        at = np.array(rows_starts, np.int64)
+        rows, begin = at[:, 0], at[:, 1]
+        w, c0 = W[j], int(cols[j])
+        doubles = (
+            buf[begin[:, None] + np.arange(8 * w)].copy().view("<f8").reshape(rows.shape[0], w)
+        )
+        values[rows, c0 : c0 + w] = doubles
+        filled[rows, j] = True
+        bad[rows, j] = ~np.isfinite(doubles).all(axis=1)
+    spacing_block(chan, logt, role_of, sp_prev, sp_values, sp_counts, sp_state, sp_head)
+    return OK, 0

@@ -8,7 +8,9 @@ child's CPU time from ``os.wait4``):
 * **cold** -- the first ``confaudit audit LOG --json OUT`` of a small log (``--steps``
   samples of K_S, recorded by that install): nothing compiled, nothing cached;
 * **warm** -- the same audit again (median of ``--runs``), the caches as the first left them;
-* **built** -- ``confaudit kernels --build`` (timed), then the same audit (median);
+* **built** -- ``confaudit kernels --build`` (timed), then the same audit (median),
+  interleaved run by run with the same audit under ``CONFAUDIT_KERNELS=jit`` (the
+  compiled kernels from the first call: the baseline of the same run);
 * **deprecation** -- ``python -W error::DeprecationWarning -W error::PendingDeprecationWarning
   -m confaudit audit LOG --model three-tank-KS.toml --json OUT`` in the fresh venv, cold;
 * **set-up** -- after the README's set-up (``make``: the editable ``.venv`` and
@@ -16,8 +18,12 @@ child's CPU time from ``os.wait4``):
   baseline installation (``--baseline``, e.g. an older checkout's ``.venv``), interleaved
   run by run so that the load weighs on both alike; the load average is printed.
 
-Targets: cold <= 10 s, warm <= 1.0 s, the set-up's audit no slower than the baseline's,
-no deprecation warning.
+Targets (item 3 of the kernels' issue), each printed with met / NOT met on the wall time
+and on the CPU time (on a shared machine the wall time is inflated by the others' load,
+printed beside it): cold <= 10 s, warm <= 1.0 s, built (after ``confaudit kernels
+--build``) no slower than the 0.72 s the set-up's small audit took with the kernels
+compiled ahead of time, and the set-up's audit no slower than the baseline's; no
+deprecation warning.
 
     python bench/bench_firstrun.py [--venv DIR] [--dev-venv .venv] [--baseline OTHER/.venv]
                                    [--baseline-src OTHER/src] [--steps 2000] [--runs 5] [--demo]
@@ -44,6 +50,9 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[1]
 TARGET_COLD = 10.0
 TARGET_WARM = 1.0
+#: The small audit after the README's set-up with the kernels compiled ahead of time
+#: (numba's ``pycc``), 0.63-0.72 s on the development machine when quiet.
+TARGET_BUILT = 0.72
 
 
 def timed(argv: list[str], env: dict[str, str], cwd: Path) -> tuple[float, float, str]:
@@ -92,12 +101,16 @@ def empty_caches(root: Path) -> dict[str, str]:
 
 
 def say(label: str, wall: float, cpu: float, target: float | None = None) -> None:
-    verdict = (
-        ""
-        if target is None
-        else f"   target <= {target:g} s: " + ("met" if wall <= target else "NOT met")
-    )
+    verdict = ""
+    if target is not None:
+        on_wall = "met" if wall <= target else "NOT met"
+        on_cpu = "met" if cpu <= target else "NOT met"
+        verdict = f"   target <= {target:g} s: wall {on_wall}, CPU {on_cpu}"
     print(f"  {label:<44} {wall:6.2f} s wall {cpu:6.2f} s CPU{verdict}")
+
+
+def medians(runs: list[tuple[float, float]]) -> tuple[float, float]:
+    return statistics.median(w for w, _ in runs), statistics.median(c for _, c in runs)
 
 
 def load() -> str:
@@ -139,12 +152,8 @@ def main() -> None:
         if err.strip():
             print(f"    its stderr: {err.strip()}")
         warm = [timed(audit, env, tmp)[:2] for _ in range(args.runs)]
-        say(
-            f"warm: the audit again (median of {args.runs})",
-            statistics.median(w for w, _ in warm),
-            statistics.median(c for _, c in warm),
-            TARGET_WARM,
-        )
+        say(f"warm: the audit again (median of {args.runs})", *medians(warm), TARGET_WARM)
+        print(f"    {load()}")
         deprecation = [
             str(venv / "bin" / "python"),
             "-W",
@@ -166,13 +175,17 @@ def main() -> None:
         print(f"  audit under -W error::(Pending)DeprecationWarning, cold: {clean}")
         wall, cpu, _ = timed([exe, "kernels", "--build"], env, tmp)
         say("confaudit kernels --build", wall, cpu)
-        built = [timed(audit, env, tmp)[:2] for _ in range(args.runs)]
-        say(
-            f"built: the audit (median of {args.runs})",
-            statistics.median(w for w, _ in built),
-            statistics.median(c for _, c in built),
-            TARGET_WARM,
-        )
+        jit_env = {**env, "CONFAUDIT_KERNELS": "jit"}
+        timed(audit, jit_env, tmp)  # loads what the build cached
+        built: list[tuple[float, float]] = []
+        compiled: list[tuple[float, float]] = []
+        before = load()
+        for _ in range(args.runs):
+            built.append(timed(audit, env, tmp)[:2])
+            compiled.append(timed(audit, jit_env, tmp)[:2])
+        print(f"  after the build, interleaved; before: {before}, after: {load()}")
+        say(f"built: the audit (median of {args.runs})", *medians(built), TARGET_BUILT)
+        say("  the same, compiled from the first call (jit)", *medians(compiled))
         if args.demo:
             demo = [exe, "demo", "--quick", "--out", str(tmp / "demo")]
             wall, cpu, _ = timed(demo, empty_caches(tmp), tmp)

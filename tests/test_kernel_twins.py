@@ -230,3 +230,34 @@ def test_whole_audits_of_recorded_logs(tmp_path: Path, encoding: str) -> None:
 
     twin, source = both(run)
     assert twin == source
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_riccati_steps(seed: int) -> None:
+    from confaudit.maths import _riccati_kernels as kern
+
+    rng = np.random.default_rng(seed)
+    n, m = 3 + seed % 3, 1 + seed % 3
+    Az, Cz = rng.normal(size=(n, n)), rng.normal(size=(m, n))
+    Q, R = np.eye(n) * 0.1, np.eye(m) * 0.2
+    S0 = rng.normal(size=(n, n))
+    S0 = S0 @ S0.T
+    if seed == 4:
+        S0[1, 0] = np.nan  # the running maxima pass over NaN
+
+    def run() -> list[Any]:
+        S = S0.copy()
+        AS, CS, Sy, Lc, K, F, FS, KR, new = (np.zeros_like(a) for a in kern.workspace(n, m))
+        got: list[Any] = []
+        for _ in range(4):
+            kern.matmul(Az, S, AS)
+            kern.innovation_covariance(Cz, S, R, CS, Sy)
+            kern.cholesky(Sy, Lc)
+            kern.gain(AS, Cz, Lc, K)
+            kern.joseph_factors(Az, Cz, R, K, AS, CS, F, FS, KR)
+            got.append(kern.joseph_update(Q, F, FS, K, KR, S, new))
+            got.extend(a.tobytes() for a in (S, AS, CS, Sy, Lc, K, F, FS, KR, new))
+        return got
+
+    twin, source = both(run)
+    assert twin == source

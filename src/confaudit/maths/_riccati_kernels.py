@@ -181,3 +181,89 @@ def joseph_update(
             S[i, j] = v
             S[j, i] = v
     return change, scale
+
+
+# --- twins: the same sums over whole rows and columns at once, each ``acc += a * b`` of a
+# loop above one whole-array operation in the same order of ``l`` (the same roundings).
+
+
+def _sum_of_products(start: FloatArray, left: FloatArray, right: FloatArray) -> FloatArray:
+    """``start[i, j] + left[i, 0] * right[0, j] + left[i, 1] * right[1, j] + ...``,
+    added left to right."""
+    acc = start
+    for l in range(left.shape[1]):
+        acc = acc + left[:, l, None] * right[None, l, :]
+    return acc
+
+
+@matmul.twin
+def _matmul_twin(A: FloatArray, B: FloatArray, out: FloatArray) -> None:
+    out[:] = _sum_of_products(np.zeros((A.shape[0], B.shape[1])), A, B)
+
+
+@innovation_covariance.twin
+def _innovation_covariance_twin(
+    Cz: FloatArray, S: FloatArray, R: FloatArray, CS: FloatArray, Sy: FloatArray
+) -> None:
+    _matmul_twin(Cz, S, CS)
+    Sy[:] = _sum_of_products(R, CS, Cz.T)
+
+
+@gain.twin
+def _gain_twin(AS: FloatArray, Cz: FloatArray, Lc: FloatArray, K: FloatArray) -> None:
+    n, m = AS.shape[0], Cz.shape[0]
+    for i in range(m):
+        acc = np.zeros(n)
+        for l in range(n):
+            acc = acc + AS[:, l] * Cz[i, l]
+        for l in range(i):
+            acc = acc - Lc[i, l] * K[:, l]
+        K[:, i] = acc / Lc[i, i]
+    for i in range(m - 1, -1, -1):
+        acc = K[:, i].copy()
+        for l in range(i + 1, m):
+            acc = acc - Lc[l, i] * K[:, l]
+        K[:, i] = acc / Lc[i, i]
+
+
+@joseph_factors.twin
+def _joseph_factors_twin(
+    Az: FloatArray,
+    Cz: FloatArray,
+    R: FloatArray,
+    K: FloatArray,
+    AS: FloatArray,
+    CS: FloatArray,
+    F: FloatArray,
+    FS: FloatArray,
+    KR: FloatArray,
+) -> None:
+    f, fs = Az, AS
+    for a in range(Cz.shape[0]):
+        f = f - K[:, a, None] * Cz[None, a, :]
+        fs = fs - K[:, a, None] * CS[None, a, :]
+    F[:] = f
+    FS[:] = fs
+    KR[:] = _sum_of_products(np.zeros(KR.shape), K, R)
+
+
+@joseph_update.twin
+def _joseph_update_twin(
+    Q: FloatArray,
+    F: FloatArray,
+    FS: FloatArray,
+    K: FloatArray,
+    KR: FloatArray,
+    S: FloatArray,
+    new: FloatArray,
+) -> tuple[float, float]:
+    full = _sum_of_products(_sum_of_products(Q, FS, F.T), KR, K.T)
+    lower = np.tril_indices(S.shape[0])
+    v = full[lower]
+    new[lower] = v
+    # the kernel's running maxima start at 0.0 and pass over NaN (``d > change`` is false)
+    change = float(np.fmax.reduce(np.abs(v - S[lower]), initial=0.0))
+    scale = float(np.fmax.reduce(np.abs(v), initial=0.0))
+    S[lower] = v
+    S.T[lower] = v
+    return change, scale

@@ -239,20 +239,29 @@ def test_after_the_build_a_large_input_runs_compiled_at_once_saying_nothing(
     stamp = tmp_path / "built"
     stamp.touch()
     monkeypatch.setattr(_jit, "build_stamp", lambda: stamp)
+    monkeypatch.setattr(_jit._State, "large", False)
     monkeypatch.setattr(_jit, "LARGE", 8 * 1000)
     _jit._built.cache_clear()
     a = np.random.default_rng(5).normal(size=(400, 2))
     try:
         small = np.empty(400)
         blockstats.row_squares(a, small)  # 6.4 kB: interpreted
+        _jit.expect_input(_jit.LARGE_INPUT - 1)  # a small log
+        blockstats.row_squares(a, small)
         assert not _jit._State.compiled
         big = np.empty(1200)
         blockstats.row_squares(np.vstack([a, a, a]), big)  # 19 kB: compiled
         assert _jit._State.compiled and said == []
         assert blockstats.row_squares.dispatcher().signatures
+        monkeypatch.setattr(_jit._State, "compiled", False)
+        _jit.expect_input(_jit.LARGE_INPUT)  # a large log: compiled from the next call on
+        again = np.empty(400)
+        blockstats.row_squares(a, again)
+        assert _jit._State.compiled and said == []
     finally:
         _jit._built.cache_clear()
     assert np.array_equal(big, np.concatenate([small, small, small]))
+    assert np.array_equal(again, small)
 
 
 def test_the_mode_comes_from_the_environment(monkeypatch: pytest.MonkeyPatch) -> None:

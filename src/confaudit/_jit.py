@@ -23,8 +23,9 @@ changes a result and the ways may mix within one run. ``CONFAUDIT_KERNELS`` choo
     installation (:func:`build_stamp`), "small" means: the run's interpreted kernels have
     used under :data:`BUDGET_S` CPU seconds (compiling would cost about 30). After it,
     loading the cached machine code still costs numba's import and set-up (about 0.7
-    CPU-s), so a call switches to compiled kernels as soon as one of its arrays holds
-    :data:`LARGE` bytes or more or the interpreted kernels have used
+    CPU-s), so a call switches to compiled kernels as soon as the input is known to hold
+    :data:`LARGE_INPUT` bytes or more (:func:`expect_input`: the log's size), one of its
+    arrays holds :data:`LARGE`, or the interpreted kernels have used
     :data:`BUILT_BUDGET_S`. A small log is thus audited without importing numba, and a
     large one pays for numba once;
 ``jit``
@@ -63,17 +64,20 @@ MODES: tuple[Mode, ...] = ("auto", "jit", "python")
 #: CPU seconds of interpreted kernels after which ``auto`` compiles (about 4000 samples
 #: of an audit: a small log never reaches it, a large one loses at most this much).
 BUDGET_S = 2.0
-#: Once the kernels are built: the CPU seconds of interpreted kernels, and the bytes of one
-#: argument array, from which ``auto`` loads the compiled kernels (numba's import and
-#: set-up, about 0.7 CPU-s, then costs less than the interpreted kernels would).
-BUILT_BUDGET_S = 0.5
-LARGE = 1 << 22
+#: Once the kernels are built: the CPU seconds of interpreted kernels, the bytes of the
+#: input (:func:`expect_input`: a log of some 25,000 samples) and of one argument array,
+#: from which ``auto`` loads the compiled kernels (numba's import and set-up, about 0.7
+#: CPU-s, then costs less than the interpreted kernels would).
+BUILT_BUDGET_S = 1.0
+LARGE_INPUT = 1 << 22
+LARGE = 1 << 26
 
 
 class _State:
     """How this process runs its kernels (shared by every thread)."""
 
     compiled = False  # auto: the switch to compiled kernels has happened
+    large = False  # an input of LARGE_INPUT bytes or more is about to be processed
     spent = 0.0  # CPU seconds of interpreted top-level kernel calls so far
     #: called once, before the first compilation ``auto`` decides on (the CLI says so)
     on_compile: Callable[[], None] | None = None
@@ -167,7 +171,7 @@ class Kernel(Generic[P, R]):
             return self.compiled(*args, **kwargs)
         if how == "auto":
             if _built():
-                if _State.spent >= BUILT_BUDGET_S or _large(args):
+                if _State.large or _State.spent >= BUILT_BUDGET_S or _large(args):
                     _State.compiled = True  # cached: nothing to compile, nothing to say
                     return self.compiled(*args, **kwargs)
             elif _State.spent >= BUDGET_S:
@@ -210,6 +214,15 @@ class Kernel(Generic[P, R]):
             _key_cache_on_sources(dispatcher, self.py_func)
             self._dispatcher = dispatcher
         return self._dispatcher
+
+
+def expect_input(nbytes: int) -> None:
+    """Say that an input of ``nbytes`` (a log file) is about to be processed: once the
+    kernels are built, ``auto`` runs them compiled from here when it is
+    :data:`LARGE_INPUT` or more (the arrays of a call say little: a model's recursion
+    allocates its whole horizon, a large log streams in small chunks)."""
+    if nbytes >= LARGE_INPUT:
+        _State.large = True
 
 
 def _large(args: tuple[object, ...]) -> bool:
@@ -256,7 +269,10 @@ def status() -> str:
     if how == "python":
         return f"interpreted as plain Python ({ENV}=python)"
     if _built():
-        return "compiled by numba's JIT, cached by `confaudit kernels --build`"
+        return (
+            "compiled by numba's JIT for large inputs, cached by `confaudit kernels --build` "
+            "(small ones run as plain Python: no numba start-up)"
+        )
     return (
         "not compiled yet: small logs run them as plain Python, larger ones compile them "
         "on first use (about a minute, once); `confaudit kernels --build` compiles them now"

@@ -9,6 +9,7 @@ mathematics.
 
 from __future__ import annotations
 
+import contextlib
 import os
 from collections.abc import Callable
 from dataclasses import dataclass, replace
@@ -17,7 +18,7 @@ from typing import Any, Protocol, get_args
 
 import numpy as np
 
-from confaudit import limits
+from confaudit import _jit, limits
 from confaudit.audit.analyse import Tap
 from confaudit.audit.attacker_audit import audit_with_attacker_model
 from confaudit.audit.core import (
@@ -231,6 +232,8 @@ def audit_file(
     """
     sel = selection or Selection()
     opt = options or AuditOptions()
+    with contextlib.suppress(OSError):
+        _jit.expect_input(os.stat(path).st_size)  # a large log: compiled kernels at once
     target = _stream_target(path, sel) if not keep_traces and attacker is None else None
     if target is not None:
         try:

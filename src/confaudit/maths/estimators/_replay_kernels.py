@@ -366,8 +366,9 @@ def _predictor_twin(
 ) -> None:
     """:func:`predictor` without numba, to the bit.
 
-    A step that changes ``Sigma`` (before it freezes, and at a missing sample) runs the
-    kernel's source on that one sample (the kernel is exact block by block); a run of
+    Steps that change ``Sigma`` (before it freezes, and from a missing sample on) run the
+    kernel's source on a few samples at a time, 1, 2, 4, ... up to 256 while ``Sigma``
+    does not freeze (the kernel is exact block by block); a run of
     samples with ``Sigma`` frozen, its factors and gain valid, needs only the innovation,
     the NIS and the estimate update, which :func:`_steady` computes on Python floats in
     the kernel's order of operations.
@@ -375,6 +376,7 @@ def _predictor_twin(
     N = y.shape[0]
     flags = state.flags
     k = 0
+    chunk = 1  # samples given to the source at once: doubled while Sigma does not freeze
     while k < N:
         steady = (
             flags[FROZEN] != 0
@@ -388,10 +390,13 @@ def _predictor_twin(
             end = k + int(gaps[0]) if gaps.shape[0] else N
             _steady(system, rule, state, y[k:end], y_offset, k, out)
             k = end
+            chunk = 1
             continue
-        one = PredictorOutputs(*(_rows(a, k, k + 1) for a in out))
-        predictor.py_func(system, rule, state, y[k : k + 1], y_offset, missing[k : k + 1], one)
-        k += 1
+        end = min(N, k + chunk)
+        part = PredictorOutputs(*(_rows(a, k, end) for a in out))
+        predictor.py_func(system, rule, state, y[k:end], y_offset, missing[k:end], part)
+        k = end
+        chunk = min(2 * chunk, 256)
 
 
 def _steady(

@@ -65,11 +65,11 @@ MODES: tuple[Mode, ...] = ("auto", "jit", "python")
 #: of an audit: a small log never reaches it, a large one loses at most this much).
 BUDGET_S = 2.0
 #: Once the kernels are built: the CPU seconds of interpreted kernels, the bytes of the
-#: input (:func:`expect_input`: a log of some 25,000 samples) and of one argument array,
+#: input (:func:`expect_input`: a log of some 12,000 samples) and of one argument array,
 #: from which ``auto`` loads the compiled kernels (numba's import and set-up, about 0.7
 #: CPU-s, then costs less than the interpreted kernels would).
 BUILT_BUDGET_S = 1.0
-LARGE_INPUT = 1 << 22
+LARGE_INPUT = 1 << 21
 LARGE = 1 << 26
 
 

@@ -8,9 +8,10 @@ Every numba kernel of the package is declared with :func:`kernel` instead of
   beside the source, or numba's user-wide cache when that is not writable, or
   ``NUMBA_CACHE_DIR``), so later processes load it; or
 * **interpreted**: the kernel's *twin* when it has one (:meth:`Kernel.twin`: the same
-  computation written with numpy's whole-array operations or plain Python floats, a few
-  microseconds a sample), otherwise the kernel's own source called as plain Python on
-  numpy arrays (about half a millisecond a sample of an audit); neither imports numba.
+  computation written with numpy's whole-array operations or plain Python floats),
+  otherwise the kernel's own source called as plain Python on numpy arrays; neither
+  imports numba. An audit's interpreted kernels cost about 60 microseconds a sample with
+  the twins (about 700 with the sources alone).
 
 Kernel source, twin and machine code give the same bits (the same IEEE operations in the
 same order, no reassociation, no fused multiply-add: ``tests/test_jit.py`` and
@@ -61,7 +62,7 @@ Mode = Literal["auto", "jit", "python"]
 #: The environment variable that chooses how kernels run (:data:`Mode`).
 ENV = "CONFAUDIT_KERNELS"
 MODES: tuple[Mode, ...] = ("auto", "jit", "python")
-#: CPU seconds of interpreted kernels after which ``auto`` compiles (about 4000 samples
+#: CPU seconds of interpreted kernels after which ``auto`` compiles (some 30,000 samples
 #: of an audit: a small log never reaches it, a large one loses at most this much).
 BUDGET_S = 2.0
 #: Once the kernels are built: the CPU seconds of interpreted kernels, the bytes of the

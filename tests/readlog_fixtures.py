@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import io
 import json
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any, Literal
 
@@ -117,9 +117,12 @@ def write_log(
     crcs: bool = True,
     chunked: bool = True,
     attachment: bytes | None = None,
+    times: Callable[[int], int] | None = None,
+    stated_t0: str | None = None,
 ) -> None:
     """Write ``data`` as LOG_LAYOUT.md pins it (all topics of sample k before k+1);
-    ``attachment`` replaces the bytes of the ``model.toml`` attachment."""
+    ``attachment`` replaces the bytes of the ``model.toml`` attachment, ``times`` the log
+    time of sample ``k`` and ``stated_t0`` the metadata's ``t0_ns``."""
     out = open(target, "wb") if isinstance(target, (str, Path)) else target  # noqa: SIM115
     w = Writer(
         out,
@@ -165,7 +168,7 @@ def write_log(
         w.add_attachment(0, t0_ns, "model.toml", "application/toml", data_bytes)
     n = next(iter(data.values())).shape[0]
     for k in range(n):
-        t = t0_ns + round(k * ts * 1e9)
+        t = t0_ns + round(k * ts * 1e9) if times is None else times(k)
         for topic, values in data.items():
             w.add_message(ids[topic], t, enc(values[k]), t, sequence=k)
     if metadata:
@@ -178,7 +181,7 @@ def write_log(
                 "samples": str(n),
                 "encoding": encoding,
                 "sample_time": repr(ts),
-                "t0_ns": str(t0_ns),
+                "t0_ns": str(t0_ns) if stated_t0 is None else stated_t0,
                 "interrupted": "false",
                 "created_by": "confaudit record",
             },

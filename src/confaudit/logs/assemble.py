@@ -486,8 +486,11 @@ def choose_t0(
         if back:
             notes.append(f"{back} samples before the first recovered one were lost")
     stated = metadata.get(METADATA_NAME, {}).get("t0_ns")
-    if stated is not None and stated.lstrip("-").isdigit() and abs(int(stated) - t0) < ts_ns / 4:
-        t0 = int(stated)  # the recorder's exact t0 removes the nanosecond rounding
+    # a log time: at most 20 ASCII digits of an unsigned 64-bit integer ("-5", "²" is none)
+    digits = stated is not None and len(stated) <= 20 and stated.isascii() and stated.isdigit()
+    exact = int(stated) if digits and stated is not None else -1
+    if 0 <= exact < 1 << 64 and abs(exact - t0) < ts_ns / 4:
+        t0 = exact  # the recorder's exact t0 removes the nanosecond rounding
     return t0
 
 

@@ -53,8 +53,26 @@ class BagRead:
     chunks_lost: int = 0
     lost_spans: list[tuple[int, int, frozenset[int]]] = field(default_factory=list)
     notes: list[str] = field(default_factory=list)
+    #: Messages dropped because their time is no unsigned 64-bit count of nanoseconds
+    #: (SQLite stores any type in a column: a negative, REAL or text ``timestamp``).
+    bad_times: int = 0
 
     def add(self, conn: int, time: int, payload: bytes) -> None:
         self.conn.append(conn)
         self.times.append(time)
         self.payloads.append(payload)
+
+    def note_bad_times(self) -> None:
+        """Report the messages dropped for their time (damage), once, when there are any."""
+        if self.bad_times:
+            self.damaged = True
+            self.notes.append(
+                f"{self.bad_times} messages whose time is no unsigned 64-bit count of "
+                "nanoseconds were dropped"
+            )
+
+
+def is_log_time(value: object) -> bool:
+    """Whether a bag's message time ``value`` is a log time: an integer in ``0 .. 2**64 - 1``
+    (not a float, however integral, not a negative number)."""
+    return isinstance(value, int) and not isinstance(value, bool) and 0 <= value < 1 << 64

@@ -22,7 +22,7 @@ import numpy as np
 
 from confaudit.errors import LogError
 from confaudit.logs import records as rec
-from confaudit.logs.bagtypes import BagConnection, BagKind, BagRead
+from confaudit.logs.bagtypes import BagConnection, BagKind, BagRead, is_log_time
 from confaudit.logs.fastpath import SCAN_OK, RecordTable
 from confaudit.logs.rosbag1_walk import MAGIC as ROS1_MAGIC
 from confaudit.logs.rosbag1_walk import walk_bag
@@ -62,6 +62,7 @@ def read_bag(kind: BagKind, path: Path) -> Scan:
     bag = _library(kind, path)
     if bag is None:
         bag = _salvage(kind, path)
+    bag.note_bad_times()
     if not bag.connections:
         raise LogError(f"{path}: no connection recovered from the bag")
     return to_scan(bag)
@@ -113,8 +114,8 @@ def _library_may_read(path: Path) -> bool:
     except LogError:
         return False
     parts = [bag_part(path, f) for f in info.files]
-    if any(Path(f).name != f for f in info.files):
-        return False
+    if not parts or any(Path(f).name != f for f in info.files):
+        return False  # no file named: the salvage reader looks for the bag's .db3 files
     if info.storage != "sqlite3" or info.compression_mode == "file":
         return True
     for f in parts:
@@ -146,7 +147,10 @@ def _collect(kind: BagKind, connections: Any, messages: Any) -> BagRead:
             serialization=serialization,
         )
     for c, t, raw in messages:
-        bag.add(ids[c.id], int(t), bytes(raw))
+        if is_log_time(t):
+            bag.add(ids[c.id], t, bytes(raw))
+        else:
+            bag.bad_times += 1  # as the salvage reader does (rosbag2_db3.read_db3)
     return bag
 
 
@@ -245,7 +249,8 @@ def _db3_files(path: Path, info: BagInfo) -> list[Path]:
 def _split_order(p: Path) -> tuple[str, int]:
     """``name_10.db3`` after ``name_9.db3`` (rosbag2 numbers its splits)."""
     stem, _, n = p.stem.rpartition("_")
-    return (stem, int(n)) if n.isdigit() else (p.stem, -1)
+    # ASCII digits only: ``str.isdigit`` holds for ``²``, which ``int`` refuses
+    return (stem, int(n)) if n.isascii() and n.isdigit() else (p.stem, -1)
 
 
 def _relative(f: Path, folder: Path) -> str:
@@ -346,6 +351,8 @@ class _Types:
 
         name = _normal(c.msgtype)
         try:
+            if c.serialization == "ros1" and self.kind != "rosbag1":
+                return "", None  # ROS 1 payloads in a ROS 2 bag: no converter for them
             if c.serialization == "ros1":
                 if c.definition:
                     found = get_types_from_msg(c.definition, name)

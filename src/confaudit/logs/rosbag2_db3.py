@@ -41,7 +41,7 @@ from confaudit.limits import (
     MAX_DB3_VALUE_BYTES,
     MAX_YAML_ALIAS_NODES,
 )
-from confaudit.logs.bagtypes import BagConnection, BagRead, DefinitionFormat
+from confaudit.logs.bagtypes import BagConnection, BagRead, DefinitionFormat, is_log_time
 
 SQLITE_MAGIC = b"SQLite format 3\x00"
 #: Rows probed past a page SQLite cannot read: distances 1, 2, 4, ... up to this.
@@ -51,6 +51,8 @@ ESSENTIAL_TABLES = ("messages", "topics")
 OPTIONAL_TABLES = ("message_definitions", "schema", "metadata")
 #: Virtual-machine steps between two looks at the clock (and at a pending signal).
 _PROGRESS_STEPS = 10_000
+#: The largest log time, count or duration of a bag (unsigned 64-bit in rosbag2).
+_MAX_U64 = (1 << 64) - 1
 
 
 @dataclass(frozen=True)
@@ -91,18 +93,29 @@ def parse_metadata_yaml(text: str) -> BagInfo:
         raise LogError("metadata.yaml has no rosbag2_bagfile_information")
 
     def nested(d: Any, *keys: str) -> int | None:
+        # a count, a time or a duration: an unsigned 64-bit integer in rosbag2, so
+        # anything else (negative, 10**30, a float) says nothing
         for k in keys:
             d = d.get(k) if isinstance(d, dict) else None
-        return d if isinstance(d, int) and not isinstance(d, bool) else None
+        ok = isinstance(d, int) and not isinstance(d, bool) and 0 <= d <= _MAX_U64
+        return d if ok else None
+
+    def end(start: int, duration: int) -> int:
+        return min(start + duration, _MAX_U64)  # a span that would pass 2**64 ends there
 
     spans: dict[str, tuple[int, int, int]] = {}
-    for f in info.get("files") or []:
+    files_ = info.get("files")
+    for f in files_ if isinstance(files_, list) else []:
         if isinstance(f, dict) and isinstance(f.get("path"), str):
             start = nested(f, "starting_time", "nanoseconds_since_epoch")
             dur = nested(f, "duration", "nanoseconds")
             count = nested(f, "message_count")
             if start is not None and dur is not None and count is not None:
-                spans[f["path"]] = (start, start + dur, count)
+                spans[f["path"]] = (start, end(start, dur), count)
+    start_ns = nested(info, "starting_time", "nanoseconds_since_epoch")
+    duration_ns = nested(info, "duration", "nanoseconds")
+    if start_ns is not None and duration_ns is not None:
+        duration_ns = end(start_ns, duration_ns) - start_ns
     named = info.get("relative_file_paths")
     files = tuple(p for p in named if isinstance(p, str)) if isinstance(named, list) else ()
     return BagInfo(
@@ -111,8 +124,8 @@ def parse_metadata_yaml(text: str) -> BagInfo:
         compression_mode=str(info.get("compression_mode") or "").lower(),
         compression_format=str(info.get("compression_format") or "").lower(),
         message_count=nested(info, "message_count"),
-        start_ns=nested(info, "starting_time", "nanoseconds_since_epoch"),
-        duration_ns=nested(info, "duration", "nanoseconds"),
+        start_ns=start_ns,
+        duration_ns=duration_ns,
         file_spans=spans,
     )
 
@@ -412,8 +425,11 @@ def read_db3(
         for rowid, topic_id, stamp, payload in rows:
             last = rowid if isinstance(rowid, int) else last
             conn = local.get(topic_id)
-            if conn is None or not isinstance(stamp, int) or not 0 <= stamp < 1 << 64:
-                continue  # a damaged row: its stamp is no time (SQLite stores any type)
+            if conn is None:
+                continue
+            if not is_log_time(stamp):
+                bag.bad_times += 1  # its stamp is no time (SQLite stores any type)
+                continue
             blob = bytes(payload) if isinstance(payload, bytes | memoryview) else b""
             if message_zstd:
                 blob = _unzstd(blob)

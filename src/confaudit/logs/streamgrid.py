@@ -393,8 +393,19 @@ class RowAssembler:
         return w
 
     def _emit(self, upto: int) -> None:
-        """Hand on rows ``base .. upto - 1`` (those in the window) and drop them."""
+        """Hand on rows ``base .. upto - 1`` (those in the window) and drop them.
+
+        Raises :class:`NotStreamable` when more than :data:`.grid.MAX_GAP_SAMPLES` of them
+        lie past the last grid point any message filled: such a gap separates two
+        timelines (:func:`.grid.timeline`), and which one is the log's is known only at
+        the end; a pass never fills it row by row (31 years at 0.5 s are 2e9 rows).
+        """
         upto = min(upto, self.samples)
+        filled = max(int(self.state[:, pk.FRONTIER].max()) + 1, self.base)
+        if upto - filled > grid.MAX_GAP_SAMPLES:
+            raise NotStreamable(
+                f"a gap of more than {grid.MAX_GAP_SAMPLES} samples without a message"
+            )
         while self.base < upto:
             b = min(upto - self.base, BATCH)
             self._rows(b)

@@ -18,6 +18,7 @@ import os
 from dataclasses import dataclass
 from pathlib import Path
 
+from confaudit._files import is_regular
 from confaudit.errors import ImportDataError, LogError
 from confaudit.logs.arrayfiles import ArrayFile
 from confaudit.logs.sources import arrays, mcap, rosbags, ulog
@@ -100,6 +101,11 @@ def detect(path: str | os.PathLike[str]) -> Detected:
             target = f.directory(p) if f.directory is not None else None
             if target is not None:
                 return Detected(f, target)
+        meta = p / "metadata.yaml"
+        if os.path.lexists(meta) and not is_regular(meta):
+            # a bag whose metadata is a device, a FIFO or a dangling link: say so
+            kind = "a dangling symbolic link" if not meta.exists() else "not a regular file"
+            raise LogError(f"cannot read log {p}: its metadata.yaml is {kind} (refused)")
         raise LogError(
             f"cannot read log {p}: a directory, and not a ROS 2 bag (no metadata.yaml, no "
             ".db3 file named after it)"

@@ -1,0 +1,217 @@
+"""Hostile inputs that reached a traceback, a hang or another answer on one of two paths:
+ROS 2 ``metadata.yaml`` numbers beyond 64 bits, ``.db3`` timestamps that are no log time,
+odd bag file names, ROS 1 serialisation in a ROS 2 bag, an MCAP log whose stated ``t0_ns``
+is negative, and a gap of 31 years between two samples.
+
+The contract (docs/log-layout.md, "What the reader does with hostile or damaged input"):
+every read ends, in bounded time and memory, with a result or one line and exit 2.
+"""
+
+from __future__ import annotations
+
+import functools
+import json
+import shutil
+import sqlite3
+from pathlib import Path
+
+import pytest
+
+from confaudit.logs.read import read_log
+from confaudit.logs.rosbag2_db3 import parse_metadata_yaml
+from confaudit.logs.stream import NotStreamable, read_streamed
+from confaudit.model.file import load_model
+from hostile_fixtures import KS, run_cli
+from readlog_fixtures import T0_NS, TS, model_toml, signals, write_log
+from rosbag_fixtures import bag_of_loop, loop
+
+KS_TOPICS = {"/plant/y": 2, "/plant/u": 2, "/controller/xc": 3}
+U64 = (1 << 64) - 1
+
+
+@functools.cache
+def _intact(root: Path) -> Path:
+    model = load_model(KS)
+    root.mkdir(parents=True, exist_ok=True)
+    return bag_of_loop(root, "ros2", "multiarray", loop(model), model.sample_time)
+
+
+@pytest.fixture
+def bag(tmp_path: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A fresh copy of an intact ROS 2 bag directory (``tmp_path/bag``, ``bag.db3``)."""
+    src = _intact(Path(tmp_path_factory.getbasetemp()) / "hostile-bounds")
+    out = tmp_path / "bag"
+    shutil.copytree(src, out)
+    for db3 in out.glob("*.db3"):
+        db3.rename(out / "bag.db3")
+    meta = out / "metadata.yaml"
+    meta.write_text(meta.read_text().replace("loop-ros2-multiarray.db3", "bag.db3"))
+    return out
+
+
+def _cut(db3: Path) -> None:
+    data = db3.read_bytes()
+    db3.write_bytes(data[: len(data) * 2 // 3])
+
+
+def _sql(db3: Path, statement: str) -> None:
+    con = sqlite3.connect(db3)
+    try:
+        con.execute(statement)
+        con.commit()
+    finally:
+        con.close()
+
+
+def _audit(bag: Path, *extra: str) -> tuple[int, dict[str, object] | None, str]:
+    out = bag.parent / "out.json"
+    ran = run_cli(["audit", bag, "--model", KS, "--json", out, "--force", *extra])
+    doc = json.loads(out.read_text()) if ran.status == 0 else None
+    return ran.status, doc, ran.line
+
+
+# --- metadata.yaml numbers -----------------------------------------------------------------
+
+_META_START = "starting_time:\n    nanoseconds_since_epoch: 1700000000000000000"
+_META_DURATION = "duration:\n    nanoseconds: 199500000000"
+
+
+@pytest.mark.parametrize("value", [10**30, U64 - 9, -5])
+@pytest.mark.parametrize("key", ["start", "duration"])
+def test_metadata_times_beyond_64_bits_are_no_times(key: str, value: int) -> None:
+    doc = (
+        "rosbag2_bagfile_information:\n  relative_file_paths: [a.db3]\n"
+        "  starting_time: {nanoseconds_since_epoch: %s}\n  duration: {nanoseconds: %s}\n"
+        "  files:\n  - {path: a.db3, message_count: 3, starting_time: "
+        "{nanoseconds_since_epoch: %s}, duration: {nanoseconds: %s}}\n"
+    )
+    start, dur = (value, 100) if key == "start" else (1000, value)
+    info = parse_metadata_yaml(doc % (start, dur, start, dur))
+    for first, end in [(info.start_ns, None), *[(s[0], s[1]) for s in info.file_spans.values()]]:
+        assert first is None or 0 <= first <= U64
+        assert end is None or (first is not None and first <= end <= U64)
+    if info.start_ns is not None and info.duration_ns is not None:
+        assert info.start_ns + info.duration_ns <= U64
+    if value == U64 - 9:
+        assert info.file_spans["a.db3"][1] == U64  # the span ends at the top of the clock
+
+
+@pytest.mark.parametrize("value", [str(10**30), str(U64 - 9), "-5"])
+def test_a_damaged_bag_whose_metadata_times_overflow_is_read(bag: Path, value: str) -> None:
+    meta = bag / "metadata.yaml"
+    text = meta.read_text().replace("1700000000000000000", value)
+    meta.write_text(text.replace("nanoseconds: 199500000000", f"nanoseconds: {value}"))
+    _cut(bag / "bag.db3")
+    status, _, line = _audit(bag)
+    assert status in (0, 2), line  # run_cli: never a traceback
+
+
+@pytest.mark.parametrize("listed", ["12345", "[]", "{a: 1}"])
+def test_a_bag_whose_metadata_lists_no_file_is_salvaged(bag: Path, listed: str) -> None:
+    meta = bag / "metadata.yaml"
+    meta.write_text(
+        meta.read_text().replace(
+            "relative_file_paths:\n  - bag.db3", f"relative_file_paths: {listed}"
+        )
+    )
+    status, doc, line = _audit(bag)
+    assert status == 0, line
+    assert doc is not None and doc["samples"] == 400
+
+
+def test_a_bag_without_metadata_whose_file_has_a_superscript_number(bag: Path) -> None:
+    (bag / "metadata.yaml").unlink()
+    (bag / "bag.db3").rename(bag / "bag_\u00b2.db3")
+    status, doc, line = _audit(bag)
+    assert status == 0, line
+    assert doc is not None and doc["samples"] == 400
+
+
+@pytest.mark.parametrize("cut", [False, True])
+def test_ros1_serialisation_in_a_ros2_bag_is_one_line(bag: Path, cut: bool) -> None:
+    _sql(bag / "bag.db3", "UPDATE topics SET serialization_format = 'ros1'")
+    if cut:
+        _cut(bag / "bag.db3")
+    status, _, line = _audit(bag)
+    assert status == 2 and "/plant/y" in line, line
+
+
+@pytest.mark.parametrize("cut", [False, True])
+def test_real_timestamps_above_2_63_are_dropped_and_counted(bag: Path, cut: bool) -> None:
+    # rows 1..150 (50 per topic) get REAL times 1e4 times larger: no log time
+    _sql(bag / "bag.db3", "UPDATE messages SET timestamp = timestamp * 1e4 WHERE id <= 150")
+    if cut:
+        _cut(bag / "bag.db3")
+    status, doc, line = _audit(bag)
+    assert status == 0, line
+    assert doc is not None
+    notes = doc["damage"]["notes"]  # type: ignore[index]
+    assert any("150 messages whose time is no unsigned 64-bit" in n for n in notes), notes
+
+
+@pytest.mark.parametrize("cut", [False, True])
+def test_negative_timestamps_are_dropped_by_both_readers(bag: Path, cut: bool) -> None:
+    _sql(bag / "bag.db3", "UPDATE messages SET timestamp = -timestamp WHERE id <= 150")
+    if cut:
+        _cut(bag / "bag.db3")
+    status, doc, line = _audit(bag)
+    assert status == 0, line
+    assert doc is not None
+    notes = doc["damage"]["notes"]  # type: ignore[index]
+    assert any("150 messages whose time is no unsigned 64-bit" in n for n in notes), notes
+
+
+def test_metadata_that_is_a_device_is_named(bag: Path) -> None:
+    meta = bag / "metadata.yaml"
+    meta.unlink()
+    meta.symlink_to("/dev/zero")  # read only: never an output
+    (bag / "bag.db3").rename(bag / "x.db3")  # no .db3 named after the directory
+    status, _, line = _audit(bag)
+    assert status == 2 and "metadata.yaml is not a regular file" in line, line
+
+
+# --- MCAP: a negative stated t0, a gap of 31 years ------------------------------------------
+
+YEARS_31 = 31 * 365 * 86400 * 10**9
+
+
+def test_a_negative_stated_t0_is_ignored(tmp_path: Path) -> None:
+    log = tmp_path / "neg.mcap"
+    write_log(log, signals(100, 1, KS_TOPICS), t0_ns=0, stated_t0="-5")
+    (tmp_path / "m.toml").write_text(model_toml())
+    ran = run_cli(["audit", log, "--model", tmp_path / "m.toml"])
+    assert ran.status == 0, ran.err
+    assert read_log(log).info.t0_ns == 0  # type: ignore[attr-defined]
+
+
+def _gap_log(path: Path, at: int = 500, n: int = 1000) -> Path:
+    write_log(
+        path,
+        signals(n, 1, KS_TOPICS),
+        times=lambda k: T0_NS + round(k * TS * 1e9) + (YEARS_31 if k >= at else 0),
+    )
+    return path
+
+
+def test_a_gap_of_31_years_is_not_a_grid_to_fill(tmp_path: Path) -> None:
+    log = _gap_log(tmp_path / "gap.mcap")
+    with pytest.raises(NotStreamable, match="gap of more than"):
+        read_streamed(log)  # refused at once, never 2e9 rows of NaN
+    (tmp_path / "m.toml").write_text(model_toml())
+    out = tmp_path / "gap.json"
+    ran = run_cli(["audit", log, "--model", tmp_path / "m.toml", "--json", out], seconds=60)
+    assert ran.status == 0, ran.err
+    doc = json.loads(out.read_text())
+    assert doc["samples"] == 500
+    assert doc["damage"]["dropped_messages"]["outside_grid"] == 1500
+
+
+def test_a_batch_over_a_folder_with_a_31_year_gap_ends(tmp_path: Path) -> None:
+    logs = tmp_path / "logs"
+    logs.mkdir()
+    _gap_log(logs / "gap.mcap")
+    (tmp_path / "m.toml").write_text(model_toml())
+    ran = run_cli(
+        ["batch", logs, "--model", tmp_path / "m.toml", "--out", tmp_path / "out"], seconds=120
+    )
+    assert ran.status == 0, ran.err

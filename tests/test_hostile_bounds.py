@@ -11,19 +11,29 @@ from __future__ import annotations
 
 import functools
 import json
+import os
 import shutil
 import sqlite3
+import subprocess
+import sys
+import textwrap
+import time
 from pathlib import Path
 
+import numpy as np
 import pytest
+import zstandard
+from rosbags.rosbag2 import Writer as Writer2
+from rosbags.rosbag2.enums import CompressionFormat, CompressionMode
 
+from confaudit.limits import MAX_DB3_VALUE_BYTES, MAX_DECOMPRESSED_BAG_BYTES
 from confaudit.logs.read import read_log
 from confaudit.logs.rosbag2_db3 import parse_metadata_yaml
 from confaudit.logs.stream import NotStreamable, read_streamed
 from confaudit.model.file import load_model
 from hostile_fixtures import KS, run_cli
 from readlog_fixtures import T0_NS, TS, model_toml, signals, write_log
-from rosbag_fixtures import bag_of_loop, loop
+from rosbag_fixtures import STEPS, Format, bag_of_loop, grid_ns, loop, messages, store
 
 KS_TOPICS = {"/plant/y": 2, "/plant/u": 2, "/controller/xc": 3}
 U64 = (1 << 64) - 1
@@ -215,3 +225,129 @@ def test_a_batch_over_a_folder_with_a_31_year_gap_ends(tmp_path: Path) -> None:
         ["batch", logs, "--model", tmp_path / "m.toml", "--out", tmp_path / "out"], seconds=120
     )
     assert ran.status == 0, ran.err
+
+
+# --- zstd: compressed bags read in bounded memory -------------------------------------------
+
+#: ``confaudit ARGS`` in a Python that writes its peak RSS (KiB, ``VmHWM`` of this process
+#: image alone) to the file ``argv[1]``.
+_PEAK_SCRIPT = textwrap.dedent(
+    """
+    import sys
+    from pathlib import Path
+    from confaudit.cli import main
+    try:
+        status = main(sys.argv[2:])
+    finally:
+        status_lines = Path("/proc/self/status").read_text().splitlines()
+        peak = next(int(s.split()[1]) for s in status_lines if s.startswith("VmHWM:"))
+        Path(sys.argv[1]).write_text(str(peak))
+    sys.exit(status)
+    """
+)
+
+
+def _peak_run(
+    args: list[str | Path], work: Path, **env: str
+) -> tuple[subprocess.CompletedProcess[str], float]:
+    """``confaudit ARGS`` in a child (``env`` added to its environment): its outcome and
+    its peak RSS in MiB."""
+    peak = work / "peak"
+    proc = subprocess.run(
+        [sys.executable, "-c", _PEAK_SCRIPT, str(peak), *map(str, args)],
+        capture_output=True,
+        text=True,
+        timeout=300,
+        # interpreted kernels: the peak is the reader's, not numba compiling a kernel
+        env={**os.environ, "CONFAUDIT_KERNELS": "python", **env},
+    )
+    return proc, int(peak.read_text()) / 1024
+
+
+def _compressed_bag(root: Path, mode: str) -> Path:
+    """The K_S loop as a ROS 2 bag written by rosbags with zstd ``mode`` compression."""
+    model = load_model(KS)
+    fmt: Format = "ros2"
+    channels = messages(fmt, "multiarray", loop(model), model.sample_time)
+    ts = store(fmt)
+    path = root / f"zstd-{mode}"
+    w = Writer2(path, version=9)
+    w.set_compression(getattr(CompressionMode, mode), CompressionFormat.ZSTD)
+    with w:
+        conns = [(w.add_connection(t, m, typestore=ts), m, f) for t, m, f in channels]
+        for k in range(STEPS):
+            for conn, m, f in conns:
+                w.write(conn, grid_ns(k, model.sample_time), ts.serialize_cdr(f(k), m))
+    return path
+
+
+def _zeros_frame(size: int, *, stated: bool) -> bytes:
+    """One zstd frame of ``size`` zero bytes (its size in the header when ``stated``)."""
+    c = zstandard.ZstdCompressor(level=1).compressobj(size=size if stated else -1)
+    block = bytes(64 << 20)
+    parts = [c.compress(block[: min(len(block), size - at)]) for at in range(0, size, len(block))]
+    return b"".join([*parts, c.flush()])
+
+
+@pytest.mark.parametrize("mode", ["FILE", "MESSAGE"])
+def test_an_intact_compressed_bag_reads_as_the_plain_one(
+    bag: Path, tmp_path: Path, mode: str
+) -> None:
+    zbag = _compressed_bag(tmp_path, mode)
+    plain, squeezed = read_log(bag), read_log(zbag)
+    assert squeezed.samples == plain.samples == STEPS
+    np.testing.assert_array_equal(squeezed.y, plain.y)
+    assert squeezed.damage.notes == ()
+    if mode == "FILE":
+        assert not list(zbag.glob("*.db3")) and list(zbag.glob("*.db3.zstd"))
+
+
+@pytest.mark.parametrize("stated", [True, False])
+def test_a_file_compressed_bomb_is_refused_in_bounded_memory(tmp_path: Path, stated: bool) -> None:
+    zbag = _compressed_bag(tmp_path, "FILE")
+    (part,) = zbag.glob("*.db3.zstd")
+    bomb = _zeros_frame(MAX_DECOMPRESSED_BAG_BYTES + (256 << 20), stated=stated)
+    assert len(bomb) < 200_000
+    part.write_bytes(bomb)
+    tmpdir = tmp_path / "tmpdir"
+    tmpdir.mkdir()
+    proc, peak = _peak_run(["audit", zbag, "--model", KS], tmp_path, TMPDIR=str(tmpdir))
+    assert proc.returncode == 2, proc.stderr
+    assert "decompresses to more than the 1024 MiB" in proc.stderr, proc.stderr
+    assert len(proc.stderr.strip().splitlines()) == 1
+    # stated: refused from the frame header; unstated: at the bound, not at 1.25 GiB + copies
+    assert peak < (400 if stated else 1024 + 400), peak
+    assert not list(tmpdir.iterdir())
+
+
+def test_message_compressed_bombs_stop_at_the_bag_budget(tmp_path: Path) -> None:
+    zbag = _compressed_bag(tmp_path, "MESSAGE")
+    (db3,) = zbag.glob("*.db3")
+    bomb = _zeros_frame(MAX_DB3_VALUE_BYTES + (16 << 20), stated=False)
+    _sql_args(db3, "UPDATE messages SET data = ?", (bomb,))
+    start = time.monotonic()
+    proc, peak = _peak_run(["audit", zbag, "--model", KS], tmp_path)
+    took = time.monotonic() - start
+    assert proc.returncode == 2, proc.stderr
+    assert "zstd payloads decompresses to more than" in proc.stderr, proc.stderr
+    # 1200 payloads of 272 MiB each: the budget ends the read after four or five of them
+    assert peak < 900 and took < 120, (peak, took)
+
+
+def test_one_payload_beyond_the_value_bound_is_undecodable(tmp_path: Path) -> None:
+    zbag = _compressed_bag(tmp_path, "MESSAGE")
+    (db3,) = zbag.glob("*.db3")
+    bomb = _zeros_frame(MAX_DB3_VALUE_BYTES + (16 << 20), stated=True)
+    _sql_args(db3, "UPDATE messages SET data = ? WHERE id = 4", (bomb,))
+    log = read_log(zbag)
+    assert log.samples == STEPS
+    assert log.damage.undecodable_messages == 1
+
+
+def _sql_args(db3: Path, statement: str, args: tuple[object, ...]) -> None:
+    con = sqlite3.connect(db3)
+    try:
+        con.execute(statement, args)
+        con.commit()
+    finally:
+        con.close()

@@ -72,6 +72,12 @@ DISK_RESERVE = 64 << 20
 MAX_YAML_ALIAS_NODES = 100_000
 #: Largest value (a message payload, a definition) one ``.db3`` query may return, in bytes.
 MAX_DB3_VALUE_BYTES = 1 << 28
+#: Most bytes the zstd decompression of one ROS 2 bag may produce (file-compressed
+#: ``.db3.zstd`` databases and message-compressed payloads together): a stated size beyond
+#: it is refused before anything is decompressed, an unstated one as soon as the output
+#: reaches it (a 131 kB file can decompress to 4 GiB). Each payload is also bounded by
+#: :data:`MAX_DB3_VALUE_BYTES`.
+MAX_DECOMPRESSED_BAG_BYTES = 1 << 30
 #: Time SQLite may take over one ``.db3`` of a bag: this many seconds, plus one second per
 #: :data:`DB3_BYTES_PER_SECOND` of the database.
 DB3_QUERY_SECONDS = 60.0

@@ -28,6 +28,7 @@ from confaudit.logs.rosbag1_walk import MAGIC as ROS1_MAGIC
 from confaudit.logs.rosbag1_walk import walk_bag
 from confaudit.logs.rosbag2_db3 import (
     BagInfo,
+    Budget,
     bag_part,
     db3_tables,
     decompress_file,
@@ -97,8 +98,9 @@ def _library_may_read(path: Path) -> bool:
     Not when its ``metadata.yaml`` is missing or refused (the salvage reader reads the bag
     without it), names a file by more than its name (``rosbags`` would read another file
     than the one named) or when a database holds anything under the reader's table names
-    that is not a plain table (the library would run its SQL): the salvage reader reads
-    those, on its bounded connection. File-compressed databases are the library's.
+    that is not a plain table (the library would run its SQL), or when the bag is
+    compressed (the library decompresses a file, or a payload, whatever its size): the
+    salvage reader reads those, on its bounded connection and decompression budget.
 
     Raises
     ------
@@ -116,7 +118,9 @@ def _library_may_read(path: Path) -> bool:
     parts = [bag_part(path, f) for f in info.files]
     if not parts or any(Path(f).name != f for f in info.files):
         return False  # no file named: the salvage reader looks for the bag's .db3 files
-    if info.storage != "sqlite3" or info.compression_mode == "file":
+    if info.compression_mode or info.compression_format:
+        return False  # rosbags decompresses without bound (a file first to $TMPDIR)
+    if info.storage != "sqlite3":
         return True
     for f in parts:
         if f.suffix == ".db3" and f.is_file():
@@ -188,16 +192,18 @@ def _salvage_rosbag2(path: Path) -> BagRead:
     files = _db3_files(path, info)
     ids: dict[str, int] = {}
     read = 0
+    budget = Budget()
     for f in files:
         name = f.name
         data = _read_bytes(f)
         if info.compression_mode == "file" or name.endswith(".zstd"):
-            data, complete = decompress_file(data)
+            data, complete = decompress_file(data, name, budget)
             if not complete:
                 bag.truncated = bag.damaged = True
                 bag.notes.append(f"{name}: its zstd stream is cut (truncated)")
         try:
-            got = read_db3(data, name, bag, ids, message_zstd=info.compression_mode == "message")
+            message_zstd = info.compression_mode == "message"
+            got = read_db3(data, name, bag, ids, message_zstd=message_zstd, budget=budget)
         except LogError as exc:
             if len(files) == 1:
                 raise
@@ -222,7 +228,9 @@ def _salvage_rosbag2(path: Path) -> BagRead:
         bag.notes.append(f"{read} of the {count} messages that metadata.yaml counts were read")
         if span is not None and not bag.lost_spans:
             bag.lost_spans.append((span[0], span[1], frozenset()))
-    if meta.is_file() or not path.is_dir():
+    if info.compression_mode and not bag.damaged:
+        pass  # an intact compressed bag, read here for its bounded decompression
+    elif meta.is_file() or not path.is_dir():
         bag.notes.insert(0, "the rosbags reader refused the bag: salvaged")
     else:
         bag.notes.insert(0, "no metadata.yaml (the recording did not close the bag): .db3 read")

@@ -39,6 +39,7 @@ from confaudit.limits import (
     DB3_BYTES_PER_SECOND,
     DB3_QUERY_SECONDS,
     MAX_DB3_VALUE_BYTES,
+    MAX_DECOMPRESSED_BAG_BYTES,
     MAX_YAML_ALIAS_NODES,
 )
 from confaudit.logs.bagtypes import BagConnection, BagRead, DefinitionFormat, is_log_time
@@ -333,14 +334,71 @@ def db3_tables(path: Path) -> tuple[tuple[str, ...], tuple[str, ...]] | None:
         con.close()
 
 
-def decompress_file(data: bytes) -> tuple[bytes, bool]:
-    """A ``.db3.zstd`` file's database, and whether the stream was complete."""
-    d = zstandard.ZstdDecompressor().decompressobj()
+class Budget:
+    """What the zstd decompression of one bag may still produce, in bytes
+    (:data:`~confaudit.limits.MAX_DECOMPRESSED_BAG_BYTES` at the start)."""
+
+    def __init__(self, left: int = MAX_DECOMPRESSED_BAG_BYTES) -> None:
+        self.left = left
+
+    def refuse(self, name: str, what: str) -> LogError:
+        return LogError(
+            f"{name}: {what} decompresses to more than the {MAX_DECOMPRESSED_BAG_BYTES >> 20} "
+            "MiB a bag may hold (refused)"
+        )
+
+
+#: Compressed bytes handed to the decompressor at a time: a zstd block of at most
+#: 128 KiB takes 4 bytes at least (an RLE block), so one step produces at most 32 MiB.
+_ZSTD_STEP = 1024
+
+
+def unzstd(data: bytes, limit: int) -> tuple[bytes | None, bool, int]:
+    """The first zstd frame of ``data`` decompressed (``None`` when it states, or reaches,
+    more than ``limit`` bytes), whether it was complete, and the bytes decompressed.
+
+    Incremental: the frame header's content size (when stated) is held to ``limit`` before
+    anything is decompressed, and the output is measured after every
+    :data:`_ZSTD_STEP` bytes of input, so a bomb costs ``limit`` plus 32 MiB at most
+    (``rosbags``' reader decompresses a whole file, first to ``$TMPDIR``).
+    """
     try:
-        out = d.decompress(data)
+        stated = zstandard.get_frame_parameters(data).content_size
     except zstandard.ZstdError:
-        return b"", False
-    return out, bool(d.eof)
+        return b"", False, 0
+    if stated != zstandard.CONTENTSIZE_UNKNOWN and stated > limit:
+        return None, False, 0
+    d = zstandard.ZstdDecompressor().decompressobj()
+    parts: list[bytes] = []
+    size = 0
+    view = memoryview(data)
+    try:
+        for at in range(0, len(data), _ZSTD_STEP):
+            part = d.decompress(view[at : at + _ZSTD_STEP])
+            size += len(part)
+            if size > limit:
+                return None, False, size
+            parts.append(part)
+            if d.eof:
+                break
+    except zstandard.ZstdError:
+        return b"".join(parts), False, size
+    return b"".join(parts), bool(d.eof), size
+
+
+def decompress_file(data: bytes, name: str, budget: Budget) -> tuple[bytes, bool]:
+    """A ``.db3.zstd`` file's database, and whether the stream was complete.
+
+    Raises
+    ------
+    LogError
+        It states or reaches more than the bag's :class:`Budget`.
+    """
+    out, complete, _ = unzstd(data, budget.left)
+    if out is None:
+        raise budget.refuse(name, "its zstd stream")
+    budget.left -= len(out)
+    return out, complete
 
 
 class _Db:
@@ -390,18 +448,27 @@ class _Db:
 
 
 def read_db3(
-    data: bytes, name: str, bag: BagRead, ids: dict[str, int], *, message_zstd: bool
+    data: bytes,
+    name: str,
+    bag: BagRead,
+    ids: dict[str, int],
+    *,
+    message_zstd: bool,
+    budget: Budget | None = None,
 ) -> int:
     """Add the connections and messages of one ``.db3`` to ``bag``; return messages read.
 
     ``ids`` maps topic names to the bag's connection ids (shared by the files of one
-    bag, whose topic tables may number them differently).
+    bag, whose topic tables may number them differently); ``budget`` what the
+    decompression of message-compressed payloads may still produce (shared likewise).
 
     Raises
     ------
     LogError
-        Not an SQLite database, or its ``topics`` table unreadable (nothing to read).
+        Not an SQLite database, or its ``topics`` table unreadable (nothing to read); its
+        payloads decompress beyond ``budget``.
     """
+    budget = Budget() if budget is None else budget
     db = _Db(data, name)
     if db.truncated:
         bag.truncated = bag.damaged = True
@@ -432,7 +499,7 @@ def read_db3(
                 continue
             blob = bytes(payload) if isinstance(payload, bytes | memoryview) else b""
             if message_zstd:
-                blob = _unzstd(blob)
+                blob = _unzstd(blob, name, budget)
             bag.add(conn, int(stamp), blob)
             count += 1
         if error is None:
@@ -537,8 +604,20 @@ def _probe(db: _Db, last: int) -> int | None:
     return None
 
 
-def _unzstd(blob: bytes) -> bytes:
-    try:
-        return bytes(zstandard.ZstdDecompressor().decompressobj().decompress(blob))
-    except zstandard.ZstdError:
-        return b""  # undecodable: counted as such when decoded
+def _unzstd(blob: bytes, name: str, budget: Budget) -> bytes:
+    """A message-compressed payload; ``b""`` (undecodable: counted as such when decoded)
+    when it is damaged or beyond :data:`MAX_DB3_VALUE_BYTES`.
+
+    Raises
+    ------
+    LogError
+        The bag's payloads decompress to more than its :class:`Budget`.
+    """
+    before = budget.left
+    out, complete, produced = unzstd(blob, min(MAX_DB3_VALUE_BYTES, before))
+    # what was decompressed counts, kept or not: a bag of payloads that each stop at the
+    # bound of a value runs out of budget after a few of them, not after hours
+    budget.left -= min(produced, before)
+    if out is None and before <= MAX_DB3_VALUE_BYTES:
+        raise budget.refuse(name, "its messages' zstd payloads")
+    return out if out is not None and complete else b""

@@ -13,6 +13,7 @@ import functools
 import json
 import os
 import shutil
+import signal
 import sqlite3
 import subprocess
 import sys
@@ -26,10 +27,13 @@ import zstandard
 from rosbags.rosbag2 import Writer as Writer2
 from rosbags.rosbag2.enums import CompressionFormat, CompressionMode
 
-from confaudit.limits import MAX_DB3_VALUE_BYTES, MAX_DECOMPRESSED_BAG_BYTES
+from confaudit.cli._guard import StopSignals
+from confaudit.errors import ModelError
+from confaudit.limits import MAX_DB3_VALUE_BYTES, MAX_DECOMPRESSED_BAG_BYTES, MAX_LEVELS
 from confaudit.logs.read import read_log
 from confaudit.logs.rosbag2_db3 import parse_metadata_yaml
 from confaudit.logs.stream import NotStreamable, read_streamed
+from confaudit.maths.robustness import sweep
 from confaudit.model.file import load_model
 from hostile_fixtures import KS, run_cli
 from readlog_fixtures import T0_NS, TS, model_toml, signals, write_log
@@ -351,3 +355,55 @@ def _sql_args(db3: Path, statement: str, args: tuple[object, ...]) -> None:
         con.commit()
     finally:
         con.close()
+
+
+# --- robustness: counts of levels; a second stop signal ------------------------------------
+
+
+@pytest.mark.parametrize(
+    "option", [["--levels", ",".join(["0.01"] * 101)], ["--identify", ",".join(["50"] * 101)]]
+)
+def test_robustness_lists_beyond_the_count_bound_are_exit_2(option: list[str]) -> None:
+    ran = run_cli(["robustness", KS, *option])
+    assert ran.status == 2 and f"at most {MAX_LEVELS} values" in ran.line, ran.line
+
+
+def test_the_sweep_refuses_too_many_levels_from_the_api() -> None:
+    with pytest.raises(ModelError, match="at most 100 values"):
+        sweep(load_model(KS), levels=(0.01,) * (MAX_LEVELS + 1), draws=1)
+
+
+def _interrupted(stop: StopSignals) -> None:
+    with stop:
+        os.kill(os.getpid(), signal.SIGINT)
+        time.sleep(1)  # the handler runs here
+
+
+def test_stop_signals_after_the_first_are_ignored_until_restored() -> None:
+    stop = StopSignals()
+    with pytest.raises(KeyboardInterrupt):
+        _interrupted(stop)
+    assert stop.status == 130
+    os.kill(os.getpid(), signal.SIGINT)  # during the shutdown: ignored
+    os.kill(os.getpid(), signal.SIGTERM)
+    time.sleep(0.05)
+    stop.restore()
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+
+
+def test_a_second_stop_signal_during_shutdown_still_exits_130() -> None:
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "confaudit", "robustness", KS, "--draws", "10000"],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env={**os.environ, "CONFAUDIT_KERNELS": "python"},
+    )
+    time.sleep(4.0)  # start-up done: in the study
+    proc.send_signal(signal.SIGINT)
+    for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGINT):
+        time.sleep(0.002)
+        proc.send_signal(sig)
+    _, err = proc.communicate(timeout=30)
+    assert proc.returncode == 130, err
+    assert err.strip().splitlines() == ["confaudit robustness: interrupted by SIGINT: stopped"], err

@@ -43,8 +43,13 @@ MAX_CHANNELS = 16
 MAX_LATTICE_CHANNELS = 64
 #: Most perturbed or identifying attackers per level of ``robustness --draws``.
 MAX_DRAWS = 10_000
+#: Most perturbation levels of ``robustness --levels``, and most sample counts of
+#: ``--identify``: each level costs ``draws`` Riccati solutions, each count ``draws``
+#: identifications.
+MAX_LEVELS = 100
 #: Most samples an identifying attacker taps in ``robustness --identify`` (simulated and
-#: held in memory: about 1 GB for a small loop at the bound).
+#: held in memory: about 160 bytes per sample of the three-tank loop, peak RSS 243 MB at
+#: 10**5 and 386 MB at 10**6, so some 1.7 GB at the bound).
 MAX_IDENTIFY_SAMPLES = 10**7
 #: Most local worker processes of a batch (``--jobs``): each is a Python with numba and
 #: the audit's arrays, about 200 MB.
@@ -134,8 +139,18 @@ def check_draws(draws: int) -> None:
         )
 
 
+def check_levels(count: int, parameter: str = "levels") -> None:
+    """Raise :class:`ModelError` unless ``1 <= count <= MAX_LEVELS`` (values given)."""
+    if not 1 <= count <= MAX_LEVELS:
+        raise ModelError(
+            f"at least 1 and at most {MAX_LEVELS} values, got {count}", parameter=parameter
+        )
+
+
 def check_identify_samples(samples: tuple[int, ...]) -> None:
-    """Raise :class:`ModelError` unless every count is in ``1 .. MAX_IDENTIFY_SAMPLES``."""
+    """Raise :class:`ModelError` unless there are at most :data:`MAX_LEVELS` counts and
+    every count is in ``1 .. MAX_IDENTIFY_SAMPLES``."""
+    check_levels(len(samples), "identify")
     bad = [n for n in samples if not _integer(n) or not 1 <= n <= MAX_IDENTIFY_SAMPLES]
     if bad:
         raise ModelError(

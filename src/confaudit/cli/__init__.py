@@ -155,41 +155,44 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(argv)
     stop = StopSignals()
     status = EXIT_BAD_INPUT
-    with numeric_warnings() as warned:
-        try:
-            with stop, safe_stdout():
-                status = int(args.func(args))
-        except ConfauditError as exc:
-            if stop.signum is not None:
+    try:
+        with numeric_warnings() as warned:
+            try:
+                with stop, safe_stdout():
+                    status = int(args.func(args))
+            except ConfauditError as exc:
+                if stop.signum is not None:
+                    return _stopped(args.command, stop.name, stop.status, leave=script)
+                flags = {**_flags(parser, args.command), **getattr(args, "flag_names", {})}
+                text = exc.render(lambda p: flags.get(p, p), "use")
+                _say(args.command, text)
+                return EXIT_BAD_INPUT
+            except KeyboardInterrupt:
                 return _stopped(args.command, stop.name, stop.status, leave=script)
-            flags = {**_flags(parser, args.command), **getattr(args, "flag_names", {})}
-            text = exc.render(lambda p: flags.get(p, p), "use")
-            _say(args.command, text)
-            return EXIT_BAD_INPUT
-        except KeyboardInterrupt:
-            return _stopped(args.command, stop.name, stop.status, leave=script)
-        except BrokenPipeError:
-            # the reader of stdout went away (``| head``): nothing more to say to anyone
-            _silence_stdout()
-            return EXIT_BROKEN_PIPE
-        except OSError as exc:
-            if stop.signum is not None:
-                return _stopped(args.command, stop.name, stop.status, leave=script)
-            # the operating system refused a file the command was given (a name too long,
-            # a device gone): bad input, said on one line like every other
-            where = f"{exc.filename}: " if exc.filename else ""
-            _say(args.command, f"{where}{exc.strerror or exc}")
-            return EXIT_BAD_INPUT
-        except BaseException:
-            # a stop met inside a library call can surface as another exception
-            # (numba: SystemError "returned a result with an exception set")
-            if stop.signum is not None:
-                return _stopped(args.command, stop.name, stop.status, leave=script)
-            raise
-    if warned:
-        more = f" (and {len(warned) - 1} more)" if len(warned) > 1 else ""
-        _say(args.command, f"warning: floating-point trouble in the numerics: {warned[0]}{more}")
-    return status
+            except BrokenPipeError:
+                # the reader of stdout went away (``| head``): nothing more to say to anyone
+                _silence_stdout()
+                return EXIT_BROKEN_PIPE
+            except OSError as exc:
+                if stop.signum is not None:
+                    return _stopped(args.command, stop.name, stop.status, leave=script)
+                # the operating system refused a file the command was given (a name too long,
+                # a device gone): bad input, said on one line like every other
+                where = f"{exc.filename}: " if exc.filename else ""
+                _say(args.command, f"{where}{exc.strerror or exc}")
+                return EXIT_BAD_INPUT
+            except BaseException:
+                # a stop met inside a library call can surface as another exception
+                # (numba: SystemError "returned a result with an exception set")
+                if stop.signum is not None:
+                    return _stopped(args.command, stop.name, stop.status, leave=script)
+                raise
+        if warned:
+            more = f" (and {len(warned) - 1} more)" if len(warned) > 1 else ""
+            _say(args.command, f"warning: floating-point trouble in the numerics: {warned[0]}{more}")
+        return status
+    finally:
+        stop.restore()  # a stop's later signals were ignored until here
 
 
 def _say_when_compiling() -> None:

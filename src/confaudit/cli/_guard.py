@@ -83,7 +83,13 @@ def safe_stdout() -> Iterator[None]:
 
 class StopSignals:
     """SIGINT/SIGTERM as :class:`KeyboardInterrupt` (the first one; later ones are ignored),
-    remembering which arrived. Only the main thread can set handlers: elsewhere a no-op."""
+    remembering which arrived. Only the main thread can set handlers: elsewhere a no-op.
+
+    Once a stop has arrived, leaving the ``with`` block keeps the later ones ignored until
+    :meth:`restore`: the command's shutdown (its one line, worker threads joined) is not
+    cut short by a second Ctrl-C, which would end it in a traceback or, for SIGTERM, by
+    the signal instead of status 130 or 143.
+    """
 
     def __init__(self) -> None:
         self.signum: int | None = None
@@ -100,8 +106,14 @@ class StopSignals:
         return self
 
     def __exit__(self, *exc: object) -> None:
+        if self.signum is None:
+            self.restore()
+
+    def restore(self) -> None:
+        """Put back the handlers found on entry (once)."""
         for s, old in self._previous.items():
             signal.signal(s, old)  # type: ignore[arg-type]
+        self._previous = {}
 
     @property
     def status(self) -> int:

@@ -59,7 +59,7 @@ def run(args: argparse.Namespace) -> int:
     from confaudit import _atomic
     from confaudit._files import check_distinct, check_not_inputs
     from confaudit.errors import ModelError
-    from confaudit.limits import check_draws, check_identify_samples
+    from confaudit.limits import check_draws, check_identify_samples, check_levels
     from confaudit.maths.robustness import LEVELS
     from confaudit.model.file import open_model, resolve_model_path
     from confaudit.outputs.report.document import report_format
@@ -76,9 +76,11 @@ def run(args: argparse.Namespace) -> int:
         _atomic.check_writable(path, force=args.force)
     check_draws(args.draws)
     levels = LEVELS if args.levels is None else parse_values(args.levels, "--levels")
+    check_levels(len(levels))
     identify = None
     if args.identify is not None:
         values = parse_values(args.identify, "--identify")
+        check_levels(len(values), "identify")
         if any(not math.isfinite(v) or v != int(v) or v < 1 for v in values):
             raise ModelError(
                 f"sample counts must be whole numbers >= 1, got {args.identify}",

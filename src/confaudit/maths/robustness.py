@@ -25,6 +25,7 @@ import numpy as np
 
 from confaudit._validate import FloatArray, frozen
 from confaudit.errors import ModelError
+from confaudit.limits import check_levels
 from confaudit.maths import mismatch as mm
 from confaudit.maths.closedloop import ClosedLoop, closed_loop
 from confaudit.maths.estimators import registry
@@ -164,7 +165,8 @@ def sweep(
         raise ModelError(f"expected controller, plant or all, got {what!r}", parameter="perturb")
     if draws < 1:
         raise ModelError(f"must be at least 1, got {draws}", parameter="draws")
-    if not levels or any(not (0.0 < lv <= 1.0) for lv in levels):
+    check_levels(len(levels))
+    if any(not (0.0 < lv <= 1.0) for lv in levels):
         raise ModelError(f"each level must be in (0, 1], got {list(levels)}", parameter="levels")
     cl = closed_loop(model)
     if cl.Sigma0 is None:

@@ -407,3 +407,20 @@ def test_a_second_stop_signal_during_shutdown_still_exits_130() -> None:
     _, err = proc.communicate(timeout=30)
     assert proc.returncode == 130, err
     assert err.strip().splitlines() == ["confaudit robustness: interrupted by SIGINT: stopped"], err
+
+
+def test_an_idl_definition_3000_modules_deep_is_one_line(bag: Path) -> None:
+    depth = 3000
+    idl = "module m {\n" * depth + "struct Float64MultiArray { double x; };\n" + "};\n" * depth
+    con = sqlite3.connect(bag / "bag.db3")
+    try:
+        assert con.execute("SELECT count(*) FROM message_definitions").fetchone()[0] > 0
+        con.execute(
+            "UPDATE message_definitions SET encoding = 'ros2idl', encoded_message_definition = ?",
+            (idl,),
+        )
+        con.commit()
+    finally:
+        con.close()
+    status, _, line = _audit(bag)
+    assert status in (0, 2), line

@@ -384,7 +384,9 @@ class _Types:
                 return "", None
             text, _ = store.generate_msgdef(name, ros_version=2)
             return text, None
-        except (TypesysError, KeyError, ValueError, TypeError):
+        except (TypesysError, KeyError, ValueError, TypeError, RecursionError):
+            # RecursionError: rosbags' parsers recurse per nesting level (an IDL
+            # definition 3,000 modules deep)
             return "", None
 
     def _ros1(self, name: str) -> Callable[[bytes], bytes]:

@@ -39,6 +39,7 @@ from hostile_fixtures import KS, run_cli
 from readlog_fixtures import T0_NS, TS, model_toml, signals, write_log
 from rosbag_fixtures import STEPS, Format, bag_of_loop, grid_ns, loop, messages, store
 
+SAMPLE_KS = str(Path(__file__).parent.parent / "sample_logs" / "three-tank-KS.mcap")
 KS_TOPICS = {"/plant/y": 2, "/plant/u": 2, "/controller/xc": 3}
 U64 = (1 << 64) - 1
 
@@ -424,3 +425,38 @@ def test_an_idl_definition_3000_modules_deep_is_one_line(bag: Path) -> None:
         con.close()
     status, _, line = _audit(bag)
     assert status in (0, 2), line
+
+
+# --- .rrd recordings: a file-size limit; batch --rrd over many logs ------------------------
+
+_FSIZE = """
+import resource, sys
+resource.setrlimit(resource.RLIMIT_FSIZE, (100_000, 100_000))
+from confaudit.cli import main
+sys.exit(main(sys.argv[1:]))
+"""
+
+
+@pytest.mark.parametrize("detail", ["lean", "full"])
+def test_an_rrd_write_beyond_a_file_size_limit_is_one_line(tmp_path: Path, detail: str) -> None:
+    out = tmp_path / "out" / "a.rrd"
+    out.parent.mkdir()
+    home = tmp_path / "home"
+    proc = subprocess.run(
+        [sys.executable, "-c", _FSIZE, "audit", SAMPLE_KS, "--rrd", out, "--rrd-detail", detail],
+        capture_output=True,
+        text=True,
+        timeout=300,
+        env={
+            **{k: v for k, v in os.environ.items() if k != "RUST_LOG"},
+            "CONFAUDIT_KERNELS": "python",
+            "HOME": str(home),
+            "XDG_CACHE_HOME": str(home / "cache"),
+            "XDG_DATA_HOME": str(home / "data"),
+        },
+    )
+    assert proc.returncode == 2, proc.stderr
+    lines = proc.stderr.splitlines()
+    assert len(lines) == 1 and "cannot write" in lines[0], proc.stderr
+    assert "\x1b" not in proc.stderr  # no coloured log line of the SDK's Rust side
+    assert list(out.parent.iterdir()) == []

@@ -189,7 +189,9 @@ def main(argv: Sequence[str] | None = None) -> int:
                 raise
         if warned:
             more = f" (and {len(warned) - 1} more)" if len(warned) > 1 else ""
-            _say(args.command, f"warning: floating-point trouble in the numerics: {warned[0]}{more}")
+            _say(
+                args.command, f"warning: floating-point trouble in the numerics: {warned[0]}{more}"
+            )
         return status
     finally:
         stop.restore()  # a stop's later signals were ignored until here

@@ -166,7 +166,7 @@ class RrdStream:
         if self.pending >= _FLUSH_VALUES:
             # the SDK encodes and writes on its own threads: wait for it, so that
             # what it holds stays bounded
-            self.rec.flush()
+            flush(self.rec, self.target)
             self.pending = 0
 
     __call__ = tap
@@ -194,7 +194,7 @@ class _Abandon(Exception):
 
 @contextlib.contextmanager
 def _recording(target: Path) -> Iterator[Any]:
-    import rerun as rr
+    rr = rerun()
 
     with _atomic.atomic_path(target) as tmp:
         # a fresh id: the viewer merges recordings that share one
@@ -202,16 +202,43 @@ def _recording(target: Path) -> Iterator[Any]:
         try:
             rec.save(tmp)
             yield rec
+            flush(rec, target)
         except (ValueError, TypeError, RuntimeError) as exc:
             raise OutputError(f"{target}: rerun refused the recording ({exc})") from None
         finally:
-            rec.flush()
-            rec.disconnect()  # writes the footer and closes the file
+            # after a failed write the SDK's writer thread is gone: disconnecting only
+            # drops the sink (the temporary file is removed by atomic_path)
+            with contextlib.suppress(RuntimeError):
+                rec.disconnect()  # writes the footer and closes the file
         _fsync(tmp, target)
 
 
-def _finish(rec: Any, result: AuditResult) -> None:
+def rerun() -> Any:
+    """The ``rerun`` module, its Rust log quiet unless ``RUST_LOG`` says otherwise.
+
+    The SDK's Rust side prints its own coloured lines on stderr (a write that failed is
+    three of them); the command line says what went wrong in one line of its own. The
+    level is read once, when the bindings load: hence here, before the first import.
+    """
+    os.environ.setdefault("RUST_LOG", "off")
     import rerun as rr
+
+    return rr
+
+
+def flush(rec: Any, target: Path) -> None:
+    """Wait for the SDK's writer thread; its failure (a full disk, a file-size limit: the
+    thread stops and ``flush`` raises ``RuntimeError``) is an :class:`OutputError`."""
+    try:
+        rec.flush()
+    except RuntimeError as exc:
+        raise OutputError(
+            f"cannot write {target}: the recording's writer stopped ({exc})"
+        ) from None
+
+
+def _finish(rec: Any, result: AuditResult) -> None:
+    rr = rerun()
 
     from confaudit.outputs.report.document import verdict_markdown
     from confaudit.outputs.rrd.blueprint import blueprint
@@ -272,7 +299,7 @@ class _Grid:
     """The timelines of the log's grid: ``k``, ``t = k Ts`` and ``log_time``."""
 
     def __init__(self, n: int, sample_time: float, t0_ns: int) -> None:
-        import rerun as rr
+        rr = rerun()
 
         self.rr = rr
         self.n = n
@@ -308,7 +335,7 @@ def finite_rows(values: FloatArray) -> Any:
 
 def _declare(rec: Any, e: Entity, m: int) -> None:
     """Static series names and colours of an entity."""
-    import rerun as rr
+    rr = rerun()
 
     rec.log(
         e.path,

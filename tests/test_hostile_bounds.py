@@ -460,3 +460,24 @@ def test_an_rrd_write_beyond_a_file_size_limit_is_one_line(tmp_path: Path, detai
     assert len(lines) == 1 and "cannot write" in lines[0], proc.stderr
     assert "\x1b" not in proc.stderr  # no coloured log line of the SDK's Rust side
     assert list(out.parent.iterdir()) == []
+
+
+def _threads() -> int:
+    status = Path("/proc/self/status").read_text().splitlines()
+    return int(next(s.split()[1] for s in status if s.startswith("Threads:")))
+
+
+def test_rrd_recordings_release_their_data_threads(tmp_path: Path) -> None:
+    """Each recording's batcher and file sink end once it is written; the blueprint's
+    own stream in rerun 0.47 keeps two threads per recording that no public call ends
+    (measured: four per recording before)."""
+    from confaudit.outputs.rrd.write import write_rrd
+    from confaudit.workflows.audit_file import audit_file, load_audit_model
+
+    result = audit_file(SAMPLE_KS, model=load_audit_model(KS))
+    write_rrd(result, tmp_path / "warm.rrd")  # the SDK's own threads start once
+    before = _threads()
+    n = 6
+    for i in range(n):
+        write_rrd(result, tmp_path / f"{i}.rrd")
+    assert _threads() - before <= 2 * n + 2, (before, _threads())

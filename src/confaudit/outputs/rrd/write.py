@@ -196,6 +196,7 @@ class _Abandon(Exception):
 def _recording(target: Path) -> Iterator[Any]:
     rr = rerun()
 
+    _release()
     with _atomic.atomic_path(target) as tmp:
         # a fresh id: the viewer merges recordings that share one
         rec = rr.RecordingStream(APPLICATION_ID, recording_id=uuid.uuid4())
@@ -211,6 +212,24 @@ def _recording(target: Path) -> Iterator[Any]:
             with contextlib.suppress(RuntimeError):
                 rec.disconnect()  # writes the footer and closes the file
         _fsync(tmp, target)
+
+
+def _release() -> None:
+    """Let the SDK end the threads of the recordings written before (a batcher and a
+    sink each: two OS threads and a few MiB per recording, which ``batch --rrd`` would
+    otherwise keep for every log).
+
+    The SDK ends a recording's threads only in a sweep over the recordings nothing refers
+    to any more (``flush_and_cleanup_orphaned_recordings``), and a reference cycle (a
+    traceback, a generator) can hold one until the cycle collector runs: hence the
+    collection first. Called as a recording starts, when the previous one is done with.
+    """
+    import gc
+
+    import rerun_bindings
+
+    gc.collect()
+    rerun_bindings.flush_and_cleanup_orphaned_recordings()
 
 
 def rerun() -> Any:

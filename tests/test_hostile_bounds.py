@@ -481,3 +481,47 @@ def test_rrd_recordings_release_their_data_threads(tmp_path: Path) -> None:
     for i in range(n):
         write_rrd(result, tmp_path / f"{i}.rrd")
     assert _threads() - before <= 2 * n + 2, (before, _threads())
+
+
+# --- message definitions: each parsed once, messages of bounded length -----------------------
+
+
+def test_a_definition_shared_by_topics_is_parsed_and_registered_once(
+    bag: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The three topics of the bag share one definition: one parse and one generated
+    typestore, not two parses and a registration per topic."""
+    import rosbags.typesys
+    from rosbags.typesys.store import Typestore
+
+    from confaudit.logs import fields
+
+    calls = {"parse": 0, "register": 0}
+    parse, register = rosbags.typesys.get_types_from_msg, Typestore.register
+
+    def counted_parse(*a: object, **k: object) -> object:
+        calls["parse"] += 1
+        return parse(*a, **k)  # type: ignore[arg-type]
+
+    def counted_register(self: Typestore, *a: object, **k: object) -> object:
+        calls["register"] += 1
+        return register(self, *a, **k)  # type: ignore[arg-type]
+
+    fields._parsed.cache_clear()
+    fields._DECODERS.clear()
+    monkeypatch.setattr(rosbags.typesys, "get_types_from_msg", counted_parse)
+    monkeypatch.setattr(Typestore, "register", counted_register)
+    log = read_log(bag)
+    assert log.samples == STEPS
+    assert calls == {"parse": 1, "register": 1}, calls
+
+
+def test_a_definition_of_10000_scalar_fields_is_one_short_line(tmp_path: Path) -> None:
+    from confaudit.errors import LogError
+    from confaudit.logs import fields
+
+    text = "".join(f"float64 f{i}\n" for i in range(10_000))
+    with pytest.raises(LogError) as exc:
+        fields.ros2_plan("/t", "pkg/msg/Big", text, None)
+    line = str(exc.value)
+    assert "f0, f1" in line and "and 9988 more" in line and len(line) < 400, line

@@ -301,8 +301,7 @@ def _codec(
             text = schema.data.decode("utf-8")
         except UnicodeDecodeError:
             raise LogError(f"topic {topic}: schema {name} is not UTF-8 text") from None
-        main, types = fields.ros2_types(topic, name, text)
-        ros = _library_call(topic, name, lambda: fields.ros2_decoder(main, types))
+        ros = _library_call(topic, name, lambda: fields.ros2_text_decoder(topic, name, text))
         return "ros2", ros, fields.ros2_plan(topic, name, text, field), name
     if enc == "json" and (schema is None or schema.encoding in ("jsonschema", "")):
         first = _first_json(scan, pieces) if field is None else None

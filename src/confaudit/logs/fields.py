@@ -16,8 +16,10 @@ Schemas are parsed, never executed: protobuf descriptors go through the descript
 
 from __future__ import annotations
 
+import functools
 import json
 import struct
+import threading
 from dataclasses import dataclass
 from typing import Any, Literal
 
@@ -107,6 +109,16 @@ def _is_uncertainty(name: str) -> bool:
     return name == "variance" or name.endswith("covariance")
 
 
+#: Field names a message lists at most (a definition may have 10,000 fields).
+_LISTED = 12
+
+
+def _listed(paths: list[tuple[str, ...]]) -> str:
+    """The first :data:`_LISTED` field paths, and how many more there are."""
+    shown = ", ".join(".".join(c) for c in paths[:_LISTED])
+    return shown + (f" and {len(paths) - _LISTED} more" if len(paths) > _LISTED else "")
+
+
 def _choose(
     topic: str,
     schema: str,
@@ -122,7 +134,7 @@ def _choose(
         return lone[0]
     if not candidates:
         if lone:
-            names = ", ".join(".".join(c) for c in lone)
+            names = _listed(lone)
             raise LogError(
                 f"topic {topic} ({schema}): no repeated floating-point field and several "
                 f"scalar ones ({names}); name one as {topic}:FIELD"
@@ -131,7 +143,7 @@ def _choose(
             f"topic {topic} ({schema}): no repeated floating-point field and no lone scalar "
             f"one; name one as {topic}:FIELD"
         )
-    names = ", ".join(".".join(c) for c in candidates)
+    names = _listed(candidates)
     raise LogError(
         f"topic {topic} ({schema}): several repeated floating-point fields ({names}); "
         f"name one as {topic}:FIELD"
@@ -155,7 +167,7 @@ def protobuf_plan(topic: str, schema: str, descriptor: Any, field: str | None) -
     for depth, part in enumerate(path):
         f = desc.fields_by_name.get(part)
         if f is None:
-            names = ", ".join(x.name for x in desc.fields) or "none"
+            names = _listed([(x.name,) for x in desc.fields]) or "none"
             raise LogError(
                 f"topic {topic} ({schema}): no field {'.'.join(path[: depth + 1])!r} "
                 f"(fields there: {names})"
@@ -215,11 +227,11 @@ def ros2_types(topic: str, schema_name: str, text: str) -> tuple[str, dict[str, 
     LogError
         Text that is no message definition.
     """
-    from rosbags.typesys import TypesysError, get_types_from_msg
+    from rosbags.typesys import TypesysError
 
     name = _msg_name(schema_name)
     try:
-        types = dict(get_types_from_msg(text, name))
+        types = dict(_parsed(name, text))
     except (TypesysError, RecursionError, ValueError, KeyError, IndexError) as exc:
         raise LogError(
             f"topic {topic}: schema {schema_name} unusable ({type(exc).__name__}: "
@@ -227,6 +239,19 @@ def ros2_types(topic: str, schema_name: str, text: str) -> tuple[str, dict[str, 
         ) from None
     main = next(iter(types), name)
     return main, types
+
+
+#: Definitions kept parsed: the topics of a log share a few, and parsing one is linear but
+#: slow (``rosbags``' parser and generated classes: seconds for 10,000 fields).
+_PARSED_KEPT = 32
+
+
+@functools.lru_cache(maxsize=_PARSED_KEPT)
+def _parsed(name: str, text: str) -> tuple[tuple[str, Any], ...]:
+    """``rosbags``' types of ``text`` (its failures raised, never kept)."""
+    from rosbags.typesys import get_types_from_msg
+
+    return tuple(get_types_from_msg(text, name).items())
 
 
 def _msg_name(schema_name: str) -> str:
@@ -263,6 +288,39 @@ def ros2_decoder(main: str, types: dict[str, Any]) -> Any:
             raise ValueError(str(exc)) from None
 
     return decode
+
+
+def ros2_text_decoder(topic: str, schema_name: str, text: str) -> Any:
+    """:func:`ros2_decoder` of the main type of ``text`` (:func:`ros2_types`), built once
+    per definition: registering a type generates its classes (seconds for 10,000 fields),
+    and the topics of a log share their definitions. The typestore is only read after.
+
+    Raises
+    ------
+    LogError
+        As :func:`ros2_types`.
+    ValueError
+        Definitions that contradict each other.
+    """
+    main, types = ros2_types(topic, schema_name, text)
+    return _text_decoder(main, text, types)
+
+
+def _text_decoder(main: str, text: str, types: dict[str, Any]) -> Any:
+    key = (main, text)
+    with _DECODERS_LOCK:  # decoders are built on the reader's worker threads too
+        found = _DECODERS.get(key)
+        if found is None:
+            found = ros2_decoder(main, types)
+            if len(_DECODERS) >= _PARSED_KEPT:
+                _DECODERS.pop(next(iter(_DECODERS)))
+            _DECODERS[key] = found
+    return found
+
+
+#: :func:`ros2_text_decoder`'s decoders by (main type, definition text), oldest first.
+_DECODERS: dict[tuple[str, str], Any] = {}
+_DECODERS_LOCK = threading.Lock()
 
 
 def ros2_definitions(
@@ -316,7 +374,7 @@ def ros2_plan(topic: str, schema_name: str, text: str, field: str | None) -> Fie
     for depth, part in enumerate(path):
         f = next((x for x in fields if x.name == part), None)
         if f is None:
-            names = ", ".join(x.name for x in fields) or "none"
+            names = _listed([(x.name,) for x in fields]) or "none"
             raise LogError(
                 f"topic {topic} ({schema_name}): no field {'.'.join(path[: depth + 1])!r} "
                 f"(fields there: {names})"

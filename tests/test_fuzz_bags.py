@@ -156,3 +156,72 @@ def test_hostile_bag_directories(tmp_path_factory: pytest.TempPathFactory) -> No
         with case_deadline(60, f"hostile bag {kind}"):
             run_cli(["audit", bag, "--model", KS, "--json", out, "--force"], [victim])
         assert victim.read_bytes() == before
+
+
+#: Values a hostile ``metadata.yaml`` puts where rosbag2 writes unsigned 64-bit numbers.
+_NUMBERS = ("-5", "1e30", str(10**30), str(2**64 - 10), str(2**64), "0", "null", "[]", "'x'")
+#: Values a ``.db3`` puts in ``messages.timestamp`` (SQLite stores any type in a column).
+_STAMPS = (
+    "-timestamp",
+    "timestamp * 1e4",
+    "CAST(timestamp AS REAL)",
+    "'t' || timestamp",
+    "x'00'",
+    "9223372036854775807",
+)
+
+
+def test_hostile_bag_numbers_and_column_types(tmp_path_factory: pytest.TempPathFactory) -> None:
+    """Seeded bags whose ``metadata.yaml`` states times, durations, counts and file lists
+    of any type or size, whose ``.db3`` holds timestamps of any type, ROS 1 serialisation,
+    split-file names with non-ASCII digits, or a zstd compression that is not: the
+    contract of the command line, within the case deadline."""
+    import sqlite3
+
+    paths, _, _ = bags(Path(tmp_path_factory.getbasetemp()) / "fuzz-bags")
+    g = rng(15)
+    for case in range(cases(12)):
+        root = Path(tmp_path_factory.mktemp("numbersbag"))
+        bag = root / "bag"
+        shutil.copytree(paths["ros2"].parent, bag)
+        (db3,) = bag.glob("*.db3")
+        meta = bag / "metadata.yaml"
+        text = meta.read_text()
+        kind = ("metadata", "stamps", "names", "compression")[case % 4]
+        if kind == "metadata":
+            for key in ("nanoseconds_since_epoch", "nanoseconds", "message_count"):
+                if g.random() < 0.7:
+                    text = text.replace(f"{key}: ", f"{key}: {g.choice(_NUMBERS)} #", 1)
+            if g.random() < 0.4:
+                listed = str(g.choice(["12345", "[]", "{a: 1}", "null", "[3, 4]"]))
+                text = text.replace(
+                    f"relative_file_paths:\n  - {db3.name}", "relative_file_paths: " + listed
+                )
+            meta.write_text(text)
+        elif kind == "stamps":
+            con = sqlite3.connect(db3)
+            share = int(g.integers(1, 400))
+            con.execute(
+                f"UPDATE messages SET timestamp = {g.choice(_STAMPS)} WHERE id % 400 < {share}"
+            )
+            if g.random() < 0.3:
+                con.execute("UPDATE topics SET serialization_format = 'ros1'")
+            con.commit()
+            con.close()
+        elif kind == "names":
+            meta.unlink()
+            target = bag / f"bag_{g.choice(['²', '٣', '10', '', '_'])}.db3"
+            db3.rename(target)
+            bag = bag.rename(root / "bag_")
+        else:
+            data = db3.read_bytes()
+            blob = bytes(g.integers(0, 256, int(g.integers(0, 2000)), dtype=np.uint8))
+            (bag / f"{db3.name}.zstd").write_bytes(blob if g.random() < 0.5 else data[:4096])
+            db3.unlink()
+            text = text.replace("compression_format: ''", "compression_format: zstd")
+            text = text.replace(
+                "compression_mode: ''", f"compression_mode: {g.choice(['file', 'message'])}"
+            )
+            meta.write_text(text.replace(f"  - {db3.name}", f"  - {db3.name}.zstd"))
+        with case_deadline(60, f"hostile bag {kind}"):
+            run_cli(["audit", bag, "--model", KS, "--json", root / "out.json"])

@@ -400,7 +400,7 @@ def test_a_second_stop_signal_during_shutdown_still_exits_130() -> None:
         text=True,
         env={**os.environ, "CONFAUDIT_KERNELS": "python"},
     )
-    time.sleep(4.0)  # start-up done: in the study
+    time.sleep(8.0)  # start-up done (a loaded machine too): in the study
     proc.send_signal(signal.SIGINT)
     for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGINT):
         time.sleep(0.002)

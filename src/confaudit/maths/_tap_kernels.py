@@ -50,13 +50,17 @@ IntArray = npt.NDArray[np.int64]
 
 class TapSystem(NamedTuple):
     """``z+ = A z + L_xi eps``, ``m = H z + L_v eps`` (``eps ~ N(0, I)``); ``scale`` per
-    row of ``m``: its prior innovation variance."""
+    row of ``m``: its prior innovation variance; ``gain0[:, a]``: the regression of ``z``
+    on row ``a``'s noise-free part under the prior, ``Sigma0 H_a^T / (H_a Sigma0 H_a^T)``
+    (zero for a row with no prior variance), the fixed gain by which a row known to
+    within the tolerance is eliminated (:func:`condition_rows`)."""
 
     A: FloatArray
     L_xi: FloatArray
     H: FloatArray
     L_v: FloatArray
     scale: FloatArray
+    gain0: FloatArray
 
 
 class TapRule(NamedTuple):
@@ -170,7 +174,7 @@ def _trace_diag(
 @kernel(error_model="numpy")
 def pre_array(sy: TapSystem, U: FloatArray, probe: bool, M: FloatArray) -> None:  # pragma: no cover
     """Rows: ``[H U, L_v]``, ``[A U, L_xi]``, ``[U, 0]`` (filter), ``[I, 0]`` (probe)."""
-    A, L_xi, H, L_v, _ = sy
+    A, L_xi, H, L_v = sy.A, sy.L_xi, sy.H, sy.L_v
     n = A.shape[0]
     q = H.shape[0]
     r = L_xi.shape[1]
@@ -203,20 +207,38 @@ def condition_rows(
     M: FloatArray,
     q: int,
     rows: int,
-    scale: FloatArray,
+    sy: TapSystem,
     tol: float,
     v: FloatArray,
+    coef: FloatArray,
     accepted: IntArray,
     ratio: FloatArray,
+    fixed: IntArray,
 ) -> int:  # pragma: no cover
-    """Triangularise the ``q`` rows of ``m`` (skipping known rows); returns the columns used.
+    """Triangularise the ``q`` rows of ``m``; returns the columns used.
+
+    A row whose residual variance is above ``tol * max(Om_ii, scale_i)`` is conditioned
+    on (a reflection: a new column). Any other row with a residual ``rho = M[a, c:]`` is
+    eliminated by the fixed gain ``g = sy.gain0[:, a]`` (``H_a g = 1``): the estimator
+    adds ``g`` times the row's innovation, so every later row ``r`` linear in the state
+    loses ``(h_r . g) rho`` (``h_r``: ``H_b``, ``A_i``, ``e_i`` for the rows of ``m``,
+    ``z(k+1)``, ``z(k)``; the probe rows are no function of the estimate) and row ``a``
+    becomes exactly zero. No column is removed, so no variance is taken away; the
+    factor stays that of an estimator's error, never below the optimum.
 
     When ``accepted`` has room, row ``a`` of the ``c``-th column used is recorded there and
-    its pivot over its scale in ``ratio`` (the replay estimators need both); the
-    covariance recursions pass empty arrays.
+    its pivot over its scale in ``ratio``, and ``fixed[a]`` is the number of columns used
+    when row ``a`` was eliminated (``-1``: not eliminated); the replay estimators need
+    all three, the covariance recursions pass empty arrays. ``coef`` is work space
+    (``rows``).
     """
+    A, H, g0 = sy.A, sy.H, sy.gain0
+    n = A.shape[0]
     cols = M.shape[1]
     record = accepted.shape[0] > 0
+    if record:
+        for a in range(q):
+            fixed[a] = -1
     c = 0
     for a in range(q):
         if c >= cols:
@@ -227,14 +249,44 @@ def condition_rows(
         resid = 0.0
         for j in range(c, cols):
             resid += M[a, j] * M[a, j]
-        ref = total if total > scale[a] else scale[a]
-        if resid == 0.0 or resid <= tol * ref:
+        ref = total if total > sy.scale[a] else sy.scale[a]
+        if resid > tol * ref and resid > 0.0:
+            _householder_row(M, a, c, a + 1, rows, v)
+            if record:
+                accepted[c] = a
+                ratio[c] = resid / ref
+            c += 1
             continue
-        _householder_row(M, a, c, a + 1, rows, v)
+        if resid == 0.0:
+            continue
+        own = 0.0
+        for l in range(n):
+            own += H[a, l] * g0[l, a]
+        if own == 0.0:
+            continue  # a row without prior variance: nothing to fix it by
+        for r in range(a + 1, rows):
+            coef[r] = 0.0
+        for b in range(a + 1, q):
+            acc = 0.0
+            for l in range(n):
+                acc += H[b, l] * g0[l, a]
+            coef[b] = acc
+        for i in range(n):
+            acc = 0.0
+            for l in range(n):
+                acc += A[i, l] * g0[l, a]
+            coef[q + i] = acc
+            coef[q + n + i] = g0[i, a]
+        last = q + 2 * n if rows > q + 2 * n else rows
+        for r in range(a + 1, last):
+            k = coef[r]
+            if k != 0.0:
+                for j in range(c, cols):
+                    M[r, j] -= k * M[a, j]
+        for j in range(c, cols):
+            M[a, j] = 0.0
         if record:
-            accepted[c] = a
-            ratio[c] = resid / ref
-        c += 1
+            fixed[a] = c
     return c
 
 
@@ -354,6 +406,7 @@ def tap_recursion(
     v = np.zeros(cols)
     no_rows = np.empty(0, np.int64)  # condition_rows records nothing here
     no_ratio = np.empty(0)
+    coef = np.zeros(q + 3 * n)
     U = U0.copy()
     P = np.empty((n, n))
     Pprev = np.empty((n, n))
@@ -404,7 +457,7 @@ def tap_recursion(
                 steady = s
         rows = q + 3 * n if use_smooth else q + 2 * n
         pre_array(sy, U, use_smooth, M)
-        c = condition_rows(M, q, rows, sy.scale, tol, v, no_rows, no_ratio)
+        c = condition_rows(M, q, rows, sy, tol, v, coef, no_rows, no_ratio, no_rows)
         gram(M, q + n, n, c, Pf, False)
         if main and t <= steps:
             out.pred[t] = _trace_diag(P, c0, c1, out.pred_diag, t)

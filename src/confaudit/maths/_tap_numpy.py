@@ -6,7 +6,7 @@ The step's parts, in the order a step runs them (the covariance recursion
 :func:`confaudit.maths.estimators._tap_replay_numpy.tap_step_numpy` both call them):
 :func:`pre_array` assembles ``[H U, L_v; A U, L_xi; U, 0 (; I, 0)]``,
 :func:`condition_rows` reflects the rows of ``m`` it accepts (residual variance above
-``tol * max(Om_ii, scale_i)``), :func:`triangularise` turns ``Zp`` into the next factor
+``tol * max(Om_ii, scale_i)``) and eliminates the others by a fixed gain, :func:`triangularise` turns ``Zp`` into the next factor
 (:func:`next_factor`), and :func:`window_step` carries a fixed-lag smoother's window one
 step. The equations are in :mod:`confaudit.maths._tap_kernels`; the tests hold the numba
 kernels to these.
@@ -40,7 +40,7 @@ def reflect(M: FloatArray, i: int, c: int, first: int, rows: int) -> None:
 
 def pre_array(sy: TapSystem, U: FloatArray, probe: bool) -> FloatArray:
     """Rows: ``[H U, L_v]``, ``[A U, L_xi]``, ``[U, 0]`` (filter), ``[I, 0]`` (probe)."""
-    A, L_xi, H, L_v, _ = sy
+    A, L_xi, H, L_v = sy.A, sy.L_xi, sy.H, sy.L_v
     n, q, r = A.shape[0], H.shape[0], L_xi.shape[1]
     rows = q + (3 if probe else 2) * n
     M = np.zeros((rows, n + r))
@@ -53,26 +53,39 @@ def pre_array(sy: TapSystem, U: FloatArray, probe: bool) -> FloatArray:
 
 
 def condition_rows(
-    M: FloatArray, q: int, scale: FloatArray, tol: float
-) -> tuple[int, list[int], list[float]]:
-    """Triangularise the ``q`` rows of ``m`` (skipping known rows): the columns used, the
-    row of each and its pivot over its scale."""
+    M: FloatArray, q: int, sy: TapSystem, tol: float
+) -> tuple[int, list[int], list[float], list[tuple[int, int]]]:
+    """Triangularise the ``q`` rows of ``m``, conditioning on the rows above the tolerance
+    and eliminating the others by their fixed gain ``sy.gain0[:, a]`` (see
+    :func:`confaudit.maths._tap_kernels.condition_rows`): the columns used, the row of
+    each and its pivot over its scale, and each eliminated row with the number of
+    columns used before it."""
+    n = sy.A.shape[0]
     rows, cols = M.shape
+    free = min(rows, q + 2 * n)  # the probe rows are no function of the estimate
     c = 0
     accepted: list[int] = []
     ratios: list[float] = []
+    fixed: list[tuple[int, int]] = []
     for a in range(q):
         if c >= cols:
             break
         resid = float(M[a, c:] @ M[a, c:])
-        ref = max(float(M[a] @ M[a]), float(scale[a]))
-        if resid == 0.0 or resid <= tol * ref:
+        ref = max(float(M[a] @ M[a]), float(sy.scale[a]))
+        if resid > tol * ref and resid > 0.0:
+            reflect(M, a, c, a + 1, rows)
+            accepted.append(a)
+            ratios.append(resid / ref)
+            c += 1
             continue
-        reflect(M, a, c, a + 1, rows)
-        accepted.append(a)
-        ratios.append(resid / ref)
-        c += 1
-    return c, accepted, ratios
+        g = sy.gain0[:, a]
+        if resid == 0.0 or float(sy.H[a] @ g) == 0.0:
+            continue
+        coef = np.concatenate([sy.H @ g, sy.A @ g, g])[a + 1 : free]
+        M[a + 1 : free, c:] -= np.outer(coef, M[a, c:])
+        M[a, c:] = 0.0
+        fixed.append((a, c))
+    return c, accepted, ratios, fixed
 
 
 def triangularise(M: FloatArray, q: int, n: int, c: int) -> None:
@@ -150,7 +163,7 @@ def tap_recursion_numpy(
             if is_last:
                 steady = s
         M = pre_array(sy, U, use_smooth)
-        c, _, _ = condition_rows(M, q, sy.scale, tol)
+        c, _, _, _ = condition_rows(M, q, sy, tol)
         Zf = M[q + n : q + 2 * n, c:]
         Pf = Zf @ Zf.T
         if main and t <= steps:

@@ -67,6 +67,9 @@ TAP_RTOL = 1e-11
 #: a slowly (polynomially) falling error never counts as converged.
 TRACE_RTOL = 1e-9
 TRACE_FLOOR = 1e-12
+#: A row whose prior state variance ``H_a Sigma0 H_a^T`` is at most this fraction of its
+#: scale has no fixed gain (its variance is noise: skipping it ignores at most that).
+NO_PRIOR = 1e-12
 
 
 @dataclass(frozen=True, eq=False)
@@ -137,6 +140,27 @@ class TapSequence:
         return float(np.trace(M[blk, blk]))
 
 
+def tap_system(tm: TapModel) -> kern.TapSystem:
+    """The kernels' system of ``tm``, with each row's fixed gain
+    ``Sigma0 H_a^T / (H_a Sigma0 H_a^T)`` (zero when ``H_a Sigma0 H_a^T`` is at most
+    :data:`NO_PRIOR` of the row's scale: no state variance to fix the row by)."""
+    H = np.ascontiguousarray(tm.H, dtype=np.float64)
+    S0 = np.array(tm.Sigma0, dtype=np.float64)
+    SH = S0 @ H.T
+    var = np.einsum("ai,ia->a", H, SH)
+    ok = var > NO_PRIOR * np.asarray(tm.scale)
+    gain0 = np.zeros_like(SH)
+    gain0[:, ok] = SH[:, ok] / var[ok]
+    return kern.TapSystem(
+        A=np.ascontiguousarray(tm.Az_prime, dtype=np.float64),
+        L_xi=np.ascontiguousarray(tm.L_xi, dtype=np.float64),
+        H=H,
+        L_v=np.ascontiguousarray(tm.L_v, dtype=np.float64),
+        scale=np.ascontiguousarray(tm.scale, dtype=np.float64),
+        gain0=np.ascontiguousarray(gain0),
+    )
+
+
 def tap_recursion(
     tm: TapModel,
     steps: int,
@@ -177,13 +201,7 @@ def tap_recursion(
         final_filt=np.empty((n, n)),
         final_smooth=np.empty((n_c, n_c)),
     )
-    system = kern.TapSystem(
-        A=np.ascontiguousarray(tm.Az_prime, dtype=np.float64),
-        L_xi=np.ascontiguousarray(tm.L_xi, dtype=np.float64),
-        H=np.ascontiguousarray(tm.H, dtype=np.float64),
-        L_v=np.ascontiguousarray(tm.L_v, dtype=np.float64),
-        scale=np.ascontiguousarray(tm.scale, dtype=np.float64),
-    )
+    system = tap_system(tm)
     rule = kern.TapRule(
         int(blk.start),
         int(blk.stop),

@@ -123,7 +123,7 @@ def tap_step(
     """Replay the tapped measurements ``m`` (deviations, ``b x q``) of samples
     ``T .. T + b - 1`` (``T = st.flags[T_NEXT]``), writing sample ``t``'s outputs to row
     ``t - base`` (module docstring) and leaving ``st`` after the block."""
-    A, H = sy.A, sy.H
+    A, H, g0 = sy.A, sy.H, sy.gain0
     c0, c1, kind, lag, rtol, patience, tol, nis_floor = rule
     n = A.shape[0]
     q = H.shape[0]
@@ -151,6 +151,9 @@ def tap_step(
     nu = np.zeros(max(q, 1))
     accepted = np.zeros(max(q, 1), dtype=np.int64)
     ratio = np.zeros(max(q, 1))
+    fixed = np.zeros(max(q, 1), dtype=np.int64)
+    coef = np.zeros(q + 3 * n)
+    fz = np.zeros(n)  # the fixed-gain rows' correction of the filter's estimate
     W = np.zeros((nc, cols))
     T = st.flags[T_NEXT]
     streak = st.flags[STREAK]
@@ -192,18 +195,32 @@ def tap_step(
                     acc -= H[a, l] * zh[l]
                 e[a] = acc
                 out.innovation[r_, a] = acc
-            c = condition_rows(M, q, rows, sy.scale, tol, v, accepted, ratio)
+            c = condition_rows(M, q, rows, sy, tol, v, coef, accepted, ratio, fixed)
             nis = 0.0
             dof = 0
-            for bb in range(c):
-                a = accepted[bb]
-                acc = e[a]
-                for l in range(bb):
-                    acc -= M[a, l] * nu[l]
-                nu[bb] = acc / M[a, bb]
-                if ratio[bb] >= nis_floor:
-                    nis += nu[bb] * nu[bb]
-                    dof += 1
+            bb = 0
+            for a in range(q):
+                if bb < c and accepted[bb] == a:
+                    acc = e[a]
+                    for l in range(bb):
+                        acc -= M[a, l] * nu[l]
+                    nu[bb] = acc / M[a, bb]
+                    if ratio[bb] >= nis_floor:
+                        nis += nu[bb] * nu[bb]
+                        dof += 1
+                    bb += 1
+                elif fixed[a] >= 0:
+                    # eliminated: its innovation beyond the columns before it, by g
+                    acc = e[a]
+                    for l in range(fixed[a]):
+                        acc -= M[a, l] * nu[l]
+                    for i in range(n):
+                        fz[i] += g0[i, a] * acc
+                    for b2 in range(a + 1, q):
+                        hg = 0.0
+                        for l in range(n):
+                            hg += H[b2, l] * g0[l, a]
+                        e[b2] -= hg * acc
             out.nis[r_] = nis
             out.dof[r_] = dof
         else:
@@ -217,7 +234,7 @@ def tap_step(
                 out.diag[r_, i] = P[c0 + i, c0 + i]
         elif kind == FILTER:
             for i in range(nc):
-                acc = zh[c0 + i]
+                acc = zh[c0 + i] + fz[c0 + i]
                 for bb in range(c):
                     acc += M[q + n + c0 + i, bb] * nu[bb]
                 out.xc_hat[r_, i] = acc
@@ -238,12 +255,13 @@ def tap_step(
         for i in range(n):
             acc = 0.0
             for l in range(n):
-                acc += A[i, l] * zh[l]
+                acc += A[i, l] * (zh[l] + fz[l])
             for bb in range(c):
                 acc += M[q + i, bb] * nu[bb]
             zn[i] = acc
         for i in range(n):
             zh[i] = zn[i]
+            fz[i] = 0.0
         triangularise(M, q, n, c, rows, v)
         if smooth:
             for s in range(slots):

@@ -4,12 +4,19 @@ The same algorithm as the numba kernel, one sample per iteration with numpy's sl
 the square-root array step of :mod:`confaudit.maths._tap_kernels` carrying the estimate
 (its parts from :mod:`confaudit.maths._tap_numpy`).
 With ``e(k) = m(k) - H z^(k)`` and the accepted rows' triangular block ``X_A`` after the
-reflections, the normalised innovation ``nu`` solves ``X_A nu = e_A``; then (columns
-``< c`` of each block of the post-array)::
+reflections, the normalised innovation ``nu`` solves ``X_A nu = e_A``, row by row in the
+order of ``m``. A row eliminated by its fixed gain ``g_a`` (a row known to within the
+tolerance, :func:`confaudit.maths._tap_kernels.condition_rows`) has the innovation
+``eps_a = e_a - X_a nu`` beyond the columns before it; the filter's estimate gains
+``g_a eps_a`` (summed: ``f``) and every later row's innovation loses ``H_b g_a eps_a``, as
+the rows of the array do. Then (columns ``< c`` of each block of the post-array)::
 
-    z^(k+1)   = Az' z^(k) + Y_p nu          predictor
-    z^f(k)    = z^(k) + Y_f nu              filter
+    z^(k+1)   = Az' (z^(k) + f) + Y_p nu    predictor
+    z^f(k)    = z^(k) + f + Y_f nu          filter
     xc^s(k)  += W_k[:, :c] nu  (each step)  fixed-lag smoother, from xc^(k) over m(k..k+L)
+
+(the smoother's estimates of past samples take no fixed-gain correction: in the array
+its probe rows are no function of the current estimate).
 
 A missing ``m(k)`` (any tapped row not finite) is a prediction step: no row conditioned.
 The smoother's last ``L`` samples have no estimate at lag ``L`` (NaN).
@@ -68,10 +75,21 @@ def tap_step_numpy(
         out.innovation_cov[r_] = M[:q] @ M[:q].T
         observed = not missing[i_]
         e = m[i_] - H @ zh if observed else np.full(q, np.nan)
-        c, accepted, ratios = condition_rows(M, q, sy.scale, tol) if observed else (0, [], [])
+        c, accepted, ratios, fixed = condition_rows(M, q, sy, tol) if observed else (0, [], [], [])
         nu = np.zeros(c)
-        for b, a in enumerate(accepted):
-            nu[b] = (e[a] - M[a, :b] @ nu[:b]) / M[a, b]
+        fz = np.zeros(n)  # the eliminated rows' correction of the filter's estimate
+        inn = np.array(e)
+        col = {a: b for b, a in enumerate(accepted)}
+        at = dict(fixed)
+        for a in range(q):
+            if a in col:
+                b = col[a]
+                nu[b] = (inn[a] - M[a, :b] @ nu[:b]) / M[a, b]
+            elif a in at:
+                g = sy.gain0[:, a]
+                eps = inn[a] - M[a, : at[a]] @ nu[: at[a]]
+                fz += g * eps
+                inn[a + 1 :] -= (H[a + 1 :] @ g) * eps
         counted = np.array(ratios) >= nis_floor if c else np.zeros(0, dtype=bool)
         Zf = M[q + n : q + 2 * n, c:]
         Pf = Zf @ Zf.T
@@ -81,13 +99,13 @@ def tap_step_numpy(
         if kind == 0:
             out.xc_hat[r_], out.diag[r_] = zh[c0:c1], np.diag(P)[c0:c1]
         elif kind == 1:
-            zf = zh + M[q + n : q + 2 * n, :c] @ nu
+            zf = zh + fz + M[q + n : q + 2 * n, :c] @ nu
             out.xc_hat[r_], out.diag[r_] = zf[c0:c1], np.diag(Pf)[c0:c1]
         if c:
             XA = M[accepted, :c]
             gain = np.zeros((n, q))
             gain[:, accepted] = np.linalg.solve(XA.T, M[q : q + n, :c].T).T
-        zh = A @ zh + M[q : q + n, :c] @ nu
+        zh = A @ (zh + fz) + M[q : q + n, :c] @ nu
         triangularise(M, q, n, c)
         if smooth:
             probe = M[q + 2 * n :]

@@ -23,7 +23,6 @@ import numpy.typing as npt
 from confaudit._validate import BoolArray, FloatArray, finite_rows, frozen
 from confaudit.errors import LogError
 from confaudit.maths import _interruptible
-from confaudit.maths import _tap_kernels as tk
 from confaudit.maths.access import Access, Estimate, psd_sqrt, tap_model
 from confaudit.maths.closedloop import ClosedLoop, closed_loop
 from confaudit.maths.estimators import _tap_replay_kernels as tapkernels
@@ -37,6 +36,7 @@ from confaudit.maths.estimators.replay import (
     missing_samples,
 )
 from confaudit.maths.estimators.steppers import BlockOutputs
+from confaudit.maths.taprecursion import tap_system
 from confaudit.model.records import Model
 
 #: Row acceptance of the replay: finer than the covariance recursion's, so that the
@@ -131,13 +131,7 @@ class TappedStepper:
         tm = tap_model(model, cl, access)
         self.model, self.access, self.backend = model, access, backend
         self.q, self.nc, self.nx = tm.n_m, tm.n_c, tm.n_x
-        self.system = tk.TapSystem(
-            A=np.ascontiguousarray(tm.Az_prime, dtype=np.float64),
-            L_xi=np.ascontiguousarray(tm.L_xi, dtype=np.float64),
-            H=np.ascontiguousarray(tm.H, dtype=np.float64),
-            L_v=np.ascontiguousarray(tm.L_v, dtype=np.float64),
-            scale=np.ascontiguousarray(tm.scale, dtype=np.float64),
-        )
+        self.system = tap_system(tm)
         blk = tm.controller_block
         smooth = access.estimate is Estimate.SMOOTHER
         self.delay = access.lag if smooth else 0

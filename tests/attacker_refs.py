@@ -111,6 +111,41 @@ def batch_cov(ms: Meas, k: int, last: int) -> np.ndarray:
     return F @ F.T
 
 
+def batch_traces(ms: Meas, steps: int, lag: int) -> dict[str, np.ndarray]:
+    """``tr Sc`` of :func:`batch_cov` for the predictor (``m(0..k-1)``), filter
+    (``m(0..k)``) and fixed-lag smoother (``m(0..k+lag)``), ``k = 0..steps``: the same
+    conditioning, one projection per prefix of the stacked rows."""
+    A, Lx, H, Lv = ms.A, ms.Lx, ms.H, ms.Lv
+    n, r, q = A.shape[0], Lx.shape[1], H.shape[0]
+    T = steps + lag + 1
+    dim = n + r * T
+    root_z = _sqrt(ms.S0)
+    zc = np.zeros((n, dim))  # z(t) as a map of the standardised [z(0); eps]
+    zc[:, :n] = root_z
+    Z, rows = [], []
+    for t in range(T):
+        Z.append(zc.copy())
+        mt = H @ zc
+        mt[:, n + t * r : n + (t + 1) * r] += Lv
+        rows.append(mt)
+        nxt = A @ zc
+        nxt[:, n + t * r : n + (t + 1) * r] += Lx
+        zc = nxt
+    M = np.vstack(rows) if q else np.zeros((0, dim))
+    out = {name: np.zeros(steps + 1) for name in ("predictor", "filter", "smoother")}
+    for last in range(-1, T):
+        # one projection per prefix m(0..last), for each estimate that ends there
+        wanted = [("predictor", last + 1), ("filter", last), ("smoother", last - lag)]
+        wanted = [(name, k) for name, k in wanted if 0 <= k <= steps]
+        if not wanted:
+            continue
+        F = _project_out(np.vstack([Z[k] for _, k in wanted]), M[: q * (last + 1)])
+        for i, (name, _) in enumerate(wanted):
+            Fi = F[i * n : (i + 1) * n]
+            out[name][wanted[i][1]] = float(np.trace((Fi @ Fi.T)[ms.blk, ms.blk]))
+    return out
+
+
 def plain_recursion(ms: Meas, steps: int) -> tuple[list[np.ndarray], list[np.ndarray]]:
     """Predictor ``P(k)`` and filter ``Pf(k)``, ``k = 0..steps``: the Kalman recursion on
     factors, each step one orthogonal projection (SVD) of ``[A U, Lx]`` and ``[U, 0]``

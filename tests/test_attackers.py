@@ -16,6 +16,7 @@ from hypothesis import strategies as st
 from attacker_refs import (
     augmented_smoother,
     batch_cov,
+    batch_traces,
     closed_loop_stable,
     measurement,
     plain_recursion,
@@ -48,14 +49,7 @@ def systems(draw, *, feedthrough=None, defended=None):
     return model, tuple(sorted(sensors)), tuple(sorted(actuators))
 
 
-def _trace(M, blk):
-    return float(np.trace(M[blk, blk]))
-
-
-# Seeded (the same systems on every run, as every generator of the suite): random draws
-# have found systems on which the tapped recursion's traces saw-tooth below the optimum
-# or rise by ~1e-7 of the prior with noise-free actuator rows (docs/attackers.md, "Known
-# limitation"), which must be fixed, not left to fail one CI run in three.
+# Seeded: the same systems on every run, as every generator of the suite.
 _settings = settings(
     max_examples=40,
     deadline=None,
@@ -63,6 +57,101 @@ _settings = settings(
     derandomize=True,
     database=None,
 )
+
+
+def _trace(M, blk):
+    return float(np.trace(M[blk, blk]))
+
+
+@st.composite
+def noise_free_systems(draw):
+    """Loops with ``Dc = 0`` (every tapped actuator row noise free) and an observer gain
+    scaled away from the Kalman gain (often unstable error dynamics), every actuator or
+    some tapped, a few sensors or none: where a row known only in exact arithmetic used
+    to be re-measured from amplified rounding."""
+    seed = draw(st.integers(0, 2**32 - 1))
+    model = random_model(seed, feedthrough=False, defended=draw(st.booleans()), unstable=True)
+    assume(closed_loop_stable(model))
+    p, m = model.plant.n_y, model.plant.n_u
+    sensors = draw(st.lists(st.integers(0, p - 1), unique=True, max_size=p))
+    actuators = draw(
+        st.one_of(
+            st.just(list(range(m))),
+            st.lists(st.integers(0, m - 1), unique=True, min_size=1, max_size=m),
+        )
+    )
+    return model, tuple(sorted(sensors)), tuple(sorted(actuators))
+
+
+#: Never below the optimum by more than this (relative), nor by more than ``ABS_FLOOR``
+#: of the prior where the optimum is at the rounding level.
+BELOW_RTOL = 1e-7
+ABS_FLOOR = 1e-12
+
+#: The systems on which the traces were found below the optimum (docs/attackers.md).
+ISSUE_SYSTEMS = [
+    pytest.param(271788, (), (0, 1), id="random-271788"),
+    pytest.param(119, (1,), (0, 1), id="random-119"),
+]
+
+
+def _assert_never_below_batch(model, S, T, steps, lag) -> None:
+    """Predictor, filter and smoother traces (both backends) at every step against one
+    Gaussian conditioning on all the stacked data: never below it by more than
+    :data:`BELOW_RTOL`, and within :data:`TOL` of the prior of it."""
+    tm = tap_model(model, closed_loop(model), Access(S, T))
+    ms = measurement(model, S, T)
+    floor = ABS_FLOOR * ms.prior
+    refs = batch_traces(ms, steps, lag)
+    for backend in ("numba", "numpy"):
+        seq = tap_recursion(tm, steps, lag=lag, smooth_steps=steps, backend=backend)
+        for name, ref in refs.items():
+            got = getattr(seq, name)
+            for k, r in enumerate(ref):
+                value = got[min(k, got.shape[0] - 1)]
+                assert value >= r * (1 - BELOW_RTOL) - floor, (backend, name, k, value, r)
+                assert value == pytest.approx(r, abs=TOL * ms.prior), (backend, name, k)
+
+
+@pytest.mark.parametrize(("seed", "S", "T"), ISSUE_SYSTEMS)
+def test_never_below_the_optimum_on_the_systems_found(seed, S, T) -> None:
+    model = random_model(seed, feedthrough=False, defended=False, unstable=True)
+    _assert_never_below_batch(model, S, T, 40, 2)
+    # the grown row space is the one conditioning of batch_cov
+    ms = measurement(model, S, T)
+    refs = batch_traces(ms, 12, 2)
+    for name, last in (("predictor", 11), ("filter", 12), ("smoother", 14)):
+        assert refs[name][12] == pytest.approx(
+            _trace(batch_cov(ms, 12, last), ms.blk), rel=1e-9, abs=1e-12 * ms.prior
+        )
+
+
+@_settings
+@given(noise_free_systems())
+def test_never_below_the_optimum_with_noise_free_rows(case) -> None:
+    model, S, T = case
+    _assert_never_below_batch(model, S, T, 20, 2)
+
+
+@pytest.mark.parametrize(("seed", "S", "T"), ISSUE_SYSTEMS)
+def test_an_exact_filter_leaks_and_the_are_agrees(seed, S, T) -> None:
+    """The filter's error is zero from ``k = 1``: ``leaks`` (exponential), not
+    ``leaks-slowly``; the ARE's solution is the limit (``Az' - K H`` is unstable only
+    along directions the noise-free rows make known) and the cross-check says so."""
+    model = random_model(seed, feedthrough=False, defended=False, unstable=True)
+    judge = Attackers(model)
+    pred = judge.judge(Access(S, T, Estimate.PREDICTOR))
+    filt = judge.judge(Access(S, T, Estimate.FILTER))
+    assert filt.verdict is Verdict.LEAKS and filt.converged_at is not None
+    assert pred.verdict is Verdict.CONFIDENTIAL and pred.converged_at is not None
+    for r in (pred, filt):
+        assert r.cross_check is not None and r.cross_check.agrees is True, r.cross_check
+        assert "unit circle" not in r.cross_check.note
+        assert not any("upper bound" in n for n in r.notes)
+    ms = measurement(model, S, T)
+    assert pred.attacker_error_trace == pytest.approx(
+        _trace(batch_cov(ms, 30, 29), ms.blk), rel=1e-4
+    )
 
 
 @_settings

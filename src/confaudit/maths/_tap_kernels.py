@@ -8,13 +8,13 @@ each step is one orthogonal triangularisation of the pre-array::
     [ Az' U   L_xi ]        [ Yp   Zp ]   z(k+1) | m(0..k)   Zp Zp^T = P(k+1)
 
 (Householder reflections from the right, one per row of ``m``, then a triangularisation
-of ``Zp`` into the next ``U``). A row of ``m`` whose
-residual variance is at most ``tol * max(Om_ii, scale_i)`` is skipped: it is (to that
-tolerance) a known combination of the rows before it, so conditioning on it would
-condition on rounding. Covariances stay PSD by construction. An exactly known direction of
-an unstable controller is skipped while its rounding residual is below the tolerance and
-measured again once the dynamics have amplified it past (what that costs:
-:mod:`.taprecursion`, "Known limitation").
+of ``Zp`` into the next ``U``). A row of ``m`` whose residual variance is at most
+``tol * max(Om_ii, scale_i)`` is (to that tolerance) a known combination of the rows
+before it: conditioning on it would condition on rounding, and leaving its residual in
+the factor would let unstable error dynamics amplify it. It is eliminated by a fixed
+gain (:func:`condition_rows`): every later row linear in the state loses its multiple
+of the residual, no column is removed, and the factor stays an estimator's error
+(never below the optimum; :mod:`.taprecursion`). Covariances stay PSD by construction.
 
 The fixed-lag smoother carries, for each sample ``k`` still waiting for ``m(k+L)``, the
 rows ``[V_k, 0]`` of ``xc(k)``'s error in the current factor's coordinates. A step maps

@@ -6,9 +6,12 @@ recomputes its limit independently:
 * predictor: the stabilising solution ``X`` of the filter ARE with cross-covariance,
   ``X = Az' X Az'^T + Q' - (Az' X H^T + Sm)(H X H^T + Rm)^- (...)^T``, by
   :func:`scipy.linalg.solve_discrete_are` (which accepts a singular ``Rm``), trusted
-  only if its residual is below :data:`ARE_RTOL` and ``Az' - K H`` is stable. Where the
-  limit of the recursion from ``Sigma0`` is not a stabilising solution (a controller mode
-  on the unit circle, the paper's Proposition 3) the check does not apply;
+  only if its residual is below :data:`ARE_RTOL` and ``Az' - K H`` is stable, or (with
+  noise-free rows, ``Rm`` singular) stable on the range of ``X`` and keeping it: the
+  error is exactly zero along the directions the noise-free rows make known, so the
+  modes of ``Az' - K H`` there are never excited. Where the limit of the recursion from
+  ``Sigma0`` is not such a solution (a controller mode on the unit circle, the paper's
+  Proposition 3) the check does not apply;
 * filter: ``X - X H^T Om^- H X``;
 * smoother: batch conditioning of ``z(0) ~ N(., X)`` on the stacked window
   ``m(0..L) = O z(0) + N eps``, ``O = [H; H A; ...; H A^L]`` (the future noise ``eps``
@@ -40,6 +43,14 @@ MAX_WINDOW_ROWS = 1024
 SV_RTOL = 1e-6
 #: Eigenvalues of a normalised innovation covariance below this count as zero.
 EIG_RTOL = 1e-12
+#: Error dynamics ``Az' - K H`` count as stable below this spectral radius.
+STABLE = 1.0 - 1e-9
+#: Eigenvalues of the ARE solution below this fraction of its largest are directions
+#: known exactly (rounding; the recursion's known directions are far below it).
+RANGE_RTOL = 1e-10
+#: ``Az' - K H`` keeps the range of ``X`` when what it maps outside is below this
+#: fraction of its norm.
+INVARIANT_RTOL = 1e-8
 
 ARE_METHOD = "stabilizing ARE (scipy.linalg.solve_discrete_are)"
 BATCH_METHOD = "batch conditioning on the stacked window m(0..L)"
@@ -91,13 +102,33 @@ def stabilizing_are(tm: TapModel) -> tuple[FloatArray | None, str]:
     res = relative_residual(X, A @ X @ A.T + Q - M @ Gi @ M.T)
     if not np.isfinite(res) or res > ARE_RTOL:
         return None, f"scipy's solution has relative residual {res:.1e}"
-    rho = spectral_radius(A - M @ Gi @ H)
-    if rho >= 1.0 - 1e-9:
+    F = A - M @ Gi @ H
+    rho = spectral_radius(F)
+    if rho < STABLE:
+        return X, ""
+    # Noise-free rows: the error is exactly zero along some directions, where F may have
+    # any modes (the error there stays zero); the limit is X if F keeps the range of X
+    # and is stable on it (the error's own dynamics).
+    w, V = np.linalg.eigh(X)
+    top = max(float(np.max(w)), np.finfo(float).tiny) if w.size else 1.0
+    Vr = V[:, w > RANGE_RTOL * top]
+    scale = max(float(np.linalg.norm(F, 2)), 1.0)
+    leak = float(np.linalg.norm(F @ Vr - Vr @ (Vr.T @ F @ Vr), 2)) if Vr.shape[1] else 0.0
+    rho_r = spectral_radius(Vr.T @ F @ Vr) if Vr.shape[1] else 0.0
+    if leak <= INVARIANT_RTOL * scale and rho_r < STABLE:
+        return X, (
+            f"rho(Az' - K H) = {rho:.9g} only along directions known exactly (X is zero "
+            f"there); on the range of X it is {rho_r:.9g}"
+        )
+    if abs(rho - 1.0) <= 1e-6 or abs(rho_r - 1.0) <= 1e-6:
         return None, (
             f"no stabilising solution (rho(Az' - K H) = {rho:.9g}): the recursion tends to "
             "a solution with a mode on the unit circle"
         )
-    return X, ""
+    return None, (
+        f"scipy's solution is not stabilising (rho(Az' - K H) = {rho:.9g}, "
+        f"{rho_r:.9g} on the range of X)"
+    )
 
 
 def filtered(tm: TapModel, X: FloatArray) -> FloatArray:
@@ -165,4 +196,4 @@ def cross_check(
         return CrossCheck(ARE_METHOD, None, None, tol, why)
     M = X if estimate is Estimate.PREDICTOR else filtered(tm, X)
     value = float(np.trace(M[blk, blk]))
-    return CrossCheck(ARE_METHOD, value, bool(abs(value - limit) <= tol), tol)
+    return CrossCheck(ARE_METHOD, value, bool(abs(value - limit) <= tol), tol, why)

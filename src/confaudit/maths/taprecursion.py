@@ -16,21 +16,16 @@ P(k) Phi(k+j, k)^T H^T`` (``Phi`` the product of the ``F``), the fixed-lag smoot
     Ps(k) = P(k) - P(k) [sum_{j=0..L} Phi_j^T H^T Om(k+j)^- H Phi_j] P(k)
                                                          Cov(z(k) | m(0..k+L))
 
-``Om^-`` is a symmetric generalised inverse (pivoted Cholesky, :func:`ginverse`): a
-row of ``m`` whose conditional variance falls below ``pivot_tol`` times its prior
-innovation variance is treated as already known. Because ``Cov(m, .)`` lies in the range
-of ``Om``, any generalised inverse gives the same update in exact arithmetic; ``Rm`` is
-never inverted. Both covariances are in Joseph form, the covariance of the error of an
-estimator with that gain: PSD by construction, and an upper bound on the optimum
-whenever a pivot is dropped (the information ignored is below ``pivot_tol``).
-
-Known limitation: a row known exactly only in exact arithmetic (a noise-free actuator
-row that an unstable controller makes predictable) keeps a rounding residual in the
-other rows, which the error dynamics amplify until the row passes ``pivot_tol`` and is
-measured again; conditioning on that amplified rounding removes real variance, so the
-traces then dip *below* the optimum (found: 0.3 % of it, recovering over the next steps,
-a saw-tooth; docs/attackers.md, "Known limitation", has the system and the repair
-considered).
+``Om^-`` is a symmetric generalised inverse: a row of ``m`` whose conditional variance
+falls below ``pivot_tol`` times its prior innovation variance is not conditioned on (its
+residual is, to that tolerance, rounding). It is eliminated instead by the fixed gain
+``g_a = Sigma0 H_a^T / (H_a Sigma0 H_a^T)`` (``H_a g_a = 1``): the estimate sets that
+combination from the measurement, and the error becomes ``(I - g_a H_a) e``, the
+reduced-order treatment of a Kalman filter with perfect measurements (the known
+combination made exact, not left to the error dynamics). Since no direction of the
+factor is removed for it, every covariance carried is the error covariance of an
+estimator: PSD, never below the optimum (one Gaussian conditioning on all the data), and
+equal to it to rounding when the skipped residual is rounding. ``Rm`` is never inverted.
 
 Convergence as in :mod:`confaudit.maths.riccati`: relative change ``<= rtol`` for
 ``patience`` steps; then ``P`` is constant and so are the filter and the smoother.
@@ -55,13 +50,11 @@ from confaudit.maths.riccati import DEFAULT_PATIENCE
 Backend = Literal["numba", "numpy"]
 
 #: A row of ``m`` whose residual variance is below this fraction of its prior (or
-#: current) innovation variance is skipped as already known. The residual of such a row
-#: carries rounding of relative size ``eps / sqrt(PIVOT_TOL)`` (1e-10) in its direction, the
-#: most a kept row can misplace; a skipped, exactly known direction that an unstable
-#: error dynamics amplifies is re-measured once it exceeds the tolerance.
+#: current) innovation variance is known to within rounding: it is eliminated by its fixed
+#: gain instead of conditioned on. A row kept carries rounding of relative size
+#: ``eps / sqrt(PIVOT_TOL)`` (1e-10) in its direction, the most it can misplace.
 PIVOT_TOL = 1e-12
-#: Convergence of the recursion: relative change per step (the skipped rows' re-measurement
-#: moves ``P`` by up to ``~PIVOT_TOL`` of the rows' scale, well below this).
+#: Convergence of the recursion: relative change per step.
 TAP_RTOL = 1e-11
 #: ... and ``tr Sc`` by at most this fraction of itself (or of ``TRACE_FLOOR * prior``):
 #: a slowly (polynomially) falling error never counts as converged.

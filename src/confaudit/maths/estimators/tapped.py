@@ -40,9 +40,9 @@ from confaudit.maths.taprecursion import tap_system
 from confaudit.model.records import Model
 
 #: Row acceptance of the replay: finer than the covariance recursion's, so that the
-#: estimate keeps correcting the exactly known directions (an unstable controller's error
-#: there otherwise grows from rounding to ``~sqrt(PIVOT_TOL)`` before it is corrected);
-#: the covariance it carries is then good to ``eps / sqrt(PIVOT_TOL) = 1e-8``.
+#: estimate weighs nearly known rows by their optimal gain (rows below it are eliminated
+#: by their fixed gain, which corrects the estimate along them too); the covariance it
+#: carries is then good to ``eps / sqrt(PIVOT_TOL) = 1e-8``.
 PIVOT_TOL = 1e-16
 #: Rows whose pivot is below this fraction of their scale are left out of the NIS.
 NIS_FLOOR = 1e-8

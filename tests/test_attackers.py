@@ -126,11 +126,11 @@ def test_never_below_the_optimum_on_the_systems_found(seed, S, T) -> None:
         )
 
 
-@_settings
+@settings(_settings, max_examples=25)
 @given(noise_free_systems())
 def test_never_below_the_optimum_with_noise_free_rows(case) -> None:
     model, S, T = case
-    _assert_never_below_batch(model, S, T, 20, 2)
+    _assert_never_below_batch(model, S, T, 40, 2)
 
 
 @pytest.mark.parametrize(("seed", "S", "T"), ISSUE_SYSTEMS)

@@ -166,3 +166,31 @@ def test_actuator_taps_need_u(model_ks) -> None:
     b = simulate(model_ks, 10, 1)
     with pytest.raises(LogError, match="actuator"):
         run_tapped(model_ks, Access((0,), (1,)), b.y, None)
+
+
+def test_known_rows_on_the_system_found() -> None:
+    """``random 271788`` with both actuators tapped (``Dc = 0``: noise-free rows, error
+    dynamics unstable along what they make known): the replay's covariance is never
+    below one Gaussian conditioning on all the data (it was 0.9 % below), its filter
+    reconstructs ``xc`` from ``k = 1``, and the twins agree."""
+    from attacker_refs import batch_traces
+
+    model = random_model(271788, feedthrough=False, defended=False, unstable=True)
+    ms = measurement(model, (), (0, 1))
+    b = simulate(model, 2000, 5)
+    scale = float(np.sqrt(np.mean(b.xc**2)))
+    refs = batch_traces(ms, 40, 0)
+    # the predictor's estimate along the unstable known direction is rounding amplified
+    # between corrections (measured 1.1e-3 of the scale between the twins; 2.7 before)
+    twin = {"predictor": 1e-2 * scale, "filter": 1e-4 * scale}
+    for kind in ("predictor", "filter"):
+        access = Access((), (0, 1), Estimate(kind))
+        a = run_tapped(model, access, b.y, b.u)
+        r = run_tapped(model, access, b.y, b.u, backend="numpy")
+        np.testing.assert_allclose(a.xc_hat, r.xc_hat, atol=twin[kind])
+        for x in (a, r):
+            got = np.sum(x.sigma_c_diag[:41], axis=1)
+            assert np.all(got >= refs[kind] * (1 - 1e-7) - 1e-12 * ms.prior)
+            np.testing.assert_allclose(got, refs[kind], atol=1e-6 * ms.prior)
+    filt = run_tapped(model, Access((), (0, 1), Estimate.FILTER), b.y, b.u)
+    assert np.max(np.abs(filt.xc_hat[1:] - b.xc[1:])) <= 1e-4 * scale

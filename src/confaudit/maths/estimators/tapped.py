@@ -36,14 +36,14 @@ from confaudit.maths.estimators.replay import (
     missing_samples,
 )
 from confaudit.maths.estimators.steppers import BlockOutputs
+from confaudit.maths import taprecursion
 from confaudit.maths.taprecursion import tap_system
 from confaudit.model.records import Model
 
-#: Row acceptance of the replay: finer than the covariance recursion's, so that the
-#: estimate weighs nearly known rows by their optimal gain (rows below it are eliminated
-#: by their fixed gain, which corrects the estimate along them too); the covariance it
-#: carries is then good to ``eps / sqrt(PIVOT_TOL) = 1e-8``.
-PIVOT_TOL = 1e-16
+#: Row acceptance of the replay: the covariance recursion's. A row known to within it is
+#: eliminated by its fixed gain, which sets the estimate along it from the measurement
+#: (a finer tolerance would condition on rounding that the error dynamics amplify).
+PIVOT_TOL = taprecursion.PIVOT_TOL
 #: Rows whose pivot is below this fraction of their scale are left out of the NIS.
 NIS_FLOOR = 1e-8
 

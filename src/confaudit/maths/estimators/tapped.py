@@ -22,7 +22,7 @@ import numpy.typing as npt
 
 from confaudit._validate import BoolArray, FloatArray, finite_rows, frozen
 from confaudit.errors import LogError
-from confaudit.maths import _interruptible
+from confaudit.maths import _interruptible, taprecursion
 from confaudit.maths.access import Access, Estimate, psd_sqrt, tap_model
 from confaudit.maths.closedloop import ClosedLoop, closed_loop
 from confaudit.maths.estimators import _tap_replay_kernels as tapkernels
@@ -36,7 +36,6 @@ from confaudit.maths.estimators.replay import (
     missing_samples,
 )
 from confaudit.maths.estimators.steppers import BlockOutputs
-from confaudit.maths import taprecursion
 from confaudit.maths.taprecursion import tap_system
 from confaudit.model.records import Model
 

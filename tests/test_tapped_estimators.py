@@ -194,3 +194,25 @@ def test_known_rows_on_the_system_found() -> None:
             np.testing.assert_allclose(got, refs[kind], atol=1e-6 * ms.prior)
     filt = run_tapped(model, Access((), (0, 1), Estimate.FILTER), b.y, b.u)
     assert np.max(np.abs(filt.xc_hat[1:] - b.xc[1:])) <= 1e-4 * scale
+
+
+@pytest.mark.parametrize(
+    ("which", "access"),
+    [("KU", Access((0, 1), (1,), Estimate.FILTER)), ("KI", Access((1,), (0, 1), Estimate.FILTER))],
+)
+def test_known_rows_keep_a_wrong_model_bounded(models, which, access) -> None:
+    """Noise-free actuator rows (``Dc = 0``) under an attacker whose ``Ac`` is 0.1 % off:
+    the rows known to rounding are set from the measurement by their fixed gain, so the
+    estimate's error stays at the model error's size (skipped and re-measured, it grew
+    to 1e5 times the state's scale under K_U's and K_I's unstable error dynamics)."""
+    from dataclasses import replace
+
+    model = models[which]
+    b = simulate(model, 3000, 2)
+    scale = float(np.sqrt(np.mean(b.xc**2)))
+    c = model.controller
+    wrong = replace(model, controller=replace(c, A=c.A * 1.001))
+    exact = run_tapped(model, access, b.y, b.u)
+    off = run_tapped(wrong, access, b.y, b.u)
+    assert np.max(np.abs(exact.xc_hat[-1000:] - b.xc[-1000:])) <= 1e-10 * scale
+    assert np.max(np.abs(off.xc_hat[-1000:] - b.xc[-1000:])) <= 0.1 * scale

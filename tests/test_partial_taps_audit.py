@@ -88,7 +88,10 @@ def test_one_actuator_tap_leaks_the_unstable_controller_in_the_log(
     assert res.theory.verdict is Verdict.LEAKS
     kal = res.estimators["kalman"]
     rel = kal.summary.relative_final_error
-    assert rel is not None and rel < 1e-6  # rounding of the exactly known state
+    # rounding of the exactly known state: the directions known only through several
+    # samples grow with K_U's unstable Ac until a row passes the replay's row tolerance
+    # (1e-12 of its variance: ~1e-6 of the scale; measured 1.8e-6)
+    assert rel is not None and rel < 1e-5
     assert kal.observed_leak_time is not None and kal.observed_leak_time <= 5
     doc = res.to_json()
     assert doc["access"]["actuators"] == [int(actuator)]

@@ -22,8 +22,7 @@ import numpy.typing as npt
 
 from confaudit._validate import BoolArray, FloatArray, finite_rows, frozen
 from confaudit.errors import LogError
-from confaudit.maths import _interruptible
-from confaudit.maths import _tap_kernels as tk
+from confaudit.maths import _interruptible, taprecursion
 from confaudit.maths.access import Access, Estimate, psd_sqrt, tap_model
 from confaudit.maths.closedloop import ClosedLoop, closed_loop
 from confaudit.maths.estimators import _tap_replay_kernels as tapkernels
@@ -37,13 +36,13 @@ from confaudit.maths.estimators.replay import (
     missing_samples,
 )
 from confaudit.maths.estimators.steppers import BlockOutputs
+from confaudit.maths.taprecursion import tap_system
 from confaudit.model.records import Model
 
-#: Row acceptance of the replay: finer than the covariance recursion's, so that the
-#: estimate keeps correcting the exactly known directions (an unstable controller's error
-#: there otherwise grows from rounding to ``~sqrt(PIVOT_TOL)`` before it is corrected);
-#: the covariance it carries is then good to ``eps / sqrt(PIVOT_TOL) = 1e-8``.
-PIVOT_TOL = 1e-16
+#: Row acceptance of the replay: the covariance recursion's. A row known to within it is
+#: eliminated by its fixed gain, which sets the estimate along it from the measurement
+#: (a finer tolerance would condition on rounding that the error dynamics amplify).
+PIVOT_TOL = taprecursion.PIVOT_TOL
 #: Rows whose pivot is below this fraction of their scale are left out of the NIS.
 NIS_FLOOR = 1e-8
 
@@ -131,13 +130,7 @@ class TappedStepper:
         tm = tap_model(model, cl, access)
         self.model, self.access, self.backend = model, access, backend
         self.q, self.nc, self.nx = tm.n_m, tm.n_c, tm.n_x
-        self.system = tk.TapSystem(
-            A=np.ascontiguousarray(tm.Az_prime, dtype=np.float64),
-            L_xi=np.ascontiguousarray(tm.L_xi, dtype=np.float64),
-            H=np.ascontiguousarray(tm.H, dtype=np.float64),
-            L_v=np.ascontiguousarray(tm.L_v, dtype=np.float64),
-            scale=np.ascontiguousarray(tm.scale, dtype=np.float64),
-        )
+        self.system = tap_system(tm)
         blk = tm.controller_block
         smooth = access.estimate is Estimate.SMOOTHER
         self.delay = access.lag if smooth else 0

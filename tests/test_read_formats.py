@@ -207,6 +207,7 @@ def test_two_sensors_on_two_protobuf_topics_concatenated_in_order() -> None:
         raw,
         measurement=[parse_topic_field("/s/level:s_height"), parse_topic_field("/s/flow")],
         expected_dims=3,
+        align="nearest",
     )
     expect = np.hstack([a, b])
     expect[[10, 11]] = np.nan
@@ -214,8 +215,20 @@ def test_two_sensors_on_two_protobuf_topics_concatenated_in_order() -> None:
     assert d.missing_samples == 2
     assert d.damage.missing_ranges == ((10, 12),)
     assert not d.damage.damaged
-    assert any("share a grid point" in n for n in d.damage.notes)
+    # the second topic is brought onto the first one's grid: the late resend is not the
+    # nearest message to grid point 20, so it is left unused (and no duplicate dropped)
+    assert [(s.alignment, s.unused, s.duplicates) for s in d.sources] == [
+        ("grid", 0, 0),
+        ("nearest", 1, 0),
+    ]
     assert [s.field for s in d.sources] == ["s_height", "rates"]
+    # held (the default), the latest message of grid point 20 is the resend
+    held = read_log_bytes(
+        raw,
+        measurement=[parse_topic_field("/s/level:s_height"), parse_topic_field("/s/flow")],
+    )
+    expect[20, 1:] = 9.0
+    assert np.array_equal(held.y, expect, equal_nan=True)
     with pytest.raises(LogError, match="n_y = 2"):
         read_log_bytes(
             raw,

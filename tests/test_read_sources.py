@@ -101,9 +101,11 @@ def test_a_format_registered_from_outside_is_read_onto_the_grid(tiny: None, tmp_
     expect = y.copy()
     expect[17] = np.nan  # a lost message is a missing sample
     np.testing.assert_array_equal(log.y, expect)
-    assert log.u is not None  # the actuator at half the rate: every other grid point
+    assert log.u is not None  # the actuator at half the rate: held between its messages
     np.testing.assert_array_equal(log.u[::2], u)
-    assert np.isnan(log.u[1::2]).all()
+    np.testing.assert_array_equal(log.u[1::2], u)
+    act = log.sources[1]
+    assert (act.alignment, act.rate_hz, act.dropouts, act.missing_samples) == ("hold", 50.0, 0, 0)
     assert log.damage.damaged and log.damage.notes == ("1 lines do not parse",)
     assert log.damage.missing_ranges == ((17, 18),)
     assert [c.topic for c in log.channels] == ["/plant/u", "/plant/y"]

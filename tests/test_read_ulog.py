@@ -15,6 +15,7 @@ from hypothesis import HealthCheck, given, seed, settings
 from hypothesis import strategies as st
 from pyulog import ULog
 
+from align_refs import hold, rate_stats
 from confaudit.cli import main
 from confaudit.errors import LogError
 from confaudit.logs.read import TopicField, read_log
@@ -94,8 +95,8 @@ def test_channels_count_every_message() -> None:
 
 def test_topics_at_several_rates_on_the_measurement_grid() -> None:
     """Each topic at its own rate: the gyro at about 205 Hz sets the grid, the rates
-    setpoint at about 51 Hz fills one grid point in four, the actuator at about 400 Hz
-    loses every second message as a duplicate of the grid point (the first kept)."""
+    setpoint at about 51 Hz and the actuator at about 400 Hz are held onto it (the latest
+    message of each grid point), as the loop reference of the stated rule does."""
     ts = 0.004888
     log = read_log(
         SMALL,
@@ -110,18 +111,28 @@ def test_topics_at_several_rates_on_the_measurement_grid() -> None:
     k = np.rint((t - log.t0_ns) / (ts * 1e9)).astype(np.int64)
     np.testing.assert_array_equal(log.y[k, 0], gyro["gyro_rad[0]"].astype(np.float64))
     assert log.samples == k.max() + 1
-    sp = ref.get_dataset("vehicle_rates_setpoint").data
-    ks = np.rint((sp["timestamp"].astype(np.int64) * 1000 - log.t0_ns) / (ts * 1e9))
-    ks = ks.astype(np.int64)
-    first = np.unique(ks, return_index=True)[1]  # a later message on a taken point is dropped
-    assert log.xc is not None
-    np.testing.assert_array_equal(log.xc[ks[first], 0], sp["roll"][first].astype(np.float64))
-    assert np.isfinite(log.xc[:, 0]).sum() == first.size
+    assert log.xc is not None and log.u is not None
+    for column, topic, field in (
+        (log.xc[:, 0], "vehicle_rates_setpoint", "roll"),
+        (log.u[:, 0], "actuator_controls_0", "control[0]"),
+    ):
+        data = ref.get_dataset(topic).data
+        times = [int(v) * 1000 for v in data["timestamp"]]
+        rows = np.array(hold(times, log.t0_ns, ts * 1e9, log.samples))
+        want = np.where(rows >= 0, data[field].astype(np.float64)[np.maximum(rows, 0)], np.nan)
+        assert column.tobytes() == want.tobytes(), topic
+        s = next(s for s in log.sources if s.topic == topic)
+        stats = rate_stats(times)
+        assert s.alignment == "hold" and s.duplicates == 0
+        assert (s.dropouts, s.dropout_messages) == (stats["dropouts"], stats["dropout_messages"])
+        assert s.period_s == pytest.approx(stats["period_s"], rel=1e-12)
+        assert s.missing_samples == int(np.isnan(column).sum())
     act = next(s for s in log.sources if s.role == "actuator")
     n_act = len(ref.get_dataset("actuator_controls_0").data["timestamp"])
     assert act.messages == n_act
-    assert log.u is not None
-    assert act.duplicates + act.outside + int(np.isfinite(log.u[:, 0]).sum()) == n_act
+    # the faster actuator: the messages no grid point takes are unused, not dropped
+    assert act.unused > 0 and act.unused + act.outside + len(set(rows[rows >= 0])) == n_act
+    assert log.damage.duplicate_messages == 0
 
 
 def test_dropouts_are_lost_spans_at_the_loggers_time() -> None:

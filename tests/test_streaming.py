@@ -125,7 +125,9 @@ def test_sample_logs(path: Path) -> None:
     ids=str,
 )
 def test_reader_options(kw: dict[str, Any]) -> None:
-    both(SAMPLES / "three-tank-KS.mcap", **kw)
+    # on a grid finer than the log's rate, xc and u are held between their messages:
+    # aligned in memory, not streamed
+    both(SAMPLES / "three-tank-KS.mcap", may_refuse=kw == {"sample_time": 0.25}, **kw)
 
 
 def test_windowed_and_controller_only_audits(tmp_path: Path) -> None:

@@ -1,7 +1,8 @@
 """The channel options of the commands that read a log (``audit``, ``batch``, ``identify``).
 
 ``--measurement``, ``--controller-state``, ``--actuator`` (each ``TOPIC[:FIELD]``), the
-time window, the sample-time override and the clock (``--time``), turned into one
+time window, the sample-time override, the clock (``--time``), the grid topic
+(``--grid``) and the alignment rule (``--align``), turned into one
 :class:`~confaudit.workflows.audit_file.Selection`.
 """
 
@@ -15,6 +16,8 @@ if TYPE_CHECKING:
 
 #: The choices of ``--time`` (:data:`confaudit.logs.logdata.Clock`).
 CLOCKS = ("log", "publish", "header")
+#: The choices of ``--align`` (:data:`confaudit.logs.grid.ALIGN_RULES`).
+ALIGN_RULES = ("hold", "nearest")
 
 
 def add_channel_options(p: argparse.ArgumentParser, *, window: bool) -> None:
@@ -47,6 +50,19 @@ def add_channel_options(p: argparse.ArgumentParser, *, window: bool) -> None:
         help="which time of each message places it on the sample grid: its log time "
         "(default), its publish time (MCAP), or the header.stamp inside it",
     )
+    p.add_argument(
+        "--grid",
+        metavar="TOPIC[:FIELD]",
+        help="topic whose message times make the sample grid (default: the first --measurement)",
+    )
+    p.add_argument(
+        "--align",
+        choices=ALIGN_RULES,
+        default="hold",
+        help="how the other channels are brought onto the grid: hold (default: the latest "
+        "message, as a zero-order-hold actuator does) or nearest (the message nearest in "
+        "time); neither bridges a dropout",
+    )
 
 
 def selection(args: argparse.Namespace) -> Selection:
@@ -64,4 +80,6 @@ def selection(args: argparse.Namespace) -> Selection:
         end=getattr(args, "end", None),
         sample_time=args.sample_time,
         clock=args.clock,
+        grid=None if args.grid is None else parse_topic_field(args.grid),
+        align=args.align,
     )

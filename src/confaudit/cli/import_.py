@@ -1,4 +1,5 @@
-"""``confaudit import FILE -o LOG.mcap --y NAME[,NAME...] --sample-time TS``: array file to log."""
+"""``confaudit import FILE [FILE...] -o LOG.mcap --y NAME[,NAME...] [--sample-time TS]
+[--time-column NAME]``: array files to a log."""
 
 from __future__ import annotations
 
@@ -7,6 +8,8 @@ from typing import Any
 
 #: The values of confaudit.logs.schemas.Encoding, spelt out so that parsing imports nothing.
 ENCODINGS = ("protobuf", "ros2", "json")
+#: The units of ``--time-column`` (confaudit.workflows.import_.TIME_UNITS).
+TIME_UNITS = ("s", "ms", "us", "ns")
 
 
 def register(sub: Any) -> None:
@@ -19,7 +22,12 @@ def register(sub: Any) -> None:
         "orientation is accepted (samples x channels or channels x samples; the axis that "
         "matches the common sample count is time). Non-finite entries are kept as gaps.",
     )
-    p.add_argument("file", help="array file: .mat (MATLAB v4-v7), .npz, or .csv with a header row")
+    p.add_argument(
+        "file",
+        nargs="+",
+        help="array file: .mat (MATLAB v4-v7), .npz, or .csv with a header row (several: "
+        "joined on --time-column)",
+    )
     p.add_argument("-o", "--output", required=True, metavar="LOG.mcap", help="log to write")
     for role, what in (
         ("y", "measurement"),
@@ -36,8 +44,27 @@ def register(sub: Any) -> None:
         "--sample-time",
         type=float,
         metavar="TS",
-        help="sample period in seconds (required: array files do not store it; "
-        "a --model gives its own)",
+        help="sample period in seconds (required without --time-column: array files do "
+        "not store it; a --model gives its own)",
+    )
+    p.add_argument(
+        "--time-column",
+        metavar="NAME",
+        help="array or csv column of each file holding its rows' times: rows are placed by "
+        "them (gaps kept as missing samples), several files joined on them",
+    )
+    p.add_argument(
+        "--time-unit",
+        choices=TIME_UNITS,
+        default="s",
+        help="unit of --time-column (default %(default)s)",
+    )
+    p.add_argument(
+        "--align",
+        choices=("hold", "nearest"),
+        default="hold",
+        help="with --time-column: how the columns of the other files are brought onto the "
+        "measurement's times (default %(default)s, as for audit)",
     )
     p.add_argument(
         "--start-time",
@@ -74,7 +101,7 @@ def run(args: argparse.Namespace) -> int:
 
     opened = open_model(args.model) if args.model else None
     model = opened[0] if opened else None
-    check_not_inputs([("output", args.output)], [args.file, *([opened[1]] if opened else [])])
+    check_not_inputs([("output", args.output)], [*args.file, *([opened[1]] if opened else [])])
     report = import_file(
         args.file,
         args.output,
@@ -90,6 +117,9 @@ def run(args: argparse.Namespace) -> int:
         encoding=Encoding(args.encoding),
         model=model,
         force=args.force,
+        time_column=args.time_column,
+        time_unit=args.time_unit,
+        align=args.align,
     )
     for line in report.data.describe():
         print(line)
@@ -101,5 +131,6 @@ def run(args: argparse.Namespace) -> int:
         f"{w.messages} messages ({w.encoding.value}); y_offset {offset}; "
         f"model {'attached' if model is not None else 'none'}"
     )
-    print(f"source {src.name} sha256 {src.sha256}")
+    for f in report.data.sources or (src,):
+        print(f"source {f.name} sha256 {f.sha256}")
     return 0

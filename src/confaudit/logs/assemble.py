@@ -23,8 +23,9 @@ from confaudit.errors import LogError
 from confaudit.limits import MAX_SAMPLE_TIME, MIN_SAMPLE_TIME, check_sample_time
 from confaudit.logs import grid
 from confaudit.logs.decode import Series
-from confaudit.logs.fastpath import F64Array
+from confaudit.logs.fastpath import F64Array, I64Array
 from confaudit.logs.logdata import (
+    Alignment,
     ChannelInfo,
     Clock,
     DamageReport,
@@ -70,6 +71,13 @@ class ReadOptions(TypedDict, total=False):
     clock
         ``log`` (default), ``publish`` or ``header``: which time of each message places
         it on the grid (``header``: its ``header.stamp``).
+    grid
+        The topic whose own message times make the grid (default: the first measurement
+        topic); it need not be one of the channels read.
+    align
+        ``hold`` (default) or ``nearest``: how every channel but the grid topic is
+        brought onto the grid (:func:`.grid.align`). The grid topic's messages are each
+        on their own grid point, also with a ``sample_time`` other than its spacing.
     """
 
     measurement: Sequence[TopicField] | None
@@ -84,6 +92,8 @@ class ReadOptions(TypedDict, total=False):
     expected_u_dims: int | None
     allow_fast: bool
     clock: Clock
+    grid: TopicField | None
+    align: grid.AlignRule
 
 
 def one_line(text: str) -> str:
@@ -160,25 +170,28 @@ class Assembler:
         xc = self._decode(xc_tf, "controller_state", expected[1]) if xc_tf else None
         u = self._decode(u_tf, "actuator", expected[2]) if u_tf else None
 
+        rule = check_align(options.get("align", "hold"))
+        ref = self._grid_series(options.get("grid"), [*meas, xc, u])
         model_toml = self._model_toml()
         metadata = self._metadata()
         ts, ts_source = self._sample_time(
             options.get("sample_time"),
-            meas[0],
+            ref,
             metadata,
             model_toml,
             options.get("model_sample_time"),
         )
         ts_ns = ts * 1e9
-        t0 = self._t0(meas[0], ts_ns, metadata)
-        samples = self._samples(meas, t0, ts_ns)
-        sources: list[SourceInfo] = []
-        y, present_bad, jitter = self._place_measurements(meas, t0, ts_ns, samples, sources)
-        extra = {
-            "xc": self._place_extra(xc, "controller_state", t0, ts_ns, samples, sources),
-            "u": self._place_extra(u, "actuator", t0, ts_ns, samples, sources),
-        }
+        t0 = self._t0(ref, ts_ns, metadata)
+        samples = self._samples(ref, meas, t0, ts_ns)
         lo, hi = self._window(options.get("start"), options.get("end"), ts, samples)
+        fit = Fitter(t0, ts_ns, samples, lo, hi, rule, ref)
+        sources: list[SourceInfo] = []
+        y, present_bad, jitter = self._place_measurements(meas, fit, sources)
+        extra = {
+            "xc": self._place_extra(xc, "controller_state", fit, sources),
+            "u": self._place_extra(u, "actuator", fit, sources),
+        }
         y = y[lo:hi]
         usable: grid.BoolArray = finite_rows(y)
         y[~usable] = np.nan
@@ -231,25 +244,50 @@ class Assembler:
             )
         return meas
 
+    def _grid_series(self, given: TopicField | None, read: list[Series | None]) -> Series:
+        """The series whose times make the grid: the first measurement topic, or ``given``
+        (one of the channels read when it names one, else its topic read for its times)."""
+        first = read[0]
+        assert first is not None
+        if given is None:
+            return first
+        for s in read:
+            if s is not None and s.topic == given.topic and given.field in (None, s.field):
+                return s
+        if given.topic not in self.topics:
+            raise LogError(
+                f"grid topic {given.topic} is not in the log (topics: {', '.join(self.topics)})",
+                parameter="grid",
+            )
+        s = self.source.series(
+            given.topic, given.field, allow_fast=self.allow_fast, clock=self.clock
+        )
+        if s.times.size == 0:
+            raise LogError(f"no message on the grid topic {given.topic} was recovered")
+        return s
+
     def _place_measurements(
-        self, meas: list[Series], t0: int, ts_ns: float, samples: int, sources: list[SourceInfo]
+        self, meas: list[Series], fit: Fitter, sources: list[SourceInfo]
     ) -> tuple[F64Array, grid.BoolArray, TimeJitter]:
         """``y`` on the grid (topics side by side), the rows a message made non-finite, and
-        the jitter of the placed messages' times against their grid points."""
+        the jitter of the times of the messages on their own grid points against them."""
+        samples = fit.samples
         y = np.full((samples, sum(s.values.shape[1] for s in meas)), np.nan)
         present_bad = np.zeros(samples, bool)
         col = 0
         deviation: list[F64Array] = []
         for s in meas:
-            p = grid.place(s.times, t0, ts_ns, samples)
-            deviation.append((grid.relative(s.times[p.rows], t0) - p.k * ts_ns) / 1e9)
+            rows, own, info = fit.fit(s, "measurement")
+            k = np.flatnonzero(own)
+            deviation.append((grid.relative(s.times[rows[k]], fit.t0) - k * fit.ts_ns) / 1e9)
             w = s.values.shape[1]
-            block = s.values[p.rows]
-            y[p.k, col : col + w] = block
-            present_bad[p.k[~finite_rows(block)]] = True
+            k = np.flatnonzero(rows >= 0)
+            block = s.values[rows[k]]
+            y[k, col : col + w] = block
+            present_bad[k[~finite_rows(block)]] = True
             col += w
-            self._placement_notes(s, p)
-            sources.append(self._source("measurement", s, p))
+            self.notes.extend(placement_notes(info))
+            sources.append(info)
         d = np.concatenate(deviation)
         # an exact sum of squares: what the streaming reader gets block by block
         jitter = TimeJitter(
@@ -260,13 +298,7 @@ class Assembler:
         return y, present_bad, jitter
 
     def _place_extra(
-        self,
-        series: Series | None,
-        role: Role,
-        t0: int,
-        ts_ns: float,
-        samples: int,
-        sources: list[SourceInfo],
+        self, series: Series | None, role: Role, fit: Fitter, sources: list[SourceInfo]
     ) -> F64Array | None:
         """The controller state or the actuator on the grid (``None`` when not recovered)."""
         if series is None:
@@ -275,10 +307,15 @@ class Assembler:
             key = "xc" if role == "controller_state" else "u"
             self.notes.append(f"no message on {series.topic} was recovered: {key} left out")
             return None
-        p = grid.place(series.times, t0, ts_ns, samples)
-        self._placement_notes(series, p)
-        sources.append(self._source(role, series, p))
-        return grid.fill(samples, series.values, p)
+        rows, _, info = fit.fit(series, role)
+        self.notes.extend(placement_notes(info))
+        sources.append(info)
+        if np.array_equal(rows, np.arange(fit.samples)):
+            return series.values.copy()  # every grid point its own message, in order
+        out = np.full((fit.samples, series.values.shape[1]), np.nan)
+        k = np.flatnonzero(rows >= 0)
+        out[k] = series.values[rows[k]]
+        return out
 
     def _damage(
         self, usable: grid.BoolArray, nonfinite: int, sources: list[SourceInfo]
@@ -300,36 +337,6 @@ class Assembler:
         )
 
     # -- pieces ------------------------------------------------------------------------------
-
-    def _source(self, role: Role, s: Series, p: grid.Placement) -> SourceInfo:
-        return SourceInfo(
-            role=role,
-            topic=s.topic,
-            field=s.field,
-            width=int(s.values.shape[1]),
-            messages=int(s.values.shape[0]),
-            fast=s.fast,
-            undecodable=s.undecodable,
-            duplicates=p.duplicates,
-            outside=p.outside,
-            off_grid=p.off_grid,
-            field_inferred=s.field_inferred,
-            labels=s.labels,
-            units=s.units,
-        )
-
-    def _placement_notes(self, s: Series, p: grid.Placement) -> None:
-        if p.duplicates:
-            self.notes.append(
-                f"{p.duplicates} messages on {s.topic} share a grid point with an earlier "
-                "one: the first kept"
-            )
-        if p.outside:
-            self.notes.append(f"{p.outside} messages on {s.topic} fall outside the sample grid")
-        if p.off_grid:
-            self.notes.append(
-                f"{p.off_grid} messages on {s.topic} are more than Ts/4 off their grid point"
-            )
 
     def _model_toml(self) -> str | None:
         data, problem = self.source.attachment(MODEL_ATTACHMENT)
@@ -362,9 +369,8 @@ class Assembler:
     ) -> tuple[float, SampleTimeSource]:
         if given is not None:
             return choose_sample_time(given, None, first.topic, metadata, model_toml, model_ts, [])
-        steps = np.diff(np.sort(grid.unsigned(first.times)))
-        steps = steps[steps > 0]
-        spacing = float(np.asarray(np.median(steps))) / 1e9 if steps.size else None
+        median = grid.median_spacing_ns(first.times)
+        spacing = None if median is None else median / 1e9
         return choose_sample_time(
             given, spacing, first.topic, metadata, model_toml, model_ts, self.notes
         )
@@ -380,20 +386,22 @@ class Assembler:
         ids = self.source.topic_ids(first.topic)
         return choose_t0(line.t0, ts_ns, metadata, self.met.lost_spans, ids, self.notes)
 
-    def _samples(self, meas: list[Series], t0: int, ts_ns: float) -> int:
+    def _samples(self, ref: Series, meas: list[Series], t0: int, ts_ns: float) -> int:
         end = int(grid.grid_index(np.array([self.line.last], np.uint64), t0, ts_ns)[0])
         reach = end + grid.MAX_GAP_SAMPLES
         others = []
-        for s in meas[1:]:
+        for s in meas:
+            if s is ref:
+                continue
             k = grid.grid_index(s.times, t0, ts_ns)
             k = k[k <= reach]
             if k.size:
                 others.append(int(k.max()))
-        ids = self.source.topic_ids(meas[0].topic)
+        ids = self.source.topic_ids(ref.topic)
         return grid_samples(
             end,
             others,
-            sum(s.values.shape[0] for s in meas),
+            sum(s.values.shape[0] for s in meas) + (0 if ref in meas else ref.times.size),
             t0,
             ts_ns,
             self.met.lost_spans,
@@ -407,6 +415,107 @@ class Assembler:
 
     def _channels(self) -> tuple[ChannelInfo, ...]:
         return self.source.channels()
+
+
+def check_align(rule: str) -> grid.AlignRule:
+    """``rule`` if it is one of :data:`.grid.ALIGN_RULES`."""
+    for r in grid.ALIGN_RULES:
+        if rule == r:
+            return r
+    raise LogError(
+        f"expected one of {', '.join(grid.ALIGN_RULES)}, got {rule!r}", parameter="align"
+    )
+
+
+#: An aligned channel whose period is within this fraction of the sample time of the grid
+#: is at the grid's rate: its messages more than Ts/4 from their grid points are counted
+#: as off the grid (at any other rate they are off it by nature).
+SAME_RATE = 0.25
+
+
+class Fitter:
+    """Puts a channel's messages on the grid ``t0 + k Ts``, ``0 <= k < samples``: the grid
+    topic's on their own grid points (:func:`.grid.place`: the first per point kept), any
+    other by ``rule`` (:func:`.grid.align`); with what that cost, per channel, on the
+    window ``[lo, hi)``. The in-memory and the streaming reader both use it."""
+
+    def __init__(
+        self,
+        t0: int,
+        ts_ns: float,
+        samples: int,
+        lo: int,
+        hi: int,
+        rule: grid.AlignRule,
+        ref: Series | None,
+        ref_topic: str | None = None,
+    ) -> None:
+        self.t0, self.ts_ns, self.samples, self.lo, self.hi = t0, ts_ns, samples, lo, hi
+        self.rule = rule
+        self.ref = ref
+        self.ref_topic = ref_topic
+
+    def is_grid(self, s: Series) -> bool:
+        """Whether ``s`` is the grid topic placed on its own times."""
+        return s is self.ref or (self.ref_topic is not None and s.topic == self.ref_topic)
+
+    def fit(self, s: Series, role: Role) -> tuple[I64Array, grid.BoolArray, SourceInfo]:
+        """``(rows, own, info)``: the row of ``s`` each grid point takes (-1: none), whether
+        that message lies on the grid point itself, and the :class:`SourceInfo`."""
+        t = grid.timing(s.times)
+        ts_ns = self.ts_ns
+        if self.is_grid(s):
+            p = grid.place(s.times, self.t0, ts_ns, self.samples)
+            rows = grid.placed_rows(p, self.samples)
+            own = rows >= 0
+            how: Alignment = "grid"
+            duplicates, unused, outside, off_grid = p.duplicates, 0, p.outside, p.off_grid
+        else:
+            a = grid.align(s.times, self.t0, ts_ns, self.samples, self.rule, t.period_ns)
+            rows, own, how = a.rows, a.own, self.rule
+            same = t.period_ns is not None and abs(t.period_ns - ts_ns) <= SAME_RATE * ts_ns
+            duplicates, unused, outside = 0, a.unused, a.outside
+            off_grid = a.off_grid if same else 0
+        missing = int(np.count_nonzero(rows[self.lo : self.hi] < 0))
+        info = SourceInfo(
+            role=role,
+            topic=s.topic,
+            field=s.field,
+            width=int(s.values.shape[1]),
+            messages=int(s.values.shape[0]),
+            fast=s.fast,
+            undecodable=s.undecodable,
+            duplicates=duplicates,
+            outside=outside,
+            off_grid=off_grid,
+            field_inferred=s.field_inferred,
+            labels=s.labels,
+            units=s.units,
+            alignment=how,
+            unused=unused,
+            missing_samples=missing,
+            period_s=None if t.period_ns is None else t.period_ns / 1e9,
+            jitter_rms_s=t.jitter_rms_ns / 1e9,
+            jitter_max_s=t.jitter_max_ns / 1e9,
+            dropouts=t.dropouts,
+            dropout_messages=t.dropout_messages,
+        )
+        return rows, own, info
+
+
+def placement_notes(s: SourceInfo) -> list[str]:
+    """The notes of the messages of one channel that did not become a sample as such."""
+    out = []
+    if s.duplicates:
+        out.append(
+            f"{s.duplicates} messages on {s.topic} share a grid point with an earlier "
+            "one: the first kept"
+        )
+    if s.outside:
+        out.append(f"{s.outside} messages on {s.topic} fall outside the sample grid")
+    if s.off_grid:
+        out.append(f"{s.off_grid} messages on {s.topic} are more than Ts/4 off their grid point")
+    return out
 
 
 def choose_sample_time(

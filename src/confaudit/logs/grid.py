@@ -7,6 +7,7 @@ order when several do), and which grid points are left without a usable value.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Literal
 
 import numpy as np
 import numpy.typing as npt
@@ -143,3 +144,165 @@ def missing_ranges(usable: BoolArray) -> list[tuple[int, int]]:
     bad = np.concatenate(([False], ~usable, [False])).astype(np.int8)
     edges = np.flatnonzero(np.diff(bad))
     return [(int(a), int(b)) for a, b in zip(edges[::2], edges[1::2], strict=True)]
+
+
+#: Ways of bringing a channel onto a grid that is not its own (``--align``).
+AlignRule = Literal["hold", "nearest"]
+ALIGN_RULES: tuple[AlignRule, ...] = ("hold", "nearest")
+#: An interval between two consecutive messages of a channel longer than this many of the
+#: channel's own periods is a dropout: at least one message is missing there.
+DROPOUT_FACTOR = 1.5
+
+
+@dataclass(frozen=True)
+class Timing:
+    """The rate of one channel, from its own message times (the grid plays no part).
+
+    Attributes
+    ----------
+    period_ns
+        The median positive interval between consecutive messages (``None``: fewer than
+        two distinct times).
+    jitter_rms_ns, jitter_max_ns
+        Root mean square and largest absolute deviation of the intervals that are not
+        dropouts from ``period_ns``.
+    dropouts
+        Intervals longer than :data:`DROPOUT_FACTOR` periods.
+    dropout_messages
+        Messages the dropouts lack: ``round(interval / period) - 1`` each, at least 1.
+    """
+
+    period_ns: float | None
+    jitter_rms_ns: float
+    jitter_max_ns: float
+    dropouts: int
+    dropout_messages: int
+
+
+def median_spacing_ns(times: I64Array) -> float | None:
+    """The median positive interval of ``times`` (any order), ns; ``None`` without one."""
+    steps = np.diff(np.sort(unsigned(times)))
+    steps = steps[steps > 0]
+    return float(np.asarray(np.median(steps))) if steps.size else None
+
+
+def timing(times: I64Array) -> Timing:
+    """The :class:`Timing` of a channel whose messages have the log times ``times``."""
+    steps = np.diff(np.sort(unsigned(times))).astype(np.float64)
+    steps = steps[steps > 0]
+    if not steps.size:
+        return Timing(None, 0.0, 0.0, 0, 0)
+    period = float(np.median(steps))
+    gap = steps > DROPOUT_FACTOR * period
+    normal = steps[~gap] - period
+    lacking = np.maximum(np.rint(steps[gap] / period) - 1, 1)
+    return Timing(
+        period_ns=period,
+        jitter_rms_ns=float(np.sqrt(np.mean(normal * normal))) if normal.size else 0.0,
+        jitter_max_ns=float(np.max(np.abs(normal))) if normal.size else 0.0,
+        dropouts=int(gap.sum()),
+        dropout_messages=int(lacking.sum()),
+    )
+
+
+@dataclass(frozen=True, eq=False)
+class Alignment:
+    """Which message of a channel gives each grid point its value.
+
+    Attributes
+    ----------
+    rows
+        ``(samples,)``: the row (file order) of the message used at each grid point, ``-1``
+        where the channel has no value there.
+    own
+        ``(samples,)``: the message used lies on that grid point itself (its rounded grid
+        index), rather than being held or taken from a neighbour.
+    unused
+        Messages on the grid that no grid point uses (a later one on the same grid point
+        supersedes them, or a nearer one is taken).
+    outside
+        Messages before ``t0`` or past the end of the grid.
+    off_grid
+        Messages more than a quarter sample away from their grid point.
+    """
+
+    rows: I64Array
+    own: BoolArray
+    unused: int
+    outside: int
+    off_grid: int
+
+
+def align(
+    times: I64Array,
+    t0: int,
+    ts_ns: float,
+    samples: int,
+    rule: AlignRule,
+    period_ns: float | None,
+) -> Alignment:
+    """Bring a channel with message times ``times`` (file order) onto the grid
+    ``t0 + k Ts``, ``0 <= k < samples``, by ``rule`` (docs/log-layout.md, "Channels at
+    different rates").
+
+    ``hold`` (zero-order hold): grid point ``k`` takes the latest message whose rounded grid
+    index ``round((t - t0)/Ts)`` is at most ``k`` (of several on one point the last), until
+    the channel's next message; across a dropout (an interval beyond
+    :data:`DROPOUT_FACTOR` periods ``P``) and after the last message a value is held only
+    on grid points less than ``P`` after its own, the rest are missing. ``nearest``: grid
+    point ``k`` takes the message nearest in time (the earlier on a tie); within half a
+    sample of the grid point always, farther only when the interval around the grid point
+    is not a dropout or the message is less than ``P/2`` away. Messages outside
+    ``[t0 - Ts/2, t0 + (samples - 1/2) Ts)`` are left out (counted in ``outside``).
+    """
+    period = float(ts_ns if period_ns is None else period_ns)
+    k_all = grid_index(times, t0, ts_ns)
+    rel_all = relative(times, t0)
+    off_grid = int(np.count_nonzero(np.abs(rel_all - k_all * ts_ns) > ts_ns / 4))
+    inside = np.flatnonzero((k_all >= 0) & (k_all < samples))
+    order = inside[np.argsort(rel_all[inside], kind="stable")]
+    t = rel_all[order].astype(np.float64)
+    k = k_all[order]
+    points = np.arange(samples, dtype=np.int64)
+    g = points * ts_ns
+    rows = np.full(samples, -1, np.int64)
+    own = np.zeros(samples, bool)
+    if order.size:
+        gap_after = np.concatenate((np.diff(t) > DROPOUT_FACTOR * period, [True]))
+        if rule == "hold":
+            i = np.searchsorted(k, points, side="right") - 1
+            has = i >= 0
+            ic = np.maximum(i, 0)
+            mine = has & (k[ic] == points)
+            held = has & ~mine & (~gap_after[ic] | ((points - k[ic]) * ts_ns < period))
+            ok = mine | held
+        else:
+            right = np.searchsorted(t, g, side="left")
+            left = right - 1
+            lc, rc = np.maximum(left, 0), np.minimum(right, t.size - 1)
+            d_left = np.where(left >= 0, g - t[lc], np.inf)
+            d_right = np.where(right < t.size, t[rc] - g, np.inf)
+            take_left = d_left <= d_right
+            ic = np.where(take_left, lc, rc)
+            dist = np.minimum(d_left, d_right)
+            # the interval around the grid point, between its two neighbours
+            inner = (left >= 0) & (right < t.size) & ~gap_after[lc]
+            mine = k[ic] == points
+            ok = mine | (dist <= ts_ns / 2) | inner | (dist < period / 2)
+        rows[ok] = order[ic[ok]]
+        own = ok & mine
+    used = np.unique(rows[rows >= 0]).size
+    return Alignment(
+        rows=rows,
+        own=own,
+        unused=int(inside.size - used),
+        outside=int(times.size - inside.size),
+        off_grid=off_grid,
+    )
+
+
+def placed_rows(placement: Placement, samples: int) -> I64Array:
+    """``(samples,)``: the row of the message :func:`place` put on each grid point, or -1."""
+    rows = np.full(samples, -1, np.int64)
+    rows[placement.k] = placement.rows
+    return rows

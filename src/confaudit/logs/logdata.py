@@ -30,6 +30,9 @@ SampleTimeSource = Literal["argument", "metadata", "model.toml", "model", "messa
 #: Which time places a message on the grid: its log time, its publish time (MCAP), or the
 #: ``header.stamp`` inside it.
 Clock = Literal["log", "publish", "header"]
+#: How a channel's values came onto the grid: its own times make the grid, or the rule
+#: that brought it there (:data:`.grid.AlignRule`).
+Alignment = Literal["grid", "hold", "nearest"]
 
 
 @dataclass(frozen=True)
@@ -140,6 +143,14 @@ class SourceInfo:
     float field, or the lone scalar one). ``labels`` and ``units`` name the components
     (from the channel metadata the recorder writes, else the field's name), one per
     column; a unit is ``""`` where none is known.
+
+    How it came onto the grid (:func:`.grid.align`): ``alignment`` is ``grid`` for the
+    topic whose own times make the grid (each message on its grid point), else the rule
+    (``hold``, ``nearest``); ``unused`` messages no grid point takes (a later one on the
+    same grid point, or a nearer one); ``missing_samples`` grid points of the window where
+    it has no value. Its own rate (:class:`.grid.Timing`): ``period_s`` (``None``: fewer
+    than two distinct times), the jitter of its intervals about it, its ``dropouts`` and
+    the messages they lack.
     """
 
     role: Role
@@ -155,6 +166,19 @@ class SourceInfo:
     field_inferred: bool = False
     labels: tuple[str, ...] = ()
     units: tuple[str, ...] = ()
+    alignment: Alignment = "grid"
+    unused: int = 0
+    missing_samples: int = 0
+    period_s: float | None = None
+    jitter_rms_s: float = 0.0
+    jitter_max_s: float = 0.0
+    dropouts: int = 0
+    dropout_messages: int = 0
+
+    @property
+    def rate_hz(self) -> float | None:
+        """Messages per second: ``1 / period_s``."""
+        return None if self.period_s is None else 1.0 / self.period_s
 
     def to_json(self) -> dict[str, Any]:
         return {
@@ -166,6 +190,15 @@ class SourceInfo:
             "messages": self.messages,
             "labels": list(self.labels),
             "units": list(self.units),
+            "alignment": self.alignment,
+            "rate_hz": self.rate_hz,
+            "period_s": self.period_s,
+            "jitter_rms_s": self.jitter_rms_s,
+            "jitter_max_s": self.jitter_max_s,
+            "dropouts": self.dropouts,
+            "dropout_messages": self.dropout_messages,
+            "missing_samples": self.missing_samples,
+            "unused_messages": self.unused,
         }
 
 
@@ -347,7 +380,18 @@ class LogData(LogInfo):
             ("actuator", "u", others["u"]),
         )
         sources = tuple(
-            SourceInfo(role, "arrays", key, int(a.shape[1]), samples, False, 0, 0)
+            SourceInfo(
+                role,
+                "arrays",
+                key,
+                int(a.shape[1]),
+                samples,
+                False,
+                0,
+                0,
+                missing_samples=int((~finite_rows(a)).sum()),
+                period_s=float(sample_time) if samples > 1 else None,
+            )
             for role, key, a in roles
             if a is not None
         )

@@ -46,15 +46,19 @@ from confaudit.logs.assemble import (
     DEFAULT_CONTROLLER_STATE,
     DEFAULT_MEASUREMENT,
     MODEL_ATTACHMENT,
+    SAME_RATE,
+    Fitter,
     ReadOptions,
+    check_align,
     choose_sample_time,
     choose_t0,
     grid_samples,
     one_line,
+    placement_notes,
     states_a_sample_time,
     window,
 )
-from confaudit.logs.decode import component_names, topic_channels
+from confaudit.logs.decode import Series, component_names, topic_channels
 from confaudit.logs.fastpath import F64Array, I64Array
 from confaudit.logs.logdata import (
     DamageReport,
@@ -175,6 +179,9 @@ class LogStream:
         self.lost_before: list[LostSpan] = []
         self.scan: Scan | None = None
         self.roles: list[_RoleState] = []
+        # the log times of every message decoded per role: the channels' rates and the
+        # check that no channel needs aligning (8 bytes a message)
+        self.times: list[list[I64Array]] = []
         self.decoded: list[list[tuple[I64Array, F64Array]]] = []
         self.counts = np.zeros(1 << 16, np.int64)
         self.last_offset = -1
@@ -247,6 +254,9 @@ class LogStream:
         if asm is not None:
             fast = self._fast_roles(asm, channels)
             if fast is not None and asm.place(block, *fast, self.counts):
+                of = fast[0][block.table.channel]
+                for j, kept in enumerate(self.times):
+                    kept.append(block.table.log_time[of == j])
                 asm.settle()
             else:
                 self._count(block, channels)
@@ -281,6 +291,7 @@ class LogStream:
         if not self.roles:
             self._choose_roles(topics)
             first_times = [d[0][0] for d in self.decoded if d]
+        self._check_rates()
         self.header_ = StreamHeader(self._plan(first_times), tuple(topics))
         self._put(("header", self.header_))
         while not self.go.wait(0.1):
@@ -292,6 +303,21 @@ class LogStream:
         for decoded in self.decoded:
             self._feed(asm, decoded)
         self.buffered, self.decoded = [], []
+
+    def _check_rates(self) -> None:
+        """Refuse, before the rows, a log whose first messages show a channel at another
+        rate than the grid topic: it is brought onto the grid in memory
+        (:func:`.grid.align` needs the messages on both sides of a grid point)."""
+        spacings = [
+            grid.median_spacing_ns(
+                np.concatenate([d[j][0] for d in self.decoded if d] or [np.zeros(0, np.int64)])
+            )
+            for j in range(len(self.roles))
+        ]
+        first = spacings[0]
+        for r, sp in zip(self.roles[1:], spacings[1:], strict=True):
+            if first is not None and sp is not None and abs(sp - first) > SAME_RATE * first:
+                raise NotStreamable(f"{r.tf.topic} is at another rate than the grid topic")
 
     def _rows(self, y: F64Array, xc: F64Array | None, u: F64Array | None) -> None:
         self._put(("rows", (y, xc, u)))
@@ -361,6 +387,7 @@ class LogStream:
             self.roles.append(
                 _RoleState("actuator", u, BlockDecoder(u.topic, u.field, allow_fast=allow))
             )
+        self.times = [[] for _ in self.roles]
         # blocks already buffered are decoded now
         self.decoded = [self._decode(*b[:3]) for b in self.buffered]
 
@@ -565,6 +592,7 @@ class LogStream:
 
     def _feed(self, asm: RowAssembler, decoded: list[tuple[I64Array, F64Array]]) -> None:
         for j, (times, values) in enumerate(decoded):
+            self.times[j].append(times)
             asm.add(j, times, values)
         if decoded:
             self._check_widths()
@@ -702,6 +730,9 @@ class LogStream:
             scan.lost_spans,
             ids0,
         )
+        lo, hi = window(o.get("start"), o.get("end"), ts, samples)
+        fit = Fitter(t0, ts_ns, samples, lo, hi, check_align(o.get("align", "hold")), None)
+        fit.ref_topic = meas[0].tf.topic
         sources: list[SourceInfo] = []
         extra_rows: dict[str, int] = {}
         for j, r in enumerate(self.roles):
@@ -710,34 +741,35 @@ class LogStream:
                 key = "xc" if r.role == "controller_state" else "u"
                 helper.notes.append(f"no message on {r.tf.topic} was recovered: {key} left out")
                 continue
-            for text in _placement_notes(r.tf.topic, p):
-                helper.notes.append(text)
             extra_rows[r.role] = p.messages
+            width = int(r.decoder.width or 0)
             labels, units = component_names(
                 topic_channels(scan, r.tf.topic),
                 r.tf.topic,
                 r.decoder.plan_name,
-                int(r.decoder.width or 0),
+                width,
                 sorted(r.decoder.schemas),
             )
-            sources.append(
-                SourceInfo(
-                    role=r.role,
-                    topic=r.tf.topic,
-                    field=r.decoder.plan_name,
-                    width=int(r.decoder.width or 0),
-                    messages=p.messages,
-                    fast=r.decoder.fast,
-                    undecodable=r.decoder.undecodable,
-                    duplicates=p.duplicates,
-                    outside=p.outside,
-                    off_grid=p.off_grid,
-                    field_inferred=r.tf.field is None,
-                    labels=labels,
-                    units=units,
-                )
+            times = np.concatenate(self.times[j]) if self.times[j] else np.zeros(0, np.int64)
+            series = Series(
+                topic=r.tf.topic,
+                field=r.decoder.plan_name,
+                times=times,
+                values=np.broadcast_to(np.zeros(1), (times.size, width)),
+                undecodable=r.decoder.undecodable,
+                fast=r.decoder.fast,
+                schema="",
+                field_inferred=r.tf.field is None,
+                labels=labels,
+                units=units,
             )
-        lo, hi = window(o.get("start"), o.get("end"), ts, samples)
+            taken, _, source_info = fit.fit(series, r.role)
+            if j and not np.array_equal(
+                taken, grid.placed_rows(grid.place(times, t0, ts_ns, samples), samples)
+            ):
+                raise NotStreamable(f"{r.tf.topic} is brought onto the grid by its rule")
+            helper.notes.extend(placement_notes(source_info))
+            sources.append(source_info)
         has_xc = "controller_state" in extra_rows
         has_u = "actuator" in extra_rows
         final = GridPlan(
@@ -795,20 +827,6 @@ class LogStream:
             time_jitter=TimeJitter("log", *asm.jitter()),
         )
         return StreamEnd(info, None)
-
-
-def _placement_notes(topic: str, p: Any) -> list[str]:
-    out = []
-    if p.duplicates:
-        out.append(
-            f"{p.duplicates} messages on {topic} share a grid point with an earlier one: "
-            "the first kept"
-        )
-    if p.outside:
-        out.append(f"{p.outside} messages on {topic} fall outside the sample grid")
-    if p.off_grid:
-        out.append(f"{p.off_grid} messages on {topic} are more than Ts/4 off their grid point")
-    return out
 
 
 def _differs(a: GridPlan, b: GridPlan) -> bool:

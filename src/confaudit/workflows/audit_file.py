@@ -29,6 +29,8 @@ from confaudit.audit.core import (
     audit_theory,
 )
 from confaudit.errors import LogError, ModelError
+from confaudit.logs.assemble import DEFAULT_MEASUREMENT, check_align
+from confaudit.logs.grid import AlignRule
 from confaudit.logs.importmeta import parse_y_offset_text
 from confaudit.logs.logdata import Clock
 from confaudit.logs.read import LogData, ReadOptions, TopicField, read_log
@@ -54,6 +56,10 @@ class Selection:
     sample_time: float | None = None
     #: Which time of each message places it on the grid (``log``, ``publish``, ``header``).
     clock: Clock = "log"
+    #: The topic whose message times make the grid (``None``: the first measurement topic).
+    grid: TopicField | None = None
+    #: How the other channels are brought onto the grid (``hold``, ``nearest``).
+    align: AlignRule = "hold"
 
     def __post_init__(self) -> None:
         clocks = get_args(Clock)
@@ -61,6 +67,7 @@ class Selection:
             raise LogError(
                 f"expected one of {', '.join(clocks)}, got {self.clock!r}", parameter="clock"
             )
+        check_align(self.align)
         if self.sample_time is not None:
             limits.check_sample_time(self.sample_time, error=LogError, parameter="sample_time")
 
@@ -177,6 +184,8 @@ def read_options(model: Model | None, sel: Selection) -> ReadOptions:
         start=sel.start,
         end=sel.end,
         clock=sel.clock,
+        grid=sel.grid,
+        align=sel.align,
         expected_dims=None if c is None else c.n_y,
         expected_xc_dims=None if c is None else c.n_c,
         expected_u_dims=None if c is None else c.n_u,
@@ -247,6 +256,9 @@ def _stream_target(path: str | os.PathLike[str], sel: Selection) -> Path | None:
     :attr:`~confaudit.logs.sources.LogFormat.streams`), or ``None`` when it cannot."""
     if sel.clock != "log":
         return None
+    first = sel.measurement[0] if sel.measurement else TopicField(DEFAULT_MEASUREMENT)
+    if sel.grid is not None and sel.grid.topic != first.topic:
+        return None  # the grid of another topic: every measurement is aligned, in memory
     try:
         found = detect(path)
     except LogError:  # the in-memory reader says why, in one line

@@ -6,6 +6,15 @@ written by :func:`confaudit.logs.write.write_arrays` with the ``confaudit`` meta
 naming the source file and its SHA-256 (and ``y_offset`` when the operating point is
 known; docs/log-layout.md).
 
+With a time column (``time_column``, in ``time_unit``) the rows need not be evenly spaced
+and the signals may come from several files, each with its own time column: the grid is
+the measurement's own times (the first file holding a ``y`` name; sample time: the one
+given, else the model's, else their median spacing), each ``y`` row on its grid point
+``round((t - t0)/Ts)`` -- grid points without a row are gaps, kept as missing samples --
+and every other file's columns brought onto that grid by the alignment rule
+(:func:`confaudit.logs.grid.align`, ``hold`` or ``nearest``), as ``audit`` does for topics
+at different rates.
+
 Orientation: a 2-D array may be stored samples x channels or channels x samples; the
 axis whose length is the sample count common to every chosen array is time. When both
 axes would do (a square array, or arrays that share both lengths) the longer axis is
@@ -19,6 +28,7 @@ I/O only; no mathematics.
 from __future__ import annotations
 
 import datetime as dt
+import json
 import os
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
@@ -30,7 +40,12 @@ import numpy as np
 from confaudit._atomic import atomic_path
 from confaudit._validate import FloatArray, finite_rows
 from confaudit.errors import ConfauditError, ImportDataError, OutputError, RecordError
+from confaudit.limits import check_array_rows
+from confaudit.logs import grid
 from confaudit.logs.arrayfiles import ArrayFile, RawArray
+from confaudit.logs.assemble import check_align
+from confaudit.logs.fastpath import I64Array
+from confaudit.logs.grid import AlignRule
 from confaudit.logs.importmeta import y_offset_text
 from confaudit.logs.schemas import Encoding
 from confaudit.logs.sources import open_arrays
@@ -41,6 +56,9 @@ Role = Literal["y", "xc", "u", "x"]
 #: Roles in the order their options are listed; the topic of each is in logs.write.TOPICS.
 ROLES: tuple[Role, ...] = ("y", "xc", "u", "x")
 Orientation = Literal["samples x channels", "channels x samples", "vector", "column"]
+TimeUnit = Literal["s", "ms", "us", "ns"]
+#: Nanoseconds per unit of a time column.
+TIME_UNITS: dict[TimeUnit, int] = {"s": 10**9, "ms": 10**6, "us": 10**3, "ns": 1}
 _EPOCH = dt.datetime(1970, 1, 1, tzinfo=dt.UTC)
 _MAX_NS = (1 << 64) - 1
 
@@ -74,12 +92,14 @@ class Signal:
 
 @dataclass(frozen=True, eq=False)
 class ImportedData:
-    """The chosen arrays of a file, oriented and checked; ready to be written as a log."""
+    """The chosen arrays of a file (or, joined on time, of several: ``sources``), oriented
+    and checked; ready to be written as a log."""
 
     source: ArrayFile
     samples: int
     signals: dict[Role, Signal]
     notes: tuple[str, ...] = field(default=())
+    sources: tuple[ArrayFile, ...] = field(default=())
 
     def describe(self) -> list[str]:
         """One line per array: which role, its stored shape and how it was read."""
@@ -209,6 +229,154 @@ def _orient(a: RawArray, samples: int, csv: bool) -> tuple[RawArray, Orientation
     return a.T, "channels x samples"
 
 
+@dataclass(frozen=True, eq=False)
+class TimedData:
+    """Signals joined on their time columns: the data, its grid's sample time and ``t0``."""
+
+    data: ImportedData
+    sample_time: float
+    t0_ns: int
+
+
+def time_ns(source: ArrayFile, column: str, unit: TimeUnit, start_ns: int) -> I64Array:
+    """The time column of ``source`` as nanoseconds after ``start_ns``.
+
+    Raises
+    ------
+    ImportDataError
+        A missing, non-numeric or non-finite column, or times beyond uint64 ns.
+    """
+    if unit not in TIME_UNITS:
+        raise ImportDataError(
+            f"expected one of {', '.join(TIME_UNITS)}, got {unit!r}", parameter="time_unit"
+        )
+    a = _numeric(source, column)
+    if a.ndim != 1 and min(a.shape) != 1:
+        raise ImportDataError(f"{source.name}: time {column!r} is not a vector {a.shape}")
+    t = np.asarray(a, dtype=np.float64).reshape(-1)
+    bad = int(np.count_nonzero(~np.isfinite(t)))
+    if bad:
+        raise ImportDataError(f"{source.name}: time {column!r} has {bad} non-finite entries")
+    ns = t * TIME_UNITS[unit] + start_ns
+    if ns.min() < 0 or ns.max() >= 2.0**63:
+        raise ImportDataError(
+            f"{source.name}: time {column!r} lies before 1970 or beyond 2^63 ns "
+            f"(from --start-time plus the column, in {unit})"
+        )
+    return np.rint(ns).astype(np.int64)
+
+
+def select_timed(
+    sources: Sequence[ArrayFile],
+    selection: Mapping[Role, Sequence[str]],
+    *,
+    time_column: str,
+    time_unit: TimeUnit,
+    sample_time: float | None,
+    start_ns: int,
+    align: AlignRule,
+) -> TimedData:
+    """The signals of ``selection`` found in ``sources`` (a name in the first file that has
+    it) joined on their time columns onto the measurement's grid (module docstring).
+
+    Raises
+    ------
+    ImportDataError
+        No ``y``; a name in no file or chosen twice; a time column missing or unusable;
+        an array whose length is not its file's number of times; fewer than two distinct
+        times to tell the sample time from.
+    """
+    if not selection.get("y"):
+        raise ImportDataError(
+            "not given: name the measurement array(s) or column(s)", parameter="y"
+        )
+    chosen: dict[str, Role] = {}
+    times: dict[int, I64Array] = {}
+    # per role, its blocks in order: (file index, name, oriented array, stored shape)
+    blocks: dict[Role, list[tuple[int, str, RawArray, Part]]] = {}
+    for role in ROLES:
+        for name in selection.get(role, ()):
+            if name == time_column:
+                raise ImportDataError(f"{name!r} is the time column, not a signal")
+            if name in chosen:
+                raise ImportDataError(f"{name!r} is chosen twice (as {chosen[name]} and as {role})")
+            chosen[name] = role
+            i = next((i for i, f in enumerate(sources) if name in f.shapes), None)
+            if i is None:
+                listing = "; ".join(f"{f.name}: {f.listing()}" for f in sources)
+                raise ImportDataError(f"no file has {name!r} ({listing})")
+            f = sources[i]
+            if i not in times:
+                times[i] = time_ns(f, time_column, time_unit, start_ns)
+            a = _numeric(f, name)
+            n = int(times[i].size)
+            if n not in _lengths(a):
+                raise ImportDataError(
+                    f"{f.name}: {name!r} ({' x '.join(map(str, a.shape))}) has not one row "
+                    f"per time of {time_column!r} ({n})"
+                )
+            block, orientation = _orient(a, n, f.kind == "csv")
+            part = Part(name, tuple(a.shape), orientation, int(block.shape[1]))
+            blocks.setdefault(role, []).append((i, name, block, part))
+    first = blocks["y"][0][0]
+    t_ref = times[first]
+    spacing = grid.median_spacing_ns(t_ref)
+    if sample_time is None:
+        if spacing is None:
+            raise ImportDataError(
+                f"{sources[first].name}: fewer than two distinct times in {time_column!r} to "
+                "tell the sample time from: give it",
+                parameter="sample_time",
+            )
+        sample_time = spacing / 1e9
+    ts_ns = float(sample_time) * 1e9
+    t0 = int(t_ref.min())
+    k_ref = grid.grid_index(t_ref, t0, ts_ns)
+    samples = int(k_ref.max()) + 1
+    check_array_rows(samples, ImportDataError)
+    notes: list[str] = []
+    rows_of: dict[int, I64Array] = {}
+    for i, t in times.items():
+        if i == first:
+            p = grid.place(t, t0, ts_ns, samples)
+            rows_of[i] = grid.placed_rows(p, samples)
+            if p.duplicates:
+                notes.append(
+                    f"note: {p.duplicates} rows of {sources[i].name} share a grid point with "
+                    "an earlier one: the first kept"
+                )
+        else:
+            fitted = grid.align(t, t0, ts_ns, samples, align, grid.timing(t).period_ns)
+            rows_of[i] = fitted.rows
+            if fitted.outside:
+                notes.append(
+                    f"note: {fitted.outside} rows of {sources[i].name} lie outside the grid of "
+                    f"{sources[first].name}"
+                )
+    missing = int(np.count_nonzero(rows_of[first] < 0))
+    if missing:
+        notes.append(
+            f"note: {missing} grid points at Ts = {sample_time:g} s have no row of "
+            f"{sources[first].name}: kept as missing samples"
+        )
+    signals: dict[Role, Signal] = {}
+    for role, items in blocks.items():
+        cols = []
+        for i, _, block, _ in items:
+            rows = rows_of[i]
+            out = np.full((samples, block.shape[1]), np.nan)
+            k = np.flatnonzero(rows >= 0)
+            out[k] = np.asarray(block, dtype=np.float64)[rows[k]]
+            cols.append(out)
+        values = np.hstack(cols)
+        bad = ~finite_rows(values)
+        values[bad] = np.nan
+        signals[role] = Signal(role, tuple(x[3] for x in items), values, int(bad.sum()))
+    used = tuple(sources[i] for i in sorted(times))
+    data = ImportedData(sources[first], samples, signals, tuple(notes), used)
+    return TimedData(data, float(sample_time), t0)
+
+
 def parse_values(text: str, option: str) -> tuple[float, ...]:
     """``V[,V...]`` as finite floats (``--y-offset``)."""
     out = []
@@ -275,7 +443,7 @@ def resolve_y_offset(
 
 
 def import_file(
-    path: str | os.PathLike[str],
+    path: str | os.PathLike[str] | Sequence[str | os.PathLike[str]],
     target: str | os.PathLike[str],
     *,
     selection: Mapping[Role, Sequence[str]],
@@ -285,11 +453,17 @@ def import_file(
     encoding: Encoding = Encoding.PROTOBUF,
     model: Model | None = None,
     force: bool = False,
+    time_column: str | None = None,
+    time_unit: TimeUnit = "s",
+    align: AlignRule = "hold",
 ) -> ImportReport:
-    """Read the array file at ``path`` and write the log ``target`` atomically.
+    """Read the array file at ``path`` (with ``time_column``, one or several files joined
+    on time) and write the log ``target`` atomically.
 
-    ``sample_time`` is required unless ``model`` (to be attached) gives it: array files
-    do not say how far apart their samples are.
+    Without a time column, ``sample_time`` is required unless ``model`` (to be attached)
+    gives it: array files do not say how far apart their samples are. With one, rows are
+    placed by their times (module docstring) and ``t0_ns`` is the time the column's zero
+    stands for.
 
     Raises
     ------
@@ -298,7 +472,36 @@ def import_file(
     OutputError
         ``target`` exists (without ``force``) or cannot be written.
     """
-    source = open_arrays(path)  # first: a log given to import is told to be audited directly
+    paths = [path] if isinstance(path, str | os.PathLike) else list(path)
+    if not paths:
+        raise ImportDataError("no file given")
+    files = [open_arrays(p) for p in paths]  # first: a log is told to be audited directly
+    if time_column is not None:
+        if sample_time is None and model is not None:
+            sample_time = model.sample_time
+        if sample_time is not None and not (np.isfinite(sample_time) and sample_time > 0):
+            raise ImportDataError(
+                f"must be a positive number of seconds, not {sample_time}",
+                parameter="sample_time",
+            )
+        timed = select_timed(
+            files,
+            selection,
+            time_column=time_column,
+            time_unit=time_unit,
+            sample_time=sample_time,
+            start_ns=t0_ns,
+            align=check_align(align),
+        )
+        return _write(
+            timed.data, target, timed.sample_time, timed.t0_ns, y_offset, encoding, model, force
+        )
+    if len(files) > 1:
+        raise ImportDataError(
+            f"{len(files)} files are joined on their times: name the time column",
+            parameter="time_column",
+        )
+    source = files[0]
     if sample_time is None:
         if model is None:
             raise ImportDataError(
@@ -311,6 +514,21 @@ def import_file(
             f"must be a positive number of seconds, not {sample_time}", parameter="sample_time"
         )
     data = select_signals(source, selection)
+    return _write(data, target, float(sample_time), t0_ns, y_offset, encoding, model, force)
+
+
+def _write(
+    data: ImportedData,
+    target: str | os.PathLike[str],
+    sample_time: float,
+    t0_ns: int,
+    y_offset: Sequence[float] | None,
+    encoding: Encoding,
+    model: Model | None,
+    force: bool,
+) -> ImportReport:
+    """Write ``data`` as the log ``target``, atomically."""
+    source = data.source
     n_y = int(data.signals["y"].values.shape[1])
     offset = resolve_y_offset(y_offset, n_y, model)
     gaps = sum(s.gaps for s in data.signals.values())
@@ -320,6 +538,10 @@ def import_file(
             parameter="encoding",
         )
     extra = {"source_file": source.name, "source_sha256": source.sha256}
+    joined = [f for f in data.sources if f is not source]
+    if joined:
+        # the files joined on time besides the measurement's: [[name, sha256], ...]
+        extra["joined_files"] = json.dumps([[f.name, f.sha256] for f in joined])
     if offset is not None:
         extra["y_offset"] = y_offset_text(offset)
     try:

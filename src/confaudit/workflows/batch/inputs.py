@@ -172,7 +172,13 @@ def options_sha256(options: AuditOptions, selection: Selection | None = None) ->
     earlier results; without a selection, the key of the options alone)."""
     doc: dict[str, object] = {**asdict(options), "theory": asdict(options.theory)}
     if selection is not None and selection != Selection():
-        doc["selection"] = asdict(selection)
+        plain = asdict(Selection())
+        # the keys of a default alignment are left out: earlier results keep their key
+        doc["selection"] = {
+            k: v
+            for k, v in asdict(selection).items()
+            if not (k in ("grid", "align") and v == plain[k])
+        }
     return hashlib.sha256(json.dumps(doc, sort_keys=True, default=str).encode()).hexdigest()
 
 

@@ -1,0 +1,237 @@
+"""Channels at different rates on one grid (``--grid``, ``--align``), and ``import
+--time-column``: held to the loop references of :mod:`align_refs`."""
+
+from __future__ import annotations
+
+import io
+import json
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+from mcap.writer import Writer
+
+from align_refs import hold, nearest, rate_stats
+from confaudit.cli import main
+from confaudit.cli._channels import add_channel_options, selection
+from confaudit.errors import LogError
+from confaudit.logs.read import TopicField, read_log, read_log_bytes
+from confaudit.logs.stream import NotStreamable, read_streamed
+from confaudit.workflows.audit_file import Selection, read_options, read_streaming
+
+T0 = 1_700_000_000_000_000_000
+MS = 1_000_000
+
+
+def three_rates(seed: int = 4) -> dict[str, list[int]]:
+    """Log times of a gyro at 250 Hz with two dropouts, a setpoint at about 84 Hz with
+    jitter and one dropout, and an actuator at 50 Hz whose intervals are 20 or 24 ms."""
+    rng = np.random.default_rng(seed)
+    gyro = [T0 + 4 * MS * k for k in range(800) if not (100 <= k < 105 or 400 <= k < 412)]
+    step = 1e9 / 84
+    sp, t = [], T0 + 2 * MS
+    for i in range(260):
+        t += round(step + rng.uniform(-2.5, 2.5) * MS)
+        if not 120 <= i < 123:
+            sp.append(t)
+    act, t = [], T0 + 1 * MS
+    while t < T0 + 3_300 * MS:
+        act.append(t)
+        t += 24 * MS if rng.random() < 0.3 else 20 * MS
+    return {"/imu": gyro, "/setpoint": sp, "/motor": act}
+
+
+def write_log(times: dict[str, list[int]]) -> bytes:
+    """An MCAP file (the mcap library's writer, json messages in file = time order); the
+    value of message ``i`` of a topic is ``i`` (the reference can tell which was taken)."""
+    buf = io.BytesIO()
+    w = Writer(buf, chunk_size=4096)
+    w.start()
+    ids = {topic: w.register_channel(topic, "json", 0) for topic in times}
+    events = sorted((t, topic, i) for topic, ts in times.items() for i, t in enumerate(ts))
+    for t, topic, i in events:
+        w.add_message(ids[topic], t, json.dumps({"data": [float(i)]}).encode(), t)
+    w.finish()
+    return buf.getvalue()
+
+
+CHANNELS: dict[str, Any] = {
+    "measurement": [TopicField("/imu", "data")],
+    "controller_state": TopicField("/setpoint", "data"),
+    "actuator": TopicField("/motor", "data"),
+}
+
+
+def _taken(column: np.ndarray) -> list[int]:
+    return [-1 if np.isnan(v) else int(v) for v in column]
+
+
+@pytest.mark.parametrize("rule", ["hold", "nearest"])
+def test_three_rates_on_the_measurement_grid(rule: str) -> None:
+    times = three_rates()
+    log = read_log_bytes(write_log(times), align=rule, **CHANNELS)  # type: ignore[arg-type]
+    gyro = times["/imu"]
+    ts_ns = 4 * MS
+    assert (log.t0_ns, log.sample_time, log.sample_time_source) == (T0, 0.004, "message spacing")
+    assert log.samples == 800
+    ref = hold if rule == "hold" else nearest
+    assert log.xc is not None and log.u is not None
+    assert _taken(log.xc[:, 0]) == ref(times["/setpoint"], T0, ts_ns, 800)
+    assert _taken(log.u[:, 0]) == ref(times["/motor"], T0, ts_ns, 800)
+    ks = [round((t - T0) / ts_ns) for t in gyro]
+    assert _taken(log.y[:, 0]) == [ks.index(k) if k in ks else -1 for k in range(800)]
+    by_topic = {s.topic: s for s in log.sources}
+    for topic, ts in times.items():
+        s = by_topic[topic]
+        got = s.to_json()
+        want = rate_stats(ts)
+        for key in ("period_s", "rate_hz", "jitter_rms_s", "jitter_max_s"):
+            assert got[key] == pytest.approx(want[key], rel=1e-12, abs=1e-15), (topic, key)
+        assert (got["dropouts"], got["dropout_messages"]) == (
+            want["dropouts"],
+            want["dropout_messages"],
+        ), topic
+        column = {"/imu": log.y, "/setpoint": log.xc, "/motor": log.u}[topic][:, 0]
+        assert got["missing_samples"] == int(np.isnan(column).sum()), topic
+        assert got["alignment"] == ("grid" if topic == "/imu" else rule)
+        used = len({v for v in _taken(column) if v >= 0})
+        inside = sum(1 for t in ts if 0 <= round((t - T0) / ts_ns) < 800)
+        assert got["unused_messages"] == (0 if topic == "/imu" else inside - used)
+        assert s.outside == len(ts) - inside
+        assert got["messages"] == len(ts)
+    # the figures the log was built with
+    imu, sp, motor = (by_topic[t] for t in ("/imu", "/setpoint", "/motor"))
+    assert (imu.rate_hz, imu.dropouts, imu.dropout_messages, imu.missing_samples) == (
+        250.0,
+        2,
+        17,
+        17,
+    )
+    assert imu.jitter_rms_s == 0.0
+    assert sp.rate_hz == pytest.approx(84, rel=0.02) and sp.dropouts == 1
+    assert sp.dropout_messages == 3 and 0.0005 < sp.jitter_rms_s < 0.0025
+    assert motor.period_s == 0.020 and motor.dropouts == 0 and motor.jitter_max_s == 0.004
+    # a dropout is missing samples: the gyro's, and the setpoint's three lost messages
+    assert log.missing_samples == 17
+    assert log.damage.missing_ranges == ((100, 105), (400, 412))
+    # no message is lost as a duplicate (the motor's last ones are past the grid)
+    assert log.damage.duplicate_messages == 0
+    assert log.damage.outside_messages == motor.outside > 0
+    # the setpoint has no value before its first message, inside its dropout and a period
+    # after its last message only
+    sp_t = times["/setpoint"]
+    a, b = sp_t[119], sp_t[120]  # the messages either side of the dropout
+    gap = [k for k in range(800) if np.isnan(log.xc[k, 0])]
+    inside_gap = [k for k in gap if a + sp.period_s * 1e9 / 2 < T0 + k * ts_ns < b]
+    assert len(inside_gap) >= 6
+    assert all(
+        T0 + k * ts_ns < sp_t[0] or k in inside_gap or T0 + k * ts_ns > sp_t[-1] for k in gap
+    )
+
+
+def test_grid_of_another_topic_and_the_streaming_fallback(tmp_path: Path) -> None:
+    times = three_rates()
+    raw = write_log(times)
+    path = tmp_path / "rates.mcap"
+    path.write_bytes(raw)
+    # the actuator's times make the grid: the gyro is brought onto it
+    log = read_log(path, grid=TopicField("/motor"), **CHANNELS)
+    assert log.sample_time == 0.020 and log.t0_ns == times["/motor"][0]
+    samples = log.samples
+    assert _taken(log.y[:, 0]) == hold(times["/imu"], log.t0_ns, 20 * MS, samples)
+    assert [s.alignment for s in log.sources] == ["hold", "hold", "grid"]
+    # one pass cannot align: the stream refuses, the audit's reader reads it into memory
+    with pytest.raises(NotStreamable):
+        read_streamed(path, **CHANNELS)
+    sel = Selection(
+        measurement=tuple(CHANNELS["measurement"]),
+        controller_state=CHANNELS["controller_state"],
+        actuator=CHANNELS["actuator"],
+        align="nearest",
+    )
+    got = read_streaming(path, sel)
+    want = read_log(path, **read_options(None, sel))
+    assert [s.to_json() for s in got.sources] == [s.to_json() for s in want.sources]
+    assert got.xc is not None and want.xc is not None
+    assert got.xc.tobytes() == want.xc.tobytes()
+    with pytest.raises(LogError, match="grid topic /nothing is not in the log"):
+        read_log(path, grid=TopicField("/nothing"), **CHANNELS)
+    with pytest.raises(LogError, match="expected one of hold, nearest"):
+        Selection(align="linear")  # type: ignore[arg-type]
+
+
+def test_channel_options_reach_the_selection() -> None:
+    import argparse
+
+    p = argparse.ArgumentParser()
+    add_channel_options(p, window=True)
+    sel = selection(p.parse_args(["--grid", "/motor:data", "--align", "nearest"]))
+    assert (sel.grid, sel.align) == (TopicField("/motor", "data"), "nearest")
+    assert selection(p.parse_args([])).align == "hold"
+    with pytest.raises(SystemExit):
+        p.parse_args(["--align", "linear"])
+
+
+# --- import --time-column -----------------------------------------------------------------
+
+
+def _run(args: list[str], capsys: pytest.CaptureFixture[str]) -> tuple[int, str, str]:
+    try:
+        status = main(args)
+    except SystemExit as exc:
+        status = int(exc.code or 0)
+    out, err = capsys.readouterr()
+    return status, out, err
+
+
+def test_import_time_column_keeps_gaps_as_missing_samples(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    t_ms = [0, 10, 20, 50, 60, 70, 100]  # 30, 40, 80 and 90 ms are not in the file
+    y = [0.5, 1.5, 2.5, 5.5, 6.5, 7.5, 10.5]
+    sensor = tmp_path / "sensor.csv"
+    sensor.write_text("t,y\n" + "".join(f"{t},{v}\n" for t, v in zip(t_ms, y, strict=True)))
+    # the actuator in a file of its own, at 25 ms
+    u_ms = [0, 25, 50, 75, 100]
+    motor = tmp_path / "motor.csv"
+    motor.write_text("t,u\n" + "".join(f"{t},{i * 10.0}\n" for i, t in enumerate(u_ms)))
+    out = tmp_path / "joined.mcap"
+    status, text, err = _run(
+        [
+            "import",
+            str(sensor),
+            str(motor),
+            "-o",
+            str(out),
+            "--y",
+            "y",
+            "--u",
+            "u",
+            "--time-column",
+            "t",
+            "--time-unit",
+            "ms",
+        ],
+        capsys,
+    )
+    assert status == 0, err
+    assert "4 grid points at Ts = 0.01 s have no row of sensor.csv" in text
+    assert "source sensor.csv sha256" in text and "source motor.csv sha256" in text
+    log = read_log(out)
+    assert (log.samples, log.sample_time, log.t0_ns) == (11, 0.01, 0)
+    want = np.full(11, np.nan)
+    want[[t // 10 for t in t_ms]] = y
+    assert log.y[:, 0].tobytes() == want.tobytes()
+    assert log.missing_samples == 4
+    assert log.damage.missing_ranges == ((3, 5), (8, 10))
+    assert log.u is not None
+    u_times = [t * MS for t in u_ms]
+    taken = hold(u_times, 0, 10 * MS, 11)
+    assert _taken(log.u[:, 0] / 10.0) == taken
+    # without the time column the rows would be taken as evenly spaced: 7 samples
+    status, _, err = _run(
+        ["import", str(sensor), str(motor), "-o", str(tmp_path / "x.mcap"), "--y", "y"],
+        capsys,
+    )
+    assert status == 2 and "name the time column" in err

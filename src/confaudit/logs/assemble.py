@@ -448,23 +448,20 @@ class Fitter:
         hi: int,
         rule: grid.AlignRule,
         ref: Series | None,
-        ref_topic: str | None = None,
     ) -> None:
         self.t0, self.ts_ns, self.samples, self.lo, self.hi = t0, ts_ns, samples, lo, hi
         self.rule = rule
         self.ref = ref
-        self.ref_topic = ref_topic
 
-    def is_grid(self, s: Series) -> bool:
-        """Whether ``s`` is the grid topic placed on its own times."""
-        return s is self.ref or (self.ref_topic is not None and s.topic == self.ref_topic)
-
-    def fit(self, s: Series, role: Role) -> tuple[I64Array, grid.BoolArray, SourceInfo]:
+    def fit(
+        self, s: Series, role: Role, *, is_grid: bool | None = None
+    ) -> tuple[I64Array, grid.BoolArray, SourceInfo]:
         """``(rows, own, info)``: the row of ``s`` each grid point takes (-1: none), whether
-        that message lies on the grid point itself, and the :class:`SourceInfo`."""
+        that message lies on the grid point itself, and the :class:`SourceInfo`.
+        ``is_grid``: whether ``s`` is the grid topic (default: whether it is ``ref``)."""
         t = grid.timing(s.times)
         ts_ns = self.ts_ns
-        if self.is_grid(s):
+        if s is self.ref if is_grid is None else is_grid:
             p = grid.place(s.times, self.t0, ts_ns, self.samples)
             rows = grid.placed_rows(p, self.samples)
             own = rows >= 0

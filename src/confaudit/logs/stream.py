@@ -731,8 +731,8 @@ class LogStream:
             ids0,
         )
         lo, hi = window(o.get("start"), o.get("end"), ts, samples)
+        # the first measurement topic makes the grid (a --grid of another is not streamed)
         fit = Fitter(t0, ts_ns, samples, lo, hi, check_align(o.get("align", "hold")), None)
-        fit.ref_topic = meas[0].tf.topic
         sources: list[SourceInfo] = []
         extra_rows: dict[str, int] = {}
         for j, r in enumerate(self.roles):
@@ -763,7 +763,7 @@ class LogStream:
                 labels=labels,
                 units=units,
             )
-            taken, _, source_info = fit.fit(series, r.role)
+            taken, _, source_info = fit.fit(series, r.role, is_grid=j == 0)
             if j and not np.array_equal(
                 taken, grid.placed_rows(grid.place(times, t0, ts_ns, samples), samples)
             ):

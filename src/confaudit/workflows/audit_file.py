@@ -257,7 +257,10 @@ def _stream_target(path: str | os.PathLike[str], sel: Selection) -> Path | None:
     if sel.clock != "log":
         return None
     first = sel.measurement[0] if sel.measurement else TopicField(DEFAULT_MEASUREMENT)
-    if sel.grid is not None and sel.grid.topic != first.topic:
+    if sel.grid is not None and (sel.grid.topic, sel.grid.field) not in (
+        (first.topic, None),
+        (first.topic, first.field),
+    ):
         return None  # the grid of another topic: every measurement is aligned, in memory
     try:
         found = detect(path)

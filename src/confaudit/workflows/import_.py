@@ -261,7 +261,7 @@ def time_ns(source: ArrayFile, column: str, unit: TimeUnit, start_ns: int) -> I6
     if ns.min() < 0 or ns.max() >= 2.0**63:
         raise ImportDataError(
             f"{source.name}: time {column!r} lies before 1970 or beyond 2^63 ns "
-            f"(from --start-time plus the column, in {unit})"
+            f"(the start time plus the column, in {unit})"
         )
     return np.rint(ns).astype(np.int64)
 

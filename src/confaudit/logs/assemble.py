@@ -437,7 +437,8 @@ class Fitter:
     """Puts a channel's messages on the grid ``t0 + k Ts``, ``0 <= k < samples``: the grid
     topic's on their own grid points (:func:`.grid.place`: the first per point kept), any
     other by ``rule`` (:func:`.grid.align`); with what that cost, per channel, on the
-    window ``[lo, hi)``. The in-memory and the streaming reader both use it."""
+    window ``[lo, hi)`` (the streaming reader finds the same per channel with
+    :class:`.streamgrid.ChannelPass`)."""
 
     def __init__(
         self,

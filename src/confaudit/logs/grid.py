@@ -188,19 +188,35 @@ def median_spacing_ns(times: I64Array) -> float | None:
 
 def timing(times: I64Array) -> Timing:
     """The :class:`Timing` of a channel whose messages have the log times ``times``."""
-    steps = np.diff(np.sort(unsigned(times))).astype(np.float64)
-    steps = steps[steps > 0]
-    if not steps.size:
+    t = unsigned(times)
+    if t.size > 1 and not bool(np.all(t[1:] >= t[:-1])):
+        t = np.sort(t)  # in file order they are sorted as a rule
+    steps = np.diff(t)
+    values, counts = np.unique(steps[steps > 0], return_counts=True)
+    return timing_of_spacings(values.astype(np.int64), counts.astype(np.int64))
+
+
+def timing_of_spacings(values: I64Array, counts: I64Array) -> Timing:
+    """The :class:`Timing` of a channel from its distinct positive intervals ``values``
+    (ns, ascending) and how often each occurs (what a streaming pass counts)."""
+    n = int(counts.sum())
+    if n == 0:
         return Timing(None, 0.0, 0.0, 0, 0)
-    period = float(np.median(steps))
-    gap = steps > DROPOUT_FACTOR * period
-    normal = steps[~gap] - period
-    lacking = np.maximum(np.rint(steps[gap] / period) - 1, 1)
+    cum = np.cumsum(counts)
+    lo = int(values[int(np.searchsorted(cum, (n - 1) // 2, side="right"))])
+    hi = int(values[int(np.searchsorted(cum, n // 2, side="right"))])
+    period = (lo + hi) / 2  # the median: the middle interval, or the mean of the two
+    v = values.astype(np.float64)
+    gap = v > DROPOUT_FACTOR * period
+    dev = v[~gap] - period
+    weight = counts[~gap].astype(np.float64)
+    lacking = np.maximum(np.rint(v[gap] / period) - 1, 1) * counts[gap]
+    normal = float(weight.sum())
     return Timing(
         period_ns=period,
-        jitter_rms_ns=float(np.sqrt(np.mean(normal * normal))) if normal.size else 0.0,
-        jitter_max_ns=float(np.max(np.abs(normal))) if normal.size else 0.0,
-        dropouts=int(gap.sum()),
+        jitter_rms_ns=float(np.sqrt(np.sum(weight * dev * dev) / normal)) if normal else 0.0,
+        jitter_max_ns=float(np.max(np.abs(dev))) if dev.size else 0.0,
+        dropouts=int(counts[gap].sum()),
         dropout_messages=int(lacking.sum()),
     )
 
@@ -224,6 +240,9 @@ class Alignment:
         Messages before ``t0`` or past the end of the grid.
     off_grid
         Messages more than a quarter sample away from their grid point.
+    exact
+        Every grid point has one message of its own, in file order (the rows are what
+        :func:`place` gives, by either rule).
     """
 
     rows: I64Array
@@ -231,6 +250,7 @@ class Alignment:
     unused: int
     outside: int
     off_grid: int
+    exact: bool = False
 
 
 def align(
@@ -260,6 +280,17 @@ def align(
     rel_all = relative(times, t0)
     off_grid = int(np.count_nonzero(np.abs(rel_all - k_all * ts_ns) > ts_ns / 4))
     inside = np.flatnonzero((k_all >= 0) & (k_all < samples))
+    if inside.size == samples and _one_each(k_all[inside], rel_all[inside], ts_ns):
+        # a channel at the grid's rate and phase: each grid point its own message, nearer
+        # to it than any other (|residual| < Ts/2), which both rules take
+        return Alignment(
+            rows=inside.astype(np.int64),
+            own=np.ones(samples, bool),
+            unused=0,
+            outside=int(times.size - inside.size),
+            off_grid=off_grid,
+            exact=True,
+        )
     order = inside[np.argsort(rel_all[inside], kind="stable")]
     t = rel_all[order].astype(np.float64)
     k = k_all[order]
@@ -289,9 +320,13 @@ def align(
             inner = (left >= 0) & (right < t.size) & ~gap_after[lc]
             mine = k[ic] == points
             ok = mine | (dist <= ts_ns / 2) | inner | (dist < period / 2)
-        rows[ok] = order[ic[ok]]
+        taken = ic[ok]
+        rows[ok] = order[taken]
         own = ok & mine
-    used = np.unique(rows[rows >= 0]).size
+        # the index taken never decreases along the grid: count its changes
+        used = int(np.count_nonzero(np.diff(taken))) + 1 if taken.size else 0
+    else:
+        used = 0
     return Alignment(
         rows=rows,
         own=own,
@@ -299,6 +334,14 @@ def align(
         outside=int(times.size - inside.size),
         off_grid=off_grid,
     )
+
+
+def _one_each(k: I64Array, rel: I64Array, ts_ns: float) -> bool:
+    """Whether ``k`` is ``0, 1, ..., n - 1`` and every time strictly within half a sample
+    of its grid point."""
+    if not k.size or k[0] != 0 or not bool(np.all(np.diff(k) == 1)):
+        return False
+    return bool(np.all(np.abs(rel - k * ts_ns) < ts_ns / 2))
 
 
 def placed_rows(placement: Placement, samples: int) -> I64Array:

@@ -47,7 +47,6 @@ from confaudit.logs.assemble import (
     DEFAULT_MEASUREMENT,
     MODEL_ATTACHMENT,
     SAME_RATE,
-    Fitter,
     ReadOptions,
     check_align,
     choose_sample_time,
@@ -58,7 +57,7 @@ from confaudit.logs.assemble import (
     states_a_sample_time,
     window,
 )
-from confaudit.logs.decode import Series, component_names, topic_channels
+from confaudit.logs.decode import component_names, topic_channels
 from confaudit.logs.fastpath import F64Array, I64Array
 from confaudit.logs.logdata import (
     DamageReport,
@@ -74,7 +73,7 @@ from confaudit.logs.salvage import Block, LostSpan, Scan, Walker, scan_stream
 from confaudit.logs.sources import require_mcap
 from confaudit.logs.sources.scanned import ScanSource, channel_infos
 from confaudit.logs.streamdecode import BlockDecoder
-from confaudit.logs.streamgrid import NotStreamable, RowAssembler, RowSink
+from confaudit.logs.streamgrid import ChannelPass, NotStreamable, RowAssembler, RowSink
 
 __all__ = [
     "GridPlan",
@@ -179,9 +178,8 @@ class LogStream:
         self.lost_before: list[LostSpan] = []
         self.scan: Scan | None = None
         self.roles: list[_RoleState] = []
-        # the log times of every message decoded per role: the channels' rates and the
-        # check that no channel needs aligning (8 bytes a message)
-        self.times: list[list[I64Array]] = []
+        # per role, its rate and whether the placement is what its alignment gives
+        self.passes: list[ChannelPass] = []
         self.decoded: list[list[tuple[I64Array, F64Array]]] = []
         self.counts = np.zeros(1 << 16, np.int64)
         self.last_offset = -1
@@ -255,8 +253,8 @@ class LogStream:
             fast = self._fast_roles(asm, channels)
             if fast is not None and asm.place(block, *fast, self.counts):
                 of = fast[0][block.table.channel]
-                for j, kept in enumerate(self.times):
-                    kept.append(block.table.log_time[of == j])
+                for j, seen in enumerate(self.passes):
+                    seen.add(block.table.log_time[of == j])
                 asm.settle()
             else:
                 self._count(block, channels)
@@ -387,7 +385,6 @@ class LogStream:
             self.roles.append(
                 _RoleState("actuator", u, BlockDecoder(u.topic, u.field, allow_fast=allow))
             )
-        self.times = [[] for _ in self.roles]
         # blocks already buffered are decoded now
         self.decoded = [self._decode(*b[:3]) for b in self.buffered]
 
@@ -522,6 +519,17 @@ class LogStream:
                 "actuator": o.get("expected_u_dims"),
             }.get(r.role)
             widths.append(expected if expected is not None else r.decoder.width)
+        self.passes = [
+            ChannelPass(
+                plan.t0,
+                plan.sample_time * 1e9,
+                plan.samples,
+                plan.lo,
+                plan.hi,
+                check_align(self.options.get("align", "hold")),
+            )
+            for _ in self.roles
+        ]
         self.asm = RowAssembler(
             plan.t0,
             plan.sample_time * 1e9,
@@ -592,8 +600,8 @@ class LogStream:
 
     def _feed(self, asm: RowAssembler, decoded: list[tuple[I64Array, F64Array]]) -> None:
         for j, (times, values) in enumerate(decoded):
-            self.times[j].append(times)
             asm.add(j, times, values)
+            self.passes[j].add(times)
         if decoded:
             self._check_widths()
         asm.settle()
@@ -732,7 +740,11 @@ class LogStream:
         )
         lo, hi = window(o.get("start"), o.get("end"), ts, samples)
         # the first measurement topic makes the grid (a --grid of another is not streamed)
-        fit = Fitter(t0, ts_ns, samples, lo, hi, check_align(o.get("align", "hold")), None)
+        rule = check_align(o.get("align", "hold"))
+        # the channels were followed on the planned grid: judged when it is the final one
+        # (else the pass is repeated on that)
+        planned = (plan.t0, plan.sample_time, plan.samples, plan.lo, plan.hi)
+        on_plan = planned == (t0, ts, samples, lo, hi)
         sources: list[SourceInfo] = []
         extra_rows: dict[str, int] = {}
         for j, r in enumerate(self.roles):
@@ -750,24 +762,35 @@ class LogStream:
                 width,
                 sorted(r.decoder.schemas),
             )
-            times = np.concatenate(self.times[j]) if self.times[j] else np.zeros(0, np.int64)
-            series = Series(
+            seen = self.passes[j]
+            t = seen.timing()
+            period = ts_ns if t.period_ns is None else t.period_ns
+            if j and on_plan and not seen.placement_holds(rule, p.duplicates, period):
+                raise NotStreamable(f"{r.tf.topic} is brought onto the grid by its rule")
+            same = t.period_ns is not None and abs(t.period_ns - ts_ns) <= SAME_RATE * ts_ns
+            source_info = SourceInfo(
+                role=r.role,
                 topic=r.tf.topic,
                 field=r.decoder.plan_name,
-                times=times,
-                values=np.broadcast_to(np.zeros(1), (times.size, width)),
-                undecodable=r.decoder.undecodable,
+                width=width,
+                messages=p.messages,
                 fast=r.decoder.fast,
-                schema="",
+                undecodable=r.decoder.undecodable,
+                duplicates=p.duplicates if j == 0 else 0,
+                outside=p.outside,
+                off_grid=p.off_grid if j == 0 or same else 0,
                 field_inferred=r.tf.field is None,
                 labels=labels,
                 units=units,
+                alignment="grid" if j == 0 else rule,
+                unused=0,
+                missing_samples=seen.missing(),
+                period_s=None if t.period_ns is None else t.period_ns / 1e9,
+                jitter_rms_s=t.jitter_rms_ns / 1e9,
+                jitter_max_s=t.jitter_max_ns / 1e9,
+                dropouts=t.dropouts,
+                dropout_messages=t.dropout_messages,
             )
-            taken, _, source_info = fit.fit(series, r.role, is_grid=j == 0)
-            if j and not np.array_equal(
-                taken, grid.placed_rows(grid.place(times, t0, ts_ns, samples), samples)
-            ):
-                raise NotStreamable(f"{r.tf.topic} is brought onto the grid by its rule")
             helper.notes.extend(placement_notes(source_info))
             sources.append(source_info)
         has_xc = "controller_state" in extra_rows

@@ -471,3 +471,134 @@ class RowAssembler:
                 assert self.run_start is not None
                 self.ranges.append((self.run_start - self.lo, k0 + e - self.lo))
                 self.run_start = None
+
+
+#: Distinct intervals between consecutive messages a pass counts per channel; a channel
+#: with more (log times that jitter at the nanosecond) is read into memory.
+RATE_SPACINGS = 1 << 16
+#: Messages a :class:`ChannelPass` gathers before it reads them (one numpy pass a batch).
+RATE_BATCH = 1 << 16
+
+
+class ChannelPass:
+    """One channel's messages as a pass sees them, without keeping them (8 bytes a message
+    would grow with the log): its distinct intervals counted (its rate, exactly as
+    :func:`.grid.timing` gives it), its grid points in the window, and the closest that
+    an alignment rule (:func:`.grid.align`) comes to giving a value to a grid point that
+    the placement leaves empty; :meth:`placement_holds` tells at the end whether the rule
+    gives exactly what the placement gave."""
+
+    def __init__(
+        self, t0: int, ts_ns: float, samples: int, lo: int, hi: int, rule: grid.AlignRule
+    ) -> None:
+        self.t0, self.ts_ns, self.samples, self.lo, self.hi = t0, ts_ns, samples, lo, hi
+        self.nearest = rule == "nearest"
+        self.table: dict[int, int] = {}
+        self.prev_t: int | None = None
+        self.prev_k: int | None = None  # the last message on the grid: its point and time
+        self.prev_rel = 0.0
+        self.first: tuple[int, float] | None = None
+        self.in_window = 0  # grid points of the window with a message of their own
+        self.min_interval = math.inf  # across an empty grid point
+        self.min_dist = math.inf  # of an empty grid point from its nearer neighbour
+        self.half = False  # a message half a sample or more from its grid point
+        self.pending: list[I64Array] = []
+        self.held = 0
+
+    def add(self, times: I64Array) -> None:
+        """The channel's messages of one block, in file order (non-decreasing times)."""
+        if times.size:
+            self.pending.append(times)
+            self.held += int(times.size)
+            if self.held >= RATE_BATCH:
+                self.flush()
+
+    def flush(self) -> None:
+        """Read the messages gathered."""
+        if not self.pending:
+            return
+        times = np.concatenate(self.pending) if len(self.pending) > 1 else self.pending[0]
+        self.pending, self.held = [], 0
+        t = times.view(np.uint64)
+        steps = np.diff(t) if self.prev_t is None else np.diff(t, prepend=np.uint64(self.prev_t))
+        steps = steps[steps > 0]
+        if steps.size:
+            table = self.table
+            first, last = int(steps.min()), int(steps.max())
+            if first == last:  # a log on its clock: one interval
+                table[first] = table.get(first, 0) + int(steps.size)
+            else:
+                values, counts = np.unique(steps, return_counts=True)
+                for v, c in zip(values.tolist(), counts.tolist(), strict=True):
+                    table[v] = table.get(v, 0) + c
+            if len(table) > RATE_SPACINGS:
+                raise NotStreamable("a channel's intervals are too many to count in one pass")
+        self.prev_t = int(t[-1])
+        ts = self.ts_ns
+        rel_i = grid.relative(times, self.t0)
+        k = np.rint(rel_i / ts).astype(np.int64)  # grid.grid_index
+        if not (k[0] >= 0 and k[-1] < self.samples):  # non-decreasing: else all inside
+            keep = (k >= 0) & (k < self.samples)
+            k, rel_i = k[keep], rel_i[keep]
+            if not k.size:
+                return
+        rel = rel_i.astype(np.float64)
+        if self.nearest and bool(np.any(np.abs(rel - k * ts) >= ts / 2)):
+            self.half = True
+        if self.prev_k is None:
+            self.first = (int(k[0]), float(rel[0]))
+            dk = np.diff(k)
+            fresh = int(k[0])  # the first grid point that is new in this batch
+        else:
+            dk = np.diff(k, prepend=self.prev_k)
+            fresh = self.prev_k + 1
+        if dk.size and int(dk.min()) == 1 == int(dk.max()):
+            # one message a grid point, none left out: the points fresh .. k[-1]
+            self.in_window += max(0, min(int(k[-1]) + 1, self.hi) - max(fresh, self.lo))
+        else:
+            new = dk != 0 if self.prev_k is not None else np.concatenate(([True], dk != 0))
+            self.in_window += int(np.count_nonzero(new & (k >= self.lo) & (k < self.hi)))
+            kc = k if self.prev_k is None else np.concatenate(([self.prev_k], k))
+            rc = rel if self.prev_k is None else np.concatenate(([self.prev_rel], rel))
+            gap = np.flatnonzero(kc[1:] - kc[:-1] >= 2)
+            if gap.size:
+                before, after = rc[gap], rc[gap + 1]
+                self.min_interval = min(self.min_interval, float(np.min(after - before)))
+                near = np.minimum((kc[gap] + 1) * ts - before, after - (kc[gap + 1] - 1) * ts)
+                self.min_dist = min(self.min_dist, float(np.min(near)))
+        self.prev_k, self.prev_rel = int(k[-1]), float(rel[-1])
+
+    def timing(self) -> grid.Timing:
+        """:func:`.grid.timing` of the messages seen."""
+        self.flush()
+        values = np.array(sorted(self.table), dtype=np.int64)
+        counts = np.array([self.table[int(v)] for v in values], dtype=np.int64)
+        return grid.timing_of_spacings(values, counts)
+
+    def missing(self) -> int:
+        """Grid points of the window without a message of their own."""
+        self.flush()
+        return self.hi - self.lo - self.in_window
+
+    def placement_holds(self, rule: grid.AlignRule, duplicates: int, period: float) -> bool:
+        """Whether ``rule`` gives every grid point the message the placement gave it (the
+        first of its own, none where it has none): no duplicates, no message half a sample
+        off, and no empty grid point that the rule would fill."""
+        self.flush()
+        if duplicates or self.prev_k is None or self.first is None:
+            return not duplicates
+        ts = self.ts_ns
+        gaps = math.isfinite(self.min_interval)
+        normal = gaps and self.min_interval <= grid.DROPOUT_FACTOR * period
+        tail = self.prev_k < self.samples - 1
+        if rule == "hold":
+            return not (normal or ((gaps or tail) and ts < period))
+        if self.half or normal:  # (half is followed for nearest only)
+            return False
+        dists = [self.min_dist] if gaps else []
+        if tail:
+            dists.append((self.prev_k + 1) * ts - self.prev_rel)
+        k0, r0 = self.first
+        if k0 > 0:
+            dists.append(r0 - (k0 - 1) * ts)
+        return not any(d < period / 2 or d <= ts / 2 for d in dists)

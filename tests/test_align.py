@@ -235,3 +235,58 @@ def test_import_time_column_keeps_gaps_as_missing_samples(
         capsys,
     )
     assert status == 2 and "name the time column" in err
+
+
+def _same_rate(kind: str) -> dict[str, list[int]]:
+    """A 100 Hz log of three topics; ``kind`` spoils the actuator's times."""
+    y = [T0 + 10 * MS * k for k in range(300)]
+    u = [t + MS for t in y]  # logged a millisecond after its grid point
+    if kind == "gap":
+        del u[50]  # one message lost: a dropout (20 ms > 1.5 periods)
+    elif kind == "duplicate":
+        u.insert(80, u[79] + 2 * MS)  # a second message on grid point 79
+    elif kind == "half-rate":
+        u = u[::2]
+    elif kind == "late-start":
+        u = u[10:]
+    return {"/imu": y, "/setpoint": list(y), "/motor": u}
+
+
+@pytest.mark.parametrize(
+    ("kind", "rule", "streams"),
+    [
+        ("plain", "hold", True),
+        ("plain", "nearest", True),
+        ("gap", "hold", True),  # a dropout is left empty: the placement's own result
+        ("gap", "nearest", True),
+        ("late-start", "hold", True),
+        ("duplicate", "hold", False),  # hold takes the later message: aligned in memory
+        ("half-rate", "hold", False),
+        ("half-rate", "nearest", False),
+    ],
+)
+def test_streaming_and_memory_give_the_same_channels(
+    tmp_path: Path, kind: str, rule: str, streams: bool
+) -> None:
+    times = _same_rate(kind)
+    path = tmp_path / f"{kind}.mcap"
+    path.write_bytes(write_log(times))
+    want = read_log(path, align=rule, **CHANNELS)  # type: ignore[arg-type]
+    try:
+        got = read_streamed(path, align=rule, **CHANNELS)
+    except NotStreamable:
+        assert not streams
+        return
+    assert streams
+    for f in ("samples", "t0_ns", "sample_time", "missing_samples", "sources", "damage"):
+        assert getattr(got, f) == getattr(want, f), f
+    for key in ("y", "xc", "u"):
+        a, b = getattr(got, key), getattr(want, key)
+        assert a.tobytes() == b.tobytes(), key
+    motor = want.sources[2]
+    lost = {"gap": 1, "late-start": 10}.get(kind, 0)
+    assert (motor.missing_samples, motor.dropouts, motor.dropout_messages) == (
+        lost,
+        int(kind == "gap"),
+        int(kind == "gap"),
+    )

@@ -73,7 +73,7 @@ class DamageReport:
     be recognised as chunks (a lower bound; the notes name unreadable byte ranges). A lost
     head or tail of the log is in ``missing_ranges`` only when the summary says it existed.
     Messages of the topics read that were recovered but not used are counted by reason:
-    ``duplicate_messages`` (a grid point already had one), ``outside_messages`` (before
+    ``duplicate_messages`` (of the grid topic: a grid point already had one), ``outside_messages`` (before
     ``t0`` or past the grid) and ``undecodable_messages``; ``off_grid_messages`` were used
     but lay more than a quarter sample from their grid point.
     """

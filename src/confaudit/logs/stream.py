@@ -46,11 +46,14 @@ from confaudit.logs.assemble import (
     DEFAULT_CONTROLLER_STATE,
     DEFAULT_MEASUREMENT,
     MODEL_ATTACHMENT,
+    SAME_RATE,
     ReadOptions,
+    check_align,
     choose_sample_time,
     choose_t0,
     grid_samples,
     one_line,
+    placement_notes,
     states_a_sample_time,
     window,
 )
@@ -70,7 +73,7 @@ from confaudit.logs.salvage import Block, LostSpan, Scan, Walker, scan_stream
 from confaudit.logs.sources import require_mcap
 from confaudit.logs.sources.scanned import ScanSource, channel_infos
 from confaudit.logs.streamdecode import BlockDecoder
-from confaudit.logs.streamgrid import NotStreamable, RowAssembler, RowSink
+from confaudit.logs.streamgrid import ChannelPass, NotStreamable, RowAssembler, RowSink
 
 __all__ = [
     "GridPlan",
@@ -175,6 +178,8 @@ class LogStream:
         self.lost_before: list[LostSpan] = []
         self.scan: Scan | None = None
         self.roles: list[_RoleState] = []
+        # per role, its rate and whether the placement is what its alignment gives
+        self.passes: list[ChannelPass] = []
         self.decoded: list[list[tuple[I64Array, F64Array]]] = []
         self.counts = np.zeros(1 << 16, np.int64)
         self.last_offset = -1
@@ -247,6 +252,9 @@ class LogStream:
         if asm is not None:
             fast = self._fast_roles(asm, channels)
             if fast is not None and asm.place(block, *fast, self.counts):
+                of = fast[0][block.table.channel]
+                for j, seen in enumerate(self.passes):
+                    seen.add(block.table.log_time[of == j])
                 asm.settle()
             else:
                 self._count(block, channels)
@@ -281,6 +289,7 @@ class LogStream:
         if not self.roles:
             self._choose_roles(topics)
             first_times = [d[0][0] for d in self.decoded if d]
+        self._check_rates()
         self.header_ = StreamHeader(self._plan(first_times), tuple(topics))
         self._put(("header", self.header_))
         while not self.go.wait(0.1):
@@ -292,6 +301,21 @@ class LogStream:
         for decoded in self.decoded:
             self._feed(asm, decoded)
         self.buffered, self.decoded = [], []
+
+    def _check_rates(self) -> None:
+        """Refuse, before the rows, a log whose first messages show a channel at another
+        rate than the grid topic: it is brought onto the grid in memory
+        (:func:`.grid.align` needs the messages on both sides of a grid point)."""
+        spacings = [
+            grid.median_spacing_ns(
+                np.concatenate([d[j][0] for d in self.decoded if d] or [np.zeros(0, np.int64)])
+            )
+            for j in range(len(self.roles))
+        ]
+        first = spacings[0]
+        for r, sp in zip(self.roles[1:], spacings[1:], strict=True):
+            if first is not None and sp is not None and abs(sp - first) > SAME_RATE * first:
+                raise NotStreamable(f"{r.tf.topic} is at another rate than the grid topic")
 
     def _rows(self, y: F64Array, xc: F64Array | None, u: F64Array | None) -> None:
         self._put(("rows", (y, xc, u)))
@@ -495,6 +519,17 @@ class LogStream:
                 "actuator": o.get("expected_u_dims"),
             }.get(r.role)
             widths.append(expected if expected is not None else r.decoder.width)
+        self.passes = [
+            ChannelPass(
+                plan.t0,
+                plan.sample_time * 1e9,
+                plan.samples,
+                plan.lo,
+                plan.hi,
+                check_align(self.options.get("align", "hold")),
+            )
+            for _ in self.roles
+        ]
         self.asm = RowAssembler(
             plan.t0,
             plan.sample_time * 1e9,
@@ -566,6 +601,7 @@ class LogStream:
     def _feed(self, asm: RowAssembler, decoded: list[tuple[I64Array, F64Array]]) -> None:
         for j, (times, values) in enumerate(decoded):
             asm.add(j, times, values)
+            self.passes[j].add(times)
         if decoded:
             self._check_widths()
         asm.settle()
@@ -702,6 +738,13 @@ class LogStream:
             scan.lost_spans,
             ids0,
         )
+        lo, hi = window(o.get("start"), o.get("end"), ts, samples)
+        # the first measurement topic makes the grid (a --grid of another is not streamed)
+        rule = check_align(o.get("align", "hold"))
+        # the channels were followed on the planned grid: judged when it is the final one
+        # (else the pass is repeated on that)
+        planned = (plan.t0, plan.sample_time, plan.samples, plan.lo, plan.hi)
+        on_plan = planned == (t0, ts, samples, lo, hi)
         sources: list[SourceInfo] = []
         extra_rows: dict[str, int] = {}
         for j, r in enumerate(self.roles):
@@ -710,34 +753,46 @@ class LogStream:
                 key = "xc" if r.role == "controller_state" else "u"
                 helper.notes.append(f"no message on {r.tf.topic} was recovered: {key} left out")
                 continue
-            for text in _placement_notes(r.tf.topic, p):
-                helper.notes.append(text)
             extra_rows[r.role] = p.messages
+            width = int(r.decoder.width or 0)
             labels, units = component_names(
                 topic_channels(scan, r.tf.topic),
                 r.tf.topic,
                 r.decoder.plan_name,
-                int(r.decoder.width or 0),
+                width,
                 sorted(r.decoder.schemas),
             )
-            sources.append(
-                SourceInfo(
-                    role=r.role,
-                    topic=r.tf.topic,
-                    field=r.decoder.plan_name,
-                    width=int(r.decoder.width or 0),
-                    messages=p.messages,
-                    fast=r.decoder.fast,
-                    undecodable=r.decoder.undecodable,
-                    duplicates=p.duplicates,
-                    outside=p.outside,
-                    off_grid=p.off_grid,
-                    field_inferred=r.tf.field is None,
-                    labels=labels,
-                    units=units,
-                )
+            seen = self.passes[j]
+            t = seen.timing()
+            period = ts_ns if t.period_ns is None else t.period_ns
+            if j and on_plan and not seen.placement_holds(rule, p.duplicates, period):
+                raise NotStreamable(f"{r.tf.topic} is brought onto the grid by its rule")
+            same = t.period_ns is not None and abs(t.period_ns - ts_ns) <= SAME_RATE * ts_ns
+            source_info = SourceInfo(
+                role=r.role,
+                topic=r.tf.topic,
+                field=r.decoder.plan_name,
+                width=width,
+                messages=p.messages,
+                fast=r.decoder.fast,
+                undecodable=r.decoder.undecodable,
+                duplicates=p.duplicates if j == 0 else 0,
+                outside=p.outside,
+                off_grid=p.off_grid if j == 0 or same else 0,
+                field_inferred=r.tf.field is None,
+                labels=labels,
+                units=units,
+                alignment="grid" if j == 0 else rule,
+                unused=0,
+                missing_samples=seen.missing(),
+                period_s=None if t.period_ns is None else t.period_ns / 1e9,
+                jitter_rms_s=t.jitter_rms_ns / 1e9,
+                jitter_max_s=t.jitter_max_ns / 1e9,
+                dropouts=t.dropouts,
+                dropout_messages=t.dropout_messages,
             )
-        lo, hi = window(o.get("start"), o.get("end"), ts, samples)
+            helper.notes.extend(placement_notes(source_info))
+            sources.append(source_info)
         has_xc = "controller_state" in extra_rows
         has_u = "actuator" in extra_rows
         final = GridPlan(
@@ -795,20 +850,6 @@ class LogStream:
             time_jitter=TimeJitter("log", *asm.jitter()),
         )
         return StreamEnd(info, None)
-
-
-def _placement_notes(topic: str, p: Any) -> list[str]:
-    out = []
-    if p.duplicates:
-        out.append(
-            f"{p.duplicates} messages on {topic} share a grid point with an earlier one: "
-            "the first kept"
-        )
-    if p.outside:
-        out.append(f"{p.outside} messages on {topic} fall outside the sample grid")
-    if p.off_grid:
-        out.append(f"{p.off_grid} messages on {topic} are more than Ts/4 off their grid point")
-    return out
 
 
 def _differs(a: GridPlan, b: GridPlan) -> bool:

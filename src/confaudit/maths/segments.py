@@ -212,14 +212,15 @@ def find_segments(
         raise ModelError(f"must be a fraction in [0, 1], got {min_active}", parameter="min_active")
     if min_run < 2:
         raise ModelError(f"must be at least 2, got {min_run}", parameter="min_run")
-    kind = np.full(samples, -1, dtype=np.int8)  # index into KINDS, -1: the model's
+    inactive: list[tuple[int, int]] = []
     if active is not None:
         act = np.asarray(active, dtype=bool).reshape(-1)
         if act.shape != (samples,):
             raise ModelError(f"active has {act.shape[0]} samples, the log {samples}")
-        kind[~act] = 0
+        inactive = true_runs(~act)
     limits_from: Literal["model", "detected", "none"] = "none"
-    per_sample_channels: dict[int, list[BoolArray]] = {1: [], 2: []}
+    at_runs: list[list[tuple[int, int]]] = []
+    held_runs: list[list[tuple[int, int]]] = []
     if u is not None:
         U = np.asarray(u, dtype=np.float64)
         if U.ndim == 1:
@@ -241,21 +242,75 @@ def find_segments(
                 if cmax - cmin > tol:  # a channel constant over the whole log is not pinned
                     extreme = finite & ((col <= cmin + tol) | (col >= cmax - tol))
                     at_limit |= held & extreme
-            per_sample_channels[1].append(at_limit)
-            per_sample_channels[2].append(held & ~at_limit)
-        for code in (1, 2):
-            for mask in per_sample_channels[code]:
-                kind[mask & (kind == -1)] = code
-    excluded = tuple(_runs(kind, per_sample_channels))
-    free = kind == -1
-    active_runs = tuple(_true_runs(free))
+            at_runs.append(true_runs(at_limit))
+            held_runs.append(true_runs(held))
+    return segmentation(
+        samples, inactive, at_runs, held_runs, min_active=min_active, limits_from=limits_from
+    )
+
+
+def segmentation(
+    samples: int,
+    inactive: list[tuple[int, int]],
+    at_limit: list[list[tuple[int, int]]],
+    held: list[list[tuple[int, int]]],
+    *,
+    min_active: float = MIN_ACTIVE_FRACTION,
+    limits_from: Literal["model", "detected", "none"] = "none",
+) -> Segmentation:
+    """The :class:`Segmentation` of a log given as runs ``(start, stop)``: where the flag
+    says inactive, and per channel of ``u`` where it is at a limit and where it is held.
+
+    A sample takes the first kind that applies (module docstring): ``inactive``, then
+    ``saturated`` (at a limit in some channel), then ``constant`` (held, and not at a
+    limit, in some channel). The runs are combined on the coarse grid of their ends, so
+    the cost is that of the runs, not of the samples.
+    """
+    if not 0.0 <= min_active <= 1.0:
+        raise ModelError(f"must be a fraction in [0, 1], got {min_active}", parameter="min_active")
+    runs = [inactive, *at_limit, *held]
+    ends = [0, samples] + [e for rr in runs for r in rr for e in r]
+    points = np.unique(np.asarray(ends, dtype=np.int64))
+    cells = points.size - 1  # cell i holds the samples points[i] .. points[i + 1] - 1
+
+    def covered(rr: list[tuple[int, int]]) -> BoolArray:
+        count = np.zeros(cells + 1, dtype=np.int64)
+        if rr:
+            a = np.searchsorted(points, [r[0] for r in rr])
+            b = np.searchsorted(points, [r[1] for r in rr])
+            np.add.at(count, a, 1)
+            np.add.at(count, b, -1)
+        out: BoolArray = np.cumsum(count)[:cells] > 0
+        return out
+
+    kind = np.full(cells, -1, dtype=np.int8)  # index into KINDS, -1: the model's
+    kind[covered(inactive)] = 0
+    per_channel: dict[int, list[BoolArray]] = {1: [], 2: []}
+    for at, hold in zip(at_limit, held, strict=True):
+        at_cells = covered(at)
+        per_channel[1].append(at_cells)
+        per_channel[2].append(covered(hold) & ~at_cells)
+    for code in (1, 2):
+        for mask in per_channel[code]:
+            kind[mask & (kind == -1)] = code
+    excluded: list[Excluded] = []
+    for code, name in enumerate(KINDS):
+        for a, b in true_runs(kind == code):
+            chans: tuple[int, ...] = ()
+            if code in per_channel:
+                chans = tuple(j for j, m in enumerate(per_channel[code]) if m[a:b].any())
+            excluded.append(Excluded(name, int(points[a]), int(points[b]), chans))
+    excluded.sort(key=lambda e: e.start)
+    active_runs = tuple((int(points[a]), int(points[b])) for a, b in true_runs(kind == -1))
     longest = max(active_runs, key=lambda r: (r[1] - r[0], -r[0]), default=None)
     audited = None
     if not excluded:  # the loop is the model throughout: how long a log is is not ours to judge
         audited = (0, samples)
     elif longest is not None and longest[1] - longest[0] >= required_samples(samples, min_active):
         audited = longest
-    return Segmentation(samples, excluded, active_runs, audited, float(min_active), limits_from)
+    return Segmentation(
+        samples, tuple(excluded), active_runs, audited, float(min_active), limits_from
+    )
 
 
 def _limit(value: npt.ArrayLike | None, n: int, default: float, name: str) -> Any:
@@ -285,7 +340,7 @@ def _held_runs(col: Any, tol: float, min_run: int) -> BoolArray:
     return out
 
 
-def _true_runs(mask: BoolArray) -> list[tuple[int, int]]:
+def true_runs(mask: BoolArray) -> list[tuple[int, int]]:
     """The maximal runs ``(start, stop)`` of true entries."""
     d = np.diff(np.concatenate(([0], mask.astype(np.int8), [0])))
     return [
@@ -294,13 +349,211 @@ def _true_runs(mask: BoolArray) -> list[tuple[int, int]]:
     ]
 
 
-def _runs(kind: Any, per_channel: dict[int, list[BoolArray]]) -> list[Excluded]:
-    out: list[Excluded] = []
-    for code, name in enumerate(KINDS):
-        for a, b in _true_runs(kind == code):
-            chans: tuple[int, ...] = ()
-            if code in per_channel:
-                chans = tuple(j for j, m in enumerate(per_channel[code]) if m[a:b].any())
-            out.append(Excluded(name, a, b, chans))
-    out.sort(key=lambda e: e.start)
-    return out
+#: Runs of one channel a :class:`SegmentScan` keeps; a log with more is left to
+#: :func:`find_segments` (its caller reads the arrays).
+MAX_RUNS = 1 << 16
+
+
+class _ChannelScan:
+    """One channel of ``u`` for :class:`SegmentScan`: its held runs with their smallest
+    and largest values, its runs at a limit, its extremes, and the witnesses that the
+    tolerance of the whole log would have decided no sample otherwise."""
+
+    def __init__(self, lower: float, upper: float, min_run: int) -> None:
+        self.lower, self.upper, self.min_run = lower, upper, min_run
+        self.limited = bool(np.isfinite(lower) or np.isfinite(upper))
+        self.scale = 0.0
+        self.cmin, self.cmax = np.inf, -np.inf
+        self.prev = np.nan  # the last sample of the previous block
+        self.rows = 0
+        self.open: list[float] | None = None  # [start, vmin, vmax] of the run not yet ended
+        self.held: list[tuple[int, int, float, float]] = []
+        self.at_open: int | None = None
+        self.at: list[tuple[int, int]] = []
+        #: Smallest step that broke a run, and smallest distance of a sample not at a
+        #: limit to one: at or below the whole log's tolerance, a sample was misjudged.
+        self.min_break = np.inf
+        self.min_gap = np.inf
+
+    def tol(self) -> float:
+        return EQUAL_RTOL * max(self.scale, 1.0)
+
+    def add(self, col: Any) -> None:
+        k0, b = self.rows, col.shape[0]
+        finite = np.isfinite(col)
+        if finite.any():
+            fc = col[finite]
+            self.scale = max(self.scale, float(np.max(np.abs(fc))))
+            self.cmin = min(self.cmin, float(fc.min()))
+            self.cmax = max(self.cmax, float(fc.max()))
+        # the tolerance so far is at most the whole log's: a step within it is within that
+        tol = self.tol()
+        step = np.empty(b)
+        step[0] = abs(col[0] - self.prev)
+        step[1:] = np.abs(np.diff(col))
+        with np.errstate(invalid="ignore"):
+            same = step <= tol
+        if k0 == 0:
+            same[0] = False
+        broke = ~same & np.isfinite(step)
+        if broke.any():
+            self.min_break = min(self.min_break, float(step[broke].min()))
+        starts = np.flatnonzero(~same)
+        if starts.size == 0:
+            self._extend(col)
+        else:
+            s0 = int(starts[0])
+            if self.open is not None:
+                self._extend(col[:s0])
+                self._close(k0 + s0)
+            # the runs begun and ended in the block; only the long ones are kept
+            for i in np.flatnonzero(np.diff(starts) >= self.min_run):
+                a, e = int(starts[i]), int(starts[i + 1])
+                seg = col[a:e]
+                self._keep(k0 + a, k0 + e, float(seg.min()), float(seg.max()))
+            last = int(starts[-1])
+            self.open = [float(k0 + last), np.inf, -np.inf]
+            self._extend(col[last:])
+        if self.limited:
+            self._limits(col, finite, tol, k0)
+        self.prev = float(col[-1])
+        self.rows = k0 + b
+
+    def _extend(self, seg: Any) -> None:
+        if self.open is not None and seg.size:
+            self.open[1] = min(self.open[1], float(seg.min()))
+            self.open[2] = max(self.open[2], float(seg.max()))
+
+    def _close(self, stop: int) -> None:
+        assert self.open is not None
+        start, vmin, vmax = self.open
+        if stop - int(start) >= self.min_run:
+            self._keep(int(start), stop, vmin, vmax)
+        self.open = None
+
+    def _keep(self, start: int, stop: int, vmin: float, vmax: float) -> None:
+        if len(self.held) <= MAX_RUNS:
+            self.held.append((start, stop, vmin, vmax))
+
+    def _limits(self, col: Any, finite: Any, tol: float, k0: int) -> None:
+        with np.errstate(invalid="ignore"):
+            at = finite & ((col <= self.lower + tol) | (col >= self.upper - tol))
+            gap = np.minimum(col - self.lower, self.upper - col)[finite & ~at]
+        if gap.size:
+            self.min_gap = min(self.min_gap, float(gap.min()))
+        runs = [(k0 + a, k0 + b) for a, b in true_runs(at)]
+        if self.at_open is not None:
+            if runs and runs[0][0] == k0:
+                runs[0] = (self.at_open, runs[0][1])
+            else:
+                runs.insert(0, (self.at_open, k0))
+            self.at_open = None
+        if runs and runs[-1][1] == k0 + col.shape[0]:
+            self.at_open = runs.pop()[0]
+        if len(self.at) <= MAX_RUNS:
+            self.at.extend(runs)
+
+    def result(self) -> tuple[list[tuple[int, int]], list[tuple[int, int]]] | None:
+        """The channel's runs at a limit and held, or ``None`` when the streamed tolerances
+        may have judged a sample otherwise than the whole log's (or too many runs)."""
+        if self.open is not None:
+            self._close(self.rows)
+        if self.at_open is not None:
+            self.at.append((self.at_open, self.rows))
+            self.at_open = None
+        tol = self.tol()
+        if self.min_break <= tol or self.min_gap <= tol:
+            return None
+        if len(self.held) > MAX_RUNS or len(self.at) > MAX_RUNS:
+            return None
+        held = [(a, b) for a, b, _, _ in self.held]
+        if self.limited or not self.cmax - self.cmin > tol:
+            return list(self.at), held
+        at: list[tuple[int, int]] = []
+        for a, b, vmin, vmax in self.held:  # a detected limit: a held run at an extreme
+            if vmin >= self.cmax - tol or vmax <= self.cmin + tol:
+                at.append((a, b))
+            elif not (vmax < self.cmax - tol and vmin > self.cmin + tol):
+                return None  # partly at an extreme
+        return at, held
+
+
+class SegmentScan:
+    """:func:`find_segments` of ``u`` fed block by block, in memory bounded by the runs.
+
+    Each block of ``u`` (rows in order, any size) updates, per channel, the running
+    largest absolute value, minimum and maximum, the runs held within the tolerance so
+    far (:data:`EQUAL_RTOL` of the running scale, never more than the whole log's) with
+    their smallest and largest values, and the runs at a model limit. At the end the held
+    runs at the channel's extremes are the detected limits. The tolerance of
+    :func:`find_segments` is that of the whole log, known only at the end; the scan keeps
+    the smallest step that broke a run and the smallest distance of a sample from a limit
+    it did not reach, and :meth:`result` is ``None`` (ask :func:`find_segments`) when
+    either is within the whole log's tolerance, i.e. when a sample may have been judged
+    otherwise, and when a channel has more than :data:`MAX_RUNS` runs.
+
+    Parameters
+    ----------
+    n_u
+        Columns of ``u``.
+    lower, upper
+        As :func:`find_segments`'s.
+    min_run
+        As :func:`find_segments`'s.
+    """
+
+    def __init__(
+        self,
+        n_u: int,
+        *,
+        lower: npt.ArrayLike | None = None,
+        upper: npt.ArrayLike | None = None,
+        min_run: int = MIN_RUN,
+    ) -> None:
+        if min_run < 2:
+            raise ModelError(f"must be at least 2, got {min_run}", parameter="min_run")
+        lo = _limit(lower, n_u, -np.inf, "lower")
+        hi = _limit(upper, n_u, np.inf, "upper")
+        self.n_u = n_u
+        self.limits_from: Literal["model", "detected"] = (
+            "model" if lower is not None or upper is not None else "detected"
+        )
+        self.channels = [_ChannelScan(float(lo[j]), float(hi[j]), min_run) for j in range(n_u)]
+        self.rows = 0
+
+    def add(self, u: npt.ArrayLike) -> None:
+        """The next rows of ``u`` (``(rows, n_u)``, NaN where absent)."""
+        U = np.asarray(u, dtype=np.float64)
+        if U.ndim == 1:
+            U = U.reshape(-1, 1)
+        if U.shape[1] != self.n_u:
+            raise ModelError(f"u has {U.shape[1]} columns, the scan {self.n_u}")
+        if U.shape[0] == 0:
+            return
+        for j, ch in enumerate(self.channels):
+            ch.add(U[:, j])
+        self.rows += U.shape[0]
+
+    def result(
+        self,
+        inactive: list[tuple[int, int]] | None = None,
+        *,
+        min_active: float = MIN_ACTIVE_FRACTION,
+    ) -> Segmentation | None:
+        """:func:`find_segments` of the rows added, with the ``inactive`` runs of an
+        activity flag; ``None`` when only the whole arrays can tell (class docstring)."""
+        at_runs, held_runs = [], []
+        for ch in self.channels:
+            got = ch.result()
+            if got is None:
+                return None
+            at_runs.append(got[0])
+            held_runs.append(got[1])
+        return segmentation(
+            self.rows,
+            inactive or [],
+            at_runs,
+            held_runs,
+            min_active=min_active,
+            limits_from=self.limits_from,
+        )

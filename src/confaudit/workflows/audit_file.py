@@ -69,6 +69,15 @@ class Selection:
 Progress = Callable[[int, int], None]
 
 
+class RowWatch(Protocol):
+    """Sees the logged actuator of the rows an audit reads, in order (e.g. to find the
+    segments where ``u`` holds still in the same pass): :meth:`begin` at each pass over
+    the log with the model audited, then :meth:`add` with each block of ``u``."""
+
+    def begin(self, model: Model) -> None: ...
+    def add(self, u: Any) -> None: ...
+
+
 class StatedLog(Protocol):
     """What the model checks read of a log: its statements and its sample time."""
 
@@ -218,6 +227,7 @@ def audit_file(
     progress: Progress | None = None,
     traces: bool = True,
     attacker: tuple[Model, str] | None = None,
+    watch: RowWatch | None = None,
 ) -> AuditResult:
     """Read and audit the log at ``path``.
 
@@ -233,6 +243,7 @@ def audit_file(
     operating point like the true model; its audit is read into memory (the true errors
     are a recursion over the log's whole sample pattern), as are ROS bags and logs placed
     on their publish or header times (the streaming reader places MCAP log times).
+    ``watch`` sees the rows of ``u`` audited (:class:`RowWatch`).
     """
     sel = selection or Selection()
     opt = options or AuditOptions()
@@ -240,11 +251,11 @@ def audit_file(
     if target is not None:
         try:
             return _streaming(
-                target, model, sel, opt, theory, tap, progress, traces, str(Path(path))
+                target, model, sel, opt, theory, tap, progress, traces, str(Path(path)), watch
             )
         except NotStreamable:
             pass  # a log that cannot be read in order: read it into memory
-    return _in_memory(path, model, sel, opt, theory, tap, attacker, keep_traces, traces)
+    return _in_memory(path, model, sel, opt, theory, tap, attacker, keep_traces, traces, watch)
 
 
 def _stream_target(path: str | os.PathLike[str], sel: Selection) -> Path | None:
@@ -269,6 +280,7 @@ def _in_memory(
     attacker: tuple[Model, str] | None = None,
     keep_traces: bool = True,
     traces: bool = True,
+    watch: RowWatch | None = None,
 ) -> AuditResult:
     """The audit of a log read into memory (``keep_traces``: with every per-sample trace;
     else its result holds what a streaming audit's does)."""
@@ -283,6 +295,10 @@ def _in_memory(
         chosen, source = model
         log = read_for_model(path, chosen, sel)
     chosen = with_log_offset(chosen, log, p)
+    if watch is not None:
+        watch.begin(chosen)
+        if log.u is not None:
+            watch.add(log.u)
     _begin(tap, log.sample_time, log.t0_ns)
     if attacker is not None:
         return audit_with_attacker_model(
@@ -313,6 +329,7 @@ def _streaming(
     progress: Progress | None = None,
     traces: bool = True,
     log_path: str | None = None,
+    watch: RowWatch | None = None,
 ) -> AuditResult:
     """One pass over the file (two when the grid it planned did not hold, :mod:`.logs.stream`);
     ``log_path``: the path the user named (a ROS 2 bag directory holding the file)."""
@@ -334,6 +351,8 @@ def _streaming(
             planned = _Planned(header.plan, chosen.controller.n_y)
             fits = sample_times_agree(planned, chosen) or planned.sample_time_source == "argument"
             chosen = with_log_offset(chosen, planned, p)
+            if watch is not None:
+                watch.begin(chosen)
             th = th if th is not None else audit_theory(chosen, opt.theory, opt.access)
             plan_ = header.plan
             # the window's first grid point on the log's clock (LogInfo.t0_ns of the pass)
@@ -352,6 +371,8 @@ def _streaming(
 
             def add(y: Any, xc: Any, u: Any, an: Any = an, total: int = total) -> None:
                 an.add(y, xc, u)
+                if watch is not None and u is not None:
+                    watch.add(u)
                 if progress is not None:
                     progress(an.rows, total)
 

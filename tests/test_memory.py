@@ -2,7 +2,8 @@
 
 Two logs whose lengths differ by two million samples (both a whole number of the
 decimator's buckets, so that every fixed-size buffer is the same) are audited in a child
-process each, with :mod:`tracemalloc` tracking every allocation (numpy's array buffers
+process each, as ``confaudit audit`` audits them (the segments where ``u`` holds still
+looked for in the same pass, :func:`confaudit.workflows.segments.audit_segments`), with :mod:`tracemalloc` tracking every allocation (numpy's array buffers
 included). One float per sample more would be 16 MB more at the peak; the peaks must
 agree within a few MB (the per-chunk index of the walk grows by a few hundred bytes per
 chunk). The in-memory audit of the longer log, for scale, peaks beyond a gigabyte.
@@ -39,10 +40,11 @@ if sys.argv[3] == "shallow":
     assert confaudit.logs.salvage.AHEAD > 2 and confaudit.logs.stream._QUEUE > 1
     confaudit.logs.salvage.AHEAD = 2
     confaudit.logs.stream._QUEUE = 1
-from confaudit.workflows.audit_file import audit_file
-audit_file(sys.argv[2])  # numba caches, imports: not part of the measure
+from confaudit.workflows.segments import audit_segments
+audit_segments(sys.argv[2])  # numba caches, imports: not part of the measure
 tracemalloc.start()
-result = audit_file(sys.argv[1])
+result = audit_segments(sys.argv[1])
+assert result.segments is None  # nothing excluded: the one streaming pass
 _, peak = tracemalloc.get_traced_memory()
 print(json.dumps({"peak": peak, "samples": result.log.samples}))
 """

@@ -236,3 +236,35 @@ def test_identify_reads_the_armed_segment_and_refuses_too_little(
     rc = main([*args, "--inactive", "vehicle_land_detected:maybe_landed"])
     assert rc == 6 and not (tmp_path / "id.toml").exists()
     assert "cannot answer" in capsys.readouterr().out
+
+
+def test_a_log_with_nothing_to_exclude_is_read_once(
+    loop: tuple[Path, Path, float], tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from confaudit.logs.stream import LogStream
+    from confaudit.workflows.record import record
+
+    model = load_model(bundled_model_path("three-tank-KS"))
+    log = tmp_path / "ks.mcap"
+    record(model, log, steps=3000, seed=2)
+    passes: list[str] = []
+    opened = LogStream.__init__
+
+    def counted(self: LogStream, path: Any, *args: Any, **kwargs: Any) -> None:
+        passes.append(str(path))
+        opened(self, path, *args, **kwargs)
+
+    monkeypatch.setattr(LogStream, "__init__", counted)
+    rc, doc = _audit([str(log)], tmp_path / "once.json")
+    assert rc == 0 and "segments" not in doc and doc["samples"] == 3000
+    assert passes == [str(log)]  # one pass over the file: the audit, which found no segment
+    passes.clear()
+    rc, whole = _audit([str(log), "--whole-log"], tmp_path / "whole.json")
+    assert rc == 0 and len(passes) == 1
+    for key in ("verdict", "leak_time", "model_matches_log", "consistency", "estimators"):
+        assert doc[key] == whole[key], key
+    # something excluded: the audit that found it, then the audit of the longest segment
+    passes.clear()
+    saturated, model_path, _ = loop
+    rc, doc = _audit([str(saturated), "--model", str(model_path)], tmp_path / "two.json")
+    assert rc == 0 and doc["segments"]["excluded"] and len(passes) == 2

@@ -25,7 +25,10 @@ Kinds of excluded run, by priority (a sample takes the first that applies):
     Some channel of ``u`` holds one value (within :data:`EQUAL_RTOL`) for at least
     ``min_run`` consecutive samples, and that value is not a limit.
 
-No file access: arrays in, a frozen record out.
+:func:`find_segments` marks the samples of whole arrays; :class:`SegmentScan` finds the
+same runs from blocks of ``u`` as an audit streams past, keeping only the runs, and
+:func:`segmentation` combines runs, however found, into the record. No file access:
+arrays in, a frozen record out.
 """
 
 from __future__ import annotations

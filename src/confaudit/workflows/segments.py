@@ -232,7 +232,8 @@ def audit_segments(
     ts = info.sample_time
     seg = replace(seg, t0_ns=info.t0_ns, sample_time=ts, active_flag=" and ".join(names) or None)
     if seg.audited is None:
-        return CannotAnswer(str(Path(path)), result.model, result.model_source, info, seg)
+        described = info.info if isinstance(info, LogData) else info  # not its arrays
+        return CannotAnswer(str(Path(path)), result.model, result.model_source, described, seg)
     lo = 0 if sel.start is None else window(sel.start, None, ts, sys.maxsize)[0]
     a, b = seg.audited
     # a quarter sample inside the grid points: the window's rounding keeps [a, b)

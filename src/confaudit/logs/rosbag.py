@@ -22,12 +22,13 @@ import numpy as np
 
 from confaudit.errors import LogError
 from confaudit.logs import records as rec
-from confaudit.logs.bagtypes import BagConnection, BagKind, BagRead
+from confaudit.logs.bagtypes import BagConnection, BagKind, BagRead, is_log_time
 from confaudit.logs.fastpath import SCAN_OK, RecordTable
 from confaudit.logs.rosbag1_walk import MAGIC as ROS1_MAGIC
 from confaudit.logs.rosbag1_walk import walk_bag
 from confaudit.logs.rosbag2_db3 import (
     BagInfo,
+    Budget,
     bag_part,
     db3_tables,
     decompress_file,
@@ -62,6 +63,7 @@ def read_bag(kind: BagKind, path: Path) -> Scan:
     bag = _library(kind, path)
     if bag is None:
         bag = _salvage(kind, path)
+    bag.note_bad_times()
     if not bag.connections:
         raise LogError(f"{path}: no connection recovered from the bag")
     return to_scan(bag)
@@ -111,8 +113,9 @@ def _library_may_read(path: Path) -> bool:
     Not when its ``metadata.yaml`` is missing or refused (the salvage reader reads the bag
     without it), names a file by more than its name (``rosbags`` would read another file
     than the one named) or when a database holds anything under the reader's table names
-    that is not a plain table (the library would run its SQL): the salvage reader reads
-    those, on its bounded connection. File-compressed databases are the library's.
+    that is not a plain table (the library would run its SQL), or when the bag is
+    compressed (the library decompresses a file, or a payload, whatever its size): the
+    salvage reader reads those, on its bounded connection and decompression budget.
 
     Raises
     ------
@@ -128,9 +131,11 @@ def _library_may_read(path: Path) -> bool:
     except LogError:
         return False
     parts = [bag_part(path, f) for f in info.files]
-    if any(Path(f).name != f for f in info.files):
-        return False
-    if info.storage != "sqlite3" or info.compression_mode == "file":
+    if not parts or any(Path(f).name != f for f in info.files):
+        return False  # no file named: the salvage reader looks for the bag's .db3 files
+    if info.compression_mode or info.compression_format:
+        return False  # rosbags decompresses without bound (a file first to $TMPDIR)
+    if info.storage != "sqlite3":
         return True
     for f in parts:
         if f.suffix == ".db3" and f.is_file():
@@ -161,7 +166,10 @@ def _collect(kind: BagKind, connections: Any, messages: Any) -> BagRead:
             serialization=serialization,
         )
     for c, t, raw in messages:
-        bag.add(ids[c.id], int(t), bytes(raw))
+        if is_log_time(t):
+            bag.add(ids[c.id], t, bytes(raw))
+        else:
+            bag.bad_times += 1  # as the salvage reader does (rosbag2_db3.read_db3)
     return bag
 
 
@@ -199,16 +207,18 @@ def _salvage_rosbag2(path: Path) -> BagRead:
     files = _db3_files(path, info)
     ids: dict[str, int] = {}
     read = 0
+    budget = Budget()
     for f in files:
         name = f.name
         data = _read_bytes(f)
         if info.compression_mode == "file" or name.endswith(".zstd"):
-            data, complete = decompress_file(data)
+            data, complete = decompress_file(data, name, budget)
             if not complete:
                 bag.truncated = bag.damaged = True
                 bag.notes.append(f"{name}: its zstd stream is cut (truncated)")
         try:
-            got = read_db3(data, name, bag, ids, message_zstd=info.compression_mode == "message")
+            message_zstd = info.compression_mode == "message"
+            got = read_db3(data, name, bag, ids, message_zstd=message_zstd, budget=budget)
         except LogError as exc:
             if len(files) == 1:
                 raise
@@ -233,7 +243,9 @@ def _salvage_rosbag2(path: Path) -> BagRead:
         bag.notes.append(f"{read} of the {count} messages that metadata.yaml counts were read")
         if span is not None and not bag.lost_spans:
             bag.lost_spans.append((span[0], span[1], frozenset()))
-    if meta.is_file() or not path.is_dir():
+    if info.compression_mode and not bag.damaged:
+        pass  # an intact compressed bag, read here for its bounded decompression
+    elif meta.is_file() or not path.is_dir():
         bag.notes.insert(0, "the rosbags reader refused the bag: salvaged")
     else:
         bag.notes.insert(0, "no metadata.yaml (the recording did not close the bag): .db3 read")
@@ -260,7 +272,8 @@ def _db3_files(path: Path, info: BagInfo) -> list[Path]:
 def _split_order(p: Path) -> tuple[str, int]:
     """``name_10.db3`` after ``name_9.db3`` (rosbag2 numbers its splits)."""
     stem, _, n = p.stem.rpartition("_")
-    return (stem, int(n)) if n.isdigit() else (p.stem, -1)
+    # ASCII digits only: ``str.isdigit`` holds for ``²``, which ``int`` refuses
+    return (stem, int(n)) if n.isascii() and n.isdigit() else (p.stem, -1)
 
 
 def _relative(f: Path, folder: Path) -> str:
@@ -361,6 +374,8 @@ class _Types:
 
         name = _normal(c.msgtype)
         try:
+            if c.serialization == "ros1" and self.kind != "rosbag1":
+                return "", None  # ROS 1 payloads in a ROS 2 bag: no converter for them
             if c.serialization == "ros1":
                 if c.definition:
                     found = get_types_from_msg(c.definition, name)
@@ -384,7 +399,9 @@ class _Types:
                 return "", None
             text, _ = store.generate_msgdef(name, ros_version=2)
             return text, None
-        except (TypesysError, KeyError, ValueError, TypeError):
+        except (TypesysError, KeyError, ValueError, TypeError, RecursionError):
+            # RecursionError: rosbags' parsers recurse per nesting level (an IDL
+            # definition 3,000 modules deep)
             return "", None
 
     def _ros1(self, name: str) -> Callable[[bytes], bytes]:

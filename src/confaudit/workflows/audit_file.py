@@ -9,6 +9,7 @@ mathematics.
 
 from __future__ import annotations
 
+import contextlib
 import os
 from collections.abc import Callable
 from dataclasses import dataclass, replace
@@ -17,7 +18,7 @@ from typing import Any, Protocol, get_args
 
 import numpy as np
 
-from confaudit import limits
+from confaudit import _jit, limits
 from confaudit._validate import frozen
 from confaudit.audit.analyse import Tap
 from confaudit.audit.attacker_audit import audit_with_attacker_model
@@ -30,6 +31,8 @@ from confaudit.audit.core import (
     audit_theory,
 )
 from confaudit.errors import LogError, ModelError
+from confaudit.logs.assemble import DEFAULT_MEASUREMENT, check_align
+from confaudit.logs.grid import AlignRule
 from confaudit.logs.importmeta import parse_y_offset_text
 from confaudit.logs.logdata import Clock
 from confaudit.logs.read import LogData, ReadOptions, TopicField, read_log
@@ -59,6 +62,10 @@ class Selection:
     clock: Clock = "log"
     #: The logged setpoint ``r`` of a model with a ``[reference]`` (``--reference``).
     reference: TopicField | None = None
+    #: The topic whose message times make the grid (``None``: the first measurement topic).
+    grid: TopicField | None = None
+    #: How the other channels are brought onto the grid (``hold``, ``nearest``).
+    align: AlignRule = "hold"
 
     def __post_init__(self) -> None:
         clocks = get_args(Clock)
@@ -66,12 +73,22 @@ class Selection:
             raise LogError(
                 f"expected one of {', '.join(clocks)}, got {self.clock!r}", parameter="clock"
             )
+        check_align(self.align)
         if self.sample_time is not None:
             limits.check_sample_time(self.sample_time, error=LogError, parameter="sample_time")
 
 
 #: Told ``(samples audited, samples in all)`` as a streaming audit goes.
 Progress = Callable[[int, int], None]
+
+
+class RowWatch(Protocol):
+    """Sees the logged actuator of the rows an audit reads, in order (e.g. to find the
+    segments where ``u`` holds still in the same pass): :meth:`begin` at each pass over
+    the log with the model audited, then :meth:`add` with each block of ``u``."""
+
+    def begin(self, model: Model) -> None: ...
+    def add(self, u: Any) -> None: ...
 
 
 class StatedLog(Protocol):
@@ -187,6 +204,8 @@ def read_options(model: Model | None, sel: Selection) -> ReadOptions:
         start=sel.start,
         end=sel.end,
         clock=sel.clock,
+        grid=sel.grid,
+        align=sel.align,
         expected_dims=None if c is None else c.n_y,
         expected_xc_dims=None if c is None else c.n_c,
         expected_u_dims=None if c is None else c.n_u,
@@ -223,6 +242,7 @@ def audit_file(
     progress: Progress | None = None,
     traces: bool = True,
     attacker: tuple[Model, str] | None = None,
+    watch: RowWatch | None = None,
 ) -> AuditResult:
     """Read and audit the log at ``path``.
 
@@ -238,20 +258,23 @@ def audit_file(
     operating point like the true model; its audit is read into memory (the true errors
     are a recursion over the log's whole sample pattern), as are ROS bags and logs placed
     on their publish or header times (the streaming reader places MCAP log times).
+    ``watch`` sees the rows of ``u`` audited (:class:`RowWatch`).
     """
     sel = selection or Selection()
     opt = options or AuditOptions()
+    with contextlib.suppress(OSError):
+        _jit.expect_input(os.stat(path).st_size)  # a large log: compiled kernels at once
     # a logged setpoint is read in a second pass and removed from the arrays: in memory
     streams = not keep_traces and attacker is None and sel.reference is None
     target = _stream_target(path, sel) if streams else None
     if target is not None:
         try:
             return _streaming(
-                target, model, sel, opt, theory, tap, progress, traces, str(Path(path))
+                target, model, sel, opt, theory, tap, progress, traces, str(Path(path)), watch
             )
         except NotStreamable:
             pass  # a log that cannot be read in order: read it into memory
-    return _in_memory(path, model, sel, opt, theory, tap, attacker, keep_traces, traces)
+    return _in_memory(path, model, sel, opt, theory, tap, attacker, keep_traces, traces, watch)
 
 
 def _stream_target(path: str | os.PathLike[str], sel: Selection) -> Path | None:
@@ -259,6 +282,12 @@ def _stream_target(path: str | os.PathLike[str], sel: Selection) -> Path | None:
     :attr:`~confaudit.logs.sources.LogFormat.streams`), or ``None`` when it cannot."""
     if sel.clock != "log":
         return None
+    first = sel.measurement[0] if sel.measurement else TopicField(DEFAULT_MEASUREMENT)
+    if sel.grid is not None and (sel.grid.topic, sel.grid.field) not in (
+        (first.topic, None),
+        (first.topic, first.field),
+    ):
+        return None  # the grid of another topic: every measurement is aligned, in memory
     try:
         found = detect(path)
     except LogError:  # the in-memory reader says why, in one line
@@ -276,6 +305,7 @@ def _in_memory(
     attacker: tuple[Model, str] | None = None,
     keep_traces: bool = True,
     traces: bool = True,
+    watch: RowWatch | None = None,
 ) -> AuditResult:
     """The audit of a log read into memory (``keep_traces``: with every per-sample trace;
     else its result holds what a streaming audit's does)."""
@@ -290,6 +320,10 @@ def _in_memory(
         chosen, source = model
         log = read_for_model(path, chosen, sel)
     chosen = with_log_offset(chosen, log, p)
+    if watch is not None:
+        watch.begin(chosen)
+        if log.u is not None:
+            watch.add(log.u)
     known: KnownReference | None = None
     if sel.reference is not None:
         theory = theory if theory is not None else audit_theory(chosen, opt.theory, opt.access)
@@ -386,6 +420,7 @@ def _streaming(
     progress: Progress | None = None,
     traces: bool = True,
     log_path: str | None = None,
+    watch: RowWatch | None = None,
 ) -> AuditResult:
     """One pass over the file (two when the grid it planned did not hold, :mod:`.logs.stream`);
     ``log_path``: the path the user named (a ROS 2 bag directory holding the file)."""
@@ -407,6 +442,8 @@ def _streaming(
             planned = _Planned(header.plan, chosen.controller.n_y)
             fits = sample_times_agree(planned, chosen) or planned.sample_time_source == "argument"
             chosen = with_log_offset(chosen, planned, p)
+            if watch is not None:
+                watch.begin(chosen)
             th = th if th is not None else audit_theory(chosen, opt.theory, opt.access)
             plan_ = header.plan
             # the window's first grid point on the log's clock (LogInfo.t0_ns of the pass)
@@ -425,6 +462,8 @@ def _streaming(
 
             def add(y: Any, xc: Any, u: Any, an: Any = an, total: int = total) -> None:
                 an.add(y, xc, u)
+                if watch is not None and u is not None:
+                    watch.add(u)
                 if progress is not None:
                     progress(an.rows, total)
 

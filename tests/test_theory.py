@@ -5,7 +5,7 @@ from __future__ import annotations
 import re
 
 import numpy as np
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from confaudit.maths.closedloop import closed_loop
@@ -202,6 +202,7 @@ def test_replica_leak_time_bound() -> None:
 
 @settings(max_examples=30, deadline=None)
 @given(st.integers(0, 10**6))
+@example(144198)  # rho(Ac) = 0.99958: exponential, but slow within the horizon
 def test_verdict_agrees_with_controller_spectral_radius(seed: int) -> None:
     rng = np.random.default_rng(seed)
     p = Plant(
@@ -222,7 +223,9 @@ def test_verdict_agrees_with_controller_spectral_radius(seed: int) -> None:
     rho = r.controller_spectral_radius
     if rho < 1:
         assert r.verdict is Verdict.LEAKS
-        assert r.residual_ratio < 1e-6
+        # the controller error decays like rho^(2k): at the horizon of 5000 steps it is at
+        # most of that order (near the unit circle that is far from zero)
+        assert r.residual_ratio < max(1e-6, 10 * rho ** (2 * 5000))
     else:
         assert r.verdict in {Verdict.PARTIAL, Verdict.CONFIDENTIAL}
         assert r.attacker_error_trace > 0

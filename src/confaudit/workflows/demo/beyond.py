@@ -207,9 +207,11 @@ def run_beyond(
             facts.append(
                 Fact(
                     what,
-                    "measured error at rounding",
+                    # rounding, amplified along directions known only through several
+                    # samples of noise-free rows (docs/attackers.md, "Rows known exactly")
+                    "measured error near zero (relative < 1e-5)",
                     f"relative final error {num(rel, '.2g')}",
-                    rel is not None and rel < 1e-6,
+                    rel is not None and rel < 1e-5,
                 )
             )
         else:

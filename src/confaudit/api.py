@@ -24,7 +24,7 @@ import numpy.typing as npt
 
 from confaudit.audit.core import AuditOptions, AuditResult, audit
 from confaudit.audit.segmented import CannotAnswer
-from confaudit.errors import ModelError, RecordError
+from confaudit.errors import LogError, ModelError, RecordError
 from confaudit.logs.logdata import Clock, LogData, TopicField, parse_topic_field
 from confaudit.logs.schemas import Encoding
 from confaudit.logs.write import WriteResult
@@ -222,6 +222,13 @@ def audit_log(
     ModelError
         A malformed model, an estimator the model does not allow, an option out of range.
     """
+    for name, flag in (("keep_traces", keep_traces), ("whole_log", whole_log)):
+        if not isinstance(flag, bool):
+            raise ModelError(f"expected True or False, got {flag!r:.60}", parameter=name)
+    if not isinstance(min_active, int | float) or isinstance(min_active, bool):
+        raise ModelError(
+            f"must be a fraction in [0, 1], got {min_active!r:.60}", parameter="min_active"
+        )
     selection = Selection(
         measurement=_topics(measurement),
         controller_state=None if controller_state is None else parse_topic_field(controller_state),
@@ -369,7 +376,7 @@ def record(
     OutputError
         ``path`` exists (without ``force``) or cannot be written.
     """
-    if encoding not in get_args(EncodingName):
+    if not isinstance(encoding, str) or encoding not in get_args(EncodingName):
         raise RecordError(f"encoding: expected protobuf, ros2 or json, got {encoding!r}")
     return _record(
         _model(model)[0],
@@ -431,5 +438,9 @@ def _estimators(
 def _topics(measurement: str | Sequence[str] | None) -> tuple[TopicField, ...] | None:
     if measurement is None:
         return None
+    if not isinstance(measurement, str | list | tuple):
+        raise LogError(
+            f"expected TOPIC[:FIELD] or a list of them, got {type(measurement).__name__}"
+        )
     items = [measurement] if isinstance(measurement, str) else list(measurement)
     return tuple(parse_topic_field(t) for t in items) or None

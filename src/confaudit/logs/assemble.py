@@ -630,13 +630,24 @@ def grid_samples(
     return samples
 
 
+def _finite(v: float) -> bool:
+    try:
+        return math.isfinite(v)
+    except OverflowError:  # an integer beyond a float
+        return False
+
+
 def window(start: float | None, end: float | None, ts: float, samples: int) -> tuple[int, int]:
     """Grid points ``[lo, hi)`` of the time window ``[start, end]`` (seconds from ``t0``)."""
     for name, v in (("start", start), ("end", end)):
-        if v is not None and not math.isfinite(v):
-            raise LogError(f"must be a finite number of seconds, not {v}", parameter=name)
-    lo = 0 if start is None else max(0, math.ceil(start / ts - 1e-9))
-    hi = samples if end is None else min(samples, math.floor(end / ts + 1e-9) + 1)
+        real = isinstance(v, int | float) and not isinstance(v, bool)
+        if v is not None and not (real and _finite(v)):
+            raise LogError(f"must be a finite number of seconds, not {v!r}", parameter=name)
+    # a window edge beyond the grid (1e308 s) is the grid's edge: the division may be
+    # infinite, so it is clipped before it becomes an integer
+    lo = 0 if start is None else math.ceil(min(max(start / ts - 1e-9, 0.0), samples))
+    hi = samples if end is None else math.floor(min(max(end / ts + 1e-9, -1.0), samples)) + 1
+    hi = min(samples, hi)
     if hi <= lo:
         raise LogError(
             f"time window [{start}, {end}] s holds no samples (the log spans 0 to "

@@ -52,8 +52,10 @@ def parse_topic_field(text: str) -> TopicField:
     Raises
     ------
     LogError
-        For an empty topic or field.
+        For an empty topic or field, or anything but a string.
     """
+    if not isinstance(text, str):
+        raise LogError(f"expected TOPIC[:FIELD] as a string, got {type(text).__name__}")
     topic, sep, field = text.rpartition(":")
     if not sep:
         topic, field = text, ""

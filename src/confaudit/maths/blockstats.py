@@ -544,10 +544,11 @@ class TailFit:
         ee, xx = ee[ok], xx[ok]
         self.count += int(ee.shape[0])
         for j, (se, sx, sxx) in enumerate(self.sums):
+            # squares beyond a float are infinite sums, read as such by result()
             with np.errstate(over="ignore"):
                 es.add_array(se, np.ascontiguousarray(ee[:, j] * ee[:, j]))
-            es.add_array(sx, np.ascontiguousarray(xx[:, j]))
-            es.add_array(sxx, np.ascontiguousarray(xx[:, j] * xx[:, j]))
+                es.add_array(sx, np.ascontiguousarray(xx[:, j]))
+                es.add_array(sxx, np.ascontiguousarray(xx[:, j] * xx[:, j]))
 
     def result(self) -> F64Array:
         out = np.full(len(self.sums), np.nan)
@@ -556,9 +557,11 @@ class TailFit:
             return out
         for j, (se, sx, sxx) in enumerate(self.sums):
             mean = es.value(sx) / n
-            spread = es.value(sxx) - n * mean * mean
+            with np.errstate(over="ignore", invalid="ignore"):
+                spread = es.value(sxx) - n * mean * mean
             err = es.value(se)
-            if not spread > 1e-12 * es.value(sxx):  # constant: nothing to fit (rounding)
+            # constant, or a spread beyond a float: nothing to fit
+            if not (np.isfinite(spread) and spread > 1e-12 * es.value(sxx)):
                 continue
             out[j] = -np.inf if not np.isfinite(err) else 100.0 * (1.0 - np.sqrt(err / spread))
         return out

@@ -13,6 +13,7 @@ Controller-only models (no plant) can only be judged for the controller replica
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from enum import StrEnum
 from typing import Any, Literal, Protocol, get_args
@@ -83,14 +84,22 @@ class TheoryOptions:
             ("unit_circle_tol", 0.0, 0.5, True),
         ):
             v = getattr(self, key)
-            real = isinstance(v, int | float) and not isinstance(v, bool) and np.isfinite(v)
+            real = isinstance(v, int | float) and not isinstance(v, bool) and _finite(v)
             if not real or not ((lo <= v) if closed else (lo < v)) or not v < hi:
                 bounds = f"{'[' if closed else '('}{lo:g}, {hi:g})"
                 raise ModelError(f"must be in {bounds}, got {v!r}", parameter=key)
             object.__setattr__(self, key, float(v))
         check_horizon(self.horizon)
-        if self.backend not in get_args(riccati.Backend):
+        if not isinstance(self.backend, str) or self.backend not in get_args(riccati.Backend):
             raise ModelError(f"expected numba or numpy, got {self.backend!r}", parameter="backend")
+
+
+def _finite(v: float) -> bool:
+    """Whether a real number is finite (an integer beyond a float is not)."""
+    try:
+        return math.isfinite(v)
+    except OverflowError:
+        return False
 
 
 class AttackerView(Protocol):

@@ -69,7 +69,7 @@ class Selection:
 
     def __post_init__(self) -> None:
         clocks = get_args(Clock)
-        if self.clock not in clocks:
+        if not isinstance(self.clock, str) or self.clock not in clocks:
             raise LogError(
                 f"expected one of {', '.join(clocks)}, got {self.clock!r}", parameter="clock"
             )

@@ -17,7 +17,7 @@ from typing import Any
 
 import numpy as np
 
-from confaudit.errors import ConfauditError, ModelError, OutputError, RecordError
+from confaudit.errors import ConfauditError, LogError, ModelError, OutputError, RecordError
 
 #: Most samples one simulation may produce (also bounds a log's sample count).
 MAX_STEPS = 1 << 32
@@ -95,12 +95,40 @@ MAX_BAG_CHUNK_BYTES = 1 << 28
 #: recorded signals a few times to a few hundred times; a decompression bomb, a million).
 BAG_INFLATION = 1000
 BAG_INFLATION_FLOOR = 1 << 28
+#: Longest message definition (a schema's text, a bag connection's definition) parsed, in
+#: characters, and most declaration lines (fields and constants; for IDL every line that
+#: is no comment) in it. ``rosbags``' parser and type registration grow faster than
+#: linearly: 4,096 fields take about 1.3 s, 10,000 fields 15 s, 1 MB of fields over a
+#: minute; the largest standard ROS definitions, dependencies included, take a few kB.
+MAX_DEFINITION_CHARS = 256 << 10
+MAX_DEFINITION_LINES = 4096
 
 
 def bag_inflation_budget(file_bytes: int) -> int:
     """Bytes the compressed chunks of a ROS 1 bag of ``file_bytes`` may decompress to in
     all: ``max(BAG_INFLATION_FLOOR, BAG_INFLATION * file_bytes)``."""
     return max(BAG_INFLATION_FLOOR, BAG_INFLATION * file_bytes)
+
+
+def check_definition(text: str, what: str) -> None:
+    """Raise :class:`LogError` if the message definition ``text`` is beyond
+    :data:`MAX_DEFINITION_CHARS` or :data:`MAX_DEFINITION_LINES` (checked before any parser
+    sees it; the line count only once the length is within its bound)."""
+    if len(text) > MAX_DEFINITION_CHARS:
+        raise LogError(
+            f"{what}: a message definition of {len(text)} characters, more than the "
+            f"{MAX_DEFINITION_CHARS} of docs/commands.md (Limits)"
+        )
+    lines = sum(
+        1
+        for line in text.splitlines()
+        if (s := line.strip()) and not s.startswith(("#", "//", "=", "MSG:"))
+    )
+    if lines > MAX_DEFINITION_LINES:
+        raise LogError(
+            f"{what}: a message definition of {lines} declarations, more than the "
+            f"{MAX_DEFINITION_LINES} of docs/commands.md (Limits)"
+        )
 
 
 def _integer(value: Any) -> bool:

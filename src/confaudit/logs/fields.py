@@ -30,6 +30,7 @@ from google.protobuf.descriptor import FieldDescriptor
 from mcap.exceptions import McapError
 
 from confaudit.errors import LogError
+from confaudit.limits import check_definition
 
 #: Exceptions the library decoders raise on bad schemas or payloads (none is a bug of ours).
 DECODE_ERRORS: tuple[type[BaseException], ...] = (
@@ -230,6 +231,7 @@ def ros2_types(topic: str, schema_name: str, text: str) -> tuple[str, dict[str, 
     from rosbags.typesys import TypesysError
 
     name = _msg_name(schema_name)
+    check_definition(text, f"topic {topic}: schema {schema_name}")
     try:
         types = dict(_parsed(name, text))
     except (TypesysError, RecursionError, ValueError, KeyError, IndexError) as exc:

@@ -21,6 +21,7 @@ from typing import Any
 import numpy as np
 
 from confaudit.errors import LogError
+from confaudit.limits import check_definition
 from confaudit.logs import records as rec
 from confaudit.logs.bagtypes import BagConnection, BagKind, BagRead, is_log_time
 from confaudit.logs.fastpath import SCAN_OK, RecordTable
@@ -296,7 +297,15 @@ def to_scan(bag: BagRead) -> Scan:
     ids = {old: i for i, old in enumerate(sorted(bag.connections), start=1)}
     for old, cid in ids.items():
         c = bag.connections[old]
-        text, convert = types.schema(c)
+        try:  # before rosbags parses it (a huge definition takes minutes); ros2msg text
+            # is parsed later, by the field resolution, which checks it there
+            if c.definition_format != "ros2msg":
+                check_definition(c.definition, f"topic {c.topic}")
+        except LogError as exc:
+            scan.notes.append(f"{exc}: the topic is undecodable")
+            text, convert = "", None
+        else:
+            text, convert = types.schema(c)
         scan.schemas[cid] = rec.SchemaRecord(
             id=cid, name=_normal(c.msgtype), encoding="ros2msg", data=text.encode("utf-8")
         )

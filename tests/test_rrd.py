@@ -494,3 +494,37 @@ def test_lean_recording_of_a_million_samples_is_small(tmp_path, monkeypatch) -> 
     assert out.stat().st_size <= 60 * 2**20, out.stat().st_size
     entities, _ = read_back(out)
     assert entities["/log/y"].k[-1] == 10**6 - 1  # the whole log is there
+
+
+_THREADS = """
+import os, sys
+from pathlib import Path
+from confaudit import api
+from confaudit.outputs.rrd.write import write_rrd
+root = Path(sys.argv[1])
+api.record("three-tank-KS", root / "log.mcap", 200)
+r = api.audit_log(root / "log.mcap", "three-tank-KS", horizon=1000)
+counts = []
+for i in range(12):
+    write_rrd(r, root / f"{i}.rrd")
+    counts.append(len(os.listdir("/proc/self/task")))  # the OS threads, Rust's too
+print(*counts)
+"""
+
+
+@pytest.mark.skipif(not Path("/proc/self/task").is_dir(), reason="counts threads in /proc")
+def test_threads_do_not_grow_with_the_number_of_recordings(tmp_path: Path) -> None:
+    """``batch --rrd`` writes one recording per log in one process: each recording's
+    threads (its own and its blueprint's) end with it. Without the blueprint stream's
+    disconnect, two threads more per recording (24 after 12)."""
+    proc = subprocess.run(
+        [sys.executable, "-c", _THREADS, str(tmp_path)],
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    counts = [int(c) for c in proc.stdout.split()]
+    assert max(counts[2:]) <= counts[1], counts
+    for i in range(12):
+        assert RrdReader(tmp_path / f"{i}.rrd").blueprints(), i

@@ -268,7 +268,42 @@ def _finish(rec: Any, result: AuditResult) -> None:
         static=True,
         strict=True,
     )
-    rec.send_blueprint(blueprint(result))
+    send_blueprint(rec, blueprint(result))
+
+
+def send_blueprint(rec: Any, bp: Any) -> None:
+    """Send the blueprint ``bp`` to ``rec`` (as ``rec.send_blueprint``), its own stream
+    ended after.
+
+    The SDK builds a blueprint on a blueprint stream of its own with a memory sink (two
+    OS threads, a batcher and a sender) and never ends that stream: ``send_blueprint``
+    would leave both threads behind for every recording written (``batch --rrd``: two
+    per log). This is what ``rerun.send_blueprint`` does (``create_in_memory_blueprint``,
+    then the bindings' ``send_blueprint``) with the stream disconnected once its chunks
+    are sent; an SDK without these bindings takes its own path.
+    """
+    rr = rerun()
+    try:
+        import rerun_bindings as bindings
+
+        stream = rr.RecordingStream._from_native(
+            bindings.new_blueprint(
+                application_id=APPLICATION_ID,
+                make_default=False,
+                make_thread_default=False,
+                default_enabled=True,
+            )
+        )
+    except (ImportError, AttributeError, TypeError):
+        rec.send_blueprint(bp)
+        return
+    try:
+        stream.set_time("blueprint", sequence=0)
+        bp.to_blueprint()._log_to_stream(stream)
+        storage = stream.memory_recording()
+        bindings.send_blueprint(storage.storage, True, True, recording=rec.to_native())
+    finally:
+        stream.disconnect()
 
 
 def _series_of(result: AuditResult, e: Entity) -> Decimated:

@@ -72,3 +72,32 @@ def test_a_bag_with_a_huge_definition_is_read_within_a_second(
     assert "\n" not in str(info.value)
     ran = run_cli(["audit", bag, "--model", KS], [db3])
     assert ran.status == 2 and "characters, more than" in ran.line, ran.line
+
+
+def test_a_ros1_connection_with_a_huge_definition_is_undecodable_with_a_note(
+    tmp_path: Path,
+) -> None:
+    """A ROS 1 definition is parsed to convert its payloads: beyond the bound that topic
+    is undecodable (a note says why) and the others are read, within a second."""
+    import numpy as np
+    from rosbags.rosbag1 import Writer
+    from rosbags.typesys import Stores, get_typestore
+
+    ts = get_typestore(Stores.ROS1_NOETIC)
+    Arr = ts.types["std_msgs/msg/Float64MultiArray"]
+    Layout = ts.types["std_msgs/msg/MultiArrayLayout"]
+    path = tmp_path / "huge.bag"
+    with Writer(path) as w:
+        y = w.add_connection("/plant/y", Arr.__msgtype__, typestore=ts)
+        huge = w.add_connection("/huge", "pkg/msg/Huge", msgdef=HUGE, md5sum="0" * 32)
+        for k in range(200):
+            t = 1_000_000_000 + k * 100_000_000
+            msg = Arr(layout=Layout(dim=[], data_offset=0), data=np.array([k, -k], float))
+            w.write(y, t, ts.serialize_ros1(msg, Arr.__msgtype__))
+            w.write(huge, t, b"\x00" * 8)
+    read_log(path, sample_time=0.1)  # the readers' imports, outside the timing
+    start = time.monotonic()
+    d = read_log(path, sample_time=0.1)
+    assert time.monotonic() - start < 1.0, "the definition was parsed"
+    assert d.samples == 200 and np.array_equal(d.y[:, 0], np.arange(200.0))
+    assert any("characters, more than" in n and "/huge" in n for n in d.damage.notes), d.damage

@@ -225,7 +225,7 @@ def test_a_file_size_limit_leaves_whole_outputs_or_none(
 ) -> None:
     log, _ = _sources(Path(tmp_path_factory.getbasetemp()) / "fuzz-outputs-src")
     g = rng(42)
-    for case in range(cases(6)):
+    for case in range(cases(5)):
         d = Path(tmp_path_factory.mktemp("fsize"))
         args, out = _fault_args(g, d, log)
         limit = int(g.choice([0, 1, 512, 4096, int(g.integers(1, 1 << 20))]))

@@ -290,3 +290,105 @@ def test_streaming_and_memory_give_the_same_channels(
         int(kind == "gap"),
         int(kind == "gap"),
     )
+
+
+ULOG_SMALL = Path(__file__).parent.parent / "sample_logs" / "ulog" / "sample_log_small.ulg"
+
+
+def _dropout_limit(steps: np.ndarray) -> float:
+    """1.5 times the regular interval: the 90 % quantile of the intervals (the smallest that
+    nine tenths do not exceed), at least the median (numpy's quantile, not the code's)."""
+    q = float(np.quantile(steps, 0.9, method="inverted_cdf"))
+    return 1.5 * max(q, float(np.median(steps)))
+
+
+def test_a_channel_of_two_intervals_has_only_its_real_dropouts() -> None:
+    """PX4's ``actuator_controls_0`` alternates 2.5 and 5 ms: the long intervals are its
+    rhythm, not dropouts; only the logger's 164 ms gap is one, and under ``hold`` a grid
+    point without a value lies in that gap or outside the channel's messages."""
+    from pyulog import ULog
+
+    ts = 0.004888
+    log = read_log(
+        ULOG_SMALL,
+        measurement=[TopicField("sensor_combined", "gyro_rad[0]")],
+        actuator=TopicField("actuator_controls_0", "control[0]"),
+        sample_time=ts,
+    )
+    times = ULog(str(ULOG_SMALL)).get_dataset("actuator_controls_0").data["timestamp"]
+    t = times.astype(np.int64) * 1000
+    steps = np.diff(t)
+    steps = steps[steps > 0]
+    median = float(np.median(steps))
+    assert int(np.count_nonzero(steps > 1.5 * median)) > 700  # the median rule's "dropouts"
+    limit = _dropout_limit(steps)
+    gaps = steps[steps > limit]
+    assert gaps.size == 1 and gaps[0] > 0.1e9  # the logger's dropout
+    regular = steps[steps <= limit]
+    act = next(s for s in log.sources if s.role == "actuator")
+    assert act.dropouts == gaps.size
+    assert act.dropout_messages == max(round(float(gaps[0]) / float(regular.mean())) - 1, 1)
+    assert act.jitter_max_s == pytest.approx(float(np.max(np.abs(regular - median))) / 1e9)
+    assert log.u is not None
+    empty = np.flatnonzero(np.isnan(log.u[:, 0]))
+    assert act.missing_samples == empty.size
+    at = np.flatnonzero(np.diff(t) > limit)[0]  # the messages either side of the gap
+    g = log.t0_ns + empty * ts * 1e9
+    in_gap = (g > t[at]) & (g < t[at + 1])
+    assert np.all(in_gap | (g < t[0] + ts * 1e9 / 2) | (g > t[-1]))
+    assert np.count_nonzero(in_gap) >= 25  # the gap's 164 ms are 33 grid points
+
+
+def _bimodal(lost: range) -> list[int]:
+    """A channel whose intervals alternate 2.5 and 5 ms (with 0.1 ms of jitter), its
+    messages ``lost`` removed."""
+    rng = np.random.default_rng(7)
+    out, t = [], T0 + MS // 2
+    for i in range(1300):
+        out.append(t)
+        t += round((2.5 if i % 2 else 5.0) * MS + rng.uniform(-0.1, 0.1) * MS)
+    return [v for i, v in enumerate(out) if i not in lost]
+
+
+@pytest.mark.parametrize("rule", ["hold", "nearest"])
+def test_a_true_dropout_of_a_channel_of_two_intervals_is_found(rule: str) -> None:
+    """Three messages lost from the alternating channel: one dropout, lacking three
+    messages, and the grid points inside it missing; the other long intervals are none."""
+    act = _bimodal(range(600, 603))
+    times = {"/imu": [T0 + 4 * MS * k for k in range(1200)], "/setpoint": [T0], "/motor": act}
+    log = read_log_bytes(write_log(times), align=rule, **CHANNELS)  # type: ignore[arg-type]
+    motor = log.sources[2]
+    steps = np.diff(np.array(act))
+    limit = _dropout_limit(steps)
+    assert int(np.count_nonzero(steps > limit)) == 1
+    want = rate_stats(act)
+    assert (motor.dropouts, motor.dropout_messages) == (1, 3)
+    assert (want["dropouts"], want["dropout_messages"]) == (1, 3)
+    assert motor.period_s == pytest.approx(want["period_s"], rel=1e-12)
+    assert log.u is not None
+    ref = hold if rule == "hold" else nearest
+    taken = ref(act, T0, 4 * MS, 1200)
+    assert _taken(log.u[:, 0]) == taken
+    a, b = act[599], act[600]  # either side of the dropout
+    empty = [k for k, v in enumerate(taken) if v < 0]
+    assert empty and all(a < T0 + k * 4 * MS < b for k in empty)
+    assert motor.missing_samples == len(empty)
+
+
+def test_a_pass_counts_the_same_timing_as_memory() -> None:
+    """:class:`ChannelPass` over blocks (across its batches) gives :func:`grid.timing`."""
+    from confaudit.logs import grid
+    from confaudit.logs.streamgrid import RATE_BATCH, ChannelPass
+
+    rng = np.random.default_rng(11)
+    steps = np.where(np.arange(3 * RATE_BATCH) % 2, 2_500_000, 5_000_000)
+    steps = steps + 1000 * rng.integers(-50, 50, steps.size)  # microsecond jitter
+    steps[[1000, 90_000, 150_000]] = [20_000_000, 40_000_000, 11_000_000]
+    t = (T0 + np.cumsum(steps)).astype(np.int64)
+    seen = ChannelPass(T0, 4e6, 10, 0, 10, "hold")
+    for block in np.array_split(t, 37):
+        seen.add(block)
+    want = grid.timing(t)
+    assert seen.timing() == want
+    # round(interval / 3.75 ms) - 1 each: the mean interval of the alternating rhythm
+    assert (want.dropouts, want.dropout_messages) == (3, 4 + 10 + 2)

@@ -469,7 +469,7 @@ class Fitter:
             how: Alignment = "grid"
             duplicates, unused, outside, off_grid = p.duplicates, 0, p.outside, p.off_grid
         else:
-            a = grid.align(s.times, self.t0, ts_ns, self.samples, self.rule, t.period_ns)
+            a = grid.align(s.times, self.t0, ts_ns, self.samples, self.rule, t.period_ns, t.gap_ns)
             rows, own, how = a.rows, a.own, self.rule
             same = t.period_ns is not None and abs(t.period_ns - ts_ns) <= SAME_RATE * ts_ns
             duplicates, unused, outside = 0, a.unused, a.outside

@@ -6,6 +6,7 @@ order when several do), and which grid points are left without a usable value.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Literal
 
@@ -150,8 +151,14 @@ def missing_ranges(usable: BoolArray) -> list[tuple[int, int]]:
 AlignRule = Literal["hold", "nearest"]
 ALIGN_RULES: tuple[AlignRule, ...] = ("hold", "nearest")
 #: An interval between two consecutive messages of a channel longer than this many of the
-#: channel's own periods is a dropout: at least one message is missing there.
+#: channel's regular intervals (:data:`DROPOUT_QUANTILE`) is a dropout: at least one
+#: message is missing there.
 DROPOUT_FACTOR = 1.5
+#: The channel's regular interval for the dropout test: the smallest interval that at
+#: least this fraction of its intervals do not exceed. A channel whose regular intervals
+#: take a few values (PX4 alternates 2.5 and 5 ms) has no dropout at each long one; the
+#: dropouts of a channel are seen while they are at most a tenth of its intervals.
+DROPOUT_QUANTILE = (9, 10)
 
 
 @dataclass(frozen=True)
@@ -167,9 +174,14 @@ class Timing:
         Root mean square and largest absolute deviation of the intervals that are not
         dropouts from ``period_ns``.
     dropouts
-        Intervals longer than :data:`DROPOUT_FACTOR` periods.
+        Intervals longer than ``gap_ns``.
     dropout_messages
-        Messages the dropouts lack: ``round(interval / period) - 1`` each, at least 1.
+        Messages the dropouts lack: ``round(interval / M) - 1`` each, at least 1, ``M`` the
+        mean of the intervals that are no dropouts.
+    gap_ns
+        The longest interval that is no dropout: :data:`DROPOUT_FACTOR` times the regular
+        interval (the :data:`DROPOUT_QUANTILE` quantile of the intervals, at least the
+        median); infinite without an interval.
     """
 
     period_ns: float | None
@@ -177,6 +189,7 @@ class Timing:
     jitter_max_ns: float
     dropouts: int
     dropout_messages: int
+    gap_ns: float = math.inf
 
 
 def median_spacing_ns(times: I64Array) -> float | None:
@@ -206,11 +219,19 @@ def timing_of_spacings(values: I64Array, counts: I64Array) -> Timing:
     lo = int(values[int(np.searchsorted(cum, (n - 1) // 2, side="right"))])
     hi = int(values[int(np.searchsorted(cum, n // 2, side="right"))])
     period = (lo + hi) / 2  # the median: the middle interval, or the mean of the two
+    num, den = DROPOUT_QUANTILE
+    at = -(-num * n // den) - 1  # the ceil(q n)-th interval, in integers: exact in a pass
+    regular = max(period, float(values[int(np.searchsorted(cum, at, side="right"))]))
+    limit = DROPOUT_FACTOR * regular
     v = values.astype(np.float64)
-    gap = v > DROPOUT_FACTOR * period
+    gap = v > limit
     dev = v[~gap] - period
     weight = counts[~gap].astype(np.float64)
-    lacking = np.maximum(np.rint(v[gap] / period) - 1, 1) * counts[gap]
+    # the mean regular interval, in integers (exact): a dropout lacks as many messages as
+    # fit into it at the channel's own rhythm, also where its intervals take a few values
+    size = sum(a * b for a, b in zip(values[~gap].tolist(), counts[~gap].tolist(), strict=True))
+    mean = size / int(counts[~gap].sum())
+    lacking = np.maximum(np.rint(v[gap] / mean) - 1, 1) * counts[gap]
     normal = float(weight.sum())
     return Timing(
         period_ns=period,
@@ -218,6 +239,7 @@ def timing_of_spacings(values: I64Array, counts: I64Array) -> Timing:
         jitter_max_ns=float(np.max(np.abs(dev))) if dev.size else 0.0,
         dropouts=int(counts[gap].sum()),
         dropout_messages=int(lacking.sum()),
+        gap_ns=limit,
     )
 
 
@@ -260,6 +282,7 @@ def align(
     samples: int,
     rule: AlignRule,
     period_ns: float | None,
+    gap_ns: float | None = None,
 ) -> Alignment:
     """Bring a channel with message times ``times`` (file order) onto the grid
     ``t0 + k Ts``, ``0 <= k < samples``, by ``rule`` (docs/log-layout.md, "Channels at
@@ -267,8 +290,9 @@ def align(
 
     ``hold`` (zero-order hold): grid point ``k`` takes the latest message whose rounded grid
     index ``round((t - t0)/Ts)`` is at most ``k`` (of several on one point the last), until
-    the channel's next message; across a dropout (an interval beyond
-    :data:`DROPOUT_FACTOR` periods ``P``) and after the last message a value is held only
+    the channel's next message; across a dropout (an interval beyond ``gap_ns``,
+    :attr:`Timing.gap_ns`; default :data:`DROPOUT_FACTOR` periods) and after the last
+    message a value is held only
     on grid points less than ``P`` after its own, the rest are missing. ``nearest``: grid
     point ``k`` takes the message nearest in time (the earlier on a tie); within half a
     sample of the grid point always, farther only when the interval around the grid point
@@ -276,6 +300,7 @@ def align(
     ``[t0 - Ts/2, t0 + (samples - 1/2) Ts)`` are left out (counted in ``outside``).
     """
     period = float(ts_ns if period_ns is None else period_ns)
+    limit = DROPOUT_FACTOR * period if gap_ns is None else float(gap_ns)
     k_all = grid_index(times, t0, ts_ns)
     rel_all = relative(times, t0)
     off_grid = int(np.count_nonzero(np.abs(rel_all - k_all * ts_ns) > ts_ns / 4))
@@ -299,7 +324,7 @@ def align(
     rows = np.full(samples, -1, np.int64)
     own = np.zeros(samples, bool)
     if order.size:
-        gap_after = np.concatenate((np.diff(t) > DROPOUT_FACTOR * period, [True]))
+        gap_after = np.concatenate((np.diff(t) > limit, [True]))
         if rule == "hold":
             i = np.searchsorted(k, points, side="right") - 1
             has = i >= 0

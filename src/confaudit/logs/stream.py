@@ -765,7 +765,7 @@ class LogStream:
             seen = self.passes[j]
             t = seen.timing()
             period = ts_ns if t.period_ns is None else t.period_ns
-            if j and on_plan and not seen.placement_holds(rule, p.duplicates, period):
+            if j and on_plan and not seen.placement_holds(rule, p.duplicates, period, t.gap_ns):
                 raise NotStreamable(f"{r.tf.topic} is brought onto the grid by its rule")
             same = t.period_ns is not None and abs(t.period_ns - ts_ns) <= SAME_RATE * ts_ns
             source_info = SourceInfo(

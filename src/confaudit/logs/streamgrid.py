@@ -591,16 +591,19 @@ class ChannelPass:
         self.flush()
         return self.hi - self.lo - self.in_window
 
-    def placement_holds(self, rule: grid.AlignRule, duplicates: int, period: float) -> bool:
+    def placement_holds(
+        self, rule: grid.AlignRule, duplicates: int, period: float, gap: float
+    ) -> bool:
         """Whether ``rule`` gives every grid point the message the placement gave it (the
         first of its own, none where it has none): no duplicates, no message half a sample
-        off, and no empty grid point that the rule would fill."""
+        off, and no empty grid point that the rule would fill (``period`` and ``gap``: the
+        channel's :attr:`.grid.Timing.period_ns` and :attr:`.grid.Timing.gap_ns`)."""
         self.flush()
         if duplicates or self.prev_k is None or self.first is None:
             return not duplicates
         ts = self.ts_ns
         gaps = math.isfinite(self.min_interval)
-        normal = gaps and self.min_interval <= grid.DROPOUT_FACTOR * period
+        normal = gaps and self.min_interval <= gap
         tail = self.prev_k < self.samples - 1
         if rule == "hold":
             return not (normal or ((gaps or tail) and ts < period))

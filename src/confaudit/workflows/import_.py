@@ -346,7 +346,8 @@ def select_timed(
                     "an earlier one: the first kept"
                 )
         else:
-            fitted = grid.align(t, t0, ts_ns, samples, align, grid.timing(t).period_ns)
+            rate = grid.timing(t)
+            fitted = grid.align(t, t0, ts_ns, samples, align, rate.period_ns, rate.gap_ns)
             rows_of[i] = fitted.rows
             if fitted.outside:
                 notes.append(

@@ -70,6 +70,12 @@ def log(tmp_path_factory: pytest.TempPathFactory) -> Path:
         ({"estimators": 3}, ModelError, "estimators: expected names"),
         ({"sample_time": 1e-12}, LogError, "sample_time: 1e-12 s does not fit"),
         ({"sensors": ","}, ModelError, "sensors: an empty item"),
+        ({"align": "linear"}, LogError, "align: expected one of hold, nearest, got 'linear'"),
+        ({"grid": ""}, LogError, "'' is not TOPIC"),
+        ({"grid": "/plant/y:"}, LogError, "'/plant/y:' is not TOPIC"),
+        ({"grid": 5}, LogError, "grid: expected TOPIC"),
+        ({"actuator": ["/plant/u"]}, LogError, "actuator: expected TOPIC"),
+        ({"grid": "/nowhere"}, LogError, "/nowhere"),
     ],
 )
 def test_audit_log_refuses_what_the_command_line_refuses(
@@ -77,6 +83,17 @@ def test_audit_log_refuses_what_the_command_line_refuses(
 ) -> None:
     with pytest.raises(error, match=match):
         api.audit_log(log, KS, **kwargs)
+
+
+def test_audit_log_takes_the_grid_and_the_alignment(log: Path) -> None:
+    """``grid=`` and ``align=`` reach the reader, as ``--grid`` and ``--align`` do."""
+    got = api.audit_log(log, KS, grid="/plant/u", align="nearest").to_json()["sources"]
+    assert [(s["topic"], s["alignment"]) for s in got] == [
+        ("/plant/y", "nearest"),
+        ("/controller/xc", "nearest"),
+        ("/plant/u", "grid"),
+    ]
+    assert all(s["missing_samples"] == 0 for s in got)
 
 
 @pytest.mark.parametrize(

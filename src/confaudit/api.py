@@ -24,7 +24,8 @@ import numpy.typing as npt
 
 from confaudit.audit.core import AuditOptions, AuditResult, audit
 from confaudit.audit.segmented import CannotAnswer
-from confaudit.errors import ModelError, RecordError
+from confaudit.errors import LogError, ModelError, RecordError
+from confaudit.logs.grid import AlignRule
 from confaudit.logs.logdata import Clock, LogData, TopicField, parse_topic_field
 from confaudit.logs.schemas import Encoding
 from confaudit.logs.write import WriteResult
@@ -148,6 +149,8 @@ def audit_log(
     end: float | None = None,
     sample_time: float | None = None,
     clock: Clock = "log",
+    grid: str | None = None,
+    align: AlignRule = "hold",
     estimators: Sequence[EstimatorName] | str | None = None,
     sensors: str | Sequence[int] | None = None,
     actuators: str | Sequence[int] | None = None,
@@ -188,6 +191,12 @@ def audit_log(
     clock
         ``"log"``, ``"publish"`` or ``"header"``: which time of each message places it on
         the sample grid (``--time``).
+    grid
+        ``TOPIC[:FIELD]`` whose message times make the sample grid (``--grid``; default
+        the first measurement topic).
+    align
+        ``"hold"`` or ``"nearest"``: how the other channels are brought onto the grid
+        (``--align``; docs/log-layout.md, "Channels at different rates").
     estimators
         A subset of ``"kalman"``, ``"observer"``, ``"replica"`` (a list, or one string
         ``"kalman,observer"``); default every one the model allows.
@@ -224,12 +233,14 @@ def audit_log(
     """
     selection = Selection(
         measurement=_topics(measurement),
-        controller_state=None if controller_state is None else parse_topic_field(controller_state),
-        actuator=None if actuator is None else parse_topic_field(actuator),
+        controller_state=_topic(controller_state, "controller_state"),
+        actuator=_topic(actuator, "actuator"),
         start=start,
         end=end,
         sample_time=sample_time,
         clock=clock,
+        grid=_topic(grid, "grid"),
+        align=align,
     )
     options = AuditOptions(
         theory=_theory_options(epsilon, min_residual, unit_circle_tol, horizon, backend),
@@ -426,6 +437,15 @@ def _estimators(
     names: Sequence[EstimatorName] | str | None,
 ) -> tuple[EstimatorName, ...] | None:
     return parse_estimators(names)
+
+
+def _topic(value: str | None, parameter: str) -> TopicField | None:
+    """``TOPIC[:FIELD]`` parsed as the command line parses it (``None`` stays ``None``)."""
+    if value is None:
+        return None
+    if not isinstance(value, str):
+        raise LogError(f"expected TOPIC[:FIELD], got {value!r}", parameter=parameter)
+    return parse_topic_field(value)
 
 
 def _topics(measurement: str | Sequence[str] | None) -> tuple[TopicField, ...] | None:

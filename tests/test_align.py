@@ -392,3 +392,85 @@ def test_a_pass_counts_the_same_timing_as_memory() -> None:
     assert seen.timing() == want
     # round(interval / 3.75 ms) - 1 each: the mean interval of the alternating rhythm
     assert (want.dropouts, want.dropout_messages) == (3, 4 + 10 + 2)
+
+
+ROLL_MODEL = """\
+name = "roll-rate toy loop"
+sample_time = 0.004888
+
+[plant]
+A = [[0.95]]
+B = [[0.05]]
+C = [[1.0]]
+Sigma_w = [[0.01]]
+Sigma_v = [[0.01]]
+
+[controller]
+K = [[0.5]]
+L = [[0.3]]
+"""
+
+
+def test_summary_and_report_give_each_channel_its_rate(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """Three PX4 topics at 205, 51 and 404 Hz: one summary line and one report row per
+    channel, with the figures of the JSON's ``sources``."""
+    model = tmp_path / "roll.toml"
+    model.write_text(ROLL_MODEL)
+    out, report = tmp_path / "a.json", tmp_path / "r.md"
+    args = ["audit", str(ULOG_SMALL), "--measurement", "sensor_combined:gyro_rad[0]"]
+    args += ["--actuator", "actuator_controls_0:control[0]", "--model", str(model)]
+    args += ["--controller-state", "vehicle_rates_setpoint:roll", "--sample-time", "0.004888"]
+    status, text, _ = _run([*args, "--json", str(out), "--report", str(report)], capsys)
+    assert status == 0
+    sources = json.loads(out.read_text())["sources"]
+    lines = [v for v in text.splitlines() if v.startswith("  channel ")]
+    rows = [v for v in report.read_text().splitlines() if v.startswith("| `")]
+    assert len(lines) == len(sources) == 3
+    for s, line in zip(sources, lines, strict=True):
+        name = f"{s['topic']}:{s['field']}"
+        role = s["role"].replace("_", " ")
+        rate = f"{s['rate_hz']:.4g} Hz (period {s['period_s']:.3g} s)"
+        lacking = f"{s['dropouts']} dropout ({s['dropout_messages']} messages lacking)"
+        assert line == (
+            f"  channel {name} ({role}, {s['alignment']}): {rate}, jitter "
+            f"{s['jitter_rms_s']:.3g} s rms, {s['jitter_max_s']:.3g} s at most, {lacking}, "
+            f"{s['missing_samples']} grid points without a value"
+        )
+        row = next(r for r in rows if r.startswith(f"| `{name}` |"))
+        cells = [c.strip() for c in row.strip("|").split("|")]
+        assert cells[1:] == [
+            role,
+            s["alignment"],
+            rate,
+            f"{s['jitter_rms_s']:.3g} s rms, {s['jitter_max_s']:.3g} s max",
+            lacking,
+            str(s["missing_samples"]),
+        ]
+    # the faster actuator's regular long intervals are no dropouts: one, the logger's
+    assert [s["dropouts"] for s in sources] == [1, 1, 1]
+
+
+@pytest.mark.parametrize("kind", ["plain", "gap"])
+def test_a_log_at_one_rate_says_nothing_new(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], kind: str
+) -> None:
+    """Three topics at 100 Hz: nothing new in the summary and the report, unless the
+    actuator lost a message (a dropout): then a line and a row per channel."""
+    model = tmp_path / "m.toml"
+    model.write_text(ROLL_MODEL.replace("0.004888", "0.01"))
+    log, report = tmp_path / "log.mcap", tmp_path / "r.md"
+    log.write_bytes(write_log(_same_rate(kind)))
+    args = ["audit", str(log), "--model", str(model), "--measurement", "/imu:data"]
+    args += ["--controller-state", "/setpoint:data", "--actuator", "/motor:data"]
+    status, text, _ = _run([*args, "--report", str(report)], capsys)
+    assert status == 0
+    lines = [v for v in text.splitlines() if v.startswith("  channel ")]
+    table = "Each channel at its own rate" in report.read_text()
+    if kind == "plain":
+        assert not lines and not table
+    else:
+        assert len(lines) == 3 and table
+        assert lines[2].startswith("  channel /motor:data (actuator, hold): 100 Hz")
+        assert lines[2].endswith("1 dropout (1 message lacking), 1 grid point without a value")

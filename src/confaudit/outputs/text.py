@@ -22,6 +22,7 @@ from confaudit.maths.theory import verdict_label as verdict_label
 from confaudit.model.channels import channel_names
 from confaudit.outputs._format import count, num
 from confaudit.outputs.attacker_text import attacker_line, stronger_lines
+from confaudit.outputs.channels_text import channel_lines
 from confaudit.outputs.segments_text import segments_lines
 
 if TYPE_CHECKING:
@@ -270,6 +271,7 @@ def audit_summary(result: AuditResult) -> str:
         off = f"{count(d.off_grid_messages, 'message')} more than Ts/4 off their grid point"
         parts = ([dropped] if d.dropped_messages else []) + ([off] if d.off_grid_messages else [])
         lines.append(f"  messages: {'; '.join(parts)}")
+    lines += channel_lines(log.sources, log.sample_time)
     for name, f in a.estimators.items():
         s = f.summary
         if f.diverged:

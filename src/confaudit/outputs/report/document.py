@@ -33,6 +33,7 @@ from confaudit.model.channels import channel_names
 from confaudit.outputs._format import num
 from confaudit.outputs._series import ROUNDING
 from confaudit.outputs.attacker_text import attacker_line
+from confaudit.outputs.channels_text import channel_rows
 from confaudit.outputs.report.attacker import ATTACKER_ASSUMPTION_TEXT, attacker_model_blocks
 from confaudit.outputs.report.render import (
     Block,
@@ -478,7 +479,21 @@ def _about(result: AuditResult) -> list[Block]:
         rows.append(
             ("clock", f"{j.clock} time; jitter {j.rms_s:.3g} s rms, {j.max_s:.3g} s at most")
         )
-    return [Heading(2, "About this audit"), Table(("item", "value"), tuple(rows))]
+    out: list[Block] = [Heading(2, "About this audit"), Table(("item", "value"), tuple(rows))]
+    channels = channel_rows(log.sources, log.sample_time)
+    if channels:
+        out += [
+            Para(
+                "Each channel at its own rate (the median interval between its messages), "
+                "brought onto the grid by its rule; a dropout (an interval longer than 1.5 "
+                "times its regular one) leaves its grid points without a value, never bridged:"
+            ),
+            Table(
+                ("channel", "role", "onto the grid", "rate", "jitter", "dropouts", "missing"),
+                tuple(channels),
+            ),
+        ]
+    return out
 
 
 def _components(s: SourceInfo) -> str:

@@ -229,8 +229,12 @@ def timing_of_spacings(values: I64Array, counts: I64Array) -> Timing:
     weight = counts[~gap].astype(np.float64)
     # the mean regular interval, in integers (exact): a dropout lacks as many messages as
     # fit into it at the channel's own rhythm, also where its intervals take a few values
-    size = sum(a * b for a, b in zip(values[~gap].tolist(), counts[~gap].tolist(), strict=True))
-    mean = size / int(counts[~gap].sum())
+    kept, times = values[~gap], counts[~gap]
+    if float(kept[-1]) * float(times.sum()) < 2.0**62:
+        size = int(np.dot(kept, times))  # int64 without overflow
+    else:
+        size = sum(a * b for a, b in zip(kept.tolist(), times.tolist(), strict=True))
+    mean = size / int(times.sum())
     lacking = np.maximum(np.rint(v[gap] / mean) - 1, 1) * counts[gap]
     normal = float(weight.sum())
     return Timing(
@@ -291,9 +295,9 @@ def align(
     ``hold`` (zero-order hold): grid point ``k`` takes the latest message whose rounded grid
     index ``round((t - t0)/Ts)`` is at most ``k`` (of several on one point the last), until
     the channel's next message; across a dropout (an interval beyond ``gap_ns``,
-    :attr:`Timing.gap_ns`; default :data:`DROPOUT_FACTOR` periods) and after the last
-    message a value is held only
-    on grid points less than ``P`` after its own, the rest are missing. ``nearest``: grid
+    :attr:`Timing.gap_ns`; default :data:`DROPOUT_FACTOR` periods ``P``) and after the last
+    message a value is held only on grid points less than ``P`` after its own, the rest
+    are missing. ``nearest``: grid
     point ``k`` takes the message nearest in time (the earlier on a tie); within half a
     sample of the grid point always, farther only when the interval around the grid point
     is not a dropout or the message is less than ``P/2`` away. Messages outside

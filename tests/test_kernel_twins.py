@@ -74,6 +74,9 @@ def test_the_twinned_kernels_are_the_hot_ones() -> None:
         "confaudit._exactsum.add_array",
         "confaudit.maths.blockstats.error_rows",
         "confaudit.logs._place_kernels.place_block",
+        "confaudit.maths._tap_kernels._householder_row",
+        "confaudit.maths._tap_kernels.pre_array",
+        "confaudit.maths._tap_kernels.window_step",
     } <= twinned
 
 
@@ -257,6 +260,125 @@ def test_riccati_steps(seed: int) -> None:
             kern.joseph_factors(Az, Cz, R, K, AS, CS, F, FS, KR)
             got.append(kern.joseph_update(Q, F, FS, K, KR, S, new))
             got.extend(a.tobytes() for a in (S, AS, CS, Sy, Lc, K, F, FS, KR, new))
+        return got
+
+    twin, source = both(run)
+    assert twin == source
+
+
+def _bits(a: Any) -> Any:
+    """The bits of ``a``, every NaN as one: which NaN a product or sum of two NaNs keeps
+    is the compiler's choice of operand order, the same computation in every other bit."""
+    if a is None or isinstance(a, int | np.integer):
+        return a
+    f = np.array(a, dtype=np.float64)
+    return np.where(np.isnan(f), np.nan, f).tobytes()
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_tapped_step_parts(seed: int) -> None:
+    from confaudit.maths import _tap_kernels as kern
+
+    rng = np.random.default_rng(seed)
+    n, q, r = 3 + seed % 3, 1 + seed % 3, 2 + seed % 2
+    cols = n + r
+    sy = kern.TapSystem(
+        A=rng.normal(size=(n, n)),
+        L_xi=rng.normal(size=(n, r)),
+        H=rng.normal(size=(q, n)),
+        L_v=rng.normal(size=(q, r)),
+        scale=np.ones(q),
+        gain0=rng.normal(size=(n, q)),
+    )
+    U = awkward(rng, (n, n)) if seed % 2 else rng.normal(size=(n, n))
+    V0, G0 = awkward(rng, (2, n, n)), rng.normal(size=(2, n, n))
+    P = rng.normal(size=(n, n))
+    rows = q + 3 * n
+
+    def run() -> list[Any]:
+        M = np.full((rows, cols), 7.0)
+        v = np.full(cols, 3.0)
+        got: list[Any] = []
+        kern.pre_array(sy, U, True, M)
+        got.append(_bits(M))
+        if seed == 3:
+            M[q + 1, :] = -0.0  # a zero row: no reflection
+            M[q + 2, 2:] = 0.0  # nothing right of the pivot: vv == 0 or a sign flip
+        for i, c in [(0, 0), (q, 1), (q + 1, 2), (q + 2, 3), (rows - 1, cols - 1), (1, cols)]:
+            got.append(_bits(kern._householder_row(M, i, c, i + 1, rows, v)))
+            got.extend((_bits(M), _bits(v)))
+        own = kern._householder_row(M, q + n, 0, 0, rows, v)  # its own row in the range
+        got.extend((_bits(own), _bits(M)))
+        for c, add in [(0, False), (2, True), (cols, False), (1, True)]:
+            out = np.full((n, n), 0.5)
+            kern.gram(M, q, n, c, out, add)
+            got.append(_bits(out))
+        Pp, Un = np.zeros((n, n)), np.zeros((n, n))
+        for c in (0, cols - n + 1, cols):
+            kern.next_factor(M, q, c, Un, P, Pp)
+            got.extend((_bits(Un), _bits(Pp)))
+        V, G = V0.copy(), G0.copy()
+        for first, c, close in [(0, 1, False), (1, 1, False), (0, 0, True), (2, 3, True)]:
+            Ps, W = np.full((n, n), 9.0), np.full((n, cols), 9.0)
+            kern.window_step(V, G, seed % 2, M, q + 2 * n, first, c, close, Ps, W)
+            got.extend(_bits(a) for a in (V, G, Ps, W))
+        return got
+
+    twin, source = both(run)
+    assert twin == source
+
+
+@pytest.mark.parametrize(
+    ("which", "sensors", "actuators", "estimate", "lag"),
+    [
+        ("KS", (0, 1), (), "predictor", 0),
+        ("KU", (0,), (1,), "filter", 0),
+        ("KI", (1,), (0, 1), "smoother", 7),  # noise-free actuator rows: eliminated
+        ("KS", (), (0, 1), "smoother", 3),
+    ],
+)
+def test_tapped_recursions(
+    request: pytest.FixtureRequest,
+    which: str,
+    sensors: tuple[int, ...],
+    actuators: tuple[int, ...],
+    estimate: str,
+    lag: int,
+) -> None:
+    from confaudit.maths.access import Access, Estimate, tap_model
+    from confaudit.maths.closedloop import closed_loop
+    from confaudit.maths.estimators.tapped import run_tapped
+    from confaudit.maths.simulate import simulate
+    from confaudit.maths.taprecursion import tap_recursion
+
+    model = request.getfixturevalue(f"model_{which.lower()}")
+    access = Access(sensors, actuators, Estimate(estimate), lag)
+    tm = tap_model(model, closed_loop(model), access)
+    b = simulate(model, 200, 5)
+    y, u = np.array(b.y), np.array(b.u)
+    y[100:104] = u[100:104] = np.nan
+
+    def run() -> list[Any]:
+        seq = tap_recursion(
+            tm, 150, lag=lag, smooth_steps=60 if lag else None, store_diag=True, rtol=0.0
+        )
+        got = [seq.converged_at]
+        got.extend(
+            _bits(a)
+            for a in (
+                seq.predictor,
+                seq.filter,
+                seq.smoother,
+                seq.predictor_diag,
+                seq.filter_diag,
+                seq.smoother_diag,
+                seq.final_predictor,
+                seq.final_filter,
+                seq.final_smoother,
+            )
+        )
+        r = run_tapped(model, access, y, u)
+        got.extend(_bits(a) for a in (r.xc_hat, r.sigma_c_diag, r.nis, r.nis_dof))
         return got
 
     twin, source = both(run)

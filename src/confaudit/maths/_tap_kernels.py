@@ -37,6 +37,8 @@ the numpy twin (the same algorithm, the same parts) the tests hold these kernels
 
 from __future__ import annotations
 
+import functools
+import math
 from typing import NamedTuple
 
 import numpy as np
@@ -499,3 +501,140 @@ def tap_recursion(
         next_factor(M, q, c, U, P, Pprev)
         t += 1
     return conv, last, smoothed
+
+
+# --- twins: each ``acc += a * b`` of a loop above as one whole-array operation per term,
+# in the same order of the summed index (the same roundings), or as Python floats.
+
+
+def _sum_of_products(start: FloatArray, left: FloatArray, right: FloatArray) -> FloatArray:
+    """``start[..., i, j] + left[..., i, 0] * right[..., 0, j] + ...``, added left to
+    right (``acc += left[i, l] * right[l, j]`` over ``l``)."""
+    acc = start
+    for l in range(left.shape[-1]):
+        acc = acc + left[..., :, l, None] * right[..., None, l, :]
+    return acc
+
+
+def _lower_gram(X: FloatArray, start: FloatArray) -> FloatArray:
+    """``start[i, j] + X[i, 0] X[j, 0] + X[i, 1] X[j, 1] + ...`` (the kernels' ``i >= j``
+    order of the factors; only the lower triangle is read)."""
+    return _sum_of_products(start, X, X.T)
+
+
+@functools.cache
+def _lower_indices(n: int) -> tuple[IntArray, IntArray, IntArray, IntArray]:
+    """Rows and columns of the lower triangle of ``n x n``, then of its strict part."""
+    il, jl = np.tril_indices(n)
+    io, jo = np.tril_indices(n, -1)
+    return il, jl, io, jo
+
+
+def _write_symmetric(out: FloatArray, acc: FloatArray, add: bool) -> None:
+    """``out[i, j] (+)= acc[i, j]`` and ``out[j, i] (+)= acc[i, j]`` for ``i >= j``."""
+    il, jl, io, jo = _lower_indices(acc.shape[0])
+    v = acc[il, jl]
+    if add:
+        out[il, jl] += v
+        out[jo, io] += acc[io, jo]
+    else:
+        out[il, jl] = v
+        out[jl, il] = v
+
+
+def _sum_of_squares(values: list[float]) -> float:
+    acc = 0.0
+    for x in values:
+        acc += x * x
+    return acc
+
+
+@_householder_row.twin
+def _householder_row_twin(
+    M: FloatArray, i: int, c: int, first: int, last: int, v: FloatArray
+) -> float:
+    cols = M.shape[1]
+    row = M[i, c:].tolist()
+    alpha = math.sqrt(_sum_of_squares(row))  # a sum of squares: never below zero
+    if alpha == 0.0:
+        return 0.0
+    x0 = row[0] if row else 0.0
+    s = -alpha if x0 >= 0.0 else alpha
+    v[c:] = M[i, c:]
+    v[c] = x0 - s
+    vv = _sum_of_squares(v[c:].tolist())
+    if vv == 0.0:
+        return s
+    beta = 2.0 / vv
+    rows = np.array([r for r in range(first, last) if r != i], dtype=np.int64)
+    if rows.shape[0] and c < cols:
+        block = M[rows, c:]
+        w = v[c:cols]
+        dot = _sum_of_products(np.zeros((rows.shape[0], 1)), block, w[:, None])[:, 0]
+        dot = dot * beta
+        moved = dot != 0.0
+        M[rows[moved], c:] = block[moved] - dot[moved, None] * w[None, :]
+    M[i, c] = s
+    M[i, c + 1 :] = 0.0
+    return s
+
+
+@gram.twin
+def _gram_twin(M: FloatArray, row: int, n: int, c: int, out: FloatArray, add: bool) -> None:
+    X = M[row : row + n, c:]
+    _write_symmetric(out, _lower_gram(X, np.zeros((n, n))), add)
+
+
+@pre_array.twin
+def _pre_array_twin(sy: TapSystem, U: FloatArray, probe: bool, M: FloatArray) -> None:
+    A, L_xi, H, L_v = sy.A, sy.L_xi, sy.H, sy.L_v
+    n = A.shape[0]
+    q = H.shape[0]
+    r = L_xi.shape[1]
+    M[:q, :n] = _sum_of_products(np.zeros((q, n)), H, U)
+    M[:q, n : n + r] = L_v
+    M[q : q + n, :n] = _sum_of_products(np.zeros((n, n)), A, U)
+    M[q + n : q + 2 * n, :n] = U
+    M[q : q + n, n : n + r] = L_xi
+    M[q + n : q + 2 * n, n : n + r] = 0.0
+    if probe:
+        M[q + 2 * n : q + 3 * n, : n + r] = np.eye(n, n + r)
+
+
+@next_factor.twin
+def _next_factor_twin(
+    M: FloatArray, q: int, c: int, U: FloatArray, P: FloatArray, Pprev: FloatArray
+) -> None:
+    n = U.shape[0]
+    k = max(0, min(n, M.shape[1] - c))
+    U[:, :k] = M[q : q + n, c : c + k]
+    U[:, k:] = 0.0
+    Pprev[:, :] = P
+
+
+@window_step.twin
+def _window_step_twin(
+    V: FloatArray,
+    G: FloatArray,
+    s: int,
+    M: FloatArray,
+    probe_row: int,
+    first: int,
+    c: int,
+    close: bool,
+    Ps: FloatArray,
+    W: FloatArray,
+) -> None:
+    _, nc, n = V.shape
+    cols = M.shape[1]
+    W[:, first:cols] = _sum_of_products(
+        np.zeros((nc, max(cols - first, 0))), V[s], M[probe_row : probe_row + n, first:cols]
+    )
+    if close:
+        _write_symmetric(Ps, _lower_gram(W[:, c:cols], G[s]), False)
+        return
+    k = max(0, min(n, cols - c))
+    V[s, :, :k] = W[:, c : c + k]
+    V[s, :, k:] = 0.0
+    if c + n < cols:
+        _write_symmetric(G[s], _lower_gram(W[:, c + n : cols], np.zeros((nc, nc))), True)

@@ -77,6 +77,7 @@ def test_the_twinned_kernels_are_the_hot_ones() -> None:
         "confaudit.maths._tap_kernels._householder_row",
         "confaudit.maths._tap_kernels.pre_array",
         "confaudit.maths._tap_kernels.window_step",
+        "confaudit.maths.riccati._kernel_numba",
     } <= twinned
 
 
@@ -380,6 +381,26 @@ def test_tapped_recursions(
         r = run_tapped(model, access, y, u)
         got.extend(_bits(a) for a in (r.xc_hat, r.sigma_c_diag, r.nis, r.nis_dof))
         return got
+
+    twin, source = both(run)
+    assert twin == source
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_riccati_recursions(seed: int) -> None:
+    from confaudit.maths.riccati import recursion
+
+    rng = np.random.default_rng(seed)
+    n, m = 3 + seed % 3, 1 + seed % 2
+    Az = rng.normal(size=(n, n))
+    Az *= (0.9 if seed % 2 else 1.3) / max(abs(np.linalg.eigvals(Az)))  # stable or not
+    Cz, S0 = rng.normal(size=(m, n)), rng.normal(size=(n, n))
+    Q, R = np.eye(n) * 0.1, np.eye(m) * 0.2
+
+    def run() -> list[Any]:
+        seq = recursion(Az, Cz, Q, R, S0 @ S0.T, 300, slice(1, n), store_diag=seed < 2)
+        diag = None if seq.diag_c is None else seq.diag_c.tobytes()
+        return [seq.converged_at, seq.trace_c.tobytes(), diag, seq.final.tobytes()]
 
     twin, source = both(run)
     assert twin == source

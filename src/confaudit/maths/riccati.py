@@ -217,3 +217,51 @@ def _kernel_numba(
                         diag[kk, i - c0] = S[i, i]
             return S, k + 1, streak
     return S, -1, streak
+
+
+@_kernel_numba.twin
+def _kernel_twin(
+    Az: FloatArray,
+    Cz: FloatArray,
+    Q: FloatArray,
+    R: FloatArray,
+    S: FloatArray,
+    k0: int,
+    k1: int,
+    c0: int,
+    c1: int,
+    rtol: float,
+    patience: int,
+    streak: int,
+    trace: FloatArray,
+    diag: FloatArray,
+) -> tuple[FloatArray, int, int]:
+    """The kernel's steps through the step kernels' twins; the constant tail after
+    convergence written as whole slices (the kernel's loop over the horizon)."""
+    n = Az.shape[0]
+    m = Cz.shape[0]
+    store = diag.shape[0] > 0
+    AS, CS, Sy, Lc, K, F, FS, KR, new = kern.workspace(n, m)
+    for k in range(k0, k1):
+        kern.matmul(Az, S, AS)
+        kern.innovation_covariance(Cz, S, R, CS, Sy)
+        kern.cholesky(Sy, Lc)
+        kern.gain(AS, Cz, Lc, K)
+        kern.joseph_factors(Az, Cz, R, K, AS, CS, F, FS, KR)
+        change, scale = kern.joseph_update(Q, F, FS, K, KR, S, new)
+        tr = 0.0
+        for i in range(c0, c1):
+            tr += S[i, i]
+        if store:
+            diag[k + 1] = S.diagonal()[c0:c1]
+        trace[k + 1] = tr
+        if change <= rtol * scale:
+            streak += 1
+        else:
+            streak = 0
+        if streak >= patience:
+            trace[k + 2 :] = tr
+            if store:
+                diag[k + 2 :] = S.diagonal()[c0:c1]
+            return S, k + 1, streak
+    return S, -1, streak

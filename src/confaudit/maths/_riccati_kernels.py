@@ -14,7 +14,10 @@ One step, in Joseph form (``K`` the gain of eq. 5)::
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
+import numpy.typing as npt
 
 from confaudit._jit import kernel
 from confaudit._validate import FloatArray
@@ -247,6 +250,12 @@ def _joseph_factors_twin(
     KR[:] = _sum_of_products(np.zeros(KR.shape), K, R)
 
 
+@functools.cache
+def _lower(n: int) -> tuple[npt.NDArray[np.intp], npt.NDArray[np.intp]]:
+    """The lower triangle's rows and columns of ``n x n`` (one per size, read only)."""
+    return np.tril_indices(n)
+
+
 @joseph_update.twin
 def _joseph_update_twin(
     Q: FloatArray,
@@ -258,7 +267,7 @@ def _joseph_update_twin(
     new: FloatArray,
 ) -> tuple[float, float]:
     full = _sum_of_products(_sum_of_products(Q, FS, F.T), KR, K.T)
-    lower = np.tril_indices(S.shape[0])
+    lower = _lower(S.shape[0])
     v = full[lower]
     new[lower] = v
     # the kernel's running maxima start at 0.0 and pass over NaN (``d > change`` is false)

@@ -15,7 +15,6 @@ from pathlib import Path
 from confaudit._files import open_regular
 from confaudit.errors import LogError
 from confaudit.logs import records as rec
-from confaudit.logs.rosbag import is_bag_dir
 from confaudit.logs.salvage import damaged_magic, scan_file
 from confaudit.logs.sources.base import LogFormat, NotThisFormat
 from confaudit.logs.sources.scanned import ScanSource
@@ -60,6 +59,8 @@ def open_mcap(path: Path) -> ScanSource:
 
 def single_mcap(path: Path) -> Path | None:
     """A ROS 2 bag directory in the MCAP storage with one file: that file."""
+    from confaudit.logs.rosbag import is_bag_dir  # the bag readers: only for a directory
+
     mcaps = sorted(f for f in path.glob("*.mcap") if f.is_file())
     if is_bag_dir(path) and not any(path.glob("*.db3")) and len(mcaps) == 1:
         return mcaps[0]

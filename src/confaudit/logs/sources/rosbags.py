@@ -1,19 +1,28 @@
 """ROS bags (:mod:`confaudit.logs.rosbag`) behind the :class:`~.base.LogSource` seam: a
-ROS 1 ``.bag`` file, and a ROS 2 bag (its directory or one ``.db3``)."""
+ROS 1 ``.bag`` file, and a ROS 2 bag (its directory or one ``.db3``).
+
+The readers (and ``sqlite3``, ``lz4``) are imported when a bag is opened or probed: an
+audit of an MCAP file never loads them.
+"""
 
 from __future__ import annotations
 
-import sqlite3
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from confaudit._files import open_regular
 from confaudit.errors import LogError
-from confaudit.logs.bagtypes import BagKind
-from confaudit.logs.rosbag import is_bag_dir, read_bag
-from confaudit.logs.rosbag1_walk import MAGIC as ROS1_MAGIC
-from confaudit.logs.rosbag2_db3 import SQLITE_MAGIC
 from confaudit.logs.sources.base import LogFormat, Opener
 from confaudit.logs.sources.scanned import ScanSource
+
+if TYPE_CHECKING:
+    from confaudit.logs.bagtypes import BagKind
+
+#: The first bytes of a ROS 1 bag and of an SQLite database (a ROS 2 ``.db3``): those of
+#: :mod:`confaudit.logs.rosbag1_walk` and :mod:`confaudit.logs.rosbag2_db3`, which
+#: ``tests/test_startup.py`` holds them to.
+ROS1_MAGIC = b"#ROSBAG V2.0\n"
+SQLITE_MAGIC = b"SQLite format 3\x00"
 
 
 def _check_regular_parts(path: Path) -> None:
@@ -30,6 +39,8 @@ def _check_regular_parts(path: Path) -> None:
 
 def _opener(kind: BagKind) -> Opener:
     def open_bag(path: Path) -> ScanSource:
+        from confaudit.logs.rosbag import read_bag
+
         _check_regular_parts(path)
         return ScanSource(read_bag(kind, path), kind)
 
@@ -38,6 +49,8 @@ def _opener(kind: BagKind) -> Opener:
 
 def _is_ros2_db3(path: Path, head: bytes) -> bool:
     """An SQLite database is a ROS 2 bag when it has rosbag2's tables."""
+    import sqlite3
+
     try:
         con = sqlite3.connect(f"{path.resolve().as_uri()}?mode=ro", uri=True)
     except (sqlite3.Error, ValueError, OSError):
@@ -53,6 +66,8 @@ def _is_ros2_db3(path: Path, head: bytes) -> bool:
 
 
 def _bag_dir(path: Path) -> Path | None:
+    from confaudit.logs.rosbag import is_bag_dir
+
     return path if is_bag_dir(path) else None
 
 

@@ -508,12 +508,15 @@ def tap_recursion(
 
 
 def _sum_of_products(start: FloatArray, left: FloatArray, right: FloatArray) -> FloatArray:
-    """``start[..., i, j] + left[..., i, 0] * right[..., 0, j] + ...``, added left to
-    right (``acc += left[i, l] * right[l, j]`` over ``l``)."""
-    acc = start
-    for l in range(left.shape[-1]):
-        acc = acc + left[..., :, l, None] * right[..., None, l, :]
-    return acc
+    """``start[i, j] + left[i, 0] * right[0, j] + left[i, 1] * right[1, j] + ...``, added
+    left to right (``acc += left[i, l] * right[l, j]`` over ``l``: every product at once,
+    then ``np.add.accumulate`` over ``l``, which adds in that order)."""
+    if left.shape[1] == 0:
+        return start
+    products = left[:, :, None] * right[None, :, :]
+    np.add(start, products[:, 0, :], out=products[:, 0, :])
+    result: FloatArray = np.add.accumulate(products, axis=1)[:, -1, :]
+    return result
 
 
 def _lower_gram(X: FloatArray, start: FloatArray) -> FloatArray:
@@ -549,6 +552,19 @@ def _sum_of_squares(values: list[float]) -> float:
     return acc
 
 
+def _reflect(block: FloatArray, w: FloatArray, beta: float) -> None:
+    """Each row ``b`` of ``block`` with ``d = beta * (0.0 + b_0 w_0 + b_1 w_1 + ...)``
+    (added left to right: ``np.add.accumulate``) nonzero becomes ``b - d w``."""
+    products = block * w
+    np.add(0.0, products[:, 0], out=products[:, 0])
+    dot = np.add.accumulate(products, axis=1)[:, -1] * beta
+    moved = dot != 0.0
+    if moved.all():
+        block -= dot[:, None] * w
+    else:
+        block[moved] = block[moved] - dot[moved, None] * w
+
+
 @_householder_row.twin
 def _householder_row_twin(
     M: FloatArray, i: int, c: int, first: int, last: int, v: FloatArray
@@ -566,14 +582,15 @@ def _householder_row_twin(
     if vv == 0.0:
         return s
     beta = 2.0 / vv
-    rows = np.array([r for r in range(first, last) if r != i], dtype=np.int64)
-    if rows.shape[0] and c < cols:
-        block = M[rows, c:]
+    if c < cols and first < last:
         w = v[c:cols]
-        dot = _sum_of_products(np.zeros((rows.shape[0], 1)), block, w[:, None])[:, 0]
-        dot = dot * beta
-        moved = dot != 0.0
-        M[rows[moved], c:] = block[moved] - dot[moved, None] * w[None, :]
+        if i < first or i >= last:
+            _reflect(M[first:last, c:], w, beta)  # a view: reflected in place
+        else:
+            rows = np.array([r for r in range(first, last) if r != i], dtype=np.int64)
+            block = M[rows, c:]
+            _reflect(block, w, beta)
+            M[rows, c:] = block
     M[i, c] = s
     M[i, c + 1 :] = 0.0
     return s

@@ -32,21 +32,9 @@ from _child import mb, run_child
 
 SOURCE = Path(__file__).resolve().parent.parent / "sample_logs" / "ulog" / "sample_log_small.ulg"
 TS = 0.004888  # the gyro's median spacing, s
-MODEL = """\
-name = "roll-rate toy loop"
-sample_time = 0.004888
-
-[plant]
-A = [[0.95]]
-B = [[0.05]]
-C = [[1.0]]
-Sigma_w = [[0.01]]
-Sigma_v = [[0.01]]
-
-[controller]
-K = [[0.5]]
-L = [[0.3]]
-"""
+MODEL = (
+    Path(__file__).resolve().parents[1] / "tests" / "data" / "ulog" / "roll-rate-toy.toml"
+).read_text()
 _DATA, _ADD, _DROPOUT = ord("D"), ord("A"), ord("O")
 
 

@@ -394,21 +394,7 @@ def test_a_pass_counts_the_same_timing_as_memory() -> None:
     assert (want.dropouts, want.dropout_messages) == (3, 4 + 10 + 2)
 
 
-ROLL_MODEL = """\
-name = "roll-rate toy loop"
-sample_time = 0.004888
-
-[plant]
-A = [[0.95]]
-B = [[0.05]]
-C = [[1.0]]
-Sigma_w = [[0.01]]
-Sigma_v = [[0.01]]
-
-[controller]
-K = [[0.5]]
-L = [[0.3]]
-"""
+ROLL_MODEL = (Path(__file__).parent / "data" / "ulog" / "roll-rate-toy.toml").read_text()
 
 
 def test_summary_and_report_give_each_channel_its_rate(

@@ -26,21 +26,7 @@ ULOGS = Path(__file__).parent.parent / "sample_logs" / "ulog"
 SMALL = ULOGS / "sample_log_small.ulg"
 APPENDED = ULOGS / "sample_appended_multiple.ulg"
 
-MODEL = """\
-name = "roll-rate toy loop"
-sample_time = 0.004888
-
-[plant]
-A = [[0.95]]
-B = [[0.05]]
-C = [[1.0]]
-Sigma_w = [[0.01]]
-Sigma_v = [[0.01]]
-
-[controller]
-K = [[0.5]]
-L = [[0.3]]
-"""
+MODEL = (Path(__file__).parent / "data" / "ulog" / "roll-rate-toy.toml").read_text()
 
 
 @pytest.mark.parametrize(

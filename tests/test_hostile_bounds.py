@@ -516,12 +516,40 @@ def test_a_definition_shared_by_topics_is_parsed_and_registered_once(
     assert calls == {"parse": 1, "register": 1}, calls
 
 
-def test_a_definition_of_10000_scalar_fields_is_one_short_line(tmp_path: Path) -> None:
+def test_a_definition_of_4000_scalar_fields_is_one_short_line(tmp_path: Path) -> None:
     from confaudit.errors import LogError
+    from confaudit.limits import MAX_DEFINITION_LINES
     from confaudit.logs import fields
 
-    text = "".join(f"float64 f{i}\n" for i in range(10_000))
+    n = 4000  # within the bound on a definition's declarations: its fields are listed
+    assert n <= MAX_DEFINITION_LINES
+    text = "".join(f"float64 f{i}\n" for i in range(n))
     with pytest.raises(LogError) as exc:
         fields.ros2_plan("/t", "pkg/msg/Big", text, None)
     line = str(exc.value)
-    assert "f0, f1" in line and "and 9988 more" in line and len(line) < 400, line
+    assert "f0, f1" in line and f"and {n - 12} more" in line and len(line) < 400, line
+
+
+def test_connection_ids_beyond_16_bits_are_counted(tmp_path: Path) -> None:
+    """A ROS 1 bag's connection ids are 32-bit: a bag of more than 65,535 topics has ids past
+    MCAP's 16 bits, which the message count by channel once assumed (a traceback). A real bag
+    of 70,002 connections takes rosbags minutes to write, so the ids of a small bag's scan are
+    moved past 2^16; the counts must follow them."""
+    import dataclasses
+
+    from confaudit.logs.rosbag import read_bag
+    from confaudit.logs.sources.scanned import ScanSource
+    from rosbag_fixtures import ros1_bag
+
+    path, _ = ros1_bag(tmp_path)
+    scan = read_bag("rosbag1", path)
+    before = [(c.id, c.topic, c.messages) for c in ScanSource(scan, "rosbag1").channels()]
+    assert sum(m for _, _, m in before) > 0
+    shift = 70_000
+    scan.channels = {
+        i + shift: dataclasses.replace(c, id=c.id + shift) for i, c in scan.channels.items()
+    }
+    for block in scan.blocks:
+        block.table.channel[:] += shift
+    after = [(c.id - shift, c.topic, c.messages) for c in ScanSource(scan, "rosbag1").channels()]
+    assert after == before

@@ -58,9 +58,13 @@ class ScanSource:
         return self.scan.metadata
 
     def channels(self) -> tuple[ChannelInfo, ...]:
-        counts = np.zeros(1 << 16, np.int64)
+        # MCAP's ids are 16-bit; a ROS 1 bag's connection ids (32-bit) may go beyond
+        ids = [c.id for c in self.scan.channels.values()]
+        ids += [int(b.table.channel.max()) for b in self.scan.blocks if b.table.channel.size]
+        n = max([(1 << 16) - 1, *ids]) + 1
+        counts = np.zeros(n, np.int64)
         for block in self.scan.blocks:
-            counts += np.bincount(block.table.channel, minlength=1 << 16)
+            counts += np.bincount(block.table.channel, minlength=n)
         return channel_infos(self.scan, counts)
 
 

@@ -9,6 +9,8 @@ with a header) for the first sensor.
 
 from __future__ import annotations
 
+import functools
+import shutil
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any, Literal
@@ -160,3 +162,22 @@ def ros1_bag(
         compression=compression,
     )
     return path, sig
+
+
+@functools.cache
+def _intact_ros2_bag(root: Path) -> Path:
+    model = load_model(bundled_model_path("three-tank-KS.toml"))
+    root.mkdir(parents=True, exist_ok=True)
+    return bag_of_loop(root, "ros2", "multiarray", loop(model), model.sample_time)
+
+
+def ros2_bag_copy(tmp_path: Path, base: Path) -> Path:
+    """A fresh copy (``tmp_path/bag``, its one file ``bag.db3``) of the K_S loop as an intact
+    ROS 2 bag directory, written once below ``base`` (a session's temporary folder)."""
+    out = tmp_path / "bag"
+    shutil.copytree(_intact_ros2_bag(base / "intact-ros2-bag"), out)
+    for db3 in out.glob("*.db3"):
+        db3.rename(out / "bag.db3")
+    meta = out / "metadata.yaml"
+    meta.write_text(meta.read_text().replace("loop-ros2-multiarray.db3", "bag.db3"))
+    return out

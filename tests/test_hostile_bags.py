@@ -9,7 +9,6 @@ bounded memory, with a result or one line and exit 2; a stop signal ends it with
 
 from __future__ import annotations
 
-import functools
 import hashlib
 import json
 import os
@@ -28,9 +27,8 @@ import pytest
 from confaudit.errors import LogError
 from confaudit.logs.read import read_log
 from confaudit.logs.rosbag2_db3 import parse_metadata_yaml
-from confaudit.model.file import load_model
 from hostile_fixtures import KS, run_cli
-from rosbag_fixtures import bag_of_loop, loop
+from rosbag_fixtures import ros2_bag_copy
 
 #: A query that never ends (and whose sort holds every row it produced).
 ENDLESS = (
@@ -39,24 +37,10 @@ ENDLESS = (
 )
 
 
-@functools.cache
-def _intact(root: Path) -> Path:
-    model = load_model(KS)
-    root.mkdir(parents=True, exist_ok=True)
-    return bag_of_loop(root, "ros2", "multiarray", loop(model), model.sample_time)
-
-
 @pytest.fixture
 def bag(tmp_path: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
     """A fresh copy of an intact ROS 2 bag directory (``tmp_path/bag``)."""
-    src = _intact(Path(tmp_path_factory.getbasetemp()) / "hostile-bags")
-    out = tmp_path / "bag"
-    shutil.copytree(src, out)
-    for db3 in out.glob("*.db3"):
-        db3.rename(out / "bag.db3")
-    meta = out / "metadata.yaml"
-    meta.write_text(meta.read_text().replace("loop-ros2-multiarray.db3", "bag.db3"))
-    return out
+    return ros2_bag_copy(tmp_path, tmp_path_factory.getbasetemp())
 
 
 def _sha(p: Path) -> str:

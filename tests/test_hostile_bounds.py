@@ -9,10 +9,8 @@ every read ends, in bounded time and memory, with a result or one line and exit 
 
 from __future__ import annotations
 
-import functools
 import json
 import os
-import shutil
 import signal
 import sqlite3
 import subprocess
@@ -37,31 +35,25 @@ from confaudit.maths.robustness import sweep
 from confaudit.model.file import load_model
 from hostile_fixtures import KS, run_cli
 from readlog_fixtures import T0_NS, TS, model_toml, signals, write_log
-from rosbag_fixtures import STEPS, Format, bag_of_loop, grid_ns, loop, messages, store
+from rosbag_fixtures import (
+    STEPS,
+    Format,
+    grid_ns,
+    loop,
+    messages,
+    ros2_bag_copy,
+    store,
+)
 
 SAMPLE_KS = str(Path(__file__).parent.parent / "sample_logs" / "three-tank-KS.mcap")
 KS_TOPICS = {"/plant/y": 2, "/plant/u": 2, "/controller/xc": 3}
 U64 = (1 << 64) - 1
 
 
-@functools.cache
-def _intact(root: Path) -> Path:
-    model = load_model(KS)
-    root.mkdir(parents=True, exist_ok=True)
-    return bag_of_loop(root, "ros2", "multiarray", loop(model), model.sample_time)
-
-
 @pytest.fixture
 def bag(tmp_path: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
     """A fresh copy of an intact ROS 2 bag directory (``tmp_path/bag``, ``bag.db3``)."""
-    src = _intact(Path(tmp_path_factory.getbasetemp()) / "hostile-bounds")
-    out = tmp_path / "bag"
-    shutil.copytree(src, out)
-    for db3 in out.glob("*.db3"):
-        db3.rename(out / "bag.db3")
-    meta = out / "metadata.yaml"
-    meta.write_text(meta.read_text().replace("loop-ros2-multiarray.db3", "bag.db3"))
-    return out
+    return ros2_bag_copy(tmp_path, tmp_path_factory.getbasetemp())
 
 
 def _cut(db3: Path) -> None:
@@ -151,22 +143,20 @@ def test_ros1_serialisation_in_a_ros2_bag_is_one_line(bag: Path, cut: bool) -> N
     assert status == 2 and "/plant/y" in line, line
 
 
-@pytest.mark.parametrize("cut", [False, True])
-def test_real_timestamps_above_2_63_are_dropped_and_counted(bag: Path, cut: bool) -> None:
-    # rows 1..150 (50 per topic) get REAL times 1e4 times larger: no log time
-    _sql(bag / "bag.db3", "UPDATE messages SET timestamp = timestamp * 1e4 WHERE id <= 150")
-    if cut:
-        _cut(bag / "bag.db3")
-    status, doc, line = _audit(bag)
-    assert status == 0, line
-    assert doc is not None
-    notes = doc["damage"]["notes"]  # type: ignore[index]
-    assert any("150 messages whose time is no unsigned 64-bit" in n for n in notes), notes
+#: Times of rows 1..150 (50 per topic) that are no log time: REAL values 1e4 times larger (above
+#: 2^63), and negative ones.
+_BAD_TIMES = {
+    "real-above-2^63": "timestamp * 1e4",
+    "negative": "-timestamp",
+}
 
 
 @pytest.mark.parametrize("cut", [False, True])
-def test_negative_timestamps_are_dropped_by_both_readers(bag: Path, cut: bool) -> None:
-    _sql(bag / "bag.db3", "UPDATE messages SET timestamp = -timestamp WHERE id <= 150")
+@pytest.mark.parametrize("times", list(_BAD_TIMES), ids=list(_BAD_TIMES))
+def test_timestamps_that_are_no_log_time_are_dropped_by_both_readers(
+    bag: Path, times: str, cut: bool
+) -> None:
+    _sql(bag / "bag.db3", f"UPDATE messages SET timestamp = {_BAD_TIMES[times]} WHERE id <= 150")
     if cut:
         _cut(bag / "bag.db3")
     status, doc, line = _audit(bag)

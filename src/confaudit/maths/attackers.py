@@ -49,6 +49,7 @@ from confaudit.maths.theory import (
     Verdict,
     analyse,
     leak_time,
+    residual_verdict,
 )
 from confaudit.model.records import Model
 
@@ -240,11 +241,7 @@ def _verdict(
         err = max(value, 0.0)
         ratio = err / prior if prior > 0 else None
         convergence = Convergence.NONE
-        verdict = (
-            Verdict.PARTIAL
-            if ratio is not None and ratio < opt.min_residual
-            else Verdict.CONFIDENTIAL
-        )
+        verdict = residual_verdict(ratio, opt)
         if conv is None:
             notes.append(
                 "the recursion had not converged within the horizon: attacker_error_trace "

@@ -37,7 +37,14 @@ from confaudit._validate import FloatArray, frozen
 from confaudit.maths import riccati
 from confaudit.maths.closedloop import ClosedLoop, closed_loop, lyapunov, spectral_radius
 from confaudit.maths.stronger import SEVERITY
-from confaudit.maths.theory import Convergence, TheoryOptions, TheoryResult, Verdict, leak_time
+from confaudit.maths.theory import (
+    Convergence,
+    TheoryOptions,
+    TheoryResult,
+    Verdict,
+    leak_time,
+    residual_verdict,
+)
 from confaudit.model.records import Model
 
 #: ``tr Sc <= ZERO_RTOL x prior`` counts as zero (as for the tapped attackers).
@@ -218,11 +225,7 @@ def _unknown_verdict(
     else:
         convergence = Convergence.NONE
         ratio = value / prior if prior > 0 else None
-        verdict = (
-            Verdict.PARTIAL
-            if ratio is not None and ratio < opt.min_residual
-            else Verdict.CONFIDENTIAL
-        )
+        verdict = residual_verdict(ratio, opt)
         if conv is None:
             notes.append(
                 "the recursion had not converged within the horizon: attacker_error_trace "

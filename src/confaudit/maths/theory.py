@@ -248,6 +248,14 @@ class FixedGainResult:
     gain_has_zero_controller_rows: bool
 
 
+def residual_verdict(ratio: float | None, opt: TheoryOptions) -> Verdict:
+    """The verdict of an error that does not vanish: ``partial`` when its limit is a small
+    part of the prior (``ratio`` below ``opt.min_residual``), else ``confidential``."""
+    if ratio is not None and ratio < opt.min_residual:
+        return Verdict.PARTIAL
+    return Verdict.CONFIDENTIAL
+
+
 def leak_time(trace_c: FloatArray, prior: float, epsilon: float) -> int | None:
     """First ``k`` with ``trace_c[k] <= epsilon * prior``, or ``None`` within the horizon."""
     hit = np.flatnonzero(trace_c <= epsilon * prior)
@@ -429,11 +437,7 @@ def _from_recursion(
         )
     else:
         conv = Convergence.NONE
-        verdict = (
-            Verdict.PARTIAL
-            if ratio is not None and ratio < opt.min_residual
-            else Verdict.CONFIDENTIAL
-        )
+        verdict = residual_verdict(ratio, opt)
     return TheoryResult(
         verdict=verdict,
         convergence=conv,
